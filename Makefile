@@ -1,0 +1,28 @@
+# The workspace's commands. `make demo` and `make test` set up .venv first (idempotent).
+SHELL := /bin/bash
+VENV := .venv
+ISO := scripts/isolated
+PYTEST_ARGS ?=
+
+.PHONY: setup demo test bench lint colcon clean
+
+setup:
+	@scripts/setup.sh
+
+demo: setup
+	@$(ISO) $(VENV)/bin/pmsm demo
+
+test: setup
+	@$(ISO) $(VENV)/bin/python -m pytest $(PYTEST_ARGS)
+
+bench: setup
+	@$(ISO) $(VENV)/bin/python bench/run.py $(BENCH_ARGS)
+
+lint: setup
+	@$(VENV)/bin/ruff check src test bench
+
+colcon: setup
+	@$(VENV)/bin/colcon build --base-paths src --build-base build --install-base install
+
+clean:
+	rm -rf build install log

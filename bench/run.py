@@ -1,0 +1,100 @@
+"""Benchmark harness: ``make bench`` (all groups) or ``make bench BENCH_ARGS='plant controller'``.
+
+Each group is a module ``bench/bench_<group>.py`` with ``run() -> dict`` returning
+``{NAME: {'value': number, 'unit': text, 'note': text}}``. Figures are measured side by side
+with their baselines in the same run. Results are merged into ``bench/results.json``
+(``{"figures": {...}, "machine": {...}}``) under a file lock, so groups can be refreshed one at
+a time, and the whole table is printed.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import importlib.util
+import json
+import math
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+RESULTS = HERE / 'results.json'
+
+
+def groups() -> list[str]:
+    return sorted(p.stem.removeprefix('bench_') for p in HERE.glob('bench_*.py'))
+
+
+def load(group: str):
+    spec = importlib.util.spec_from_file_location(f'bench_{group}', HERE / f'bench_{group}.py')
+    mod = importlib.util.module_from_spec(spec)
+    sys.path.insert(0, str(HERE))
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def merge(figures: dict, group_of: dict) -> dict:
+    with open(HERE / '.results.lock', 'w') as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        data = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+        data.setdefault('figures', {}).update(figures)
+        data.setdefault('groups', {}).update(group_of)
+        data['figures'] = dict(sorted(data['figures'].items()))
+        data['machine'] = {
+            'cpus': os.cpu_count(),
+            'python': platform.python_version(),
+            'platform': platform.platform(),
+            'measured': time.strftime('%Y-%m-%d'),
+        }
+        tmp = RESULTS.with_suffix('.tmp')
+        tmp.write_text(json.dumps(data, indent=2, sort_keys=False) + '\n')
+        tmp.replace(RESULTS)
+        return data
+
+
+def fmt(v) -> str:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return str(v)
+    if v == 0 or not math.isfinite(v):
+        return str(v)
+    a = abs(v)
+    if a >= 1e5 or a < 1e-3:
+        return f'{v:.3g}'
+    return f'{v:.4g}'
+
+
+def table(figs: dict) -> str:
+    w = max((len(k) for k in figs), default=10)
+    lines = [f'{"figure":<{w}}  {"value":>12}  {"unit":<10}  note']
+    for k, f in figs.items():
+        lines.append(f'{k:<{w}}  {fmt(f["value"]):>12}  {f.get("unit", ""):<10}  '
+                     f'{f.get("note", "")}')
+    return '\n'.join(lines)
+
+
+def main(argv: list[str]) -> int:
+    chosen = argv or groups()
+    unknown = sorted(set(chosen) - set(groups()))
+    if unknown:
+        print(f'bench: unknown group(s) {unknown}; have {groups()}', file=sys.stderr)
+        return 2
+    new, group_of = {}, {}
+    for g in chosen:
+        print(f'bench: {g} ...', file=sys.stderr, flush=True)
+        t0 = time.perf_counter()
+        figs = load(g).run()
+        for k, f in figs.items():
+            if set(f) - {'value', 'unit', 'note'} or 'value' not in f:
+                raise ValueError(f'bench {g}: figure {k} must be {{value, unit, note}}')
+            group_of[k] = g
+        new.update(figs)
+        print(f'bench: {g} done in {time.perf_counter() - t0:.1f} s', file=sys.stderr)
+    data = merge(new, group_of)
+    print(table(data['figures']))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main(sys.argv[1:]))

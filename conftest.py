@@ -1,0 +1,170 @@
+"""Workspace-wide test fixtures.
+
+* ``ros``: a private rclpy context and executor for node tests run in-process.
+* ``procs``: start real processes (graph tests), reaped at teardown.
+
+Any test that creates ROS entities must run inside the private network namespace made by
+``scripts/isolated`` (``make test`` does that); outside it the fixtures refuse to start.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent
+VENV_BIN = Path(sys.executable).parent
+
+
+def _require_netns() -> None:
+    if os.environ.get('PMSM_IN_NETNS') != '1':
+        pytest.exit('ROS tests must run inside scripts/isolated (use `make test`)', returncode=3)
+
+
+class RosHarness:
+    """A private context with a single-threaded executor for in-process node tests."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.rclpy = rclpy
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.nodes = []
+
+    def add(self, node):
+        """Add a node (created with ``context=harness.context``) to the executor."""
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def node(self, name: str, **kwargs):
+        """A plain helper node in this context."""
+        from rclpy.node import Node
+
+        return self.add(Node(name, context=self.context, **kwargs))
+
+    def spin_until(self, predicate, timeout: float = 5.0) -> bool:
+        """Spin until ``predicate()`` is true or ``timeout`` [s] passes; returns the predicate."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            self.executor.spin_once(timeout_sec=0.01)
+        return bool(predicate())
+
+    def spin_for(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def call(self, client, request, timeout: float = 10.0):
+        """Call a service and wait for the answer (None on timeout)."""
+        if not client.wait_for_service(timeout_sec=timeout):
+            return None
+        fut = client.call_async(request)
+        self.spin_until(fut.done, timeout)
+        return fut.result() if fut.done() else None
+
+    def close(self) -> None:
+        for n in self.nodes:
+            try:
+                self.executor.remove_node(n)
+                n.destroy_node()
+            except Exception:  # noqa: BLE001 - teardown must not mask the test result
+                pass
+        self.executor.shutdown(timeout_sec=1.0)
+        self.rclpy.try_shutdown(context=self.context)
+
+
+@pytest.fixture
+def ros():
+    _require_netns()
+    h = RosHarness()
+    try:
+        yield h
+    finally:
+        h.close()
+
+
+class Proc:
+    def __init__(self, popen: subprocess.Popen, log: Path) -> None:
+        self.popen = popen
+        self.log = log
+
+    def output(self) -> str:
+        return self.log.read_text(errors='replace') if self.log.exists() else ''
+
+    def wait_for(self, pattern: str, timeout: float = 20.0) -> re.Match | None:
+        """Wait until ``pattern`` appears in the output (or the process exits)."""
+        rx = re.compile(pattern)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            m = rx.search(self.output())
+            if m:
+                return m
+            if self.popen.poll() is not None:
+                return rx.search(self.output())
+            time.sleep(0.05)
+        return None
+
+    def signal(self, sig: int) -> None:
+        if self.popen.poll() is None:
+            os.killpg(self.popen.pid, sig)
+
+    def stop(self, timeout: float = 10.0) -> int:
+        """SIGINT, then SIGKILL after ``timeout``; returns the exit code."""
+        if self.popen.poll() is None:
+            self.signal(signal.SIGINT)
+            try:
+                self.popen.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.signal(signal.SIGKILL)
+                self.popen.wait(5)
+        return self.popen.returncode
+
+
+class Procs:
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        self.items: list[Proc] = []
+
+    def start(self, cmd: list[str], name: str | None = None, env: dict | None = None,
+              cwd: Path | None = None) -> Proc:
+        """Start ``cmd`` (a console script name is looked up in the venv's bin/)."""
+        exe = VENV_BIN / cmd[0]
+        argv = [str(exe), *cmd[1:]] if exe.exists() else list(cmd)
+        name = name or Path(cmd[0]).name
+        log = self.tmp / f'{name}-{len(self.items)}.log'
+        full_env = dict(os.environ, PYTHONUNBUFFERED='1', **(env or {}))
+        fh = open(log, 'wb')  # noqa: SIM115 - closed by the process's exit
+        p = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, env=full_env,
+                             cwd=cwd, start_new_session=True)
+        fh.close()
+        proc = Proc(p, log)
+        self.items.append(proc)
+        return proc
+
+    def close(self) -> None:
+        for p in reversed(self.items):
+            p.stop(timeout=5.0)
+
+
+@pytest.fixture
+def procs(tmp_path):
+    _require_netns()
+    ps = Procs(tmp_path)
+    try:
+        yield ps
+    finally:
+        ps.close()

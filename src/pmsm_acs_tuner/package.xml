@@ -1,0 +1,25 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>pmsm_acs_tuner</name>
+  <version>0.1.0</version>
+  <description>Batched closed-loop simulation, step metrics, costs and the Ant Colony System PID tuner; node acs_tuner.</description>
+  <maintainer email="pmsm-drive@example.org">pmsm servo-drive maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>pmsm_identification</exec_depend>
+  <exec_depend>pmsm_controller</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

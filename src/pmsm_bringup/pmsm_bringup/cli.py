@@ -1,0 +1,71 @@
+"""The ``pmsm`` command: one entry point, one module per subcommand.
+
+Each subcommand module (``pmsm_bringup.cmd_<name>``) defines ``add_arguments(parser)`` and
+``run(args) -> int``. Modules are imported only when their subcommand is chosen, so
+``pmsm --help`` and light subcommands stay fast.
+
+Exit codes: 0 success, 1 a check that ran and failed (e.g. replay-check mismatch), 2 bad input
+(missing or malformed file, bad arguments), 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import sys
+
+# name -> (module, one-line help)
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    'demo': ('pmsm_bringup.cmd_demo', 'identify, tune, run Tests 1-3 and write the report'),
+    'launch': ('pmsm_bringup.cmd_launch', 'start the node graph (every node its own process)'),
+    'experiment': ('pmsm_bringup.cmd_experiment', 'run one of the paper tests on the graph'),
+    'identify': ('pmsm_bringup.cmd_identify', 'identify the drive model from a recorded bag'),
+    'tune': ('pmsm_bringup.cmd_tune', 'ACS-tune PID gains for a model, offline'),
+    'replay-check': ('pmsm_bringup.cmd_bag', 'replay a bag through the controller law'),
+    'metrics': ('pmsm_bringup.cmd_bag', 'step metrics of a recorded run'),
+    'bag-recover': ('pmsm_bringup.cmd_bag', 'rebuild a bag from a recorder killed mid-run'),
+    'report': ('pmsm_bringup.cmd_report', 'write the report of a run folder'),
+}
+
+
+def _available() -> dict[str, tuple[str, str]]:
+    out = {}
+    for name, (mod, text) in SUBCOMMANDS.items():
+        if importlib.util.find_spec(mod) is not None:
+            out[name] = (mod, text)
+    return out
+
+
+def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog='pmsm', description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest='command', metavar='COMMAND')
+    for name, (mod, text) in _available().items():
+        p = sub.add_parser(name, help=text, description=text)
+        if name == selected:
+            module = importlib.import_module(mod)
+            add = getattr(module, f'add_{name.replace("-", "_")}_arguments', None)
+            (add or module.add_arguments)(p)
+            p.set_defaults(_module=module)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    selected = next((a for a in argv if not a.startswith('-')), None)
+    parser = build_parser(selected)
+    args = parser.parse_args(argv)
+    if not getattr(args, 'command', None) or not hasattr(args, '_module'):
+        parser.print_help()
+        return 2
+    name = args.command.replace('-', '_')
+    run = getattr(args._module, f'run_{name}', None) or args._module.run
+    try:
+        return int(run(args) or 0)
+    except KeyboardInterrupt:
+        print('pmsm: interrupted', file=sys.stderr)
+        return 130
+
+
+if __name__ == '__main__':
+    sys.exit(main())

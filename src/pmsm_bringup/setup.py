@@ -1,0 +1,32 @@
+import os
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'pmsm_bringup'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    package_data={package_name: ['data/*.yaml']},
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        (os.path.join('share', package_name, 'launch'), glob('launch/*.launch.py')),
+        (os.path.join('share', package_name, 'config'), glob('config/*.yaml')),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='pmsm servo-drive maintainers',
+    maintainer_email='pmsm-drive@example.org',
+    description='Launch files, parameters, recorder and replay nodes, bag I/O, the paper experiments, the report and the pmsm command.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'recorder = pmsm_bringup.recorder_node:main',
+            'replay = pmsm_bringup.replay_node:main',
+            'pmsm = pmsm_bringup.cli:main',
+        ],
+    },
+)

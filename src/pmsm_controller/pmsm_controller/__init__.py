@@ -1,0 +1,1 @@
+"""Discrete PID, fuzzy self-tuner and FSTOPID speed control law; node fstpid_controller."""

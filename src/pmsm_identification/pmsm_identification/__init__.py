@@ -1,0 +1,1 @@
+"""LTI model structures, the chirp of eq. (1), output-error NLS identification and validation; node identification."""
