@@ -1,0 +1,240 @@
+"""Node ``recorder``: record topics into a rosbag2 directory with MCAP storage.
+
+Subscriptions are raw (``raw=True``): the CDR bytes go to disk without being deserialized.
+The callbacks only time-stamp the bytes and queue them; a writer thread
+(:class:`~pmsm_bringup.bag_write.ThreadedBagWriter`) writes them, closing a chunk at least
+every ``flush_interval`` seconds.
+
+Topics: the ``topics`` parameter (default: every pmsm topic of DESIGN.md, ``/clock`` and
+``/parameter_events``). A configured topic is subscribed as soon as its type is known from the
+graph (polled every ``discovery_period`` s); with ``record_all_pmsm`` every other topic under
+``/pmsm`` that appears is recorded too. A configured topic that never appears is listed in
+``metadata.yaml`` with zero messages and its type from
+:data:`~pmsm_bringup.bag_mcap.KNOWN_TYPES`.
+
+Controller parameters: ``/parameter_events`` is recorded raw (all nodes); in addition, when
+the node ``controller`` appears, its full parameter set is fetched once with the standard
+parameter services and written as one ``rcl_interfaces/msg/ParameterEvent`` (``node`` = the
+controller, ``new_parameters`` = all of them) so a bag always holds the gains in force from
+its start even if the controller started before the recorder.
+
+Faults: a write error (unwritable path, full disk) is logged as one line, the node stops and
+the process exits with code 1; nothing else in the graph is touched. SIGINT/SIGTERM close
+the bag (summary, indexes, metadata.yaml) and exit 0.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor, ParameterEvent
+from rcl_interfaces.srv import GetParameters, ListParameters
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
+
+from pmsm_bringup.bag_mcap import KNOWN_TYPES, BagError, qos_profile
+from pmsm_bringup.bag_write import ThreadedBagWriter
+
+DEFAULT_TOPICS = list(KNOWN_TYPES)
+
+
+def _qos_dict(info) -> dict:
+    q = info.qos_profile
+    return qos_profile(
+        reliability='best_effort' if q.reliability == ReliabilityPolicy.BEST_EFFORT
+        else 'reliable',
+        durability='transient_local' if q.durability == DurabilityPolicy.TRANSIENT_LOCAL
+        else 'volatile',
+        history='keep_all' if q.history == HistoryPolicy.KEEP_ALL else 'keep_last',
+        depth=q.depth)
+
+
+class RecorderNode(Node):
+    """Record topics to ``output`` (a bag directory); see the module docstring."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('recorder', **kwargs)
+        ro = ParameterDescriptor(read_only=True)
+        self.declare_parameter('topics', DEFAULT_TOPICS, ro)
+        self.declare_parameter('output', '', ParameterDescriptor(
+            read_only=True, description='bag directory; empty: bags/run_<UTC time>'))
+        self.declare_parameter('record_all_pmsm', True, ro)
+        self.declare_parameter('flush_interval', 0.5, ParameterDescriptor(
+            read_only=True, description='chunks are closed at least this often [s]'))
+        self.declare_parameter('discovery_period', 0.5, ro)
+        self.declare_parameter('queue_depth', 1000, ro)
+        self.declare_parameter('controller', '/pmsm/fstpid_controller', ro)
+        gp = self.get_parameter
+        self.topics = [self.resolve_topic_name(t) for t in gp('topics').value if t]
+        out = gp('output').value or f'bags/run_{time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())}'
+        self.output = Path(out)
+        self.record_all = bool(gp('record_all_pmsm').value)
+        self.depth = int(gp('queue_depth').value)
+        self.controller = str(gp('controller').value)
+        self.failed = False
+        self.exit_code = 0
+        self._subs: dict[str, object] = {}
+        self._snapshot_state = 'wait'
+        self._list_cli = self._get_cli = None
+        try:
+            self.writer = ThreadedBagWriter(self.output, float(gp('flush_interval').value))
+        except (BagError, ValueError) as exc:
+            self.writer = None
+            self._stop(str(exc))
+            return
+        for t in self.topics:
+            if t in KNOWN_TYPES:
+                self.writer.add_topic(t, KNOWN_TYPES[t], with_channel=False)
+        self._discover()
+        self.create_timer(float(gp('discovery_period').value), self._discover)
+        self.create_timer(0.2, self._check_writer)
+        self.get_logger().info(f'recording to {self.output} ({len(self.topics)} topics '
+                               f'configured)')
+
+    # -- discovery -------------------------------------------------------------------------
+
+    def _wanted(self, name: str) -> bool:
+        return name in self.topics or (self.record_all and name.startswith('/pmsm/'))
+
+    def _discover(self) -> None:
+        if self.failed:
+            return
+        for name, types in self.get_topic_names_and_types():
+            if name in self._subs or not self._wanted(name) or not types:
+                continue
+            self._subscribe(name, types[0])
+        if self._snapshot_state == 'wait' and self.controller:
+            self._maybe_snapshot()
+
+    def _subscribe(self, name: str, type_name: str) -> None:
+        try:
+            pkg, _, cls = type_name.split('/')
+            msg_type = getattr(__import__(f'{pkg}.msg', fromlist=[cls]), cls)
+        except (ValueError, ImportError, AttributeError):
+            self.get_logger().warning(f'cannot record {name}: unknown type {type_name}')
+            self._subs[name] = None
+            return
+        infos = self.get_publishers_info_by_topic(name)
+        qos_list = [_qos_dict(i) for i in infos] or [qos_profile()]
+        best_effort = any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+                          for i in infos)
+        transient = infos and all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                                  for i in infos)
+        qos = QoSProfile(
+            depth=self.depth,
+            reliability=ReliabilityPolicy.BEST_EFFORT if best_effort
+            else ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL if transient
+            else DurabilityPolicy.VOLATILE)
+        self.writer.add_topic(name, type_name, qos_list)
+        put = self.writer.put
+
+        def cb(data: bytes, _name: str = name) -> None:
+            put(_name, data, time.time_ns())
+
+        self._subs[name] = self.create_subscription(msg_type, name, cb, qos, raw=True)
+        self.get_logger().info(f'recording {name} [{type_name}]')
+
+    # -- controller parameter snapshot -----------------------------------------------------
+
+    def _maybe_snapshot(self) -> None:
+        ns, _, name = self.controller.rpartition('/')
+        if (name, ns or '/') not in self.get_node_names_and_namespaces():
+            return
+        if self._list_cli is None:
+            self._list_cli = self.create_client(ListParameters,
+                                                f'{self.controller}/list_parameters')
+            self._get_cli = self.create_client(GetParameters,
+                                               f'{self.controller}/get_parameters')
+        if not (self._list_cli.service_is_ready() and self._get_cli.service_is_ready()):
+            return
+        self._snapshot_state = 'busy'
+        self._list_cli.call_async(ListParameters.Request()).add_done_callback(self._on_list)
+
+    def _on_list(self, fut) -> None:
+        try:
+            names = list(fut.result().result.names)
+        except Exception:  # noqa: BLE001 - the controller went away; retry on the next poll
+            self._snapshot_state = 'wait'
+            return
+        req = GetParameters.Request(names=names)
+        self._get_cli.call_async(req).add_done_callback(lambda f: self._on_get(f, names))
+
+    def _on_get(self, fut, names: list[str]) -> None:
+        try:
+            values = list(fut.result().values)
+        except Exception:  # noqa: BLE001
+            self._snapshot_state = 'wait'
+            return
+        from rcl_interfaces.msg import Parameter
+
+        ev = ParameterEvent(node=self.controller)
+        ev.stamp = self.get_clock().now().to_msg()
+        ev.new_parameters = [Parameter(name=n, value=v)
+                             for n, v in zip(names, values, strict=False)]
+        self.writer.add_topic('/parameter_events', 'rcl_interfaces/msg/ParameterEvent')
+        self.writer.put('/parameter_events', serialize_message(ev), time.time_ns())
+        self._snapshot_state = 'done'
+        self.get_logger().info(f'recorded the {len(names)} parameters of {self.controller}')
+
+    # -- faults ----------------------------------------------------------------------------
+
+    def _check_writer(self) -> None:
+        if self.writer is not None and self.writer.failed.is_set() and not self.failed:
+            self._stop(self.writer.error or 'bag write failed')
+
+    def _stop(self, reason: str) -> None:
+        self.failed = True
+        self.exit_code = 1
+        self.get_logger().error(reason)
+        for sub in self._subs.values():
+            if sub is not None:
+                self.destroy_subscription(sub)
+        self._subs.clear()
+
+    def close(self) -> bool:
+        """Close the bag; returns False if it could not be completed."""
+        if self.writer is None:
+            return False
+        ok = self.writer.close()
+        if not ok and self.writer.error:
+            self.get_logger().error(self.writer.error)
+        if ok:
+            self.get_logger().info(
+                f'bag closed: {self.output} ({self.writer.written} messages, '
+                f'{self.writer.dropped} dropped)')
+        return ok
+
+
+def main(args: list[str] | None = None) -> None:
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = RecorderNode()
+        from rclpy.experimental import EventsExecutor
+
+        ex = EventsExecutor()
+        ex.add_node(node)
+        while rclpy.ok() and not node.failed:
+            ex.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            if not node.close() or node.failed:
+                code = 1
+            node.destroy_node()
+        else:
+            code = 1
+        rclpy.try_shutdown()
+    sys.exit(code)
+
+
+if __name__ == '__main__':
+    main()
