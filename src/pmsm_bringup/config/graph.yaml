@@ -1,0 +1,54 @@
+# The pmsm node graph: which nodes run (each in its own process), under which namespace, the
+# parameters common to every node, and what "ready" means. Read by `pmsm launch`,
+# `pmsm experiment` and `pmsm demo` (pmsm_bringup.graph.load_graph_config); the ROS 2 launch
+# files (launch/sim.launch.py, launch/hardware.launch.py) start the same nodes with the same
+# per-node files config/<node>.yaml.
+graph:
+  namespace: /pmsm
+  # SIGINT -> (grace) -> SIGTERM -> 2 s -> SIGKILL when stopping [s]
+  grace: 5.0
+  # nodes and services must all be present within this time [s]
+  ready_timeout: 40.0
+  nodes:
+    sim_plant:
+      executable: sim_plant
+      config: sim_plant.yaml
+      role: plant
+      hardware: false
+    daq_bridge:
+      executable: daq_bridge
+      config: daq_bridge.yaml
+      role: plant
+      hardware: true
+    fstpid_controller:
+      executable: fstpid_controller
+      config: fstpid_controller.yaml
+      role: controller
+    identification:
+      executable: identification
+      config: identification.yaml
+      role: identification
+    acs_tuner:
+      executable: acs_tuner
+      config: acs_tuner.yaml
+      role: tuner
+  # started only on request (`pmsm launch --record DIR`, one per experiment in `pmsm experiment`)
+  recorder:
+    name: recorder
+    executable: recorder
+    config: recorder.yaml
+    role: recorder
+    output_parameter: output
+  # every node gets these (a generated params file with the key /**, given first)
+  common:
+    speed_per_volt: 31.41592653589793
+  # per-node parameters when the simulated plant runs in lockstep
+  lockstep:
+    sim_plant:
+      clock: lockstep
+  # relative to the namespace; all must exist before the graph counts as ready
+  services:
+    - sim_plant/reset
+    - fstpid_controller/reset
+    - identification/identify
+    - acs_tuner/tune

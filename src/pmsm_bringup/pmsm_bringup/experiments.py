@@ -1,0 +1,286 @@
+"""The paper's experiments (section VI, Tests 1-3), their traces and their metrics (no rclpy).
+
+Each test lasts ``T = 3 s``; references are in rad/s of shaft speed, ``speed_per_volt``
+(default ``10 pi``) rad/s per volt of the drive's speed signal, so the paper's "2 V" is
+``r0 = 2 speed_per_volt = 20 pi rad/s`` (600 rpm).
+
+=====  =====================================  ====================================
+test   reference [speed-V]                     load torque T_L [N m]
+=====  =====================================  ====================================
+1      0 -> 2.0 at t = 0                       T_n for the whole test
+2      2.0, then 2.5 at t = 1.5 s              T_n, then T_n - dT at t = 1.5 s (falls)
+3      2.0, then 1.5 at t = 1.5 s              T_n, then T_n + dT at t = 1.5 s (rises)
+=====  =====================================  ====================================
+
+Load steps chosen: the "normal load" ``T_n = 1.0 N m`` is the motor's rated standstill torque
+``M_0`` (Table 3: ``K_t = M_0 / I_0 = 1 N m / 1.65 A``), and ``dT = 0.5 N m`` (50 % of it).
+Referred to the drive input through the plant's load gain (``g_L = 0.707 V/N m``, see
+``pmsm_daq_bridge.plant``), ``T_n`` costs 0.71 V of command, and the steady commands of the
+three operating points, ``(r / G0 + g_L T_L)`` with ``G0 = 0.9726``, are 2.76 V, 2.92 V and
+2.60 V: well inside the DAC's 0..5 V, so the load steps disturb the loop without saturating it
+in steady state, and the transients have room to use the full range.
+
+Metrics (:func:`experiment_metrics`) are measured after the last reference step ``t_s``
+(0 for Test 1, 1.5 s for Tests 2 and 3), on the samples ``t >= t_s``, for the step from the
+previous reference ``y0`` (0 for Test 1) to the final reference ``r``, with the definitions of
+``pmsm_acs_tuner.metrics.step_metrics`` (10-90 % rise time, overshoot relative to the step,
+2 % settling band, rectangle-rule IAE), except the steady-state error, which is the mean error
+over the last 100 ms, ``e_ss = |r - mean(y[t > T - 0.1])|`` [rad/s], so that one noisy sample
+does not decide it. Times are in seconds from the step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    'DURATION',
+    'T_STEP',
+    'NORMAL_LOAD',
+    'LOAD_STEP',
+    'Experiment',
+    'Trace',
+    'TESTS',
+    'make_experiment',
+    'experiment_metrics',
+    'read_trace',
+    'METRIC_KEYS',
+]
+
+DURATION = 3.0
+"""Length of every test [s]."""
+T_STEP = 1.5
+"""Instant of the second reference step in Tests 2 and 3 [s]."""
+NORMAL_LOAD = 1.0
+"""Normal load torque T_n [N m] (the motor's rated standstill torque M_0)."""
+LOAD_STEP = 0.5
+"""Load step dT of Tests 2 and 3 [N m]."""
+DEFAULT_SPEED_PER_VOLT = 10.0 * math.pi
+TESTS = (1, 2, 3)
+METRIC_KEYS = ('rise_time', 'overshoot_percent', 'settling_time', 'steady_state_error', 'iae')
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """One test: piecewise-constant reference and load over ``duration``.
+
+    Attributes
+    ----------
+    test : int
+    segments : tuple of (t_start [s], reference [rad/s], load [N m])
+        The first segment starts at 0; the inputs change at each ``t_start``.
+    duration : float [s]
+    y0 : float [rad/s]
+        Value before the measured (last) step.
+    """
+
+    test: int
+    segments: tuple[tuple[float, float, float], ...]
+    duration: float = DURATION
+    y0: float = 0.0
+    description: str = ''
+
+    @property
+    def t_step(self) -> float:
+        """Instant of the last reference step [s] (metrics are measured from it)."""
+        return self.segments[-1][0]
+
+    @property
+    def reference(self) -> float:
+        """Final reference [rad/s]."""
+        return self.segments[-1][1]
+
+    def reference_at(self, t) -> np.ndarray:
+        """Reference in force at times ``t`` [s]."""
+        t = np.asarray(t, dtype=float)
+        out = np.full(t.shape, self.segments[0][1])
+        for t0, r, _ in self.segments[1:]:
+            out = np.where(t >= t0, r, out)
+        return out
+
+    def to_dict(self) -> dict:
+        return {'test': self.test, 'duration': self.duration, 't_step': self.t_step,
+                'segments': [list(s) for s in self.segments], 'y0': self.y0,
+                'description': self.description}
+
+
+def make_experiment(test: int, speed_per_volt: float = DEFAULT_SPEED_PER_VOLT,
+                    normal_load: float = NORMAL_LOAD, load_step: float = LOAD_STEP,
+                    duration: float = DURATION, t_step: float = T_STEP) -> Experiment:
+    """The paper's Test 1, 2 or 3 (see the module docstring).
+
+    Raises
+    ------
+    ValueError
+        Unknown test, non-positive scaling or duration, a step outside the test.
+    """
+    if test not in TESTS:
+        raise ValueError(f'unknown test {test!r}: the paper has Tests 1, 2 and 3')
+    if not (math.isfinite(speed_per_volt) and speed_per_volt > 0):
+        raise ValueError(f'speed_per_volt must be > 0, got {speed_per_volt!r}')
+    if not (math.isfinite(duration) and duration > 0):
+        raise ValueError(f'duration must be > 0 [s], got {duration!r}')
+    r0 = 2.0 * speed_per_volt
+    if test == 1:
+        return Experiment(1, ((0.0, r0, normal_load),), duration, 0.0,
+                          'step to 2 V of speed signal under normal load')
+    if not 0 < t_step < duration:
+        raise ValueError(f't_step must lie inside the test (0, {duration}), got {t_step!r}')
+    sign = 1.0 if test == 2 else -1.0
+    r1 = r0 + sign * 0.5 * speed_per_volt
+    l1 = normal_load - sign * load_step
+    what = ('reference +0.5 V and load falls' if test == 2
+            else 'reference -0.5 V and load rises')
+    return Experiment(test, ((0.0, r0, normal_load), (t_step, r1, l1)), duration, r0,
+                      f'2 V under normal load; at {t_step} s {what}')
+
+
+@dataclass
+class Trace:
+    """A recorded run on the plant's sample grid.
+
+    Attributes
+    ----------
+    t : ndarray [s]
+        Sample times (the speed messages' stamps).
+    speed : ndarray [rad/s]
+    reference : ndarray [rad/s]
+        Reference in force when each sample was taken (from the recorded topic; NaN before
+        the first one).
+    u : ndarray [V]
+        The command answering each sample (NaN where none was recorded).
+    load : ndarray [N m]
+        Load torque in force (NaN where none was recorded).
+    state : dict of ndarray
+        The controller's ``~/state`` fields, on their own time base ``state['t']``.
+    """
+
+    t: np.ndarray
+    speed: np.ndarray
+    reference: np.ndarray
+    u: np.ndarray
+    load: np.ndarray
+    state: dict = field(default_factory=dict)
+
+    @property
+    def ts(self) -> float:
+        """Median sampling period [s]."""
+        return float(np.median(np.diff(self.t))) if self.t.size > 1 else math.nan
+
+    def to_npz(self, path: Path) -> None:
+        extra = {f'state_{k}': v for k, v in self.state.items()}
+        np.savez_compressed(path, t=self.t, speed=self.speed, reference=self.reference,
+                            u=self.u, load=self.load, **extra)
+
+    @classmethod
+    def from_npz(cls, path: Path) -> Trace:
+        with np.load(path) as z:
+            state = {k[6:]: z[k] for k in z.files if k.startswith('state_')}
+            return cls(z['t'], z['speed'], z['reference'], z['u'], z['load'], state)
+
+
+def read_trace(bag: Path | str, namespace: str = '/pmsm',
+               controller: str = 'fstpid_controller') -> Trace:
+    """Rebuild a :class:`Trace` from a recorded bag.
+
+    Messages are taken in log-time order; each ``voltage_command`` is paired with the latest
+    ``speed`` sample received before it (in lockstep each sample is answered by exactly one
+    command), and the reference and load in force when a sample arrived are attached to it.
+
+    Raises
+    ------
+    pmsm_bringup.bag_mcap.BagError
+        Missing, truncated or damaged bag, or no speed samples in it.
+    """
+    from .bag_mcap import BagError, BagReader, decode
+
+    ns = namespace.rstrip('/')
+    speed_t, speed_v, ref, load, u = [], [], [], [], []
+    st_rows, st_fields = [], None
+    cur_ref = cur_load = math.nan
+    topics = {f'{ns}/speed': 'speed', f'{ns}/voltage_command': 'cmd',
+              f'{ns}/speed_reference': 'ref', f'{ns}/load_torque': 'load',
+              f'{ns}/{controller}/state': 'state'}
+    types = {'speed': 'sensor_msgs/msg/JointState', 'cmd': 'std_msgs/msg/Float64',
+             'ref': 'std_msgs/msg/Float64', 'load': 'std_msgs/msg/Float64',
+             'state': 'std_msgs/msg/Float64MultiArray'}
+    with BagReader(bag) as r:
+        for m in r.messages(topics=list(topics)):
+            kind = topics[m.topic]
+            msg = decode(types[kind], m.data)
+            if kind == 'speed':
+                if not len(msg.velocity):
+                    continue
+                speed_t.append(msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
+                speed_v.append(float(msg.velocity[0]))
+                ref.append(cur_ref)
+                load.append(cur_load)
+                u.append(math.nan)
+            elif kind == 'cmd':
+                if u and math.isnan(u[-1]):
+                    u[-1] = float(msg.data)
+            elif kind == 'ref':
+                cur_ref = float(msg.data)
+            elif kind == 'load':
+                cur_load = float(msg.data)
+            else:
+                if msg.layout.dim:
+                    st_fields = msg.layout.dim[0].label.split(',')
+                if st_fields and len(msg.data) >= len(st_fields):
+                    st_rows.append(np.asarray(msg.data[:len(st_fields)], dtype=float))
+    if not speed_t:
+        raise BagError(f'{bag}: no {ns}/speed samples in the bag')
+    state = {}
+    if st_rows and st_fields:
+        arr = np.vstack(st_rows)
+        state = {f: arr[:, i] for i, f in enumerate(st_fields)}
+    return Trace(np.asarray(speed_t), np.asarray(speed_v), np.asarray(ref), np.asarray(u),
+                 np.asarray(load), state)
+
+
+def experiment_metrics(exp: Experiment, t, y, ss_window: float = 0.1) -> dict:
+    """Step metrics after the last reference step (see the module docstring).
+
+    Parameters
+    ----------
+    exp : Experiment
+    t : array_like [s]
+        Sample times.
+    y : array_like [rad/s]
+        Measured speed.
+    ss_window : float [s]
+        Averaging window of the steady-state error at the end of the test.
+
+    Returns
+    -------
+    dict
+        ``rise_time`` [s], ``overshoot_percent`` [%], ``settling_time`` [s] (None if not
+        settled), ``steady_state_error`` [rad/s], ``iae`` [rad], and ``samples``.
+    """
+    from pmsm_acs_tuner.metrics import step_metrics
+
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    if t.shape != y.shape or t.size < 3:
+        raise ValueError('t and y must be 1-D arrays of the same length (>= 3 samples)')
+    sel = t >= exp.t_step - 1e-9
+    ts_, ys = t[sel], y[sel]
+    if ts_.size < 3:
+        raise ValueError(f'fewer than 3 samples after the step at {exp.t_step} s')
+    ts = float(np.median(np.diff(ts_)))
+    m = step_metrics(ys, exp.reference, ts, y0=exp.y0).row(0)
+    tail = ys[ts_ > ts_[-1] - ss_window]
+    out = {
+        'rise_time': m['rise_time'],
+        'overshoot_percent': m['overshoot_percent'],
+        'settling_time': m['settling_time'],
+        'steady_state_error': float(abs(exp.reference - np.mean(tail))),
+        'iae': m['iae'],
+        'samples': int(ys.size),
+    }
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+            for k, v in out.items()}
