@@ -1,6 +1,3 @@
-import os
-from glob import glob
-
 from setuptools import find_packages, setup
 
 package_name = 'pmsm_daq_bridge'
@@ -18,7 +15,8 @@ setup(
     zip_safe=True,
     maintainer='pmsm servo-drive maintainers',
     maintainer_email='pmsm-drive@example.org',
-    description='Plant side of the loop: simulated PMSM drive and the NI USB-6008 bridge to a SEW MOVIDRIVE drive; nodes sim_plant and daq_bridge.',
+    description=('Plant side of the loop: simulated PMSM drive and the NI USB-6008 bridge '
+                 'to a SEW MOVIDRIVE drive; nodes sim_plant and daq_bridge.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

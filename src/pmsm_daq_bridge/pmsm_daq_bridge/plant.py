@@ -1,0 +1,296 @@
+"""Simulated drive: the identified PMSM + drive model with load, noise and converter effects.
+
+Model (paper, eq. 3 and Table 1), command volts to speed-volts::
+
+    W(s) / V(s) = k / (a s^2 + b s + c),   k = 2.144e4, a = 1, b = 92, c = 22044
+
+or any proper ``num/den``, discretized with a zero-order hold at the loop period ``ts`` through
+``pmsm_identification.lti`` (``x[n+1] = Ad x[n] + Bd u_eff[n]``, ``y[n] = Cd x[n] + Dd
+u_eff[n]``). One sample of the plant, for a batch of ``B`` plants with state ``x`` ``(B, nx)``::
+
+    u_dac   = DAC(u)                         clamp to [ao_min, ao_max], 12-bit quantization
+    u_eff   = u_dac - g_L * T_L              load torque T_L [N m] referred to the input
+    y       = Cd x + Dd u_eff                speed signal [speed-V]
+    v_meas  = ADC(y + n),  n ~ N(0, s^2)     seeded noise [speed-V], +-10 V 12-bit ADC
+    omega   = clip(v_meas * speed_per_volt, -max_speed, max_speed)     [rad/s]
+    x       = Ad x + Bd u_eff
+
+Load gain ``g_L`` [V per N m] (derivation, Table 3 of the paper). Motor and gear unit referred
+to the motor shaft have viscous damping ``B = B_m + B_g / N^2 = 3.5e-4 + 509 / 105.28^2 =
+0.04627 N m s/rad``. A steady load torque ``T_L`` lowers the shaft speed by ``T_L / B``
+[rad/s]. The identified model has static gain ``G0 = k / c = 0.9726`` speed-V per V, i.e.
+``G0 * speed_per_volt = 30.56`` rad/s per command volt. The input voltage that produces the
+same steady speed drop is therefore::
+
+    g_L = 1 / (B * G0 * speed_per_volt) = 0.7073 V per N m     (defaults)
+
+so the rated standstill torque ``M_0 = 1 N m`` costs about 0.71 V of command (21.6 rad/s,
+206 rpm of speed) until the controller compensates. Entering at the input, the load passes
+through the same (identified) dynamics as the command: this is the model the paper's drive
+experiments can support, since its Table 1 model lumps drive, motor and load.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.signal
+from pmsm_identification.lti import DiscreteModel, dc_gain, discretize
+
+from pmsm_daq_bridge.daq_profile import IDEAL, USB6008, DaqProfile, adc, dac
+from pmsm_daq_bridge.scaling import DEFAULT_SPEED_PER_VOLT
+
+__all__ = ['TABLE1_NUM', 'TABLE1_DEN', 'MOTOR', 'MotorData', 'load_gain_v_per_nm', 'Plant',
+           'PlantRun', 'DEFAULT_LOAD_GAIN']
+
+TABLE1_NUM: tuple[float, ...] = (2.144e4,)
+"""Numerator ``k`` of the identified model (Table 1) [speed-V per V s^2]."""
+TABLE1_DEN: tuple[float, ...] = (1.0, 92.0, 22044.0)
+"""Denominator ``a s^2 + b s + c`` of the identified model (Table 1)."""
+
+
+@dataclass(frozen=True)
+class MotorData:
+    """Motor and gear data of the paper's appendix (Table 3), SI units."""
+
+    kt: float = 0.61            # torque constant [N m / A]
+    ra: float = 5.7             # phase resistance [ohm]
+    la: float = 0.0097          # phase inductance [H]
+    jm: float = 0.85e-4         # motor (and brake) inertia [kg m^2]
+    bm: float = 3.5e-4          # motor viscous damping [N m s / rad]
+    jg: float = 0.12e-4         # gear inertia referred to the motor shaft [kg m^2]
+    bg: float = 509.0           # gear viscous damping at the output shaft [N m s / rad]
+    n: float = 105.28           # gear reduction ratio [-]
+
+    @property
+    def damping(self) -> float:
+        """Viscous damping referred to the motor shaft ``B_m + B_g / N^2`` [N m s/rad]."""
+        return self.bm + self.bg / self.n**2
+
+    @property
+    def inertia(self) -> float:
+        """Inertia referred to the motor shaft ``J_m + J_g`` [kg m^2]."""
+        return self.jm + self.jg
+
+
+MOTOR = MotorData()
+
+
+def load_gain_v_per_nm(num=TABLE1_NUM, den=TABLE1_DEN,
+                       speed_per_volt: float = DEFAULT_SPEED_PER_VOLT,
+                       motor: MotorData = MOTOR) -> float:
+    """Load torque to equivalent input voltage ``g_L = 1 / (B G0 speed_per_volt)`` [V/(N m)].
+
+    Parameters
+    ----------
+    num, den : sequence of float
+        Drive model, command volts to speed-volts.
+    speed_per_volt : float > 0 [rad/s per V]
+    motor : MotorData
+        Supplies the shaft damping ``B`` [N m s/rad].
+
+    Raises
+    ------
+    ValueError
+        The model has no finite, non-zero static gain (e.g. a pole at the origin); give the
+        gain explicitly then.
+    """
+    g0 = dc_gain(num, den)
+    if not (math.isfinite(g0) and g0 != 0.0):
+        raise ValueError(f'model static gain is {g0}: give load_gain explicitly')
+    return 1.0 / (motor.damping * abs(g0) * float(speed_per_volt))
+
+
+DEFAULT_LOAD_GAIN = load_gain_v_per_nm()
+"""``g_L`` for Table 1 and 10 pi rad/s per V: 0.7073 V per N m."""
+
+
+@dataclass(frozen=True)
+class PlantRun:
+    """Result of :meth:`Plant.simulate` (arrays ``(B, N)`` unless noted).
+
+    Attributes
+    ----------
+    time : ndarray (N,) [s]
+    speed : ndarray [rad/s]      measured speed after noise, ADC and clamp
+    speed_volts : ndarray [V]    noiseless model output ``y``
+    applied : ndarray [V]        voltage after the DAC
+    clamped : ndarray of bool    command was clamped
+    x_final : ndarray (B, nx)    state after the last sample
+    """
+
+    time: np.ndarray
+    speed: np.ndarray
+    speed_volts: np.ndarray
+    applied: np.ndarray
+    clamped: np.ndarray
+    x_final: np.ndarray
+
+
+class Plant:
+    """Batched simulated drive (see the module docstring for the equations).
+
+    Parameters
+    ----------
+    num, den : sequence of float
+        Continuous model, command V to speed-V (default Table 1).
+    ts : float > 0 [s]
+        Loop period (ZOH).
+    speed_per_volt : float > 0 [rad/s per V]
+    load_gain : float >= 0 [V per N m], optional
+        ``g_L``; derived from the model and Table 3 when omitted.
+    noise_std : float >= 0 [speed-V]
+        Standard deviation of the measurement noise added before the ADC.
+    profile : DaqProfile or None
+        Converter profile (None: ideal converters, no clamp).
+    max_speed : float > 0 [rad/s], optional
+        Clamp of the reported speed (default ``ai_max * speed_per_volt`` of the profile, or
+        none without a profile).
+
+    The plant holds no state: ``x`` goes in and comes out (``lfilter``-with-``zi`` style).
+    Noise is drawn from a caller-owned ``numpy.random.Generator``, one ``(B,)`` draw per
+    sample, so a whole-trajectory simulation and repeated single steps agree exactly.
+    """
+
+    def __init__(self, num=TABLE1_NUM, den=TABLE1_DEN, ts: float = 1e-3, *,
+                 speed_per_volt: float = DEFAULT_SPEED_PER_VOLT, load_gain: float | None = None,
+                 noise_std: float = 0.0, profile: DaqProfile | None = USB6008,
+                 max_speed: float | None = None) -> None:
+        if not (math.isfinite(speed_per_volt) and speed_per_volt > 0):
+            raise ValueError(f'speed_per_volt must be > 0, got {speed_per_volt!r}')
+        if not (math.isfinite(noise_std) and noise_std >= 0):
+            raise ValueError(f'noise_std must be >= 0, got {noise_std!r}')
+        with warnings.catch_warnings():
+            # lti.validate_tf left-pads num with zeros, which tf2ss flags as badly conditioned.
+            warnings.simplefilter('ignore', scipy.signal.BadCoefficients)
+            self.model: DiscreteModel = discretize(num, den, ts)
+        self.speed_per_volt = float(speed_per_volt)
+        if load_gain is None:
+            load_gain = load_gain_v_per_nm(num, den, speed_per_volt)
+        if not (math.isfinite(load_gain) and load_gain >= 0):
+            raise ValueError(f'load_gain must be >= 0, got {load_gain!r}')
+        self.load_gain = float(load_gain)
+        self.noise_std = float(noise_std)
+        self.profile = IDEAL if profile is None else profile
+        if max_speed is None:
+            max_speed = (self.profile.ai_max * self.speed_per_volt if profile is not None
+                         else math.inf)
+        if not max_speed > 0:
+            raise ValueError(f'max_speed must be > 0, got {max_speed!r}')
+        self.max_speed = float(max_speed)
+
+    @property
+    def ts(self) -> float:
+        """Sampling period [s]."""
+        return self.model.ts
+
+    @property
+    def nx(self) -> int:
+        return self.model.nx
+
+    def initial_state(self, batch: int = 1) -> np.ndarray:
+        """State at rest, ``(batch, nx)``."""
+        return self.model.initial_state(batch)
+
+    def steady_state(self, u0, batch: int = 1) -> np.ndarray:
+        """State at rest under a constant effective input ``u0`` [V]."""
+        return self.model.steady_state(u0, batch)
+
+    def command(self, u) -> tuple[np.ndarray, np.ndarray]:
+        """DAC output for commands ``u`` [V]: ``(applied, clamped)``."""
+        return dac(u, self.profile)
+
+    def effective_input(self, applied, load=0.0) -> np.ndarray:
+        """``u_eff = applied - g_L * load`` [V] for a load torque ``load`` [N m]."""
+        return np.asarray(applied, dtype=float) - self.load_gain * np.asarray(load, dtype=float)
+
+    def measure(self, x: np.ndarray, u_eff=0.0,
+                rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Measured speed of states ``x`` ``(B, nx)``.
+
+        Returns
+        -------
+        speed : ndarray (B,) [rad/s]
+            After noise, ADC and speed clamp.
+        y : ndarray (B,) [speed-V]
+            Noiseless model output.
+        """
+        y = x @ self.model.cd + self.model.dd * np.asarray(u_eff, dtype=float)
+        v = y
+        if self.noise_std > 0.0:
+            if rng is None:
+                raise ValueError('noise_std > 0 needs a numpy Generator rng')
+            v = y + self.noise_std * rng.standard_normal(y.shape)
+        v = adc(v, self.profile)
+        speed = np.clip(v * self.speed_per_volt, -self.max_speed, self.max_speed)
+        return speed, y
+
+    def advance(self, x: np.ndarray, u_eff) -> np.ndarray:
+        """State one period later under effective input ``u_eff`` (B,) [V]."""
+        u_eff = np.asarray(u_eff, dtype=float)
+        return x @ self.model.ad.T + u_eff[..., None] * self.model.bd
+
+    def step(self, x: np.ndarray, u, load=0.0, rng: np.random.Generator | None = None):
+        """One sample ``n``: command ``u[n]`` (B,) [V] held over ``[n ts, (n+1) ts)``.
+
+        Returns
+        -------
+        speed : ndarray (B,) [rad/s]     measurement at ``n ts``
+        x_next : ndarray (B, nx)
+        applied : ndarray (B,) [V]       DAC output
+        clamped : ndarray (B,) of bool
+        """
+        x = np.asarray(x, dtype=float)
+        u = np.broadcast_to(np.asarray(u, dtype=float), (x.shape[0],))
+        applied, clamped = self.command(u)
+        u_eff = self.effective_input(applied, load)
+        speed, _ = self.measure(x, u_eff, rng)
+        return speed, self.advance(x, u_eff), applied, clamped
+
+    def simulate(self, u, load=None, x0=None, rng: np.random.Generator | None = None) -> PlantRun:
+        """Simulate ``N`` samples of ``B`` plants.
+
+        Parameters
+        ----------
+        u : array_like (B, N) or (N,) [V]
+            Commands.
+        load : array_like broadcastable to ``u`` [N m], optional
+        x0 : array_like (B, nx), optional
+            Initial state (at rest by default).
+        rng : numpy.random.Generator, optional
+            Needed when ``noise_std > 0``.
+        """
+        u = np.asarray(u, dtype=float)
+        squeeze = u.ndim == 1
+        u2 = np.atleast_2d(u)
+        b, n = u2.shape
+        load2 = np.zeros_like(u2) if load is None else np.broadcast_to(
+            np.asarray(load, dtype=float).reshape((1, -1) if squeeze else np.shape(load)),
+            u2.shape)
+        x = self.initial_state(b) if x0 is None else np.array(x0, dtype=float, copy=True)
+        if x.shape != (b, self.nx):
+            raise ValueError(f'x0 must have shape {(b, self.nx)}, got {x.shape}')
+        applied, clamped = self.command(u2)
+        u_eff = self.effective_input(applied, load2)
+        cd, dd, adt, bd = self.model.cd, self.model.dd, self.model.ad.T, self.model.bd
+        y = np.empty_like(u2)
+        for k in range(n):
+            uk = u_eff[:, k]
+            y[:, k] = x @ cd + dd * uk
+            x = x @ adt + uk[:, None] * bd
+        v = y
+        if self.noise_std > 0.0:
+            if rng is None:
+                raise ValueError('noise_std > 0 needs a numpy Generator rng')
+            # (N, B) draws fill the stream in the order of N successive (B,) draws.
+            v = y + self.noise_std * rng.standard_normal((n, b)).T
+        speed = np.clip(adc(v, self.profile) * self.speed_per_volt, -self.max_speed,
+                        self.max_speed)
+        out = PlantRun(time=np.arange(n) * self.ts, speed=speed, speed_volts=y,
+                       applied=applied, clamped=clamped, x_final=x)
+        if squeeze:
+            return PlantRun(out.time, speed[0], y[0], applied[0], clamped[0], x)
+        return out

@@ -1,0 +1,70 @@
+"""Process entry helpers shared by the plant-side nodes (executor choice, spin, shutdown)."""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+
+import rclpy
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+
+__all__ = ['make_executor', 'spin', 'run_node']
+
+
+def make_executor(name: str, context=None):
+    """The executor of a loop-rate node: ``'events'`` (rclpy EventsExecutor) or ``'single'``."""
+    if name == 'events':
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor(context=context)
+    return SingleThreadedExecutor(context=context)
+
+
+_STOP = threading.Event()
+
+
+def spin(node: Node, executor, stop: threading.Event | None = None) -> None:
+    """Spin with a timeout (the EventsExecutor busy-loops and ignores signals without one)
+    until the context shuts down or ``stop`` is set."""
+    executor.add_node(node)
+    while rclpy.ok(context=node.context) and not (stop is not None and stop.is_set()):
+        executor.spin_once(timeout_sec=0.1)
+
+
+def _request_stop(signum, frame):  # noqa: ARG001 - signal handler signature
+    _STOP.set()
+
+
+def run_node(factory, prog: str, args=None, startup_errors: tuple = ()) -> int:
+    """Create the node with ``factory()``, spin it, and shut down cleanly.
+
+    SIGINT and SIGTERM end the spin (within 0.1 s) with the context still valid, so the node's
+    ``destroy_node`` can still put its output to 0 V and say so. Bad parameters and the
+    exception types in ``startup_errors`` give one line on stderr and exit code 2 (no
+    traceback).
+    """
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    _STOP.clear()
+    signal.signal(signal.SIGINT, _request_stop)
+    signal.signal(signal.SIGTERM, _request_stop)
+    node = None
+    code = 0
+    try:
+        node = factory()
+        spin(node, make_executor(node.get_parameter('executor').value), _STOP)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ValueError, ParameterException, *startup_errors) as e:
+        print(f'{prog}: {e}', file=sys.stderr)
+        code = 2 if node is None or isinstance(e, (ValueError, ParameterException)) else 1
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

@@ -1,0 +1,488 @@
+"""Node ``sim_plant``: the simulated drive, the clock of the loop.
+
+Topics (relative names)::
+
+    speed                 out  sensor_msgs/JointState  velocity[0] [rad/s], stamp = sample time
+    voltage_command       in   std_msgs/Float64        drive command [V]
+    load_torque           in   std_msgs/Float64        load [N m]
+    ~/applied_voltage     out  std_msgs/Float64        voltage after clamp and watchdog [V]
+    /clock                out  rosgraph_msgs/Clock     lockstep only: sample time
+    ~/reset               srv  std_srvs/Trigger        state at rest, sample time 0, 0 V
+
+One period of the plant (``pmsm_daq_bridge.plant``): the command ``u[n]`` that answers
+sample ``n`` is held over ``[n Ts, (n+1) Ts)``::
+
+    x[n+1] = Ad x[n] + Bd (DAC(u[n]) - g_L T_L[n]),    speed[n] = ADC(Cd x[n] + noise) spv
+
+Clocks (parameter ``clock``, fixed at start):
+
+* ``wall``: sample ``n`` is published at the ``n``-th absolute deadline ``t0 + n Ts`` of a
+  monotonic clock; the command applied over the next period is the last one received before
+  that deadline (a late answer acts one period later, as on the real drive). The stamp is the
+  system time at the deadline.
+* ``lockstep``: sample ``n`` (stamp ``n Ts`` of simulated time, also published on /clock) is
+  published, then the plant waits for the ``voltage_command`` answering it and advances one
+  period at once; after ``hold_timeout`` [s] of wall time without an answer it applies the last
+  command and advances. With the long default (1 s) no answer of a running controller is ever
+  overtaken on a loaded machine, so two runs of the same inputs give the same samples. Sample
+  0 waits until a ``speed`` subscriber and a ``voltage_command`` publisher are matched (when
+  ``wait_for_peers``), so the first answer is not lost to discovery.
+
+Safety: a NaN/inf command is rejected and the last valid one held; a command outside
+``[u_min, u_max]`` is clamped; both are counted and logged (throttled). With no valid command
+for ``command_timeout`` (wall time in ``wall``, sample time in ``lockstep``) the plant applies
+0 V and warns, until commands return. On shutdown the applied voltage goes to 0 V.
+``paused`` stops the plant before it publishes the next sample (the state is frozen);
+``pause_at`` [s of sample time] sets ``paused`` by itself when the next sample time reaches it
+(one-shot: it returns to -1).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import threading
+import time
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
+
+from pmsm_daq_bridge.command_guard import CLAMPED, REJECTED, CommandGuard
+from pmsm_daq_bridge.daq_profile import USB6008
+from pmsm_daq_bridge.plant import TABLE1_DEN, TABLE1_NUM, Plant, load_gain_v_per_nm
+from pmsm_daq_bridge.ros_runtime import run_node
+from pmsm_daq_bridge.scaling import DEFAULT_SPEED_PER_VOLT
+
+LOOP_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+CLOCKS = ('wall', 'lockstep')
+EXECUTORS = ('events', 'single')
+WALL_LOOPS = ('thread', 'timer')
+
+
+def _fr(lo: float, hi: float) -> list[FloatingPointRange]:
+    return [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
+
+
+def set_timer_slack_ns(ns: int = 1) -> bool:
+    """Shrink this thread's timer slack (Linux) so sleeps to a deadline wake on time."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(29, ctypes.c_ulong(ns), 0, 0, 0) == 0  # PR_SET_TIMERSLACK
+    except (OSError, AttributeError):
+        return False
+
+
+class SimPlantNode(Node):
+    """Simulated PMSM drive publishing ``speed`` once per period (see the module docstring).
+
+    Parameters
+    ----------
+    node_name : str
+    **kwargs
+        Forwarded to :class:`rclpy.node.Node` (``context``, ``parameter_overrides``,
+        ``namespace``...).
+    """
+
+    def __init__(self, node_name: str = 'sim_plant', **kwargs) -> None:
+        super().__init__(node_name, **kwargs)
+        self._lock = threading.RLock()
+        self._ready = False
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._after_set_parameters)
+        self._declare_parameters()
+        p = self._p
+        self.clock_mode = p('clock')
+        self.rate_hz = p('rate_hz')
+        self.period_ns = int(round(1e9 / self.rate_hz))
+        self.ts = self.period_ns * 1e-9
+        lg = p('load_gain')
+        profile = USB6008.with_(ao_min=p('u_min'), ao_max=p('u_max'),
+                                ao_quantize=p('dac_quantization'),
+                                ai_quantize=p('adc_quantization'))
+        num, den = list(p('num')), list(p('den'))
+        if not p('u_min') < p('u_max'):
+            raise ValueError(f"u_min ({p('u_min')}) must be < u_max ({p('u_max')})")
+        self.plant = Plant(num, den, self.ts, speed_per_volt=p('speed_per_volt'),
+                           load_gain=None if lg < 0 else lg, noise_std=p('noise_std'),
+                           profile=profile, max_speed=p('max_speed'))
+        self.guard = CommandGuard(p('u_min'), p('u_max'), p('command_timeout'))
+        self.rng = np.random.default_rng(p('seed'))
+        self.hold_timeout = p('hold_timeout')
+        self.wait_for_peers = p('wait_for_peers')
+        self.paused = p('paused')
+        self.pause_at = p('pause_at')
+        # plant state
+        self.x = self.plant.initial_state(1)
+        self.k = 0                  # index of the next sample to publish
+        self.load = 0.0             # [N m]
+        self.applied = 0.0          # [V] held over the current period
+        self.u_eff = 0.0
+        self.awaiting = False       # lockstep: sample published, answer pending
+        self.fresh_command = False  # lockstep: a command arrived for the pending sample
+        self.hold_deadline = 0.0
+        self.samples_published = 0
+        self.hold_timeouts = 0
+        self.load_rejected = 0
+        self.overruns = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+        self.pub_speed = self.create_publisher(JointState, 'speed', LOOP_QOS)
+        self.pub_applied = self.create_publisher(Float64, '~/applied_voltage', LOOP_QOS)
+        self.pub_clock = (self.create_publisher(Clock, '/clock', LOOP_QOS)
+                          if self.clock_mode == 'lockstep' else None)
+        self.sub_cmd = self.create_subscription(Float64, 'voltage_command', self._on_command,
+                                                LOOP_QOS)
+        self.sub_load = self.create_subscription(Float64, 'load_torque', self._on_load,
+                                                 LOOP_QOS)
+        self.srv_reset = self.create_service(Trigger, '~/reset', self._on_reset)
+        self._msg = JointState()
+        self._msg.name = ['motor']
+        self._msg.position = [0.0]
+        self._msg.velocity = [0.0]
+        self._msg_applied = Float64()
+        self._ready = True
+        g = self.plant
+        self.get_logger().info(
+            f'sim_plant: clock={self.clock_mode} rate={self.rate_hz:g} Hz '
+            f'num={g.model.num.tolist()} den={g.model.den.tolist()} u=[{self.guard.u_min:g}, '
+            f'{self.guard.u_max:g}] V load_gain={g.load_gain:.4g} V/(N m) '
+            f'speed_per_volt={g.speed_per_volt:.6g} rad/s/V noise_std={g.noise_std:g} V')
+        if self.clock_mode == 'lockstep':
+            self._t0_wall = time.monotonic()
+            self.guard.reset(0.0)
+            self._hold_timer = self.create_timer(0.005, self._lockstep_poll)
+        else:
+            self._t0_wall = time.monotonic()
+            self.guard.reset(self._t0_wall)
+            if p('wall_loop') == 'timer':
+                self._wall_timer = self.create_timer(self.ts, self._wall_tick)
+            else:
+                self._thread = threading.Thread(target=self._wall_thread, name='sim_plant_loop',
+                                                daemon=True)
+                self._thread.start()
+
+    # ----------------------------------------------------------------- parameters
+    def _declare_parameters(self) -> None:
+        ro = True
+        d = self.declare_parameter
+        D = ParameterDescriptor
+        d('clock', 'wall', D(description='wall (real time) or lockstep (deterministic)',
+                             read_only=ro, additional_constraints='wall|lockstep'))
+        d('rate_hz', 1000.0, D(description='loop rate [Hz]', read_only=ro,
+                               floating_point_range=_fr(1.0, 20000.0)))
+        d('num', list(TABLE1_NUM), D(description='model numerator, V -> speed-V',
+                                     read_only=ro))
+        d('den', list(TABLE1_DEN), D(description='model denominator', read_only=ro))
+        d('speed_per_volt', DEFAULT_SPEED_PER_VOLT,
+          D(description='speed signal scaling [rad/s per V]', read_only=ro,
+            floating_point_range=_fr(1e-3, 1e4)))
+        d('u_min', USB6008.ao_min, D(description='lowest drive command [V] (DAC range)',
+                                     read_only=ro, floating_point_range=_fr(-10.0, 10.0)))
+        d('u_max', USB6008.ao_max, D(description='highest drive command [V] (DAC range)',
+                                     read_only=ro, floating_point_range=_fr(-10.0, 10.0)))
+        d('max_speed', USB6008.ai_max * DEFAULT_SPEED_PER_VOLT,
+          D(description='clamp of the reported speed [rad/s] (ADC range)', read_only=ro,
+            floating_point_range=_fr(1e-3, 1e5)))
+        d('dac_quantization', True, D(description='12-bit DAC quantization of the command',
+                                      read_only=ro))
+        d('adc_quantization', True, D(description='12-bit ADC quantization of the speed',
+                                      read_only=ro))
+        d('load_gain', -1.0, D(description='load torque to input voltage [V/(N m)]; '
+                                           '-1 = derived from the model and Table 3',
+                               floating_point_range=_fr(-1.0, 100.0)))
+        d('noise_std', 0.0, D(description='measurement noise std [speed-V]',
+                              floating_point_range=_fr(0.0, 1.0)))
+        d('seed', 0, D(description='noise seed', read_only=ro,
+                       integer_range=[IntegerRange(from_value=0, to_value=2**31 - 1, step=1)]))
+        d('command_timeout', 0.1, D(description='watchdog: no command for this long -> 0 V '
+                                                 '[s] (sample time in lockstep)',
+                                    floating_point_range=_fr(1e-3, 60.0)))
+        d('hold_timeout', 1.0, D(description='lockstep: wall time to wait for the answer '
+                                              'before applying the last command [s]',
+                                 floating_point_range=_fr(1e-3, 60.0)))
+        d('wait_for_peers', True, D(description='lockstep: hold sample 0 until a speed '
+                                                'subscriber and a command publisher match'))
+        d('paused', False, D(description='stop before publishing the next sample'))
+        d('pause_at', -1.0, D(description='set paused when the next sample time reaches '
+                                          'this [s]; -1 = off (one-shot)',
+                              floating_point_range=_fr(-1.0, 1e9)))
+        d('executor', 'events', D(description='events (rclpy EventsExecutor) or single',
+                                  read_only=ro, additional_constraints='events|single'))
+        d('wall_loop', 'thread', D(description='wall clock: thread (absolute deadlines) or '
+                                                'timer (rclpy timer)',
+                                   read_only=ro, additional_constraints='thread|timer'))
+
+    def _p(self, name: str):
+        return self.get_parameter(name).value
+
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        values = {p.name: p.value for p in params}
+        for p in params:
+            v = p.value
+            if p.type_ == Parameter.Type.DOUBLE and not math.isfinite(v):
+                return SetParametersResult(successful=False, reason=f'{p.name} must be finite')
+            if p.name == 'clock' and v not in CLOCKS:
+                return SetParametersResult(successful=False,
+                                           reason=f'clock must be one of {CLOCKS}, got {v!r}')
+            if p.name == 'executor' and v not in EXECUTORS:
+                return SetParametersResult(successful=False,
+                                           reason=f'executor must be one of {EXECUTORS}')
+            if p.name == 'wall_loop' and v not in WALL_LOOPS:
+                return SetParametersResult(successful=False,
+                                           reason=f'wall_loop must be one of {WALL_LOOPS}')
+            if p.name in ('num', 'den'):
+                if p.type_ not in (Parameter.Type.DOUBLE_ARRAY, Parameter.Type.INTEGER_ARRAY):
+                    return SetParametersResult(successful=False,
+                                               reason=f'{p.name} must be a list of numbers')
+        if 'load_gain' in values and values['load_gain'] < 0 and values['load_gain'] != -1.0:
+            return SetParametersResult(successful=False,
+                                       reason='load_gain must be >= 0, or -1 for the default')
+        return SetParametersResult(successful=True)
+
+    def _after_set_parameters(self, params: list[Parameter]) -> None:
+        if not self._ready:
+            return
+        resume = False
+        with self._lock:
+            for p in params:
+                if p.name == 'load_gain':
+                    self.plant.load_gain = (
+                        load_gain_v_per_nm(self.plant.model.num, self.plant.model.den,
+                                           self.plant.speed_per_volt)
+                        if p.value < 0 else float(p.value))
+                elif p.name == 'noise_std':
+                    self.plant.noise_std = float(p.value)
+                elif p.name == 'command_timeout':
+                    self.guard.command_timeout = float(p.value)
+                elif p.name == 'hold_timeout':
+                    self.hold_timeout = float(p.value)
+                elif p.name == 'wait_for_peers':
+                    self.wait_for_peers = bool(p.value)
+                elif p.name == 'pause_at':
+                    self.pause_at = float(p.value)
+                elif p.name == 'paused':
+                    was = self.paused
+                    self.paused = bool(p.value)
+                    resume = was and not self.paused
+        if resume:
+            self.get_logger().info(f'resumed at t={self.k * self.ts:.6f} s')
+            with self._lock:
+                self.guard.touch(self._guard_now())
+                if self.clock_mode == 'lockstep' and not self.awaiting:
+                    self._emit_sample()
+
+    # ----------------------------------------------------------------- inputs
+    def _guard_now(self) -> float:
+        return self.k * self.ts if self.clock_mode == 'lockstep' else time.monotonic()
+
+    def _on_command(self, msg: Float64) -> None:
+        with self._lock:
+            res = self.guard.submit(msg.data, self._guard_now())
+            if res == REJECTED:
+                self.get_logger().warn(
+                    f'non-finite voltage_command rejected ({self.guard.counters.rejected} so '
+                    f'far); holding {self.guard.last:g} V', throttle_duration_sec=1.0)
+            elif res == CLAMPED:
+                self.get_logger().warn(
+                    f'voltage_command {msg.data:g} V outside [{self.guard.u_min:g}, '
+                    f'{self.guard.u_max:g}] clamped ({self.guard.counters.clamped} so far)',
+                    throttle_duration_sec=1.0)
+            if self.clock_mode == 'lockstep' and self.awaiting:
+                self.awaiting = False
+                self._advance()
+                self._emit_sample()
+
+    def _on_load(self, msg: Float64) -> None:
+        v = float(msg.data)
+        if not math.isfinite(v):
+            self.load_rejected += 1
+            self.get_logger().warn(f'non-finite load_torque rejected ({self.load_rejected})',
+                                   throttle_duration_sec=1.0)
+            return
+        with self._lock:
+            self.load = v
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response):
+        with self._lock:
+            self.x = self.plant.initial_state(1)
+            self.k = 0
+            self.applied = 0.0
+            self.u_eff = 0.0
+            self.awaiting = False
+            self.guard.reset(self._guard_now())
+            self._publish_applied(0.0)
+            if self.clock_mode == 'wall':
+                self._wall_resync = True
+            elif not self.paused:
+                self._emit_sample()
+        response.success = True
+        response.message = 'plant at rest, sample time 0, 0 V applied'
+        self.get_logger().info('reset: plant at rest, t=0, 0 V')
+        return response
+
+    # ----------------------------------------------------------------- the loop
+    def _advance(self) -> None:
+        """Apply the command for the period that ends now and move the state one period."""
+        u, event = self.guard.output(self._guard_now())
+        if event == 'stale':
+            self.get_logger().warn(
+                f'no valid voltage_command for {self.guard.command_timeout:g} s: applying '
+                f'{self.guard.safe:g} V until commands return')
+        elif event == 'resumed':
+            self.get_logger().info('voltage_command resumed')
+        applied, _ = self.plant.command(np.array([u]))
+        self.applied = float(applied[0])
+        self.u_eff = float(self.plant.effective_input(self.applied, self.load))
+        self.x = self.plant.advance(self.x, np.array([self.u_eff]))
+        self.k += 1
+        self._publish_applied(self.applied)
+
+    def _publish_applied(self, v: float) -> None:
+        self._msg_applied.data = float(v)
+        self.pub_applied.publish(self._msg_applied)
+
+    def _check_pause_at(self) -> bool:
+        """Set ``paused`` if the next sample time reaches ``pause_at``; True when paused."""
+        if self.paused:
+            return True
+        if self.pause_at >= 0.0 and self.k * self.ts >= self.pause_at - 1e-12:
+            at = self.pause_at
+            self.pause_at = -1.0
+            self.paused = True
+            self.set_parameters([Parameter('paused', value=True),
+                                 Parameter('pause_at', value=-1.0)])
+            self.get_logger().info(f'paused at t={self.k * self.ts:.6f} s (pause_at={at:g})')
+            return True
+        return False
+
+    def _emit_sample(self, stamp_ns: int | None = None) -> bool:
+        """Publish sample ``k`` unless paused; in lockstep also /clock and wait for its answer."""
+        if self._check_pause_at():
+            return False
+        lockstep = self.clock_mode == 'lockstep'
+        if lockstep:
+            stamp_ns = self.k * self.period_ns
+            c = Clock()
+            c.clock = Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
+            self.pub_clock.publish(c)
+        speed, _ = self.plant.measure(self.x, np.array([self.u_eff]), self.rng)
+        m = self._msg
+        m.header.stamp = Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
+        m.velocity = [float(speed[0])]
+        if lockstep:
+            self.awaiting = True
+            self.hold_deadline = time.monotonic() + self.hold_timeout
+        self.pub_speed.publish(m)
+        self.samples_published += 1
+        return True
+
+    def _lockstep_poll(self) -> None:
+        with self._lock:
+            if self.paused:
+                return
+            if not self.awaiting:
+                if self.samples_published == 0:
+                    if self.wait_for_peers and not self._peers_ready():
+                        if not getattr(self, '_said_waiting', False):
+                            self._said_waiting = True
+                            self.get_logger().info(
+                                'lockstep: waiting for a speed subscriber and a '
+                                'voltage_command publisher')
+                        return
+                    self._emit_sample()
+                return
+            if time.monotonic() > self.hold_deadline:
+                self.hold_timeouts += 1
+                self.get_logger().warn(
+                    f'lockstep: no answer to sample {self.k} within {self.hold_timeout:g} s; '
+                    f'applying the last command ({self.hold_timeouts} holds)',
+                    throttle_duration_sec=1.0)
+                self.awaiting = False
+                self._advance()
+                self._emit_sample()
+
+    def _peers_ready(self) -> bool:
+        return (self.pub_speed.get_subscription_count() > 0
+                and self.sub_cmd.get_publisher_count() > 0)
+
+    def _wall_tick(self) -> None:
+        with self._lock:
+            if self.paused:
+                return
+            if getattr(self, '_wall_resync', False):
+                self._wall_resync = False
+            elif self.k > 0 or self.samples_published > 0:
+                self._advance()
+            self._emit_sample(time.time_ns())
+
+    def _wall_thread(self) -> None:
+        set_timer_slack_ns(1)
+        period = self.period_ns
+        deadline = time.monotonic_ns()
+        while not self._stop.is_set():
+            deadline += period
+            now = time.monotonic_ns()
+            delay = deadline - now
+            if delay > 0:
+                time.sleep(delay * 1e-9)
+            elif -delay > period:
+                self.overruns += 1
+                deadline = now  # late by more than a period: resynchronize, no burst
+            if self._stop.is_set() or not self.context.ok():
+                break
+            if self.paused:
+                deadline = time.monotonic_ns()
+                continue
+            try:
+                self._wall_tick()
+            except Exception as e:  # noqa: BLE001 - keep the loop alive; report and go on
+                if not self.context.ok():
+                    break
+                self.get_logger().error(f'sample failed: {e!r}', throttle_duration_sec=1.0)
+
+    # ----------------------------------------------------------------- shutdown
+    def stop(self) -> None:
+        """Stop the loop and apply 0 V (called on shutdown)."""
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=2.0)
+        with self._lock:
+            self.applied = 0.0
+            self.u_eff = 0.0
+            self.awaiting = False
+            if self.context.ok():
+                try:
+                    self._publish_applied(0.0)
+                except Exception:  # noqa: BLE001 - publishing at shutdown is best effort
+                    pass
+        c = self.guard.counters
+        self.get_logger().info(
+            f'stopped: 0 V applied; samples={self.samples_published} accepted={c.accepted} '
+            f'clamped={c.clamped} rejected={c.rejected} stale={c.stale_events} '
+            f'holds={self.hold_timeouts} overruns={self.overruns}')
+
+    def destroy_node(self) -> None:
+        self.stop()
+        super().destroy_node()
+
+
+def main(args=None) -> None:
+    raise SystemExit(run_node(SimPlantNode, 'sim_plant', args))
+
+
+if __name__ == '__main__':
+    main()
