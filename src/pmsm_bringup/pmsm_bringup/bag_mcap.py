@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 import yaml
-from mcap.exceptions import McapError
+from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Footer, Message, Schema
 from mcap.stream_reader import StreamReader
@@ -611,4 +611,10 @@ def _chunk_records(chunk: Chunk) -> list:
         raise BagError(f'unsupported chunk compression {chunk.compression!r}')
     if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
         raise BagError('chunk CRC mismatch')
-    return list(StreamReader(io.BytesIO(data), skip_magic=True).records)
+    out = []
+    try:
+        for rec in StreamReader(io.BytesIO(data), skip_magic=True).records:
+            out.append(rec)
+    except EndOfFile:   # a chunk's records end without a footer
+        pass
+    return out

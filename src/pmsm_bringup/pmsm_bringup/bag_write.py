@@ -56,6 +56,7 @@ class ThreadedBagWriter:
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self.error: str | None = None
         self.failed = threading.Event()
+        self.flushed = threading.Event()     # set each time a chunk reaches the OS
         self.written = 0
         self.dropped = 0
         self.queued = 0
@@ -123,6 +124,7 @@ class ThreadedBagWriter:
                 now = time.monotonic()
                 if dirty and now - last_flush >= self.flush_interval:
                     self.writer.flush()
+                    self.flushed.set()
                     last_flush = now
                     dirty = False
             self.writer.close()

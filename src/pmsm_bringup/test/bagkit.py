@@ -1,0 +1,117 @@
+"""Test helpers: synthetic bags written with the project's core writer, and read-back checks."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from mcap.reader import make_reader
+from pmsm_bringup.bag_mcap import BagWriter
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+
+TS = get_typestore(Stores.ROS2_JAZZY)
+T0 = 1_700_000_000_000_000_000
+
+
+def cdr(type_name: str, **fields) -> bytes:
+    return bytes(TS.serialize_cdr(TS.types[type_name](**fields), type_name))
+
+
+def float64(x: float) -> bytes:
+    return cdr('std_msgs/msg/Float64', data=float(x))
+
+
+def joint_state(t: float, v: float) -> bytes:
+    sec = int(t)
+    stamp = TS.types['builtin_interfaces/msg/Time'](sec=sec, nanosec=int(round((t - sec) * 1e9)))
+    header = TS.types['std_msgs/msg/Header'](stamp=stamp, frame_id='')
+    return cdr('sensor_msgs/msg/JointState', header=header, name=['motor'],
+               position=np.zeros(0), velocity=np.array([float(v)]), effort=np.zeros(0))
+
+
+def param_event(node: str, params: dict[str, float]) -> bytes:
+    T = TS.types
+    plist = [T['rcl_interfaces/msg/Parameter'](
+        name=k, value=T['rcl_interfaces/msg/ParameterValue'](
+            type=3, bool_value=False, integer_value=0, double_value=float(v), string_value='',
+            byte_array_value=np.zeros(0, np.uint8), bool_array_value=np.zeros(0, bool),
+            integer_array_value=np.zeros(0, np.int64), double_array_value=np.zeros(0),
+            string_array_value=[]))
+        for k, v in params.items()]
+    return cdr('rcl_interfaces/msg/ParameterEvent',
+               stamp=T['builtin_interfaces/msg/Time'](sec=0, nanosec=0), node=node,
+               new_parameters=plist, changed_parameters=[], deleted_parameters=[])
+
+
+def pi_law(params, t, r, y, state):
+    """A small stand-in law for testing the replay machinery: u = kp e + ki Ts sum(e)."""
+    integ = 0.0 if state is None else state
+    u = np.empty(t.size)
+    for k in range(t.size):
+        e = r[k] - y[k]
+        integ += params['ki'] * 1e-3 * e
+        u[k] = params['kp'] * e + integ
+    return u, integ
+
+
+def write_run(path: Path, n: int = 400, ref: float = 20.0, kp: float = 0.05, ki: float = 2.0,
+              lockstep: bool = True, change_at: int | None = None,
+              speed_type: str = 'sensor_msgs/msg/JointState') -> Path:
+    """A synthetic closed-loop run (first-order plant, PI law above), lockstep-like."""
+    w = BagWriter(path, chunk_size=4096)
+    w.add_topic('/pmsm/speed', speed_type)
+    w.add_topic('/pmsm/speed_reference', 'std_msgs/msg/Float64')
+    w.add_topic('/pmsm/voltage_command', 'std_msgs/msg/Float64')
+    w.add_topic('/parameter_events', 'rcl_interfaces/msg/ParameterEvent')
+    w.add_topic('/pmsm/load_torque', 'std_msgs/msg/Float64', with_channel=False)
+    step = 1_000_000
+    w.write('/parameter_events', param_event('/pmsm/fstpid_controller', {'kp': kp, 'ki': ki}),
+            T0)
+    w.write('/pmsm/speed_reference', float64(ref), T0 + 10)
+    params = {'kp': kp, 'ki': ki}
+    y, integ = 0.0, None
+    base = 0.0 if lockstep else 1.7e9
+    for k in range(n):
+        t_log = T0 + (k + 1) * step
+        if change_at is not None and k == change_at:
+            params = {'kp': kp * 2, 'ki': ki}
+            w.write('/parameter_events',
+                    param_event('/pmsm/fstpid_controller', {'kp': kp * 2}), t_log - 100)
+        t = base + k * 1e-3
+        if speed_type == 'sensor_msgs/msg/JointState':
+            w.write('/pmsm/speed', joint_state(t, y), t_log)
+        else:
+            w.write('/pmsm/speed', float64(y), t_log)
+        u, integ = pi_law(params, np.array([t]), np.array([ref]), np.array([y]), integ)
+        w.write('/pmsm/voltage_command', float64(u[0]), t_log + 1000)
+        y += 1e-3 / 0.05 * (31.4 * u[0] - y)   # first-order plant, 50 ms, gain 31.4 rad/s/V
+    w.close()
+    return path
+
+
+def read_back(path: Path) -> dict[str, int]:
+    """Read a bag with rosbags' AnyReader and with mcap's CRC-validating reader.
+
+    Returns topic -> message count (asserting both readers agree).
+    """
+    path = Path(path)
+    with AnyReader([path], default_typestore=TS) as r:
+        counts_rb = {c.topic: 0 for c in r.connections}
+        for conn, _t, raw in r.messages():
+            r.deserialize(raw, conn.msgtype)
+            counts_rb[conn.topic] += 1
+    mcaps = sorted(path.glob('*.mcap'))
+    assert len(mcaps) == 1
+    counts_mc: dict[str, int] = {}
+    with open(mcaps[0], 'rb') as f:
+        reader = make_reader(f, validate_crcs=True)
+        summary = reader.get_summary()
+        assert reader.get_header().profile == 'ros2'
+        for ci in summary.chunk_indexes:
+            assert ci.compression == 'zstd'
+        for _sc, ch, _m in reader.iter_messages():
+            counts_mc[ch.topic] = counts_mc.get(ch.topic, 0) + 1
+    for topic, c in counts_mc.items():
+        assert counts_rb[topic] == c
+    return counts_rb
