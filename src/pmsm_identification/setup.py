@@ -1,6 +1,3 @@
-import os
-from glob import glob
-
 from setuptools import find_packages, setup
 
 package_name = 'pmsm_identification'
@@ -18,7 +15,8 @@ setup(
     zip_safe=True,
     maintainer='pmsm servo-drive maintainers',
     maintainer_email='pmsm-drive@example.org',
-    description='LTI model structures, the chirp of eq. (1), output-error NLS identification and validation; node identification.',
+    description=('LTI model structures, the chirp of eq. (1), output-error NLS identification '
+                 'and validation; node identification.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

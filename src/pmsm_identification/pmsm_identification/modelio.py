@@ -1,0 +1,142 @@
+"""Identification results as plain data: a JSON-able summary and the model YAML file.
+
+Units: the models are fitted on the wire's units, command [V] to speed [rad/s], so ``num`` is
+in rad/s per V ("topic units"). The paper's Table 1 maps command volts to the drive's
+speed-output volts; with ``speed_per_volt`` [rad/s per V] (default 10 pi) its numerator is
+``num / speed_per_volt`` and the denominator is the same.
+
+The model YAML (``save_model``)::
+
+    model:                 # the chosen model, what the tuner and the plant use
+      name: p2
+      num: [...]           # rad/s per V, descending powers of s
+      den: [1.0, ...]      # monic
+      delay_samples: 0
+      ts: 0.001            # s, sample period of the data it was fitted on
+      units: rad/s per V
+      paper: {num: [...], den: [...], units: V/V}
+    speed_per_volt: 31.4159...
+    best: p2
+    explanation: ...
+    models: [...]          # every candidate, as in ``summary``
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from .validation import IdentificationResult
+
+__all__ = ['SPEED_PER_VOLT', 'summary', 'save_model', 'load_model']
+
+SPEED_PER_VOLT = 10.0 * math.pi
+
+
+def _fl(a) -> list[float]:
+    return [float(v) for v in np.atleast_1d(np.asarray(a, dtype=float))]
+
+
+def summary(result: IdentificationResult, speed_per_volt: float = SPEED_PER_VOLT,
+            units: str = 'rad/s per V') -> dict:
+    """JSON-able summary of every candidate and the choice.
+
+    Parameters
+    ----------
+    result : IdentificationResult
+        Fitted on command [V] -> speed [rad/s].
+    speed_per_volt : float > 0 [rad/s per V]
+    """
+    if not (math.isfinite(speed_per_volt) and speed_per_volt > 0):
+        raise ValueError(f'speed_per_volt must be positive, got {speed_per_volt!r}')
+    models = []
+    for m in result.models:
+        sc = result.scores.get(m.name, {})
+        models.append({
+            'name': m.name,
+            'poles_count': m.structure.n_poles,
+            'zeros_count': m.structure.n_zeros,
+            'delay_samples': m.delay,
+            'num': _fl(m.num),
+            'den': _fl(m.den),
+            'num_std': _fl(m.num_std),
+            'den_std': _fl(m.den_std),
+            'units': units,
+            'paper': {
+                'num': _fl(m.num / speed_per_volt),
+                'den': _fl(m.den),
+                'num_std': _fl(m.num_std / speed_per_volt),
+                'den_std': _fl(m.den_std),
+                'units': 'V/V (speed volts per command volt)',
+            },
+            'poles': [[float(p.real), float(p.imag)] for p in m.poles()],
+            'estimation_fit_percent': float(m.fit_percent),
+            'fit_percent': {k: float(v.fit_percent) for k, v in sc.items()},
+            'sae': {k: float(v.sae) for k, v in sc.items()},
+            'mean_fit_percent': float(result.mean_fit(m.name)) if sc else None,
+        })
+    return {
+        'best': result.best,
+        'explanation': result.explanation,
+        'ts': float(result.ts),
+        'speed_per_volt': float(speed_per_volt),
+        'models': models,
+    }
+
+
+def save_model(path: str | os.PathLike, summ: dict) -> Path:
+    """Write the model YAML atomically (a failed write leaves the previous file intact)."""
+    path = Path(path)
+    best = next(m for m in summ['models'] if m['name'] == summ['best'])
+    doc = {
+        'model': {
+            'name': best['name'],
+            'num': best['num'],
+            'den': best['den'],
+            'delay_samples': best['delay_samples'],
+            'ts': summ['ts'],
+            'units': best['units'],
+            'paper': {'num': best['paper']['num'], 'den': best['paper']['den'],
+                      'units': best['paper']['units']},
+        },
+        **summ,
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + '.', suffix='.tmp', dir=path.parent)
+    try:
+        with os.fdopen(fd, 'w') as fh:
+            yaml.safe_dump(doc, fh, sort_keys=False, default_flow_style=None, width=99)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def load_model(path: str | os.PathLike) -> dict:
+    """Read the ``model`` section of a model YAML: ``{name, num, den, delay_samples, ts, ...}``.
+
+    Raises
+    ------
+    ValueError
+        Missing file, not YAML, or no valid ``model`` section.
+    """
+    path = Path(path)
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except OSError as e:
+        raise ValueError(f'cannot read model file {path}: {e.strerror}') from None
+    except yaml.YAMLError as e:
+        raise ValueError(f'model file {path} is not valid YAML: {e}') from None
+    m = doc.get('model') if isinstance(doc, dict) else None
+    if not isinstance(m, dict) or 'num' not in m or 'den' not in m:
+        raise ValueError(f'model file {path} has no model section with num and den')
+    m = dict(m)
+    m['num'] = _fl(m['num'])
+    m['den'] = _fl(m['den'])
+    return m

@@ -1,0 +1,157 @@
+"""Model validation (the paper's Figs. 7-10) and the choice of structure.
+
+Every fitted model is simulated against fresh records (step, square, sine inputs) from rest at
+the record's first input, and scored per record with
+
+* the fit percent of MATLAB's ``compare`` (normalized root-mean-square error)::
+
+      fit = 100 (1 - ||y - yhat|| / ||y - mean(y)||)
+
+* the sum of absolute error ``SAE = sum_n |y[n] - yhat[n]|`` [output unit x samples] (the
+  quantity the paper plots, cumulatively, in Figs. 8 and 10).
+
+Choice with a parsimony rule: structures are visited from the fewest parameters up; the
+current choice starts at the smallest, and a larger structure replaces it only when its mean
+validation fit exceeds the current one by more than ``tol`` percentage points (default 0.5).
+Among structures of the same size the better fit is visited last, so it wins ties of size.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .nls import DEFAULT_STRUCTURES, FittedModel, check_data, fit_all
+
+__all__ = ['fit_percent', 'sum_abs_error', 'Score', 'IdentificationResult', 'validate',
+           'choose_model', 'identify']
+
+
+def fit_percent(y, yhat) -> float:
+    """MATLAB ``compare`` fit ``100 (1 - ||y - yhat|| / ||y - mean(y)||)`` [percent]."""
+    y = np.asarray(y, float)
+    yhat = np.asarray(yhat, float)
+    den = float(np.linalg.norm(y - np.mean(y)))
+    if den == 0.0:
+        return float('-inf')
+    return float(100.0 * (1.0 - np.linalg.norm(y - yhat) / den))
+
+
+def sum_abs_error(y, yhat) -> float:
+    """``sum |y - yhat|`` [output unit x samples]."""
+    return float(np.sum(np.abs(np.asarray(y, float) - np.asarray(yhat, float))))
+
+
+@dataclass
+class Score:
+    """Validation of one model on one record."""
+
+    signal: str
+    fit_percent: float
+    sae: float
+    yhat: np.ndarray = field(repr=False)
+
+
+@dataclass
+class IdentificationResult:
+    """Everything :func:`identify` found.
+
+    Attributes
+    ----------
+    models : list of FittedModel
+    scores : dict
+        ``scores[model_name][signal] -> Score``.
+    best : str
+        Name of the chosen model.
+    explanation : str
+        Why it was chosen, in one paragraph.
+    ts : float [s]
+    """
+
+    models: list[FittedModel]
+    scores: dict[str, dict[str, Score]]
+    best: str
+    explanation: str
+    ts: float
+
+    def model(self, name: str | None = None) -> FittedModel:
+        name = self.best if name is None else name
+        for m in self.models:
+            if m.name == name:
+                return m
+        raise KeyError(name)
+
+    def mean_fit(self, name: str) -> float:
+        s = self.scores[name]
+        return float(np.mean([v.fit_percent for v in s.values()])) if s else float('nan')
+
+
+def validate(models: list[FittedModel], records: dict[str, tuple[np.ndarray, np.ndarray]],
+             ts: float | None = None) -> dict[str, dict[str, Score]]:
+    """Score each model on each record ``name -> (u, y)`` (simulated from rest at ``u[0]``)."""
+    out: dict[str, dict[str, Score]] = {}
+    for m in models:
+        out[m.name] = {}
+        for sig, (u, y) in records.items():
+            yhat = m.simulate(u, ts)
+            out[m.name][sig] = Score(sig, fit_percent(y, yhat), sum_abs_error(y, yhat), yhat)
+    return out
+
+
+def choose_model(models: list[FittedModel], scores: dict[str, dict[str, Score]],
+                 tol: float = 0.5) -> tuple[str, str]:
+    """Pick a model by mean validation fit with the parsimony rule; returns (name, why)."""
+    if not models:
+        raise ValueError('no model to choose from')
+
+    def mean_fit(m):
+        s = scores.get(m.name, {})
+        return float(np.mean([v.fit_percent for v in s.values()])) if s else m.fit_percent
+
+    ranked = sorted(models, key=lambda m: (m.structure.n_params, mean_fit(m)))
+    ranked = [m for m in ranked if np.isfinite(mean_fit(m))]
+    if not ranked:
+        raise ValueError('no model has a finite validation fit')
+    cur = ranked[0]
+    notes = [f'{cur.name} {mean_fit(cur):.2f}%']
+    for m in ranked[1:]:
+        gain = mean_fit(m) - mean_fit(cur)
+        same_size = m.structure.n_params == cur.structure.n_params
+        if gain > tol or (same_size and gain > 0):
+            notes.append(f'{m.name} {mean_fit(m):.2f}% (+{gain:.2f}, taken)')
+            cur = m
+        else:
+            notes.append(f'{m.name} {mean_fit(m):.2f}% ({gain:+.2f}, not enough)')
+    kind = 'mean validation fit' if any(scores.get(m.name) for m in models) else 'estimation fit'
+    why = (f'{cur.name} chosen by {kind}; a larger structure must gain more than {tol:g} '
+           f'points over the current choice: ' + ', '.join(notes))
+    return cur.name, why
+
+
+def identify(u, y, ts: float, validation: dict[str, tuple[np.ndarray, np.ndarray]]
+             | None = None, structures=DEFAULT_STRUCTURES, max_delay: int = 0,
+             tol: float = 0.5, min_samples: int = 200) -> IdentificationResult:
+    """Fit every structure on ``(u, y)``, validate on ``validation``, choose one.
+
+    Parameters
+    ----------
+    u, y : array_like, shape (N,)
+        Estimation record (chirp) [V], [output unit], from rest at ``u[0]``.
+    ts : float > 0 [s]
+    validation : dict, optional
+        ``signal name -> (u, y)`` fresh records; without it the choice uses the estimation
+        fit (and says so).
+    structures : sequence of str
+    max_delay : int >= 0 [samples]
+    tol : float [percentage points]
+        Parsimony margin.
+    """
+    models = fit_all(u, y, ts, structures, max_delay=max_delay, min_samples=min_samples)
+    records = {}
+    for sig, (uv, yv) in (validation or {}).items():
+        records[sig] = check_data(uv, yv, min_samples=min(min_samples, 20),
+                                  min_input_span=0.0, what=f'validation record {sig!r}')
+    scores = validate(models, records, ts)
+    best, why = choose_model(models, scores, tol)
+    return IdentificationResult(models, scores, best, why, float(ts))
