@@ -1,0 +1,142 @@
+"""``pmsm launch`` with stand-in node processes: readiness, clean stop, no orphans."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+import yaml
+
+pytestmark = pytest.mark.graph
+
+STANDIN = Path(__file__).with_name('standin_node.py')
+
+
+def write_graph(tmp: Path, nodes: dict, grace: float = 3.0, timeout: float = 20.0,
+                services: list[str] | None = None) -> Path:
+    cfg = {'graph': {
+        'namespace': '/pmsm', 'grace': grace, 'ready_timeout': timeout,
+        'nodes': {n: {'executable': [sys.executable, str(STANDIN), *args]}
+                  for n, args in nodes.items()},
+        'services': services or [],
+    }}
+    path = tmp / 'graph.yaml'
+    path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
+def marked(token: str) -> list[int]:
+    """Pids of live processes whose environment holds the token (zombies excluded)."""
+    out = []
+    for d in Path('/proc').iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            if token.encode() not in (d / 'environ').read_bytes():
+                continue
+            state = (d / 'stat').read_text().rsplit(')', 1)[1].split()[0]
+        except OSError:
+            continue
+        if state != 'Z':
+            out.append(int(d.name))
+    return out
+
+
+def wait_gone(token: str, timeout: float) -> list[int]:
+    deadline = time.monotonic() + timeout
+    left = marked(token)
+    while left and time.monotonic() < deadline:
+        time.sleep(0.1)  # polling /proc: the processes are not ours to wait on
+        left = marked(token)
+    return left
+
+
+def child_pids(output: str) -> dict[str, int]:
+    m = re.search(r'started \d+ processes: (.*)', output)
+    assert m, output
+    return {n: int(p) for n, p in re.findall(r'(\w+)\[(\d+)\]', m.group(1))}
+
+
+def start(procs, tmp_path, nodes, **kw):
+    token = f'PMSM_TEST_TOKEN_{uuid.uuid4().hex}'
+    cfg = write_graph(tmp_path, nodes, **kw)
+    p = procs.start(['pmsm', 'launch', '--config', str(cfg), '--log-dir',
+                     str(tmp_path / 'logs')], env={token: '1'})
+    return p, token
+
+
+def test_ready_then_ctrl_c_stops_everything(procs, tmp_path):
+    p, token = start(procs, tmp_path, {'alpha': ['reset'], 'beta': ['tune']},
+                     services=['alpha/reset', 'beta/tune'])
+    assert p.wait_for(r'graph ready', 40), p.output()
+    pids = child_pids(p.output())
+    assert set(pids) == {'alpha', 'beta'}
+    assert all(Path(f'/proc/{q}').exists() for q in pids.values())
+    p.signal(signal.SIGINT)
+    assert p.popen.wait(20) == 0, p.output()
+    assert 'stopped:' in p.output()
+    assert wait_gone(token, 5) == []
+
+
+def test_killed_node_stops_graph_with_message(procs, tmp_path):
+    p, token = start(procs, tmp_path, {'alpha': [], 'beta': [], 'gamma': []})
+    assert p.wait_for(r'graph ready', 40), p.output()
+    pids = child_pids(p.output())
+    os.kill(pids['beta'], signal.SIGKILL)
+    assert p.popen.wait(20) == 1, p.output()
+    out = p.output()
+    assert 'node beta killed by signal 9' in out
+    assert wait_gone(token, 5) == []
+    for q in pids.values():
+        assert not Path(f'/proc/{q}').exists() or q not in marked(token)
+
+
+def test_launcher_killed_children_follow(procs, tmp_path):
+    p, token = start(procs, tmp_path, {'alpha': [], 'beta': []})
+    assert p.wait_for(r'graph ready', 40), p.output()
+    assert len(marked(token)) == 3  # the launcher and two nodes
+    os.kill(p.popen.pid, signal.SIGKILL)  # the launcher alone, not its group
+    p.popen.wait(5)
+    assert wait_gone(token, 10) == []
+
+
+def test_stubborn_node_is_killed_after_grace(procs, tmp_path):
+    p, token = start(procs, tmp_path, {'alpha': ['--ignore-sigint'], 'beta': []}, grace=1.0)
+    assert p.wait_for(r'graph ready', 40), p.output()
+    t0 = time.monotonic()
+    p.signal(signal.SIGTERM)
+    assert p.popen.wait(20) == 0, p.output()
+    assert time.monotonic() - t0 < 10
+    assert 'alpha=-9' in p.output()
+    assert wait_gone(token, 5) == []
+
+
+def test_node_dying_at_start_is_reported(procs, tmp_path):
+    p, token = start(procs, tmp_path, {'alpha': ['--die-after', '0.2'], 'beta': []},
+                     services=['alpha/never'])
+    assert p.popen.wait(40) == 1, p.output()
+    assert 'node alpha exited with code 3' in p.output()
+    assert wait_gone(token, 5) == []
+
+
+def test_missing_service_times_out(procs, tmp_path):
+    p, token = start(procs, tmp_path, {'alpha': ['reset']}, timeout=4.0,
+                     services=['alpha/reset', 'alpha/identify'])
+    assert p.popen.wait(40) == 1, p.output()
+    assert 'still missing: service /pmsm/alpha/identify' in p.output()
+    assert wait_gone(token, 5) == []
+
+
+def test_bad_config_is_exit_2(procs, tmp_path):
+    bad = tmp_path / 'graph.yaml'
+    bad.write_text('graph: {nodes: {}}\n')
+    p = procs.start(['pmsm', 'launch', '--config', str(bad)])
+    assert p.popen.wait(20) == 2
+    assert 'graph.nodes must be a non-empty mapping' in p.output()
+    assert 'Traceback' not in p.output()
