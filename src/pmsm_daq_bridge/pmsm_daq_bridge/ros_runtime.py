@@ -43,9 +43,9 @@ def run_node(factory, prog: str, args=None, startup_errors: tuple = ()) -> int:
     """Create the node with ``factory()``, spin it, and shut down cleanly.
 
     SIGINT and SIGTERM end the spin (within 0.1 s) with the context still valid, so the node's
-    ``destroy_node`` can still put its output to 0 V and say so. Bad parameters and the
-    exception types in ``startup_errors`` give one line on stderr and exit code 2 (no
-    traceback).
+    ``destroy_node`` can still put its output to 0 V and say so. Bad parameters give one line
+    on stderr and exit code 2 (no traceback); the other ``startup_errors`` (e.g. a missing
+    device runtime) exit with code 1.
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     _STOP.clear()
@@ -60,7 +60,7 @@ def run_node(factory, prog: str, args=None, startup_errors: tuple = ()) -> int:
         pass
     except (ValueError, ParameterException, *startup_errors) as e:
         print(f'{prog}: {e}', file=sys.stderr)
-        code = 2 if node is None or isinstance(e, (ValueError, ParameterException)) else 1
+        code = 2 if isinstance(e, (ValueError, ParameterException)) else 1
     finally:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)

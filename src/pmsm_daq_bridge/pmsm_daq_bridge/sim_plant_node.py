@@ -476,7 +476,8 @@ class SimPlantNode(Node):
             f'holds={self.hold_timeouts} overruns={self.overruns}')
 
     def destroy_node(self) -> None:
-        self.stop()
+        if not self._stop.is_set():
+            self.stop()
         super().destroy_node()
 
 
