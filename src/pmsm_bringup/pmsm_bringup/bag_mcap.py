@@ -473,17 +473,42 @@ class BagReader:
 _TYPESTORE = None
 
 
-def decode(type_name: str, data: bytes) -> Any:
-    """Deserialize CDR bytes of ``type_name`` (rosbags' Jazzy type store)."""
+def _typestore():
     global _TYPESTORE
     if _TYPESTORE is None:
         from rosbags.typesys import Stores, get_typestore
 
         _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+    return _TYPESTORE
+
+
+def _deserialize(type_name: str, data: bytes) -> tuple[Any, int]:
+    store = _typestore()
+    if len(data) < 4 or bytes(data[:2]) not in (b'\x00\x00', b'\x00\x01'):
+        raise ValueError('bad CDR encapsulation header')
+    msgdef = store.get_msgdef(type_name)
+    func = msgdef.deserialize_cdr_le if data[1] else msgdef.deserialize_cdr_be
+    msg, pos = func(bytes(data[4:]), 0, msgdef.cls, store)
+    return msg, pos + 4
+
+
+def decode(type_name: str, data: bytes) -> Any:
+    """Deserialize CDR bytes of ``type_name`` (rosbags' Jazzy type store).
+
+    Trailing bytes after the message are ignored, as rclpy does.
+    """
     try:
-        return _TYPESTORE.deserialize_cdr(data, type_name)
+        return _deserialize(type_name, data)[0]
     except Exception as exc:  # noqa: BLE001 - any decoding failure is a bad bag
         raise BagError(f'cannot decode a {type_name} message ({type(exc).__name__})') from None
+
+
+def trim_cdr(type_name: str, data: bytes) -> bytes:
+    """CDR bytes cut to the end of the message (rclpy's serialize_message can append
+    up to 8 bytes of buffer padding, which strict readers such as rosbags reject)."""
+    _, end = _deserialize(type_name, data)
+    end = (end + 3) // 4 * 4
+    return bytes(data[:max(end, 4)])
 
 
 # --------------------------------------------------------------------------- recovery

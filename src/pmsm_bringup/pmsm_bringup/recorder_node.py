@@ -37,7 +37,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 
-from pmsm_bringup.bag_mcap import KNOWN_TYPES, BagError, qos_profile
+from pmsm_bringup.bag_mcap import KNOWN_TYPES, BagError, qos_profile, trim_cdr
 from pmsm_bringup.bag_write import ThreadedBagWriter
 
 DEFAULT_TOPICS = list(KNOWN_TYPES)
@@ -178,7 +178,8 @@ class RecorderNode(Node):
         ev.new_parameters = [Parameter(name=n, value=v)
                              for n, v in zip(names, values, strict=False)]
         self.writer.add_topic('/parameter_events', 'rcl_interfaces/msg/ParameterEvent')
-        self.writer.put('/parameter_events', serialize_message(ev), time.time_ns())
+        data = trim_cdr('rcl_interfaces/msg/ParameterEvent', serialize_message(ev))
+        self.writer.put('/parameter_events', data, time.time_ns())
         self._snapshot_state = 'done'
         self.get_logger().info(f'recorded the {len(names)} parameters of {self.controller}')
 

@@ -67,7 +67,7 @@ class RecordedRun:
     @property
     def lockstep(self) -> bool:
         """A lockstep run: /clock recorded, or sample times that start at sim time ~0."""
-        return self.clock_messages > 0 or (self.t.size > 0 and self.t[0] < 1e5)
+        return bool(self.clock_messages > 0 or (self.t.size > 0 and self.t[0] < 1e5))
 
     def reference_at_samples(self) -> np.ndarray:
         """The reference in force at each speed sample (0 before the first one)."""

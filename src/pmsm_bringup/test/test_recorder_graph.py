@@ -1,0 +1,123 @@
+"""The recorder as a real process: complete bags on SIGINT/SIGTERM, recovery after SIGKILL,
+a clear error on an unwritable path while the rest of the graph keeps running."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from bagkit import TS, read_back  # noqa: E402
+
+pytestmark = pytest.mark.graph
+
+
+def _graph(ros):
+    from rclpy.qos import QoSProfile
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+
+    ctl = ros.node('fstpid_controller', namespace='/pmsm')
+    ctl.declare_parameter('kp', 0.5)
+    ctl.declare_parameter('ki', 2.0)
+    q = QoSProfile(depth=1000)
+    pubs = {'u': ctl.create_publisher(Float64, '/pmsm/voltage_command', q),
+            'y': ctl.create_publisher(JointState, '/pmsm/speed', q)}
+    return ctl, pubs, Float64, JointState
+
+
+def _start(procs, bag: Path, *extra: str):
+    return procs.start(['recorder', '--ros-args', '-r', '__ns:=/pmsm',
+                        '-p', f'output:={bag}', *extra], name='recorder')
+
+
+def _publish(ros, pubs, Float64, JointState, n: int, period: float = 0.001) -> float:
+    t_next = time.monotonic()
+    for i in range(n):
+        pubs['u'].publish(Float64(data=float(i)))
+        pubs['y'].publish(JointState(name=['motor'], velocity=[float(i)]))
+        t_next += period
+        ros.executor.spin_once(timeout_sec=max(0.0, t_next - time.monotonic()))
+    return time.time()
+
+
+def _ready(ros, rec, pubs) -> None:
+    # the controller's parameter services answer on this executor: spin while waiting
+    assert ros.spin_until(lambda: 'parameters of /pmsm/fstpid_controller' in rec.output(), 20), \
+        rec.output()
+    assert ros.spin_until(lambda: all(p.get_subscription_count() >= 1
+                                      for p in pubs.values()), 10), rec.output()
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_signal_gives_complete_indexed_bag(ros, procs, tmp_path, sig):
+    from rclpy.parameter import Parameter
+
+    ctl, pubs, Float64, JointState = _graph(ros)
+    bag = tmp_path / 'run'
+    rec = _start(procs, bag, '-p', 'flush_interval:=0.2')
+    _ready(ros, rec, pubs)
+    _publish(ros, pubs, Float64, JointState, 800)
+    ctl.set_parameters([Parameter('kp', value=0.75)])
+    ros.spin_for(0.3)
+    rec.signal(sig)
+    assert rec.popen.wait(20) == 0, rec.output()
+    counts = read_back(bag)
+    assert counts['/pmsm/voltage_command'] == 800
+    assert counts['/pmsm/speed'] == 800
+    for topic in ('/pmsm/load_torque', '/pmsm/speed_reference', '/clock'):
+        assert counts[topic] == 0          # configured, never published: listed empty
+    from pmsm_bringup.replay_core import load_run
+
+    run = load_run(str(bag))
+    assert run.params[0][1]['kp'] == 0.5 and run.params[0][1]['ki'] == 2.0
+    assert any(p.get('kp') == 0.75 for _, p in run.params[1:])
+    assert 'bag closed' in rec.output()
+
+
+def test_sigkill_then_bag_recover(ros, procs, tmp_path):
+    ctl, pubs, Float64, JointState = _graph(ros)
+    bag = tmp_path / 'killed'
+    rec = _start(procs, bag, '-p', 'flush_interval:=0.5')
+    _ready(ros, rec, pubs)
+    t_kill = _publish(ros, pubs, Float64, JointState, 2500)
+    rec.signal(signal.SIGKILL)
+    rec.popen.wait(10)
+    p = subprocess.run([str(Path(sys.executable).parent / 'pmsm'), 'replay-check', str(bag)],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and 'bag-recover' in p.stderr
+    p = subprocess.run([str(Path(sys.executable).parent / 'pmsm'), 'bag-recover', str(bag)],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    counts = read_back(bag)
+    assert counts['/pmsm/load_torque'] == 0
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([bag], default_typestore=TS) as r:
+        conns = [c for c in r.connections if c.topic == '/pmsm/voltage_command']
+        last = max(t for _c, t, _raw in r.messages(connections=conns))
+    # at most about one second lost (flush every 0.5 s)
+    assert t_kill - last * 1e-9 < 1.0, (t_kill, last * 1e-9)
+    assert counts['/pmsm/voltage_command'] >= 2500 - 1000
+
+
+def test_unwritable_path_exits_1_graph_unaffected(ros, procs, tmp_path):
+    from std_msgs.msg import Float64
+
+    (tmp_path / 'file').write_text('not a directory')
+    ctl, pubs, Float64, JointState = _graph(ros)
+    got = []
+    listener = ros.node('listener', namespace='/pmsm')
+    listener.create_subscription(Float64, '/pmsm/voltage_command', got.append, 10)
+    rec = _start(procs, tmp_path / 'file' / 'bag')
+    assert ros.spin_until(lambda: rec.popen.poll() is not None, 20), rec.output()
+    assert rec.popen.returncode == 1
+    assert 'cannot write bag' in rec.output() and 'Traceback' not in rec.output()
+    assert ros.spin_until(lambda: pubs['u'].get_subscription_count() >= 1, 5)
+    pubs['u'].publish(Float64(data=1.0))
+    assert ros.spin_until(lambda: len(got) == 1, 5)
