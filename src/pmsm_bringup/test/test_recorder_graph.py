@@ -107,8 +107,6 @@ def test_sigkill_then_bag_recover(ros, procs, tmp_path):
 
 
 def test_unwritable_path_exits_1_graph_unaffected(ros, procs, tmp_path):
-    from std_msgs.msg import Float64
-
     (tmp_path / 'file').write_text('not a directory')
     ctl, pubs, Float64, JointState = _graph(ros)
     got = []
