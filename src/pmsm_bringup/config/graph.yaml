@@ -46,6 +46,11 @@ graph:
   lockstep:
     sim_plant:
       clock: lockstep
+    # The controller's stale watchdog runs on wall time; in lockstep a paused plant (between
+    # the phases of an experiment) is not a fault, so the watchdog must not fire while the
+    # plant waits. The plant's own hold_timeout still guards a lost answer.
+    fstpid_controller:
+      stale_timeout: 60.0
   # relative to the namespace; all must exist before the graph counts as ready
   services:
     - sim_plant/reset

@@ -187,9 +187,12 @@ def read_trace(bag: Path | str, namespace: str = '/pmsm',
                controller: str = 'fstpid_controller') -> Trace:
     """Rebuild a :class:`Trace` from a recorded bag.
 
-    Messages are taken in log-time order; each ``voltage_command`` is paired with the latest
-    ``speed`` sample received before it (in lockstep each sample is answered by exactly one
-    command), and the reference and load in force when a sample arrived are attached to it.
+    Each topic's messages keep their order on the (reliable) channel. When the bag holds as
+    many ``voltage_command`` as ``speed`` messages (lockstep: each sample is answered by
+    exactly one command) the k-th command is the answer to the k-th sample; otherwise each
+    command is paired with the latest sample logged before it (the recorder's callbacks of two
+    topics may run out of order, so this is approximate). The reference and load in force
+    when a sample was logged are attached to it (they change only while the plant is paused).
 
     Raises
     ------
@@ -199,7 +202,8 @@ def read_trace(bag: Path | str, namespace: str = '/pmsm',
     from .bag_mcap import BagError, BagReader, decode
 
     ns = namespace.rstrip('/')
-    speed_t, speed_v, ref, load, u = [], [], [], [], []
+    speed_t, speed_v, speed_log, ref, load = [], [], [], [], []
+    cmd_v, cmd_log = [], []
     st_rows, st_fields = [], None
     cur_ref = cur_load = math.nan
     topics = {f'{ns}/speed': 'speed', f'{ns}/voltage_command': 'cmd',
@@ -217,12 +221,12 @@ def read_trace(bag: Path | str, namespace: str = '/pmsm',
                     continue
                 speed_t.append(msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
                 speed_v.append(float(msg.velocity[0]))
+                speed_log.append(m.log_ns)
                 ref.append(cur_ref)
                 load.append(cur_load)
-                u.append(math.nan)
             elif kind == 'cmd':
-                if u and math.isnan(u[-1]):
-                    u[-1] = float(msg.data)
+                cmd_v.append(float(msg.data))
+                cmd_log.append(m.log_ns)
             elif kind == 'ref':
                 cur_ref = float(msg.data)
             elif kind == 'load':
@@ -234,11 +238,18 @@ def read_trace(bag: Path | str, namespace: str = '/pmsm',
                     st_rows.append(np.asarray(msg.data[:len(st_fields)], dtype=float))
     if not speed_t:
         raise BagError(f'{bag}: no {ns}/speed samples in the bag')
+    u = np.full(len(speed_t), math.nan)
+    if len(cmd_v) == len(speed_t):
+        u[:] = cmd_v
+    elif cmd_v:
+        k = np.searchsorted(np.asarray(speed_log), np.asarray(cmd_log), side='right') - 1
+        ok = k >= 0
+        u[k[ok]] = np.asarray(cmd_v)[ok]
     state = {}
     if st_rows and st_fields:
         arr = np.vstack(st_rows)
         state = {f: arr[:, i] for i, f in enumerate(st_fields)}
-    return Trace(np.asarray(speed_t), np.asarray(speed_v), np.asarray(ref), np.asarray(u),
+    return Trace(np.asarray(speed_t), np.asarray(speed_v), np.asarray(ref), u,
                  np.asarray(load), state)
 
 

@@ -3,7 +3,11 @@
 Every node of the graph runs in a process of its own, started as::
 
     <executable> --ros-args -r __ns:=/pmsm -r __node:=<name>
-                 --params-file <common.yaml> --params-file config/<node>.yaml [-p k:=v ...]
+                 --params-file <common.yaml> --params-file config/<node>.yaml
+                 [--params-file <name>.overrides.yaml]
+
+(the overrides file, keyed ``/**/<name>`` like the config file and given after it, holds the
+launcher's settings: lockstep clock, ``--set`` values, the recorder's output).
 
 Each child is the leader of a new process group (``setsid``) and asks the kernel to send it
 ``SIGTERM`` when the launcher dies (``prctl(PR_SET_PDEATHSIG)``), so that no node outlives the
@@ -268,10 +272,15 @@ def node_specs(cfg: GraphConfig, work_dir: Path, clock: str = 'lockstep',
         if name == cfg.recorder.get('name', 'recorder') and record is not None:
             params[cfg.recorder.get('output_parameter', 'output')] = str(record)
         params.update(overrides.get(name, {}))
+        if params:
+            # A node-specific key in a later file wins over the per-node config file; `-p`
+            # overrides would not (they are global, and rcl ranks node-specific keys higher).
+            files.append(write_params_file(work_dir / f'{name}.overrides.yaml', params,
+                                           f'/**/{name}'))
         exe = e['executable']
         command = tuple(exe) if isinstance(exe, list) else (resolve_executable(exe),)
         out.append(NodeSpec(name=name, command=command, params_files=tuple(files),
-                            parameters=params, role=str(e.get('role', ''))))
+                            role=str(e.get('role', ''))))
     return out
 
 

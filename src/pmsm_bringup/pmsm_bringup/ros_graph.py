@@ -216,17 +216,19 @@ class GraphClient:
                                  f'{res.reason or "no reason given"}')
 
     # -- topics ---------------------------------------------------------------------------
-    def publish(self, topic: str, value: float) -> None:
-        """Publish one std_msgs/Float64 on a loop topic (reliable, depth 10)."""
+    def publisher(self, topic: str):
+        """The std_msgs/Float64 publisher of a loop topic (reliable, depth 10), made once."""
         if topic not in self._pubs:
             self._pubs[topic] = self.node.create_publisher(Float64, topic, LOOP_QOS)
-        self._pubs[topic].publish(Float64(data=float(value)))
+        return self._pubs[topic]
+
+    def publish(self, topic: str, value: float) -> None:
+        """Publish one std_msgs/Float64 on a loop topic."""
+        self.publisher(topic).publish(Float64(data=float(value)))
 
     def wait_subscribers(self, topic: str, count: int = 1, timeout: float = 10.0) -> None:
         """Wait until ``topic`` (published by this node) has ``count`` subscribers matched."""
-        if topic not in self._pubs:
-            self._pubs[topic] = self.node.create_publisher(Float64, topic, LOOP_QOS)
-        pub = self._pubs[topic]
+        pub = self.publisher(topic)
         self.spin_until(lambda: pub.get_subscription_count() >= count, timeout,
                         f'a subscriber of {self.full(topic)}')
 

@@ -1,0 +1,247 @@
+"""``pmsm experiment``: run one of the paper's tests on the node graph and print its metrics.
+
+::
+
+    pmsm experiment --test N --controller pid|fstpid [--gains KP,KI,KD | --gains-file F]
+                    [--ke KE --kde KDE] [--clock lockstep|wall] --out DIR [--json]
+
+The graph (sim_plant and fstpid_controller, each its own process; lockstep by default) is
+started, the plant is paused, a recorder process is started on ``DIR/<name>/bag`` and awaited
+until it has subscribed to every loop topic, and the test runs by the lockstep protocol of
+:class:`pmsm_bringup.ros_graph.ExperimentDriver`. The recorder is then stopped (SIGINT: the
+bag is finalized), the trace is read back from the bag and the metrics are measured after the
+last reference step (:func:`pmsm_bringup.experiments.experiment_metrics`). ``DIR/<name>/``
+gets ``bag/``, ``trace.npz`` and ``result.json``; with ``--json`` the result object is printed
+on stdout (``metrics`` holds rise_time, overshoot_percent, settling_time, steady_state_error,
+iae in s, %, s, rad/s, rad; a settling time of null means not settled within the test).
+
+Exit codes: 0 done, 1 the run failed (a node died, a timeout, a refused parameter: the
+partial bag is finalized and every process stopped), 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+from .experiments import METRIC_KEYS, TESTS, Experiment, experiment_metrics, make_experiment
+from .graph import GraphError, NodeDied, TerminationRequested, raise_on_termination
+
+__all__ = ['add_experiment_arguments', 'run_experiment', 'run_one', 'parse_gains',
+           'load_gains_file', 'LOOP_TOPICS']
+
+LOOP_TOPICS = ('speed', 'voltage_command', 'speed_reference', 'load_torque',
+               'fstpid_controller/state')
+
+
+class BadInput(ValueError):
+    """A user error, reported as one line with exit code 2."""
+
+
+def parse_gains(text: str) -> dict:
+    """``'kp,ki,kd'`` -> ``{'kp':, 'ki':, 'kd':}`` (finite, >= 0)."""
+    parts = [p.strip() for p in str(text).split(',')]
+    try:
+        vals = [float(p) for p in parts]
+    except ValueError:
+        raise BadInput(f'--gains {text!r}: expected three numbers KP,KI,KD') from None
+    if len(vals) != 3 or not all(math.isfinite(v) and v >= 0 for v in vals):
+        raise BadInput(f'--gains {text!r}: expected three finite numbers >= 0 (KP,KI,KD)')
+    return dict(zip(('kp', 'ki', 'kd'), vals, strict=True))
+
+
+def load_gains_file(path: Path) -> dict:
+    """Gains from a tuner summary (``{"gains": {"kp", "ki", "kd", ["ke", "kde"]}}``)."""
+    try:
+        data = json.loads(Path(path).read_text())
+        g = data['gains']
+        out = {k: float(g[k]) for k in ('kp', 'ki', 'kd')}
+        out.update({k: float(g[k]) for k in ('ke', 'kde') if k in g})
+    except OSError as exc:
+        raise BadInput(f'cannot read gains file {path}: {exc.strerror}') from None
+    except (ValueError, KeyError, TypeError):
+        raise BadInput(f'gains file {path}: expected JSON with "gains": {{"kp", "ki", '
+                       f'"kd"}}') from None
+    if not all(math.isfinite(v) and v >= 0 for v in out.values()):
+        raise BadInput(f'gains file {path}: gains must be finite and >= 0')
+    return out
+
+
+def _recorder_spec(sess, bag: Path):
+    from .graph import node_specs
+
+    specs = node_specs(sess.cfg, sess.log_dir, record=bag)
+    rec = sess.cfg.recorder.get('name', 'recorder')
+    return next(s for s in specs if s.name == rec)
+
+
+def run_one(sess, exp: Experiment, controller: dict, out: Path, name: str,
+            say=None, timeout: float = 120.0) -> dict:
+    """Run one experiment on a started :class:`~pmsm_bringup.cmd_launch.GraphSession`.
+
+    Parameters
+    ----------
+    sess : GraphSession
+    exp : Experiment
+    controller : dict
+        Controller parameters (mode, kp, ki, kd, optionally ke, kde).
+    out : Path
+        Run folder; ``out/<name>/`` gets bag/, trace.npz, result.json.
+    name : str
+    say : callable, optional
+        Progress messages.
+
+    Returns
+    -------
+    dict
+        The result (also written to ``result.json``).
+
+    Raises
+    ------
+    GraphError, NodeDied
+        The run failed; the recorder has been stopped (bag finalized) before raising.
+    """
+    from .experiments import read_trace
+    from .ros_graph import ExperimentDriver
+
+    say = say or (lambda s: None)
+    folder = out / name
+    bag = folder / 'bag'
+    if bag.exists():
+        raise GraphError(f'{bag} exists already: give a new --out folder')
+    folder.mkdir(parents=True, exist_ok=True)
+    client = sess.client
+    plant = next(s.name for s in sess.specs if s.role == 'plant')
+    ctrl = next(s.name for s in sess.specs if s.role == 'controller')
+    drv = ExperimentDriver(client, plant=plant, controller=ctrl, timeout=timeout)
+    t0 = time.monotonic()
+    drv.pause()
+    drv.wait_paused(10.0)
+    spec = _recorder_spec(sess, bag)
+    for t in ('speed_reference', 'load_torque'):
+        client.publisher(t)
+    sess.sup.start(spec)
+    rec_ok = False
+    try:
+        topics = [t.replace('fstpid_controller', ctrl) for t in LOOP_TOPICS]
+        for t in topics:
+            client.spin_until(lambda t=t: spec.name in client.subscribers_of(t), 30.0,
+                              f'the recorder to subscribe to {client.full(t)}')
+        say(f'{name}: recording to {bag}')
+        drv.run([tuple(s) for s in exp.segments], exp.duration, controller, say)
+        rec_ok = True
+    finally:
+        codes = sess.sup.stop([spec.name])
+        if not rec_ok:
+            say(f'{name}: run failed; partial bag finalized in {bag}')
+    if codes.get(spec.name) not in (0, None):
+        raise GraphError(f'the recorder exited with code {codes[spec.name]}; see '
+                         f'{sess.log_dir / (spec.name + ".log")}')
+    trace = read_trace(bag, sess.cfg.namespace, ctrl)
+    trace.t = trace.t - trace.t[0]
+    trace.to_npz(folder / 'trace.npz')
+    metrics = experiment_metrics(exp, trace.t, trace.speed)
+    result = {
+        'name': name,
+        'test': exp.test,
+        'controller': controller.get('mode'),
+        'gains': {k: controller[k] for k in ('kp', 'ki', 'kd', 'ke', 'kde') if k in controller},
+        'metrics': {k: metrics[k] for k in METRIC_KEYS},
+        'samples': int(trace.t.size),
+        'commands': int((trace.u == trace.u).sum()),
+        'u_range': [float(min(trace.u[trace.u == trace.u], default=math.nan)),
+                    float(max(trace.u[trace.u == trace.u], default=math.nan))],
+        'experiment': exp.to_dict(),
+        'bag': str(bag),
+        'wall_seconds': round(time.monotonic() - t0, 3),
+    }
+    (folder / 'result.json').write_text(json.dumps(result, indent=2) + '\n')
+    return result
+
+
+def add_experiment_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument('--test', type=int, required=True, metavar='N', help='paper test 1, 2 or 3')
+    p.add_argument('--controller', choices=['pid', 'fstpid'], required=True)
+    g = p.add_mutually_exclusive_group()
+    g.add_argument('--gains', metavar='KP,KI,KD', help='PID gains (V s/rad, V/rad, V s^2/rad)')
+    g.add_argument('--gains-file', type=Path, metavar='JSON',
+                   help='gains from a tuner summary (pmsm tune --json, or tune.json of a run)')
+    p.add_argument('--ke', type=float, help='fuzzy error normalizing gain Ke [s/rad]')
+    p.add_argument('--kde', type=float, help='fuzzy error-rate normalizing gain Kde [s^2/rad]')
+    p.add_argument('--clock', choices=['lockstep', 'wall'], default='lockstep')
+    p.add_argument('--out', type=Path, required=True, metavar='DIR', help='output folder')
+    p.add_argument('--name', help='sub-folder of this run (default test<N>_<controller>)')
+    p.add_argument('--json', action='store_true', help='print the result as one JSON object')
+    p.add_argument('--config', type=Path, metavar='YAML', help='graph.yaml to use')
+    p.add_argument('--set', action='append', metavar='NODE.PARAM=VALUE',
+                   help='a start-up parameter override (repeatable)')
+
+
+def _fail(text: str, code: int = 2) -> int:
+    print(f'pmsm experiment: {text}', file=sys.stderr)
+    return code
+
+
+def run_experiment(args: argparse.Namespace) -> int:
+    from .cmd_launch import GraphSession, parse_sets
+
+    if args.test not in TESTS:
+        return _fail(f'unknown test {args.test}: the paper has Tests 1, 2 and 3')
+    try:
+        if args.gains:
+            gains = parse_gains(args.gains)
+        elif args.gains_file:
+            gains = load_gains_file(args.gains_file)
+        else:
+            return _fail('no gains: give --gains KP,KI,KD or --gains-file JSON (the tuner '
+                         'summary, e.g. from `pmsm tune --json`)')
+        for k in ('ke', 'kde'):
+            v = getattr(args, k)
+            if v is not None:
+                if not (math.isfinite(v) and v > 0):
+                    return _fail(f'--{k} must be a finite number > 0, got {v}')
+                gains[k] = v
+        overrides = parse_sets(args.set)
+    except (BadInput, GraphError) as exc:
+        return _fail(str(exc))
+    name = args.name or f'test{args.test}_{args.controller}'
+    if (args.out / name).exists():
+        return _fail(f'{args.out / name} exists already: give a new --out folder')
+    controller = {'mode': args.controller, **gains}
+
+    def say(s: str) -> None:
+        print(f'pmsm experiment: {s}', file=sys.stderr, flush=True)
+
+    try:
+        sess = GraphSession(args.out / name / 'logs', args.config, clock=args.clock,
+                            overrides=overrides, say=say,
+                            nodes=['sim_plant', 'fstpid_controller'])
+    except GraphError as exc:
+        return _fail(str(exc))
+    spv = float(sess.cfg.common.get('speed_per_volt', 10 * math.pi))
+    exp = make_experiment(args.test, spv)
+    raise_on_termination()
+    try:
+        took = sess.start()
+        say(f'graph ready in {took:.1f} s')
+        result = run_one(sess, exp, controller, args.out, name, say)
+    except NodeDied as exc:
+        return _fail(f'{exc}\npmsm experiment: run aborted, every process stopped', 1)
+    except GraphError as exc:
+        return _fail(f'{exc}; run aborted, every process stopped', 1)
+    except (KeyboardInterrupt, TerminationRequested):
+        return _fail('interrupted; every process stopped', 130)
+    except Exception as exc:  # noqa: BLE001 - reading the bag back: BagError and friends
+        return _fail(f'{type(exc).__name__}: {exc}', 1)
+    finally:
+        sess.stop()
+    if args.json:
+        print(json.dumps(result))
+    else:
+        m = result['metrics']
+        print(f'{name}: ' + ', '.join(f'{k}={m[k]}' for k in METRIC_KEYS))
+    return 0
