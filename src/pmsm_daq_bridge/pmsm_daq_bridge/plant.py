@@ -108,6 +108,23 @@ DEFAULT_LOAD_GAIN = load_gain_v_per_nm()
 """``g_L`` for Table 1 and 10 pi rad/s per V: 0.7073 V per N m."""
 
 
+def _dot(x: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """``x @ c`` for ``x`` (B, nx), summed in a fixed order: every row's result is the same
+    bits whatever the batch size (a BLAS product may pick other kernels for other sizes)."""
+    y = x[:, 0] * c[0]
+    for j in range(1, c.shape[0]):
+        y = y + x[:, j] * c[j]
+    return y
+
+
+def _advance(x: np.ndarray, ad: np.ndarray, bd: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """``x @ ad.T + u[:, None] * bd`` with the fixed summation order of :func:`_dot`."""
+    out = np.empty_like(x)
+    for i in range(ad.shape[0]):
+        out[:, i] = _dot(x, ad[i]) + u * bd[i]
+    return out
+
+
 @dataclass(frozen=True)
 class PlantRun:
     """Result of :meth:`Plant.simulate` (arrays ``(B, N)`` unless noted).
@@ -218,7 +235,7 @@ class Plant:
         y : ndarray (B,) [speed-V]
             Noiseless model output.
         """
-        y = x @ self.model.cd + self.model.dd * np.asarray(u_eff, dtype=float)
+        y = _dot(x, self.model.cd) + self.model.dd * np.asarray(u_eff, dtype=float)
         v = y
         if self.noise_std > 0.0:
             if rng is None:
@@ -230,8 +247,7 @@ class Plant:
 
     def advance(self, x: np.ndarray, u_eff) -> np.ndarray:
         """State one period later under effective input ``u_eff`` (B,) [V]."""
-        u_eff = np.asarray(u_eff, dtype=float)
-        return x @ self.model.ad.T + u_eff[..., None] * self.model.bd
+        return _advance(x, self.model.ad, self.model.bd, np.asarray(u_eff, dtype=float))
 
     def step(self, x: np.ndarray, u, load=0.0, rng: np.random.Generator | None = None):
         """One sample ``n``: command ``u[n]`` (B,) [V] held over ``[n ts, (n+1) ts)``.
@@ -275,12 +291,12 @@ class Plant:
             raise ValueError(f'x0 must have shape {(b, self.nx)}, got {x.shape}')
         applied, clamped = self.command(u2)
         u_eff = self.effective_input(applied, load2)
-        cd, dd, adt, bd = self.model.cd, self.model.dd, self.model.ad.T, self.model.bd
+        cd, dd, ad, bd = self.model.cd, self.model.dd, self.model.ad, self.model.bd
         y = np.empty_like(u2)
         for k in range(n):
             uk = u_eff[:, k]
-            y[:, k] = x @ cd + dd * uk
-            x = x @ adt + uk[:, None] * bd
+            y[:, k] = _dot(x, cd) + dd * uk
+            x = _advance(x, ad, bd, uk)
         v = y
         if self.noise_std > 0.0:
             if rng is None:

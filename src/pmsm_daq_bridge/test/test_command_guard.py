@@ -1,0 +1,49 @@
+"""Command guard: NaN rejection, clamping, watchdog."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from pmsm_daq_bridge.command_guard import ACCEPTED, CLAMPED, REJECTED, CommandGuard
+
+
+def test_accept_clamp_reject():
+    g = CommandGuard(0.0, 5.0, 0.1)
+    assert g.submit(2.0, 0.0) == ACCEPTED
+    assert g.output(0.05) == (2.0, None)
+    assert g.submit(math.nan, 0.06) == REJECTED
+    assert g.submit(math.inf, 0.06) == REJECTED
+    assert g.output(0.07) == (2.0, None)  # last valid held
+    assert g.submit(7.0, 0.08) == CLAMPED
+    assert g.output(0.09)[0] == 5.0
+    assert g.submit(-3.0, 0.09) == CLAMPED
+    assert g.output(0.1)[0] == 0.0
+    c = g.counters
+    assert (c.accepted, c.clamped, c.rejected) == (1, 2, 2)
+
+
+def test_watchdog_events():
+    g = CommandGuard(0.0, 5.0, 0.1)
+    g.reset(0.0)
+    assert g.output(0.05) == (0.0, None)            # no command yet: safe voltage
+    assert g.output(0.11) == (0.0, 'stale')         # none within the timeout: warn once
+    assert g.output(0.2) == (0.0, None)
+    g.submit(3.0, 0.3)
+    assert g.output(0.31) == (3.0, 'resumed')
+    assert g.output(0.39) == (3.0, None)
+    assert g.output(0.41) == (0.0, 'stale')         # commands stopped
+    assert g.counters.stale_events == 2
+    g.submit(math.nan, 0.45)                         # a rejected command does not feed it
+    assert g.output(0.46) == (0.0, None)
+
+
+def test_safe_voltage_inside_range():
+    assert CommandGuard(1.0, 5.0, 0.1).safe == 1.0
+    assert CommandGuard(-5.0, 5.0, 0.1).safe == 0.0
+
+
+@pytest.mark.parametrize('args', [(5.0, 0.0, 0.1), (0.0, math.nan, 0.1), (0.0, 5.0, 0.0)])
+def test_bad_construction(args):
+    with pytest.raises(ValueError):
+        CommandGuard(*args)
