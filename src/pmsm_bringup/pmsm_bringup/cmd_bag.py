@@ -35,19 +35,8 @@ def add_replay_check_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--show', type=int, default=5, help='differences listed on mismatch')
 
 
-def law_runner():
-    """The controller law as a :data:`~pmsm_bringup.replay_core.LawRunner`."""
-    try:
-        from pmsm_controller import law
-    except ImportError as exc:
-        raise BagError(f'the controller law is not available ({exc})') from None
-    runner = getattr(law, 'replay_runner', None)
-    if runner is None:
-        raise BagError('pmsm_controller.law has no replay_runner(params, t, r, y, state)')
-    return runner
-
-
-def run_replay_check(args: argparse.Namespace, law=None) -> int:
+def run_replay_check(args: argparse.Namespace, simulate=None) -> int:
+    """``simulate``: a replay_core.Simulator (default: the fstpid_controller law)."""
     from pmsm_bringup.replay_core import COMMAND, REFERENCE, SPEED, load_run, replay_check
 
     try:
@@ -56,11 +45,13 @@ def run_replay_check(args: argparse.Namespace, law=None) -> int:
         if args.tolerance is not None and not (args.tolerance >= 0):
             return _fail(f'--tolerance must be >= 0 V, got {args.tolerance}')
         exact = True if args.exact else (False if args.tolerance is not None else None)
-        res = replay_check(run, law or law_runner(), exact=exact,
+        res = replay_check(run, simulate, exact=exact,
                            atol=1e-6 if args.tolerance is None else args.tolerance,
                            show=args.show)
     except BagError as exc:
         return _fail(str(exc))
+    except ImportError as exc:
+        return _fail(f'the controller law is not available ({exc})')
     print(res.summary())
     return 0 if res.ok else 1
 

@@ -174,9 +174,148 @@ def load_messages(path: str, topics: list[str] | None = None
 
 # --------------------------------------------------------------------------- replay-check
 
-# A law runner: (params, t [s], r [rad/s], y [rad/s], state) -> (u [V], state).
+# A simulator: run -> (u (n,) [V] per speed sample, published (n,) bool: the controller
+# answered that sample).
+Simulator = Callable[[RecordedRun], tuple[np.ndarray, np.ndarray]]
+# A law runner over a segment with fixed parameters (tests, simple laws):
+# (params, t [s], r [rad/s], y [rad/s], state) -> (u [V], state).
 LawRunner = Callable[[dict[str, Any], np.ndarray, np.ndarray, np.ndarray, Any],
                      tuple[np.ndarray, Any]]
+
+
+def segment_simulator(law: LawRunner) -> Simulator:
+    """A :data:`Simulator` from a segment law: parameters change where they were recorded,
+    the law state carries across, every sample is answered."""
+
+    def simulate(run: RecordedRun) -> tuple[np.ndarray, np.ndarray]:
+        ref = run.reference_at_samples()
+        n = run.t.size
+        change_at = sorted({int(np.searchsorted(run.speed_log, t0, side='left'))
+                            for t0, _ in run.params} | {0})
+        change_at = [c for c in change_at if c < n] + [n]
+        u = np.empty(n)
+        state = None
+        for a, b in zip(change_at[:-1], change_at[1:], strict=True):
+            if b <= a:
+                continue
+            p = run.params_at(int(run.speed_log[a]))
+            u[a:b], state = law(p, run.t[a:b], ref[a:b], run.speed[a:b], state)
+        return u, np.ones(n, dtype=bool)
+
+    return simulate
+
+
+CONTROLLER_KEYS = ('kp', 'ki', 'kd', 'mode', 'ke', 'kde', 'd_filter_tau', 'derivative_on',
+                   'anti_windup', 'tracking_tau', 'u_min', 'u_max', 'rate_hz', 'max_dt',
+                   'rules_file')
+
+
+def controller_simulator(run: RecordedRun) -> tuple[np.ndarray, np.ndarray]:
+    """The fstpid_controller node's sample handling, replayed on the recorded events.
+
+    Events in recorder order: parameter updates, references, speed samples and commands.
+    Per sample, as the node does: ``dt = stamp_k - stamp_{k-1}`` (``1/rate_hz`` for the first
+    sample and when not in ``(0, max_dt]``), then :func:`pmsm_controller.law.step_one` with the
+    reference in force; a non-finite speed answers with the held output. Commands that are not
+    the first answer to a sample are: while ``mode == off`` another node's commands (tracked
+    into the last output, as the node does), otherwise the watchdog's 0 V (stale), after
+    which the next sample restarts the law bumplessly (a mode-off step first).
+    """
+    from pmsm_controller.rules import RulesError, load_rules
+
+    from pmsm_controller import law
+
+    events: list[tuple[int, int, int]] = []     # (log ns, kind order, index)
+    events += [(int(t), 0, i) for i, (t, _) in enumerate(run.params)]
+    events += [(int(t), 1, i) for i, t in enumerate(run.ref_log)]
+    events += [(int(t), 2, i) for i, t in enumerate(run.cmd_log)]
+    events += [(int(t), 3, i) for i, t in enumerate(run.speed_log)]
+    events.sort()
+    n = run.t.size
+    u_out = np.full(n, np.nan)
+    published = np.zeros(n, dtype=bool)
+    values: dict[str, Any] = {}
+    params = opts = tables = None
+    state = law.init_state(1)
+    terms = np.full((1, law.NT), np.nan)
+    h, xs, res = law.make_scratch()
+    r1, y1, dt1 = np.zeros(1), np.zeros(1), np.zeros(1)
+    reference = 0.0
+    last_stamp = None
+    stale = False
+    answered = True          # the latest sample already has its answer
+    for _t, kind, i in events:
+        if kind == 0:
+            values.update(run.params[i][1])
+            missing = [k for k in CONTROLLER_KEYS if k not in values]
+            if missing:
+                continue
+            try:
+                params = law.pack_params(values['kp'], values['ki'], values['kd'],
+                                         u_min=values['u_min'], u_max=values['u_max'],
+                                         d_filter_tau=values['d_filter_tau'],
+                                         tracking_tau=values['tracking_tau'],
+                                         ke=values['ke'], kde=values['kde'])
+                opts = law.pack_options(values['mode'], values['derivative_on'],
+                                        values['anti_windup'])
+                if tables is None:
+                    tables = load_rules(values['rules_file'] or None)
+            except (ValueError, RulesError) as exc:
+                raise BagError(f'recorded controller parameters are not usable: {exc}') \
+                    from None
+        elif kind == 1:
+            if np.isfinite(run.ref[i]):
+                reference = float(run.ref[i])
+        elif kind == 2:
+            if params is None:
+                continue
+            off = opts[0, law.O_MODE] == law.MODE_OFF
+            if off:
+                c = float(run.cmd[i])
+                if np.isfinite(c):
+                    state[0, law.S_U] = min(max(c, params[0, law.P_UMIN]),
+                                            params[0, law.P_UMAX])
+            elif answered and run.cmd[i] == 0.0 and not stale:
+                stale = True
+                state[0, law.S_U] = 0.0
+                state[0, law.S_DF] = 0.0
+                state[0, law.S_EF] = 0.0
+            answered = True
+        else:
+            if params is None:
+                continue
+            answered = False
+            y = float(run.speed[i])
+            stamp = float(run.t[i])
+            nominal = 1.0 / values['rate_hz']
+            mode = int(opts[0, law.O_MODE])
+            if not np.isfinite(y):
+                u = 0.0 if stale else float(state[0, law.S_U])
+            else:
+                if last_stamp is None:
+                    dt = nominal
+                else:
+                    dt = stamp - last_stamp
+                    if not (0.0 < dt <= values['max_dt']):
+                        dt = nominal
+                last_stamp = stamp
+                r1[0], y1[0], dt1[0] = reference, y, dt
+                if stale:
+                    off = opts.copy()
+                    off[0, law.O_MODE] = law.MODE_OFF
+                    law.step_kernel(params, off, tables.in_mf, tables.out_mf, tables.rules,
+                                    r1, y1, dt1, state, terms)
+                    stale = False
+                u = law.step_one(params[0], opts[0], tables.in_mf, tables.out_mf,
+                                 tables.rules, reference, y, dt, state[0], terms[0], h, xs, res)
+            u_out[i] = u
+            published[i] = mode != law.MODE_OFF
+    if params is None:
+        have = sorted(values)
+        missing = [k for k in CONTROLLER_KEYS if k not in values]
+        raise BagError(f'the recorded controller parameters lack {", ".join(missing)}'
+                       + (f' (have {", ".join(have)})' if have else ''))
+    return u_out, published
 
 
 @dataclass
@@ -201,15 +340,15 @@ class CheckResult:
         return '\n'.join(lines)
 
 
-def replay_check(run: RecordedRun, law: LawRunner, exact: bool | None = None,
-                 atol: float = 1e-6, show: int = 5) -> CheckResult:
-    """Run the recorded samples through ``law`` and compare with the recorded commands.
+def replay_check(run: RecordedRun, simulate: Simulator | None = None,
+                 exact: bool | None = None, atol: float = 1e-6, show: int = 5) -> CheckResult:
+    """Run the recorded samples through the law and compare with the recorded commands.
 
     Parameters
     ----------
     run : RecordedRun
-    law : LawRunner
-        Runs the controller law over a segment of samples with fixed parameters.
+    simulate : Simulator, optional
+        Default :func:`controller_simulator` (the real controller law).
     exact : bool, optional
         Require float equality; default: ``run.lockstep``.
     atol : float >= 0 [V]
@@ -220,27 +359,16 @@ def replay_check(run: RecordedRun, law: LawRunner, exact: bool | None = None,
     Raises
     ------
     BagError
-        No controller parameters in the bag.
+        No (or incomplete) controller parameters in the bag.
     """
     if not run.params:
         raise BagError('the bag holds no parameters of the controller '
                        '(no /parameter_events from it)')
     exact = run.lockstep if exact is None else exact
-    ref = run.reference_at_samples()
-    n = run.t.size
-    # parameter segments over the samples
-    change_at = sorted({int(np.searchsorted(run.speed_log, t0, side='left'))
-                        for t0, _ in run.params} | {0})
-    change_at = [c for c in change_at if c < n] + [n]
-    u = np.empty(n)
-    state = None
-    for a, b in zip(change_at[:-1], change_at[1:], strict=True):
-        if b <= a:
-            continue
-        p = run.params_at(int(run.speed_log[a]))
-        seg, state = law(p, run.t[a:b], ref[a:b], run.speed[a:b], state)
-        u[a:b] = seg
+    u, published = (simulate or controller_simulator)(run)
     k, j = run.command_pairs()
+    keep = published[k]
+    k, j = k[keep], j[keep]
     rec = run.cmd[j]
     rep = u[k]
     if exact:

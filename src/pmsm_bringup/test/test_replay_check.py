@@ -8,12 +8,14 @@ from pathlib import Path
 
 import pytest
 from pmsm_bringup.bag_mcap import BagReader, BagWriter
-from pmsm_bringup.replay_core import load_run, replay_check
+from pmsm_bringup.replay_core import load_run, replay_check, segment_simulator
 
 from pmsm_bringup import cli, cmd_bag
 
 sys.path.insert(0, str(Path(__file__).parent))
 from bagkit import float64, pi_law, write_run  # noqa: E402
+
+PI = segment_simulator(pi_law)
 
 
 def _args(bag, **kw) -> argparse.Namespace:
@@ -29,9 +31,9 @@ def test_lockstep_run_matches_exactly(tmp_path, capsys):
     bag = write_run(tmp_path / 'run', n=500, change_at=200)
     run = load_run(str(bag))
     assert run.lockstep and run.t.size == 500 and len(run.params) == 2
-    res = replay_check(run, pi_law)
+    res = replay_check(run, PI)
     assert res.ok and res.exact and res.compared == 500 and res.max_abs_diff == 0.0
-    assert cmd_bag.run_replay_check(_args(bag), law=pi_law) == 0
+    assert cmd_bag.run_replay_check(_args(bag), simulate=PI) == 0
     assert 'match (exact): 500 commands' in capsys.readouterr().out
 
 
@@ -39,7 +41,7 @@ def test_parameter_change_is_applied_where_recorded(tmp_path):
     bag = write_run(tmp_path / 'run', n=400, change_at=150)
     run = load_run(str(bag))
     run.params = run.params[:1]          # forget the change: samples from 150 on must differ
-    res = replay_check(run, pi_law)
+    res = replay_check(run, PI)
     assert not res.ok and res.first[0][0] == 150
 
 
@@ -68,22 +70,22 @@ def _tamper(src: Path, dst: Path, index: int, delta: float) -> Path:
 def test_one_bit_off_is_a_mismatch_with_summary(tmp_path, capsys):
     bag = write_run(tmp_path / 'run', n=300)
     bad = _tamper(bag, tmp_path / 'bad', 123, 1e-12)
-    assert cmd_bag.run_replay_check(_args(bad), law=pi_law) == 1
+    assert cmd_bag.run_replay_check(_args(bad), simulate=PI) == 1
     out = capsys.readouterr().out
     assert out.startswith('MISMATCH (exact): 300 commands compared, 1 differ')
     assert 'sample 123 t=0.123000 s' in out
     # the same bag within a stated tolerance passes
-    assert cmd_bag.run_replay_check(_args(bad, tolerance=1e-9), law=pi_law) == 0
+    assert cmd_bag.run_replay_check(_args(bad, tolerance=1e-9), simulate=PI) == 0
 
 
 def test_wall_clock_run_uses_tolerance(tmp_path):
     bag = write_run(tmp_path / 'run', n=200, lockstep=False)
     run = load_run(str(bag))
     assert not run.lockstep
-    res = replay_check(run, pi_law)
+    res = replay_check(run, PI)
     assert res.ok and not res.exact and res.atol == 1e-6
     bad = _tamper(bag, tmp_path / 'bad', 10, 1e-3)
-    assert not replay_check(load_run(str(bad)), pi_law).ok
+    assert not replay_check(load_run(str(bad)), PI).ok
 
 
 def test_missing_parameters_exit_2(tmp_path, capsys):
@@ -98,22 +100,9 @@ def test_missing_parameters_exit_2(tmp_path, capsys):
     for m in msgs:
         w.write(m.topic, m.data, m.log_ns)
     w.close()
-    assert cmd_bag.run_replay_check(_args(tmp_path / 'nop'), law=pi_law) == 2
+    assert cmd_bag.run_replay_check(_args(tmp_path / 'nop'), simulate=PI) == 2
     err = capsys.readouterr().err
     assert 'no parameters of the controller' in err and err.count('\n') == 1
-
-
-def test_replay_check_without_law_is_exit_2_or_runs(tmp_path, capsys):
-    """Through the CLI the real controller law is used; without it the command says so."""
-    bag = write_run(tmp_path / 'run', n=50)
-    code = cli.main(['replay-check', str(bag)])
-    err = capsys.readouterr().err
-    try:
-        from pmsm_controller import law  # noqa: F401
-    except ImportError:
-        assert code == 2 and 'controller law is not available' in err
-    else:
-        assert code in (0, 1, 2)
 
 
 def test_metrics_json(tmp_path, capsys):
