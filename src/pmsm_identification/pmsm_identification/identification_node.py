@@ -1,0 +1,558 @@
+"""Node ``identification``: chirp experiment, NLS fit of every structure, validation, model out.
+
+Interfaces (relative names)::
+
+    speed            in   sensor_msgs/JointState  velocity[0] [rad/s], stamp = sample time
+    voltage_command  out  std_msgs/Float64        [V], only while an experiment runs
+    ~/identify       srv  std_srvs/Trigger        run the whole identification
+
+``~/identify`` does, in order:
+
+1. builds the chirp (eq. 1) and the step, square and sine inputs and checks them against the
+   DAC range (nothing is sent when one leaves it);
+2. reads the controller's ``mode`` (node ``controller_node``) and sets it to ``off`` through the
+   standard parameter services (a missing controller is noted, not an error);
+3. for each experiment: holds the input's first value for ``settle_time`` of sample time (the
+   plant comes to rest there), then plays the input, answering EACH ``speed`` sample with
+   EXACTLY ONE ``voltage_command`` from the subscription callback. That drives the lockstep
+   plant and works as well with a wall-clock plant. Sample ``n``'s speed is paired with the
+   command answering it, ``u[n]``, which the plant holds over ``[n Ts, (n+1) Ts)``. The
+   sample period ``Ts`` is the median stamp difference seen while settling;
+4. restores the controller's mode, fits every structure on the chirp record
+   (:func:`pmsm_identification.validation.identify`, in a worker thread), validates on the
+   other records and chooses one model;
+5. writes the model YAML (``model_path``, atomically) and the figures (``figure_dir``), sets
+   ``model.num`` and ``model.den`` [rad/s per V] on node ``tuner_node`` atomically (a missing
+   tuner is noted in the answer), and answers ``success=True`` with a JSON summary.
+
+Safety: a speed sample beyond ``max_speed`` (or non-finite) or a command outside
+``[dac_min, dac_max]`` aborts the experiment: that sample is answered with 0 V, the node keeps
+answering 0 V until the controller's mode is restored, and the answer is ``success=False``
+with the reason. No sample for ``sample_timeout`` [s] aborts too. A request while one runs
+answers busy at once. After any failure the previous model (file and tuner) stays in force.
+
+The service callback is a coroutine: it waits by polling its own state on short one-shot
+timers, so the speed subscription keeps running in any executor (single- or multi-threaded).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import json
+import math
+import threading
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    ParameterType,
+    ParameterValue,
+    SetParametersResult,
+)
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
+
+from pmsm_identification import excitation, modelio, nls, validation
+
+LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                      reliability=ReliabilityPolicy.RELIABLE)
+SIGNALS = ('step', 'square', 'sine')
+
+
+def _fr(lo: float, hi: float) -> list[FloatingPointRange]:
+    return [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
+
+
+def _d(text: str, lo: float | None = None, hi: float | None = None) -> ParameterDescriptor:
+    if lo is None:
+        return ParameterDescriptor(description=text)
+    return ParameterDescriptor(description=text, floating_point_range=_fr(lo, hi))
+
+
+PARAMS = {
+    'controller_node': ('fstpid_controller', _d('controller whose mode is set off meanwhile')),
+    'tuner_node': ('acs_tuner', _d('node that receives model.num / model.den')),
+    'plant_node': ('sim_plant', _d('plant whose ~/reset is called first (reset_plant)')),
+    'reset_plant': (False, _d('call <plant_node>/reset before the first experiment if present')),
+    'model_path': ('pmsm_model.yaml', _d('model YAML written after a successful run')),
+    'figure_dir': ('', _d('PNG figures; empty: <model_path dir>/identification_figures')),
+    'figures': (True, _d('write the PNG figures')),
+    'chirp.f0': (0.2, _d('chirp start frequency [Hz]', 1e-3, 1e4)),
+    'chirp.f1': (60.0, _d('chirp end frequency [Hz]', 1e-3, 1e4)),
+    'chirp.duration': (8.0, _d('chirp duration [s]', 0.01, 3600.0)),
+    'chirp.amplitude': (2.0, _d('chirp amplitude [V]', 0.0, 10.0)),
+    'chirp.offset': (2.5, _d('chirp offset [V]', -10.0, 10.0)),
+    'chirp.phi0': (0.0, _d('chirp initial phase [rad]', -10.0, 10.0)),
+    'validation.signals': (list(SIGNALS), _d('validation experiments, subset of step, '
+                                               'square, sine')),
+    'validation.duration': (2.0, _d('duration of each validation experiment [s]', 0.01,
+                                    3600.0)),
+    'step.initial': (0.0, _d('step: level before the step [V]', -10.0, 10.0)),
+    'step.final': (2.0, _d('step: level after the step [V]', -10.0, 10.0)),
+    'step.t_step': (0.05, _d('step: time of the step [s]', 0.0, 3600.0)),
+    'square.low': (1.0, _d('square: low level [V]', -10.0, 10.0)),
+    'square.high': (3.0, _d('square: high level [V]', -10.0, 10.0)),
+    'square.frequency': (2.0, _d('square: frequency [Hz]', 1e-3, 1e4)),
+    'sine.offset': (2.5, _d('sine: offset [V]', -10.0, 10.0)),
+    'sine.amplitude': (1.5, _d('sine: amplitude [V]', 0.0, 10.0)),
+    'sine.frequency': (5.0, _d('sine: frequency [Hz]', 1e-3, 1e4)),
+    'settle_time': (1.0, _d('hold of the first input value before each experiment [s]', 0.0,
+                            3600.0)),
+    'max_speed': (100.0 * math.pi, _d('abort beyond this |speed| [rad/s]', 0.0, 1e5)),
+    'dac_min': (excitation.DAC_MIN, _d('lowest command [V]', -10.0, 10.0)),
+    'dac_max': (excitation.DAC_MAX, _d('highest command [V]', -10.0, 10.0)),
+    'sample_timeout': (2.0, _d('abort when no speed sample comes for this long [s]', 0.01,
+                               600.0)),
+    'service_timeout': (2.0, _d('wait for the controller / tuner services [s]', 0.0, 60.0)),
+    'structures': (list(nls.DEFAULT_STRUCTURES), _d('structures to fit (p1, p2, p2z1, p3, '
+                                                     'p2d1, ...)')),
+    'max_delay': (0, ParameterDescriptor(description='search input delays 0..N samples',
+                                         integer_range=[IntegerRange(from_value=0, to_value=50,
+                                                                     step=1)])),
+    'parsimony_tol': (0.5, _d('a larger structure must gain this many fit points', 0.0,
+                              100.0)),
+    'min_samples': (200, ParameterDescriptor(description='fewest chirp samples accepted')),
+    'min_input_span': (0.05, _d('least peak-to-peak chirp input [V]', 0.0, 10.0)),
+    'speed_per_volt': (modelio.SPEED_PER_VOLT, _d('speed output scale [rad/s per V]', 1e-6,
+                                                  1e6)),
+}
+
+
+class Abort(Exception):
+    """An experiment ended early; the message is the reason."""
+
+
+class _Run:
+    """State shared by the speed callback and the service coroutine (under ``lock``)."""
+
+    def __init__(self) -> None:
+        self.state = 'idle'       # idle | settle | run | hold | stopped
+        self.hold = 0.0           # [V] answered in settle/hold
+        self.settle_stamps: list[float] = []
+        self.seq: np.ndarray | None = None
+        self.idx = 0
+        self.y: np.ndarray | None = None
+        self.stamps: np.ndarray | None = None
+        self.abort: str | None = None
+        self.last_sample = time.monotonic()
+        self.samples = 0
+        self.commands = 0
+
+
+class IdentificationNode(Node):
+    """The identification node; ``**kwargs`` go to :class:`rclpy.node.Node`."""
+
+    def __init__(self, node_name: str = 'identification', **kwargs) -> None:
+        super().__init__(node_name, **kwargs)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        for name, (default, desc) in PARAMS.items():
+            self.declare_parameter(name, default, desc)
+        self._lock = threading.Lock()
+        self._busy = threading.Lock()
+        self._run = _Run()
+        self._max_speed = float(self._p('max_speed'))
+        self._dac = (float(self._p('dac_min')), float(self._p('dac_max')))
+        self._sample_timeout = float(self._p('sample_timeout'))
+        self._loop_group = MutuallyExclusiveCallbackGroup()
+        self._srv_group = ReentrantCallbackGroup()
+        self._aux_group = ReentrantCallbackGroup()
+        self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix='ident_fit')
+        self.pub_cmd = self.create_publisher(Float64, 'voltage_command', LOOP_QOS)
+        self.sub_speed = self.create_subscription(JointState, 'speed', self._on_speed,
+                                                  LOOP_QOS, callback_group=self._loop_group)
+        self.srv = self.create_service(Trigger, '~/identify', self._on_identify,
+                                       callback_group=self._srv_group)
+        self.model: dict | None = None     # the model in force (last successful run)
+        self.last_summary: dict | None = None
+        path = Path(self._p('model_path'))
+        if path.is_file():
+            try:
+                self.model = modelio.load_model(path)
+            except ValueError as e:
+                self.get_logger().warning(f'previous model not loaded: {e}')
+        self.get_logger().info(
+            f'identification ready: controller={self._p("controller_node")} '
+            f'tuner={self._p("tuner_node")} model_path={path}')
+
+    # ----------------------------------------------------------------- parameters
+    def _p(self, name: str):
+        return self.get_parameter(name).value
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        for p in params:
+            v = p.value
+            if p.name == 'validation.signals':
+                bad = sorted(set(v) - set(SIGNALS))
+                if bad:
+                    return SetParametersResult(successful=False,
+                                               reason=f'unknown validation signals {bad}')
+            elif p.name == 'structures':
+                try:
+                    [nls.parse_structure(s) for s in v]
+                except ValueError as e:
+                    return SetParametersResult(successful=False, reason=str(e))
+                if not v:
+                    return SetParametersResult(successful=False, reason='structures is empty')
+            elif p.name == 'min_samples' and v < 10:
+                return SetParametersResult(successful=False, reason='min_samples must be >= 10')
+            elif isinstance(v, float) and not math.isfinite(v):
+                return SetParametersResult(successful=False, reason=f'{p.name} must be finite')
+        return SetParametersResult(successful=True)
+
+    # ----------------------------------------------------------------- loop callback
+    def _on_speed(self, msg: JointState) -> None:
+        """Answer each sample with exactly one command while an experiment runs."""
+        run = self._run
+        with self._lock:
+            if run.state == 'idle':
+                return
+            run.last_sample = time.monotonic()
+            run.samples += 1
+            w = float(msg.velocity[0]) if len(msg.velocity) else float('nan')
+            stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+            u = 0.0
+            if run.state == 'stopped':
+                u = 0.0
+            elif not math.isfinite(w) or abs(w) > self._max_speed:
+                run.abort = (f'speed {w:.4g} rad/s beyond max_speed {self._max_speed:.4g} '
+                             f'rad/s' if math.isfinite(w) else 'non-finite speed sample')
+                run.state = 'stopped'
+            elif run.state == 'settle':
+                u = run.hold
+                run.settle_stamps.append(stamp)
+            elif run.state == 'run':
+                i = run.idx
+                u = float(run.seq[i])
+                run.y[i] = w
+                run.stamps[i] = stamp
+                run.idx = i + 1
+                if run.idx >= run.seq.size:
+                    run.state = 'hold'
+                    run.hold = u
+            else:  # hold
+                u = run.hold
+            if not (self._dac[0] <= u <= self._dac[1]):
+                run.abort = (f'command {u:.4g} V outside the DAC range {self._dac[0]:g}..'
+                             f'{self._dac[1]:g} V')
+                run.state = 'stopped'
+                u = 0.0
+            run.commands += 1
+        self.pub_cmd.publish(Float64(data=u))
+
+    # ----------------------------------------------------------------- async helpers
+    async def _sleep(self, seconds: float) -> None:
+        fut = Future()
+
+        def fire():
+            if not fut.done():
+                fut.set_result(None)
+
+        timer = self.create_timer(seconds, fire, callback_group=self._aux_group)
+        try:
+            await fut
+        finally:
+            self.destroy_timer(timer)
+
+    async def _call(self, client, request, timeout: float):
+        """Call a service; None when it is absent or does not answer within ``timeout``."""
+        deadline = time.monotonic() + timeout
+        while not client.service_is_ready():
+            if time.monotonic() >= deadline:
+                return None
+            await self._sleep(0.05)
+        fut = client.call_async(request)
+        while not fut.done():
+            if time.monotonic() >= deadline + timeout:
+                client.remove_pending_request(fut)
+                return None
+            await self._sleep(0.01)
+        return fut.result()
+
+    def _client(self, srv_type, node: str, service: str):
+        name = f'{node.rstrip("/")}/{service}'
+        return self.create_client(srv_type, name, callback_group=self._aux_group)
+
+    async def _get_param(self, node: str, name: str, timeout: float):
+        cli = self._client(GetParameters, node, 'get_parameters')
+        try:
+            res = await self._call(cli, GetParameters.Request(names=[name]), timeout)
+        finally:
+            self.destroy_client(cli)
+        if res is None or not res.values:
+            return None
+        v = res.values[0]
+        return v.string_value if v.type == ParameterType.PARAMETER_STRING else None
+
+    async def _set_params(self, node: str, values: dict, timeout: float,
+                          atomic: bool = False) -> tuple[bool | None, str]:
+        """Set parameters on ``node``; (None, why) when absent, (ok, reason) otherwise."""
+        msgs = []
+        for k, v in values.items():
+            pv = ParameterValue()
+            if isinstance(v, str):
+                pv.type, pv.string_value = ParameterType.PARAMETER_STRING, v
+            else:
+                pv.type = ParameterType.PARAMETER_DOUBLE_ARRAY
+                pv.double_array_value = [float(x) for x in v]
+            msgs.append(ParameterMsg(name=k, value=pv))
+        srv = SetParametersAtomically if atomic else SetParameters
+        service = 'set_parameters_atomically' if atomic else 'set_parameters'
+        cli = self._client(srv, node, service)
+        try:
+            res = await self._call(cli, srv.Request(parameters=msgs), timeout)
+        finally:
+            self.destroy_client(cli)
+        if res is None:
+            return None, f'{node} not present'
+        results = [res.result] if atomic else list(res.results)
+        bad = [r.reason for r in results if not r.successful]
+        return (not bad), '; '.join(bad)
+
+    # ----------------------------------------------------------------- experiments
+    def _build_inputs(self, ts: float) -> dict[str, np.ndarray]:
+        p = self._p
+        lo, hi = self._dac
+        spec = excitation.ChirpSpec(f0=p('chirp.f0'), f1=p('chirp.f1'),
+                                    duration=p('chirp.duration'),
+                                    amplitude=p('chirp.amplitude'), offset=p('chirp.offset'),
+                                    phi0=p('chirp.phi0'))
+        dur = p('validation.duration')
+        out = {'chirp': excitation.chirp(spec, ts, lo, hi)}
+        makers = {
+            'step': lambda: excitation.step(dur, ts, p('step.initial'), p('step.final'),
+                                            p('step.t_step'), lo, hi),
+            'square': lambda: excitation.square(dur, ts, p('square.low'), p('square.high'),
+                                                p('square.frequency'), lo, hi),
+            'sine': lambda: excitation.sine(dur, ts, p('sine.offset'), p('sine.amplitude'),
+                                            p('sine.frequency'), lo, hi),
+        }
+        for name in p('validation.signals'):
+            out[name] = makers[name]()
+        return out
+
+    def _first_values(self) -> dict[str, float]:
+        """Each experiment's first input value (what the plant settles at), ts-free."""
+        return {k: float(v[0]) for k, v in self._build_inputs(1e-4).items()}
+
+    def _check_abort(self) -> None:
+        run = self._run
+        with self._lock:
+            if run.abort:
+                raise Abort(run.abort)
+            if time.monotonic() - run.last_sample > self._sample_timeout:
+                run.state = 'stopped'
+                run.abort = (f'no speed sample for {self._sample_timeout:g} s (is the plant '
+                             'running?)')
+                raise Abort(run.abort)
+
+    async def _settle(self, hold: float, settle_time: float) -> list[float]:
+        run = self._run
+        with self._lock:
+            run.hold = hold
+            run.settle_stamps = []
+            run.state = 'settle'
+        while True:
+            self._check_abort()
+            with self._lock:
+                st = list(run.settle_stamps)
+            if len(st) >= 10 and st[-1] - st[0] >= settle_time:
+                return st
+            await self._sleep(0.02)
+
+    async def _play(self, seq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        run = self._run
+        with self._lock:
+            run.seq = seq
+            run.idx = 0
+            run.y = np.full(seq.size, np.nan)
+            run.stamps = np.full(seq.size, np.nan)
+            run.state = 'run'
+        while True:
+            self._check_abort()
+            with self._lock:
+                if run.state == 'hold':
+                    return run.y.copy(), run.stamps.copy()
+            await self._sleep(0.02)
+
+    async def _experiments(self, firsts: dict[str, float]) -> tuple[dict, float]:
+        """Run every experiment; returns ({name: (u, y)}, ts)."""
+        settle_time = float(self._p('settle_time'))
+        records = {}
+        ts = None
+        inputs = None
+        with self._lock:
+            self._run.last_sample = time.monotonic()
+        for name, u0 in firsts.items():
+            stamps = await self._settle(u0, settle_time)
+            if ts is None:
+                d = np.diff(np.asarray(stamps))
+                d = d[d > 0]
+                ts = float(np.median(d)) if d.size else float('nan')
+                if not (math.isfinite(ts) and ts > 0):
+                    raise Abort('cannot determine the sample period from the speed stamps')
+                try:
+                    inputs = self._build_inputs(ts)
+                except ValueError as e:
+                    raise Abort(str(e)) from None
+            y, _ = await self._play(inputs[name])
+            records[name] = (inputs[name], y)
+            self.get_logger().info(f'experiment {name}: {y.size} samples at Ts={ts:.6g} s')
+        return records, ts
+
+    # ----------------------------------------------------------------- the service
+    async def _on_identify(self, request, response):
+        if not self._busy.acquire(blocking=False):
+            response.success = False
+            response.message = 'busy: an identification is already running'
+            return response
+        try:
+            ok, msg = await self._identify()
+        except Exception as e:  # noqa: BLE001 - the caller gets a reason, the node survives
+            self.get_logger().error(traceback.format_exc())
+            ok, msg = False, f'internal error: {type(e).__name__}: {e}'
+        finally:
+            with self._lock:
+                self._run.state = 'idle'
+            self._busy.release()
+        response.success = ok
+        response.message = msg
+        (self.get_logger().info if ok else self.get_logger().error)(f'identify: {msg}')
+        return response
+
+    async def _identify(self) -> tuple[bool, str]:
+        p = self._p
+        self._max_speed = float(p('max_speed'))
+        self._dac = (float(p('dac_min')), float(p('dac_max')))
+        self._sample_timeout = float(p('sample_timeout'))
+        timeout = float(p('service_timeout'))
+        if not self._dac[0] < self._dac[1]:
+            return False, f'dac_min {self._dac[0]} must be below dac_max {self._dac[1]}'
+        try:
+            firsts = self._first_values()
+        except ValueError as e:
+            return False, f'bad excitation: {e}'
+        ctrl = str(p('controller_node'))
+        notes = []
+        mode = await self._get_param(ctrl, 'mode', timeout)
+        if mode is None:
+            notes.append(f'controller {ctrl} not present')
+        elif mode != 'off':
+            ok, why = await self._set_params(ctrl, {'mode': 'off'}, timeout)
+            if not ok:
+                return False, f'cannot set {ctrl} mode off: {why}'
+        if p('reset_plant'):
+            cli = self._client(Trigger, str(p('plant_node')), 'reset')
+            try:
+                res = await self._call(cli, Trigger.Request(), timeout)
+            finally:
+                self.destroy_client(cli)
+            notes.append('plant reset' if res is not None and res.success
+                         else 'plant reset unavailable')
+        failure = None
+        records, ts = {}, None
+        try:
+            records, ts = await self._experiments(firsts)
+        except Abort as e:
+            failure = f'aborted at 0 V: {e}'
+        finally:
+            with self._lock:
+                # keep answering 0 V after an abort until the controller is back
+                self._run.state = 'stopped' if failure else 'idle'
+            if mode is not None and mode != 'off':
+                ok, why = await self._set_params(ctrl, {'mode': mode}, timeout)
+                if not ok:
+                    notes.append(f'could not restore {ctrl} mode {mode}: {why}')
+            with self._lock:
+                self._run.state = 'idle'
+        if failure:
+            return False, failure + (f' ({"; ".join(notes)})' if notes else '')
+        # fit in a worker thread, polling so that the executor stays responsive
+        fut = self._pool.submit(self._fit_and_write, records, ts)
+        while not fut.done():
+            await self._sleep(0.02)
+        try:
+            summ, files = fut.result()
+        except ValueError as e:
+            return False, f'identification failed: {e}'
+        best = next(m for m in summ['models'] if m['name'] == summ['best'])
+        tuner = str(p('tuner_node'))
+        ok, why = await self._set_params(tuner, {'model.num': best['num'],
+                                                 'model.den': best['den']}, timeout,
+                                         atomic=True)
+        notes.append(f'tuner {tuner}: model set' if ok else
+                     f'tuner {why}' if ok is None else f'tuner {tuner} refused: {why}')
+        self.model = modelio.load_model(files['model'])
+        self.last_summary = summ
+        out = {
+            'best': summ['best'],
+            'num': best['num'],
+            'den': best['den'],
+            'units': best['units'],
+            'ts': summ['ts'],
+            'mean_fit_percent': {m['name']: m['mean_fit_percent'] for m in summ['models']},
+            'model_path': str(files['model']),
+            'figures': len(files.get('figures', [])),
+            'notes': notes,
+            'explanation': summ['explanation'],
+        }
+        return True, json.dumps(out)
+
+    def _fit_and_write(self, records: dict, ts: float) -> tuple[dict, dict]:
+        p = self._p
+        u, y = records['chirp']
+        nls.check_data(u, y, min_samples=int(p('min_samples')),
+                       min_input_span=float(p('min_input_span')), what='chirp record')
+        val = {k: v for k, v in records.items() if k != 'chirp'}
+        res = validation.identify(u, y, ts, val, structures=list(p('structures')),
+                                  max_delay=int(p('max_delay')), tol=float(p('parsimony_tol')),
+                                  min_samples=int(p('min_samples')))
+        summ = modelio.summary(res, float(p('speed_per_volt')))
+        path = Path(p('model_path'))
+        files = {'model': modelio.save_model(path, summ)}
+        if p('figures'):
+            from pmsm_identification import figures
+            fdir = Path(p('figure_dir') or (path.parent / 'identification_figures'))
+            try:
+                files['figures'] = figures.write_figures(res, records['chirp'], val, fdir)
+            except (OSError, ValueError) as e:
+                self.get_logger().warning(f'figures not written: {e}')
+        return summ, files
+
+    def destroy_node(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        super().destroy_node()
+
+
+def main(args=None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = IdentificationNode()
+        ex = MultiThreadedExecutor(num_threads=3)
+        ex.add_node(node)
+        while rclpy.ok():
+            ex.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,137 @@
+"""Node tests: the identification node against in-test fake plant, controller and tuner."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+from rclpy.parameter import Parameter
+from std_srvs.srv import Trigger
+
+from pmsm_identification import modelio
+
+FAST = {  # a shorter run than the defaults: 4 s chirp, 1 s per validation signal
+    'chirp.duration': 4.0, 'validation.duration': 1.0, 'settle_time': 0.2,
+}
+
+
+def _make(ros, tmp_path, overrides=None, controller=True, tuner=True, plant=True, **pk):
+    from fakes import FakeController, FakePlant, FakeTuner
+    from pmsm_identification.identification_node import IdentificationNode
+
+    params = dict(FAST, model_path=str(tmp_path / 'model.yaml'), service_timeout=1.0)
+    params.update(overrides or {})
+    over = [Parameter(k, value=v) for k, v in params.items()]
+    ctx = dict(context=ros.context, namespace='pmsm')
+    nodes = {'ident': ros.add(IdentificationNode(parameter_overrides=over, **ctx))}
+    if controller:
+        nodes['ctrl'] = ros.add(FakeController(**ctx))
+    if tuner:
+        nodes['tuner'] = ros.add(FakeTuner(**ctx))
+    if plant:
+        nodes['plant'] = ros.add(FakePlant(**pk, **ctx))
+    nodes['client'] = ros.node('tester', namespace='pmsm')
+    return nodes
+
+
+def _identify(ros, n, timeout=120.0):
+    cli = n['client'].create_client(Trigger, 'identification/identify')
+    return ros.call(cli, Trigger.Request(), timeout=timeout)
+
+
+@pytest.fixture(autouse=True)
+def _fakes_on_path(monkeypatch):
+    monkeypatch.syspath_prepend(str(Path(__file__).parent))
+
+
+def test_identify_lockstep_full_run(ros, tmp_path):
+    n = _make(ros, tmp_path, noise=0.05)
+    res = _identify(ros, n)
+    assert res is not None and res.success, res and res.message
+    out = json.loads(res.message)
+    assert out['best'] == 'p2', out['explanation']
+    spv = 10 * math.pi
+    assert out['num'][0] / spv == pytest.approx(2.144e4, rel=5e-3)
+    assert out['den'][1] == pytest.approx(92.0, rel=5e-3)
+    assert out['den'][2] == pytest.approx(2.2044e4, rel=5e-3)
+    assert out['ts'] == pytest.approx(1e-3)
+    m = modelio.load_model(tmp_path / 'model.yaml')
+    assert m['name'] == 'p2' and m['num'] == pytest.approx(out['num'])
+    figs = sorted(p.name for p in (tmp_path / 'identification_figures').glob('*.png'))
+    assert 'identification_data.png' in figs and 'validation_p2.png' in figs \
+        and 'sae_p2.png' in figs
+    # controller set off during the run and restored after
+    assert n['ctrl'].modes == ['pid', 'off', 'pid']   # declared, set off, restored
+    assert n['ctrl'].get_parameter('mode').value == 'pid'
+    # tuner got the chosen model
+    assert list(n['tuner'].get_parameter('model.num').value) == pytest.approx(out['num'])
+    assert list(n['tuner'].get_parameter('model.den').value) == pytest.approx(out['den'])
+    # exactly one command per speed sample, all inside the DAC range
+    plant = n['plant']
+    assert plant.extra == 0
+    assert min(plant.commands) >= 0.0 and max(plant.commands) <= 5.0
+    assert len(plant.commands) >= 4000 + 3 * 1000
+    assert 'tuner acs_tuner: model set' in out['notes']
+
+
+def test_busy_and_overspeed_abort_keep_previous_model(ros, tmp_path):
+    n = _make(ros, tmp_path, {'max_speed': 100.0})
+    prev = {'model': {'name': 'p2', 'num': [1.0], 'den': [1.0, 2.0, 3.0]}}
+    (tmp_path / 'model.yaml').write_text(json.dumps(prev))
+    before = (tmp_path / 'model.yaml').read_text()
+    cli = n['client'].create_client(Trigger, 'identification/identify')
+    assert cli.wait_for_service(timeout_sec=5.0)
+    f1 = cli.call_async(Trigger.Request())
+    assert ros.spin_until(lambda: len(n['plant'].commands) > 50, 20.0)
+    f2 = cli.call_async(Trigger.Request())
+    assert ros.spin_until(f2.done, 10.0)
+    assert not f2.result().success and 'busy' in f2.result().message
+    assert ros.spin_until(f1.done, 60.0)
+    r = f1.result()
+    assert not r.success and 'max_speed' in r.message and 'aborted at 0 V' in r.message
+    assert (tmp_path / 'model.yaml').read_text() == before
+    assert list(n['tuner'].get_parameter('model.num').value) == [1.0]
+    assert n['ctrl'].get_parameter('mode').value == 'pid'
+    # the over-speed sample was answered with 0 V; nothing beyond the limit was commanded
+    plant = n['plant']
+    i = next(k for k, w in enumerate(plant.speeds) if abs(w) > 100.0)
+    assert plant.commands[i] == 0.0
+    assert plant.extra == 0
+
+
+def test_chirp_outside_dac_range_sends_nothing(ros, tmp_path):
+    n = _make(ros, tmp_path, {'chirp.amplitude': 3.0})
+    res = _identify(ros, n, 20.0)
+    assert not res.success and 'DAC range' in res.message
+    assert n['plant'].commands == []
+    assert n['ctrl'].modes == ['pid']   # only the declaration
+    assert not (tmp_path / 'model.yaml').exists()
+
+
+def test_too_little_excitation_and_no_tuner(ros, tmp_path):
+    n = _make(ros, tmp_path, {'chirp.amplitude': 0.01, 'validation.signals': ['step']},
+              tuner=False)
+    res = _identify(ros, n)
+    assert not res.success and 'too little excitation' in res.message
+    assert n['ctrl'].get_parameter('mode').value == 'pid'
+    assert not (tmp_path / 'model.yaml').exists()
+
+
+def test_no_tuner_still_succeeds(ros, tmp_path):
+    n = _make(ros, tmp_path, {'validation.signals': ['step'], 'structures': ['p2']},
+              tuner=False, controller=False)
+    res = _identify(ros, n)
+    assert res.success, res.message
+    out = json.loads(res.message)
+    assert any('acs_tuner not present' in s for s in out['notes'])
+    assert any('controller fstpid_controller not present' in s for s in out['notes'])
+    assert (tmp_path / 'model.yaml').exists()
+
+
+def test_no_plant_times_out(ros, tmp_path):
+    n = _make(ros, tmp_path, {'sample_timeout': 0.5}, plant=False)
+    res = _identify(ros, n, 20.0)
+    assert not res.success and 'no speed sample' in res.message
+    assert n['ctrl'].get_parameter('mode').value == 'pid'
