@@ -1,6 +1,3 @@
-import os
-from glob import glob
-
 from setuptools import find_packages, setup
 
 package_name = 'pmsm_controller'
@@ -18,7 +15,8 @@ setup(
     zip_safe=True,
     maintainer='pmsm servo-drive maintainers',
     maintainer_email='pmsm-drive@example.org',
-    description='Discrete PID, fuzzy self-tuner and FSTOPID speed control law; node fstpid_controller.',
+    description=('Discrete PID, fuzzy self-tuner and FSTOPID speed control law; '
+                 'node fstpid_controller.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -30,8 +30,12 @@ import time
 
 import numpy as np
 import rclpy
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -113,6 +117,7 @@ class FstpidController(Node):
         self._y = np.zeros(1)
         self._dt = np.zeros(1)
         self._h, self._xs, self._res = law.make_scratch()
+        self._warm_up()
         self.reference = 0.0
         self.last_stamp: float | None = None
         self.last_valid_mono = time.monotonic()
@@ -137,6 +142,18 @@ class FstpidController(Node):
         self.get_logger().info(
             f'fstpid_controller ready: mode={self._values["mode"]} kp={self._values["kp"]} '
             f'ki={self._values["ki"]} kd={self._values["kd"]} rules={self.tables.path}')
+
+    def _warm_up(self) -> None:
+        # Load (or compile) the jitted law now, not inside the first speed callback.
+        t0 = time.perf_counter()
+        st, tm = law.init_state(1), np.empty((1, law.NT))
+        fz = law.pack_options('fstpid')
+        law.step_one(self.params[0], fz[0], self.tables.in_mf, self.tables.out_mf,
+                     self.tables.rules, 1.0, 0.0, 1e-3, st[0], tm[0], self._h, self._xs,
+                     self._res)
+        law.step_kernel(self.params, fz, self.tables.in_mf, self.tables.out_mf,
+                        self.tables.rules, self._r, self._y, self._dt + 1e-3, st, tm)
+        self.get_logger().debug(f'law loaded in {time.perf_counter() - t0:.3f} s')
 
     # -- parameters ----------------------------------------------------------------------
     @staticmethod

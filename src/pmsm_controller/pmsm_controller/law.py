@@ -141,8 +141,8 @@ DEFAULTS = {
     'u_max': 5.0,            # V
     'd_filter_tau': 0.002,   # s, derivative filter time constant (0 = unfiltered)
     'tracking_tau': 0.02,    # s, back-calculation tracking time constant
-    'i_min': None,           # V, integral-term clamp (None: u_min)
-    'i_max': None,           # V, (None: u_max)
+    'i_min': None,           # V, integral-term clamp (None: -(u_max - u_min))
+    'i_max': None,           # V, (None: u_max - u_min)
     'ke': 1.0 / (20.0 * np.pi),   # s/rad: |e| = 20 pi rad/s (2 V of speed) -> E = 1
     'kde': 1.0e-3,           # s^2/rad: |de/dt| = 1000 rad/s^2 -> DE = 1
 }
@@ -181,7 +181,9 @@ def pack_params(kp, ki, kd, *, u_min: float = DEFAULTS['u_min'],
     tracking_tau : float > 0 [s]
         Back-calculation tracking time constant Tt.
     i_min, i_max : float [V], optional
-        Integral-term clamp (default ``[u_min, u_max]``).
+        Integral-term clamp (default ``[-(u_max - u_min), u_max - u_min]``: the integral may
+        offset a proportional term as large as the output span, which bumpless transfer
+        needs).
     ke : float > 0 [s/rad]
         Error normalizing gain of the fuzzy tuner.
     kde : float > 0 [s^2/rad]
@@ -199,8 +201,9 @@ def pack_params(kp, ki, kd, *, u_min: float = DEFAULTS['u_min'],
         Negative gains, non-finite values, u_min >= u_max, i_min > i_max, Tf < 0, Tt <= 0,
         ke <= 0 or kde <= 0.
     """
-    i_min = u_min if i_min is None else i_min
-    i_max = u_max if i_max is None else i_max
+    span = np.asarray(u_max, dtype=np.float64) - np.asarray(u_min, dtype=np.float64)
+    i_min = -span if i_min is None else i_min
+    i_max = span if i_max is None else i_max
     named = {'kp': kp, 'ki': ki, 'kd': kd, 'u_min': u_min, 'u_max': u_max,
              'd_filter_tau': d_filter_tau, 'tracking_tau': tracking_tau, 'i_min': i_min,
              'i_max': i_max, 'ke': ke, 'kde': kde}

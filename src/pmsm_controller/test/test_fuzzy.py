@@ -7,11 +7,17 @@ import copy
 import numpy as np
 import pytest
 import yaml
+from pmsm_controller.fuzzy_numpy import fuzzy_multipliers_numpy
+from pmsm_controller.rules import (
+    INPUT_LABELS,
+    OUTPUT_LABELS,
+    RulesError,
+    default_rules_path,
+    load_rules,
+    tables_from_dict,
+)
 
 from pmsm_controller import fuzzy
-from pmsm_controller.fuzzy_numpy import fuzzy_multipliers_numpy
-from pmsm_controller.rules import (INPUT_LABELS, OUTPUT_LABELS, RulesError,
-                                   default_rules_path, load_rules, tables_from_dict)
 
 TABLES = load_rules()
 DOC = yaml.safe_load(default_rules_path().read_text())

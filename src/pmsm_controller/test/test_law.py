@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from pmsm_controller.rules import load_rules
 
 from pmsm_controller import law
-from pmsm_controller.rules import load_rules
 
 TABLES = load_rules()
 

@@ -1,0 +1,196 @@
+"""The fstpid_controller node, in-process on a private context: loop, parameters, watchdog."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from rcl_interfaces.srv import SetParametersAtomically
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.parameter import Parameter
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, Float64MultiArray
+from std_srvs.srv import Trigger
+
+QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                 reliability=ReliabilityPolicy.RELIABLE)
+
+
+class Rig:
+    """Controller under test plus a helper node playing the plant."""
+
+    def __init__(self, ros, **overrides):
+        from pmsm_controller.fstpid_controller_node import FstpidController
+
+        over = {'state_decimation': 1, 'stale_timeout': 5.0} | overrides
+        self.ros = ros
+        self.ctl = ros.add(FstpidController(
+            context=ros.context, namespace='pmsm',
+            parameter_overrides=[Parameter(k, value=v) for k, v in over.items()]))
+        self.h = ros.node('plant_stub', namespace='pmsm')
+        self.pub_speed = self.h.create_publisher(JointState, 'speed', QOS)
+        self.pub_ref = self.h.create_publisher(Float64, 'speed_reference', QOS)
+        self.cmds: list[float] = []
+        self.states: list[dict] = []
+        self.h.create_subscription(Float64, 'voltage_command',
+                                   lambda m: self.cmds.append(m.data), QOS)
+        self.h.create_subscription(Float64MultiArray, 'fstpid_controller/state',
+                                   self._on_state, QOS)
+        self.k = 0
+        assert ros.spin_until(lambda: self.pub_speed.get_subscription_count() > 0
+                              and self.pub_ref.get_subscription_count() > 0
+                              and self.h.count_publishers('voltage_command') > 0, 5.0)
+
+    def _on_state(self, m):
+        names = m.layout.dim[0].label.split(',')
+        self.states.append(dict(zip(names, m.data, strict=True)))
+
+    def speed(self, v: float, period: float = 1e-3) -> None:
+        msg = JointState()
+        msg.name = ['motor']
+        msg.velocity = [v]
+        t = self.k * period
+        msg.header.stamp.sec = int(t)
+        msg.header.stamp.nanosec = int(round((t - int(t)) * 1e9))
+        self.k += 1
+        self.pub_speed.publish(msg)
+
+    def send(self, v: float, n_expect: int | None = None) -> float | None:
+        n = len(self.cmds)
+        self.speed(v)
+        want = n + 1 if n_expect is None else n_expect
+        self.ros.spin_until(lambda: len(self.cmds) >= want, 3.0)
+        return self.cmds[-1] if len(self.cmds) > n else None
+
+    def ref(self, v: float) -> None:
+        n = len(self.states)
+        self.pub_ref.publish(Float64(data=v))
+        assert self.ros.spin_until(lambda: len(self.states) > n, 3.0)
+
+
+def test_one_command_per_sample_and_state_layout(ros):
+    rig = Rig(ros, kp=0.1, ki=0.0, kd=0.0)
+    rig.ref(20.0)
+    assert rig.states[-1]['reference'] == 20.0            # published on a new reference
+    for _ in range(20):
+        rig.send(5.0)
+    assert len(rig.cmds) == 20
+    assert rig.cmds[-1] == pytest.approx(0.1 * 15.0)
+    ros.spin_until(lambda: len(rig.states) >= 21, 2.0)
+    s = rig.states[-1]
+    for f in ('t,reference,speed,error,p,i,d,kp_eff,ki_eff,kd_eff,u,saturated,stale,'
+              'mode').split(','):
+        assert f in s
+    assert s['error'] == pytest.approx(15.0) and s['kp_eff'] == pytest.approx(0.1)
+    assert s['dt'] == pytest.approx(1e-3) and s['stale'] == 0.0
+    assert 0.0 < s['latency_us'] < 1e5
+
+
+def test_parameter_refusals_give_reasons(ros):
+    rig = Rig(ros)
+    ctl = rig.ctl
+    cases = [([Parameter('kp', value=-1.0)], 'out of range'),
+             ([Parameter('mode', value='bang_bang')], 'unknown'),
+             ([Parameter('u_max', value=4.0)], 'read-only'),
+             ([Parameter('rules_file', value='/tmp/x.yaml')], 'read-only'),
+             ([Parameter('tracking_tau', value=0.0)], 'out of range'),
+             ([Parameter('ki', value=float('nan'))], 'out of range')]
+    for params, why in cases:
+        res = ctl.set_parameters_atomically(params)
+        assert not res.successful, params
+        assert why in res.reason.lower() or why in res.reason, res.reason
+    assert ctl.get_parameter('kp').value == 0.05
+
+
+def test_limit_outside_the_dac_range_is_refused_at_start(ros):
+    from pmsm_controller.fstpid_controller_node import FstpidController
+
+    with pytest.raises(InvalidParameterValueException, match='u_max out of range'):
+        FstpidController(context=ros.context, parameter_overrides=[
+            Parameter('u_max', value=7.5)])
+
+
+def test_atomic_gain_set_through_the_parameter_service_is_applied_in_one_sample(ros):
+    rig = Rig(ros, kp=0.1, ki=1.0, kd=0.0, derivative_on='error')
+    rig.ref(10.0)
+    for _ in range(5):
+        rig.send(0.0)
+    cli = rig.h.create_client(SetParametersAtomically,
+                              'fstpid_controller/set_parameters_atomically')
+    req = SetParametersAtomically.Request()
+    req.parameters = [Parameter(k, value=v).to_parameter_msg()
+                      for k, v in (('kp', 0.2), ('ki', 3.0), ('kd', 0.001))]
+    res = ros.call(cli, req)
+    assert res is not None and res.result.successful
+    n = len(rig.states)
+    rig.send(0.0)
+    ros.spin_until(lambda: len(rig.states) > n, 2.0)
+    s = rig.states[-1]
+    assert (s['kp_eff'], s['ki_eff'], s['kd_eff']) == pytest.approx((0.2, 3.0, 0.001))
+    # Refused as a whole: one bad value, nothing changes.
+    req.parameters = [Parameter(k, value=v).to_parameter_msg()
+                      for k, v in (('kp', 0.3), ('ki', -3.0))]
+    res = ros.call(cli, req)
+    assert not res.result.successful and 'ki out of range' in res.result.reason
+    assert rig.ctl.get_parameter('kp').value == 0.2
+
+
+def test_mode_off_publishes_nothing_and_restarts_from_the_tracked_command(ros):
+    rig = Rig(ros, kp=0.1, ki=5.0, mode='off')
+    rig.ref(10.0)
+    n0 = len(rig.states)
+    for _ in range(5):
+        rig.speed(0.0)
+    ros.spin_until(lambda: len(rig.states) >= n0 + 5, 2.0)
+    assert rig.cmds == []
+    # Someone else drives the plant with 1.5 V; the controller follows it.
+    rig.h.create_publisher(Float64, 'voltage_command', QOS).publish(Float64(data=1.5))
+    assert ros.spin_until(lambda: rig.cmds == [1.5], 2.0)
+    ros.spin_for(0.1)
+    assert rig.ctl.set_parameters([Parameter('mode', value='pid')])[0].successful
+    u = rig.send(0.0)
+    assert u == pytest.approx(1.5, abs=1e-9)              # bumpless re-enable
+
+
+def test_nan_samples_are_ignored_counted_and_answered_with_the_held_command(ros):
+    rig = Rig(ros, kp=0.1, ki=0.0)
+    rig.ref(10.0)
+    u = rig.send(2.0)
+    assert rig.send(math.nan) == u
+    n = len(rig.states)
+    rig.pub_ref.publish(Float64(data=math.inf))
+    ros.spin_for(0.1)
+    assert len(rig.states) == n                           # bad reference ignored
+    rig.send(2.0)
+    ros.spin_until(lambda: len(rig.states) > n, 2.0)
+    s = rig.states[-1]
+    assert s['bad_speed'] == 1.0 and s['bad_reference'] == 1.0 and s['reference'] == 10.0
+
+
+def test_stale_watchdog_zero_volts_then_bumpless_return(ros):
+    rig = Rig(ros, kp=0.1, ki=20.0, stale_timeout=0.2)
+    rig.ref(20.0)
+    for _ in range(30):
+        u = rig.send(5.0)
+    assert u > 1.0
+    n = len(rig.cmds)
+    assert ros.spin_until(lambda: len(rig.cmds) > n, 2.0)  # the watchdog's command
+    assert rig.cmds[-1] == 0.0
+    assert ros.spin_until(lambda: rig.states and rig.states[-1]['stale'] == 1.0, 1.0)
+    u = rig.send(5.0)
+    assert ros.spin_until(lambda: rig.states[-1]['stale'] == 0.0, 1.0)
+    # Restart from 0 V: only the integral increment of one sample, not the old output.
+    assert 0.0 <= u <= 20.0 * 15.0 * 1e-3 + 1e-9
+
+
+def test_reset_service(ros):
+    rig = Rig(ros, kp=0.0, ki=50.0)
+    rig.ref(20.0)
+    for _ in range(10):
+        u = rig.send(0.0)
+    assert u > 0.0
+    cli = rig.h.create_client(Trigger, 'fstpid_controller/reset')
+    res = ros.call(cli, Trigger.Request())
+    assert res is not None and res.success
+    assert rig.send(0.0) == 0.0                            # integral back to 0
