@@ -89,7 +89,9 @@ class RecorderNode(Node):
             return
         for t in self.topics:
             if t in KNOWN_TYPES:
-                self.writer.add_topic(t, KNOWN_TYPES[t], with_channel=False)
+                # subscribed at once (reliable), so the first messages of a publisher that
+                # starts later are not lost to the discovery poll
+                self._subscribe(t, KNOWN_TYPES[t], known=True)
         self._discover()
         self.create_timer(float(gp('discovery_period').value), self._discover)
         self.create_timer(0.2, self._check_writer)
@@ -111,7 +113,7 @@ class RecorderNode(Node):
         if self._snapshot_state == 'wait' and self.controller:
             self._maybe_snapshot()
 
-    def _subscribe(self, name: str, type_name: str) -> None:
+    def _subscribe(self, name: str, type_name: str, known: bool = False) -> None:
         try:
             pkg, _, cls = type_name.split('/')
             msg_type = getattr(__import__(f'{pkg}.msg', fromlist=[cls]), cls)
@@ -119,7 +121,7 @@ class RecorderNode(Node):
             self.get_logger().warning(f'cannot record {name}: unknown type {type_name}')
             self._subs[name] = None
             return
-        infos = self.get_publishers_info_by_topic(name)
+        infos = [] if known else self.get_publishers_info_by_topic(name)
         qos_list = [_qos_dict(i) for i in infos] or [qos_profile()]
         best_effort = any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
                           for i in infos)
@@ -131,14 +133,16 @@ class RecorderNode(Node):
             else ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.TRANSIENT_LOCAL if transient
             else DurabilityPolicy.VOLATILE)
-        self.writer.add_topic(name, type_name, qos_list)
+        # a known topic gets its channel when its first message is written
+        self.writer.add_topic(name, type_name, qos_list, with_channel=not known)
         put = self.writer.put
 
         def cb(data: bytes, _name: str = name) -> None:
             put(_name, data, time.time_ns())
 
         self._subs[name] = self.create_subscription(msg_type, name, cb, qos, raw=True)
-        self.get_logger().info(f'recording {name} [{type_name}]')
+        if not known:
+            self.get_logger().info(f'recording {name} [{type_name}]')
 
     # -- controller parameter snapshot -----------------------------------------------------
 
