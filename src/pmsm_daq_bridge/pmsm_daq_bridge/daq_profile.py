@@ -1,12 +1,14 @@
 """Converter profile of the NI USB-6008: DAC clamp and quantization, ADC quantization.
 
-A ``b``-bit converter over ``[lo, hi]`` has ``2**b`` codes and step
-``lsb = (hi - lo) / (2**b - 1)`` (both ends representable). A value ``v`` maps to::
+A ``b``-bit converter over ``[lo, hi]`` has ``2**b`` codes; a value ``v`` maps to::
 
     code = clip(round((v - lo) / lsb), 0, 2**b - 1),    v_q = lo + code * lsb
 
-The USB-6008 analog output is 12 bit over 0..5 V (lsb = 1.221 mV), its differential analog
-input 12 bit over +-10 V (lsb = 4.884 mV). ``dac`` clamps to the output range first (and reports
+The unipolar DAC spans its range end to end, ``lsb = (hi - lo) / (2**b - 1)``, so 0 V and
+``hi`` are both exact; the bipolar ADC has ``lsb = (hi - lo) / 2**b`` with code ``2**(b-1)`` at
+0 V (two's-complement style, top code ``hi - lsb``), so a motor at rest reads exactly 0. The
+USB-6008 analog output is 12 bit over 0..5 V (lsb = 1.221 mV), its differential analog input
+12 bit over +-10 V (lsb = 4.883 mV). ``dac`` clamps to the output range first (and reports
 which samples were clamped); each stage (clamp, output quantization, input quantization) can be
 switched off.
 """
@@ -21,14 +23,15 @@ import numpy as np
 __all__ = ['DaqProfile', 'USB6008', 'IDEAL', 'quantize', 'dac', 'adc']
 
 
-def quantize(v, lo: float, hi: float, bits: int) -> np.ndarray:
+def quantize(v, lo: float, hi: float, bits: int, end_to_end: bool = True) -> np.ndarray:
     """Round ``v`` to the nearest code of a ``bits``-bit converter over ``[lo, hi]`` [V].
 
-    Values outside the range saturate at the end codes.
+    ``end_to_end``: step ``(hi - lo) / (2**bits - 1)`` (both ends exact), else
+    ``(hi - lo) / 2**bits`` (the middle exact). Values outside saturate at the end codes.
     """
     if not (bits >= 1 and hi > lo):
         raise ValueError(f'need bits >= 1 and hi > lo, got bits={bits}, [{lo}, {hi}]')
-    lsb = (hi - lo) / (2**bits - 1)
+    lsb = (hi - lo) / (2**bits - 1 if end_to_end else 2**bits)
     code = np.clip(np.rint((np.asarray(v, dtype=float) - lo) / lsb), 0, 2**bits - 1)
     return lo + code * lsb
 
@@ -78,7 +81,7 @@ class DaqProfile:
     @property
     def ai_lsb(self) -> float:
         """ADC step [V]."""
-        return (self.ai_max - self.ai_min) / (2**self.ai_bits - 1)
+        return (self.ai_max - self.ai_min) / 2**self.ai_bits
 
     def with_(self, **changes) -> DaqProfile:
         """A copy with some fields changed (validated)."""
@@ -126,4 +129,4 @@ def adc(v, profile: DaqProfile = USB6008) -> np.ndarray:
     v = np.asarray(v, dtype=float)
     if not profile.ai_quantize:
         return v.copy()
-    return quantize(v, profile.ai_min, profile.ai_max, profile.ai_bits)
+    return quantize(v, profile.ai_min, profile.ai_max, profile.ai_bits, end_to_end=False)

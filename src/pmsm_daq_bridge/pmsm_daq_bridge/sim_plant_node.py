@@ -6,6 +6,7 @@ Topics (relative names)::
     voltage_command       in   std_msgs/Float64        drive command [V]
     load_torque           in   std_msgs/Float64        load [N m]
     ~/applied_voltage     out  std_msgs/Float64        voltage after clamp and watchdog [V]
+    ~/applied_load        out  std_msgs/Float64        load torque now in effect [N m] (on change)
     /clock                out  rosgraph_msgs/Clock     lockstep only: sample time
     ~/reset               srv  std_srvs/Trigger        state at rest, sample time 0, 0 V
 
@@ -142,6 +143,7 @@ class SimPlantNode(Node):
 
         self.pub_speed = self.create_publisher(JointState, 'speed', LOOP_QOS)
         self.pub_applied = self.create_publisher(Float64, '~/applied_voltage', LOOP_QOS)
+        self.pub_load = self.create_publisher(Float64, '~/applied_load', LOOP_QOS)
         self.pub_clock = (self.create_publisher(Clock, '/clock', LOOP_QOS)
                           if self.clock_mode == 'lockstep' else None)
         self.sub_cmd = self.create_subscription(Float64, 'voltage_command', self._on_command,
@@ -315,6 +317,7 @@ class SimPlantNode(Node):
             return
         with self._lock:
             self.load = v
+        self.pub_load.publish(Float64(data=v))
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response):
         with self._lock:

@@ -148,7 +148,7 @@ def test_load_gain_derivation():
 
 def test_usb6008_profile():
     assert USB6008.ao_lsb == pytest.approx(5.0 / 4095)
-    assert USB6008.ai_lsb == pytest.approx(20.0 / 4095)
+    assert USB6008.ai_lsb == pytest.approx(20.0 / 4096)
     v, clamped = dac([-1.0, 0.0, 2.0004, 5.0, 7.5, 1e9])
     np.testing.assert_allclose(v[[0, 1, 3, 4, 5]], [0.0, 0.0, 5.0, 5.0, 5.0])
     assert abs(v[2] - 2.0004) <= USB6008.ao_lsb / 2
@@ -158,8 +158,9 @@ def test_usb6008_profile():
     assert v.tolist() == [-1.0, 7.5] and not clamped.any()
     no_q, _ = dac([2.0004], USB6008.with_(ao_quantize=False))
     assert no_q[0] == 2.0004
-    r = adc([-12.0, 0.001, 3.3333, 11.0])
-    assert r[0] == -10.0 and r[3] == 10.0
+    r = adc([-12.0, 0.001, 3.3333, 11.0, 0.0])
+    assert r[0] == -10.0 and r[3] == 10.0 - USB6008.ai_lsb and r[4] == 0.0
+    assert r[1] == 0.0
     assert abs(r[2] - 3.3333) <= USB6008.ai_lsb / 2
     assert adc([3.3333], USB6008.with_(ai_quantize=False))[0] == 3.3333
     q = quantize(np.linspace(0, 5, 10001), 0, 5, 12)
@@ -175,7 +176,7 @@ def test_plant_applies_profile():
     assert run.clamped[0].tolist() == [True, False, True]
     # reported speed saturates at the ADC range times speed_per_volt
     big = Plant((1e6,), (1.0, 10.0), 1e-3).simulate(np.full(500, 5.0))
-    assert np.max(big.speed) == pytest.approx(10.0 * DEFAULT_SPEED_PER_VOLT)
+    assert np.max(big.speed) == pytest.approx((10.0 - USB6008.ai_lsb) * DEFAULT_SPEED_PER_VOLT)
 
 
 @pytest.mark.parametrize('kwargs, match', [

@@ -1,0 +1,173 @@
+"""sim_plant as a running node (in-process, private context): rate, safety, clocks."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pmsm_daq_bridge.plant import Plant
+from pmsm_daq_bridge.sim_plant_node import SimPlantNode
+from rclpy.parameter import Parameter
+from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
+
+NS = '/pmsm'
+
+
+def stamp_ns(m) -> int:
+    return m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+
+
+def make(ros, **params) -> SimPlantNode:
+    over = [Parameter(k, value=v) for k, v in params.items()]
+    return ros.add(SimPlantNode(context=ros.context, namespace=NS, parameter_overrides=over))
+
+
+def test_wall_clock_publishes_and_follows_the_command(ros, probe_factory):
+    plant = make(ros)
+    probe = probe_factory('sim_plant', answer=lambda m: 2.0)
+    assert ros.spin_until(lambda: len(probe.samples) >= 1500, 15.0)
+    s = probe.samples
+    assert all(m.name == ['motor'] and len(m.velocity) == 1 for m in s)
+    stamps = np.array([stamp_ns(m) for m in s])
+    assert np.all(np.diff(stamps) > 0)
+    # 1 kHz: median spacing of the stamps within 10 % of 1 ms (timing is measured in bench/)
+    assert abs(np.median(np.diff(stamps)) - 1e6) < 1e5
+    final = s[-1].velocity[0]
+    assert final == pytest.approx(2.0 * 2.144e4 / 22044.0 * 10 * math.pi, rel=5e-3)
+    assert plant.guard.counters.rejected == 0 and plant.guard.counters.clamped == 0
+
+
+def test_wall_nan_clamp_and_watchdog(ros, probe_factory):
+    plant = make(ros, command_timeout=0.05)
+    probe = probe_factory('sim_plant')
+    probe.answer = lambda m: 2.0
+    assert ros.spin_until(lambda: probe.applied and probe.applied[-1] == pytest.approx(
+        2.0, abs=2e-3), 10.0)
+    # NaN / inf: rejected, counted, the last valid command held
+    probe.answer = lambda m: math.nan if len(probe.samples) % 2 else math.inf
+    n0 = len(probe.applied)
+    assert ros.spin_until(lambda: plant.guard.counters.rejected >= 20, 5.0)
+    held = probe.applied[n0 + 5:]
+    assert held and all(v == pytest.approx(2.0, abs=2e-3) for v in held)
+    # out of range: clamped to the DAC range and counted
+    probe.answer = lambda m: 7.5
+    assert ros.spin_until(lambda: probe.applied[-1] == 5.0, 5.0)
+    assert plant.guard.counters.clamped > 0
+    probe.answer = lambda m: -3.0
+    assert ros.spin_until(lambda: probe.applied[-1] == 0.0, 5.0)
+    probe.answer = lambda m: 3.0
+    assert ros.spin_until(lambda: probe.applied[-1] == pytest.approx(3.0, abs=2e-3), 5.0)
+    # commands stop: 0 V after command_timeout, a stale event; they return: back to 3 V
+    probe.answer = None
+    stale0 = plant.guard.counters.stale_events
+    assert ros.spin_until(lambda: probe.applied[-1] == 0.0, 5.0)
+    assert plant.guard.counters.stale_events == stale0 + 1
+    probe.answer = lambda m: 3.0
+    assert ros.spin_until(lambda: probe.applied[-1] == pytest.approx(3.0, abs=2e-3), 5.0)
+    # NaN load torque rejected too
+    probe.pub_load.publish(Float64(data=math.nan))
+    assert ros.spin_until(lambda: plant.load_rejected == 1, 5.0)
+    assert plant.load == 0.0
+
+
+def test_parameter_refusals_with_reasons(ros, probe_factory):
+    plant = make(ros)
+    probe = probe_factory('sim_plant')
+    r = probe.set_params(ros, rate_hz=500.0)
+    assert not r[0].successful and 'read-only' in r[0].reason
+    r = probe.set_params(ros, u_max=10.0)
+    assert not r[0].successful and 'read-only' in r[0].reason
+    r = probe.set_params(ros, noise_std=5.0)
+    assert not r[0].successful and 'out of range' in r[0].reason
+    r = probe.set_params(ros, command_timeout=0.0)
+    assert not r[0].successful and 'out of range' in r[0].reason
+    r = probe.set_params(ros, load_gain=-0.5)
+    assert not r[0].successful and 'load_gain' in r[0].reason
+    r = probe.set_params(ros, hold_timeout=math.nan)
+    assert not r[0].successful
+    assert plant.plant.noise_std == 0.0
+    r = probe.set_params(ros, noise_std=0.01, load_gain=1.5)
+    assert all(x.successful for x in r)
+    assert plant.plant.noise_std == 0.01 and plant.plant.load_gain == 1.5
+
+
+def _lockstep_reference(n: int, u: float) -> np.ndarray:
+    return Plant(ts=1e-3).simulate(np.full(n, u)).speed
+
+
+def test_lockstep_answers_drive_the_loop_exactly(ros, probe_factory):
+    plant = make(ros, clock='lockstep')
+    probe = probe_factory('sim_plant', answer=lambda m: 1.0)
+    assert ros.spin_until(lambda: len(probe.samples) >= 400, 15.0)
+    plant.set_parameters([Parameter('paused', value=True)])
+    ros.spin_for(0.1)
+    s = probe.samples
+    stamps = [stamp_ns(m) for m in s]
+    assert stamps == [k * 1_000_000 for k in range(len(s))]
+    speeds = np.array([m.velocity[0] for m in s])
+    np.testing.assert_array_equal(speeds, _lockstep_reference(len(s), 1.0))
+    assert plant.hold_timeouts == 0
+    # /clock carries the sample times
+    assert probe.clock[:len(s)] == stamps[:len(probe.clock)]
+    assert len(probe.clock) >= len(s)
+
+
+def test_lockstep_pause_at_resume_and_reset(ros, probe_factory):
+    plant = make(ros, clock='lockstep', pause_at=0.1)
+    probe = probe_factory('sim_plant', answer=lambda m: 1.0)
+    assert ros.spin_until(lambda: plant.get_parameter('paused').value, 15.0)
+    ros.spin_for(0.2)
+    assert len(probe.samples) == 100                       # t = 0 .. 0.099 s
+    assert stamp_ns(probe.samples[-1]) == 99_000_000
+    assert plant.get_parameter('pause_at').value == -1.0
+    r = probe.set_params(ros, paused=False)
+    assert r[0].successful
+    assert ros.spin_until(lambda: len(probe.samples) >= 200, 10.0)
+    assert stamp_ns(probe.samples[100]) == 100_000_000
+    # reset: at rest, sample time 0
+    cli = probe.node.create_client(Trigger, f'{NS}/sim_plant/reset')
+    n0 = len(probe.samples)
+    resp = ros.call(cli, Trigger.Request())
+    assert resp is not None and resp.success
+    assert ros.spin_until(lambda: any(stamp_ns(m) == 0 for m in probe.samples[n0:]), 5.0)
+    after = [m for m in probe.samples[n0:] if stamp_ns(m) == 0]
+    assert after[0].velocity[0] == 0.0
+    assert ros.spin_until(lambda: 0.0 in probe.applied, 5.0)
+
+
+def test_lockstep_hold_timeout_and_sim_time_watchdog(ros, probe_factory):
+    plant = make(ros, clock='lockstep', hold_timeout=0.01, command_timeout=0.005)
+    probe = probe_factory('sim_plant')  # a command publisher that never answers
+    probe.command(2.0)
+    assert ros.spin_until(lambda: len(probe.samples) >= 20, 10.0)
+    assert plant.hold_timeouts >= 18  # the first command may answer sample 0
+    # the 2 V command counts for 5 ms of sample time, then the watchdog applies 0 V
+    assert probe.applied[0] == pytest.approx(2.0, abs=2e-3)
+    assert ros.spin_until(lambda: len(probe.applied) >= 10, 5.0)
+    assert probe.applied[9] == 0.0
+    assert plant.guard.counters.stale_events == 1
+
+
+def test_load_torque_lowers_the_speed(ros, probe_factory):
+    plant = make(ros, clock='lockstep', pause_at=0.5)
+    probe = probe_factory('sim_plant', answer=lambda m: 2.0)
+    assert ros.spin_until(lambda: plant.get_parameter('paused').value, 15.0)
+    free = probe.samples[-1].velocity[0]
+    probe.pub_load.publish(Float64(data=0.5))
+    assert ros.spin_until(lambda: probe.loads == [0.5], 5.0)
+    probe.set_params(ros, pause_at=1.0, paused=False)
+    assert ros.spin_until(lambda: len(probe.samples) >= 1000, 15.0)
+    drop = free - probe.samples[999].velocity[0]
+    # T_L / B of the motor data (doc/plant.md), within the ADC step
+    assert drop == pytest.approx(0.5 / 0.0462726, abs=0.2)
+
+
+def test_shutdown_applies_zero_volts(ros, probe_factory):
+    plant = make(ros)
+    probe = probe_factory('sim_plant', answer=lambda m: 2.5)
+    assert ros.spin_until(lambda: probe.applied and probe.applied[-1] > 2.4, 10.0)
+    plant.stop()
+    assert ros.spin_until(lambda: probe.applied[-1] == 0.0, 5.0)
+    assert plant.applied == 0.0
