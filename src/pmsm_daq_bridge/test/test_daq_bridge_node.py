@@ -1,0 +1,109 @@
+"""daq_bridge as a running node with the fake backend: conversion, safety, errors, shutdown;
+and the process without the NI-DAQmx runtime."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from pmsm_daq_bridge.backends import FakeBackend
+from pmsm_daq_bridge.daq_bridge_node import DaqBridgeNode
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+
+NS = '/pmsm'
+SPV = 10 * math.pi
+
+
+def make(ros, backend=None, **params) -> DaqBridgeNode:
+    params.setdefault('backend', 'fake')
+    params.setdefault('rate_hz', 200.0)
+    over = [Parameter(k, value=v) for k, v in params.items()]
+    return ros.add(DaqBridgeNode(context=ros.context, namespace=NS, parameter_overrides=over,
+                                 backend=backend))
+
+
+def test_conversion_clamp_nan_and_watchdog(ros, probe_factory):
+    bridge = make(ros, command_timeout=0.1)
+    fake = bridge.backend
+    assert isinstance(fake, FakeBackend)
+    probe = probe_factory('daq_bridge', answer=lambda m: 2.0)
+    assert ros.spin_until(lambda: len(probe.samples) >= 300, 15.0)
+    # speed = the device's speed-volts times speed_per_volt; the device saw 2 V
+    last = probe.samples[-1]
+    assert last.name == ['motor']
+    assert last.velocity[0] == pytest.approx(2.0 * 2.144e4 / 22044.0 * SPV, rel=2e-3)
+    assert 2.0 in fake.writes
+    probe.answer = lambda m: 9.0
+    assert ros.spin_until(lambda: fake.writes[-1] == 5.0, 5.0)
+    assert bridge.guard.counters.clamped > 0
+    probe.answer = lambda m: math.nan
+    n = len(fake.writes)
+    assert ros.spin_until(lambda: bridge.guard.counters.rejected >= 5, 5.0)
+    assert all(w == 5.0 for w in fake.writes[n:])   # last valid command held
+    probe.answer = None
+    assert ros.spin_until(lambda: fake.writes[-1] == 0.0, 5.0)
+    assert bridge.guard.counters.stale_events >= 1
+    assert all(0.0 <= w <= 5.0 for w in fake.writes)
+
+
+def test_device_error_zero_volts_report_and_reconnect(ros, probe_factory):
+    bridge = make(ros, reconnect_period=0.05, **{'fake.fail_after': 120, 'fake.fail_for': 4})
+    fake = bridge.backend
+    status = []
+    qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    probe = probe_factory('daq_bridge', answer=lambda m: 3.0)
+    probe.node.create_subscription(String, f'{NS}/daq_bridge/status',
+                                   lambda m: status.append(m.data), qos)
+    assert ros.spin_until(lambda: bridge.reconnects >= 1 and len(probe.samples) > 100, 15.0)
+    assert bridge.device_errors >= 1
+    assert any(s.startswith('error: fake device error') for s in status)
+    assert ros.spin_until(lambda: status[-1] == 'connected', 5.0)
+    assert fake.closes >= 1
+    # after the error the output went to 0 V before the device was released
+    assert 0.0 in probe.applied
+    n = len(probe.samples)
+    assert ros.spin_until(lambda: len(probe.samples) > n + 20, 5.0)   # sampling again
+
+
+def test_shutdown_puts_zero_volts(ros, probe_factory):
+    bridge = make(ros)
+    fake = bridge.backend
+    probe = probe_factory('daq_bridge', answer=lambda m: 4.0)
+    assert ros.spin_until(lambda: fake.writes and fake.writes[-1] == 4.0, 10.0)
+    bridge.stop()
+    assert fake.writes[-1] == 0.0 and not fake.is_open
+    assert ros.spin_until(lambda: probe.applied and probe.applied[-1] == 0.0, 5.0)
+
+
+def test_parameter_refusals(ros, probe_factory):
+    make(ros)
+    probe = probe_factory('daq_bridge')
+    r = probe.set_params(ros, device='Dev2')
+    assert not r[0].successful and 'read-only' in r[0].reason
+    r = probe.set_params(ros, command_timeout=-1.0)
+    assert not r[0].successful and 'out of range' in r[0].reason
+    r = probe.set_params(ros, command_timeout=0.5)
+    assert r[0].successful
+
+
+def test_without_nidaqmx_runtime_one_line_and_nonzero_exit(procs):
+    p = procs.start(['daq_bridge', '--ros-args', '-r', '__ns:=/pmsm'], name='daq_bridge')
+    rc = p.popen.wait(60)
+    out = p.output()
+    assert rc != 0
+    assert 'Traceback' not in out
+    lines = [ln for ln in out.splitlines() if ln.strip()]
+    assert len(lines) == 1 and 'NI-DAQmx' in lines[0], out
+
+
+def test_bad_parameters_exit_2_without_traceback(procs):
+    p = procs.start(['sim_plant', '--ros-args', '-p', 'rate_hz:=0.0'], name='sim_plant')
+    assert p.popen.wait(60) == 2
+    out = p.output()
+    assert 'Traceback' not in out and 'rate_hz' in out
+    p = procs.start(['sim_plant', '--ros-args', '-p', 'den:=[0.0, 0.0]'], name='sim_plant')
+    assert p.popen.wait(60) == 2
+    assert 'Traceback' not in p.output()
