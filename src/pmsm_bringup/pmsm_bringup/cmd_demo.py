@@ -1,0 +1,259 @@
+"""``pmsm demo``: the main job. Identify, tune, run Tests 1-3 with PID and FSTOPID, report.
+
+::
+
+    pmsm demo [--clock lockstep|wall] [--runs DIR] [--short] [--no-fuzzy-tune]
+
+One new folder per run, ``runs/<UTC time>/`` (never overwritten). In order, on one graph
+(every node its own process, lockstep by default):
+
+1. start the graph and wait until it is ready;
+2. ``identification/identify`` (chirp of eq. 1, NLS fit, validation), recorded to
+   ``identification/bag``; the chosen model goes to the tuner (``model.num``, ``model.den``);
+3. ``acs_tuner/tune`` for the PID gains (mode pid); they are set on the controller;
+4. ``acs_tuner/tune`` again with Ke and Kde tuned too (mode fstpid), unless
+   ``--no-fuzzy-tune``;
+5. Tests 1-3, each with the ACS-PID, with FSTOPID at the default Ke, Kde, and with FSTOPID at
+   the ACS-tuned gains: nine 3 s experiments, each recorded into ``experiments/<name>/bag``;
+6. the report, ``report.md`` with ``figures/`` (:mod:`pmsm_bringup.report`).
+
+``--short`` shortens every horizon (chirp, validation, ACS colony, 1 s tests) for the test
+suite; the path is the same. Exit codes: 0 done, 1 a phase failed (message says which; every
+process stopped, partial bags finalized, the report of what was done written), 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shlex
+import sys
+import time
+from pathlib import Path
+
+from .graph import GraphError, NodeDied, TerminationRequested, raise_on_termination
+
+__all__ = ['add_demo_arguments', 'run_demo', 'new_run_dir', 'SHORT', 'TUNER']
+
+# Tuner parameters of each tune (set on the tuner node before the call).
+TUNER = {
+    'pid': {'tune.mode': 'pid'},
+    'fstpid': {'tune.mode': 'fstpid'},
+}
+# --short: the same path on small horizons (seconds of simulated time, a small colony).
+SHORT = {
+    'identification': {'chirp.duration': 2.0, 'validation.duration': 0.5, 'settle_time': 0.2},
+    'acs_tuner': {'acs.ants': 6, 'acs.iterations': 4},
+    'duration': 1.0,
+    't_step': 0.5,
+}
+
+
+def new_run_dir(root: Path) -> Path:
+    """A new folder ``root/<UTC time>`` (``-2``, ``-3``... if taken); never an existing one."""
+    root.mkdir(parents=True, exist_ok=True)
+    stem = time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())
+    for i in range(1, 1000):
+        d = root / (stem if i == 1 else f'{stem}-{i}')
+        try:
+            d.mkdir()
+            return d
+        except FileExistsError:
+            continue
+    raise GraphError(f'cannot make a new run folder under {root}')
+
+
+def add_demo_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument('--clock', choices=['lockstep', 'wall'], default='lockstep')
+    p.add_argument('--runs', type=Path, default=Path('runs'), metavar='DIR',
+                   help='parent of the run folders (default runs/)')
+    p.add_argument('--short', action='store_true',
+                   help='short horizons everywhere (the test suite uses this)')
+    p.add_argument('--no-fuzzy-tune', action='store_true',
+                   help='skip the ACS tune of Ke, Kde for FSTOPID')
+    p.add_argument('--tests', default='1,2,3', metavar='LIST', help='tests to run (1,2,3)')
+    p.add_argument('--config', type=Path, metavar='YAML', help='graph.yaml to use')
+    p.add_argument('--set', action='append', metavar='NODE.PARAM=VALUE',
+                   help='a start-up parameter override (repeatable)')
+
+
+class Progress:
+    """Progress lines on stderr: ``[  12.3 s] phase: text``."""
+
+    def __init__(self) -> None:
+        self.t0 = time.monotonic()
+
+    def __call__(self, text: str) -> None:
+        print(f'[{time.monotonic() - self.t0:6.1f} s] {text}', file=sys.stderr, flush=True)
+
+
+def _json_answer(ok: bool, msg: str, what: str) -> dict:
+    if not ok:
+        raise GraphError(f'{what} failed: {msg}')
+    try:
+        data = json.loads(msg)
+    except ValueError:
+        raise GraphError(f'{what}: the answer is not JSON: {msg[:200]!r}') from None
+    if not isinstance(data, dict):
+        raise GraphError(f'{what}: the answer is not a JSON object')
+    return data
+
+
+def _record(sess, bag: Path):
+    """Start a recorder on ``bag``; returns its spec (stop with ``sess.sup.stop([name])``)."""
+    from .cmd_experiment import LOOP_TOPICS, _recorder_spec
+
+    spec = _recorder_spec(sess, bag)
+    sess.sup.start(spec)
+    c = sess.client
+    for t in LOOP_TOPICS[:2]:
+        c.spin_until(lambda t=t: spec.name in c.subscribers_of(t), 30.0,
+                     f'the recorder to subscribe to {c.full(t)}')
+    return spec
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    from .cmd_experiment import run_one
+    from .cmd_launch import GraphSession, parse_sets
+    from .experiments import make_experiment
+    from .report import write_report
+
+    say = Progress()
+    try:
+        tests = [int(x) for x in str(args.tests).split(',') if x.strip()]
+        bad = [t for t in tests if t not in (1, 2, 3)]
+        if bad or not tests:
+            raise ValueError
+    except ValueError:
+        print(f'pmsm demo: --tests {args.tests!r}: expected a list of 1, 2, 3', file=sys.stderr)
+        return 2
+    try:
+        overrides = parse_sets(args.set)
+        run = new_run_dir(args.runs)
+    except (GraphError, OSError) as exc:
+        print(f'pmsm demo: {exc}', file=sys.stderr)
+        return 2
+    ident_dir = run / 'identification'
+    ov = {'identification': {'model_path': str(ident_dir / 'model.yaml'),
+                             'figure_dir': str(ident_dir / 'figures'),
+                             'reset_plant': True}}
+    if args.short:
+        for node in ('identification', 'acs_tuner'):
+            ov.setdefault(node, {}).update(SHORT[node])
+    for node, vals in overrides.items():
+        ov.setdefault(node, {}).update(vals)
+    meta = {'command': 'pmsm demo ' + ' '.join(shlex.quote(a) for a in sys.argv[2:]),
+            'started': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime()),
+            'clock': args.clock, 'short': bool(args.short), 'phases': {}, 'errors': [],
+            'overrides': ov}
+    say(f'run folder {run}')
+    try:
+        sess = GraphSession(run / 'logs', args.config, clock=args.clock, overrides=ov,
+                            say=say)
+    except GraphError as exc:
+        print(f'pmsm demo: {exc}', file=sys.stderr)
+        return 2
+    spv = float(sess.cfg.common.get('speed_per_volt', 10 * math.pi))
+    meta['speed_per_volt'] = spv
+    raise_on_termination()
+    rc = 0
+    t_all = time.monotonic()
+
+    def phase(name: str, t0: float) -> None:
+        meta['phases'][name] = round(time.monotonic() - t0, 3)
+
+    try:
+        t0 = time.monotonic()
+        say('starting the graph: ' + ', '.join(s.name for s in sess.specs))
+        sess.start()
+        phase('start graph', t0)
+        say(f'graph ready ({meta["phases"]["start graph"]:.1f} s)')
+        c = sess.client
+        ctrl = next(s.name for s in sess.specs if s.role == 'controller')
+        plant = next(s.name for s in sess.specs if s.role == 'plant')
+        tuner = next(s.name for s in sess.specs if s.role == 'tuner')
+        ident = next(s.name for s in sess.specs if s.role == 'identification')
+        defaults = c.get_parameters(ctrl, ['ke', 'kde'])
+
+        # -- identification ---------------------------------------------------------------
+        t0 = time.monotonic()
+        c.set_parameters(plant, {'pause_at': -1.0, 'paused': False})
+        rec = _record(sess, ident_dir / 'bag')
+        say('identify: chirp, fit, validation ...')
+        try:
+            ok, msg = c.trigger(f'{ident}/identify', timeout=300.0)
+        finally:
+            sess.sup.stop([rec.name])
+        idres = _json_answer(ok, msg, 'identification')
+        (run / 'identify.json').write_text(json.dumps(idres, indent=2) + '\n')
+        phase('identify', t0)
+        say(f'identify: {idres.get("best")} num={idres.get("num")} den={idres.get("den")}')
+
+        # -- tuning -----------------------------------------------------------------------
+        t0 = time.monotonic()
+        c.set_parameters(tuner, TUNER['pid'])
+        say('tune: ACS on the PID gains ...')
+        tune_pid = _json_answer(*c.trigger(f'{tuner}/tune', timeout=300.0), 'tune (pid)')
+        (run / 'tune_pid.json').write_text(json.dumps(tune_pid, indent=2) + '\n')
+        phase('tune pid', t0)
+        gains = {k: float(tune_pid['gains'][k]) for k in ('kp', 'ki', 'kd')}
+        say('tune: ' + ', '.join(f'{k}={v:.5g}' for k, v in gains.items()))
+        gains_f = None
+        if not args.no_fuzzy_tune:
+            t0 = time.monotonic()
+            c.set_parameters(tuner, TUNER['fstpid'])
+            say('tune: ACS on Kp, Ki, Kd, Ke, Kde for FSTOPID ...')
+            tune_f = _json_answer(*c.trigger(f'{tuner}/tune', timeout=300.0), 'tune (fstpid)')
+            (run / 'tune_fstpid.json').write_text(json.dumps(tune_f, indent=2) + '\n')
+            phase('tune fstpid', t0)
+            gains_f = {k: float(v) for k, v in tune_f['gains'].items()
+                       if k in ('kp', 'ki', 'kd', 'ke', 'kde')}
+            say('tune: ' + ', '.join(f'{k}={v:.5g}' for k, v in gains_f.items()))
+
+        # -- experiments ------------------------------------------------------------------
+        variants = [('pid', {'mode': 'pid', **gains}),
+                    ('fstpid', {'mode': 'fstpid', **gains, **defaults})]
+        if gains_f:
+            variants.append(('fstpid_acs', {'mode': 'fstpid', **gains_f}))
+        t0 = time.monotonic()
+        kw = {'duration': SHORT['duration'], 't_step': SHORT['t_step']} if args.short else {}
+        for n in tests:
+            exp = make_experiment(n, spv, **kw)
+            for v, params in variants:
+                name = f'test{n}_{v}'
+                res = run_one(sess, exp, params, run / 'experiments', name)
+                m = res['metrics']
+                st = m['settling_time']
+                say(f'{name}: settling {"not settled" if st is None else f"{st:.4f} s"}, '
+                    f'overshoot {m["overshoot_percent"]:.2f} %, iae {m["iae"]:.4g}')
+        phase('experiments', t0)
+    except NodeDied as exc:
+        meta['errors'].append(str(exc).splitlines()[0])
+        print(f'pmsm demo: {exc}\npmsm demo: stopping the graph', file=sys.stderr)
+        rc = 1
+    except GraphError as exc:
+        meta['errors'].append(str(exc))
+        print(f'pmsm demo: {exc}', file=sys.stderr)
+        rc = 1
+    except (KeyboardInterrupt, TerminationRequested):
+        meta['errors'].append('interrupted')
+        print('pmsm demo: interrupted; stopping the graph', file=sys.stderr)
+        rc = 130
+    finally:
+        sess.stop()
+        say('graph stopped')
+    try:
+        t0 = time.monotonic()
+        meta['seconds'] = round(time.monotonic() - t_all, 2)
+        (run / 'run.json').write_text(json.dumps(meta, indent=2) + '\n')
+        say('report: figures, margins, time-optimal bounds ...')
+        path = write_report(run, speed_per_volt=spv)
+        phase('report', t0)
+        (run / 'run.json').write_text(json.dumps(meta, indent=2) + '\n')
+        say(f'report: {path}')
+    except Exception as exc:  # noqa: BLE001 - the report must not hide the run's own status
+        print(f'pmsm demo: report failed: {type(exc).__name__}: {exc}', file=sys.stderr)
+        rc = rc or 1
+    print(str(run))
+    return rc

@@ -1,0 +1,527 @@
+"""The run report: Markdown with PNG figures, written into the run folder (no rclpy).
+
+A run folder (``runs/<UTC time>/``, made by ``pmsm demo``) holds::
+
+    run.json                      what ran, with which settings, how long each phase took
+    identify.json                 the identification node's answer (chosen model, fits)
+    identification/model.yaml     every fitted candidate; identification/figures/*.png
+    tune_pid.json                 the tuner's answer for the PID gains (ACS)
+    tune_fstpid.json              the tuner's answer with Ke, Kde tuned too (optional)
+    experiments/<name>/           bag/, trace.npz, result.json per experiment
+                                  (<name> = test<N>_<pid|fstpid|fstpid_acs>)
+
+:func:`write_report` adds ``report.md`` and ``figures/``. What it computes itself:
+
+* the loop of the tuned PID, ``L(z) = C(z) P(z)`` at the loop period ``Ts`` (discrete, 1 kHz),
+  with ``P(z)`` the ZOH discretization of the identified model and ``C(z)`` the controller's
+  discrete law as implemented in ``pmsm_controller.law`` (integral updated after the output,
+  derivative through the first-order filter of time constant ``Tf``, backward Euler)::
+
+      C(z) = Kp + Ki Ts / (z - 1) + Kd (a / Ts) (z - 1) / (z - (1 - a)),   a = Ts / (Tf + Ts)
+
+  and its gain and phase margins (``control.margin``), and the closed-loop poles;
+* the time-optimal settling bound of each test under the 0..5 V limit
+  (:func:`pmsm_bringup.timeopt.time_optimal_settling` on the identified model) and each
+  controller's distance from it;
+* the check of the paper's claim: per test, FSTOPID settles faster than the PID (2 % band) and
+  removes the steady-state error faster (the time after which ``|e|`` stays below 1 % of the
+  step, ``error_removal_time``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .experiments import METRIC_KEYS, Trace, make_experiment
+
+__all__ = ['TABLE1', 'TABLE2', 'pid_tf', 'loop_analysis', 'write_report', 'error_removal_time']
+
+TABLE1 = {'k': 2.144e4, 'a': 1.0, 'b': 92.0, 'c': 2.2044e4}
+"""The paper's identified model (Table 1), speed-V per command V."""
+TABLE2 = {'kp': 60.0, 'ki': 20.0, 'kd': 3.0}
+"""The paper's ACS gains (Table 2), in the paper's units (V of command per V of speed)."""
+VARIANTS = ('pid', 'fstpid', 'fstpid_acs')
+LABELS = {'pid': 'ACS-PID', 'fstpid': 'FSTOPID (default Ke, Kde)',
+          'fstpid_acs': 'FSTOPID (ACS-tuned Ke, Kde)'}
+UNITS = {'rise_time': 's', 'overshoot_percent': '%', 'settling_time': 's',
+         'steady_state_error': 'rad/s', 'iae': 'rad', 'error_removal_time': 's'}
+
+
+def pid_tf(kp: float, ki: float, kd: float, ts: float, tf: float = 0.002):
+    """The controller's discrete PID as a python-control transfer function (module docstring)."""
+    import control
+
+    z = control.tf([1.0, 0.0], [1.0], ts)
+    a = ts / (tf + ts)
+    c = kp + ki * ts / (z - 1)
+    if kd:
+        c = c + kd * (a / ts) * (z - 1) / (z - (1 - a))
+    return c
+
+
+def loop_analysis(num, den, kp: float, ki: float, kd: float, ts: float = 1e-3,
+                  tf: float = 0.002) -> dict:
+    """Margins and closed-loop poles of the discrete PID loop on ``num/den``.
+
+    Parameters
+    ----------
+    num, den : sequence of float
+        Plant ``G(s)`` [output unit per V], e.g. rad/s per V.
+    kp, ki, kd : float
+        Gains in the matching units (V per output unit, ...).
+    ts : float [s]
+    tf : float [s]
+        Derivative filter time constant.
+
+    Returns
+    -------
+    dict
+        ``gain_margin`` (ratio and dB), ``phase_margin`` [deg], crossover frequencies
+        [rad/s], ``max_pole_magnitude`` and ``stable`` of the closed loop.
+    """
+    import warnings
+
+    import control
+
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore')
+        p = control.c2d(control.tf(list(num), list(den)), ts, method='zoh')
+        loop = pid_tf(kp, ki, kd, ts, tf) * p
+        cl = control.feedback(loop, 1)
+        poles = np.asarray(control.poles(cl))
+        gm, pm, wcg, wcp = control.margin(loop)
+    mag = float(np.max(np.abs(poles))) if poles.size else 0.0
+
+    def fin(x):
+        x = float(x)
+        return x if math.isfinite(x) else None
+
+    return {
+        'ts': ts, 'd_filter_tau': tf, 'kp': kp, 'ki': ki, 'kd': kd,
+        'gain_margin': fin(gm),
+        'gain_margin_db': fin(20 * math.log10(gm)) if gm and math.isfinite(gm) and gm > 0
+        else None,
+        'phase_margin_deg': fin(pm),
+        'gain_crossover_rad_s': fin(wcp),
+        'phase_crossover_rad_s': fin(wcg),
+        'max_pole_magnitude': mag,
+        'stable': bool(mag < 1.0),
+    }
+
+
+def continuous_poles(num, den, kp: float, ki: float, kd: float) -> np.ndarray:
+    """Closed-loop poles of the ideal continuous PID ``Kp + Ki/s + Kd s`` on ``num/den``."""
+    num = np.asarray(num, float)
+    den = np.asarray(den, float)
+    char = np.polyadd(np.polymul(den, [1.0, 0.0]), np.polymul(num, [kd, kp, ki]))
+    return np.roots(char)
+
+
+def error_removal_time(t, y, r: float, amp: float, t_step: float, band: float = 0.01):
+    """Time from ``t_step`` after which ``|r - y| < band |amp|`` for good [s] (None: never)."""
+    t = np.asarray(t)
+    y = np.asarray(y)
+    sel = t >= t_step - 1e-9
+    t, y = t[sel], y[sel]
+    out = np.abs(r - y) >= band * abs(amp)
+    if not out.any():
+        return 0.0
+    last = int(np.nonzero(out)[0][-1])
+    if last >= t.size - 1:
+        return None
+    return float(t[last + 1] - t_step)
+
+
+def _load(path: Path):
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _fmt(v, digits: int = 4) -> str:
+    if v is None:
+        return 'n/a'
+    if isinstance(v, bool):
+        return 'yes' if v else 'no'
+    if isinstance(v, (int, float)):
+        if not math.isfinite(v):
+            return 'n/a'
+        return f'{v:.{digits}g}'
+    return str(v)
+
+
+def _paper_units(model: dict, spv: float) -> dict | None:
+    """``k, a, b, c`` of a second-order model in the paper's units (a = 1)."""
+    num = [x for x in model.get('num', []) if x != 0]
+    den = model.get('den', [])
+    if len(den) != 3 or len(num) != 1:
+        return None
+    return {'k': num[0] / spv / den[0], 'a': 1.0, 'b': den[1] / den[0], 'c': den[2] / den[0]}
+
+
+def _experiments(run: Path) -> dict:
+    out = {}
+    for d in sorted((run / 'experiments').glob('*')):
+        res = _load(d / 'result.json')
+        if res is None:
+            continue
+        tr = Trace.from_npz(d / 'trace.npz') if (d / 'trace.npz').exists() else None
+        out[d.name] = (res, tr)
+    return out
+
+
+def _plot_tests(run: Path, figs: Path, exps: dict, spv: float) -> dict:
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    colors = {'pid': 'tab:blue', 'fstpid': 'tab:red', 'fstpid_acs': 'tab:green'}
+    out = {}
+    for n in (1, 2, 3):
+        have = [(v, exps[f'test{n}_{v}']) for v in VARIANTS if f'test{n}_{v}' in exps]
+        have = [(v, rt) for v, rt in have if rt[1] is not None]
+        if not have:
+            continue
+        exp = make_experiment(n, spv)
+        names = {}
+        for kind in ('speed', 'u'):
+            zoom = exp.t_step if n > 1 else 0.0
+            fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), gridspec_kw={'width_ratios': [3, 2]})
+            for ax, (lo, hi) in zip(axes, ((0.0, exp.duration), (zoom - 0.02, zoom + 0.3)),
+                                    strict=True):
+                for v, (_res, tr) in have:
+                    data = tr.speed if kind == 'speed' else tr.u
+                    sel = (tr.t >= lo) & (tr.t <= hi)
+                    ax.plot(tr.t[sel], data[sel], color=colors[v], lw=1.0, label=LABELS[v])
+                if kind == 'speed':
+                    tt = np.linspace(lo, hi, 600)
+                    ax.plot(tt, exp.reference_at(tt), 'k--', lw=0.8, label='reference')
+                    ax.set_ylabel('speed [rad/s]')
+                else:
+                    ax.axhline(5.0, color='0.6', lw=0.6, ls=':')
+                    ax.axhline(0.0, color='0.6', lw=0.6, ls=':')
+                    ax.set_ylabel('controller output [V]')
+                ax.set_xlim(lo, hi)
+                ax.set_xlabel('time [s]')
+                ax.grid(alpha=0.3)
+            axes[0].set_title(f'Test {n}: {exp.description}', fontsize=9)
+            axes[1].set_title('zoom after the step', fontsize=9)
+            axes[0].legend(fontsize=7, loc='lower right' if kind == 'speed' else 'upper right')
+            fig.tight_layout()
+            name = f'test{n}_{kind}.png'
+            fig.savefig(figs / name, dpi=110)
+            plt.close(fig)
+            names[kind] = name
+        out[n] = names
+    return out
+
+
+def _plot_convergence(figs: Path, tunes: dict) -> str | None:
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    series = []
+    for label, t in tunes.items():
+        h = (t or {}).get('history')
+        if isinstance(h, dict):
+            h = h.get('best_cost') or h.get('best')
+        if isinstance(h, list) and h:
+            vals = [x.get('best_cost', x.get('cost')) if isinstance(x, dict) else x for x in h]
+            vals = [float(v) for v in vals if v is not None]
+            if vals:
+                series.append((label, vals))
+    if not series:
+        return None
+    fig, ax = plt.subplots(figsize=(6.5, 3.5))
+    for label, vals in series:
+        ax.plot(np.arange(1, len(vals) + 1), vals, marker='.', lw=1.0, label=label)
+    ax.set_xlabel('iteration')
+    ax.set_ylabel('best cost so far')
+    if all(v > 0 for _, vals in series for v in vals):
+        ax.set_yscale('log')
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title('ACS convergence', fontsize=9)
+    fig.tight_layout()
+    fig.savefig(figs / 'acs_convergence.png', dpi=110)
+    plt.close(fig)
+    return 'acs_convergence.png'
+
+
+def _plot_timeopt(figs: Path, bounds: dict, exps: dict, spv: float) -> str | None:
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    have = [n for n in (1, 2, 3) if bounds.get(n) and bounds[n].get('u') is not None]
+    if not have:
+        return None
+    fig, axes = plt.subplots(2, len(have), figsize=(4 * len(have), 5), squeeze=False)
+    for j, n in enumerate(have):
+        b = bounds[n]
+        exp = make_experiment(n, spv)
+        t = exp.t_step + np.arange(b['y'].size) * b['ts']
+        axes[0, j].plot(t, b['y'], 'k', lw=1.0, label='time-optimal')
+        for v, c in (('pid', 'tab:blue'), ('fstpid', 'tab:red')):
+            rt = exps.get(f'test{n}_{v}')
+            if rt and rt[1] is not None:
+                tr = rt[1]
+                sel = (tr.t >= exp.t_step) & (tr.t <= t[-1])
+                axes[0, j].plot(tr.t[sel], tr.speed[sel], color=c, lw=0.8, label=LABELS[v])
+        axes[0, j].axhline(exp.reference, color='0.5', ls='--', lw=0.6)
+        axes[0, j].set_title(f'Test {n}: settling bound {b["settling_time"] * 1e3:.0f} ms',
+                             fontsize=9)
+        axes[0, j].set_ylabel('speed [rad/s]')
+        axes[1, j].step(t, b['u'], 'k', where='post', lw=0.8)
+        axes[1, j].set_ylabel('u [V]')
+        axes[1, j].set_xlabel('time [s]')
+        for ax in axes[:, j]:
+            ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(figs / 'time_optimal.png', dpi=110)
+    plt.close(fig)
+    return 'time_optimal.png'
+
+
+def _bounds(model_num, model_den, spv: float, ts: float) -> dict:
+    from pmsm_daq_bridge.plant import load_gain_v_per_nm
+
+    from .timeopt import time_optimal_settling
+
+    out = {}
+    try:
+        gl = load_gain_v_per_nm([x / spv for x in model_num], model_den, spv)
+    except ValueError:
+        gl = 0.0
+    for n in (1, 2, 3):
+        exp = make_experiment(n, spv)
+        load = exp.segments[-1][2]
+        try:
+            res = time_optimal_settling(model_num, model_den, ts, exp.reference, exp.y0,
+                                        load_offset=gl * load, hold=0.3,
+                                        t_max=min(1.0, exp.duration - exp.t_step - 0.3))
+        except ValueError:
+            continue
+        out[n] = {'settling_time': res.settling_time, 'u': res.u, 'y': res.y, 'ts': res.ts,
+                  'lp_solves': res.lp_solves, 'load_gain': gl}
+    return out
+
+
+def write_report(run: Path | str, ts: float = 1e-3, speed_per_volt: float = 10 * math.pi,
+                 timeopt: bool = True) -> Path:
+    """Write ``report.md`` and ``figures/*.png`` into the run folder; returns the report path."""
+    run = Path(run)
+    if not run.is_dir():
+        raise FileNotFoundError(f'{run}: no such run folder')
+    figs = run / 'figures'
+    figs.mkdir(exist_ok=True)
+    meta = _load(run / 'run.json') or {}
+    spv = float(meta.get('speed_per_volt', speed_per_volt))
+    ident = _load(run / 'identify.json')
+    tunes = {'ACS-PID (Kp, Ki, Kd)': _load(run / 'tune_pid.json'),
+             'ACS-FSTOPID (Kp, Ki, Kd, Ke, Kde)': _load(run / 'tune_fstpid.json')}
+    exps = _experiments(run)
+    L: list[str] = []
+    w = L.append
+    w(f'# Run report: {run.name}\n')
+    if meta:
+        w(f'Clock: **{meta.get("clock", "?")}**; started {meta.get("started", "?")}; '
+          f'total {_fmt(meta.get("seconds"))} s. Command: `{meta.get("command", "")}`.\n')
+        phases = meta.get('phases') or {}
+        if phases:
+            w('| phase | seconds |\n| --- | --- |')
+            for k, v in phases.items():
+                w(f'| {k} | {_fmt(v, 3)} |')
+            w('')
+        if meta.get('errors'):
+            w('**Errors during the run:**\n')
+            for e in meta['errors']:
+                w(f'- {e}')
+            w('')
+
+    # -- identification --------------------------------------------------------------
+    w('## 1. Identified model (vs Table 1)\n')
+    model_num = model_den = None
+    if ident:
+        model_num, model_den = ident.get('num'), ident.get('den')
+        w(f'Chosen structure: **{ident.get("best")}**. {ident.get("explanation", "")}\n')
+        pu = _paper_units({'num': model_num, 'den': model_den}, spv)
+        if pu:
+            w('| coefficient | identified | Table 1 | difference |\n| --- | --- | --- | --- |')
+            for k in ('a', 'b', 'c', 'k'):
+                d = (pu[k] - TABLE1[k]) / TABLE1[k] * 100
+                w(f'| {k} | {pu[k]:.5g} | {TABLE1[k]:.5g} | {d:+.2f} % |')
+            w('')
+        else:
+            w(f'Model (rad/s per V): num = {model_num}, den = {model_den} (not second order, '
+              'no coefficient-by-coefficient comparison with Table 1).\n')
+        fits = ident.get('mean_fit_percent') or {}
+        if fits:
+            w('Mean validation fit (step, square, sine), per candidate: '
+              + ', '.join(f'{k} {_fmt(v)} %' for k, v in fits.items()) + '\n')
+        fdir = run / 'identification' / 'figures'
+        for png in sorted(fdir.glob('*.png')) if fdir.is_dir() else []:
+            w(f'![{png.stem}]({png.relative_to(run)})\n')
+    else:
+        w('_No identification result in this run (identify.json missing)._\n')
+
+    # -- tuning ------------------------------------------------------------------------
+    w('## 2. ACS tuning and the gains (vs Table 2)\n')
+    conv = _plot_convergence(figs, tunes)
+    if conv:
+        w(f'![ACS convergence](figures/{conv})\n')
+    tp = tunes['ACS-PID (Kp, Ki, Kd)']
+    gains = (tp or {}).get('gains')
+    if gains:
+        w('Gains in the controller\'s units (V per rad/s of error) and in the paper\'s (V per '
+          f'V of speed signal, times speed_per_volt = {spv:.5g}):\n')
+        w('| gain | ACS here | paper units | Table 2 |\n| --- | --- | --- | --- |')
+        for k in ('kp', 'ki', 'kd'):
+            w(f'| {k} | {gains[k]:.5g} | {gains[k] * spv:.5g} | {TABLE2[k]:g} |')
+        w('')
+        w(f'ACS cost {_fmt(tp.get("cost"))}, {tp.get("evaluations", "?")} evaluations in '
+          f'{_fmt(tp.get("seconds"))} s.')
+        tf_ = tunes['ACS-FSTOPID (Kp, Ki, Kd, Ke, Kde)']
+        if tf_ and tf_.get('gains'):
+            g2 = tf_['gains']
+            w(' FSTOPID tune: ' + ', '.join(f'{k} = {_fmt(v)}' for k, v in g2.items())
+              + f' (cost {_fmt(tf_.get("cost"))}).')
+        w('')
+    else:
+        w('_No tuning result in this run (tune_pid.json missing)._\n')
+
+    # -- margins -------------------------------------------------------------------------
+    w('## 3. Gain and phase margins of the tuned PID loop\n')
+    if gains and model_num:
+        la = loop_analysis(model_num, model_den, gains['kp'], gains['ki'], gains['kd'], ts)
+        w(f'Discrete loop at {1 / ts:g} Hz (ZOH plant from the identified model, the '
+          'controller\'s own discrete PID with its derivative filter, no saturation):\n')
+        w('| gain margin | phase margin | gain crossover | phase crossover | closed loop |\n'
+          '| --- | --- | --- | --- | --- |')
+        w(f'| {_fmt(la["gain_margin_db"])} dB ({_fmt(la["gain_margin"])}x) | '
+          f'{_fmt(la["phase_margin_deg"])} deg | {_fmt(la["gain_crossover_rad_s"])} rad/s | '
+          f'{_fmt(la["phase_crossover_rad_s"])} rad/s | max pole |z| = '
+          f'{la["max_pole_magnitude"]:.4f} ({"stable" if la["stable"] else "UNSTABLE"}) |\n')
+        pg = {k: v / spv for k, v in TABLE2.items()}
+        lp = loop_analysis(model_num, model_den, pg['kp'], pg['ki'], pg['kd'], ts)
+        cp = continuous_poles(model_num, model_den, pg['kp'], pg['ki'], pg['kd'])
+        w(f'The paper\'s Table 2 gains (60, 20, 3 in its units) on the same loop: max '
+          f'closed-loop pole |z| = {lp["max_pole_magnitude"]:.3f} '
+          f'({"stable" if lp["stable"] else "unstable"}) at {1 / ts:g} Hz, while the ideal '
+          f'continuous PID would be {"stable" if np.all(cp.real < 0) else "unstable"} '
+          f'(max Re s = {cp.real.max():.3g}). `pmsm margins --paper` prints this.\n')
+    else:
+        w('_Needs both the model and the tuned gains._\n')
+
+    # -- per test --------------------------------------------------------------------------
+    w('## 4. Tests 1-3: responses and controller outputs\n')
+    plots = _plot_tests(run, figs, exps, spv)
+    bounds = _bounds(model_num, model_den, spv, ts) if (timeopt and model_num) else {}
+    claim_rows = []
+    for n in (1, 2, 3):
+        exp = make_experiment(n, spv)
+        w(f'### Test {n}: {exp.description}\n')
+        if n in plots:
+            w(f'![speed, test {n}](figures/{plots[n]["speed"]})\n')
+            w(f'![controller output, test {n}](figures/{plots[n]["u"]})\n')
+        rows = {}
+        for v in VARIANTS:
+            rt = exps.get(f'test{n}_{v}')
+            if rt is None:
+                continue
+            res, tr = rt
+            m = dict(res['metrics'])
+            if tr is not None:
+                m['error_removal_time'] = error_removal_time(
+                    tr.t, tr.speed, exp.reference, exp.reference - exp.y0, exp.t_step)
+            rows[v] = m
+        if not rows:
+            w('_No experiment recorded._\n')
+            continue
+        keys = [*METRIC_KEYS, 'error_removal_time']
+        best = {}
+        for k in keys:
+            vals = {v: m.get(k) for v, m in rows.items() if m.get(k) is not None}
+            if vals:
+                best[k] = min(vals, key=lambda v, vals=vals: vals[v])
+        w('| controller | ' + ' | '.join(f'{k} [{UNITS[k]}]' for k in keys) + ' |')
+        w('| --- ' * (len(keys) + 1) + '|')
+        for v, m in rows.items():
+            cells = []
+            for k in keys:
+                s = _fmt(m.get(k)) if m.get(k) is not None else 'not settled'
+                cells.append(f'**{s}**' if best.get(k) == v else s)
+            w(f'| {LABELS[v]} | ' + ' | '.join(cells) + ' |')
+        w('\nBold: the best value of the column (smallest). A settling time of "not settled" '
+          'means the 2 % band was not held until the end of the test.\n')
+        b = bounds.get(n)
+        if b and math.isfinite(b['settling_time']):
+            parts = []
+            for v, m in rows.items():
+                st = m.get('settling_time')
+                dist = 'not settled' if st is None else \
+                    f'{(st - b["settling_time"]) * 1e3:+.1f} ms'
+                parts.append(f'{LABELS[v]} {dist}')
+            w(f'Time-optimal settling bound under 0..5 V (LP on the identified model, load '
+              f'referred to the input with g_L = {b["load_gain"]:.4g} V/N m): '
+              f'**{b["settling_time"] * 1e3:.0f} ms**; distance of each controller: '
+              + '; '.join(parts) + '.\n')
+        if 'pid' in rows and 'fstpid' in rows:
+            claim_rows.append((n, rows))
+    to = _plot_timeopt(figs, bounds, exps, spv)
+    if to:
+        w(f'![time-optimal bound](figures/{to})\n')
+
+    # -- the claim ---------------------------------------------------------------------
+    w('## 5. The paper\'s claim, measured\n')
+    w('Claim: FSTOPID settles faster and removes the steady-state error faster than the '
+      'optimal PID, in all three tests.\n')
+    if claim_rows:
+        w('| test | variant | settles faster | removes the error faster | lower IAE |\n'
+          '| --- | --- | --- | --- | --- |')
+        verdicts = []
+        for n, rows in claim_rows:
+            for v in ('fstpid', 'fstpid_acs'):
+                if v not in rows:
+                    continue
+                cmp = [_faster(rows[v].get(k), rows['pid'].get(k))
+                       for k in ('settling_time', 'error_removal_time', 'iae')]
+                verdicts.append((n, v, cmp))
+                w(f'| {n} | {LABELS[v]} | {_fmt(cmp[0])} | {_fmt(cmp[1])} | {_fmt(cmp[2])} |')
+        w('')
+        for v in ('fstpid', 'fstpid_acs'):
+            vs = [c for n, vv, c in verdicts if vv == v]
+            if not vs:
+                continue
+            holds = all(c[0] and c[1] for c in vs)
+            fails = [n for n, vv, c in verdicts if vv == v and not (c[0] and c[1])]
+            w(f'- {LABELS[v]}: the claim **{"holds" if holds else "does not hold"}** in this '
+              f'run' + ('' if holds else f' (fails in test(s) {", ".join(map(str, fails))})')
+              + '.')
+        w('')
+    else:
+        w('_Needs the PID and FSTOPID runs of at least one test._\n')
+    path = run / 'report.md'
+    path.write_text('\n'.join(L) + '\n')
+    return path
+
+
+def _faster(a, b):
+    """True if ``a`` is smaller than ``b`` (None = never settled, worst); None if both are."""
+    if a is None and b is None:
+        return None
+    if a is None:
+        return False
+    if b is None:
+        return True
+    return bool(a < b)
