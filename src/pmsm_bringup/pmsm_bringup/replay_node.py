@@ -8,8 +8,11 @@ deserialization).
 
 Parameters: ``bag`` (directory or .mcap), ``rate`` (> 0), ``loop``, ``topics`` (empty = all
 recorded topics), ``remap`` (``['/from:=/to', ...]``), ``publish_clock`` (publish
-``rosgraph_msgs/Clock`` = the recorded log time of each message; a recorded ``/clock`` is not
-replayed then), ``exit_when_done``. A bad bag is one error line and exit code 2.
+``rosgraph_msgs/Clock`` = the recorded log time of each message minus the first one; a
+recorded ``/clock`` is not replayed then), ``exit_when_done``, ``wait_for_subscribers`` (start
+when each topic has that many subscribers, at most 10 s). With ``loop`` a new pass starts one
+mean message interval (divided by ``rate``) after the last message of the previous one.
+A bad bag is one error line and exit code 2.
 """
 
 from __future__ import annotations
@@ -43,11 +46,15 @@ class ReplayNode(Node):
         self.declare_parameter('remap', [''], ParameterDescriptor(read_only=True))
         self.declare_parameter('publish_clock', False, ParameterDescriptor(read_only=True))
         self.declare_parameter('exit_when_done', True, ParameterDescriptor(read_only=True))
+        self.declare_parameter('wait_for_subscribers', 0, ParameterDescriptor(
+            read_only=True, description='start when every topic has this many subscribers '
+                                        '(at most 10 s)'))
         gp = self.get_parameter
         self.rate = float(gp('rate').value)
         self.loop = bool(gp('loop').value)
         self.publish_clock = bool(gp('publish_clock').value)
         self.exit_when_done = bool(gp('exit_when_done').value)
+        self.wait_subs = int(gp('wait_for_subscribers').value)
         self.done = threading.Event()
         self.error: str | None = None
         self.published = 0
@@ -88,6 +95,14 @@ class ReplayNode(Node):
 
     def _play(self) -> None:
         msgs = self.messages
+        deadline = time.monotonic() + 10.0
+        while self.wait_subs > 0 and time.monotonic() < deadline and not all(
+                p.get_subscription_count() >= self.wait_subs for p in self._pubs.values()):
+            if self._stop.wait(0.01):
+                return
+        span = (msgs[-1].log_ns - msgs[0].log_ns) * 1e-9 if msgs else 0.0
+        # a looped pass starts one mean message interval after the previous one ended
+        gap = span / (len(msgs) - 1) if len(msgs) > 1 else 1.0
         while not self._stop.is_set():
             if not msgs:
                 break
@@ -105,7 +120,7 @@ class ReplayNode(Node):
                 self._pubs[m.topic].publish(m.data)
                 self.published += 1
             self.passes += 1
-            if not self.loop:
+            if not self.loop or self._stop.wait(gap / self.rate):
                 break
         self.done.set()
 
