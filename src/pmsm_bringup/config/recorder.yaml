@@ -1,0 +1,26 @@
+# recorder (pmsm_bringup): topics -> a rosbag2 directory with MCAP storage. See doc/bags.md.
+/**/recorder:
+  ros__parameters:
+    # topics to record (absolute names); the known ones are subscribed at once (reliable),
+    # others when they appear on the graph. Never-seen topics are listed with 0 messages.
+    topics:
+      - /pmsm/speed
+      - /pmsm/voltage_command
+      - /pmsm/speed_reference
+      - /pmsm/load_torque
+      - /pmsm/sim_plant/applied_voltage
+      - /pmsm/fstpid_controller/state
+      - /clock
+      - /parameter_events
+    # also record every other /pmsm topic that appears
+    record_all_pmsm: true
+    # bag directory; empty: bags/run_<UTC time> (relative to the working directory)
+    output: ''
+    # chunks are closed at least this often [s]: a SIGKILL loses at most about this much
+    flush_interval: 0.5
+    # graph poll for new topics and for the controller [s]
+    discovery_period: 0.5
+    # subscription queue depth
+    queue_depth: 1000
+    # node whose full parameter set is written once into /parameter_events when it appears
+    controller: /pmsm/fstpid_controller
