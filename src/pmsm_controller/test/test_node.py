@@ -158,6 +158,7 @@ def test_nan_samples_are_ignored_counted_and_answered_with_the_held_command(ros)
     rig.ref(10.0)
     u = rig.send(2.0)
     assert rig.send(math.nan) == u
+    assert ros.spin_until(lambda: len(rig.states) == 3, 2.0)   # ref + one per sample
     n = len(rig.states)
     rig.pub_ref.publish(Float64(data=math.inf))
     ros.spin_for(0.1)
