@@ -1,0 +1,21 @@
+# fstpid_controller (pmsm_controller): parameters and their defaults. Units SI: gains act on
+# the speed error in rad/s and give volts. See doc/controller.md for the equations.
+/**/fstpid_controller:
+  ros__parameters:
+    kp: 0.05               # V s/rad, proportional gain (set by the ACS tuner)
+    ki: 1.0                # V/rad, integral gain
+    kd: 0.0                # V s^2/rad, derivative gain
+    mode: pid              # off | pid | fstpid
+    ke: 0.015915494309189534   # s/rad, fuzzy error normalizing gain (1 / (20 pi))
+    kde: 0.001             # s^2/rad, fuzzy error-rate normalizing gain
+    d_filter_tau: 0.002    # s, derivative filter time constant (0 = unfiltered)
+    derivative_on: measurement   # measurement | error
+    anti_windup: back_calculation  # back_calculation | conditional_integration | none
+    tracking_tau: 0.02     # s, back-calculation tracking time constant
+    stale_timeout: 0.1     # s, no valid speed sample for this long -> 0 V, stale flag
+    rate_hz: 1000.0        # Hz, nominal rate: dt of the first sample and of guarded gaps
+    max_dt: 0.05           # s, a larger stamp difference is a gap (dt = 1 / rate_hz)
+    state_decimation: 10   # publish ~/state every N samples (and on every new reference)
+    u_min: 0.0             # V, read-only, inside the USB-6008 AO range 0..5 V
+    u_max: 5.0             # V, read-only
+    rules_file: ''         # read-only, '' = packaged pmsm_controller/data/fstpid_rules.yaml
