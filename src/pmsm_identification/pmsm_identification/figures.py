@@ -71,8 +71,10 @@ def write_figures(result: IdentificationResult, chirp: tuple[np.ndarray, np.ndar
         fig2 = Figure(figsize=(8, 2.2 * n + 0.6))
         axes2 = np.atleast_1d(fig2.subplots(n, 1))
         for ax, ax2, (sig, s) in zip(axes, axes2, sc.items(), strict=True):
-            uv, yv = records[sig]
-            tv = np.arange(len(uv)) * ts
+            rec = records[sig]
+            start = int(rec[2]) if len(rec) > 2 else 0
+            yv = np.asarray(rec[1], float)[start:]
+            tv = (start + np.arange(len(yv))) * ts
             ax.plot(tv, yv, lw=0.8, label='measured')
             ax.plot(tv, s.yhat, lw=0.8, ls='--', label=f'{name}: fit {s.fit_percent:.1f}%')
             ax.set_ylabel(y_label)

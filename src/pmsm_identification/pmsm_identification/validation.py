@@ -87,15 +87,22 @@ class IdentificationResult:
         return float(np.mean([v.fit_percent for v in s.values()])) if s else float('nan')
 
 
-def validate(models: list[FittedModel], records: dict[str, tuple[np.ndarray, np.ndarray]],
+def validate(models: list[FittedModel], records: dict[str, tuple],
              ts: float | None = None) -> dict[str, dict[str, Score]]:
-    """Score each model on each record ``name -> (u, y)`` (simulated from rest at ``u[0]``)."""
+    """Score each model on each record ``name -> (u, y)`` or ``(u, y, start)``.
+
+    The model is simulated over the whole record from rest at ``u[0]``; the scores (and
+    ``Score.yhat``) cover samples ``start:`` (a held-out tail of the estimation record, say).
+    """
     out: dict[str, dict[str, Score]] = {}
     for m in models:
         out[m.name] = {}
-        for sig, (u, y) in records.items():
-            yhat = m.simulate(u, ts)
-            out[m.name][sig] = Score(sig, fit_percent(y, yhat), sum_abs_error(y, yhat), yhat)
+        for sig, rec in records.items():
+            u, y = rec[0], np.asarray(rec[1], float)
+            start = int(rec[2]) if len(rec) > 2 else 0
+            yhat = m.simulate(u, ts)[start:]
+            out[m.name][sig] = Score(sig, fit_percent(y[start:], yhat),
+                                     sum_abs_error(y[start:], yhat), yhat)
     return out
 
 
@@ -140,7 +147,8 @@ def identify(u, y, ts: float, validation: dict[str, tuple[np.ndarray, np.ndarray
         Estimation record (chirp) [V], [output unit], from rest at ``u[0]``.
     ts : float > 0 [s]
     validation : dict, optional
-        ``signal name -> (u, y)`` fresh records; without it the choice uses the estimation
+        ``signal name -> (u, y)`` fresh records (or ``(u, y, start)``: scored from sample
+        ``start`` on, simulated from the record's start); without it the choice uses the estimation
         fit (and says so).
     structures : sequence of str
     max_delay : int >= 0 [samples]
@@ -149,9 +157,10 @@ def identify(u, y, ts: float, validation: dict[str, tuple[np.ndarray, np.ndarray
     """
     models = fit_all(u, y, ts, structures, max_delay=max_delay, min_samples=min_samples)
     records = {}
-    for sig, (uv, yv) in (validation or {}).items():
-        records[sig] = check_data(uv, yv, min_samples=min(min_samples, 20),
-                                  min_input_span=0.0, what=f'validation record {sig!r}')
+    for sig, rec in (validation or {}).items():
+        uv, yv = check_data(rec[0], rec[1], min_samples=min(min_samples, 20),
+                            min_input_span=0.0, what=f'validation record {sig!r}')
+        records[sig] = (uv, yv, *rec[2:])
     scores = validate(models, records, ts)
     best, why = choose_model(models, scores, tol)
     return IdentificationResult(models, scores, best, why, float(ts))

@@ -1,0 +1,136 @@
+"""``pmsm identify --bag DIR``: identify the drive model offline from a recorded bag.
+
+The bag's ``voltage_command`` (std_msgs/Float64, V) and ``speed`` (sensor_msgs/JointState,
+``velocity[0]`` rad/s) are read with rosbags, each speed sample is paired with the command
+that answered it (zero-order hold on the recorder's log times, :func:`bagread.hold_align`),
+the period is the median difference of the speed stamps, and every structure is fitted by
+output-error NLS (:mod:`pmsm_identification.nls`). The record is assumed to start at rest
+under its first command (``--start`` skips a lead-in).
+
+Validation: each ``--validate BAG`` is a fresh record; without any, the last
+``--val-fraction`` of the record is held out (the fit uses the head only; the models are
+simulated over the whole record and scored on the tail). The choice uses the parsimony rule
+of :mod:`pmsm_identification.validation`.
+
+Output: a table, or with ``--json`` one JSON object ``{"best", "explanation", "ts",
+"speed_per_volt", "models": [{"name", "num", "den", "num_std", "den_std", "paper": {...},
+"fit_percent": {...}, "sae": {...}, ...}]}``; ``--out FILE`` writes the model YAML,
+``--figures DIR`` the PNG figures. Exit codes: 0 ok, 2 bad input (bag missing, truncated,
+lacking the topics, too little data or excitation), one line on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+import numpy as np
+
+from pmsm_bringup.bagread import BagReadError, hold_align, read_series
+
+
+def add_identify_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--bag', required=True, help='rosbag2 directory with the chirp run')
+    parser.add_argument('--input-topic', default='/pmsm/voltage_command',
+                        help='command topic, std_msgs/Float64 [V]')
+    parser.add_argument('--output-topic', default='/pmsm/speed',
+                        help='speed topic, sensor_msgs/JointState (velocity[0], rad/s)')
+    parser.add_argument('--validate', action='append', default=[], metavar='BAG',
+                        help='a fresh validation bag (repeatable)')
+    parser.add_argument('--val-fraction', type=float, default=0.3,
+                        help='held-out tail of the record when no --validate (default 0.3)')
+    parser.add_argument('--start', type=float, default=0.0,
+                        help='skip this many seconds at the start of each record')
+    parser.add_argument('--end', type=float, default=math.inf,
+                        help='ignore samples after this many seconds')
+    parser.add_argument('--structures', default='p1,p2,p2z1,p3',
+                        help='comma-separated structures (p1, p2, p2z1, p3, p2d1...)')
+    parser.add_argument('--max-delay', type=int, default=0,
+                        help='search input delays 0..N samples')
+    parser.add_argument('--tol', type=float, default=0.5,
+                        help='parsimony margin, fit percentage points (default 0.5)')
+    parser.add_argument('--speed-per-volt', type=float, default=10.0 * math.pi,
+                        help='rad/s per speed volt for the paper units (default 10 pi)')
+    parser.add_argument('--min-samples', type=int, default=200)
+    parser.add_argument('--json', action='store_true', help='print one JSON object')
+    parser.add_argument('--out', help='write the model YAML here')
+    parser.add_argument('--figures', metavar='DIR', help='write the PNG figures here')
+
+
+def _fail(text: str) -> int:
+    print(f'pmsm identify: {text}', file=sys.stderr)
+    return 2
+
+
+def _record(bag: str, args) -> tuple[np.ndarray, np.ndarray, float]:
+    series = read_series(bag, [args.input_topic, args.output_topic])
+    u, y, stamp = hold_align(series[args.input_topic], series[args.output_topic])
+    d = np.diff(stamp)
+    d = d[d > 0]
+    if d.size == 0:
+        raise BagReadError(f'bag {bag}: the speed stamps do not advance')
+    ts = float(np.median(d))
+    t = stamp - stamp[0]
+    keep = (t >= args.start - 1e-12) & (t <= args.end)
+    return u[keep], y[keep], ts
+
+
+def run_identify(args: argparse.Namespace) -> int:
+    from pmsm_identification import modelio, nls, validation
+
+    if not (math.isfinite(args.speed_per_volt) and args.speed_per_volt > 0):
+        return _fail(f'--speed-per-volt must be positive, got {args.speed_per_volt}')
+    if not 0.0 < args.val_fraction < 1.0:
+        return _fail(f'--val-fraction must be in (0, 1), got {args.val_fraction}')
+    try:
+        structures = [nls.parse_structure(s) for s in args.structures.split(',') if s.strip()]
+    except ValueError as e:
+        return _fail(str(e))
+    if not structures:
+        return _fail('--structures is empty')
+    try:
+        u, y, ts = _record(args.bag, args)
+        records = {}
+        for i, vb in enumerate(args.validate):
+            uv, yv, tsv = _record(vb, args)
+            if abs(tsv - ts) > 1e-3 * ts:
+                return _fail(f'validation bag {vb}: period {tsv:g} s differs from {ts:g} s')
+            records[f'validation{i + 1}' if len(args.validate) > 1 else 'validation'] = (uv, yv)
+        if records:
+            ue, ye = u, y
+        else:
+            n_est = int(round(u.size * (1.0 - args.val_fraction)))
+            ue, ye = u[:n_est], y[:n_est]
+            records['holdout'] = (u, y, n_est)
+        result = validation.identify(ue, ye, ts, records, structures=structures,
+                                     max_delay=args.max_delay, tol=args.tol,
+                                     min_samples=args.min_samples)
+    except (BagReadError, ValueError) as e:
+        return _fail(str(e))
+    summ = modelio.summary(result, args.speed_per_volt)
+    summ['bag'] = str(args.bag)
+    summ['samples'] = int(u.size)
+    try:
+        if args.out:
+            modelio.save_model(args.out, summ)
+        if args.figures:
+            from pmsm_identification import figures
+
+            recs = {k: v for k, v in records.items()}
+            figures.write_figures(result, (ue, ye), recs, args.figures)
+    except OSError as e:
+        return _fail(f'cannot write output: {e}')
+    if args.json:
+        print(json.dumps(summ, indent=1))
+        return 0
+    print(f'{u.size} samples at Ts = {ts:.6g} s from {args.bag}')
+    print(f'{"model":<8} {"mean fit %":>10}  num / den (rad/s per V)')
+    for m in summ['models']:
+        mf = m['mean_fit_percent']
+        print(f'{m["name"]:<8} {mf:>10.2f}  {m["num"]} / {m["den"]}')
+    best = next(m for m in summ['models'] if m['name'] == summ['best'])
+    print(f'paper units (speed V per V): {best["paper"]["num"]} / {best["paper"]["den"]}')
+    print(summ['explanation'])
+    return 0

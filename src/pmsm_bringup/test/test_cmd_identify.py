@@ -1,0 +1,133 @@
+"""`pmsm identify --bag`: bags written with rosbags' rosbag2 Writer (MCAP storage)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from pmsm_bringup import bagread, cli
+from pmsm_identification import excitation as ex
+from pmsm_identification import synthetic
+
+TS = 1e-3
+SPV = 10 * math.pi
+
+
+def write_bag(path, u, y, t0=1.7e9, speed_topic='/pmsm/speed',
+              cmd_topic='/pmsm/voltage_command'):
+    """Lockstep-like log: sample k at t0 + k ts + 0.1 ms, its answer u[k] 0.3 ms later."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    T = store.types
+    js, f64 = 'sensor_msgs/msg/JointState', 'std_msgs/msg/Float64'
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        cs = w.add_connection(speed_topic, js, typestore=store)
+        cc = w.add_connection(cmd_topic, f64, typestore=store)
+        for k in range(len(u)):
+            tk = k * TS
+            stamp = T['builtin_interfaces/msg/Time'](sec=int(tk),
+                                                     nanosec=int(round((tk % 1) * 1e9)))
+            msg = T[js](header=T['std_msgs/msg/Header'](stamp=stamp, frame_id=''),
+                        name=['motor'], position=np.zeros(1), velocity=np.array([y[k]]),
+                        effort=np.zeros(0))
+            t_ns = int(round((t0 + tk + 1e-4) * 1e9))
+            w.write(cs, t_ns, store.serialize_cdr(msg, js))
+            w.write(cc, t_ns + 300_000, store.serialize_cdr(T[f64](data=float(u[k])), f64))
+    return path
+
+
+def _plant_record(u, seed):
+    num, den = synthetic.table1_tf(SPV)
+    return synthetic.measure(num, den, u, TS, noise_v=0.01, rng=np.random.default_rng(seed))
+
+
+@pytest.fixture(scope='module')
+def bags(tmp_path_factory):
+    d = tmp_path_factory.mktemp('bags')
+    u = ex.chirp(ex.ChirpSpec(duration=8.0), TS)
+    uv = np.concatenate([ex.step(1.0, TS, 0.0, 2.0, 0.05), ex.square(1.0, TS, 1.0, 3.0, 2.0)])
+    return {'chirp': write_bag(d / 'chirp', u, _plant_record(u, 1)),
+            'val': write_bag(d / 'val', uv, _plant_record(uv, 2))}
+
+
+def _run(capsys, *argv):
+    code = cli.main(['identify', *map(str, argv)])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_read_series_and_alignment(bags):
+    s = bagread.read_series(bags['chirp'], ['/pmsm/speed', '/pmsm/voltage_command'])
+    sp, cmd = s['/pmsm/speed'], s['/pmsm/voltage_command']
+    assert len(sp) == len(cmd) == 8000
+    np.testing.assert_allclose(sp.stamp[:3], [0.0, 1e-3, 2e-3])
+    u, y, st = bagread.hold_align(cmd, sp)
+    np.testing.assert_allclose(u, ex.chirp(ex.ChirpSpec(duration=8.0), TS))
+    assert y.size == 8000
+
+
+def test_identify_json_with_validation_bag(bags, capsys):
+    code, out, err = _run(capsys, '--bag', bags['chirp'], '--validate', bags['val'], '--json')
+    assert code == 0, err
+    doc = json.loads(out)
+    assert doc['best'] == 'p2', doc['explanation']
+    assert {m['name'] for m in doc['models']} == {'p1', 'p2', 'p2z1', 'p3'}
+    p2 = next(m for m in doc['models'] if m['name'] == 'p2')
+    assert p2['den'][0] == 1.0
+    assert p2['paper']['num'][0] == pytest.approx(2.144e4, rel=5e-3)
+    assert p2['num'][0] == pytest.approx(2.144e4 * SPV, rel=5e-3)
+    assert p2['den'][1] == pytest.approx(92.0, rel=5e-3)
+    assert p2['den'][2] == pytest.approx(2.2044e4, rel=5e-3)
+    assert p2['fit_percent']['validation'] >= 95.0
+    assert p2['sae']['validation'] > 0 and len(p2['num_std']) == 1 and len(p2['den_std']) == 3
+    assert doc['ts'] == pytest.approx(TS)
+
+
+def test_identify_holdout_and_outputs(bags, capsys, tmp_path):
+    code, out, err = _run(capsys, '--bag', bags['chirp'], '--structures', 'p1,p2',
+                          '--out', tmp_path / 'm.yaml', '--figures', tmp_path / 'fig')
+    assert code == 0, err
+    assert 'p2 chosen' in out and 'paper units' in out
+    from pmsm_identification import modelio
+    m = modelio.load_model(tmp_path / 'm.yaml')
+    assert m['name'] == 'p2'
+    assert (tmp_path / 'fig' / 'validation_p2.png').stat().st_size > 1000
+
+
+def _one_line_error(code, err, text):
+    assert code == 2
+    assert text in err
+    assert len(err.strip().splitlines()) == 1 and 'Traceback' not in err
+
+
+def test_bad_bags(bags, capsys, tmp_path):
+    code, _, err = _run(capsys, '--bag', tmp_path / 'nope')
+    _one_line_error(code, err, 'no such directory')
+    (tmp_path / 'empty').mkdir()
+    code, _, err = _run(capsys, '--bag', tmp_path / 'empty')
+    _one_line_error(code, err, 'no metadata.yaml')
+    code, _, err = _run(capsys, '--bag', bags['chirp'], '--output-topic', '/pmsm/other')
+    _one_line_error(code, err, 'no topic /pmsm/other')
+    # truncated storage file
+    import shutil
+    cut = tmp_path / 'cut'
+    shutil.copytree(bags['chirp'], cut)
+    mcap = next(cut.glob('*.mcap'))
+    data = mcap.read_bytes()
+    mcap.write_bytes(data[: len(data) // 2])
+    code, _, err = _run(capsys, '--bag', cut)
+    _one_line_error(code, err, 'truncated')
+
+
+def test_too_little_excitation_is_bad_input(capsys, tmp_path):
+    u = np.full(2000, 2.0)
+    bag = write_bag(tmp_path / 'flat', u, _plant_record(u, 3))
+    code, _, err = _run(capsys, '--bag', bag)
+    _one_line_error(code, err, 'too little excitation')
+    code, _, err = _run(capsys, '--bag', bag, '--structures', 'q9')
+    _one_line_error(code, err, 'unknown model structure')
