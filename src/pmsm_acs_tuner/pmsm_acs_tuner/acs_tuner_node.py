@@ -1,0 +1,340 @@
+"""Node ``acs_tuner``: ACS-tune the controller's gains on the current model, on request.
+
+Service ``~/tune`` (std_srvs/Trigger): builds a :class:`pmsm_acs_tuner.tuner.Tuner` from the
+parameters (model.*, loop.*, cost.*, acs.*, encoding.*, target), runs it, then sets the gains
+on the controller node (parameter ``controller_node``) with ONE call of its standard
+``set_parameters_atomically`` service: kp, ki, kd (and ke, kde for ``target: fstpid``). The
+response: ``success`` and, in ``message``, a JSON object::
+
+    {"gains": {"kp", "ki", "kd"[, "ke", "kde"]}, "cost", "metrics": {...}, "j1",
+     "evaluations", "iterations", "seconds", "applied": bool, "controller": name,
+     "reason": text}
+
+``success`` is true only when the tune ran AND the controller accepted the gains. Bad input
+(no model, an unstable or non-physical model, bad settings) -> success false and the reason;
+a second request while a tune runs -> success false, ``busy``; the controller unreachable or
+refusing -> success false, and no gain was changed (the call is atomic).
+
+Progress: after each ACS iteration, ``~/progress`` (std_msgs/String) carries a JSON object
+``{"iteration", "iterations", "best_cost", "iteration_best", "iteration_median",
+"evaluations", "seconds"}``, and the same is logged (throttled to one line per second).
+
+The optimization runs inside the service callback, which is in its own reentrant callback
+group; the executor is multi-threaded, so the node's other callbacks (parameter services,
+the controller client's response, a second ``~/tune`` answered busy) keep being served.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+from dataclasses import fields
+
+import rclpy
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    Parameter,
+    ParameterDescriptor,
+    ParameterType,
+    ParameterValue,
+    SetParametersResult,
+)
+from rcl_interfaces.srv import SetParametersAtomically
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from .acs import AcsParams, Encoding
+from .closed_loop import LoopSpec
+from .cost import CostSpec
+from .tuner import TARGETS, Tuner, default_encoding, json_safe
+
+__all__ = ['AcsTunerNode', 'main']
+
+_GROUPS = (('loop', LoopSpec), ('cost', CostSpec), ('acs', AcsParams))
+
+
+def _fields(cls):
+    # The loop's law mode follows the node's ``target``.
+    return [f for f in fields(cls) if not (cls is LoopSpec and f.name == 'mode')]
+
+
+_NAMES = (['model.num', 'model.den', 'controller_node', 'controller_timeout', 'target',
+           'encoding.digits', 'encoding.points', 'encoding.scales']
+          + [f'{g}.{f.name}' for g, c in _GROUPS for f in _fields(c)])
+
+
+def _descriptor(text: str, ptype: int | None = None, lo=None, hi=None,
+                integer: bool = False) -> ParameterDescriptor:
+    d = ParameterDescriptor(description=text)
+    if ptype is not None:
+        d.type = ptype
+    if lo is not None and hi is not None:
+        if integer:
+            d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
+        else:
+            d.floating_point_range = [FloatingPointRange(from_value=float(lo),
+                                                         to_value=float(hi), step=0.0)]
+    return d
+
+
+_HELP = {
+    'loop.ts': 'controller period Ts [s]',
+    'loop.horizon': 'simulated step horizon [s]',
+    'loop.reference': 'reference step [rad/s] (20 pi = 2 V of speed signal)',
+    'loop.u_min': 'command lower limit [V]',
+    'loop.u_max': 'command upper limit [V]',
+    'loop.d_filter_tau': 'derivative filter time constant of the law [s]',
+    'loop.tracking_tau': 'back-calculation tracking time constant [s]',
+    'loop.anti_windup': 'back_calculation | conditional_integration | none',
+    'loop.derivative_on': 'measurement | error',
+    'loop.ke': 'fuzzy error normalizing gain when not tuned [s/rad]',
+    'loop.kde': 'fuzzy error-rate normalizing gain when not tuned [s^2/rad]',
+    'loop.load_time': 'load torque step instant [s] (< 0: none)',
+    'loop.load_torque': 'load torque after the step [N m]',
+    'loop.volts_per_newton_metre': 'load torque referred to the drive input [V/(N m)]',
+    'loop.band': 'settling band, fraction of the step',
+    'cost.kind': 'j1 | iae | ise | itae',
+    'cost.c1': 'J1 weight of the rise time [1/s]',
+    'cost.c2': 'J1 weight of the overshoot [1/%]',
+    'cost.c3': 'J1 weight of the settling time [1/s]',
+    'cost.c4': 'J1 weight of the steady-state error [1/%]',
+    'cost.t_rd': 'desired rise time [s]',
+    'cost.m_pd': 'desired overshoot [%]',
+    'cost.t_sd': 'desired settling time [s]',
+    'cost.e_ssd': 'desired steady-state error [% of the step]',
+    'cost.c_tie': 'weight of the normalized IAE tie-break [1/s]',
+    'cost.worst': 'cost of an unstable or unsettled candidate',
+    'cost.hold': 'fraction of the horizon the response must end inside the band',
+    'acs.ants': 'colony size',
+    'acs.iterations': 'maximum iterations',
+    'acs.q0': 'exploitation probability',
+    'acs.beta': 'heuristic weight',
+    'acs.rho': 'local evaporation',
+    'acs.alpha': 'global evaporation',
+    'acs.tau0': 'initial pheromone (0: automatic)',
+    'acs.heuristic': 'best | uniform',
+    'acs.patience': 'early stop after this many iterations without improvement (0: off)',
+    'acs.tol': 'relative improvement that counts',
+    'acs.seed': 'random seed (deterministic for a seed)',
+}
+
+
+class AcsTunerNode(Node):
+    """The ``acs_tuner`` node (see the module docstring). ``kwargs`` go to ``Node``."""
+
+    def __init__(self, node_name: str = 'acs_tuner', **kwargs) -> None:
+        super().__init__(node_name, **kwargs)
+        self._busy = threading.Lock()
+        self._declared = False
+        self.add_on_set_parameters_callback(self._on_set)
+        d = ParameterType
+        self.declare_parameter('model.num', [0.0], _descriptor(
+            'model numerator, descending powers of s [rad/s per V]', d.PARAMETER_DOUBLE_ARRAY))
+        self.declare_parameter('model.den', [0.0], _descriptor(
+            'model denominator, descending powers of s (empty or zero: no model)',
+            d.PARAMETER_DOUBLE_ARRAY))
+        self.declare_parameter('controller_node', 'fstpid_controller', _descriptor(
+            'controller node whose kp, ki, kd (ke, kde) are set', d.PARAMETER_STRING))
+        self.declare_parameter('controller_timeout', 5.0, _descriptor(
+            'seconds to wait for the controller parameter service', d.PARAMETER_DOUBLE,
+            0.0, 600.0))
+        self.declare_parameter('target', 'pid', _descriptor(
+            'pid: tune kp, ki, kd; fstpid: also the fuzzy normalizing gains ke, kde',
+            d.PARAMETER_STRING))
+        for prefix, cls in _GROUPS:
+            for f in _fields(cls):
+                name = f'{prefix}.{f.name}'
+                self.declare_parameter(name, f.default, _descriptor(_HELP.get(name, name)))
+        enc = default_encoding('pid')
+        self.declare_parameter('encoding.digits', enc.digits, _descriptor(
+            'digits (graph lines) per gain', d.PARAMETER_INTEGER, 1, 12, integer=True))
+        self.declare_parameter('encoding.points', [0], _descriptor(
+            'digits before the decimal point per gain ([0]: the target default)',
+            d.PARAMETER_INTEGER_ARRAY))
+        self.declare_parameter('encoding.scales', [0.0], _descriptor(
+            'scale per gain ([0.0]: 1 for every gain)', d.PARAMETER_DOUBLE_ARRAY))
+        self._declared = True
+
+        self._progress_pub = self.create_publisher(String, '~/progress', QoSProfile(depth=10))
+        self._svc_group = ReentrantCallbackGroup()
+        self._client_group = MutuallyExclusiveCallbackGroup()
+        self._client = None
+        self._client_name = ''
+        self.create_service(Trigger, '~/tune', self._on_tune, callback_group=self._svc_group)
+        self.get_logger().info('ready: call ~/tune to tune the controller on the current model')
+
+    # -- parameters ------------------------------------------------------------------------
+    def _values(self, overrides: dict | None = None) -> dict:
+        vals = {p.name: p.value for p in self.get_parameters(_NAMES)}
+        vals.update(overrides or {})
+        return vals
+
+    def _specs(self, vals: dict):
+        target = vals['target']
+        if target not in TARGETS:
+            raise ValueError(f'target must be one of {TARGETS}, got {target!r}')
+        built = {}
+        for prefix, cls in _GROUPS:
+            kw = {}
+            for f in _fields(cls):
+                v = vals[f'{prefix}.{f.name}']
+                if isinstance(f.default, float) and isinstance(v, int) and not isinstance(
+                        v, bool):
+                    v = float(v)
+                kw[f.name] = v
+            built[prefix] = cls(**kw)
+        base = default_encoding(target, int(vals['encoding.digits']))
+        points = list(vals['encoding.points'])
+        scales = list(vals['encoding.scales'])
+        if points == [0]:
+            points = list(base.points)
+        if scales == [0.0]:
+            scales = [1.0] * base.n_gains
+        built['encoding'] = Encoding(points=tuple(points), scales=tuple(scales),
+                                     digits=int(vals['encoding.digits']))
+        return built
+
+    def _on_set(self, params: list[Parameter]) -> SetParametersResult:
+        for p in params:
+            if p.name in ('model.num', 'model.den') and not all(
+                    math.isfinite(x) for x in p.value):
+                return SetParametersResult(successful=False, reason=f'{p.name}: must be finite')
+        if not self._declared:
+            # Still declaring: the combination is checked once everything is declared (and
+            # again by every tune).
+            return SetParametersResult(successful=True)
+        vals = self._values({p.name: p.value for p in params})
+        try:
+            specs = self._specs(vals)
+            if specs['encoding'].n_gains != (3 if vals['target'] == 'pid' else 5) and (
+                    list(vals['encoding.points']) != [0]):
+                raise ValueError('encoding.points/scales need one entry per tuned gain')
+        except (ValueError, TypeError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def make_tuner(self) -> Tuner:
+        """A Tuner from the current parameters (ValueError with the reason if unusable)."""
+        vals = self._values()
+        num, den = list(vals['model.num']), list(vals['model.den'])
+        if not any(den) or not any(num):
+            raise ValueError('no model: set model.num and model.den (identification node or '
+                             'YAML)')
+        specs = self._specs(vals)
+        return Tuner(num, den, loop=specs['loop'], cost_spec=specs['cost'],
+                     encoding=specs['encoding'], acs=specs['acs'], target=vals['target'])
+
+    # -- the service -----------------------------------------------------------------------
+    def _publish_progress(self, entry: dict, total: int) -> None:
+        msg = {'iteration': entry['iteration'], 'iterations': total,
+               'best_cost': entry['best_cost'], 'iteration_best': entry['iteration_best'],
+               'iteration_median': entry['iteration_median'],
+               'evaluations': entry['evaluations'], 'seconds': entry['seconds']}
+        self._progress_pub.publish(String(data=json.dumps(json_safe(msg))))
+        self.get_logger().info(
+            f'iteration {entry["iteration"]}/{total}: best cost {entry["best_cost"]:.6g} '
+            f'({entry["evaluations"]} evaluations)', throttle_duration_sec=1.0)
+
+    def _controller_client(self):
+        name = self.get_parameter('controller_node').value
+        if self._client is None or name != self._client_name:
+            if self._client is not None:
+                self.destroy_client(self._client)
+            self._client = self.create_client(
+                SetParametersAtomically, f'{name}/set_parameters_atomically',
+                callback_group=self._client_group)
+            self._client_name = name
+        return self._client
+
+    def _apply(self, gains: dict) -> tuple[bool, str]:
+        client = self._controller_client()
+        timeout = float(self.get_parameter('controller_timeout').value)
+        name = self._client_name
+        if not client.wait_for_service(timeout_sec=timeout):
+            return False, f'controller {name!r} unreachable (no parameter service in {timeout} s)'
+        req = SetParametersAtomically.Request()
+        req.parameters = [
+            Parameter(name=k, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
+                                                   double_value=float(v)))
+            for k, v in gains.items()]
+        done = threading.Event()
+        fut = client.call_async(req)
+        fut.add_done_callback(lambda _f: done.set())
+        if not done.wait(timeout if timeout > 0 else None):
+            client.remove_pending_request(fut)
+            return False, f'controller {name!r} did not answer in {timeout} s'
+        res = fut.result()
+        if res is None or not res.result.successful:
+            why = res.result.reason if res is not None else 'no result'
+            return False, f'controller {name!r} refused the gains: {why}'
+        return True, ''
+
+    def _on_tune(self, request, response):
+        if not self._busy.acquire(blocking=False):
+            response.success = False
+            response.message = json.dumps({'reason': 'busy: a tune is already running'})
+            return response
+        try:
+            try:
+                tuner = self.make_tuner()
+            except ValueError as exc:
+                response.success = False
+                response.message = json.dumps({'reason': f'bad input: {exc}'})
+                self.get_logger().error(f'tune refused: {exc}')
+                return response
+            total = tuner.acs.iterations
+            self.get_logger().info(
+                f'tuning {tuner.target} ({", ".join(tuner.gain_names)}): {tuner.acs.ants} ants '
+                f'x {total} iterations, {tuner.spec.n_samples} samples per evaluation')
+            ctx = self.context
+            result = tuner.tune(progress=lambda e: self._publish_progress(e, total),
+                                should_stop=lambda: not ctx.ok())
+            applied, reason = self._apply(result.gains)
+            out = result.to_dict(history=False)
+            out.pop('settings', None)
+            out.update({'applied': applied, 'controller': self._client_name,
+                        'reason': reason})
+            response.success = applied
+            response.message = json.dumps(json_safe(out))
+            gains = ', '.join(f'{k}={v:.6g}' for k, v in result.gains.items())
+            if applied:
+                self.get_logger().info(f'tuned: {gains}, cost {result.cost:.6g} in '
+                                       f'{result.seconds:.2f} s; set on {self._client_name}')
+            else:
+                self.get_logger().error(f'tuned {gains} but not applied: {reason}')
+            return response
+        except Exception as exc:  # noqa: BLE001 - a tune must never take the node down
+            response.success = False
+            response.message = json.dumps({'reason': f'tune failed: {exc}'})
+            self.get_logger().error(f'tune failed: {exc}')
+            return response
+        finally:
+            self._busy.release()
+
+
+def main(args=None) -> None:
+    rclpy.init(args=args)
+    node = None
+    executor = MultiThreadedExecutor(num_threads=4)
+    try:
+        node = AcsTunerNode()
+        executor.add_node(node)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,419 @@
+"""Batched closed-loop step simulation: the controller law of pmsm_controller on a model.
+
+The plant is the identified model ``G(s) = num(s) / den(s)`` in topic units (speed [rad/s]
+per drive-input volt), ZOH-discretized at the controller period ``Ts``
+(:func:`pmsm_identification.lti.discretize`), strictly proper so ``y`` does not depend on the
+same sample's command. Each sample ``k`` (time ``t_k = k Ts``), for every candidate ``b`` of
+the batch::
+
+    y_k      = Cd x_k                                          speed [rad/s]
+    u_k      = law(r_k, y_k, Ts; state)                        pmsm_controller.law.step_one
+    u_k      <- clip(u_k, u_min, u_max)                        what the DAC can output [V]
+    x_{k+1}  = Ad x_k + Bd (u_k + d_k)
+
+``r_k`` is the reference (a step to ``reference`` at ``t = 0``, default 20 pi rad/s = 2 V of
+speed signal) and ``d_k`` the optional load torque referred to the drive input::
+
+    d_k = -volts_per_newton_metre * load_torque    for t_k >= load_time, 0 before
+
+(a positive load torque slows the motor as a negative input voltage would). The law is the
+very kernel the live controller node runs (same derivative filter, clamp and anti-windup),
+called from inside one jitted loop. The loop runs candidate by candidate over the whole
+horizon (the candidates are independent, so the order does not change a single bit, and
+each candidate's state then stays in registers), and the step metrics of
+:mod:`pmsm_acs_tuner.metrics` are accumulated on the fly, so no trace needs storing.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numba
+import numpy as np
+from pmsm_controller.rules import FuzzyTables, load_rules
+from pmsm_identification.lti import DiscreteModel, discretize, validate_tf
+
+from pmsm_controller import law
+
+from .metrics import StepMetrics
+
+__all__ = ['GAIN_NAMES', 'ClosedLoop', 'LoopSpec', 'SimResult', 'validate_model',
+           'closed_loop_kernel']
+
+GAIN_NAMES = {'pid': ('kp', 'ki', 'kd'), 'fstpid': ('kp', 'ki', 'kd', 'ke', 'kde')}
+
+# Accumulator columns of the kernel's per-candidate metrics.
+A_T10, A_T90, A_PMAX, A_SETTLE, A_IAE, A_ISE, A_ITAE, A_YLAST, A_FINITE = range(9)
+NA = 9
+
+
+def validate_model(num, den) -> tuple[np.ndarray, np.ndarray]:
+    """Check that ``num/den`` is a usable drive model (speed per input volt).
+
+    Returns
+    -------
+    num, den : ndarray
+        Normalized (``den[0] = 1``), ``num`` padded to the length of ``den``.
+
+    Raises
+    ------
+    ValueError
+        Malformed coefficients, a model that is not strictly proper (a motor's speed does not
+        jump with its voltage), unstable or marginally stable poles, or a static gain that is
+        not positive (more voltage must mean more speed).
+    """
+    num, den = validate_tf(num, den)
+    if num[0] != 0.0:
+        raise ValueError('model must be strictly proper (numerator degree < denominator degree)')
+    poles = np.roots(den)
+    if poles.size and np.max(poles.real) >= 0.0:
+        raise ValueError(f'model is not stable: pole(s) {poles[poles.real >= 0].tolist()} '
+                         'in the closed right half plane')
+    gain = num[-1] / den[-1]
+    if not (np.isfinite(gain) and gain > 0.0):
+        raise ValueError(f'model static gain must be positive, got {gain!r}')
+    return num, den
+
+
+@dataclass(frozen=True)
+class LoopSpec:
+    """The closed-loop experiment a candidate is scored on.
+
+    Attributes
+    ----------
+    ts : float > 0 [s]
+        Controller (and plant) period.
+    horizon : float > 0 [s]
+        Simulated time.
+    reference : float != 0 [rad/s]
+        Reference step applied at t = 0 from rest.
+    mode : {'pid', 'fstpid'}
+        Law mode; 'fstpid' uses the fuzzy tables and the normalizing gains ke, kde.
+    u_min, u_max : float [V]
+        Command limits (the USB-6008 AO range 0..5 V by default).
+    d_filter_tau : float >= 0 [s]
+        Derivative filter time constant of the law.
+    tracking_tau : float > 0 [s]
+        Back-calculation tracking time constant.
+    anti_windup : {'back_calculation', 'conditional_integration', 'none'}
+    derivative_on : {'measurement', 'error'}
+    ke : float > 0 [s/rad]
+        Error normalizing gain (fstpid), when not tuned.
+    kde : float > 0 [s^2/rad]
+        Error-rate normalizing gain (fstpid), when not tuned.
+    load_time : float [s]
+        Instant of the load-torque step (< 0: no load step).
+    load_torque : float [N m]
+        Load torque after the step.
+    volts_per_newton_metre : float >= 0 [V/(N m)]
+        Load torque referred to the drive input.
+    band : float in (0, 1)
+        Settling band relative to the step.
+    """
+
+    ts: float = 1.0e-3
+    horizon: float = 1.0
+    reference: float = 20.0 * math.pi
+    mode: str = 'pid'
+    u_min: float = law.DEFAULTS['u_min']
+    u_max: float = law.DEFAULTS['u_max']
+    d_filter_tau: float = law.DEFAULTS['d_filter_tau']
+    tracking_tau: float = law.DEFAULTS['tracking_tau']
+    anti_windup: str = 'back_calculation'
+    derivative_on: str = 'measurement'
+    ke: float = law.DEFAULTS['ke']
+    kde: float = law.DEFAULTS['kde']
+    load_time: float = -1.0
+    load_torque: float = 0.0
+    volts_per_newton_metre: float = 1.0
+    band: float = 0.02
+
+    def __post_init__(self) -> None:
+        strings = {'mode': tuple(GAIN_NAMES), 'anti_windup': tuple(law.ANTI_WINDUPS),
+                   'derivative_on': tuple(law.DERIVS)}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name in strings:
+                if v not in strings[f.name]:
+                    raise ValueError(f'{f.name} must be one of {strings[f.name]}, got {v!r}')
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f'{f.name} must be a finite number, got {v!r}')
+        if self.ts <= 0:
+            raise ValueError(f'ts must be > 0 [s], got {self.ts!r}')
+        if self.horizon < 10 * self.ts:
+            raise ValueError(f'horizon must cover at least 10 periods, got {self.horizon!r} s')
+        if self.horizon / self.ts > 1e7:
+            raise ValueError('horizon / ts must be at most 1e7 samples')
+        if self.reference == 0:
+            raise ValueError('reference must be non-zero [rad/s]')
+        if not self.u_min < self.u_max:
+            raise ValueError(f'u_min must be < u_max, got {self.u_min!r}, {self.u_max!r}')
+        for name in ('d_filter_tau', 'volts_per_newton_metre'):
+            if getattr(self, name) < 0:
+                raise ValueError(f'{name} must be >= 0, got {getattr(self, name)!r}')
+        for name in ('tracking_tau', 'ke', 'kde'):
+            if getattr(self, name) <= 0:
+                raise ValueError(f'{name} must be > 0, got {getattr(self, name)!r}')
+        if not 0 < self.band < 1:
+            raise ValueError(f'band must be in (0, 1), got {self.band!r}')
+
+    @property
+    def n_samples(self) -> int:
+        return int(round(self.horizon / self.ts))
+
+    @property
+    def gain_names(self) -> tuple[str, ...]:
+        return GAIN_NAMES[self.mode]
+
+
+@dataclass(frozen=True)
+class SimResult:
+    """A batch of simulated step responses.
+
+    Attributes
+    ----------
+    metrics : StepMetrics
+    t : ndarray (N,) [s]
+    y : ndarray (B, N) [rad/s] or None
+        Speed (when recorded).
+    u : ndarray (B, N) [V] or None
+        Command applied to the plant (when recorded).
+    """
+
+    metrics: StepMetrics
+    t: np.ndarray
+    y: np.ndarray | None = None
+    u: np.ndarray | None = None
+
+
+@numba.njit(cache=True)
+def closed_loop_kernel(ad, bd, cd, params, opts, in_mf, out_mf, rules, r, dist, ts, r_final,
+                       y0, band, x, state, acc, y_out, u_out, h, xs, res) -> None:
+    """The closed loop for a batch, in place.
+
+    Parameters
+    ----------
+    ad, bd, cd : (nx, nx), (nx,), (nx,)
+        Discrete plant (strictly proper).
+    params, opts : (B, NP), (B, NO)
+        Law parameters and options (pmsm_controller.law).
+    in_mf, out_mf, rules
+        Fuzzy tables (pmsm_controller.rules.FuzzyTables).
+    r, dist : (N,)
+        Reference [rad/s] and input disturbance [V] per sample.
+    ts : float [s]
+    r_final, y0, band : float
+        Metrics reference, initial value and settling band (relative).
+    x : (B, nx)
+        Plant state, advanced in place.
+    state : (B, NS)
+        Law state, advanced in place.
+    acc : (B, NA)
+        Out: metric accumulators (A_* columns).
+    y_out, u_out : (B, N) or (0, 0)
+        Out: speed and applied command, when their first dimension is B.
+    h, xs, res
+        Law scratch (``pmsm_controller.law.make_scratch()``).
+    """
+    n = r.shape[0]
+    nb = params.shape[0]
+    nx = ad.shape[0]
+    record = y_out.shape[0] == nb
+    amp = r_final - y0
+    aamp = abs(amp)
+    t = np.empty(law.NT)
+    xl = np.empty(nx)
+    xn = np.empty(nx)
+    inf = np.inf
+    for b in range(nb):
+        p = params[b]
+        o = opts[b]
+        s = state[b]
+        umin = p[law.P_UMIN]
+        umax = p[law.P_UMAX]
+        for i in range(nx):
+            xl[i] = x[b, i]
+        t10 = inf
+        t90 = inf
+        pprev = 0.0
+        pmax = -inf
+        settle = 0.0
+        dprev = 0.0
+        was_out = False
+        iae = 0.0
+        ise = 0.0
+        itae = 0.0
+        y = 0.0
+        finite = True
+        kbad = n
+        for k in range(n):
+            y = 0.0
+            for i in range(nx):
+                y += cd[i] * xl[i]
+            if not np.isfinite(y):
+                finite = False
+                kbad = k
+                break
+            u = law.step_one(p, o, in_mf, out_mf, rules, r[k], y, ts, s, t, h, xs, res)
+            if u < umin:
+                u = umin
+            elif u > umax:
+                u = umax
+            if record:
+                y_out[b, k] = y
+                u_out[b, k] = u
+            v = u + dist[k]
+            for i in range(nx):
+                acc_i = bd[i] * v
+                for j in range(nx):
+                    acc_i += ad[i, j] * xl[j]
+                xn[i] = acc_i
+            for i in range(nx):
+                xl[i] = xn[i]
+            # Step metrics of y_k (same definitions as metrics.step_metrics).
+            pk = (y - y0) / amp
+            if t10 == inf and pk >= 0.1:
+                t10 = 0.0 if k == 0 else (k - 1 + (0.1 - pprev) / (pk - pprev)) * ts
+            if t90 == inf and pk >= 0.9:
+                t90 = 0.0 if k == 0 else (k - 1 + (0.9 - pprev) / (pk - pprev)) * ts
+            if pk > pmax:
+                pmax = pk
+            pprev = pk
+            ae = abs(r_final - y)
+            d = ae - band * aamp
+            if d >= 0.0:
+                was_out = True
+            elif was_out:
+                settle = (k - 1 + dprev / (dprev - d)) * ts
+                was_out = False
+            dprev = d
+            iae += ae
+            ise += ae * ae
+            itae += k * ts * ae
+        if record:
+            for k2 in range(kbad, n):
+                y_out[b, k2] = np.nan
+                u_out[b, k2] = np.nan
+        for i in range(nx):
+            x[b, i] = xl[i]
+        acc[b, A_T10] = t10
+        acc[b, A_T90] = t90
+        acc[b, A_PMAX] = pmax
+        acc[b, A_SETTLE] = inf if was_out else settle
+        acc[b, A_IAE] = iae * ts
+        acc[b, A_ISE] = ise * ts
+        acc[b, A_ITAE] = itae * ts
+        acc[b, A_YLAST] = y
+        acc[b, A_FINITE] = 1.0 if finite else 0.0
+
+
+def _metrics_from_acc(acc: np.ndarray, r_final: float, y0: float) -> StepMetrics:
+    amp = abs(r_final - y0)
+    rise = acc[:, A_T90] - acc[:, A_T10]
+    rise[~np.isfinite(acc[:, A_T90])] = np.inf
+    ess = np.abs(r_final - acc[:, A_YLAST])
+    m = StepMetrics(rise_time=rise,
+                    overshoot_percent=100.0 * np.maximum(0.0, acc[:, A_PMAX] - 1.0),
+                    settling_time=acc[:, A_SETTLE].copy(), steady_state_error=ess,
+                    steady_state_error_percent=100.0 * ess / amp, iae=acc[:, A_IAE].copy(),
+                    ise=acc[:, A_ISE].copy(), itae=acc[:, A_ITAE].copy())
+    bad = acc[:, A_FINITE] == 0.0
+    if bad.any():
+        for a in m.as_arrays().values():
+            a[bad] = np.inf
+    return m
+
+
+class ClosedLoop:
+    """The loop a candidate gain set is scored on: ``model`` + law + :class:`LoopSpec`.
+
+    Parameters
+    ----------
+    num, den : sequence of float
+        Identified model in topic units [rad/s per V] (see :func:`validate_model`).
+    spec : LoopSpec
+    tables : FuzzyTables, optional
+        Fuzzy rule base for mode 'fstpid' (default: pmsm_controller's default rules).
+    """
+
+    def __init__(self, num, den, spec: LoopSpec = LoopSpec(),
+                 tables: FuzzyTables | None = None) -> None:
+        self.num, self.den = validate_model(num, den)
+        self.spec = spec
+        self.tables = tables if tables is not None else load_rules()
+        self.model: DiscreteModel = discretize(self.num, self.den, spec.ts)
+        n = spec.n_samples
+        self.t = np.arange(n) * spec.ts
+        self.r = np.full(n, float(spec.reference))
+        self.dist = np.zeros(n)
+        if spec.load_time >= 0.0:
+            self.dist[self.t >= spec.load_time - 1e-12] = (
+                -spec.volts_per_newton_metre * spec.load_torque)
+        self._opts1 = law.pack_options(mode=spec.mode, derivative_on=spec.derivative_on,
+                                       anti_windup=spec.anti_windup, batch=1)
+
+    @property
+    def gain_names(self) -> tuple[str, ...]:
+        return self.spec.gain_names
+
+    def pack(self, gains) -> np.ndarray:
+        """Law parameters ``(B, NP)`` for gains ``(B, G)`` (columns :attr:`gain_names`)."""
+        g = np.atleast_2d(np.asarray(gains, dtype=float))
+        names = self.gain_names
+        if g.ndim != 2 or g.shape[1] != len(names):
+            raise ValueError(f'gains must have shape (B, {len(names)}) for {names}, '
+                             f'got {np.shape(gains)}')
+        sp = self.spec
+        cols = dict(zip(names, g.T, strict=True))
+        return law.pack_params(cols['kp'], cols['ki'], cols['kd'], u_min=sp.u_min,
+                               u_max=sp.u_max, d_filter_tau=sp.d_filter_tau,
+                               tracking_tau=sp.tracking_tau, ke=cols.get('ke', sp.ke),
+                               kde=cols.get('kde', sp.kde), batch=g.shape[0])
+
+    def simulate(self, gains, record: bool = False) -> SimResult:
+        """Simulate the step for a batch of gains ``(B, G)`` with the jitted loop."""
+        params = self.pack(gains)
+        nb = params.shape[0]
+        opts = np.ascontiguousarray(np.broadcast_to(self._opts1, (nb, law.NO)))
+        m = self.model
+        x = m.initial_state(nb)
+        state = law.init_state(nb)
+        acc = np.empty((nb, NA))
+        n = self.t.size
+        y_out = np.empty((nb, n)) if record else np.empty((0, 0))
+        u_out = np.empty((nb, n)) if record else np.empty((0, 0))
+        tb = self.tables
+        h, xs, res = law.make_scratch()
+        closed_loop_kernel(m.ad, m.bd, m.cd, params, opts, tb.in_mf, tb.out_mf, tb.rules,
+                           self.r, self.dist, m.ts, float(self.spec.reference), 0.0,
+                           self.spec.band, x, state, acc, y_out, u_out, h, xs, res)
+        return SimResult(metrics=_metrics_from_acc(acc, float(self.spec.reference), 0.0),
+                         t=self.t, y=y_out if record else None, u=u_out if record else None)
+
+    def simulate_numpy(self, gains) -> SimResult:
+        """The same loop in plain numpy (``law.step_numpy``, vectorized over the batch, a Python
+        loop over time): the baseline the jitted loop is measured against."""
+        from .metrics import step_metrics
+
+        params = self.pack(gains)
+        nb = params.shape[0]
+        opts = np.ascontiguousarray(np.broadcast_to(self._opts1, (nb, law.NO)))
+        m = self.model
+        x = m.initial_state(nb)
+        state = law.init_state(nb)
+        n = self.t.size
+        y_out = np.empty((nb, n))
+        u_out = np.empty((nb, n))
+        adt = m.ad.T
+        umin, umax = self.spec.u_min, self.spec.u_max
+        for k in range(n):
+            y = x @ m.cd
+            u, state, _ = law.step_numpy(params, opts, self.tables, self.r[k], y, m.ts, state)
+            u = np.clip(u, umin, umax)
+            y_out[:, k] = y
+            u_out[:, k] = u
+            x = x @ adt + (u + self.dist[k])[:, None] * m.bd
+        met = step_metrics(y_out, float(self.spec.reference), m.ts, band=self.spec.band)
+        return SimResult(metrics=met, t=self.t, y=y_out, u=u_out)

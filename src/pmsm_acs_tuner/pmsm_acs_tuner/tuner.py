@@ -1,0 +1,264 @@
+"""The tuner: ACS over the digit graph, scored on the batched closed loop of the real law.
+
+Putting the pieces together::
+
+    path (digits)  --Encoding.decode-->  gains (B, G)
+    gains          --ClosedLoop.simulate-->  StepMetrics (the law on the identified model)
+    StepMetrics    --cost.cost-->  J (B,)          minimized by acs.acs_minimize
+
+Targets: ``pid`` tunes (Kp, Ki, Kd) of the plain PID; ``fstpid`` tunes (Kp, Ki, Kd, Ke,
+K_delta_e) of FSTOPID (the fuzzy-tuned law of eq. 7) on a 25-line graph.
+
+Gains are in the topic units of the loop: ``kp`` [V s/rad], ``ki`` [V/rad], ``kd``
+[V s^2/rad], ``ke`` [s/rad], ``kde`` [s^2/rad]. The default encoding (``DEFAULT_POINTS``)
+puts the decimal point so that the ranges cover the gains that suit the paper's Table 1 plant
+in these units (see doc/tuner.md): ``kp = 0.ddddd``, ``ki = dd.ddd``, ``kd = 0.00ddddd``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from .acs import AcsParams, Encoding, acs_minimize
+from .closed_loop import ClosedLoop, LoopSpec
+from .cost import CostSpec, cost, j1_paper
+from .metrics import StepMetrics
+
+__all__ = ['DEFAULT_POINTS', 'TARGETS', 'TuneResult', 'Tuner', 'default_encoding',
+           'linear_spectral_radius', 'paper_encoding', 'json_safe']
+
+TARGETS = ('pid', 'fstpid')
+# Digits before the decimal point per gain, for the default encoding (5 digits each).
+DEFAULT_POINTS = {'kp': 0, 'ki': 2, 'kd': -2, 'ke': -1, 'kde': -2}
+
+
+def default_encoding(target: str = 'pid', digits: int = 5) -> Encoding:
+    """The default encoding of a target: ``DEFAULT_POINTS``, scale 1."""
+    names = ('kp', 'ki', 'kd') if target == 'pid' else ('kp', 'ki', 'kd', 'ke', 'kde')
+    return Encoding(points=tuple(DEFAULT_POINTS[n] for n in names),
+                    scales=(1.0,) * len(names), digits=digits)
+
+
+def paper_encoding(speed_per_volt: float = 10.0 * math.pi) -> Encoding:
+    """The paper's encoding: ``d.dddd`` per gain, read in its units (V per speed-volt).
+
+    A gain of ``K`` V per speed-volt is ``K / speed_per_volt`` V s/rad on the topic plant, so
+    the scale ``1 / speed_per_volt`` lets the digits be read exactly as in the paper.
+    """
+    s = 1.0 / float(speed_per_volt)
+    return Encoding(points=(1, 1, 1), scales=(s, s, s), digits=5)
+
+
+def json_safe(v):
+    """Floats made JSON-safe (non-finite -> None), recursively."""
+    if isinstance(v, dict):
+        return {k: json_safe(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [json_safe(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return json_safe(v.tolist())
+    if isinstance(v, (np.floating, float)):
+        return float(v) if math.isfinite(v) else None
+    if isinstance(v, np.integer):
+        return int(v)
+    return v
+
+
+def linear_spectral_radius(model, kp: float, ki: float, kd: float, d_filter_tau: float) -> float:
+    """Spectral radius of the unsaturated closed loop: plant + the law's PID discretization.
+
+    With ``z = [x, I, df, s_prev]``, ``s = -C x`` (zero reference), ``a = Ts / (Tf + Ts)``::
+
+        df' = (1 - a) df + (a / Ts) (s - s_prev),   v = -kp C x + I + kd df'
+        I'  = I - ki Ts C x,   s_prev' = s,   x' = Ad x + Bd v
+
+    A radius above 1 means the loop diverges as long as the command stays inside the limits
+    (with the clamp it then ends in a limit cycle between them).
+    """
+    ad, bd, cd, ts = model.ad, model.bd, model.cd, model.ts
+    nx = ad.shape[0]
+    a = ts / (d_filter_tau + ts)
+    n = nx + 3
+    ix, ii, idf, isp = slice(0, nx), nx, nx + 1, nx + 2
+    # Rows: df', then v as a combination of the current state.
+    df_row = np.zeros(n)
+    df_row[ix] = -(a / ts) * cd
+    df_row[idf] = 1.0 - a
+    df_row[isp] = -(a / ts)
+    v_row = kd * df_row
+    v_row[ix] += -kp * cd
+    v_row[ii] += 1.0
+    m = np.zeros((n, n))
+    m[ix, :] = np.outer(bd, v_row)
+    m[ix, ix] += ad
+    m[ii, ix] = -ki * ts * cd
+    m[ii, ii] = 1.0
+    m[idf, :] = df_row
+    m[isp, ix] = -cd
+    return float(np.max(np.abs(np.linalg.eigvals(m))))
+
+
+@dataclass
+class TuneResult:
+    """Outcome of :meth:`Tuner.tune` (``to_dict`` gives the JSON summary).
+
+    Attributes
+    ----------
+    gains : dict
+        Best gains by name, topic units.
+    cost : float
+    metrics : dict
+        Step metrics of the best gains (SI units).
+    j1 : float or None
+        The published J1 = 1 / D of the best gains (None where D <= 0).
+    evaluations, iterations : int
+    seconds : float
+    stopped_early : bool
+    history : list of dict
+    settings : dict
+    """
+
+    gains: dict
+    cost: float
+    metrics: dict
+    j1: float | None
+    evaluations: int
+    iterations: int
+    seconds: float
+    stopped_early: bool
+    history: list = field(default_factory=list)
+    settings: dict = field(default_factory=dict)
+
+    def to_dict(self, history: bool = True) -> dict:
+        d = {'gains': self.gains, 'cost': self.cost, 'metrics': self.metrics, 'j1': self.j1,
+             'evaluations': self.evaluations, 'iterations': self.iterations,
+             'seconds': self.seconds, 'stopped_early': self.stopped_early,
+             'settings': self.settings}
+        if history:
+            d['history'] = [[h['iteration'], h['best_cost'], h['iteration_median'],
+                             h['evaluations']] for h in self.history]
+            d['history_fields'] = ['iteration', 'best_cost', 'iteration_median',
+                                   'evaluations']
+        return json_safe(d)
+
+
+class Tuner:
+    """ACS tuning of the controller law on an identified model.
+
+    Parameters
+    ----------
+    num, den : sequence of float
+        Model [rad/s per V] (stable, strictly proper, positive static gain).
+    loop : LoopSpec, optional
+        The experiment (period, horizon, reference, limits, law options, load step); its
+        ``mode`` is set from ``target``.
+    cost_spec : CostSpec, optional
+    encoding : Encoding, optional
+        Default :func:`default_encoding` of the target.
+    acs : AcsParams, optional
+    target : {'pid', 'fstpid'}
+
+    Raises
+    ------
+    ValueError
+        A bad model, target or an encoding with the wrong number of gains.
+    """
+
+    def __init__(self, num, den, loop: LoopSpec | None = None,
+                 cost_spec: CostSpec | None = None, encoding: Encoding | None = None,
+                 acs: AcsParams | None = None, target: str = 'pid') -> None:
+        loop = LoopSpec() if loop is None else loop
+        cost_spec = CostSpec() if cost_spec is None else cost_spec
+        acs = AcsParams() if acs is None else acs
+        if target not in TARGETS:
+            raise ValueError(f'target must be one of {TARGETS}, got {target!r}')
+        if loop.mode != target:
+            loop = LoopSpec(**{**asdict(loop), 'mode': target})
+        self.loop = ClosedLoop(num, den, loop)
+        self.spec = loop
+        self.cost_spec = cost_spec
+        self.encoding = encoding if encoding is not None else default_encoding(target)
+        self.acs = acs
+        self.target = target
+        names = self.loop.gain_names
+        if self.encoding.n_gains != len(names):
+            raise ValueError(f'encoding has {self.encoding.n_gains} gains, target {target!r} '
+                             f'needs {len(names)} ({", ".join(names)})')
+        self.evaluations = 0
+
+    @property
+    def gain_names(self) -> tuple[str, ...]:
+        return self.loop.gain_names
+
+    @property
+    def horizon(self) -> float:
+        """Time of the last simulated sample [s]."""
+        return float(self.loop.t[-1])
+
+    def evaluate(self, gains) -> tuple[np.ndarray, StepMetrics]:
+        """Cost ``(B,)`` and metrics of gains ``(B, G)``.
+
+        Candidates the law refuses (a negative gain, or ke / kde of 0 for fstpid) score
+        ``worst`` with infinite metrics.
+        """
+        g = np.atleast_2d(np.asarray(gains, dtype=float))
+        if g.ndim != 2 or g.shape[1] != len(self.gain_names):
+            raise ValueError(f'gains must have shape (B, {len(self.gain_names)})')
+        ok = np.all(np.isfinite(g), axis=1) & np.all(g >= 0, axis=1)
+        if self.target == 'fstpid':
+            ok &= np.all(g[:, 3:] > 0, axis=1)
+        safe = g.copy()
+        safe[~ok] = 1.0
+        res = self.loop.simulate(safe)
+        m = res.metrics
+        if not ok.all():
+            for a in m.as_arrays().values():
+                a[~ok] = np.inf
+        c = cost(m, self.spec.reference, self.cost_spec, self.horizon)
+        self.evaluations += g.shape[0]
+        return c, m
+
+    def cost_fn(self, gains) -> np.ndarray:
+        """Cost only (the function ACS minimizes)."""
+        return self.evaluate(gains)[0]
+
+    def summary(self, gains) -> dict:
+        """Gains, cost, metrics, J1 and, for PID, the unsaturated loop's spectral radius."""
+        g = np.atleast_2d(np.asarray(gains, dtype=float))
+        c, m = self.evaluate(g)
+        out = {'gains': dict(zip(self.gain_names, map(float, g[0]), strict=True)),
+               'cost': float(c[0]), 'metrics': m.row(0),
+               'j1': float(j1_paper(m, self.cost_spec, self.horizon)[0]),
+               'scored': bool(c[0] < self.cost_spec.worst)}
+        if self.target == 'pid':
+            out['linear_spectral_radius'] = linear_spectral_radius(
+                self.loop.model, *map(float, g[0]), self.spec.d_filter_tau)
+        return json_safe(out)
+
+    def settings(self) -> dict:
+        return json_safe({
+            'target': self.target, 'model': {'num': self.loop.num, 'den': self.loop.den},
+            'loop': asdict(self.spec), 'cost': asdict(self.cost_spec),
+            'encoding': asdict(self.encoding), 'acs': asdict(self.acs)})
+
+    def tune(self, progress: Callable[[dict], None] | None = None,
+             should_stop: Callable[[], bool] | None = None) -> TuneResult:
+        """Run ACS; ``progress`` gets each iteration's history entry."""
+        t0 = time.perf_counter()
+        before = self.evaluations
+        r = acs_minimize(self.cost_fn, self.encoding, self.acs, progress=progress,
+                         should_stop=should_stop)
+        c, m = self.evaluate(r.x[None, :])
+        self.evaluations -= 1
+        return TuneResult(
+            gains=dict(zip(self.gain_names, map(float, r.x), strict=True)),
+            cost=float(c[0]), metrics=json_safe(m.row(0)),
+            j1=json_safe(float(j1_paper(m, self.cost_spec, self.horizon)[0])),
+            evaluations=self.evaluations - before, iterations=r.iterations,
+            seconds=time.perf_counter() - t0, stopped_early=r.stopped_early,
+            history=r.history, settings=self.settings())
