@@ -53,6 +53,7 @@ while time.monotonic() < deadline and not all(p.get_subscription_count() >= subs
 per_tick = max(1, int(round(rate / 1000.0)))
 tick = per_tick / rate
 count = 0
+skipped = 0
 t0 = time.monotonic()
 t_next = t0
 k = 0
@@ -64,6 +65,11 @@ while True:
         break
     if now < t_next:
         time.sleep(t_next - now)
+    elif now - t_next > 0.005:
+        # starved by the machine: resume the 1 ms grid instead of a catch-up burst, which
+        # would overrun the keep-last-10 writer history of every reliable reader
+        skipped += 1
+        t_next = now
     for _ in range(per_tick):
         sec, ns = divmod(k, 1000)
         js.header.stamp.sec, js.header.stamp.nanosec = sec, ns * 1000000
@@ -76,7 +82,7 @@ while True:
         k += 1
     t_next += tick
 elapsed = time.monotonic() - t0
-print(json.dumps({'per_topic': count, 'elapsed': elapsed}), flush=True)
+print(json.dumps({'per_topic': count, 'elapsed': elapsed, 'skipped': skipped}), flush=True)
 n.destroy_node()
 rclpy.try_shutdown()
 '''.replace('TOPICS_PLACEHOLDER', repr(TOPICS))
@@ -169,6 +175,7 @@ def _run_load(rate: float, duration: float, target: str, tmp: Path, tag: str) ->
     else:
         recorded = int(log.read_text().strip().splitlines()[-1])
     return {'published': published, 'recorded': recorded, 'lost': published - recorded,
+            'skipped': res['skipped'],
             'cpu_percent': 100.0 * (cpu1 - cpu0) / (w1 - w0),
             'achieved_per_s': published / res['elapsed'], 'elapsed': res['elapsed']}
 
@@ -187,6 +194,7 @@ def run() -> dict:
             'value': main['lost'], 'unit': 'messages',
             'note': f'5 topics x 1 kHz for {main["elapsed"]:.0f} s: {main["published"]} '
                     f'published, {main["recorded"]} in the bag (read back, CRCs validated); '
+                    f'generator resynchronised {main["skipped"]} times after >5 ms stalls; '
                     f'machine load average {load_before:.1f} before, {load_main:.1f} (5 min) '
                     f'after, on 2 shared cores'}
         out['recorder_cpu_percent'] = {
