@@ -26,6 +26,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     'metrics': ('pmsm_bringup.cmd_bag', 'step metrics of a recorded run'),
     'bag-recover': ('pmsm_bringup.cmd_bag', 'rebuild a bag from a recorder killed mid-run'),
     'report': ('pmsm_bringup.cmd_report', 'write the report of a run folder'),
+    'margins': ('pmsm_bringup.cmd_report', 'margins and stability of a PID loop at 1 kHz'),
+    'make-bags': ('pmsm_bringup.cmd_bags', 'regenerate the reference bags (bags/)'),
 }
 
 

@@ -1,0 +1,114 @@
+"""``pmsm report RUN_DIR`` (write the report of a run folder) and ``pmsm margins``.
+
+::
+
+    pmsm report runs/<run>            # report.md + figures/ from what the run recorded
+    pmsm margins --gains KP,KI,KD [--paper] [--num ... --den ...] [--rate HZ] [--json]
+
+``pmsm margins`` analyses the discrete PID loop as the controller implements it
+(:func:`pmsm_bringup.report.loop_analysis`) on a model (default: the paper's Table 1 model,
+in rad/s per V with speed_per_volt = 10 pi), and the ideal continuous PID on the same model.
+``--paper`` takes the paper's Table 2 gains (60, 20, 3, in its volt-per-volt units) and shows
+that they are unstable when sampled at 1 kHz although the continuous loop is stable.
+Exit codes: 0 done (for margins: the loop is stable), 1 the loop is unstable, 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+__all__ = ['add_report_arguments', 'run_report', 'add_margins_arguments', 'run_margins']
+
+SPV = 10.0 * math.pi
+
+
+def add_report_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument('run', type=Path, help='run folder (runs/<UTC time>)')
+    p.add_argument('--no-timeopt', action='store_true', help='skip the LP time-optimal bound')
+
+
+def run_report(args: argparse.Namespace) -> int:
+    from .report import write_report
+
+    if not args.run.is_dir():
+        print(f'pmsm report: {args.run}: no such run folder', file=sys.stderr)
+        return 2
+    try:
+        path = write_report(args.run, timeopt=not args.no_timeopt)
+    except (OSError, ValueError, KeyError) as exc:
+        print(f'pmsm report: {args.run}: {type(exc).__name__}: {exc}', file=sys.stderr)
+        return 2
+    print(path)
+    return 0
+
+
+def _floats(text: str, what: str) -> list[float]:
+    try:
+        vals = [float(x) for x in text.split(',')]
+    except ValueError:
+        raise ValueError(f'{what} {text!r}: expected comma-separated numbers') from None
+    if not vals or not all(math.isfinite(v) for v in vals):
+        raise ValueError(f'{what} {text!r}: expected finite numbers')
+    return vals
+
+
+def _num(v) -> str:
+    return 'inf' if v is None else f'{v:.3g}'
+
+
+def add_margins_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument('--gains', metavar='KP,KI,KD', help='gains in the controller units '
+                   '(V per rad/s, V per rad, V s^2 per rad)')
+    g.add_argument('--paper', action='store_true',
+                   help="the paper's Table 2 gains 60, 20, 3 (V per V of speed signal)")
+    p.add_argument('--num', help='model numerator [rad/s per V] (default Table 1 x 10 pi)')
+    p.add_argument('--den', help='model denominator (default 1,92,22044)')
+    p.add_argument('--rate', type=float, default=1000.0, help='loop rate [Hz] (default 1000)')
+    p.add_argument('--d-filter-tau', type=float, default=0.002,
+                   help='derivative filter time constant [s] (default 0.002, 0 = none)')
+    p.add_argument('--json', action='store_true')
+
+
+def run_margins(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from .report import TABLE1, TABLE2, continuous_poles, loop_analysis
+
+    try:
+        num = _floats(args.num, '--num') if args.num else [TABLE1['k'] * SPV]
+        den = _floats(args.den, '--den') if args.den else [1.0, TABLE1['b'], TABLE1['c']]
+        if args.paper:
+            kp, ki, kd = (TABLE2[k] / SPV for k in ('kp', 'ki', 'kd'))
+        else:
+            kp, ki, kd = _floats(args.gains, '--gains')
+            if min(kp, ki, kd) < 0:
+                raise ValueError('--gains must be >= 0')
+        if not (math.isfinite(args.rate) and args.rate > 0):
+            raise ValueError('--rate must be > 0 [Hz]')
+        if not (args.d_filter_tau >= 0):
+            raise ValueError('--d-filter-tau must be >= 0 [s]')
+        la = loop_analysis(num, den, kp, ki, kd, 1.0 / args.rate, args.d_filter_tau)
+        cp = continuous_poles(num, den, kp, ki, kd)
+    except (ValueError, TypeError, np.linalg.LinAlgError) as exc:
+        print(f'pmsm margins: {exc}', file=sys.stderr)
+        return 2
+    out = {**la, 'num': num, 'den': den,
+           'continuous_poles': [[float(p.real), float(p.imag)] for p in cp],
+           'continuous_stable': bool(np.all(cp.real < 0))}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f'gains kp={kp:.6g} ki={ki:.6g} kd={kd:.6g} (paper units x{SPV:.5g}: '
+              f'{kp * SPV:.4g}, {ki * SPV:.4g}, {kd * SPV:.4g}); plant {num} / {den}')
+        print(f'continuous PID loop: closed-loop poles {np.round(cp, 3).tolist()} -> '
+              f'{"stable" if out["continuous_stable"] else "UNSTABLE"}')
+        print(f'discrete at {args.rate:g} Hz (Tf = {args.d_filter_tau:g} s): max |pole| = '
+              f'{la["max_pole_magnitude"]:.4f} -> {"stable" if la["stable"] else "UNSTABLE"}; '
+              f'gain margin {_num(la["gain_margin_db"])} dB, phase margin '
+              f'{_num(la["phase_margin_deg"])} deg')
+    return 0 if la['stable'] else 1
