@@ -112,6 +112,7 @@ class FstpidController(Node):
         self.tables = load_rules(self._values['rules_file'] or None)
         self.params, self.opts = self._build(self._values)
         self.state = law.init_state(1)
+        self._state_before = self.state[0].copy()
         self.terms = np.full((1, law.NT), np.nan)
         self._r = np.zeros(1)
         self._y = np.zeros(1)
@@ -272,9 +273,18 @@ class FstpidController(Node):
                 self.stale = False
                 self.resume = False
                 self.get_logger().info('speed samples back: leaving stale state')
+            self._state_before[:] = self.state[0]
             u = law.step_one(self.params[0], self.opts[0], self.tables.in_mf,
                              self.tables.out_mf, self.tables.rules, self.reference, y, dt,
                              self.state[0], self.terms[0], self._h, self._xs, self._res)
+            if not math.isfinite(u):
+                # A finite but absurd sample (e.g. 1e308 rad/s) overflows the law: keep the
+                # state it had, count the sample as bad and hold the last command.
+                self.state[0] = self._state_before
+                self.bad_speed += 1
+                self.get_logger().warn(f'speed sample {y:g} rad/s overflows the law: ignored '
+                                       f'({self.bad_speed})', throttle_duration_sec=1.0)
+                u = float(self.state[0, law.S_U])
         if mode != law.MODE_OFF:
             self.pub_cmd.publish(Float64(data=float(u)))
         self.latency_us = (time.perf_counter_ns() - t0) * 1e-3
