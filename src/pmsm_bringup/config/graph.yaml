@@ -11,30 +11,36 @@ graph:
   ready_timeout: 40.0
   nodes:
     sim_plant:
+      package: pmsm_daq_bridge
       executable: sim_plant
       config: sim_plant.yaml
       role: plant
       hardware: false
     daq_bridge:
+      package: pmsm_daq_bridge
       executable: daq_bridge
       config: daq_bridge.yaml
       role: plant
       hardware: true
     fstpid_controller:
+      package: pmsm_controller
       executable: fstpid_controller
       config: fstpid_controller.yaml
       role: controller
     identification:
+      package: pmsm_identification
       executable: identification
       config: identification.yaml
       role: identification
     acs_tuner:
+      package: pmsm_acs_tuner
       executable: acs_tuner
       config: acs_tuner.yaml
       role: tuner
   # started only on request (`pmsm launch --record DIR`, one per experiment in `pmsm experiment`)
   recorder:
     name: recorder
+    package: pmsm_bringup
     executable: recorder
     config: recorder.yaml
     role: recorder
