@@ -48,7 +48,6 @@ import re
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg
 import scipy.optimize
 import scipy.signal
 
@@ -183,6 +182,26 @@ def _tau_of(den: np.ndarray) -> float:
 
 
 # --------------------------------------------------------------------------- simulation
+def _expm_small(a: np.ndarray) -> np.ndarray:
+    """``expm(a)`` of a small matrix: scaling and squaring with a degree-14 Taylor series.
+
+    Plain numpy on purpose: ``scipy.linalg.expm`` goes through a multi-threaded BLAS whose
+    thread start-up costs ~1 ms per call on a loaded machine (100x its idle cost), and the
+    fit calls this thousands of times. After scaling ``||a / 2^s||_1 <= 1/2`` the truncation
+    error is below ``0.5^15 / 15! ~ 2e-17``.
+    """
+    nrm = float(np.max(np.sum(np.abs(a), axis=0)))
+    s = max(0, math.ceil(math.log2(nrm / 0.5))) if nrm > 0.5 else 0
+    a = a / (2.0 ** s)
+    eye = np.eye(a.shape[0])
+    r = eye + a / 14.0
+    for k in range(13, 0, -1):
+        r = eye + (a @ r) / k
+    for _ in range(s):
+        r = r @ r
+    return r
+
+
 def zoh_tf(num, den, ts: float) -> tuple[np.ndarray, np.ndarray]:
     """ZOH-discretized transfer function ``(Bd, Ad)`` in powers of ``z^-1`` (``Ad[0] = 1``).
 
@@ -203,7 +222,7 @@ def zoh_tf(num, den, ts: float) -> tuple[np.ndarray, np.ndarray]:
     if n > 1:
         m[1:n, :n - 1] = np.eye(n - 1) * ts
     m[0, n] = ts
-    e = scipy.linalg.expm(m)
+    e = _expm_small(m)
     ad = e[:n, :n]
     bd = e[:n, n]
     a_poly = np.real(np.poly(ad))

@@ -143,3 +143,14 @@ def test_fit_percent_and_sae():
     assert validation.fit_percent(y, y) == 100.0
     assert validation.fit_percent(y, np.full(4, 1.5)) == pytest.approx(0.0)
     assert validation.sum_abs_error(y, y + 0.5) == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize('scale', [1e-3, 0.3, 5.0, 300.0, 2e4])
+def test_small_expm_matches_scipy(scale):
+    import scipy.linalg
+    rng = np.random.default_rng(3)
+    a = rng.standard_normal((4, 4)) * scale
+    a -= np.eye(4) * 2 * scale      # keep it stable-ish so entries stay representable
+    ref = scipy.linalg.expm(a)
+    np.testing.assert_allclose(nls._expm_small(a), ref, rtol=1e-9,
+                               atol=1e-12 * max(1.0, np.abs(ref).max()))
