@@ -1,0 +1,299 @@
+"""Soak benchmark: the loop graph in wall-clock mode at 1 kHz with the recorder on.
+
+Processes (inside the bench namespace, each its own process, as ``pmsm launch`` starts them):
+``sim_plant`` (clock wall, 1 kHz, EventsExecutor, config/sim_plant.yaml), ``fstpid_controller``
+(mode pid, its defaults) and ``recorder`` (config/recorder.yaml, bag in a temporary
+directory); this process publishes a square speed reference (40 <-> 80 rad/s every 2 s) and a
+load step every 5 s, and samples CPU and RSS of the three processes from /proc.
+
+Duration: ``PMSM_SOAK_S`` seconds (default 600) of running loop.
+
+Start and end are made exact with the plant's ``paused`` parameter: the plant starts paused,
+is released once the recorder and the controller are matched on ``speed``, and is paused
+again before the recorder stops; so every sample the plant published during the run was
+published to a matched recorder.
+
+Figures (from the bag; log times are the recorder's receive times, ``time.time_ns()``, and
+the speed stamp is the plant's system time at the sample deadline, the same clock):
+
+* ``soak_latency_us_p99`` / ``soak_latency_us_max``: per cycle ``k``,
+  ``latency_k = log_time(voltage_command_k) - stamp(speed_k)``: from the plant's sample
+  deadline to the answer's arrival in a third process (the controller answers each sample
+  with exactly one command, so the k-th command answers the k-th sample). It covers plant
+  publish -> controller -> recorder, an upper bound of what the plant sees up to the
+  recorder's own wake-up.
+* ``soak_cycles_within_1ms_percent``: share of cycles with ``latency_k < 1 ms``, i.e. the
+  answer came before the next sample deadline (the plant applies a later answer one period
+  late).
+* ``soak_lost_messages``: (samples the plant published - speed messages in the bag) +
+  (commands the plant received - commands in the bag); the plant's counts are from its
+  shutdown line.
+* ``soak_rss_growth_mb``: sum over the three processes of RSS(end) - RSS(after the first
+  10 % of the run), in MiB.
+* ``soak_cpu_percent_<node>``: CPU time (user + system) / run time, % of one core; the note
+  holds the per-interval series (10 intervals) to show any drift.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import signal
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+VENV_BIN = Path(sys.executable).parent
+CONFIG = ROOT / 'src' / 'pmsm_bringup' / 'config'
+NS = '/pmsm'
+CLK_TCK = os.sysconf('SC_CLK_TCK')
+PAGE = os.sysconf('SC_PAGE_SIZE')
+
+
+def _start(cmd: list[str], log: Path) -> subprocess.Popen:
+    fh = open(log, 'wb')  # noqa: SIM115 - closed below, the child keeps its copy
+    p = subprocess.Popen([str(VENV_BIN / cmd[0]), *cmd[1:]], stdout=fh,
+                         stderr=subprocess.STDOUT, start_new_session=True,
+                         env=dict(os.environ, PYTHONUNBUFFERED='1'))
+    fh.close()
+    return p
+
+
+def _ros(node: str, *extra: str) -> list[str]:
+    cfg = CONFIG / f'{node}.yaml'
+    files = ['--params-file', str(cfg)] if cfg.exists() else []
+    return ['--ros-args', '-r', f'__ns:={NS}', '-r', f'__node:={node}', *files, *extra]
+
+
+def _cpu_rss(pid: int) -> tuple[float, float]:
+    """(user + system CPU [s], RSS [MiB]) of a process from /proc."""
+    with open(f'/proc/{pid}/stat') as f:
+        fields = f.read().rsplit(')', 1)[1].split()
+    cpu = (int(fields[11]) + int(fields[12])) / CLK_TCK
+    rss = int(fields[21]) * PAGE / 2**20
+    return cpu, rss
+
+
+def _stop(p: subprocess.Popen, timeout: float = 20.0) -> int:
+    if p.poll() is None:
+        os.killpg(p.pid, signal.SIGINT)
+        try:
+            p.wait(timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait(5)
+    return p.returncode
+
+
+def _read_bag(bag: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(speed stamps [ns], speed log times [ns], command log times [ns]) from the bag."""
+    from pmsm_bringup.bag_mcap import BagReader
+
+    stamps, slog, clog = [], [], []
+    with BagReader(bag) as r:
+        for m in r.messages([f'{NS}/speed', f'{NS}/voltage_command']):
+            if m.topic.endswith('/speed'):
+                sec, nsec = struct.unpack_from('<iI', m.data, 4)   # CDR: header.stamp first
+                stamps.append(sec * 1_000_000_000 + nsec)
+                slog.append(m.log_ns)
+            else:
+                clog.append(m.log_ns)
+    return (np.asarray(stamps, np.int64), np.asarray(slog, np.int64),
+            np.asarray(clog, np.int64))
+
+
+def _pair(stamps: np.ndarray, slog: np.ndarray, clog: np.ndarray, exact: bool
+          ) -> tuple[np.ndarray, np.ndarray, str]:
+    """Latencies [us] per speed sample: (from the stamp, from the recorder's receive time).
+
+    ``exact`` (nothing lost): the k-th command answers the k-th sample. Otherwise each command
+    is attributed to the latest sample received before it, and its first command answers a
+    sample; a sample without one gets an infinite latency.
+    """
+    if exact:
+        n = stamps.size
+        return (clog[:n] - stamps) * 1e-3, (clog[:n] - slog) * 1e-3, 'by index'
+    idx = np.searchsorted(slog, clog, side='right') - 1
+    ok = idx >= 0
+    idx, c = idx[ok], clog[ok]
+    first, pos = np.unique(idx, return_index=True)
+    lat = np.full(stamps.size, np.inf)
+    latc = np.full(stamps.size, np.inf)
+    lat[first] = (c[pos] - stamps[first]) * 1e-3
+    latc[first] = (c[pos] - slog[first]) * 1e-3
+    return lat, latc, 'attributed (messages lost)'
+
+
+def soak(duration: float, work: Path) -> dict:
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import Float64
+
+    sys.path.insert(0, str(ROOT / 'test'))
+    from stress_kit import QOS, ParamClient
+
+    bag = work / 'soak_bag'
+    logs = {n: work / f'{n}.log' for n in ('sim_plant', 'fstpid_controller', 'recorder')}
+    procs = {
+        'recorder': _start(['recorder', *_ros('recorder', '-p', f'output:={bag}')],
+                           logs['recorder']),
+        'sim_plant': _start(['sim_plant', *_ros('sim_plant', '-p', 'clock:=wall',
+                                                '-p', 'paused:=true')], logs['sim_plant']),
+        'fstpid_controller': _start(['fstpid_controller', *_ros('fstpid_controller',
+                                                                 '-p', 'mode:=pid')],
+                                    logs['fstpid_controller']),
+    }
+    rclpy.init()
+    node = rclpy.create_node('soak_driver', namespace=NS)
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+
+    def spin_until(pred, timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if pred():
+                return True
+            ex.spin_once(timeout_sec=0.05)
+        return bool(pred())
+
+    try:
+        ref = node.create_publisher(Float64, 'speed_reference', QOS)
+        load = node.create_publisher(Float64, 'load_torque', QOS)
+        if not spin_until(lambda: node.count_subscribers(f'{NS}/speed') >= 2
+                          and ref.get_subscription_count() >= 2
+                          and 'recording to' in logs['recorder'].read_text(errors='replace')
+                          and 'ready' in logs['fstpid_controller'].read_text(errors='replace'),
+                          60.0):
+            raise RuntimeError('graph not ready: ' + ' | '.join(
+                f'{n}: {p.read_text(errors="replace")[-300:]}' for n, p in logs.items()))
+        plant = ParamClient(node, f'{NS}/sim_plant', spin_until)
+        ref.publish(Float64(data=40.0))
+        spin_until(lambda: False, 0.5)
+        assert plant.set({'paused': False})[0].successful
+        t0 = time.monotonic()
+        cpu0 = {n: _cpu_rss(p.pid) for n, p in procs.items()}
+        series = {n: [] for n in procs}
+        rss_early: dict | None = None
+        n_int = 10
+        next_sample = t0 + duration / n_int
+        last_cpu = {n: c for n, (c, _r) in cpu0.items()}
+        last_t = t0
+        k = 0
+        while True:
+            now = time.monotonic()
+            if now - t0 >= duration:
+                break
+            # 2 s reference square wave, 5 s load steps (0 / 0.5 N m)
+            phase = int((now - t0) // 2.0)
+            if phase != k:
+                k = phase
+                ref.publish(Float64(data=80.0 if k % 2 else 40.0))
+                load.publish(Float64(data=0.5 if int((now - t0) // 5.0) % 2 else 0.0))
+            if rss_early is None and now - t0 >= 0.1 * duration:
+                rss_early = {n: _cpu_rss(p.pid)[1] for n, p in procs.items()}
+            if now >= next_sample:
+                for n, p in procs.items():
+                    c, _r = _cpu_rss(p.pid)
+                    series[n].append(100.0 * (c - last_cpu[n]) / (now - last_t))
+                    last_cpu[n] = c
+                last_t = now
+                next_sample += duration / n_int
+            for n, p in procs.items():
+                if p.poll() is not None:
+                    raise RuntimeError(f'{n} died: {logs[n].read_text(errors="replace")[-800:]}')
+            ex.spin_once(timeout_sec=0.05)
+        t_run = time.monotonic() - t0
+        end = {n: _cpu_rss(p.pid) for n, p in procs.items()}
+        for n in procs:
+            if len(series[n]) < n_int:
+                series[n].append(100.0 * (end[n][0] - last_cpu[n]) / (t0 + t_run - last_t))
+        assert plant.set({'paused': True})[0].successful
+        spin_until(lambda: False, 1.0)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        rc_rec = _stop(procs['recorder'], 60.0)
+        for n in ('fstpid_controller', 'sim_plant'):
+            _stop(procs[n])
+    text = logs['sim_plant'].read_text(errors='replace')
+    m = re.search(r'samples=(\d+) accepted=(\d+) clamped=(\d+) rejected=(\d+) stale=(\d+) '
+                  r'holds=(\d+) overruns=(\d+)', text)
+    if m is None or rc_rec != 0:
+        raise RuntimeError(f'no plant summary or recorder exit {rc_rec}: {text[-500:]}')
+    published, overruns = int(m[1]), int(m[7])
+    received = int(m[2]) + int(m[3]) + int(m[4])     # accepted + clamped + rejected
+    stamps, slog, clog = _read_bag(bag)
+    lost_speed = published - stamps.size
+    lost_cmd = received - clog.size
+    lat_us, lat_ctl_us, paired = _pair(stamps, slog, clog, exact=lost_speed == 0
+                                       and lost_cmd <= 0 and clog.size >= stamps.size)
+    cpu = {nm: 100.0 * (end[nm][0] - cpu0[nm][0]) / t_run for nm in procs}
+    growth = sum(end[nm][1] - rss_early[nm] for nm in procs) if rss_early else math.nan
+    return dict(t_run=t_run, published=published, received=received, overruns=overruns,
+                paired=paired,
+                n_speed=int(stamps.size), n_cmd=int(clog.size), lost_speed=lost_speed,
+                lost_cmd=lost_cmd, lat_us=lat_us, lat_ctl_us=lat_ctl_us, cpu=cpu,
+                series=series, growth=growth, rss_end={nm: end[nm][1] for nm in procs},
+                rss_early=rss_early, bag_mb=sum(f.stat().st_size for f in bag.glob('*')) / 2**20)
+
+
+def run() -> dict:
+    duration = float(os.environ.get('PMSM_SOAK_S', '600'))
+    with tempfile.TemporaryDirectory(prefix='pmsm_soak_') as tmp:
+        r = soak(duration, Path(tmp))
+    lat_all, latc_all = r['lat_us'], r['lat_ctl_us']
+    within = 100.0 * float(np.mean(lat_all < 1000.0)) if lat_all.size else math.nan
+    lat, latc = lat_all[np.isfinite(lat_all)], latc_all[np.isfinite(latc_all)]
+    unanswered = int(lat_all.size - lat.size)
+    load = os.getloadavg()
+    where = (f'{r["t_run"]:.0f} s at 1 kHz wall clock, recorder on, 2-core machine shared '
+             f'with other work (load average {load[0]:.1f}); {r["n_speed"]} samples in the bag'
+             f', pairing {r["paired"]}, {unanswered} without an answer in the bag')
+    series = '; '.join(f'{n} ' + '/'.join(f'{v:.0f}' for v in s)
+                       for n, s in r['series'].items())
+    lost = int(max(r['lost_speed'], 0) + max(r['lost_cmd'], 0))
+    return {
+        'soak_cycles_within_1ms_percent': {
+            'value': round(within, 3), 'unit': '%',
+            'note': f'command log time - speed stamp < 1 ms; {where}; plant overruns '
+                    f'{r["overruns"]}; controller-only (both log times) '
+                    f'{100.0 * float(np.mean(latc_all < 1000.0)):.3f} %'},
+        'soak_latency_us_p50': {
+            'value': round(float(np.percentile(lat, 50)), 1), 'unit': 'us',
+            'note': f'sample deadline -> command received by the recorder; {where}'},
+        'soak_latency_us_p99': {
+            'value': round(float(np.percentile(lat, 99)), 1), 'unit': 'us',
+            'note': f'sample deadline -> command received by the recorder; {where}; '
+                    f'controller-only p99 {np.percentile(latc, 99):.0f} us'},
+        'soak_latency_us_max': {
+            'value': round(float(lat.max()), 1), 'unit': 'us',
+            'note': f'worst cycle; {where}; controller-only max {latc.max():.0f} us'},
+        'soak_lost_messages': {
+            'value': lost, 'unit': 'msgs',
+            'note': f'speed: plant published {r["published"]}, bag {r["n_speed"]}; commands: '
+                    f'plant received {r["received"]}, bag {r["n_cmd"]}; {where}'},
+        'soak_rss_growth_mb': {
+            'value': round(r['growth'], 2), 'unit': 'MiB',
+            'note': 'sum of RSS(end) - RSS(10 % of the run) over plant, controller, recorder; '
+                    'end RSS ' + ', '.join(f'{n} {v:.0f}' for n, v in r['rss_end'].items())
+                    + f' MiB; bag {r["bag_mb"]:.0f} MiB'},
+        **{f'soak_cpu_percent_{n}': {
+            'value': round(v, 1), 'unit': '% core',
+            'note': f'mean over the run; per tenth of the run: {series}'
+                    if n == 'sim_plant' else 'mean over the run (series: see '
+                                             'soak_cpu_percent_sim_plant)'}
+           for n, v in r['cpu'].items()},
+    }
+
+
+if __name__ == '__main__':
+    import json
+
+    print(json.dumps(run(), indent=2))
