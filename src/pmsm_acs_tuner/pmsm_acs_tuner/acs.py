@@ -168,12 +168,12 @@ class AcsParams:
 
     ants: int = 20
     iterations: int = 50
-    q0: float = 0.9
+    q0: float = 0.3
     beta: float = 1.0
-    rho: float = 0.1
+    rho: float = 0.5
     alpha: float = 0.1
     tau0: float = 0.0
-    heuristic: str = 'best'
+    heuristic: str = 'uniform'
     patience: int = 0
     tol: float = 1e-9
     seed: int = 0
