@@ -49,8 +49,8 @@ import numpy as np
 
 __all__ = [
     'NSETS', 'MAX_BREAKS', 'uniform_sets', 'tri', 'membership', 'clip_levels',
-    'centroid_exact', 'fuzzy_eval_one', 'fuzzy_kernel', 'fuzzy_multipliers',
-    'centroid_dense',
+    'centroid_exact', 'centroid_partition', 'is_partition', 'fuzzy_eval_one', 'fuzzy_kernel',
+    'fuzzy_multipliers', 'centroid_dense',
 ]
 
 NSETS = 7
@@ -113,28 +113,103 @@ def clip_levels(in_mf: np.ndarray, rules: np.ndarray, en: float, den: float,
                 h: np.ndarray) -> None:
     """Clip levels ``h[o, L]`` of every output set for normalized inputs ``en, den``.
 
-    ``h`` (3, 7) is overwritten. ``en``, ``den`` must already be clipped to [-1, 1].
+    ``h`` (5, 7) is scratch and result: rows 0..2 receive the clip levels of kp1, ki1, kd1,
+    rows 3 and 4 the input memberships. ``en``, ``den`` must already be clipped to [-1, 1].
     """
     n = in_mf.shape[1]
-    me = np.empty(n)
-    md = np.empty(n)
+    no = rules.shape[0]
     for k in range(n):
-        me[k] = tri(en, in_mf[0, k, 0], in_mf[0, k, 1], in_mf[0, k, 2])
-        md[k] = tri(den, in_mf[1, k, 0], in_mf[1, k, 1], in_mf[1, k, 2])
-    for o in range(rules.shape[0]):
-        for k in range(h.shape[1]):
+        h[no, k] = tri(en, in_mf[0, k, 0], in_mf[0, k, 1], in_mf[0, k, 2])
+        h[no + 1, k] = tri(den, in_mf[1, k, 0], in_mf[1, k, 1], in_mf[1, k, 2])
+    for o in range(no):
+        for k in range(n):
             h[o, k] = 0.0
     for i in range(n):
-        if me[i] <= 0.0:
+        mi = h[no, i]
+        if mi <= 0.0:
             continue
         for j in range(n):
-            if md[j] <= 0.0:
+            mj = h[no + 1, j]
+            if mj <= 0.0:
                 continue
-            w = me[i] if me[i] < md[j] else md[j]
-            for o in range(rules.shape[0]):
+            w = mi if mi < mj else mj
+            for o in range(no):
                 L = rules[o, i, j]
                 if w > h[o, L]:
                     h[o, L] = w
+
+
+@numba.njit(cache=True)
+def is_partition(mf: np.ndarray) -> bool:
+    """True when the sets form a triangular partition: set k spans the centres of k-1..k+1,
+    the outer ones are shoulders (what :func:`uniform_sets` builds)."""
+    n = mf.shape[0]
+    if mf[0, 0] != mf[0, 1] or mf[n - 1, 2] != mf[n - 1, 1]:
+        return False
+    for k in range(n):
+        if k > 0 and mf[k, 0] != mf[k - 1, 1]:
+            return False
+        if k < n - 1 and mf[k, 2] != mf[k + 1, 1]:
+            return False
+        if k < n - 1 and not mf[k + 1, 1] > mf[k, 1]:
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def centroid_partition(mf: np.ndarray, h: np.ndarray, ss: np.ndarray) -> float:
+    """Exact centroid for a triangular partition (see :func:`is_partition`).
+
+    Between centres ``c_k`` and ``c_{k+1}`` (local coordinate ``s = (x - c_k) / w``) only two
+    sets are non-zero, so ``mu(s) = max(min(h_k, 1 - s), min(h_{k+1}, s))``, linear between
+    the breakpoints ``0, 1, 1 - h_k, h_{k+1}, 1/2, 1 - h_{k+1}, h_k``. Returns ``nan`` when
+    ``mu`` is identically zero. ``ss`` (>= 7,) is scratch.
+    """
+    area = 0.0
+    moment = 0.0
+    for k in range(mf.shape[0] - 1):
+        hl = h[k]
+        hr = h[k + 1]
+        if hl <= 0.0 and hr <= 0.0:
+            continue
+        x0 = mf[k, 1]
+        w = mf[k + 1, 1] - x0
+        ss[0] = 0.0
+        ss[1] = 1.0 - hl
+        ss[2] = hr
+        ss[3] = 0.5
+        ss[4] = 1.0 - hr
+        ss[5] = hl
+        ss[6] = 1.0
+        for p in range(1, 7):
+            v = ss[p]
+            q = p - 1
+            while q >= 0 and ss[q] > v:
+                ss[q + 1] = ss[q]
+                q -= 1
+            ss[q + 1] = v
+        sa = ss[0]
+        fa = min(hl, 1.0 - sa)
+        ga = min(hr, sa)
+        ma = fa if fa > ga else ga
+        a_loc = 0.0
+        m_loc = 0.0
+        for p in range(1, 7):
+            sb = ss[p]
+            d = sb - sa
+            if d > 0.0:
+                fb = min(hl, 1.0 - sb)
+                gb = min(hr, sb)
+                mb = fb if fb > gb else gb
+                a_loc += 0.5 * d * (ma + mb)
+                m_loc += d * (sa * (2.0 * ma + mb) + sb * (ma + 2.0 * mb)) / 6.0
+                sa = sb
+                ma = mb
+        area += w * a_loc
+        moment += w * (x0 * a_loc + w * m_loc)
+    if area <= 0.0:
+        return np.nan
+    return moment / area
 
 
 @numba.njit(cache=True)
@@ -245,13 +320,17 @@ def fuzzy_eval_one(in_mf: np.ndarray, out_mf: np.ndarray, rules: np.ndarray, en:
                    den: float, h: np.ndarray, xs: np.ndarray, res: np.ndarray) -> None:
     """Gain multipliers ``res[o]`` (kp1, ki1, kd1) for one pair of normalized inputs.
 
-    ``h`` (3, 7) and ``xs`` (MAX_BREAKS,) are scratch; ``res`` (3,) is overwritten.
+    ``h`` (5, 7) and ``xs`` (MAX_BREAKS,) are scratch; ``res`` (3,) is overwritten.
+    Partition output sets use :func:`centroid_partition`, any others :func:`centroid_exact`.
     """
     clip_levels(in_mf, rules, en, den, h)
     for o in range(rules.shape[0]):
-        lo = out_mf[o, 0, 0]
-        hi = out_mf[o, out_mf.shape[1] - 1, 2]
-        c = centroid_exact(out_mf[o], h[o], lo, hi, xs)
+        if is_partition(out_mf[o]):
+            c = centroid_partition(out_mf[o], h[o], xs)
+        else:
+            lo = out_mf[o, 0, 0]
+            hi = out_mf[o, out_mf.shape[1] - 1, 2]
+            c = centroid_exact(out_mf[o], h[o], lo, hi, xs)
         res[o] = 1.0 if np.isnan(c) else c
 
 
@@ -259,7 +338,7 @@ def fuzzy_eval_one(in_mf: np.ndarray, out_mf: np.ndarray, rules: np.ndarray, en:
 def fuzzy_kernel(in_mf: np.ndarray, out_mf: np.ndarray, rules: np.ndarray, en: np.ndarray,
                  den: np.ndarray, out: np.ndarray) -> None:
     """Batched multipliers: ``out[b, o]`` for inputs ``en[b], den[b]`` (clipped here)."""
-    h = np.empty((rules.shape[0], out_mf.shape[1]))
+    h = np.empty((rules.shape[0] + 2, out_mf.shape[1]))
     xs = np.empty(MAX_BREAKS)
     res = np.empty(rules.shape[0])
     for b in range(en.shape[0]):

@@ -95,7 +95,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from pmsm_controller.fuzzy import MAX_BREAKS, NSETS, centroid_exact, clip_levels
+from pmsm_controller.fuzzy import MAX_BREAKS, NSETS, fuzzy_eval_one
 
 __all__ = [
     'NP', 'NO', 'NS', 'NT',
@@ -290,7 +290,7 @@ def make_scratch() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 @numba.njit(cache=True)
 def _make_scratch():
-    return np.empty((3, NSETS)), np.empty(MAX_BREAKS), np.empty(3)
+    return np.empty((5, NSETS)), np.empty(MAX_BREAKS), np.empty(3)
 
 
 @numba.njit(cache=True)
@@ -349,12 +349,7 @@ def step_one(p, o, in_mf, out_mf, rules, r, y, dt, s, t, h, xs, res) -> float:
     if mode == MODE_FSTPID:
         en = _clip(p[P_KE] * e, -1.0, 1.0)
         dn = _clip(p[P_KDE] * s[S_EF], -1.0, 1.0)
-        clip_levels(in_mf, rules, en, dn, h)
-        for q in range(3):
-            lo = out_mf[q, 0, 0]
-            hi = out_mf[q, out_mf.shape[1] - 1, 2]
-            c = centroid_exact(out_mf[q], h[q], lo, hi, xs)
-            res[q] = 1.0 if np.isnan(c) else c
+        fuzzy_eval_one(in_mf, out_mf, rules, en, dn, h, xs, res)
         m1 = res[0]
         m2 = res[1]
         m3 = res[2]

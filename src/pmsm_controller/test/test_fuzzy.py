@@ -74,6 +74,8 @@ def test_exact_centroid_matches_a_dense_grid_reference(seed):
     exact = fuzzy.centroid_exact(mf, h, lo, hi, xs)
     ref = fuzzy.centroid_dense(mf, h, lo, hi)
     assert abs(exact - ref) < 1e-6 * (hi - lo)
+    assert fuzzy.is_partition(mf)
+    assert abs(fuzzy.centroid_partition(mf, h, xs) - exact) < 1e-12 * (hi - lo)
 
 
 def test_exact_centroid_with_irregular_overlapping_sets():
@@ -82,6 +84,7 @@ def test_exact_centroid_with_irregular_overlapping_sets():
     h = np.array([0.7, 0.35, 0.9, 0.2])
     xs = np.empty(fuzzy.MAX_BREAKS)
     exact = fuzzy.centroid_exact(mf, h, 0.0, 2.0, xs)
+    assert not fuzzy.is_partition(mf)
     assert abs(exact - fuzzy.centroid_dense(mf, h, 0.0, 2.0)) < 1e-6 * 2.0
 
 
