@@ -266,6 +266,62 @@ class Plant:
         speed, _ = self.measure(x, u_eff, rng)
         return speed, self.advance(x, u_eff), applied, clamped
 
+    # ---- batch-1 fast path on Python floats (the live node): the same operations in the same
+    # order as the array methods, hence the same bits, at a fraction of numpy's call cost.
+    def _scalar_constants(self):
+        c = getattr(self, '_sc', None)
+        if c is None:
+            m, pr = self.model, self.profile
+            c = self._sc = (m.cd.tolist(), m.ad.tolist(), m.bd.tolist(), float(m.dd),
+                            pr.ao_lsb, pr.ai_lsb, float(2**pr.ao_bits - 1),
+                            float(2**pr.ai_bits - 1))
+        return c
+
+    def command_scalar(self, u: float) -> tuple[float, bool]:
+        """:meth:`command` for one command ``u`` [V]: ``(applied, clamped)``."""
+        pr = self.profile
+        _, _, _, _, ao_lsb, _, ao_top, _ = self._scalar_constants()
+        v = float(u)
+        clamped = False
+        if pr.ao_clamp:
+            v = min(max(v, pr.ao_min), pr.ao_max)
+            clamped = v != u
+        if pr.ao_quantize:
+            code = float(round((v - pr.ao_min) / ao_lsb))
+            if pr.ao_clamp:
+                code = min(max(code, 0.0), ao_top)
+            v = pr.ao_min + code * ao_lsb
+        return v, clamped
+
+    def measure_scalar(self, x: list[float], u_eff: float = 0.0,
+                       rng: np.random.Generator | None = None) -> float:
+        """:meth:`measure` for one plant with state ``x`` (list of nx floats): speed [rad/s]."""
+        cd, _, _, dd, _, ai_lsb, _, ai_top = self._scalar_constants()
+        y = x[0] * cd[0]
+        for j in range(1, len(cd)):
+            y = y + x[j] * cd[j]
+        y = y + dd * u_eff
+        if self.noise_std > 0.0:
+            if rng is None:
+                raise ValueError('noise_std > 0 needs a numpy Generator rng')
+            y = y + self.noise_std * float(rng.standard_normal())
+        pr = self.profile
+        if pr.ai_quantize:
+            code = min(max(float(round((y - pr.ai_min) / ai_lsb)), 0.0), ai_top)
+            y = pr.ai_min + code * ai_lsb
+        return min(max(y * self.speed_per_volt, -self.max_speed), self.max_speed)
+
+    def advance_scalar(self, x: list[float], u_eff: float) -> list[float]:
+        """:meth:`advance` for one plant with state ``x`` (list of nx floats)."""
+        _, ad, bd, _, _, _, _, _ = self._scalar_constants()
+        out = []
+        for i, row in enumerate(ad):
+            v = x[0] * row[0]
+            for j in range(1, len(row)):
+                v = v + x[j] * row[j]
+            out.append(v + u_eff * bd[i])
+        return out
+
     def simulate(self, u, load=None, x0=None, rng: np.random.Generator | None = None) -> PlantRun:
         """Simulate ``N`` samples of ``B`` plants.
 

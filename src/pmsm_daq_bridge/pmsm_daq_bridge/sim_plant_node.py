@@ -10,8 +10,9 @@ Topics (relative names)::
     /clock                out  rosgraph_msgs/Clock     lockstep only: sample time
     ~/reset               srv  std_srvs/Trigger        state at rest, sample time 0, 0 V
 
-One period of the plant (``pmsm_daq_bridge.plant``): the command ``u[n]`` that answers
-sample ``n`` is held over ``[n Ts, (n+1) Ts)``::
+One period of the plant (``pmsm_daq_bridge.plant``, its batch-1 float path, bit-identical to
+the array path): the command ``u[n]`` that answers sample ``n`` is held over
+``[n Ts, (n+1) Ts)``::
 
     x[n+1] = Ad x[n] + Bd (DAC(u[n]) - g_L T_L[n]),    speed[n] = ADC(Cd x[n] + noise) spv
 
@@ -126,7 +127,7 @@ class SimPlantNode(Node):
         self.paused = p('paused')
         self.pause_at = p('pause_at')
         # plant state
-        self.x = self.plant.initial_state(1)
+        self.x = [0.0] * self.plant.nx
         self.k = 0                  # index of the next sample to publish
         self.load = 0.0             # [N m]
         self.applied = 0.0          # [V] held over the current period
@@ -321,7 +322,7 @@ class SimPlantNode(Node):
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response):
         with self._lock:
-            self.x = self.plant.initial_state(1)
+            self.x = [0.0] * self.plant.nx
             self.k = 0
             self.applied = 0.0
             self.u_eff = 0.0
@@ -347,10 +348,9 @@ class SimPlantNode(Node):
                 f'{self.guard.safe:g} V until commands return')
         elif event == 'resumed':
             self.get_logger().info('voltage_command resumed')
-        applied, _ = self.plant.command(np.array([u]))
-        self.applied = float(applied[0])
-        self.u_eff = float(self.plant.effective_input(self.applied, self.load))
-        self.x = self.plant.advance(self.x, np.array([self.u_eff]))
+        self.applied, _ = self.plant.command_scalar(u)
+        self.u_eff = self.applied - self.plant.load_gain * self.load
+        self.x = self.plant.advance_scalar(self.x, self.u_eff)
         self.k += 1
         self._publish_applied(self.applied)
 
@@ -382,10 +382,11 @@ class SimPlantNode(Node):
             c = Clock()
             c.clock = Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
             self.pub_clock.publish(c)
-        speed, _ = self.plant.measure(self.x, np.array([self.u_eff]), self.rng)
+        speed = self.plant.measure_scalar(self.x, self.u_eff, self.rng)
         m = self._msg
-        m.header.stamp = Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
-        m.velocity = [float(speed[0])]
+        m.header.stamp.sec = stamp_ns // 1_000_000_000
+        m.header.stamp.nanosec = stamp_ns % 1_000_000_000
+        m.velocity = [speed]
         if lockstep:
             self.awaiting = True
             self.hold_deadline = time.monotonic() + self.hold_timeout

@@ -187,3 +187,21 @@ def test_plant_applies_profile():
 def test_plant_rejects_bad_arguments(kwargs, match):
     with pytest.raises(ValueError, match=match):
         Plant(**kwargs)
+
+
+def test_scalar_path_is_bit_identical_to_the_array_path():
+    p = Plant(ts=1e-3, noise_std=0.02)
+    r1, r2 = np.random.default_rng(5), np.random.default_rng(5)
+    inputs = np.random.default_rng(0).uniform(-2.0, 7.0, 5000)
+    x, xs = p.initial_state(1), [0.0] * p.nx
+    for u in inputs:
+        a, c = p.command(np.array([u]))
+        a2, c2 = p.command_scalar(float(u))
+        assert (a[0], bool(c[0])) == (a2, c2)
+        s, _ = p.measure(x, 0.0, r1)
+        assert s[0] == p.measure_scalar(xs, 0.0, r2)
+        ue = p.effective_input(a, 0.3)
+        ue2 = a2 - p.load_gain * 0.3
+        assert ue[0] == ue2
+        x, xs = p.advance(x, ue), p.advance_scalar(xs, ue2)
+        assert x[0].tolist() == xs

@@ -1,0 +1,184 @@
+"""Plant figures: the core's step cost and batch throughput (with scipy baselines side by side),
+and the sim_plant node's achieved period at 1 kHz in wall mode for each executor and loop.
+
+Run: ``make bench BENCH_ARGS=plant`` (inside scripts/isolated: it starts ROS nodes).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import scipy.signal
+
+ROOT = Path(__file__).resolve().parents[1]
+VENV_BIN = Path(sys.executable).parent
+NODE_SECONDS = float(os.environ.get('PMSM_BENCH_NODE_SECONDS', '10'))
+
+
+def _best(fn, repeat: int = 5) -> float:
+    best = float('inf')
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def core_figures() -> dict:
+    from pmsm_daq_bridge.plant import TABLE1_DEN, TABLE1_NUM, Plant
+
+    p = Plant(ts=1e-3)
+    rng = np.random.default_rng(0)
+    steps = 20000
+
+    def node_like():
+        x = p.initial_state(1)
+        u = np.array([1.0])
+        for _ in range(steps):
+            s, x, _, _ = p.step(x, u, 0.0, rng)
+
+    t_step = _best(node_like, 3) / steps
+    b, n = 1000, 2000
+    u = np.random.default_rng(1).uniform(0.0, 5.0, size=(b, n))
+    t_batch = _best(lambda: p.simulate(u), 3)
+    ideal = Plant(ts=1e-3, profile=None, speed_per_volt=1.0)
+    t_ideal = _best(lambda: ideal.simulate(u), 3)
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore', scipy.signal.BadCoefficients)
+        a_, b_, c_, d_ = scipy.signal.tf2ss(TABLE1_NUM, TABLE1_DEN)
+        sysd = scipy.signal.cont2discrete((a_, b_, c_, d_), 1e-3, method='zoh')
+
+    def dlsim_all():
+        for i in range(b):
+            scipy.signal.dlsim(sysd, u[i])
+
+    t_dlsim = _best(dlsim_all, 1)
+    dnum, dden, _ = scipy.signal.cont2discrete((TABLE1_NUM, TABLE1_DEN), 1e-3, method='zoh')
+    t_lfilter = _best(lambda: scipy.signal.lfilter(dnum.ravel(), dden, u, axis=1), 3)
+    # same numbers: the ideal plant against dlsim on a few rows
+    ref = np.stack([scipy.signal.dlsim(sysd, u[i])[1].ravel() for i in range(3)])
+    err = float(np.max(np.abs(ideal.simulate(u[:3]).speed - ref)))
+    samples = b * n
+    return {
+        'plant_step_us_batch1': {
+            'value': t_step * 1e6, 'unit': 'us',
+            'note': 'Plant.step, batch 1, USB-6008 profile and noise on (what sim_plant runs '
+                    'per sample); best of 3 x 20000 steps'},
+        'plant_samples_per_s_batch1000': {
+            'value': samples / t_batch, 'unit': 'samples/s',
+            'note': f'Plant.simulate (1000, 2000), USB-6008 profile; ideal converters '
+                    f'{samples / t_ideal:.3g}/s; baselines same samples: scipy dlsim per row '
+                    f'{samples / t_dlsim:.3g}/s, lfilter on the discrete tf (no state, no '
+                    f'converters) {samples / t_lfilter:.3g}/s; max |ideal - dlsim| '
+                    f'{err:.1e} V'},
+        'plant_samples_per_s_batch1000_dlsim': {
+            'value': samples / t_dlsim, 'unit': 'samples/s',
+            'note': 'baseline: scipy.signal.dlsim, one row at a time, same 1000 x 2000 inputs'},
+    }
+
+
+LISTENER = r'''
+import sys, time, json
+import rclpy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.experimental import EventsExecutor
+from sensor_msgs.msg import JointState
+secs = float(sys.argv[1])
+rclpy.init()
+node = rclpy.create_node('bench_listener', namespace='/pmsm')
+rx, st = [], []
+def cb(m):
+    rx.append(time.monotonic_ns())
+    st.append(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec)
+node.create_subscription(JointState, 'speed', cb,
+                         QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+ex = EventsExecutor()
+ex.add_node(node)
+t_end = None
+while rclpy.ok():
+    ex.spin_once(timeout_sec=0.05)
+    if len(rx) > 1000 and t_end is None:   # warm-up: one second of samples
+        rx.clear(); st.clear()
+        t_end = time.monotonic() + secs
+        print('measuring', flush=True)  # then one JSON line
+    if t_end is not None and time.monotonic() > t_end:
+        break
+json.dump({'rx': rx, 'st': st}, sys.stdout)
+'''
+
+
+def _cpu_s(pid: int) -> float:
+    f = open(f'/proc/{pid}/stat').read().rsplit(')', 1)[1].split()
+    return (int(f[11]) + int(f[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def node_period(executor: str, loop: str, seconds: float = NODE_SECONDS) -> dict:
+    """Periods [us] of sim_plant at 1 kHz wall from sample stamps and receive times."""
+    import json
+
+    env = dict(os.environ, PYTHONUNBUFFERED='1')
+    plant = subprocess.Popen(
+        [str(VENV_BIN / 'sim_plant'), '--ros-args', '-r', '__ns:=/pmsm', '-p',
+         f'executor:={executor}', '-p', f'wall_loop:={loop}', '--log-level', 'warn'],
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        lis = subprocess.Popen([sys.executable, '-c', LISTENER, str(seconds)], env=env,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        first = lis.stdout.readline()  # 'measuring' after one second of warm-up
+        if not first.startswith('measuring'):
+            raise RuntimeError(f'listener failed: {first!r} {lis.stderr.read()[-2000:]}')
+        t0 = time.monotonic()
+        c0 = _cpu_s(plant.pid)
+        out, err = lis.communicate(timeout=seconds + 60)
+        cpu = (_cpu_s(plant.pid) - c0) / (time.monotonic() - t0)
+    finally:
+        plant.send_signal(2)
+        try:
+            plant.wait(10)
+        except subprocess.TimeoutExpired:
+            plant.kill()
+    d = json.loads(out)
+    st = np.diff(np.array(d['st'], dtype=np.int64)) / 1e3
+    rx = np.diff(np.array(d['rx'], dtype=np.int64)) / 1e3
+    return {'n': int(st.size + 1), 'cpu': 100.0 * cpu,
+            'st': np.percentile(st, [50, 99, 100]), 'rx': np.percentile(rx, [50, 99, 100]),
+            'late': float(np.mean(st > 1100.0) * 100.0)}
+
+
+def run() -> dict:
+    figs = core_figures()
+    results = {}
+    for ex, loop in [('events', 'thread'), ('single', 'thread'), ('events', 'timer'),
+                     ('single', 'timer')]:
+        results[(ex, loop)] = node_period(ex, loop)
+    for (ex, loop), r in results.items():
+        tag = f'{ex}_{loop}'
+        figs[f'sim_plant_period_us_p99_{tag}'] = {
+            'value': float(r['st'][1]), 'unit': 'us',
+            'note': f'executor={ex} wall_loop={loop}: stamp periods p50 {r["st"][0]:.0f} / '
+                    f'max {r["st"][2]:.0f} us, receive p99 {r["rx"][1]:.0f} us, '
+                    f'{r["late"]:.2f}% > 1.1 ms, node CPU {r["cpu"]:.0f}% of a core, '
+                    f'{r["n"]} samples'}
+    default = results[('events', 'thread')]
+    for q, i in (('p50', 0), ('p99', 1), ('max', 2)):
+        figs[f'sim_plant_period_us_{q}'] = {
+            'value': float(default['st'][i]), 'unit': 'us',
+            'note': f'sim_plant 1 kHz wall, defaults (EventsExecutor, absolute-deadline '
+                    f'thread): period between sample stamps over {NODE_SECONDS:g} s; from '
+                    f'receive times {default["rx"][i]:.0f} us'}
+    figs['sim_plant_cpu_percent'] = {
+        'value': default['cpu'], 'unit': '%',
+        'note': 'sim_plant process CPU at 1 kHz wall (defaults), % of one core'}
+    return figs
+
+
+if __name__ == '__main__':
+    import json
+
+    print(json.dumps(run(), indent=2))
