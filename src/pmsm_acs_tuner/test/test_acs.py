@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from pmsm_acs_tuner.acs import AcsParams, Encoding, acs_minimize
 
 

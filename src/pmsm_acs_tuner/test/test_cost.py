@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from pmsm_acs_tuner.cost import CostSpec, cost, j1_paper
 from pmsm_acs_tuner.metrics import StepMetrics
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import control
 import numpy as np
 import pytest
-
 from pmsm_acs_tuner.metrics import step_metrics
 
 TS = 1e-3

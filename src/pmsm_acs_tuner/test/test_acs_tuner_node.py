@@ -1,0 +1,205 @@
+"""The acs_tuner node in-process: ~/tune against a running controller node."""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue, SetParametersResult  # noqa: E402,I001
+from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
+from rclpy.executors import MultiThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from std_msgs.msg import String  # noqa: E402
+from std_srvs.srv import Trigger  # noqa: E402
+
+from pmsm_acs_tuner.acs_tuner_node import AcsTunerNode  # noqa: E402
+
+NUM = [2.144e4 * 10 * math.pi]
+DEN = [1.0, 92.0, 22044.0]
+FAST = {'loop.horizon': 0.3, 'acs.ants': 8, 'acs.iterations': 4}
+
+
+class FakeController(Node):
+    """Declares kp, ki, kd, ke, kde; refuses negatives (or everything); records each set."""
+
+    def __init__(self, context, refuse_all: bool = False, name: str = 'fstpid_controller'):
+        super().__init__(name, context=context)
+        self.refuse_all = False
+        self.calls: list[list[str]] = []
+        self.add_on_set_parameters_callback(self._on_set)
+        for n, v in (('kp', 0.01), ('ki', 0.1), ('kd', 0.0), ('ke', 0.0159), ('kde', 0.001)):
+            self.declare_parameter(n, v)
+        self.calls.clear()
+        self.refuse_all = refuse_all
+
+    def _on_set(self, params):
+        self.calls.append(sorted(p.name for p in params))
+        if self.refuse_all:
+            return SetParametersResult(successful=False, reason='refused for the test')
+        for p in params:
+            if p.value < 0:
+                return SetParametersResult(successful=False, reason=f'{p.name} negative')
+        return SetParametersResult(successful=True)
+
+    def gains(self, names=('kp', 'ki', 'kd')):
+        return {n: self.get_parameter(n).value for n in names}
+
+
+def _overrides(d: dict):
+    from rclpy.parameter import Parameter as P
+    return [P(k, value=v) for k, v in d.items()]
+
+
+@pytest.fixture
+def tuner_factory(ros):
+    """Start AcsTunerNode on its own multi-threaded executor (the tune blocks its callback)."""
+    started = []
+
+    def make(**params):
+        node = AcsTunerNode(context=ros.context, parameter_overrides=_overrides(params))
+        ex = MultiThreadedExecutor(num_threads=3, context=ros.context)
+        ex.add_node(node)
+        stop = threading.Event()
+
+        def spin():
+            while not stop.is_set() and ros.context.ok():
+                ex.spin_once(timeout_sec=0.05)
+
+        th = threading.Thread(target=spin, daemon=True)
+        th.start()
+        started.append((node, ex, stop, th))
+        return node
+
+    yield make
+    for node, ex, stop, th in started:
+        stop.set()
+        th.join(5.0)
+        ex.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+
+
+def _tune(ros, client_node, timeout=60.0):
+    cli = client_node.create_client(Trigger, '/acs_tuner/tune')
+    res = ros.call(cli, Trigger.Request(), timeout=timeout)
+    assert res is not None, 'no answer from ~/tune'
+    return res.success, json.loads(res.message)
+
+
+def test_tune_sets_gains_atomically_and_publishes_progress(ros, tuner_factory):
+    ctrl = ros.add(FakeController(ros.context))
+    tuner_factory(**{'model.num': NUM, 'model.den': DEN, **FAST})
+    me = ros.node('tester')
+    progress = []
+    me.create_subscription(String, '/acs_tuner/progress',
+                           lambda m: progress.append(json.loads(m.data)), 10)
+    ok, out = _tune(ros, me)
+    assert ok, out
+    assert out['applied'] and out['evaluations'] == 8 * 4 + 0
+    assert set(out['gains']) == {'kp', 'ki', 'kd'}
+    assert ctrl.calls == [['kd', 'ki', 'kp']]          # one atomic call, all three
+    for k, v in ctrl.gains().items():
+        assert v == pytest.approx(out['gains'][k], rel=0, abs=0)
+    assert set(out['metrics']) >= {'rise_time', 'overshoot_percent', 'settling_time',
+                                   'steady_state_error', 'iae'}
+    assert ros.spin_until(lambda: len(progress) == 4, 5.0)
+    assert [p['iteration'] for p in progress] == [1, 2, 3, 4]
+    assert progress[-1]['best_cost'] == pytest.approx(out['cost'])
+
+
+def test_fstpid_target_sets_fuzzy_gains_too(ros, tuner_factory):
+    ctrl = ros.add(FakeController(ros.context))
+    tuner_factory(**{'model.num': NUM, 'model.den': DEN, 'target': 'fstpid', **FAST})
+    ok, out = _tune(ros, ros.node('tester'))
+    assert ok, out
+    assert ctrl.calls == [['kd', 'kde', 'ke', 'ki', 'kp']]
+    assert ctrl.gains(('ke', 'kde')) == {k: out['gains'][k] for k in ('ke', 'kde')}
+
+
+def test_refusing_controller_leaves_gains_unchanged(ros, tuner_factory):
+    ctrl = ros.add(FakeController(ros.context, refuse_all=True))
+    before = ctrl.gains()
+    tuner_factory(**{'model.num': NUM, 'model.den': DEN, **FAST})
+    ok, out = _tune(ros, ros.node('tester'))
+    assert not ok and not out['applied']
+    assert 'refused' in out['reason']
+    assert ctrl.gains() == before and len(ctrl.calls) == 1
+
+
+def test_unreachable_controller(ros, tuner_factory):
+    tuner_factory(**{'model.num': NUM, 'model.den': DEN, 'controller_node': 'nobody',
+                     'controller_timeout': 0.5, **FAST})
+    ok, out = _tune(ros, ros.node('tester'))
+    assert not ok and 'unreachable' in out['reason'] and out['gains']
+
+
+@pytest.mark.parametrize('params, why', [
+    ({}, 'no model'),
+    ({'model.num': [1.0], 'model.den': [1.0, -3.0]}, 'not stable'),
+    ({'model.num': [-5.0], 'model.den': [1.0, 3.0]}, 'positive'),
+    ({'model.num': [1.0, 0.0], 'model.den': [1.0, 3.0]}, 'strictly proper'),
+])
+def test_bad_model_refused_with_reason(ros, tuner_factory, params, why):
+    ctrl = ros.add(FakeController(ros.context))
+    tuner_factory(**params, **FAST)
+    ok, out = _tune(ros, ros.node('tester'))
+    assert not ok and why in out['reason'] and not ctrl.calls
+
+
+def test_nonsense_parameters_refused_on_set(ros, tuner_factory):
+    tuner_factory(**{'model.num': NUM, 'model.den': DEN})
+    me = ros.node('tester')
+    cli = me.create_client(SetParameters, '/acs_tuner/set_parameters')
+    for name, value in (('acs.ants', ParameterValue(type=ParameterType.PARAMETER_INTEGER,
+                                                     integer_value=0)),
+                        ('acs.q0', ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
+                                                   double_value=2.0)),
+                        ('cost.kind', ParameterValue(type=ParameterType.PARAMETER_STRING,
+                                                      string_value='fastest')),
+                        ('target', ParameterValue(type=ParameterType.PARAMETER_STRING,
+                                                   string_value='lqr'))):
+        req = SetParameters.Request(parameters=[Parameter(name=name, value=value)])
+        res = ros.call(cli, req)
+        assert res is not None and not res.results[0].successful, name
+        assert res.results[0].reason
+
+
+def test_busy_while_running_and_other_callbacks_served(ros, tuner_factory):
+    ctrl = ros.add(FakeController(ros.context))
+    tuner_factory(**{'model.num': NUM, 'model.den': DEN, 'loop.horizon': 1.0,
+                     'acs.ants': 20, 'acs.iterations': 400})
+    me = ros.node('tester')
+    progress = []
+    me.create_subscription(String, '/acs_tuner/progress', lambda m: progress.append(m), 10)
+    cli = me.create_client(Trigger, '/acs_tuner/tune')
+    assert cli.wait_for_service(timeout_sec=5.0)
+    first = cli.call_async(Trigger.Request())
+    assert ros.spin_until(lambda: len(progress) >= 1, 30.0), 'tune did not start'
+    # While it runs: a second tune is answered busy, parameters are served.
+    second = ros.call(cli, Trigger.Request(), timeout=5.0)
+    assert second is not None and not second.success
+    assert 'busy' in json.loads(second.message)['reason']
+    gp = me.create_client(GetParameters, '/acs_tuner/get_parameters')
+    got = ros.call(gp, GetParameters.Request(names=['acs.ants']), timeout=5.0)
+    assert got is not None and got.values[0].integer_value == 20
+    assert not first.done()
+    assert ros.spin_until(first.done, 120.0)
+    assert first.result().success and ctrl.calls == [['kd', 'ki', 'kp']]
+
+
+def test_against_the_real_controller_node(ros, tuner_factory):
+    mod = pytest.importorskip('pmsm_controller.fstpid_controller_node')
+    cls = next((getattr(mod, n) for n in dir(mod) if n.endswith('Node') and n != 'Node'),
+               None)
+    if cls is None:
+        pytest.skip('no controller node class')
+    ctrl = ros.add(cls(context=ros.context))
+    tuner_factory(**{'model.num': NUM, 'model.den': DEN, **FAST})
+    ok, out = _tune(ros, ros.node('tester'))
+    assert ok, out
+    for k in ('kp', 'ki', 'kd'):
+        assert ctrl.get_parameter(k).value == out['gains'][k]
