@@ -29,7 +29,6 @@ from __future__ import annotations
 import json
 import math
 import threading
-from dataclasses import fields
 
 import rclpy
 from rcl_interfaces.msg import (
@@ -49,24 +48,17 @@ from rclpy.qos import QoSProfile
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from .acs import AcsParams, Encoding
-from .closed_loop import LoopSpec
-from .cost import CostSpec
-from .tuner import TARGETS, Tuner, default_encoding, json_safe
+from .tuner import (
+    Tuner,
+    json_safe,
+    parameter_defaults,
+    specs_from_parameters,
+    tuner_from_parameters,
+)
 
 __all__ = ['AcsTunerNode', 'main']
 
-_GROUPS = (('loop', LoopSpec), ('cost', CostSpec), ('acs', AcsParams))
-
-
-def _fields(cls):
-    # The loop's law mode follows the node's ``target``.
-    return [f for f in fields(cls) if not (cls is LoopSpec and f.name == 'mode')]
-
-
-_NAMES = (['model.num', 'model.den', 'controller_node', 'controller_timeout', 'target',
-           'encoding.digits', 'encoding.points', 'encoding.scales']
-          + [f'{g}.{f.name}' for g, c in _GROUPS for f in _fields(c)])
+_NAMES = ['controller_node', 'controller_timeout', *parameter_defaults()]
 
 
 def _descriptor(text: str, ptype: int | None = None, lo=None, hi=None,
@@ -122,6 +114,9 @@ _HELP = {
     'acs.patience': 'early stop after this many iterations without improvement (0: off)',
     'acs.tol': 'relative improvement that counts',
     'acs.seed': 'random seed (deterministic for a seed)',
+    'encoding.digits': 'digits (graph lines) per gain',
+    'encoding.points': 'digits before the decimal point per gain ([0]: the target default)',
+    'encoding.scales': 'scale per gain ([0.0]: 1 for every gain)',
 }
 
 
@@ -147,18 +142,10 @@ class AcsTunerNode(Node):
         self.declare_parameter('target', 'pid', _descriptor(
             'pid: tune kp, ki, kd; fstpid: also the fuzzy normalizing gains ke, kde',
             d.PARAMETER_STRING))
-        for prefix, cls in _GROUPS:
-            for f in _fields(cls):
-                name = f'{prefix}.{f.name}'
-                self.declare_parameter(name, f.default, _descriptor(_HELP.get(name, name)))
-        enc = default_encoding('pid')
-        self.declare_parameter('encoding.digits', enc.digits, _descriptor(
-            'digits (graph lines) per gain', d.PARAMETER_INTEGER, 1, 12, integer=True))
-        self.declare_parameter('encoding.points', [0], _descriptor(
-            'digits before the decimal point per gain ([0]: the target default)',
-            d.PARAMETER_INTEGER_ARRAY))
-        self.declare_parameter('encoding.scales', [0.0], _descriptor(
-            'scale per gain ([0.0]: 1 for every gain)', d.PARAMETER_DOUBLE_ARRAY))
+        for name, default in parameter_defaults().items():
+            if name in ('model.num', 'model.den', 'target'):
+                continue
+            self.declare_parameter(name, default, _descriptor(_HELP.get(name, name)))
         self._declared = True
 
         self._progress_pub = self.create_publisher(String, '~/progress', QoSProfile(depth=10))
@@ -175,31 +162,6 @@ class AcsTunerNode(Node):
         vals.update(overrides or {})
         return vals
 
-    def _specs(self, vals: dict):
-        target = vals['target']
-        if target not in TARGETS:
-            raise ValueError(f'target must be one of {TARGETS}, got {target!r}')
-        built = {}
-        for prefix, cls in _GROUPS:
-            kw = {}
-            for f in _fields(cls):
-                v = vals[f'{prefix}.{f.name}']
-                if isinstance(f.default, float) and isinstance(v, int) and not isinstance(
-                        v, bool):
-                    v = float(v)
-                kw[f.name] = v
-            built[prefix] = cls(**kw)
-        base = default_encoding(target, int(vals['encoding.digits']))
-        points = list(vals['encoding.points'])
-        scales = list(vals['encoding.scales'])
-        if points == [0]:
-            points = list(base.points)
-        if scales == [0.0]:
-            scales = [1.0] * base.n_gains
-        built['encoding'] = Encoding(points=tuple(points), scales=tuple(scales),
-                                     digits=int(vals['encoding.digits']))
-        return built
-
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
         for p in params:
             if p.name in ('model.num', 'model.den') and not all(
@@ -210,25 +172,17 @@ class AcsTunerNode(Node):
             # again by every tune).
             return SetParametersResult(successful=True)
         vals = self._values({p.name: p.value for p in params})
+        vals = {k: v for k, v in vals.items() if k in parameter_defaults()}
         try:
-            specs = self._specs(vals)
-            if specs['encoding'].n_gains != (3 if vals['target'] == 'pid' else 5) and (
-                    list(vals['encoding.points']) != [0]):
-                raise ValueError('encoding.points/scales need one entry per tuned gain')
+            specs_from_parameters(vals)
         except (ValueError, TypeError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
 
     def make_tuner(self) -> Tuner:
         """A Tuner from the current parameters (ValueError with the reason if unusable)."""
-        vals = self._values()
-        num, den = list(vals['model.num']), list(vals['model.den'])
-        if not any(den) or not any(num):
-            raise ValueError('no model: set model.num and model.den (identification node or '
-                             'YAML)')
-        specs = self._specs(vals)
-        return Tuner(num, den, loop=specs['loop'], cost_spec=specs['cost'],
-                     encoding=specs['encoding'], acs=specs['acs'], target=vals['target'])
+        vals = {k: v for k, v in self._values().items() if k in parameter_defaults()}
+        return tuner_from_parameters(vals)
 
     # -- the service -----------------------------------------------------------------------
     def _publish_progress(self, entry: dict, total: int) -> None:

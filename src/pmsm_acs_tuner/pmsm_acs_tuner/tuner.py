@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
@@ -30,7 +30,8 @@ from .cost import CostSpec, cost, j1_paper
 from .metrics import StepMetrics
 
 __all__ = ['DEFAULT_POINTS', 'TARGETS', 'TuneResult', 'Tuner', 'default_encoding',
-           'linear_spectral_radius', 'paper_encoding', 'json_safe']
+           'linear_spectral_radius', 'paper_encoding', 'json_safe', 'parameter_defaults',
+           'flatten_parameters', 'specs_from_parameters', 'tuner_from_parameters']
 
 TARGETS = ('pid', 'fstpid')
 # Digits before the decimal point per gain, for the default encoding (5 digits each).
@@ -262,3 +263,96 @@ class Tuner:
             evaluations=self.evaluations - before, iterations=r.iterations,
             seconds=time.perf_counter() - t0, stopped_early=r.stopped_early,
             history=r.history, settings=self.settings())
+
+
+_GROUPS = (('loop', LoopSpec), ('cost', CostSpec), ('acs', AcsParams))
+
+
+def _group_fields(cls):
+    # The loop's law mode follows ``target``.
+    return [f for f in fields(cls) if not (cls is LoopSpec and f.name == 'mode')]
+
+
+def parameter_defaults() -> dict:
+    """Flat parameter names of the tuner (as the node declares them) and their defaults.
+
+    ``encoding.points = [0]`` and ``encoding.scales = [0.0]`` stand for the target's default
+    encoding; an empty or all-zero ``model.den`` for "no model".
+    """
+    d = {'model.num': [0.0], 'model.den': [0.0], 'target': 'pid'}
+    for prefix, cls in _GROUPS:
+        for f in _group_fields(cls):
+            d[f'{prefix}.{f.name}'] = f.default
+    d.update({'encoding.digits': 5, 'encoding.points': [0], 'encoding.scales': [0.0]})
+    return d
+
+
+def flatten_parameters(tree: dict, prefix: str = '') -> dict:
+    """``{'acs': {'ants': 20}}`` -> ``{'acs.ants': 20}`` (dotted keys pass through)."""
+    out = {}
+    for k, v in tree.items():
+        name = f'{prefix}{k}'
+        if isinstance(v, dict):
+            out.update(flatten_parameters(v, name + '.'))
+        else:
+            out[name] = v
+    return out
+
+
+def _as(f, v, name: str):
+    if isinstance(f.default, float) and isinstance(v, int) and not isinstance(v, bool):
+        return float(v)
+    if isinstance(f.default, bool) != isinstance(v, bool) or (
+            isinstance(f.default, str) != isinstance(v, str)):
+        raise ValueError(f'{name}: wrong type {type(v).__name__}')
+    return v
+
+
+def specs_from_parameters(values: dict) -> dict:
+    """LoopSpec, CostSpec, AcsParams and Encoding from flat parameter values (defaults for
+    the missing ones); ValueError names the parameter at fault."""
+    vals = {**parameter_defaults(), **values}
+    unknown = sorted(set(values) - set(parameter_defaults()))
+    if unknown:
+        raise ValueError(f'unknown parameter(s): {", ".join(unknown)}')
+    target = vals['target']
+    if target not in TARGETS:
+        raise ValueError(f'target must be one of {TARGETS}, got {target!r}')
+    built = {}
+    for prefix, cls in _GROUPS:
+        kw = {f.name: _as(f, vals[f'{prefix}.{f.name}'], f'{prefix}.{f.name}')
+              for f in _group_fields(cls)}
+        if cls is LoopSpec:
+            kw['mode'] = target
+        built[prefix] = cls(**kw)
+    digits = vals['encoding.digits']
+    if isinstance(digits, bool) or not isinstance(digits, int):
+        raise ValueError(f'encoding.digits must be an integer, got {digits!r}')
+    base = default_encoding(target, digits)
+    points = [int(p) for p in vals['encoding.points']]
+    scales = [float(x) for x in vals['encoding.scales']]
+    points = list(base.points) if points == [0] else points
+    scales = [1.0] * base.n_gains if scales == [0.0] else scales
+    if len(points) != base.n_gains or len(scales) != base.n_gains:
+        raise ValueError(f'encoding.points and encoding.scales need {base.n_gains} entries '
+                         f'for target {target!r}')
+    built['encoding'] = Encoding(points=tuple(points), scales=tuple(scales), digits=digits)
+    return built
+
+
+def tuner_from_parameters(values: dict) -> Tuner:
+    """A :class:`Tuner` from flat parameter values (the node's, or a parameter YAML's).
+
+    Raises
+    ------
+    ValueError
+        No model, a bad model, or a bad setting (the message says which).
+    """
+    vals = {**parameter_defaults(), **values}
+    num = [float(x) for x in vals['model.num']]
+    den = [float(x) for x in vals['model.den']]
+    if not any(den) or not any(num):
+        raise ValueError('no model: set model.num and model.den')
+    specs = specs_from_parameters(values)
+    return Tuner(num, den, loop=specs['loop'], cost_spec=specs['cost'],
+                 encoding=specs['encoding'], acs=specs['acs'], target=vals['target'])
