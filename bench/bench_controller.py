@@ -11,7 +11,6 @@ import os
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -213,7 +212,7 @@ def bench_latency(kind: str, seconds: float = 5.0, rate: float = 1000.0) -> dict
     qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                      reliability=ReliabilityPolicy.RELIABLE)
     argv = [str(VENV_BIN / 'fstpid_controller'), '--executor', kind, '--ros-args', '-r',
-            '__ns:=/bench', '-p', 'state_decimation:=1', '-p', 'mode:=fstpid', '-p',
+            '__ns:=/bench', '-p', 'state_decimation:=1000', '-p', 'mode:=fstpid', '-p',
             'stale_timeout:=5.0']
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             start_new_session=True)
@@ -225,7 +224,7 @@ def bench_latency(kind: str, seconds: float = 5.0, rate: float = 1000.0) -> dict
     n = int(seconds * rate)
     send = np.zeros(n, dtype=np.int64)
     recv = np.zeros(n, dtype=np.int64)
-    lat = np.full(n, np.nan)
+    windows = []   # (p50, p99) of the node's own latency over each 1000-sample window
     got = [0]
     pub = node.create_publisher(JointState, 'speed', qos)
     ref = node.create_publisher(Float64, 'speed_reference', qos)
@@ -238,39 +237,33 @@ def bench_latency(kind: str, seconds: float = 5.0, rate: float = 1000.0) -> dict
     def on_state(m):
         names = m.layout.dim[0].label.split(',')
         d = dict(zip(names, m.data, strict=True))
-        k = int(round(d['t'] * rate)) if np.isfinite(d['t']) else -1
-        if 0 <= k < n:
-            lat[k] = d['latency_us']
+        if np.isfinite(d['t']) and d['t'] > 0.0:
+            windows.append((d['latency_us_p50'], d['latency_us_p99']))
 
     node.create_subscription(Float64, 'voltage_command', on_cmd, qos)
     node.create_subscription(Float64MultiArray, 'fstpid_controller/state', on_state, qos)
-    stop = threading.Event()
+    def spin_until(t_end: float) -> None:
+        # Serve incoming messages until t_end (perf_counter) -- this also paces the feed.
+        while True:
+            rest = t_end - time.perf_counter()
+            if rest <= 0.0:
+                return
+            ex.spin_once(timeout_sec=rest)
 
-    def spin():
-        while not stop.is_set():
-            ex.spin_once(timeout_sec=0.05)
-
-    th = threading.Thread(target=spin, daemon=True)
-    th.start()
     try:
         deadline = time.monotonic() + 30.0
         while time.monotonic() < deadline and (pub.get_subscription_count() == 0 or
                                                node.count_publishers('voltage_command') == 0):
-            time.sleep(0.05)
+            spin_until(time.perf_counter() + 0.05)
         ref.publish(Float64(data=20.0 * np.pi))
-        time.sleep(0.2)
+        spin_until(time.perf_counter() + 0.2)
         msg = JointState()
         msg.name = ['motor']
         period = 1.0 / rate
         cpu0 = _cpu_s(proc.pid)
         t_start = time.perf_counter()
         for k in range(n):
-            target = t_start + k * period
-            rest = target - time.perf_counter()   # pacing the 1 kHz feed, not an event wait
-            if rest > 3e-4:
-                time.sleep(rest - 2e-4)
-            while time.perf_counter() < target:
-                pass
+            spin_until(t_start + k * period)
             t = k * period
             msg.header.stamp.sec = int(t)
             msg.header.stamp.nanosec = int(round((t - int(t)) * 1e9))
@@ -278,13 +271,11 @@ def bench_latency(kind: str, seconds: float = 5.0, rate: float = 1000.0) -> dict
             send[k] = time.perf_counter_ns()
             pub.publish(msg)
         wall = time.perf_counter() - t_start
-        end = time.monotonic() + 2.0
-        while got[0] < n and time.monotonic() < end:
-            time.sleep(0.01)
         cpu = (_cpu_s(proc.pid) - cpu0) / wall * 100.0
+        end = time.perf_counter() + 2.0
+        while got[0] < n and time.perf_counter() < end:
+            spin_until(time.perf_counter() + 0.01)
     finally:
-        stop.set()
-        th.join(2.0)
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
         proc.send_signal(2)
@@ -294,21 +285,25 @@ def bench_latency(kind: str, seconds: float = 5.0, rate: float = 1000.0) -> dict
             proc.kill()
     m = min(got[0], n)
     rt = (recv[:m] - send[:m]) * 1e-3
-    inside = lat[np.isfinite(lat)]
+    win = np.array(windows) if windows else np.full((1, 2), np.nan)
+    load = os.getloadavg()[0]
     sfx = '' if kind == 'events' else '_single'
     name = 'EventsExecutor' if kind == 'events' else 'SingleThreadedExecutor'
     return {
-        f'controller_latency_us_p50{sfx}': fig(_pct(inside, 50), 'us', f'{name}, 1 kHz, '
+        f'controller_latency_us_p50{sfx}': fig(np.median(win[:, 0]), 'us', f'{name}, 1 kHz, '
                                                'inside the node: speed callback entry to '
-                                               'command publish() return (from ~/state)'),
-        f'controller_latency_us_p99{sfx}': fig(_pct(inside, 99), 'us', 'same, p99'),
+                                               'command publish() return (~/state, median '
+                                               f'of {len(windows)} 1000-sample windows); '
+                                               f'load avg {load:.1f} on {os.cpu_count()} '
+                                               'cpus'),
+        f'controller_latency_us_p99{sfx}': fig(np.median(win[:, 1]), 'us', 'same, p99'),
         f'controller_roundtrip_us_p50{sfx}': fig(_pct(rt, 50), 'us', f'{name}: feeder '
                                                  'publish -> command received (2 hops)'),
         f'controller_roundtrip_us_p99{sfx}': fig(_pct(rt, 99), 'us', 'same, p99'),
         f'controller_within_1ms_pct{sfx}': fig(100.0 * np.mean(rt < 1000.0), '%',
                                                'round trips under 1 ms'),
         f'controller_cpu_pct{sfx}': fig(cpu, '%', f'controller process CPU, {name}, 1 kHz, '
-                                        'fstpid, ~/state every sample'),
+                                        'fstpid'),
         f'controller_commands_missing{sfx}': fig(n - got[0], '1', f'of {n} samples'),
     }
 

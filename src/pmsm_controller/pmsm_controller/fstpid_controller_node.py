@@ -17,7 +17,8 @@ command and the stale flag; when valid samples return the law restarts bumplessl
 ``~/state`` (std_msgs/Float64MultiArray, one row, field names comma-separated in
 ``layout.dim[0].label``): see STATE_FIELDS. Published every ``state_decimation`` samples and
 immediately when a new reference arrives. ``latency_us`` is the time from entering the speed
-callback to the return of the command ``publish()`` for that sample.
+callback to the return of the command ``publish()`` for the last sample; ``latency_us_p50`` and
+``latency_us_p99`` are taken over the last LATENCY_WINDOW samples.
 
 ``~/reset`` (std_srvs/Trigger): law state at rest (integral 0, no history, last output 0 V).
 """
@@ -49,7 +50,9 @@ from pmsm_controller.rules import RulesError, load_rules
 
 STATE_FIELDS = ('t', 'reference', 'speed', 'error', 'p', 'i', 'd', 'kp_eff', 'ki_eff',
                 'kd_eff', 'u', 'saturated', 'stale', 'mode', 'kp1', 'ki1', 'kd1', 'derror',
-                'status', 'dt', 'latency_us', 'bad_speed', 'bad_reference', 'dt_guarded')
+                'status', 'dt', 'latency_us', 'bad_speed', 'bad_reference', 'dt_guarded',
+                'latency_us_p50', 'latency_us_p99')
+LATENCY_WINDOW = 1000   # samples over which latency_us_p50 / _p99 are taken
 DAC_RANGE = (0.0, 5.0)   # V, NI USB-6008 analog output
 LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                       reliability=ReliabilityPolicy.RELIABLE)
@@ -132,6 +135,7 @@ class FstpidController(Node):
         self.last_speed = math.nan
         self.last_t = math.nan
         self.latency_us = math.nan
+        self._lat = np.full(LATENCY_WINDOW, np.nan)
         self.pub_cmd = self.create_publisher(Float64, 'voltage_command', LOOP_QOS)
         self.pub_state = self.create_publisher(Float64MultiArray, '~/state', LOOP_QOS)
         self.create_subscription(JointState, 'speed', self._on_speed, LOOP_QOS)
@@ -288,6 +292,7 @@ class FstpidController(Node):
         if mode != law.MODE_OFF:
             self.pub_cmd.publish(Float64(data=float(u)))
         self.latency_us = (time.perf_counter_ns() - t0) * 1e-3
+        self._lat[self.count % LATENCY_WINDOW] = self.latency_us
         if self.count % self._values['state_decimation'] == 0:
             self._publish_state()
 
@@ -313,6 +318,13 @@ class FstpidController(Node):
         response.message = 'law state reset: integral 0, no history, last output 0 V'
         return response
 
+    def _latency_stats(self) -> tuple[float, float]:
+        lat = self._lat[np.isfinite(self._lat)]
+        if lat.size == 0:
+            return math.nan, math.nan
+        p50, p99 = np.percentile(lat, (50.0, 99.0))
+        return float(p50), float(p99)
+
     def _publish_state(self) -> None:
         t = self.terms[0]
         row = [self.last_t, self.reference, self.last_speed, t[law.T_E], t[law.T_P],
@@ -320,7 +332,8 @@ class FstpidController(Node):
                0.0 if self.stale else t[law.T_U], t[law.T_SAT], float(self.stale),
                float(self.opts[0, law.O_MODE]), t[law.T_KP1], t[law.T_KI1], t[law.T_KD1],
                t[law.T_DE], t[law.T_STATUS], self.last_dt, self.latency_us,
-               float(self.bad_speed), float(self.bad_reference), float(self.dt_guarded)]
+               float(self.bad_speed), float(self.bad_reference), float(self.dt_guarded),
+               *self._latency_stats()]
         msg = Float64MultiArray()
         msg.layout.dim = [MultiArrayDimension(label=','.join(STATE_FIELDS),
                                               size=len(STATE_FIELDS), stride=len(STATE_FIELDS))]

@@ -109,6 +109,7 @@ def tables_from_dict(doc: dict, path: str = '') -> FuzzyTables:
     universe = np.zeros((len(OUTPUTS), 2))
     for o, name in enumerate(OUTPUTS):
         universe[o] = _universe(doc, name)
+    for o, name in enumerate(OUTPUTS):
         t = tables.get(name)
         if not isinstance(t, list):
             raise RulesError(f'rules.{name}: missing 7x7 table')

@@ -1,0 +1,71 @@
+"""The fstpid_controller executable as a real process: start-up refusals and a live loop."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+import yaml
+from pmsm_controller.fstpid_controller_node import FstpidController
+
+pytestmark = pytest.mark.graph
+CONFIG = Path(__file__).resolve().parents[2] / 'pmsm_bringup' / 'config' / 'fstpid_controller.yaml'
+
+
+def test_config_file_matches_the_declared_parameters():
+    doc = yaml.safe_load(CONFIG.read_text())['/**/fstpid_controller']['ros__parameters']
+    assert set(doc) == set(FstpidController.PARAMS)
+    for k, v in doc.items():
+        assert v == pytest.approx(FstpidController.PARAMS[k][0]), k
+
+
+def test_bad_rules_file_exits_2_with_one_clear_line(procs, tmp_path):
+    bad = tmp_path / 'rules.yaml'
+    bad.write_text(yaml.safe_dump({'universe': {'kp1': [0, 2], 'ki1': [0, 2], 'kd1': [3, 1]},
+                                   'rules': {}}))
+    p = procs.start(['fstpid_controller', '--ros-args', '-p', f'rules_file:={bad}'])
+    assert p.popen.wait(60) == 2
+    out = p.output()
+    assert 'Traceback' not in out
+    assert re.search(r'universe\.kd1: bad universe', out), out
+
+
+def test_limit_outside_the_dac_range_exits_2(procs):
+    p = procs.start(['fstpid_controller', '--ros-args', '-p', 'u_max:=7.5'])
+    assert p.popen.wait(60) == 2
+    assert 'Traceback' not in p.output() and 'u_max' in p.output()
+
+
+def test_unknown_executor_exits_2(procs):
+    p = procs.start(['fstpid_controller', '--executor', 'turbo'])
+    assert p.popen.wait(60) == 2
+    assert 'executor' in p.output()
+
+
+def test_process_answers_samples_and_stops_on_sigint(procs, ros):
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                     reliability=ReliabilityPolicy.RELIABLE)
+    p = procs.start(['fstpid_controller', '--ros-args', '-r', '__ns:=/gt', '-p', 'kp:=0.1',
+                     '-p', 'ki:=0.0'])
+    assert p.wait_for('fstpid_controller ready', 60), p.output()
+    h = ros.node('feeder', namespace='/gt')
+    cmds = []
+    h.create_subscription(Float64, 'voltage_command', lambda m: cmds.append(m.data), qos)
+    pub = h.create_publisher(JointState, 'speed', qos)
+    ref = h.create_publisher(Float64, 'speed_reference', qos)
+    assert ros.spin_until(lambda: pub.get_subscription_count() > 0
+                          and h.count_publishers('voltage_command') > 0, 20)
+    ref.publish(Float64(data=10.0))
+    ros.spin_for(0.2)
+    for k in range(5):
+        msg = JointState(name=['motor'], velocity=[4.0])
+        msg.header.stamp.nanosec = k * 1_000_000
+        pub.publish(msg)
+        assert ros.spin_until(lambda n=k: len(cmds) > n, 5)
+    assert cmds == pytest.approx([0.6] * 5)
+    assert p.stop() == 0
