@@ -27,12 +27,14 @@ each candidate's state then stays in registers), and the step metrics of
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, fields
 
 import numba
 import numpy as np
 from pmsm_controller.rules import FuzzyTables, load_rules
 from pmsm_identification.lti import DiscreteModel, discretize, validate_tf
+from scipy.signal import BadCoefficients
 
 from pmsm_controller import law
 
@@ -107,7 +109,10 @@ class LoopSpec:
     load_torque : float [N m]
         Load torque after the step.
     volts_per_newton_metre : float >= 0 [V/(N m)]
-        Load torque referred to the drive input.
+        Load torque referred to the drive input. Default 0.7073, the sim_plant's derived gain
+        for the Table 1 model: ``1 / (B G0)`` with the viscous damping of motor and gear
+        ``B = B_m + B_g / N^2 = 0.04627 N m s/rad`` (paper Table 3) and the static gain
+        ``G0 = 30.56 rad/s per V``.
     band : float in (0, 1)
         Settling band relative to the step.
     """
@@ -126,7 +131,7 @@ class LoopSpec:
     kde: float = law.DEFAULTS['kde']
     load_time: float = -1.0
     load_torque: float = 0.0
-    volts_per_newton_metre: float = 1.0
+    volts_per_newton_metre: float = 0.7073
     band: float = 0.02
 
     def __post_init__(self) -> None:
@@ -343,7 +348,10 @@ class ClosedLoop:
         self.num, self.den = validate_model(num, den)
         self.spec = spec
         self.tables = tables if tables is not None else load_rules()
-        self.model: DiscreteModel = discretize(self.num, self.den, spec.ts)
+        with warnings.catch_warnings():
+            # scipy's tf2ss warns about the zero-padded numerator that validate_tf returns.
+            warnings.simplefilter('ignore', BadCoefficients)
+            self.model: DiscreteModel = discretize(self.num, self.den, spec.ts)
         n = spec.n_samples
         self.t = np.arange(n) * spec.ts
         self.r = np.full(n, float(spec.reference))

@@ -1,0 +1,222 @@
+"""``pmsm tune``: ACS-tune the controller gains for a model, offline (no ROS).
+
+    pmsm tune [--num B... --den A...] [--seed N] [--json] [--params-file YAML] [--set K=V]...
+    pmsm tune --evaluate KP,KI,KD [--paper-units]
+
+The model is ``num/den`` in topic units (speed [rad/s] per command volt; default the paper's
+Table 1 model times ``speed_per_volt``: ``673,558 / (s^2 + 92 s + 22044)``). Settings come
+from the tuner's parameter YAML (``--params-file``, e.g. ``config/acs_tuner.yaml``), then
+``--set name=value`` (the node's parameter names: ``acs.ants=40``, ``cost.kind=itae``...),
+then the explicit options. The run is the very tune the ``acs_tuner`` node performs.
+
+Output: a summary (a progress bar on a terminal), or with ``--json`` one JSON object
+``{"gains": {"kp", "ki", "kd"[, "ke", "kde"]}, "cost", "metrics", "j1", "evaluations",
+"iterations", "seconds", "history", "history_fields", "settings"}``, gains in the topic units
+(V s/rad, V/rad, V s^2/rad).
+
+``--evaluate`` scores given gains on the same loop instead of tuning, with the spectral radius
+of the unsaturated linear loop; ``--paper-units`` reads them in the paper's units (V per
+speed-volt, divided by ``speed_per_volt``). Exit codes: 0 ok, 1 the evaluated gains do not
+give a settled loop, 2 bad input (one line on stderr).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+SPEED_PER_VOLT = 10.0 * math.pi
+TABLE1_NUM = [2.144e4]
+TABLE1_DEN = [1.0, 92.0, 22044.0]
+
+
+def _floats(text: str) -> list[float]:
+    try:
+        return [float(x) for x in text.replace(',', ' ').split()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'not a list of numbers: {text!r}') from None
+
+
+def add_tune_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument('--num', nargs='+', type=_floats, metavar='B',
+                   help='model numerator, descending powers of s [rad/s per V] '
+                        '(default: Table 1 x speed_per_volt)')
+    p.add_argument('--den', nargs='+', type=_floats, metavar='A',
+                   help='model denominator, descending powers of s')
+    p.add_argument('--speed-per-volt', type=float, default=SPEED_PER_VOLT,
+                   help='rad/s per speed volt (default 10 pi)')
+    p.add_argument('--params-file', type=Path, metavar='YAML',
+                   help='tuner parameter YAML (/**/acs_tuner: ros__parameters: ...)')
+    p.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
+                   help='a tuner parameter, e.g. acs.ants=40 (repeatable)')
+    p.add_argument('--target', choices=['pid', 'fstpid'],
+                   help='pid: kp, ki, kd; fstpid: also the fuzzy normalizing gains ke, kde')
+    p.add_argument('--seed', type=int, help='ACS seed')
+    p.add_argument('--ants', type=int, help='colony size')
+    p.add_argument('--iterations', type=int, help='ACS iterations')
+    p.add_argument('--horizon', type=float, help='simulated step horizon [s]')
+    p.add_argument('--cost', choices=['j1', 'iae', 'ise', 'itae'], help='criterion')
+    p.add_argument('--paper-encoding', action='store_true',
+                   help="the paper's encoding: d.dddd per gain in V per speed-volt")
+    p.add_argument('--evaluate', type=_floats, metavar='KP,KI,KD',
+                   help='score these gains instead of tuning')
+    p.add_argument('--paper-units', action='store_true',
+                   help='--evaluate gains are in V per speed-volt (the paper)')
+    p.add_argument('--json', action='store_true', help='print one JSON object')
+
+
+def _fail(msg: str) -> int:
+    print(f'pmsm tune: {msg}', file=sys.stderr)
+    return 2
+
+
+def _yaml_params(path: Path) -> dict:
+    import yaml
+    from pmsm_acs_tuner.tuner import flatten_parameters
+
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ValueError(f'cannot read {path}: {exc}') from None
+    if not isinstance(doc, dict):
+        raise ValueError(f'{path}: not a parameter file')
+    for key, node in doc.items():
+        if str(key).split('/')[-1] in ('acs_tuner', '*', '**') and isinstance(node, dict):
+            params = node.get('ros__parameters')
+            if isinstance(params, dict):
+                return flatten_parameters(params)
+    raise ValueError(f'{path}: no "acs_tuner: ros__parameters:" section')
+
+
+def _parse_value(text: str):
+    import yaml
+
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError:
+        return text
+
+
+def _collect(args) -> dict:
+    from pmsm_acs_tuner.tuner import paper_encoding, parameter_defaults
+
+    known = parameter_defaults()
+    vals: dict = {}
+    if args.params_file is not None:
+        vals.update({k: v for k, v in _yaml_params(args.params_file).items() if k in known})
+    for item in args.set:
+        name, sep, value = item.partition('=')
+        if not sep:
+            raise ValueError(f'--set needs NAME=VALUE, got {item!r}')
+        if name not in known:
+            raise ValueError(f'--set: unknown parameter {name!r}')
+        vals[name] = _parse_value(value)
+    if args.num is not None or args.den is not None:
+        if args.num is None or args.den is None:
+            raise ValueError('give both --num and --den')
+        vals['model.num'] = [x for part in args.num for x in part]
+        vals['model.den'] = [x for part in args.den for x in part]
+    elif 'model.num' not in vals or not any(vals.get('model.den', [0.0])):
+        vals['model.num'] = [x * args.speed_per_volt for x in TABLE1_NUM]
+        vals['model.den'] = list(TABLE1_DEN)
+    for opt, name in (('target', 'target'), ('seed', 'acs.seed'), ('ants', 'acs.ants'),
+                      ('iterations', 'acs.iterations'), ('horizon', 'loop.horizon'),
+                      ('cost', 'cost.kind')):
+        v = getattr(args, opt)
+        if v is not None:
+            vals[name] = v
+    if args.paper_encoding:
+        if vals.get('target', 'pid') != 'pid':
+            raise ValueError('--paper-encoding is for target pid')
+        enc = paper_encoding(args.speed_per_volt)
+        vals['encoding.points'] = list(enc.points)
+        vals['encoding.scales'] = list(enc.scales)
+    return vals
+
+
+class _Bar:
+    """A one-line progress bar on stderr (only on a terminal)."""
+
+    def __init__(self, total: int) -> None:
+        self.total = total
+        self.on = sys.stderr.isatty()
+
+    def __call__(self, e: dict) -> None:
+        if not self.on:
+            return
+        n = 30
+        k = int(n * e['iteration'] / self.total)
+        sys.stderr.write(f'\r[{"#" * k}{"." * (n - k)}] {e["iteration"]}/{self.total} '
+                         f'best cost {e["best_cost"]:.6g}   ')
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.on:
+            sys.stderr.write('\n')
+
+
+def _fmt_metrics(m: dict) -> str:
+    def f(v, unit, scale=1.0):
+        return 'not reached' if v is None else f'{v * scale:.4g} {unit}'
+
+    return (f'rise {f(m["rise_time"], "ms", 1e3)}, overshoot {f(m["overshoot_percent"], "%")}'
+            f', settling {f(m["settling_time"], "ms", 1e3)}, steady-state error '
+            f'{f(m["steady_state_error"], "rad/s")}, IAE {f(m["iae"], "rad")}')
+
+
+def run_tune(args) -> int:
+    from pmsm_acs_tuner.tuner import json_safe, tuner_from_parameters
+
+    try:
+        vals = _collect(args)
+        tuner = tuner_from_parameters(vals)
+    except ValueError as exc:
+        return _fail(str(exc))
+    names = tuner.gain_names
+    if args.evaluate is not None:
+        g = list(args.evaluate)
+        if len(g) != len(names):
+            return _fail(f'--evaluate needs {len(names)} gains ({",".join(names)})')
+        if args.paper_units:
+            g = [x / args.speed_per_volt if i < 3 else x for i, x in enumerate(g)]
+        if any(not math.isfinite(x) or x < 0 for x in g):
+            return _fail('--evaluate gains must be finite and >= 0')
+        s = tuner.summary([g])
+        s['model'] = {'num': list(tuner.loop.num), 'den': list(tuner.loop.den)}
+        if args.json:
+            print(json.dumps(json_safe(s)))
+        else:
+            gains = ', '.join(f'{k}={v:.6g}' for k, v in s['gains'].items())
+            print(f'gains (topic units): {gains}')
+            print(f'loop: {"settled" if s["scored"] else "NOT settled (unstable or limit cycle)"}'
+                  f', cost {s["cost"]:.6g}')
+            print(f'metrics: {_fmt_metrics(s["metrics"])}')
+            if 'linear_spectral_radius' in s:
+                rho = s['linear_spectral_radius']
+                print(f'unsaturated linear loop: spectral radius {rho:.6g} '
+                      f'({"stable" if rho < 1 else "UNSTABLE"})')
+        return 0 if s['scored'] else 1
+    bar = _Bar(tuner.acs.iterations)
+    try:
+        res = tuner.tune(progress=bar)
+    finally:
+        bar.close()
+    out = res.to_dict()
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    gains = ', '.join(f'{k}={v:.6g}' for k, v in res.gains.items())
+    print(f'gains (topic units): {gains}')
+    print(f'cost ({tuner.cost_spec.kind}): {res.cost:.6g}   J1 (eq. 4): '
+          f'{"inf (all targets met)" if out["j1"] is None else format(out["j1"], ".6g")}')
+    print(f'metrics: {_fmt_metrics(out["metrics"])}')
+    print(f'{res.evaluations} evaluations in {res.iterations} iterations, '
+          f'{res.seconds:.3f} s{" (stopped early)" if res.stopped_early else ""}')
+    return 0
+
+
+add_arguments = add_tune_arguments
+run = run_tune
