@@ -36,10 +36,11 @@ from .graph import GraphError, NodeDied, TerminationRequested, raise_on_terminat
 
 __all__ = ['add_demo_arguments', 'run_demo', 'new_run_dir', 'SHORT', 'TUNER']
 
-# Tuner parameters of each tune (set on the tuner node before the call).
+# Tuner parameters of each tune (set on the tuner node before the call): the PID gains
+# alone, then the FSTOPID gains with its normalizing gains Ke, Kde.
 TUNER = {
-    'pid': {'tune.mode': 'pid'},
-    'fstpid': {'tune.mode': 'fstpid'},
+    'pid': {'target': 'pid'},
+    'fstpid': {'target': 'fstpid'},
 }
 # --short: the same path on small horizons (seconds of simulated time, a small colony).
 SHORT = {
@@ -100,23 +101,57 @@ def _json_answer(ok: bool, msg: str, what: str) -> dict:
     return data
 
 
-def _record(sess, bag: Path):
-    """Start a recorder on ``bag``; returns its spec (stop with ``sess.sup.stop([name])``)."""
-    from .cmd_experiment import LOOP_TOPICS, _recorder_spec
+def _load_gain(idres: dict, spv: float) -> float:
+    """Load gain [V per N m] of the identified model (pmsm_daq_bridge.plant's derivation)."""
+    from pmsm_daq_bridge.plant import load_gain_v_per_nm
 
-    spec = _recorder_spec(sess, bag)
-    sess.sup.start(spec)
-    c = sess.client
-    for t in LOOP_TOPICS[:2]:
-        c.spin_until(lambda t=t: spec.name in c.subscribers_of(t), 30.0,
-                     f'the recorder to subscribe to {c.full(t)}')
-    return spec
+    try:
+        return float(load_gain_v_per_nm([x / spv for x in idres['num']], idres['den'], spv))
+    except (KeyError, TypeError, ValueError, ZeroDivisionError) as exc:
+        raise GraphError(f'identified model unusable for the load gain: {exc}') from None
+
+
+def _record(sess, bag: Path):
+    """Start a recorder on ``bag`` (speed and voltage_command subscribed); returns its spec."""
+    from .cmd_experiment import LOOP_TOPICS, start_recorder
+
+    return start_recorder(sess, bag, list(LOOP_TOPICS[:2]))
+
+
+class _ProgressLog:
+    """Collect the tuner's ``~/progress`` JSON entries (the ACS convergence history)."""
+
+    def __init__(self, client, topic: str) -> None:
+        from std_msgs.msg import String
+
+        self.entries: list[dict] = []
+        self.sub = client.node.create_subscription(String, topic, self._on, 100)
+
+    def _on(self, msg) -> None:
+        try:
+            self.entries.append(json.loads(msg.data))
+        except ValueError:
+            pass
+
+    def take(self) -> list[dict]:
+        out, self.entries = self.entries, []
+        return out
+
+
+def _tune(c, tuner: str, progress: _ProgressLog, params: dict, what: str) -> dict:
+    c.set_parameters(tuner, params)
+    progress.take()
+    res = _json_answer(*c.trigger(f'{tuner}/tune', timeout=300.0), what)
+    c.spin(0.1)  # the last progress messages
+    res['history'] = progress.take()
+    res['tuner_parameters'] = params
+    return res
 
 
 def run_demo(args: argparse.Namespace) -> int:
-    from .cmd_experiment import run_one
+    from .cmd_experiment import run_one, stop_recorder
     from .cmd_launch import GraphSession, parse_sets
-    from .experiments import make_experiment
+    from .experiments import NORMAL_LOAD, make_experiment
     from .report import write_report
 
     say = Progress()
@@ -175,16 +210,20 @@ def run_demo(args: argparse.Namespace) -> int:
         tuner = next(s.name for s in sess.specs if s.role == 'tuner')
         ident = next(s.name for s in sess.specs if s.role == 'identification')
         defaults = c.get_parameters(ctrl, ['ke', 'kde'])
+        # A lockstep loop runs flat out: keep the plant paused unless a phase needs it, so
+        # that the tuner gets the CPU.
+        c.set_parameters(plant, {'paused': True})
 
         # -- identification ---------------------------------------------------------------
         t0 = time.monotonic()
-        c.set_parameters(plant, {'pause_at': -1.0, 'paused': False})
         rec = _record(sess, ident_dir / 'bag')
+        c.set_parameters(plant, {'pause_at': -1.0, 'paused': False})
         say('identify: chirp, fit, validation ...')
         try:
             ok, msg = c.trigger(f'{ident}/identify', timeout=300.0)
         finally:
-            sess.sup.stop([rec.name])
+            c.set_parameters(plant, {'paused': True})
+            stop_recorder(sess, rec)
         idres = _json_answer(ok, msg, 'identification')
         (run / 'identify.json').write_text(json.dumps(idres, indent=2) + '\n')
         phase('identify', t0)
@@ -192,9 +231,14 @@ def run_demo(args: argparse.Namespace) -> int:
 
         # -- tuning -----------------------------------------------------------------------
         t0 = time.monotonic()
-        c.set_parameters(tuner, TUNER['pid'])
+        progress = _ProgressLog(c, f'{tuner}/progress')
+        # tune for the loop the tests run: Test 1's step under the normal load torque,
+        # referred to the input through the load gain of the identified model.
+        loop = {'loop.reference': float(make_experiment(1, spv).reference),
+                'loop.load_time': 0.0, 'loop.load_torque': float(NORMAL_LOAD),
+                'loop.volts_per_newton_metre': _load_gain(idres, spv)}
         say('tune: ACS on the PID gains ...')
-        tune_pid = _json_answer(*c.trigger(f'{tuner}/tune', timeout=300.0), 'tune (pid)')
+        tune_pid = _tune(c, tuner, progress, {**TUNER['pid'], **loop}, 'tune (pid)')
         (run / 'tune_pid.json').write_text(json.dumps(tune_pid, indent=2) + '\n')
         phase('tune pid', t0)
         gains = {k: float(tune_pid['gains'][k]) for k in ('kp', 'ki', 'kd')}
@@ -202,9 +246,8 @@ def run_demo(args: argparse.Namespace) -> int:
         gains_f = None
         if not args.no_fuzzy_tune:
             t0 = time.monotonic()
-            c.set_parameters(tuner, TUNER['fstpid'])
             say('tune: ACS on Kp, Ki, Kd, Ke, Kde for FSTOPID ...')
-            tune_f = _json_answer(*c.trigger(f'{tuner}/tune', timeout=300.0), 'tune (fstpid)')
+            tune_f = _tune(c, tuner, progress, {**TUNER['fstpid'], **loop}, 'tune (fstpid)')
             (run / 'tune_fstpid.json').write_text(json.dumps(tune_f, indent=2) + '\n')
             phase('tune fstpid', t0)
             gains_f = {k: float(v) for k, v in tune_f['gains'].items()
@@ -235,6 +278,10 @@ def run_demo(args: argparse.Namespace) -> int:
     except GraphError as exc:
         meta['errors'].append(str(exc))
         print(f'pmsm demo: {exc}', file=sys.stderr)
+        rc = 1
+    except (OSError, ValueError, KeyError, TypeError) as exc:  # a bag or an answer unreadable
+        meta['errors'].append(f'{type(exc).__name__}: {exc}')
+        print(f'pmsm demo: {type(exc).__name__}: {exc}', file=sys.stderr)
         rc = 1
     except (KeyboardInterrupt, TerminationRequested):
         meta['errors'].append('interrupted')

@@ -28,7 +28,16 @@ import sys
 import time
 from pathlib import Path
 
-from .experiments import METRIC_KEYS, TESTS, Experiment, experiment_metrics, make_experiment
+import numpy as np
+
+from .experiments import (
+    METRIC_KEYS,
+    TESTS,
+    Experiment,
+    Trace,
+    experiment_metrics,
+    make_experiment,
+)
 from .graph import GraphError, NodeDied, TerminationRequested, raise_on_termination
 
 __all__ = ['add_experiment_arguments', 'run_experiment', 'run_one', 'parse_gains',
@@ -71,16 +80,102 @@ def load_gains_file(path: Path) -> dict:
     return out
 
 
-def _recorder_spec(sess, bag: Path):
+# What an experiment's bag holds: the loop, the controller's state and its parameters (all
+# that replay-check and the report need). /clock and ~/applied_voltage (two more 1 kHz
+# streams) are left out: on a loaded machine a recorder that falls more than the writers'
+# 10-sample history behind loses messages.
+EXPERIMENT_TOPICS = ['speed', 'voltage_command', 'speed_reference', 'load_torque',
+                     'fstpid_controller/state', '/parameter_events']
+
+
+def _recorder_spec(sess, bag: Path, topics: list[str] | None = None):
     from .graph import node_specs
 
-    specs = node_specs(sess.cfg, sess.log_dir, record=bag)
     rec = sess.cfg.recorder.get('name', 'recorder')
+    over = {}
+    if topics is not None:
+        over[rec] = {'topics': [sess.client.full(t) for t in topics],
+                     'record_all_pmsm': False}
+    specs = node_specs(sess.cfg, sess.log_dir, record=bag, overrides=over)
     return next(s for s in specs if s.name == rec)
 
 
+def start_recorder(sess, bag: Path, topics: list[str], timeout: float = 30.0,
+                   record: list[str] | None = None):
+    """Start a recorder process on ``bag``; wait until it is matched on every topic.
+
+    The recorder logs ``matched N publisher(s) on TOPIC`` from its subscriptions' matched
+    events: that (in this instance's output) is the event waited for, since a subscription
+    shown on the graph may not be matched to the publisher yet on a loaded machine, and the
+    graph may still list the previous recorder's subscriptions.
+    """
+    import re
+
+    c = sess.client
+    spec = _recorder_spec(sess, bag, record)
+    sess.sup.start(spec)
+    for t in topics:
+        rx = re.compile(rf'matched [1-9]\d* publisher\(s\) on {re.escape(c.full(t))}\b')
+        c.spin_until(lambda rx=rx: bool(rx.search(sess.sup.output(spec.name))), timeout,
+                     f'the recorder to match the publisher of {c.full(t)}')
+    return spec
+
+
+def stop_recorder(sess, spec, drain: float = 1.0) -> int | None:
+    """Let the recorder take what is in flight (``drain`` [s]), SIGINT it (it finalizes the
+    bag), reap it, wait until it has left the graph. Returns its exit code."""
+    if sess.client is not None and drain > 0:
+        sess.client.spin(drain)
+    code = sess.sup.stop([spec.name]).get(spec.name)
+    if sess.client is not None:
+        sess.client.wait_node_gone(spec.name, 5.0)
+    return code
+
+
+class _Incomplete(Exception):  # noqa: N818 - internal signal
+    """The recorded bag misses samples or commands."""
+
+
+def _record_run(sess, drv, exp: Experiment, controller: dict, bag: Path, ctrl: str,
+                name: str, say) -> Trace:
+    """One recorded run; returns the trace read back from its bag."""
+    from .bag_mcap import BagError
+    from .experiments import read_trace
+
+    drv.pause()
+    drv.wait_paused(10.0)
+    topics = [t.replace('fstpid_controller', ctrl) for t in LOOP_TOPICS]
+    spec = start_recorder(sess, bag, topics,
+                          record=[t.replace('fstpid_controller', ctrl)
+                                  for t in EXPERIMENT_TOPICS])
+    rec_ok = False
+    try:
+        say(f'{name}: recording to {bag}')
+        drv.run([tuple(s) for s in exp.segments], exp.duration, controller, say)
+        rec_ok = True
+    finally:
+        code = stop_recorder(sess, spec)
+        if not rec_ok:
+            say(f'{name}: run failed; partial bag finalized in {bag}')
+    if code not in (0, None):
+        raise GraphError(f'the recorder exited with code {code}; see '
+                         f'{sess.log_dir / (spec.name + ".log")}')
+    try:
+        trace = read_trace(bag, sess.cfg.namespace, ctrl)
+    except BagError as exc:
+        raise GraphError(f'{name}: {exc}') from None
+    trace.t = trace.t - trace.t[0]
+    ts = trace.ts
+    expected = int(round(exp.duration / ts)) if ts > 0 else 0
+    if trace.t.size != expected or not np.all(np.isfinite(trace.u)):
+        missing_u = int((~np.isfinite(trace.u)).sum())
+        raise _Incomplete(f'the bag holds {trace.t.size} speed samples of {expected} and '
+                          f'{trace.t.size - missing_u} commands')
+    return trace
+
+
 def run_one(sess, exp: Experiment, controller: dict, out: Path, name: str,
-            say=None, timeout: float = 120.0) -> dict:
+            say=None, timeout: float = 120.0, retries: int = 1) -> dict:
     """Run one experiment on a started :class:`~pmsm_bringup.cmd_launch.GraphSession`.
 
     Parameters
@@ -94,6 +189,9 @@ def run_one(sess, exp: Experiment, controller: dict, out: Path, name: str,
     name : str
     say : callable, optional
         Progress messages.
+    retries : int
+        Reruns when the recording comes back incomplete (the earlier bag is kept as
+        ``bag_incomplete_<n>``).
 
     Returns
     -------
@@ -105,7 +203,6 @@ def run_one(sess, exp: Experiment, controller: dict, out: Path, name: str,
     GraphError, NodeDied
         The run failed; the recorder has been stopped (bag finalized) before raising.
     """
-    from .experiments import read_trace
     from .ros_graph import ExperimentDriver
 
     say = say or (lambda s: None)
@@ -119,30 +216,22 @@ def run_one(sess, exp: Experiment, controller: dict, out: Path, name: str,
     ctrl = next(s.name for s in sess.specs if s.role == 'controller')
     drv = ExperimentDriver(client, plant=plant, controller=ctrl, timeout=timeout)
     t0 = time.monotonic()
-    drv.pause()
-    drv.wait_paused(10.0)
-    spec = _recorder_spec(sess, bag)
     for t in ('speed_reference', 'load_torque'):
         client.publisher(t)
-    sess.sup.start(spec)
-    rec_ok = False
-    try:
-        topics = [t.replace('fstpid_controller', ctrl) for t in LOOP_TOPICS]
-        for t in topics:
-            client.spin_until(lambda t=t: spec.name in client.subscribers_of(t), 30.0,
-                              f'the recorder to subscribe to {client.full(t)}')
-        say(f'{name}: recording to {bag}')
-        drv.run([tuple(s) for s in exp.segments], exp.duration, controller, say)
-        rec_ok = True
-    finally:
-        codes = sess.sup.stop([spec.name])
-        if not rec_ok:
-            say(f'{name}: run failed; partial bag finalized in {bag}')
-    if codes.get(spec.name) not in (0, None):
-        raise GraphError(f'the recorder exited with code {codes[spec.name]}; see '
-                         f'{sess.log_dir / (spec.name + ".log")}')
-    trace = read_trace(bag, sess.cfg.namespace, ctrl)
-    trace.t = trace.t - trace.t[0]
+    attempts = []
+    for attempt in range(retries + 1):
+        if attempt:
+            # lockstep is deterministic: the rerun is the same experiment; keep the evidence
+            bag.rename(folder / f'bag_incomplete_{attempt}')
+            say(f'{name}: {attempts[-1]}; running it again')
+        try:
+            trace = _record_run(sess, drv, exp, controller, bag, ctrl, name, say)
+            break
+        except _Incomplete as exc:
+            attempts.append(str(exc))
+    else:
+        raise GraphError(f'{name}: {attempts[-1]} (after {retries + 1} attempts; the recorder '
+                         'falls behind the loop: is the machine overloaded?)')
     trace.to_npz(folder / 'trace.npz')
     metrics = experiment_metrics(exp, trace.t, trace.speed)
     result = {
@@ -152,11 +241,10 @@ def run_one(sess, exp: Experiment, controller: dict, out: Path, name: str,
         'gains': {k: controller[k] for k in ('kp', 'ki', 'kd', 'ke', 'kde') if k in controller},
         'metrics': {k: metrics[k] for k in METRIC_KEYS},
         'samples': int(trace.t.size),
-        'commands': int((trace.u == trace.u).sum()),
-        'u_range': [float(min(trace.u[trace.u == trace.u], default=math.nan)),
-                    float(max(trace.u[trace.u == trace.u], default=math.nan))],
+        'u_range': [float(trace.u.min()), float(trace.u.max())],
         'experiment': exp.to_dict(),
         'bag': str(bag),
+        'incomplete_attempts': attempts,
         'wall_seconds': round(time.monotonic() - t0, 3),
     }
     (folder / 'result.json').write_text(json.dumps(result, indent=2) + '\n')
@@ -235,7 +323,7 @@ def run_experiment(args: argparse.Namespace) -> int:
         return _fail(f'{exc}; run aborted, every process stopped', 1)
     except (KeyboardInterrupt, TerminationRequested):
         return _fail('interrupted; every process stopped', 130)
-    except Exception as exc:  # noqa: BLE001 - reading the bag back: BagError and friends
+    except (OSError, ValueError) as exc:
         return _fail(f'{type(exc).__name__}: {exc}', 1)
     finally:
         sess.stop()

@@ -296,10 +296,12 @@ def _pdeathsig_preexec(parent: int) -> Callable[[], None]:
 
 
 class _Child:
-    def __init__(self, spec: NodeSpec, popen: subprocess.Popen, log: Path) -> None:
+    def __init__(self, spec: NodeSpec, popen: subprocess.Popen, log: Path,
+                 offset: int = 0) -> None:
         self.spec = spec
         self.popen = popen
         self.log = log
+        self.offset = offset  # where this instance's output starts in the (appended) log
 
     @property
     def pid(self) -> int:
@@ -308,12 +310,17 @@ class _Child:
     def alive(self) -> bool:
         return self.popen.poll() is None
 
-    def tail(self, lines: int = 8) -> str:
+    def output(self) -> str:
+        """What this instance has written so far."""
         try:
-            text = self.log.read_text(errors='replace')
+            with open(self.log, 'rb') as fh:
+                fh.seek(self.offset)
+                return fh.read().decode(errors='replace')
         except OSError:
             return ''
-        return '\n'.join(text.rstrip().splitlines()[-lines:])
+
+    def tail(self, lines: int = 8) -> str:
+        return '\n'.join(self.output().rstrip().splitlines()[-lines:])
 
 
 class Supervisor:
@@ -350,6 +357,7 @@ class Supervisor:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         log = self.log_dir / f'{spec.name}.log'
         argv = ros_argv(spec, self.namespace)
+        offset = log.stat().st_size if log.exists() else 0
         with open(log, 'ab') as fh:
             try:
                 popen = subprocess.Popen(
@@ -359,7 +367,7 @@ class Supervisor:
             except OSError as exc:
                 raise GraphError(f'cannot start node {spec.name} ({argv[0]}): '
                                  f'{exc.strerror}') from exc
-        self.children[spec.name] = _Child(spec, popen, log)
+        self.children[spec.name] = _Child(spec, popen, log, offset)
         self._stopping.discard(spec.name)
         return popen.pid
 
@@ -388,6 +396,11 @@ class Supervisor:
     def tail(self, name: str, lines: int = 8) -> str:
         c = self.children.get(name)
         return c.tail(lines) if c else ''
+
+    def output(self, name: str) -> str:
+        """The output of the running (or last) instance of ``name``."""
+        c = self.children.get(name)
+        return c.output() if c else ''
 
     def wait_any(self, timeout: float | None = None) -> None:
         """Block until a node dies (raises :class:`NodeDied`) or ``timeout`` [s] passes.

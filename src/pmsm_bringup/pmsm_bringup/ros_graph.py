@@ -236,6 +236,25 @@ class GraphClient:
         """Names of the nodes subscribed to ``topic``."""
         return {i.node_name for i in self.node.get_subscriptions_info_by_topic(self.full(topic))}
 
+    def subscription_gids(self, topic: str, node: str) -> set[tuple]:
+        """Endpoint gids of ``node``'s subscriptions to ``topic`` (tells a restarted node's
+        new subscription from the stale graph entry of its previous instance)."""
+        return {tuple(i.endpoint_gid)
+                for i in self.node.get_subscriptions_info_by_topic(self.full(topic))
+                if i.node_name == node}
+
+    def wait_node_gone(self, node: str, timeout: float = 5.0) -> bool:
+        """Wait until ``node`` (in the namespace) has left the graph; False on timeout."""
+        def gone() -> bool:
+            return (node, self.namespace) not in {
+                (n, ns.rstrip('/') or '/') for n, ns in self.node.get_node_names_and_namespaces()}
+
+        try:
+            self.spin_until(gone, timeout, f'{node} to leave the graph')
+        except GraphError:
+            return False
+        return True
+
 
 class ExperimentDriver:
     """Run one experiment on a lockstep (or wall-clock) graph; see the module docstring.
