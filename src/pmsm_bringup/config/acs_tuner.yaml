@@ -1,0 +1,51 @@
+# acs_tuner (pmsm_acs_tuner): ACS tuning of the controller gains on the identified model.
+# Units SI / topic units: model in rad/s per V, gains V s/rad, V/rad, V s^2/rad. See doc/tuner.md.
+/**/acs_tuner:
+  ros__parameters:
+    # identified model (set by the identification node); [0.0] = no model yet
+    model.num: [0.0]
+    model.den: [0.0]
+    controller_node: fstpid_controller   # its kp, ki, kd (ke, kde) are set atomically
+    controller_timeout: 5.0              # s to wait for its parameter service
+    target: pid                          # pid: kp, ki, kd; fstpid: also ke, kde
+    loop.ts: 0.001                         # controller period Ts [s]
+    loop.horizon: 1.0                      # simulated step horizon [s]
+    loop.reference: 62.83185307179586      # reference step [rad/s] (20 pi = 2 V of speed signal)
+    loop.u_min: 0.0                        # command lower limit [V]
+    loop.u_max: 5.0                        # command upper limit [V]
+    loop.d_filter_tau: 0.002               # derivative filter time constant of the law [s]
+    loop.tracking_tau: 0.02                # back-calculation tracking time constant [s]
+    loop.anti_windup: back_calculation     # back_calculation | conditional_integration | none
+    loop.derivative_on: measurement        # measurement | error
+    loop.ke: 0.015915494309189534          # fuzzy error normalizing gain when not tuned [s/rad]
+    loop.kde: 0.001                        # fuzzy error-rate normalizing gain when not tuned [s^2/rad]
+    loop.load_time: -1.0                   # load torque step instant [s] (< 0: none)
+    loop.load_torque: 0.0                  # load torque after the step [N m]
+    loop.volts_per_newton_metre: 0.7073    # load torque referred to the drive input [V/(N m)]
+    loop.band: 0.02                        # settling band, fraction of the step
+    cost.kind: j1                          # j1 | iae | ise | itae
+    cost.c1: 10.0                          # J1 weight of the rise time [1/s]
+    cost.c2: 0.1                           # J1 weight of the overshoot [1/%]
+    cost.c3: 10.0                          # J1 weight of the settling time [1/s]
+    cost.c4: 1.0                           # J1 weight of the steady-state error [1/%]
+    cost.t_rd: 0.01                        # desired rise time [s]
+    cost.m_pd: 1.0                         # desired overshoot [%]
+    cost.t_sd: 0.03                        # desired settling time [s]
+    cost.e_ssd: 0.1                        # desired steady-state error [% of the step]
+    cost.c_tie: 1.0                        # weight of the normalized IAE tie-break [1/s]
+    cost.worst: 1000000.0                  # cost of an unstable or unsettled candidate
+    cost.hold: 0.1                         # fraction of the horizon the response must end inside the band
+    acs.ants: 20                           # colony size
+    acs.iterations: 50                     # maximum iterations
+    acs.q0: 0.3                            # exploitation probability
+    acs.beta: 1.0                          # heuristic weight
+    acs.rho: 0.5                           # local evaporation
+    acs.alpha: 0.1                         # global evaporation
+    acs.tau0: 0.0                          # initial pheromone (0: automatic)
+    acs.heuristic: uniform                 # best | uniform
+    acs.patience: 0                        # early stop after this many iterations without improvement (0: off)
+    acs.tol: 1.0e-09                       # relative improvement that counts
+    acs.seed: 0                            # random seed (deterministic for a seed)
+    encoding.digits: 5                     # digits (graph lines) per gain
+    encoding.points: [0]                   # digits before the decimal point per gain ([0]: the target default)
+    encoding.scales: [0.0]                 # scale per gain ([0.0]: 1 for every gain)
