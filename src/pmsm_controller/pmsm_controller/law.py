@@ -85,9 +85,10 @@ changes, the integral term is re-initialized so that the output continues from t
 Mode off computes nothing and outputs ``u_{k-1}`` (held, or what ``track_output`` set), but
 keeps the derivative history so that re-enabling gives no kick.
 
-Bad samples: ``dt_k = 0`` holds the output (status ST_HOLD); ``dt_k < 0`` or a non-finite
-r, y or dt leaves the state untouched and reports ST_REJECT with the held output. The output
-is always inside [u_min, u_max].
+Bad samples: ``dt_k = 0`` holds the output (status ST_HOLD); ``dt_k < 0``, a non-finite
+r, y or dt, or a finite sample so large that the law overflows (non-finite v, I or filter
+state) leaves the state untouched and reports ST_REJECT with the held output. The output is
+always inside [u_min, u_max].
 """
 
 from __future__ import annotations
@@ -319,6 +320,9 @@ def step_one(p, o, in_mf, out_mf, rules, r, y, dt, s, t, h, xs, res) -> float:
         t[T_STATUS] = ST_REJECT
         return u_last
     e = r - y
+    if not np.isfinite(e):
+        t[T_STATUS] = ST_REJECT
+        return u_last
     t[T_E] = e
     if dt == 0.0:
         t[T_STATUS] = ST_HOLD
@@ -335,36 +339,38 @@ def step_one(p, o, in_mf, out_mf, rules, r, y, dt, s, t, h, xs, res) -> float:
     kp = p[P_KP]
     ki = p[P_KI]
     kd = p[P_KD]
-    # Filtered derivative of the differentiated signal and of the error.
+    # Everything is computed into locals first; the state is written only when the result is
+    # finite (a finite but absurd sample such as 1e308 rad/s can overflow to inf/nan).
     a = dt / (p[P_TF] + dt)
     if s[S_INIT] > 0.0:
-        s[S_DF] += a * ((sig - s[S_DPREV]) / dt - s[S_DF])
-        s[S_EF] += a * ((e - s[S_EPREV]) / dt - s[S_EF])
+        df = s[S_DF] + a * ((sig - s[S_DPREV]) / dt - s[S_DF])
+        ef = s[S_EF] + a * ((e - s[S_EPREV]) / dt - s[S_EF])
     else:
-        s[S_DF] = 0.0
-        s[S_EF] = 0.0
+        df = 0.0
+        ef = 0.0
     m1 = 1.0
     m2 = 1.0
     m3 = 1.0
     if mode == MODE_FSTPID:
         en = _clip(p[P_KE] * e, -1.0, 1.0)
-        dn = _clip(p[P_KDE] * s[S_EF], -1.0, 1.0)
-        fuzzy_eval_one(in_mf, out_mf, rules, en, dn, h, xs, res)
-        m1 = res[0]
-        m2 = res[1]
-        m3 = res[2]
+        dn = _clip(p[P_KDE] * ef, -1.0, 1.0)
+        if np.isfinite(en) and np.isfinite(dn):
+            fuzzy_eval_one(in_mf, out_mf, rules, en, dn, h, xs, res)
+            m1 = res[0]
+            m2 = res[1]
+            m3 = res[2]
     kp2 = kp * m1
     ki2 = ki * m2
     kd2 = kd * m3
     P = kp2 * e
-    D = kd2 * s[S_DF]
+    D = kd2 * df
     imin = p[P_IMIN]
     imax = p[P_IMAX]
+    I = s[S_I]
     # Bumpless transfer on a mode change or a change of the base Kp / Kd.
     if s[S_INIT] > 0.0 and (s[S_MODE] != mode or (s[S_MODE] > 0.0 and (
             kp != s[S_KP] or kd != s[S_KD]))):
-        s[S_I] = _clip(u_last - P - D, imin, imax)
-    I = s[S_I]
+        I = _clip(u_last - P - D, imin, imax)
     v = P + I + D
     umin = p[P_UMIN]
     umax = p[P_UMAX]
@@ -385,7 +391,13 @@ def step_one(p, o, in_mf, out_mf, rules, r, y, dt, s, t, h, xs, res) -> float:
         inew = I if sat * inc > 0.0 else I + inc
     else:
         inew = I + inc
-    s[S_I] = _clip(inew, imin, imax)
+    inew = _clip(inew, imin, imax)
+    if not (np.isfinite(v) and np.isfinite(inew) and np.isfinite(df) and np.isfinite(ef)):
+        t[T_STATUS] = ST_REJECT
+        return u_last
+    s[S_DF] = df
+    s[S_EF] = ef
+    s[S_I] = inew
     s[S_DPREV] = sig
     s[S_EPREV] = e
     s[S_U] = u
@@ -405,7 +417,7 @@ def step_one(p, o, in_mf, out_mf, rules, r, y, dt, s, t, h, xs, res) -> float:
     t[T_KP1] = m1
     t[T_KI1] = m2
     t[T_KD1] = m3
-    t[T_DE] = s[S_EF]
+    t[T_DE] = ef
     return u
 
 
@@ -515,8 +527,6 @@ def run_trace(params, opts, tables, r, y, dt, state):
 
 def step_numpy(params, opts, tables, r, y, dt, state):
     """The same law as :func:`step` in plain vectorized numpy (the benchmark baseline)."""
-    from pmsm_controller.fuzzy_numpy import fuzzy_multipliers_numpy
-
     params, opts, state, B = _check(params, opts, state)
     s = state
     r = _batch_in(r, B, 'r')
@@ -528,9 +538,10 @@ def step_numpy(params, opts, tables, r, y, dt, state):
     t[:, T_U] = u_last
     t[:, T_SAT] = 0.0
     t[:, T_I] = s[:, S_I]
-    ok = np.isfinite(r) & np.isfinite(y) & np.isfinite(dt) & (dt >= 0.0)
+    with np.errstate(over='ignore', invalid='ignore'):
+        e = r - y
+    ok = np.isfinite(r) & np.isfinite(y) & np.isfinite(dt) & (dt >= 0.0) & np.isfinite(e)
     t[:, T_STATUS] = np.where(ok, ST_HOLD, ST_REJECT)
-    e = r - y
     t[ok, T_E] = e[ok]
     mode = opts[:, O_MODE]
     sig = np.where(opts[:, O_DERIV] == DERIV_ERROR, e, -y)
@@ -546,17 +557,24 @@ def step_numpy(params, opts, tables, r, y, dt, state):
     if not act.any():
         return t[:, T_U].copy(), s, t
     ix = np.flatnonzero(act)
+    with np.errstate(over='ignore', invalid='ignore'):
+        return _active_numpy(p, opts, tables, s, t, ix, e, dt, sig, mode, u_last)
+
+
+def _active_numpy(p, opts, tables, s, t, ix, e, dt, sig, mode, u_last):
+    from pmsm_controller.fuzzy_numpy import fuzzy_multipliers_numpy
+
     pa, sa, ea, dta, sg = p[ix], s[ix], e[ix], dt[ix], sig[ix]
     a = dta / (pa[:, P_TF] + dta)
     init = sa[:, S_INIT] > 0.0
     df = np.where(init, sa[:, S_DF] + a * ((sg - sa[:, S_DPREV]) / dta - sa[:, S_DF]), 0.0)
     ef = np.where(init, sa[:, S_EF] + a * ((ea - sa[:, S_EPREV]) / dta - sa[:, S_EF]), 0.0)
     m = np.ones((ix.size, 3))
-    fz = mode[ix] == MODE_FSTPID
+    en = np.clip(pa[:, P_KE] * ea, -1.0, 1.0)
+    dn = np.clip(pa[:, P_KDE] * ef, -1.0, 1.0)
+    fz = (mode[ix] == MODE_FSTPID) & np.isfinite(en) & np.isfinite(dn)
     if fz.any():
-        en = np.clip(pa[fz, P_KE] * ea[fz], -1.0, 1.0)
-        dn = np.clip(pa[fz, P_KDE] * ef[fz], -1.0, 1.0)
-        m[fz] = fuzzy_multipliers_numpy(en, dn, tables)
+        m[fz] = fuzzy_multipliers_numpy(en[fz], dn[fz], tables)
     kp, kd = pa[:, P_KP], pa[:, P_KD]
     kp2, ki2, kd2 = kp * m[:, 0], pa[:, P_KI] * m[:, 1], kd * m[:, 2]
     P = kp2 * ea
@@ -573,17 +591,23 @@ def step_numpy(params, opts, tables, r, y, dt, state):
     g = np.minimum(dta / pa[:, P_TT], 1.0)
     inew = np.where(aw == AW_BACK_CALC, I + inc + g * (u - v),
                     np.where((aw == AW_CONDITIONAL) & (sat * inc > 0.0), I, I + inc))
-    sa[:, S_I] = np.clip(inew, imin, imax)
+    inew = np.clip(inew, imin, imax)
+    good = np.isfinite(v) & np.isfinite(inew) & np.isfinite(df) & np.isfinite(ef)
+    t[ix[~good], T_STATUS] = ST_REJECT
+    keep = sa.copy()
+    sa[:, S_I] = inew
     sa[:, S_DF], sa[:, S_EF] = df, ef
     sa[:, S_DPREV], sa[:, S_EPREV] = sg, ea
     sa[:, S_U] = u
     sa[:, S_INIT] = 1.0
     sa[:, S_MODE] = mode[ix]
     sa[:, S_KP], sa[:, S_KD] = kp, kd
+    sa[~good] = keep[~good]
     s[ix] = sa
     cols = (T_U, T_P, T_I, T_D, T_KP, T_KI, T_KD, T_SAT, T_KP1, T_KI1, T_KD1, T_DE)
     vals = (u, P, I, D, kp2, ki2, kd2, sat, m[:, 0], m[:, 1], m[:, 2], ef)
+    ig = ix[good]
     for c, val in zip(cols, vals, strict=True):
-        t[ix, c] = val
-    t[ix, T_STATUS] = ST_OK
+        t[ig, c] = val[good]
+    t[ig, T_STATUS] = ST_OK
     return t[:, T_U].copy(), s, t

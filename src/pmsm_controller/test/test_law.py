@@ -134,6 +134,18 @@ def test_dt_zero_holds_and_bad_input_leaves_state_untouched():
         assert u2[0] == u[0] and t2[0, law.T_STATUS] == status
 
 
+@pytest.mark.parametrize('stepper', [law.step, law.step_numpy])
+@pytest.mark.parametrize('mode', ['pid', 'fstpid'])
+def test_finite_but_absurd_samples_that_overflow_are_rejected(stepper, mode):
+    p = law.pack_params(1.0, 10.0, 1e10, u_min=0.0, u_max=5.0, d_filter_tau=0.0)
+    o = law.pack_options(mode)
+    u, s, _ = stepper(p, o, TABLES, 10.0, 2.0, 1e-3, law.init_state(1))
+    for r, y in ((-1e308, 1e308), (10.0, -1e308), (10.0, 1e300)):
+        u2, s2, t2 = stepper(p, o, TABLES, r, y, 1e-3, s)
+        np.testing.assert_array_equal(s2, s)
+        assert u2[0] == u[0] and t2[0, law.T_STATUS] == law.ST_REJECT
+
+
 def test_output_always_inside_the_limits():
     rng = np.random.default_rng(3)
     B, n = 64, 200
