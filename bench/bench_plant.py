@@ -44,6 +44,15 @@ def core_figures() -> dict:
             s, x, _, _ = p.step(x, u, 0.0, rng)
 
     t_step = _best(node_like, 3) / steps
+
+    def node_path():
+        x = [0.0] * p.nx
+        for _ in range(steps):
+            a, _ = p.command_scalar(1.0)
+            p.measure_scalar(x, a, rng)
+            x = p.advance_scalar(x, a)
+
+    t_scalar = _best(node_path, 3) / steps
     b, n = 1000, 2000
     u = np.random.default_rng(1).uniform(0.0, 5.0, size=(b, n))
     t_batch = _best(lambda: p.simulate(u), 3)
@@ -68,8 +77,13 @@ def core_figures() -> dict:
     return {
         'plant_step_us_batch1': {
             'value': t_step * 1e6, 'unit': 'us',
-            'note': 'Plant.step, batch 1, USB-6008 profile and noise on (what sim_plant runs '
-                    'per sample); best of 3 x 20000 steps'},
+            'note': f'Plant.step (numpy), batch 1, USB-6008 profile and noise on; best of 3 '
+                    f'x 20000 steps; the float path sim_plant runs (same bits): '
+                    f'{t_scalar * 1e6:.1f} us'},
+        'plant_step_us_batch1_float_path': {
+            'value': t_scalar * 1e6, 'unit': 'us',
+            'note': 'command_scalar + measure_scalar + advance_scalar (what sim_plant runs per '
+                    'sample), noise on'},
         'plant_samples_per_s_batch1000': {
             'value': samples / t_batch, 'unit': 'samples/s',
             'note': f'Plant.simulate (1000, 2000), USB-6008 profile; ideal converters '
@@ -143,12 +157,13 @@ def node_period(executor: str, loop: str, seconds: float = NODE_SECONDS) -> dict
             plant.wait(10)
         except subprocess.TimeoutExpired:
             plant.kill()
+    load = os.getloadavg()[0]
     d = json.loads(out)
     st = np.diff(np.array(d['st'], dtype=np.int64)) / 1e3
     rx = np.diff(np.array(d['rx'], dtype=np.int64)) / 1e3
     return {'n': int(st.size + 1), 'cpu': 100.0 * cpu,
             'st': np.percentile(st, [50, 99, 100]), 'rx': np.percentile(rx, [50, 99, 100]),
-            'late': float(np.mean(st > 1100.0) * 100.0)}
+            'late': float(np.mean(st > 1100.0) * 100.0), 'load': load}
 
 
 def run() -> dict:
@@ -164,14 +179,18 @@ def run() -> dict:
             'note': f'executor={ex} wall_loop={loop}: stamp periods p50 {r["st"][0]:.0f} / '
                     f'max {r["st"][2]:.0f} us, receive p99 {r["rx"][1]:.0f} us, '
                     f'{r["late"]:.2f}% > 1.1 ms, node CPU {r["cpu"]:.0f}% of a core, '
-                    f'{r["n"]} samples'}
-    default = results[('events', 'thread')]
+                    f'{r["n"]} samples, load average {r["load"]:.1f} on {os.cpu_count()} '
+                    f'cores'}
+    from pmsm_daq_bridge.sim_plant_node import DEFAULT_EXECUTOR, DEFAULT_WALL_LOOP
+
+    default = results[(DEFAULT_EXECUTOR, DEFAULT_WALL_LOOP)]
     for q, i in (('p50', 0), ('p99', 1), ('max', 2)):
         figs[f'sim_plant_period_us_{q}'] = {
             'value': float(default['st'][i]), 'unit': 'us',
-            'note': f'sim_plant 1 kHz wall, defaults (EventsExecutor, absolute-deadline '
-                    f'thread): period between sample stamps over {NODE_SECONDS:g} s; from '
-                    f'receive times {default["rx"][i]:.0f} us'}
+            'note': f'sim_plant 1 kHz wall, defaults (executor={DEFAULT_EXECUTOR}, '
+                    f'wall_loop={DEFAULT_WALL_LOOP}): period between sample stamps over '
+                    f'{NODE_SECONDS:g} s; from receive times {default["rx"][i]:.0f} us; load '
+                    f'average {default["load"]:.1f}'}
     figs['sim_plant_cpu_percent'] = {
         'value': default['cpu'], 'unit': '%',
         'note': 'sim_plant process CPU at 1 kHz wall (defaults), % of one core'}

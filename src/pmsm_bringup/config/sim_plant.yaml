@@ -23,4 +23,4 @@
     paused: false
     pause_at: -1.0
     executor: events
-    wall_loop: thread
+    wall_loop: timer                    # measured better than thread here (doc/plant.md)

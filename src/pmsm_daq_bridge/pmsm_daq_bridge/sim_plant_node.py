@@ -18,10 +18,11 @@ the array path): the command ``u[n]`` that answers sample ``n`` is held over
 
 Clocks (parameter ``clock``, fixed at start):
 
-* ``wall``: sample ``n`` is published at the ``n``-th absolute deadline ``t0 + n Ts`` of a
-  monotonic clock; the command applied over the next period is the last one received before
-  that deadline (a late answer acts one period later, as on the real drive). The stamp is the
-  system time at the deadline.
+* ``wall``: sample ``n`` is published at the ``n``-th deadline ``t0 + n Ts`` (an rclpy timer,
+  or with ``wall_loop: thread`` a thread sleeping to absolute monotonic deadlines); the
+  command applied over the next period is the last one received before that deadline (a late
+  answer acts one period later, as on the real drive). The stamp is the system time when the
+  sample is taken.
 * ``lockstep``: sample ``n`` (stamp ``n Ts`` of simulated time, also published on /clock) is
   published, then the plant waits for the ``voltage_command`` answering it and advances one
   period at once; after ``hold_timeout`` [s] of wall time without an answer it applies the last
@@ -72,6 +73,12 @@ LOOP_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 CLOCKS = ('wall', 'lockstep')
 EXECUTORS = ('events', 'single')
 WALL_LOOPS = ('thread', 'timer')
+# Chosen by measurement (bench/bench_plant.py, doc/plant.md): on this 2-core machine the
+# EventsExecutor with an rclpy timer (itself on absolute deadlines: rcl advances the next call
+# time by whole periods) held 1 kHz with the fewest late periods, ahead of a Python thread
+# sleeping to absolute deadlines, which contends with the executor thread for the GIL.
+DEFAULT_EXECUTOR = 'events'
+DEFAULT_WALL_LOOP = 'timer'
 
 
 def _fr(lo: float, hi: float) -> list[FloatingPointRange]:
@@ -223,11 +230,12 @@ class SimPlantNode(Node):
         d('pause_at', -1.0, D(description='set paused when the next sample time reaches '
                                           'this [s]; -1 = off (one-shot)',
                               floating_point_range=_fr(-1.0, 1e9)))
-        d('executor', 'events', D(description='events (rclpy EventsExecutor) or single',
-                                  read_only=ro, additional_constraints='events|single'))
-        d('wall_loop', 'thread', D(description='wall clock: thread (absolute deadlines) or '
-                                                'timer (rclpy timer)',
-                                   read_only=ro, additional_constraints='thread|timer'))
+        d('executor', DEFAULT_EXECUTOR,
+          D(description='events (rclpy EventsExecutor) or single', read_only=ro,
+            additional_constraints='events|single'))
+        d('wall_loop', DEFAULT_WALL_LOOP,
+          D(description='wall clock: thread (absolute deadlines) or timer (rclpy timer)',
+            read_only=ro, additional_constraints='thread|timer'))
 
     def _p(self, name: str):
         return self.get_parameter(name).value
@@ -304,7 +312,7 @@ class SimPlantNode(Node):
                     f'voltage_command {msg.data:g} V outside [{self.guard.u_min:g}, '
                     f'{self.guard.u_max:g}] clamped ({self.guard.counters.clamped} so far)',
                     throttle_duration_sec=1.0)
-            if self.clock_mode == 'lockstep' and self.awaiting:
+            if self.clock_mode == 'lockstep' and self.awaiting and not self._stop.is_set():
                 self.awaiting = False
                 self._advance()
                 self._emit_sample()
@@ -396,7 +404,7 @@ class SimPlantNode(Node):
 
     def _lockstep_poll(self) -> None:
         with self._lock:
-            if self.paused:
+            if self.paused or self._stop.is_set():
                 return
             if not self.awaiting:
                 if self.samples_published == 0:
@@ -425,7 +433,7 @@ class SimPlantNode(Node):
 
     def _wall_tick(self) -> None:
         with self._lock:
-            if self.paused:
+            if self.paused or self._stop.is_set():
                 return
             if getattr(self, '_wall_resync', False):
                 self._wall_resync = False
@@ -464,6 +472,9 @@ class SimPlantNode(Node):
         self._stop.set()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=2.0)
+        for timer in (getattr(self, '_wall_timer', None), getattr(self, '_hold_timer', None)):
+            if timer is not None:
+                timer.cancel()
         with self._lock:
             self.applied = 0.0
             self.u_eff = 0.0

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import math
 
-import pytest
 from pmsm_daq_bridge.backends import FakeBackend
 from pmsm_daq_bridge.daq_bridge_node import DaqBridgeNode
 from rclpy.parameter import Parameter
@@ -25,15 +24,15 @@ def make(ros, backend=None, **params) -> DaqBridgeNode:
 
 
 def test_conversion_clamp_nan_and_watchdog(ros, probe_factory):
-    bridge = make(ros, command_timeout=0.1)
+    bridge = make(ros, command_timeout=5.0)  # NaN-only commands do not feed the watchdog
     fake = bridge.backend
     assert isinstance(fake, FakeBackend)
     probe = probe_factory('daq_bridge', answer=lambda m: 2.0)
-    assert ros.spin_until(lambda: len(probe.samples) >= 300, 15.0)
+    target = 2.0 * 2.144e4 / 22044.0 * SPV
     # speed = the device's speed-volts times speed_per_volt; the device saw 2 V
-    last = probe.samples[-1]
-    assert last.name == ['motor']
-    assert last.velocity[0] == pytest.approx(2.0 * 2.144e4 / 22044.0 * SPV, rel=2e-3)
+    assert ros.spin_until(lambda: len(probe.samples) >= 300 and abs(
+        probe.samples[-1].velocity[0] - target) < 2e-3 * target, 20.0)
+    assert probe.samples[-1].name == ['motor']
     assert 2.0 in fake.writes
     probe.answer = lambda m: 9.0
     assert ros.spin_until(lambda: fake.writes[-1] == 5.0, 5.0)
@@ -42,6 +41,7 @@ def test_conversion_clamp_nan_and_watchdog(ros, probe_factory):
     n = len(fake.writes)
     assert ros.spin_until(lambda: bridge.guard.counters.rejected >= 5, 5.0)
     assert all(w == 5.0 for w in fake.writes[n:])   # last valid command held
+    assert probe.set_params(ros, command_timeout=0.1)[0].successful
     probe.answer = None
     assert ros.spin_until(lambda: fake.writes[-1] == 0.0, 5.0)
     assert bridge.guard.counters.stale_events >= 1

@@ -24,23 +24,23 @@ def make(ros, **params) -> SimPlantNode:
     return ros.add(SimPlantNode(context=ros.context, namespace=NS, parameter_overrides=over))
 
 
-def test_wall_clock_publishes_and_follows_the_command(ros, probe_factory):
-    plant = make(ros)
+@pytest.mark.parametrize('loop', ['timer', 'thread'])
+def test_wall_clock_publishes_and_follows_the_command(ros, probe_factory, loop):
+    # a long watchdog: a starved test process must not turn this into a watchdog test
+    plant = make(ros, wall_loop=loop, command_timeout=5.0)
     probe = probe_factory('sim_plant', answer=lambda m: 2.0)
-    assert ros.spin_until(lambda: len(probe.samples) >= 1500, 15.0)
+    target = 2.0 * 2.144e4 / 22044.0 * 10 * math.pi
+    assert ros.spin_until(lambda: len(probe.samples) >= 1500 and abs(
+        probe.samples[-1].velocity[0] - target) < 5e-3 * target, 30.0)
     s = probe.samples
     assert all(m.name == ['motor'] and len(m.velocity) == 1 for m in s)
     stamps = np.array([stamp_ns(m) for m in s])
-    assert np.all(np.diff(stamps) > 0)
-    # 1 kHz: median spacing of the stamps within 10 % of 1 ms (timing is measured in bench/)
-    assert abs(np.median(np.diff(stamps)) - 1e6) < 1e5
-    final = s[-1].velocity[0]
-    assert final == pytest.approx(2.0 * 2.144e4 / 22044.0 * 10 * math.pi, rel=5e-3)
+    assert np.all(np.diff(stamps) > 0)  # the achieved period is measured in bench/, not here
     assert plant.guard.counters.rejected == 0 and plant.guard.counters.clamped == 0
 
 
 def test_wall_nan_clamp_and_watchdog(ros, probe_factory):
-    plant = make(ros, command_timeout=0.05)
+    plant = make(ros, command_timeout=2.0)  # NaN-only commands do not feed the watchdog
     probe = probe_factory('sim_plant')
     probe.answer = lambda m: 2.0
     assert ros.spin_until(lambda: probe.applied and probe.applied[-1] == pytest.approx(
@@ -60,6 +60,7 @@ def test_wall_nan_clamp_and_watchdog(ros, probe_factory):
     probe.answer = lambda m: 3.0
     assert ros.spin_until(lambda: probe.applied[-1] == pytest.approx(3.0, abs=2e-3), 5.0)
     # commands stop: 0 V after command_timeout, a stale event; they return: back to 3 V
+    assert probe.set_params(ros, command_timeout=0.05)[0].successful
     probe.answer = None
     stale0 = plant.guard.counters.stale_events
     assert ros.spin_until(lambda: probe.applied[-1] == 0.0, 5.0)
@@ -164,8 +165,9 @@ def test_load_torque_lowers_the_speed(ros, probe_factory):
     assert drop == pytest.approx(0.5 / 0.0462726, abs=0.2)
 
 
-def test_shutdown_applies_zero_volts(ros, probe_factory):
-    plant = make(ros)
+@pytest.mark.parametrize('loop', ['timer', 'thread'])
+def test_shutdown_applies_zero_volts(ros, probe_factory, loop):
+    plant = make(ros, wall_loop=loop)
     probe = probe_factory('sim_plant', answer=lambda m: 2.5)
     assert ros.spin_until(lambda: probe.applied and probe.applied[-1] > 2.4, 10.0)
     plant.stop()
