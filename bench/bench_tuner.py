@@ -1,0 +1,180 @@
+"""Benchmarks of pmsm_acs_tuner, all side by side in one run (``make bench BENCH_ARGS=tuner``).
+
+* Search quality at the same number of cost evaluations (1000 = the paper-sized 20 ants x 50
+  iterations), same cost (J1 default), same plant (Table 1 in topic units): ACS against
+  uniform random search over the same encoding box and against
+  scipy.optimize.differential_evolution on that box; median cost over seeds, as ratios.
+* Closed-loop evaluation speed of the jitted loop (the controller's law inside one numba
+  loop) at batch 1000 and at the colony size, against the same loop in plain numpy
+  (``law.step_numpy`` vectorized over the batch) and against the naive python-control loop a
+  user would write first (c2d, feedback, step_response, step_info per candidate).
+* A paper-sized tune (20 ants x 50 iterations, 1 s horizon at 1 kHz) in a warm process, and
+  the ``pmsm tune`` command end to end in a fresh process (imports and numba cache loads
+  included).
+"""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+from pmsm_acs_tuner.acs import AcsParams, acs_minimize
+from pmsm_acs_tuner.tuner import Tuner
+
+VENV_BIN = Path(sys.executable).parent
+NUM = [2.144e4 * 10 * math.pi]
+DEN = [1.0, 92.0, 22044.0]
+SEEDS = (0, 1, 2, 3, 4)
+
+
+def fig(value, unit: str, note: str) -> dict:
+    return {'value': float(value), 'unit': unit, 'note': note}
+
+
+def _best_time(fn, reps: int = 3) -> float:
+    best = math.inf
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def _gains(rng, tuner: Tuner, b: int) -> np.ndarray:
+    return rng.random((b, 3)) * tuner.encoding.max_value[None, :]
+
+
+def quality(tuner: Tuner) -> dict:
+    import scipy.optimize as so
+
+    box = [(0.0, float(v)) for v in tuner.encoding.max_value]
+    acs, rnd, de = [], [], []
+    evals_de = []
+    for s in SEEDS:
+        r = acs_minimize(tuner.cost_fn, tuner.encoding, AcsParams(seed=s))
+        acs.append(r.cost)
+        n = r.evaluations
+        rng = np.random.default_rng(s)
+        rnd.append(float(tuner.cost_fn(_gains(rng, tuner, n)).min()))
+        before = tuner.evaluations
+        with warnings.catch_warnings():
+            warnings.simplefilter('ignore')
+            # popsize 15 x 3 = 45 per generation: 45 + 21 x 45 = 990 evaluations.
+            res = so.differential_evolution(lambda g: tuner.cost_fn(g.T), box, seed=s,
+                                            maxiter=21, popsize=15, tol=0.0, polish=False,
+                                            vectorized=True, updating='deferred')
+        de.append(float(res.fun))
+        evals_de.append(tuner.evaluations - before)
+    a, r_, d = np.median(acs), np.median(rnd), np.median(de)
+    costs = (f'ACS {np.round(acs, 5).tolist()}, DE {np.round(de, 5).tolist()}, random '
+             f'{np.round(rnd, 5).tolist()}')
+    return {
+        'acs_over_de_cost_ratio': fig(
+            a / d, 'ratio', f'median J1 cost over seeds {list(SEEDS)}, ACS 20x50 = 1000 evals '
+            f'vs differential_evolution ({int(np.median(evals_de))} evals); goal <= 1.02; '
+            + costs),
+        'acs_over_random_cost_ratio': fig(
+            a / r_, 'ratio', 'median J1 cost, ACS 1000 evals vs 1000 uniform random '
+            'candidates in the same box'),
+        'acs_cost_median': fig(a, 'cost', 'median best J1 cost of ACS 20x50 over seeds'),
+    }
+
+
+def python_control_baseline(tuner: Tuner, n: int = 30) -> float:
+    """Evaluations per second of the naive per-candidate python-control loop."""
+    import control
+
+    ts = tuner.spec.ts
+    t = np.arange(tuner.spec.n_samples) * ts
+    plant = control.c2d(control.tf(NUM, DEN), ts)
+    z = control.tf([1, 0], [1], ts)
+    rng = np.random.default_rng(0)
+    g = _gains(rng, tuner, n)
+    t0 = time.perf_counter()
+    for kp, ki, kd in g:
+        tf = tuner.spec.d_filter_tau
+        a = ts / (tf + ts)
+        # The law's PID: backward-Euler integral, filtered backward difference.
+        c = kp + ki * ts * z / (z - 1) + kd * (a / ts) * (z - 1) / (z - (1 - a))
+        loop = control.feedback(c * plant, 1)
+        _, y = control.step_response(loop, t)
+        try:
+            control.step_info(tuner.spec.reference * y, t, yfinal=tuner.spec.reference)
+        except (IndexError, ValueError):
+            pass
+    return n / (time.perf_counter() - t0)
+
+
+def speed(tuner: Tuner) -> dict:
+    rng = np.random.default_rng(1)
+    g1000 = _gains(rng, tuner, 1000)
+    g20 = g1000[:20]
+    loop = tuner.loop
+    loop.simulate(g20)   # load the jitted code
+    t1000 = _best_time(lambda: loop.simulate(g1000))
+    t20 = _best_time(lambda: loop.simulate(g20), reps=20)
+    g200 = g1000[:200]
+    tnp = _best_time(lambda: loop.simulate_numpy(g200), reps=1)
+    t20np = _best_time(lambda: loop.simulate_numpy(g20), reps=1)
+    pc = python_control_baseline(tuner)
+    n = tuner.spec.n_samples
+    jit1000 = 1000 / t1000
+    return {
+        'acs_evals_per_s_batch1000': fig(
+            jit1000, 'evals/s', f'jitted closed loop (law.step_one in one numba loop), '
+            f'1 s horizon at 1 kHz ({n} samples), goal 1e5; '
+            f'{t1000 / (1000 * n) * 1e9:.0f} ns per candidate-sample'),
+        'acs_evals_per_s_batch20': fig(20 / t20, 'evals/s', 'the same at the colony size'),
+        'numpy_closed_loop_evals_per_s_batch200': fig(
+            200 / tnp, 'evals/s', 'the same loop in plain numpy (law.step_numpy vectorized '
+            'over the batch, Python loop over time), batch 200'),
+        'numpy_closed_loop_evals_per_s_batch20': fig(20 / t20np, 'evals/s',
+                                                     'plain numpy at the colony size'),
+        'numba_over_numpy_closed_loop': fig(jit1000 / (200 / tnp), 'ratio',
+                                            'jitted batch 1000 over numpy batch 200'),
+        'python_control_evals_per_s': fig(
+            pc, 'evals/s', 'naive baseline per candidate: c2d, feedback, step_response, '
+            'step_info (linear, no clamp)'),
+    }
+
+
+def tune_time(tuner: Tuner) -> dict:
+    tuner.tune()
+    times = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        r = tuner.tune()
+        times.append(time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    proc = subprocess.run([str(VENV_BIN / 'pmsm'), 'tune', '--json'], capture_output=True,
+                          text=True, timeout=300)
+    cli = time.perf_counter() - t0
+    ok = proc.returncode == 0
+    return {
+        'acs_tune_s_paper_size': fig(
+            float(np.median(times)), 's', f'20 ants x 50 iterations, 1 s horizon at 1 kHz, '
+            f'{r.evaluations} evaluations, warm process, one core, median of 3; goal <= 1 s'),
+        'pmsm_tune_cli_s': fig(cli if ok else math.nan, 's',
+                               'pmsm tune --json in a fresh process (imports and numba cache '
+                               'loads included)'),
+    }
+
+
+def run() -> dict:
+    tuner = Tuner(NUM, DEN)
+    out = {}
+    out.update(speed(tuner))
+    out.update(tune_time(tuner))
+    out.update(quality(tuner))
+    return out
+
+
+if __name__ == '__main__':
+    import json
+
+    print(json.dumps(run(), indent=2))
