@@ -16,7 +16,8 @@ smallest ``N`` for which the linear program::
                         |y[k] - r| <= band |r - y0|    (k = N..M-1)
 
 is feasible (scipy.optimize.linprog, HiGHS, zero objective). Feasibility is monotone in ``N``
-(a later start of the band only removes constraints), so ``N`` is found by bisection. The
+(a later start of the band only removes constraints), so ``N`` is found by a galloping
+search (8, 16, 32, ... samples) and then bisection. The
 band is held for ``hold`` seconds after ``N`` only (``M = N + hold / Ts``): fewer constraints
 than "settled until the end of the test", hence still a valid lower bound, and a small LP.
 The result is ``N Ts`` [s]: the time-optimal settling time, the bound every controller's
@@ -150,11 +151,15 @@ def time_optimal_settling(num, den, ts: float, r: float, y0: float = 0.0,
                                      bounds=[(lo, hi)] * m, method='highs')
         return res.x if res.status == 0 else None
 
-    if feasible(n_max) is None:
-        return TimeOptimalResult(math.inf, np.empty(0), np.empty(0), ts, solves)
-    a, b = 0, n_max  # feasible(b) holds; find the smallest feasible N
+    # galloping search from small N (the optimum is short: small LPs), then bisection
     if feasible(0) is not None:
-        b = 0
+        a, b = -1, 0
+    else:
+        a, b = 0, 8
+        while b < n_max and feasible(b) is None:
+            a, b = b, min(2 * b, n_max)
+        if b >= n_max and feasible(n_max) is None:
+            return TimeOptimalResult(math.inf, np.empty(0), np.empty(0), ts, solves)
     while b - a > 1:
         mid = (a + b) // 2
         if feasible(mid) is not None:

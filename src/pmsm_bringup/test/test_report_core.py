@@ -1,0 +1,209 @@
+"""Report, time-optimal bound, margins and experiment definitions (pure cores, no ROS)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pmsm_bringup.cmd_demo import new_run_dir
+from pmsm_bringup.experiments import Trace, experiment_metrics, make_experiment
+
+from pmsm_bringup import experiments, report, timeopt
+
+SPV = 10 * math.pi
+NUM = [2.144e4 * SPV]
+DEN = [1.0, 92.0, 22044.0]
+PMSM = [sys.executable, '-m', 'pmsm_bringup.cli']
+
+
+# -- experiments ---------------------------------------------------------------------------
+def test_tests_as_in_the_paper():
+    e1, e2, e3 = (make_experiment(n) for n in (1, 2, 3))
+    assert e1.segments == ((0.0, 2 * SPV, experiments.NORMAL_LOAD),)
+    assert e1.t_step == 0.0 and e1.y0 == 0.0
+    assert e2.reference == pytest.approx(2.5 * SPV) and e2.t_step == 1.5
+    assert e2.segments[-1][2] < e2.segments[0][2]          # load falls
+    assert e3.reference == pytest.approx(1.5 * SPV)
+    assert e3.segments[-1][2] > e3.segments[0][2]          # load rises
+    assert e2.reference_at([1.0, 1.5, 2.9]).tolist() == [2 * SPV, 2.5 * SPV, 2.5 * SPV]
+
+
+@pytest.mark.parametrize('bad', [0, 4, -1, 2.5])
+def test_unknown_test_refused(bad):
+    with pytest.raises(ValueError, match='unknown test'):
+        make_experiment(bad)
+
+
+def test_metrics_after_the_last_step():
+    exp = make_experiment(2)
+    t = np.arange(3000) * 1e-3
+    tau = 0.02
+    y = np.where(t < 1.5, exp.y0,
+                 exp.reference - (exp.reference - exp.y0) * np.exp(-(t - 1.5) / tau))
+    m = experiment_metrics(exp, t, y)
+    # first-order step: 10-90 % rise tau ln 9, 2 % settling tau ln 50, IAE = A tau
+    assert m['rise_time'] == pytest.approx(tau * math.log(9), rel=2e-2)
+    assert m['settling_time'] == pytest.approx(tau * math.log(50), rel=2e-2)
+    assert m['overshoot_percent'] == 0.0
+    assert m['iae'] == pytest.approx((exp.reference - exp.y0) * tau, rel=3e-2)
+    assert m['steady_state_error'] < 1e-9
+    assert m['samples'] == 1500
+
+
+def test_never_settling_is_none():
+    exp = make_experiment(1)
+    t = np.arange(3000) * 1e-3
+    y = exp.reference * (1 + 0.1 * np.sin(50 * t))
+    assert experiment_metrics(exp, t, y)['settling_time'] is None
+
+
+def test_trace_round_trip(tmp_path):
+    t = np.arange(5) * 1e-3
+    tr = Trace(t, t * 2, t * 3, t * 4, t * 5, {'kp_eff': t * 6})
+    tr.to_npz(tmp_path / 'x.npz')
+    back = Trace.from_npz(tmp_path / 'x.npz')
+    np.testing.assert_array_equal(back.u, tr.u)
+    np.testing.assert_array_equal(back.state['kp_eff'], tr.state['kp_eff'])
+
+
+# -- time-optimal bound ------------------------------------------------------------------
+def test_timeopt_first_order_closed_form():
+    """G = K / (tau s + 1), u <= u_max: full drive until y enters the band, then hold.
+    Minimum time t* = -tau ln(1 - (r - b) / (K u_max)); the ZOH LP finds it to one sample."""
+    k, tau, ts, r = 10.0, 0.05, 1e-3, 20.0
+    res = timeopt.time_optimal_settling([k], [tau, 1.0], ts, r, 0.0, (0.0, 5.0), band=0.02)
+    t_star = -tau * math.log(1 - (r - 0.02 * r) / (k * 5.0))
+    assert abs(res.settling_time - t_star) <= ts + 1e-12
+    assert np.all(res.u >= -1e-9) and np.all(res.u <= 5.0 + 1e-9)
+    n = int(round(res.settling_time / ts))
+    assert np.all(np.abs(res.y[n:] - r) <= 0.02 * r + 1e-6)
+
+
+def test_timeopt_is_a_lower_bound_of_a_pid():
+    from pmsm_acs_tuner.metrics import step_metrics
+    from pmsm_identification.lti import discretize
+
+    res = timeopt.time_optimal_settling(NUM, DEN, 1e-3, 2 * SPV, 0.0)
+    assert 0 < res.settling_time < 0.05
+    # a PI loop on the same model, simulated with saturation, settles no faster
+    m = discretize(NUM, DEN, 1e-3)
+    x = m.initial_state(1)
+    i, ys = 0.0, []
+    for _ in range(1500):
+        y = float(m.output(x, 0.0)[0])
+        e = 2 * SPV - y
+        u = min(max(0.05 * e + i, 0.0), 5.0)
+        i += 1.0 * e * 1e-3
+        ys.append(y)
+        _, x = m.step(x, np.array([u]))
+    st = step_metrics(np.array(ys), 2 * SPV, 1e-3).settling_time[0]
+    assert st >= res.settling_time
+
+
+def test_timeopt_unreachable_reference_is_inf():
+    res = timeopt.time_optimal_settling(NUM, DEN, 1e-3, 200 * SPV, 0.0, t_max=0.1)
+    assert math.isinf(res.settling_time)
+
+
+def test_timeopt_bad_input():
+    with pytest.raises(ValueError):
+        timeopt.time_optimal_settling(NUM, DEN, 1e-3, 1.0, 1.0)
+    with pytest.raises(ValueError):
+        timeopt.time_optimal_settling(NUM, DEN, 1e-3, 1.0, 0.0, u_limits=(5.0, 0.0))
+
+
+# -- margins -------------------------------------------------------------------------------
+def test_paper_gains_unstable_at_1khz_but_stable_continuous():
+    kp, ki, kd = (report.TABLE2[k] / SPV for k in ('kp', 'ki', 'kd'))
+    la = report.loop_analysis(NUM, DEN, kp, ki, kd, 1e-3)
+    assert not la['stable'] and la['max_pole_magnitude'] > 1.5
+    assert np.all(report.continuous_poles(NUM, DEN, kp, ki, kd).real < 0)
+
+
+def test_small_pi_loop_has_positive_margins():
+    la = report.loop_analysis(NUM, DEN, 0.05, 1.0, 0.0, 1e-3)
+    assert la['stable'] and la['gain_margin_db'] > 0 and la['phase_margin_deg'] > 0
+
+
+def test_margins_command(tmp_path):
+    p = subprocess.run([*PMSM, 'margins', '--paper', '--json'], capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 1, p.stderr
+    out = json.loads(p.stdout)
+    assert out['continuous_stable'] is True and out['stable'] is False
+    p = subprocess.run([*PMSM, 'margins', '--gains', '1,2'], capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 2 and 'Traceback' not in p.stderr
+
+
+# -- the report ----------------------------------------------------------------------------
+def _fake_run(tmp_path: Path, pid_settles_faster: bool) -> Path:
+    """A run folder with simulated first-order traces (no ROS)."""
+    run = tmp_path / 'run'
+    run.mkdir()
+    (run / 'run.json').write_text(json.dumps({'clock': 'lockstep', 'speed_per_volt': SPV,
+                                              'phases': {'identify': 1.0}, 'seconds': 3}))
+    (run / 'identify.json').write_text(json.dumps({
+        'best': 'p2', 'num': [2.15e4 * SPV], 'den': [1.0, 91.0, 22000.0],
+        'mean_fit_percent': {'p2': 99.7}, 'explanation': 'p2 chosen'}))
+    hist = [{'iteration': i, 'best_cost': 10.0 / (i + 1)} for i in range(5)]
+    (run / 'tune_pid.json').write_text(json.dumps({
+        'gains': {'kp': 0.02, 'ki': 0.9, 'kd': 0.0001}, 'cost': 1.5, 'evaluations': 100,
+        'seconds': 0.5, 'history': hist}))
+    taus = {'pid': 0.03, 'fstpid': 0.02} if not pid_settles_faster else \
+        {'pid': 0.02, 'fstpid': 0.03}
+    for n in (1, 2, 3):
+        exp = make_experiment(n)
+        t = np.arange(3000) * 1e-3
+        for v, tau in taus.items():
+            y = np.where(t < exp.t_step, exp.y0, exp.reference - (exp.reference - exp.y0)
+                         * np.exp(-(t - exp.t_step) / tau))
+            d = run / 'experiments' / f'test{n}_{v}'
+            d.mkdir(parents=True)
+            Trace(t, y, exp.reference_at(t), np.full_like(t, 2.5), np.ones_like(t)).to_npz(
+                d / 'trace.npz')
+            m = experiment_metrics(exp, t, y)
+            (d / 'result.json').write_text(json.dumps({'metrics': m, 'test': n}))
+    return run
+
+
+@pytest.mark.parametrize('fuzzy_wins', [True, False])
+def test_report_marks_and_checks_the_claim(tmp_path, fuzzy_wins):
+    run = _fake_run(tmp_path, pid_settles_faster=not fuzzy_wins)
+    path = report.write_report(run, timeopt=fuzzy_wins)
+    text = path.read_text()
+    for head in ('## 1. Identified model', '## 2. ACS tuning', '## 3. Gain and phase margins',
+                 '## 4. Tests 1-3', "## 5. The paper's claim"):
+        assert head in text
+    assert '| b | 91 | 92 |' in text                        # vs Table 1
+    assert ('Time-optimal settling bound' in text) == fuzzy_wins
+    for n in (1, 2, 3):
+        assert (run / 'figures' / f'test{n}_speed.png').stat().st_size > 1000
+        assert (run / 'figures' / f'test{n}_u.png').stat().st_size > 1000
+    assert (run / 'figures' / 'acs_convergence.png').exists()
+    assert (run / 'figures' / 'time_optimal.png').exists() == fuzzy_wins
+    verdict = 'the claim **holds**' if fuzzy_wins else 'the claim **does not hold**'
+    assert verdict in text
+
+
+def test_report_of_an_empty_run_says_what_is_missing(tmp_path):
+    run = tmp_path / 'empty'
+    run.mkdir()
+    text = report.write_report(run).read_text()
+    assert 'No identification result' in text and 'No tuning result' in text
+
+
+def test_report_command_bad_folder(tmp_path):
+    p = subprocess.run([*PMSM, 'report', str(tmp_path / 'nope')], capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode == 2 and 'no such run folder' in p.stderr
+
+
+def test_run_folders_never_overwritten(tmp_path):
+    a, b = new_run_dir(tmp_path), new_run_dir(tmp_path)
+    assert a != b and a.is_dir() and b.is_dir()
