@@ -12,7 +12,11 @@ K_delta_e) of FSTOPID (the fuzzy-tuned law of eq. 7) on a 25-line graph.
 Gains are in the topic units of the loop: ``kp`` [V s/rad], ``ki`` [V/rad], ``kd``
 [V s^2/rad], ``ke`` [s/rad], ``kde`` [s^2/rad]. The default encoding (``DEFAULT_POINTS``)
 puts the decimal point so that the ranges cover the gains that suit the paper's Table 1 plant
-in these units (see doc/tuner.md): ``kp = 0.ddddd``, ``ki = dd.ddd``, ``kd = 0.00ddddd``.
+in these units (see doc/tuner.md): ``kp = 0.ddddd``, ``ki = d.dddd``, ``kd = 0.000ddddd``,
+i.e. ``kp < 1`` (3.6 times the ultimate gain ``Ku = 0.278`` of the loop sampled at 1 kHz),
+``ki < 10`` (``0.5 Ku / Tu`` with the ultimate period ``Tu = 13.9 ms``: an integral time
+``Kp / Ki`` no shorter than ``Tu`` for ``Kp`` near ``Ku / 2``) and ``kd < 1e-3`` (3.4 times
+the Ziegler-Nichols ``0.075 Ku Tu``); see :func:`ultimate_gain`.
 """
 
 from __future__ import annotations
@@ -30,12 +34,13 @@ from .cost import CostSpec, cost, j1_paper
 from .metrics import StepMetrics
 
 __all__ = ['DEFAULT_POINTS', 'TARGETS', 'TuneResult', 'Tuner', 'default_encoding',
-           'linear_spectral_radius', 'paper_encoding', 'json_safe', 'parameter_defaults',
-           'flatten_parameters', 'specs_from_parameters', 'tuner_from_parameters']
+           'linear_spectral_radius', 'paper_encoding', 'ultimate_gain', 'json_safe',
+           'parameter_defaults', 'flatten_parameters', 'specs_from_parameters',
+           'tuner_from_parameters']
 
 TARGETS = ('pid', 'fstpid')
 # Digits before the decimal point per gain, for the default encoding (5 digits each).
-DEFAULT_POINTS = {'kp': 0, 'ki': 2, 'kd': -2, 'ke': -1, 'kde': -2}
+DEFAULT_POINTS = {'kp': 0, 'ki': 1, 'kd': -3, 'ke': -1, 'kde': -2}
 
 
 def default_encoding(target: str = 'pid', digits: int = 5) -> Encoding:
@@ -102,6 +107,32 @@ def linear_spectral_radius(model, kp: float, ki: float, kd: float, d_filter_tau:
     m[idf, :] = df_row
     m[isp, ix] = -cd
     return float(np.max(np.abs(np.linalg.eigvals(m))))
+
+
+def ultimate_gain(model, kp_max: float = 1e3) -> tuple[float, float]:
+    """Ultimate gain ``Ku`` [V s/rad] and period ``Tu`` [s] of the sampled P-only loop.
+
+    ``Ku`` is the smallest ``kp`` for which ``Ad - kp Bd Cd`` has an eigenvalue on the unit
+    circle (bisection on the spectral radius), ``Tu = 2 pi Ts / |arg(lambda)|`` from that
+    eigenvalue. Returns ``(inf, nan)`` if the loop is stable up to ``kp_max``.
+    """
+    ad, bd, cd, ts = model.ad, model.bd, model.cd, model.ts
+
+    def radius(k):
+        return float(np.max(np.abs(np.linalg.eigvals(ad - k * np.outer(bd, cd)))))
+
+    if radius(kp_max) < 1.0:
+        return math.inf, math.nan
+    lo, hi = 0.0, kp_max
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if radius(mid) < 1.0 else (lo, mid)
+        if hi - lo <= 1e-12 * hi:
+            break
+    ev = np.linalg.eigvals(ad - hi * np.outer(bd, cd))
+    lam = ev[np.argmax(np.abs(ev))]
+    ang = abs(np.angle(lam))
+    return hi, (2.0 * math.pi * ts / ang) if ang > 0 else math.nan
 
 
 @dataclass

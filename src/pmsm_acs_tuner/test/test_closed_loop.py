@@ -124,3 +124,14 @@ def test_bad_models_refused(num, den, why):
 def test_bad_loop_specs_refused(kw):
     with pytest.raises(ValueError):
         LoopSpec(**kw)
+
+
+def test_ultimate_gain_matches_python_control_gain_margin():
+    import control
+    from pmsm_acs_tuner.tuner import ultimate_gain
+
+    cl = ClosedLoop(NUM, DEN, LoopSpec())
+    ku, tu = ultimate_gain(cl.model)
+    gm, _, wg, _ = control.margin(control.c2d(control.tf(NUM, DEN), cl.spec.ts))
+    assert ku == pytest.approx(gm, rel=1e-6)
+    assert tu == pytest.approx(2 * math.pi / wg, rel=1e-6)
