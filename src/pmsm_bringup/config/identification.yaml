@@ -34,7 +34,7 @@
     dac_min: 0.0
     dac_max: 5.0
     sample_timeout: 2.0                  # s without a speed sample -> abort
-    service_timeout: 2.0                 # s to wait for the controller / tuner
+    service_timeout: 5.0                 # s to wait for the controller / tuner
     # fitting
     structures: [p1, p2, p2z1, p3]
     max_delay: 0                         # samples; > 0 searches 0..max_delay per structure

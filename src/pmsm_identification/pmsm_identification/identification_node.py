@@ -117,7 +117,7 @@ PARAMS = {
     'dac_max': (excitation.DAC_MAX, _d('highest command [V]', -10.0, 10.0)),
     'sample_timeout': (2.0, _d('abort when no speed sample comes for this long [s]', 0.01,
                                600.0)),
-    'service_timeout': (2.0, _d('wait for the controller / tuner services [s]', 0.0, 60.0)),
+    'service_timeout': (5.0, _d('wait for the controller / tuner services [s]', 0.0, 60.0)),
     'structures': (list(nls.DEFAULT_STRUCTURES), _d('structures to fit (p1, p2, p2z1, p3, '
                                                      'p2d1, ...)')),
     'max_delay': (0, ParameterDescriptor(description='search input delays 0..N samples',
@@ -178,6 +178,7 @@ class IdentificationNode(Node):
                                        callback_group=self._srv_group)
         self.model: dict | None = None     # the model in force (last successful run)
         self.last_summary: dict | None = None
+        self.last_records: dict | None = None   # (u, y) per experiment of the last run
         path = Path(self._p('model_path'))
         if path.is_file():
             try:
@@ -449,6 +450,10 @@ class IdentificationNode(Node):
         notes = []
         mode = await self._get_param(ctrl, 'mode', timeout)
         if mode is None:
+            others = self.count_publishers(self.pub_cmd.topic_name) - 1
+            if others > 0:
+                return False, (f'controller {ctrl} not reachable to switch off, and {others} '
+                               'other publisher(s) on voltage_command: refusing to drive')
             notes.append(f'controller {ctrl} not present')
         elif mode != 'off':
             ok, why = await self._set_params(ctrl, {'mode': 'off'}, timeout)
@@ -466,6 +471,7 @@ class IdentificationNode(Node):
         records, ts = {}, None
         try:
             records, ts = await self._experiments(firsts)
+            self.last_records = records
         except Abort as e:
             failure = f'aborted at 0 V: {e}'
         finally:

@@ -18,7 +18,7 @@ FAST = {  # a shorter run than the defaults: 4 s chirp, 1 s per validation signa
 
 
 def _make(ros, tmp_path, overrides=None, controller=True, tuner=True, plant=True, **pk):
-    from fakes import FakeController, FakePlant, FakeTuner
+    from ident_fakes import FakeController, FakePlant, FakeTuner
     from pmsm_identification.identification_node import IdentificationNode
 
     params = dict(FAST, model_path=str(tmp_path / 'model.yaml'), service_timeout=1.0)
@@ -77,7 +77,7 @@ def test_identify_lockstep_full_run(ros, tmp_path):
 
 
 def test_busy_and_overspeed_abort_keep_previous_model(ros, tmp_path):
-    n = _make(ros, tmp_path, {'max_speed': 100.0})
+    n = _make(ros, tmp_path, {'max_speed': 120.0})
     prev = {'model': {'name': 'p2', 'num': [1.0], 'den': [1.0, 2.0, 3.0]}}
     (tmp_path / 'model.yaml').write_text(json.dumps(prev))
     before = (tmp_path / 'model.yaml').read_text()
@@ -96,7 +96,7 @@ def test_busy_and_overspeed_abort_keep_previous_model(ros, tmp_path):
     assert n['ctrl'].get_parameter('mode').value == 'pid'
     # the over-speed sample was answered with 0 V; nothing beyond the limit was commanded
     plant = n['plant']
-    i = next(k for k, w in enumerate(plant.speeds) if abs(w) > 100.0)
+    i = next(k for k, w in enumerate(plant.speeds) if abs(w) > 120.0)
     assert plant.commands[i] == 0.0
     assert plant.extra == 0
 
@@ -135,3 +135,16 @@ def test_no_plant_times_out(ros, tmp_path):
     res = _identify(ros, n, 20.0)
     assert not res.success and 'no speed sample' in res.message
     assert n['ctrl'].get_parameter('mode').value == 'pid'
+
+
+def test_refuses_when_someone_else_drives(ros, tmp_path):
+    from std_msgs.msg import Float64
+
+    n = _make(ros, tmp_path, controller=False)
+    other = ros.node('other_driver', namespace='pmsm')
+    other.create_publisher(Float64, 'voltage_command', 10)
+    assert ros.spin_until(lambda: n['ident'].count_publishers('/pmsm/voltage_command') >= 2,
+                          10.0)
+    res = _identify(ros, n, 30.0)
+    assert not res.success and 'refusing to drive' in res.message
+    assert n['plant'].commands == []

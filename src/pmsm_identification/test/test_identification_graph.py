@@ -1,0 +1,56 @@
+"""Graph test: real sim_plant (lockstep), fstpid_controller and identification processes."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+from std_srvs.srv import Trigger
+
+ROOT = Path(__file__).resolve().parents[3]
+CONFIG = ROOT / 'src' / 'pmsm_bringup' / 'config'
+pytestmark = [pytest.mark.graph, pytest.mark.slow]
+
+
+@pytest.mark.skipif(not (ROOT / 'src/pmsm_daq_bridge/pmsm_daq_bridge/sim_plant_node.py')
+                    .exists(), reason='sim_plant not available')
+def test_identify_on_lockstep_sim_plant(procs, ros, tmp_path):
+    ns = ['--ros-args', '-r', '__ns:=/pmsm']
+    plant = procs.start(['sim_plant', *ns, '--params-file', str(CONFIG / 'sim_plant.yaml'),
+                         '-p', 'clock:=lockstep'], name='sim_plant')
+    ctrl = procs.start(['fstpid_controller', *ns, '--params-file',
+                        str(CONFIG / 'fstpid_controller.yaml')], name='controller')
+    model = tmp_path / 'model.yaml'
+    ident = procs.start(['identification', *ns, '--params-file',
+                         str(CONFIG / 'identification.yaml'),
+                         '-p', f'model_path:={model}', '-p', 'chirp.duration:=4.0',
+                         '-p', 'validation.duration:=1.0', '-p', 'settle_time:=0.3',
+                         '-p', 'service_timeout:=15.0'],
+                        name='identification')
+    for p, rx in ((plant, 'sim_plant: clock=lockstep'), (ctrl, 'ready'),
+                  (ident, 'identification ready')):
+        assert p.wait_for(rx, 60.0), p.output()
+    node = ros.node('tester', namespace='pmsm')
+    res = ros.call(node.create_client(Trigger, 'identification/identify'), Trigger.Request(),
+                   timeout=240.0)
+    assert res is not None, ident.output()
+    assert res.success, res.message + ident.output()
+    out = json.loads(res.message)
+    assert out['best'] == 'p2', res.message
+    spv = 10 * math.pi
+    # the plant quantizes command and speed (12 bit); the Table 1 model comes back
+    assert out['num'][0] / spv == pytest.approx(2.144e4, rel=5e-3)
+    assert out['den'][1] == pytest.approx(92.0, rel=5e-3)
+    assert out['den'][2] == pytest.approx(2.2044e4, rel=5e-3)
+    assert out['ts'] == pytest.approx(1e-3, rel=1e-6)
+    assert min(out['mean_fit_percent'][k] for k in ('p2', 'p2z1', 'p3')) > 95.0
+    assert model.is_file()
+    assert any('acs_tuner not present' in n for n in out['notes'])
+    # the real controller was set off and is back in pid
+    from rcl_interfaces.srv import GetParameters
+    cli = node.create_client(GetParameters, 'fstpid_controller/get_parameters')
+    r = ros.call(cli, GetParameters.Request(names=['mode']), timeout=10.0)
+    assert r is not None and r.values[0].string_value == 'pid'
+    assert 'Traceback' not in ident.output()
