@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import re
 import signal
 import sys
 import time
@@ -16,6 +15,8 @@ import yaml
 pytestmark = pytest.mark.graph
 
 STANDIN = Path(__file__).with_name('standin_node.py')
+sys.path.insert(0, str(Path(__file__).parent))
+from graphkit import child_pids, marked, wait_gone  # noqa: E402
 
 
 def write_graph(tmp: Path, nodes: dict, grace: float = 3.0, timeout: float = 20.0,
@@ -29,38 +30,6 @@ def write_graph(tmp: Path, nodes: dict, grace: float = 3.0, timeout: float = 20.
     path = tmp / 'graph.yaml'
     path.write_text(yaml.safe_dump(cfg))
     return path
-
-
-def marked(token: str) -> list[int]:
-    """Pids of live processes whose environment holds the token (zombies excluded)."""
-    out = []
-    for d in Path('/proc').iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            if token.encode() not in (d / 'environ').read_bytes():
-                continue
-            state = (d / 'stat').read_text().rsplit(')', 1)[1].split()[0]
-        except OSError:
-            continue
-        if state != 'Z':
-            out.append(int(d.name))
-    return out
-
-
-def wait_gone(token: str, timeout: float) -> list[int]:
-    deadline = time.monotonic() + timeout
-    left = marked(token)
-    while left and time.monotonic() < deadline:
-        time.sleep(0.1)  # polling /proc: the processes are not ours to wait on
-        left = marked(token)
-    return left
-
-
-def child_pids(output: str) -> dict[str, int]:
-    m = re.search(r'started \d+ processes: (.*)', output)
-    assert m, output
-    return {n: int(p) for n, p in re.findall(r'(\w+)\[(\d+)\]', m.group(1))}
 
 
 def start(procs, tmp_path, nodes, **kw):
