@@ -107,3 +107,12 @@ def test_bad_parameters_exit_2_without_traceback(procs):
     p = procs.start(['sim_plant', '--ros-args', '-p', 'den:=[0.0, 0.0]'], name='sim_plant')
     assert p.popen.wait(60) == 2
     assert 'Traceback' not in p.output()
+
+
+def test_fake_bridge_process_stops_cleanly_at_zero_volts(procs):
+    p = procs.start(['daq_bridge', '--ros-args', '-r', '__ns:=/pmsm', '-p', 'backend:=fake'],
+                    name='daq_bridge_fake')
+    assert p.wait_for(r'daq_bridge: backend=fake', 60.0), p.output()
+    assert p.stop() == 0
+    out = p.output()
+    assert 'stopped: 0 V out' in out and 'Traceback' not in out

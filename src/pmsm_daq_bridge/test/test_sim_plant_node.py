@@ -173,3 +173,18 @@ def test_shutdown_applies_zero_volts(ros, probe_factory, loop):
     plant.stop()
     assert ros.spin_until(lambda: probe.applied[-1] == 0.0, 5.0)
     assert plant.applied == 0.0
+
+
+def test_wall_reset_returns_to_rest(ros, probe_factory):
+    plant = make(ros, command_timeout=5.0)
+    probe = probe_factory('sim_plant', answer=lambda m: 2.0)
+    assert ros.spin_until(lambda: probe.samples and probe.samples[-1].velocity[0] > 30.0, 20.0)
+    probe.answer = None
+    cli = probe.node.create_client(Trigger, f'{NS}/sim_plant/reset')
+    n0 = len(probe.samples)
+    resp = ros.call(cli, Trigger.Request())
+    assert resp is not None and resp.success
+    # at rest right after the reset, and 0 V applied (no command since)
+    assert ros.spin_until(lambda: any(m.velocity[0] == 0.0 for m in probe.samples[n0:]), 5.0)
+    assert ros.spin_until(lambda: probe.applied[-1] == 0.0, 5.0)
+    assert plant.k < 10_000
