@@ -29,7 +29,8 @@ from pmsm_acs_tuner.tuner import Tuner
 VENV_BIN = Path(sys.executable).parent
 NUM = [2.144e4 * 10 * math.pi]
 DEN = [1.0, 92.0, 22044.0]
-SEEDS = (0, 1, 2, 3, 4)
+# Seeds other than the 0..4 the ACS defaults were chosen on (doc/tuner.md).
+SEEDS = (10, 11, 12, 13, 14)
 
 
 def fig(value, unit: str, note: str) -> dict:

@@ -168,7 +168,7 @@ class AcsParams:
 
     ants: int = 20
     iterations: int = 50
-    q0: float = 0.3
+    q0: float = 0.5
     beta: float = 1.0
     rho: float = 0.5
     alpha: float = 0.1

@@ -37,7 +37,7 @@
     cost.hold: 0.1                         # fraction of the horizon the response must end inside the band
     acs.ants: 20                           # colony size
     acs.iterations: 50                     # maximum iterations
-    acs.q0: 0.3                            # exploitation probability
+    acs.q0: 0.5                            # exploitation probability
     acs.beta: 1.0                          # heuristic weight
     acs.rho: 0.5                           # local evaporation
     acs.alpha: 0.1                         # global evaporation
