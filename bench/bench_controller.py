@@ -200,9 +200,11 @@ def _cpu_s(pid: int) -> float:
     return (int(f[11]) + int(f[12])) / os.sysconf('SC_CLK_TCK')
 
 
-def bench_latency(kind: str, seconds: float = 5.0, rate: float = 1000.0) -> dict:
+def bench_latency(kind: str, seconds: float = 5.0, rate: float = 1000.0,
+                  feeder: str = 'single') -> dict:
     """A real fstpid_controller process fed at ``rate`` Hz by this process."""
     import rclpy
+    from rclpy.executors import SingleThreadedExecutor
     from rclpy.experimental import EventsExecutor
     from rclpy.node import Node
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -219,7 +221,8 @@ def bench_latency(kind: str, seconds: float = 5.0, rate: float = 1000.0) -> dict
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     node = Node('bench_feeder', namespace='/bench', context=ctx)
-    ex = EventsExecutor(context=ctx)
+    ex = (EventsExecutor(context=ctx) if feeder == 'events'
+          else SingleThreadedExecutor(context=ctx))
     ex.add_node(node)
     n = int(seconds * rate)
     send = np.zeros(n, dtype=np.int64)
@@ -229,9 +232,11 @@ def bench_latency(kind: str, seconds: float = 5.0, rate: float = 1000.0) -> dict
     pub = node.create_publisher(JointState, 'speed', qos)
     ref = node.create_publisher(Float64, 'speed_reference', qos)
 
+    cur = [0]
+
     def on_cmd(_m):
-        if got[0] < n:
-            recv[got[0]] = time.perf_counter_ns()
+        if 0 <= cur[0] < n:
+            recv[cur[0]] = time.perf_counter_ns()
         got[0] += 1
 
     def on_state(m):
@@ -263,18 +268,25 @@ def bench_latency(kind: str, seconds: float = 5.0, rate: float = 1000.0) -> dict
         cpu0 = _cpu_s(proc.pid)
         t_start = time.perf_counter()
         for k in range(n):
+            # Paced at most at `rate`; each sample waits for its command (ping-pong, as in
+            # the lockstep loop), so command k is the answer to sample k.
             spin_until(t_start + k * period)
             t = k * period
             msg.header.stamp.sec = int(t)
             msg.header.stamp.nanosec = int(round((t - int(t)) * 1e9))
             msg.velocity = [20.0 * np.pi * (1 - np.exp(-t / 0.05))]
+            want = got[0] + 1
+            cur[0] = k
             send[k] = time.perf_counter_ns()
             pub.publish(msg)
+            t_end = time.perf_counter() + 0.1
+            while got[0] < want and time.perf_counter() < t_end:
+                ex.spin_once(timeout_sec=t_end - time.perf_counter())
+            if got[0] < want:
+                recv[k] = -1
         wall = time.perf_counter() - t_start
         cpu = (_cpu_s(proc.pid) - cpu0) / wall * 100.0
-        end = time.perf_counter() + 2.0
-        while got[0] < n and time.perf_counter() < end:
-            spin_until(time.perf_counter() + 0.01)
+        spin_until(time.perf_counter() + 0.1)
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
@@ -283,8 +295,8 @@ def bench_latency(kind: str, seconds: float = 5.0, rate: float = 1000.0) -> dict
             proc.wait(10)
         except subprocess.TimeoutExpired:
             proc.kill()
-    m = min(got[0], n)
-    rt = (recv[:m] - send[:m]) * 1e-3
+    ok = recv > 0
+    rt = (recv[ok] - send[ok]) * 1e-3
     win = np.array(windows) if windows else np.full((1, 2), np.nan)
     load = os.getloadavg()[0]
     sfx = '' if kind == 'events' else '_single'
@@ -298,13 +310,16 @@ def bench_latency(kind: str, seconds: float = 5.0, rate: float = 1000.0) -> dict
                                                'cpus'),
         f'controller_latency_us_p99{sfx}': fig(np.median(win[:, 1]), 'us', 'same, p99'),
         f'controller_roundtrip_us_p50{sfx}': fig(_pct(rt, 50), 'us', f'{name}: feeder '
-                                                 'publish -> command received (2 hops)'),
+                                                 'publish -> its command received (2 hops, '
+                                                 'feeder in Python, ping-pong)'),
         f'controller_roundtrip_us_p99{sfx}': fig(_pct(rt, 99), 'us', 'same, p99'),
         f'controller_within_1ms_pct{sfx}': fig(100.0 * np.mean(rt < 1000.0), '%',
                                                'round trips under 1 ms'),
         f'controller_cpu_pct{sfx}': fig(cpu, '%', f'controller process CPU, {name}, 1 kHz, '
                                         'fstpid'),
-        f'controller_commands_missing{sfx}': fig(n - got[0], '1', f'of {n} samples'),
+        f'controller_commands_missing{sfx}': fig(n - ok.sum(), '1', f'of {n} samples, no '
+                                                 'answer within 100 ms'),
+        f'controller_rate_hz{sfx}': fig(n / wall, 'Hz', 'achieved ping-pong rate (goal 1000)'),
     }
 
 
