@@ -1,7 +1,9 @@
 """Node ``recorder``: record topics into a rosbag2 directory with MCAP storage.
 
 Subscriptions are raw (``raw=True``): the CDR bytes go to disk without being deserialized.
-The callbacks only time-stamp the bytes and queue them; a writer thread
+The callbacks only time-stamp the bytes (log time = receive time; publish time = the
+publisher's source timestamp from the message info with ``executor: single``, the receive
+time with ``executor: events``) and queue them; a writer thread
 (:class:`~pmsm_bringup.bag_write.ThreadedBagWriter`) writes them, closing a chunk at least
 every ``flush_interval`` seconds.
 
@@ -18,6 +20,10 @@ parameter services and written as one ``rcl_interfaces/msg/ParameterEvent`` (``n
 controller, ``new_parameters`` = all of them) so a bag always holds the gains in force from
 its start even if the controller started before the recorder.
 
+Matching: each subscription logs ``matched N publisher(s) on TOPIC`` when a publisher is
+matched (experiments wait for it before starting a run: DDS discovery on a loaded machine
+can take seconds) and counts the middleware's message-lost events.
+
 Faults: a write error (unwritable path, full disk) is logged as one line, the node stops and
 the process exits with code 1; nothing else in the graph is touched. SIGINT/SIGTERM close
 the bag (summary, indexes, metadata.yaml) and exit 0.
@@ -32,6 +38,7 @@ from pathlib import Path
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterEvent
 from rcl_interfaces.srv import GetParameters, ListParameters
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -69,6 +76,9 @@ class RecorderNode(Node):
         self.declare_parameter('discovery_period', 0.5, ro)
         self.declare_parameter('queue_depth', 1000, ro)
         self.declare_parameter('controller', '/pmsm/fstpid_controller', ro)
+        self.declare_parameter('executor', 'events', ParameterDescriptor(
+            read_only=True, description='events (fast; publish time = receive time) | single '
+                                        '(publish times recorded, about 3x the CPU)'))
         gp = self.get_parameter
         self.topics = [self.resolve_topic_name(t) for t in gp('topics').value if t]
         out = gp('output').value or f'bags/run_{time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())}'
@@ -76,9 +86,15 @@ class RecorderNode(Node):
         self.record_all = bool(gp('record_all_pmsm').value)
         self.depth = int(gp('queue_depth').value)
         self.controller = str(gp('controller').value)
+        self.executor_kind = str(gp('executor').value)
+        if self.executor_kind not in ('single', 'events'):
+            self.executor_kind = 'events'
+            self.get_logger().warning('executor must be events or single: using events')
         self.failed = False
         self.exit_code = 0
         self._subs: dict[str, object] = {}
+        self.matched: dict[str, int] = {}    # topic -> publishers matched now
+        self.lost: dict[str, int] = {}       # topic -> messages reported lost by the middleware
         self._snapshot_state = 'wait'
         self._list_cli = self._get_cli = None
         try:
@@ -136,11 +152,29 @@ class RecorderNode(Node):
         # a known topic gets its channel when its first message is written
         self.writer.add_topic(name, type_name, qos_list, with_channel=not known)
         put = self.writer.put
+        if self.executor_kind == 'single':
+            def cb(data: bytes, info: dict, _name: str = name) -> None:
+                put(_name, data, time.time_ns(), info.get('source_timestamp'))
+        else:
+            # this rclpy's EventsExecutor fails on message-info callbacks: no publish time
+            def cb(data: bytes, _name: str = name) -> None:
+                put(_name, data, time.time_ns())
 
-        def cb(data: bytes, _name: str = name) -> None:
-            put(_name, data, time.time_ns())
+        def matched(info, _name: str = name) -> None:
+            # (current_count_change reads 0 in this rmw: compare with the last count)
+            if info.current_count != self.matched.get(_name, 0):
+                self.matched[_name] = info.current_count
+                self.get_logger().info(f'matched {info.current_count} publisher(s) on {_name}')
 
-        self._subs[name] = self.create_subscription(msg_type, name, cb, qos, raw=True)
+        def lost(info, _name: str = name) -> None:
+            self.lost[_name] = self.lost.get(_name, 0) + info.total_count_change
+            self.get_logger().warning(f'{_name}: {info.total_count_change} message(s) lost '
+                                      'before the recorder took them',
+                                      throttle_duration_sec=1.0)
+
+        events = SubscriptionEventCallbacks(matched=matched, message_lost=lost)
+        self._subs[name] = self.create_subscription(msg_type, name, cb, qos, raw=True,
+                                                    event_callbacks=events)
         if not known:
             self.get_logger().info(f'recording {name} [{type_name}]')
 
@@ -210,9 +244,10 @@ class RecorderNode(Node):
         if not ok and self.writer.error:
             self.get_logger().error(self.writer.error)
         if ok:
+            lost = sum(self.lost.values())
             self.get_logger().info(
                 f'bag closed: {self.output} ({self.writer.written} messages, '
-                f'{self.writer.dropped} dropped)')
+                f'{self.writer.dropped} dropped, {lost} reported lost by the middleware)')
         return ok
 
 
@@ -222,9 +257,14 @@ def main(args: list[str] | None = None) -> None:
     code = 0
     try:
         node = RecorderNode()
-        from rclpy.experimental import EventsExecutor
+        if node.executor_kind == 'events':
+            from rclpy.experimental import EventsExecutor
 
-        ex = EventsExecutor()
+            ex = EventsExecutor()
+        else:
+            from rclpy.executors import SingleThreadedExecutor
+
+            ex = SingleThreadedExecutor()
         ex.add_node(node)
         while rclpy.ok() and not node.failed:
             ex.spin_once(timeout_sec=0.1)

@@ -1,23 +1,24 @@
 """Offline use of recorded runs: extract the loop signals, replay-check, step metrics.
 
-A recorded run (a bag of the graph) gives, in recorder receive order (log time):
+A recorded run (a bag of the graph) gives, ordered by publish time (the publisher's source
+timestamp recorded by the recorder; equal to the receive time when it had none):
 
 * speed samples ``y[k]`` (``/pmsm/speed``, JointState ``velocity[0]``) with sample times
   ``t[k]`` (``header.stamp``; sim time from 0 in lockstep runs) [rad/s, s];
-* references ``r`` (``/pmsm/speed_reference``) [rad/s], in force from their log time on;
+* references ``r`` (``/pmsm/speed_reference``) [rad/s], in force from their time on;
 * commands ``u_rec[j]`` (``/pmsm/voltage_command``) [V];
 * controller parameters (``/parameter_events`` of the controller node: ``new_parameters``
-  and ``changed_parameters``, applied in log-time order).
+  and ``changed_parameters``, applied in time order).
 
 Pairing: the controller answers each sample with exactly one command, so command ``j`` is the
-answer to the latest sample received before it, and the reference of sample ``k`` is the
-latest reference received before it.
+answer to the latest sample published before it, and the reference of sample ``k`` is the
+latest reference published before it.
 
-Replay-check feeds ``(t[k], r[k], y[k])`` and the parameters in force through the controller
-law, carrying the law state across parameter changes, and compares ``u[k]`` with the recorded
-``u_rec``: lockstep runs must match exactly (``u == u_rec`` as float64); wall-clock runs
-within ``|u - u_rec| <= atol`` (default 1e-6 V), since there the order of a reference and a
-sample can differ between the controller and the recorder.
+Replay-check (:func:`controller_simulator`) replays the controller node's sample handling on
+these events and compares its output ``u[k]`` with the recorded ``u_rec``: lockstep runs must
+match exactly (``u == u_rec`` as float64); wall-clock runs within ``|u - u_rec| <= atol``
+(default 1e-6 V), since there a reference published within a sample period can reach the
+controller before or after that sample.
 
 No rclpy: messages are decoded with rosbags' type store (:func:`bag_mcap.decode`).
 """
@@ -56,13 +57,14 @@ class RecordedRun:
 
     t: np.ndarray              # speed sample times [s] (header.stamp)
     speed: np.ndarray          # [rad/s]
-    speed_log: np.ndarray      # receive times [ns]
+    speed_log: np.ndarray      # publish times [ns] (receive times if not recorded)
     ref_log: np.ndarray        # [ns]
     ref: np.ndarray            # [rad/s]
     cmd_log: np.ndarray        # [ns]
     cmd: np.ndarray            # [V]
     params: list[tuple[int, dict[str, Any]]] = field(default_factory=list)
     clock_messages: int = 0
+    pair_offset: int | None = None   # set by replay_check (None: pair by time)
 
     @property
     def lockstep(self) -> bool:
@@ -75,16 +77,56 @@ class RecordedRun:
         ref = np.where(idx >= 0, self.ref[np.clip(idx, 0, None)] if self.ref.size else 0.0, 0.0)
         return np.asarray(ref, dtype=float)
 
-    def command_pairs(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(k, j)``: sample index answered by each command (commands before any sample and
-        second answers to one sample are left out)."""
+    def watchdog_commands(self, gap_ns: int = 50_000_000) -> np.ndarray:
+        """Mask of commands that are the controller's stale watchdog: exactly 0 V, at least
+        ``gap_ns`` after the latest sample (the node's ``stale_timeout`` is 0.1 s)."""
         k = np.searchsorted(self.speed_log, self.cmd_log, side='right') - 1
-        keep = k >= 0
+        last = np.where(k >= 0, self.speed_log[np.clip(k, 0, None)], np.iinfo(np.int64).min)
+        return (self.cmd == 0.0) & (k >= 0) & (self.cmd_log - last >= gap_ns)
+
+    def count_offsets(self) -> list[int]:
+        """Offsets ``o`` for which answer ``i + o`` can answer sample ``i`` one to one.
+
+        Every sample is answered by exactly one command (the controller's, or another node's
+        while the controller is off). The answers are the commands without the watchdog ones;
+        at each end of a recording one sample or one answer can be missing (the recorder
+        matched a publisher a little late, or stopped before the last answer), and a sample and
+        its answer can reach the recorder in swapped order, so the alignment is known up to
+        ``o`` in {-1, 0, 1}.
+        """
+        n = self.speed_log.size
+        a = int((~self.watchdog_commands()).sum())
+        return [o for o in (0, 1, -1) if n and abs((a - o) - n) <= 1 and a - o > 0]
+
+    def command_pairs(self, offset: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``(k, j)``: sample index answered by each command.
+
+        With ``offset`` (default :attr:`pair_offset`) not None: answer ``i + offset`` pairs with
+        sample ``i`` (see :meth:`count_offsets`). Otherwise (messages missing) command ``j`` is
+        paired with the latest sample received before it.
+        """
+        offset = self.pair_offset if offset is None else offset
+        n = self.speed_log.size
+        if n == 0:
+            return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
+        wd = self.watchdog_commands()
+        if offset is not None:
+            answers = np.nonzero(~wd)[0]
+            k = np.arange(n)
+            i = k + offset
+            ok = (i >= 0) & (i < answers.size)
+            return k[ok], answers[i[ok]]
+        k = np.searchsorted(self.speed_log, self.cmd_log, side='right') - 1
+        keep = (k >= 0) & ~wd
         j = np.nonzero(keep)[0]
         k = k[keep]
         first = np.ones(k.size, dtype=bool)
         first[1:] = k[1:] != k[:-1]
         return k[first], j[first]
+
+    @property
+    def paired_by_count(self) -> bool:
+        return self.pair_offset is not None
 
     def params_at(self, log_ns: int) -> dict[str, Any]:
         out: dict[str, Any] = {}
@@ -131,12 +173,12 @@ def load_run(path: str, controller: str = CONTROLLER,
                     raise BagError(f'{reader.directory}: a {SPEED} message without velocity')
                 t.append(js.header.stamp.sec + 1e-9 * js.header.stamp.nanosec)
                 y.append(float(js.velocity[0]))
-                ylog.append(m.log_ns)
+                ylog.append(m.publish_ns)
             elif m.topic == REFERENCE:
-                rlog.append(m.log_ns)
+                rlog.append(m.publish_ns)
                 r.append(float(decode(EXPECTED[REFERENCE], m.data).data))
             elif m.topic == COMMAND:
-                clog.append(m.log_ns)
+                clog.append(m.publish_ns)
                 c.append(float(decode(EXPECTED[COMMAND], m.data).data))
             elif m.topic == PARAMS:
                 ev = decode(EXPECTED[PARAMS], m.data)
@@ -144,12 +186,23 @@ def load_run(path: str, controller: str = CONTROLLER,
                     continue
                 upd = {p.name: _param_value(p.value)
                        for p in list(ev.new_parameters) + list(ev.changed_parameters)}
-                params.append((m.log_ns, upd))
+                params.append((m.publish_ns, upd))
             else:
                 clock += 1
-    return RecordedRun(np.array(t), np.array(y), np.array(ylog, dtype=np.int64),
-                       np.array(rlog, dtype=np.int64), np.array(r),
-                       np.array(clog, dtype=np.int64), np.array(c), params, clock)
+    # order of events = publish time (the publisher's source timestamp when the recorder
+    # had it): receive order across topics is not the order on the wire
+    ylog, yo = _sorted(ylog)
+    rlog, ro = _sorted(rlog)
+    clog, co = _sorted(clog)
+    params.sort(key=lambda tp: tp[0])
+    return RecordedRun(np.array(t)[yo], np.array(y)[yo], ylog, rlog, np.array(r)[ro], clog,
+                       np.array(c)[co], params, clock)
+
+
+def _sorted(times: list[int]) -> tuple[np.ndarray, np.ndarray]:
+    a = np.array(times, dtype=np.int64)
+    order = np.argsort(a, kind='stable')
+    return a[order], order
 
 
 def load_messages(path: str, topics: list[str] | None = None
@@ -213,22 +266,31 @@ CONTROLLER_KEYS = ('kp', 'ki', 'kd', 'mode', 'ke', 'kde', 'd_filter_tau', 'deriv
 def controller_simulator(run: RecordedRun) -> tuple[np.ndarray, np.ndarray]:
     """The fstpid_controller node's sample handling, replayed on the recorded events.
 
-    Events in recorder order: parameter updates, references, speed samples and commands.
+    Events in time order: parameter updates, references, speed samples, watchdog commands;
+    the answer to each sample comes from :meth:`RecordedRun.command_pairs`. When samples and
+    answers are not one to one (wall clock: the controller itself can miss a sample on a
+    loaded machine), a sample without an answer is taken as not received by the controller
+    and skipped.
     Per sample, as the node does: ``dt = stamp_k - stamp_{k-1}`` (``1/rate_hz`` for the first
     sample and when not in ``(0, max_dt]``), then :func:`pmsm_controller.law.step_one` with the
     reference in force; a non-finite speed answers with the held output. Commands that are not
-    the first answer to a sample are: while ``mode == off`` another node's commands (tracked
-    into the last output, as the node does), otherwise the watchdog's 0 V (stale), after
-    which the next sample restarts the law bumplessly (a mode-off step first).
+    While ``mode == off`` the answer to a sample is another node's command, tracked into the
+    last output as the node does; a 0 V command 50 ms or more after the latest sample is the
+    watchdog's (stale), after which the next sample restarts the law bumplessly (a mode-off
+    step first).
     """
     from pmsm_controller.rules import RulesError, load_rules
 
     from pmsm_controller import law
 
-    events: list[tuple[int, int, int]] = []     # (log ns, kind order, index)
+    k_of, j_of = run.command_pairs()
+    answer = dict(zip(k_of.tolist(), j_of.tolist(), strict=True))   # sample -> its answer
+    by_count = run.paired_by_count
+    watchdog = run.watchdog_commands()
+    events: list[tuple[int, int, int]] = []     # (time ns, kind order, index)
     events += [(int(t), 0, i) for i, (t, _) in enumerate(run.params)]
     events += [(int(t), 1, i) for i, t in enumerate(run.ref_log)]
-    events += [(int(t), 2, i) for i, t in enumerate(run.cmd_log)]
+    events += [(int(t), 2, i) for i in np.nonzero(watchdog)[0] for t in [run.cmd_log[i]]]
     events += [(int(t), 3, i) for i, t in enumerate(run.speed_log)]
     events.sort()
     n = run.t.size
@@ -243,7 +305,6 @@ def controller_simulator(run: RecordedRun) -> tuple[np.ndarray, np.ndarray]:
     reference = 0.0
     last_stamp = None
     stale = False
-    answered = True          # the latest sample already has its answer
     for _t, kind, i in events:
         if kind == 0:
             values.update(run.params[i][1])
@@ -267,28 +328,21 @@ def controller_simulator(run: RecordedRun) -> tuple[np.ndarray, np.ndarray]:
             if np.isfinite(run.ref[i]):
                 reference = float(run.ref[i])
         elif kind == 2:
-            if params is None:
-                continue
-            off = opts[0, law.O_MODE] == law.MODE_OFF
-            if off:
-                c = float(run.cmd[i])
-                if np.isfinite(c):
-                    state[0, law.S_U] = min(max(c, params[0, law.P_UMIN]),
-                                            params[0, law.P_UMAX])
-            elif answered and run.cmd[i] == 0.0 and not stale:
+            # the controller's watchdog: no valid sample for stale_timeout -> 0 V, stale
+            if params is not None and opts[0, law.O_MODE] != law.MODE_OFF and not stale:
                 stale = True
                 state[0, law.S_U] = 0.0
                 state[0, law.S_DF] = 0.0
                 state[0, law.S_EF] = 0.0
-            answered = True
         else:
             if params is None:
                 continue
-            answered = False
+            mode = int(opts[0, law.O_MODE])
+            if not by_count and mode != law.MODE_OFF and i not in answer:
+                continue    # not answered: the controller did not receive this sample
             y = float(run.speed[i])
             stamp = float(run.t[i])
             nominal = 1.0 / values['rate_hz']
-            mode = int(opts[0, law.O_MODE])
             if not np.isfinite(y):
                 u = 0.0 if stale else float(state[0, law.S_U])
             else:
@@ -310,6 +364,12 @@ def controller_simulator(run: RecordedRun) -> tuple[np.ndarray, np.ndarray]:
                                  tables.rules, reference, y, dt, state[0], terms[0], h, xs, res)
             u_out[i] = u
             published[i] = mode != law.MODE_OFF
+            if mode == law.MODE_OFF and i in answer:
+                # another node answered this sample: the node tracks it (bumpless start)
+                c = float(run.cmd[answer[i]])
+                if np.isfinite(c):
+                    state[0, law.S_U] = min(max(c, params[0, law.P_UMIN]),
+                                            params[0, law.P_UMAX])
     if params is None:
         have = sorted(values)
         missing = [k for k in CONTROLLER_KEYS if k not in values]
@@ -329,12 +389,21 @@ class CheckResult:
     max_abs_diff: float
     first: list[tuple[int, float, float, float]]  # (sample, t [s], recorded u, replayed u)
     atol: float
+    by_count: bool = True     # answers paired with samples one to one (nothing missing)
+    offset: int = 0           # answer i + offset answers sample i
 
     def summary(self) -> str:
         kind = 'exact' if self.exact else f'|du| <= {self.atol:g} V'
         head = (f'{"match" if self.ok else "MISMATCH"} ({kind}): {self.compared} commands '
                 f'compared, {self.mismatches} differ, max |du| = {self.max_abs_diff:.3g} V')
         lines = [head]
+        if self.offset:
+            what = ('the first answer is to a sample missing from the bag' if self.offset > 0
+                    else 'the answer to the first sample is missing from the bag')
+            lines.append(f'  note: {what} (alignment {self.offset:+d})')
+        if not self.by_count:
+            lines.append('  note: samples and answers are not one to one (messages missing from '
+                         'the bag?): paired by time')
         for k, t, ur, u in self.first:
             lines.append(f'  sample {k} t={t:.6f} s: recorded {ur!r} V, replayed {u!r} V')
         return '\n'.join(lines)
@@ -365,12 +434,19 @@ def replay_check(run: RecordedRun, simulate: Simulator | None = None,
         raise BagError('the bag holds no parameters of the controller '
                        '(no /parameter_events from it)')
     exact = run.lockstep if exact is None else exact
-    u, published = (simulate or controller_simulator)(run)
-    k, j = run.command_pairs()
-    keep = published[k]
-    k, j = k[keep], j[keep]
-    rec = run.cmd[j]
-    rep = u[k]
+    best = None
+    for offset in run.count_offsets() or [None]:
+        run.pair_offset = offset
+        u, published = (simulate or controller_simulator)(run)
+        k, j = run.command_pairs()
+        keep = published[k]
+        k, j = k[keep], j[keep]
+        rec, rep = run.cmd[j], u[k]
+        nbad = int((~((rec == rep) | (np.isnan(rec) & np.isnan(rep)))).sum()) if exact else \
+            int((~(np.abs(rec - rep) <= atol)).sum())
+        if best is None or nbad < best[0]:
+            best = (nbad, offset, k, rec, rep)
+    _, run.pair_offset, k, rec, rep = best
     if exact:
         bad = ~((rec == rep) | (np.isnan(rec) & np.isnan(rep)))
     else:
@@ -379,7 +455,8 @@ def replay_check(run: RecordedRun, simulate: Simulator | None = None,
     idx = np.nonzero(bad)[0][:show]
     first = [(int(k[i]), float(run.t[k[i]]), float(rec[i]), float(rep[i])) for i in idx]
     return CheckResult(not bad.any() and k.size > 0, exact, int(k.size), int(bad.sum()),
-                       float(np.nanmax(diff)) if diff.size else 0.0, first, atol)
+                       float(np.nanmax(diff)) if diff.size else 0.0, first, atol,
+                       run.paired_by_count, run.pair_offset or 0)
 
 
 # --------------------------------------------------------------------------- metrics
