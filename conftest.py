@@ -146,7 +146,7 @@ class Procs:
         argv = [str(exe), *cmd[1:]] if exe.exists() else list(cmd)
         name = name or Path(cmd[0]).name
         log = self.tmp / f'{name}-{len(self.items)}.log'
-        full_env = dict(os.environ, PYTHONUNBUFFERED='1', **(env or {}))
+        full_env = {**os.environ, 'PYTHONUNBUFFERED': '1', **(env or {})}
         fh = open(log, 'wb')  # noqa: SIM115 - closed by the process's exit
         p = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, env=full_env,
                              cwd=cwd, start_new_session=True)
