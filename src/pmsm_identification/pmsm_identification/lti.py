@@ -77,8 +77,7 @@ def validate_tf(num, den) -> tuple[np.ndarray, np.ndarray]:
 def tf_to_ss(num, den) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Controllable canonical realization ``(A, B, C, D)`` of ``num/den``."""
     num, den = validate_tf(num, den)
-    a, b, c, d = scipy.signal.tf2ss(num, den)
-    return a, b, c, d
+    return scipy.signal.tf2ss(np.trim_zeros(num, 'f'), den)
 
 
 def dc_gain(num, den) -> float:
@@ -136,7 +135,8 @@ def discretize(num, den, ts: float) -> DiscreteModel:
     if not (np.isfinite(ts) and ts > 0):
         raise ValueError(f'ts must be a positive finite period, got {ts!r}')
     num, den = validate_tf(num, den)
-    a, b, c, d = scipy.signal.tf2ss(num, den)
+    # tf2ss on the unpadded numerator: leading zeros would trip scipy's BadCoefficients.
+    a, b, c, d = scipy.signal.tf2ss(np.trim_zeros(num, 'f'), den)
     n = a.shape[0]
     m = np.zeros((n + 1, n + 1))
     m[:n, :n] = a * ts
