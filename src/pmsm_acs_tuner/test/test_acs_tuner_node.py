@@ -193,8 +193,8 @@ def test_busy_while_running_and_other_callbacks_served(ros, tuner_factory):
 
 def test_against_the_real_controller_node(ros, tuner_factory):
     mod = pytest.importorskip('pmsm_controller.fstpid_controller_node')
-    cls = next((getattr(mod, n) for n in dir(mod) if n.endswith('Node') and n != 'Node'),
-               None)
+    cls = next((c for c in vars(mod).values() if isinstance(c, type) and issubclass(c, Node)
+                and c.__module__ == mod.__name__), None)
     if cls is None:
         pytest.skip('no controller node class')
     ctrl = ros.add(cls(context=ros.context))
@@ -202,4 +202,18 @@ def test_against_the_real_controller_node(ros, tuner_factory):
     ok, out = _tune(ros, ros.node('tester'))
     assert ok, out
     for k in ('kp', 'ki', 'kd'):
+        assert ctrl.get_parameter(k).value == out['gains'][k]
+
+
+def test_fstpid_target_against_the_real_controller_node(ros, tuner_factory):
+    mod = pytest.importorskip('pmsm_controller.fstpid_controller_node')
+    cls = next((c for c in vars(mod).values() if isinstance(c, type) and issubclass(c, Node)
+                and c.__module__ == mod.__name__), None)
+    if cls is None:
+        pytest.skip('no controller node class')
+    ctrl = ros.add(cls(context=ros.context))
+    tuner_factory(**{'model.num': NUM, 'model.den': DEN, 'target': 'fstpid', **FAST})
+    ok, out = _tune(ros, ros.node('tester'))
+    assert ok, out
+    for k in ('kp', 'ki', 'kd', 'ke', 'kde'):
         assert ctrl.get_parameter(k).value == out['gains'][k]
