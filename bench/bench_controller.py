@@ -55,7 +55,7 @@ def bench_step(tables) -> dict:
     s2 = law.init_state(1)
     law.run_trace(p, o, tables, r[None, :100], y[None, :100], 1e-3, s2)
     injit = np.inf
-    for _ in range(3):
+    for _ in range(5):
         t0 = time.perf_counter()
         law.run_trace(p, o, tables, r[None], y[None], 1e-3, law.init_state(1))
         injit = min(injit, (time.perf_counter() - t0) / n * 1e6)
@@ -82,7 +82,7 @@ def bench_step(tables) -> dict:
                                   'goal <= 10'),
         'fstpid_step_us_p99': fig(_pct(dts, 99), 'us', 'same, 99th percentile'),
         'fstpid_step_us_injit': fig(injit, 'us', 'mean per sample inside one jitted trace '
-                                    '(trace_kernel, best of 3), what the tuner loop pays'),
+                                    '(trace_kernel, best of 5), what the tuner loop pays'),
         'fstpid_step_numpy_us_p50': fig(_pct(nd, 50), 'us', 'baseline: law.step_numpy, '
                                         'plain vectorized numpy, batch 1'),
         'pid_step_us_p50': fig(_pct(pd, 50), 'us', 'law.step_one from Python, mode pid'),
@@ -99,7 +99,7 @@ def bench_fuzzy(tables) -> dict:
     out = np.empty((B, 3))
     fuzzy.fuzzy_kernel(tables.in_mf, tables.out_mf, tables.rules, en[:10], den[:10], out[:10])
     best = np.inf
-    for _ in range(5):
+    for _ in range(9):
         t0 = time.perf_counter()
         fuzzy.fuzzy_kernel(tables.in_mf, tables.out_mf, tables.rules, en, den, out)
         best = min(best, time.perf_counter() - t0)
@@ -121,7 +121,8 @@ def bench_fuzzy(tables) -> dict:
     ts *= 1e-3
     return {
         'fuzzy_evals_per_s_batch10k': fig(B / best, '1/s', 'fuzzy_kernel, 3 outputs per '
-                                          'eval, exact centroid, one thread; goal >= 1e6'),
+                                          'eval, exact centroid, one thread, best of 9; '
+                                          'goal >= 1e6'),
         'fuzzy_numpy_evals_per_s_batch10k': fig(B / nbest, '1/s', 'baseline: '
                                                 'fuzzy_multipliers_numpy, same batch'),
         'fuzzy_eval_us_batch1': fig(_pct(ts, 50), 'us', 'fuzzy_kernel at batch 1 from '

@@ -316,16 +316,10 @@ def centroid_exact(mf: np.ndarray, h: np.ndarray, lo: float, hi: float,
 
 
 @numba.njit(cache=True)
-def fuzzy_eval_one(in_mf: np.ndarray, out_mf: np.ndarray, rules: np.ndarray, en: float,
-                   den: float, h: np.ndarray, xs: np.ndarray, res: np.ndarray) -> None:
-    """Gain multipliers ``res[o]`` (kp1, ki1, kd1) for one pair of normalized inputs.
-
-    ``h`` (5, 7) and ``xs`` (MAX_BREAKS,) are scratch; ``res`` (3,) is overwritten.
-    Partition output sets use :func:`centroid_partition`, any others :func:`centroid_exact`.
-    """
+def _eval_flags(in_mf, out_mf, rules, en, den, h, xs, res, part) -> None:
     clip_levels(in_mf, rules, en, den, h)
     for o in range(rules.shape[0]):
-        if is_partition(out_mf[o]):
+        if part[o]:
             c = centroid_partition(out_mf[o], h[o], xs)
         else:
             lo = out_mf[o, 0, 0]
@@ -335,16 +329,29 @@ def fuzzy_eval_one(in_mf: np.ndarray, out_mf: np.ndarray, rules: np.ndarray, en:
 
 
 @numba.njit(cache=True)
+def fuzzy_eval_one(in_mf: np.ndarray, out_mf: np.ndarray, rules: np.ndarray, en: float,
+                   den: float, h: np.ndarray, xs: np.ndarray, res: np.ndarray) -> None:
+    """Gain multipliers ``res[o]`` (kp1, ki1, kd1) for one pair of normalized inputs.
+
+    ``h`` (5, 7) and ``xs`` (MAX_BREAKS,) are scratch; ``res`` (3,) is overwritten.
+    Partition output sets use :func:`centroid_partition`, any others :func:`centroid_exact`.
+    """
+    part = (is_partition(out_mf[0]), is_partition(out_mf[1]), is_partition(out_mf[2]))
+    _eval_flags(in_mf, out_mf, rules, en, den, h, xs, res, part)
+
+
+@numba.njit(cache=True)
 def fuzzy_kernel(in_mf: np.ndarray, out_mf: np.ndarray, rules: np.ndarray, en: np.ndarray,
                  den: np.ndarray, out: np.ndarray) -> None:
     """Batched multipliers: ``out[b, o]`` for inputs ``en[b], den[b]`` (clipped here)."""
     h = np.empty((rules.shape[0] + 2, out_mf.shape[1]))
     xs = np.empty(MAX_BREAKS)
     res = np.empty(rules.shape[0])
+    part = (is_partition(out_mf[0]), is_partition(out_mf[1]), is_partition(out_mf[2]))
     for b in range(en.shape[0]):
         e = min(max(en[b], -1.0), 1.0)
         d = min(max(den[b], -1.0), 1.0)
-        fuzzy_eval_one(in_mf, out_mf, rules, e, d, h, xs, res)
+        _eval_flags(in_mf, out_mf, rules, e, d, h, xs, res, part)
         for o in range(rules.shape[0]):
             out[b, o] = res[o]
 
