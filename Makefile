@@ -4,13 +4,17 @@ VENV := .venv
 ISO := scripts/isolated
 PYTEST_ARGS ?=
 
-.PHONY: setup demo test bench lint colcon clean
+.PHONY: setup demo test bench lint colcon clean bags
 
 setup:
 	@scripts/setup.sh
 
 demo: setup
 	@$(ISO) $(VENV)/bin/pmsm demo
+
+# Regenerate the reference bags of bags/ (lockstep Tests 1-3 x PID/FSTOPID + a chirp run).
+bags: setup
+	@$(ISO) $(VENV)/bin/pmsm make-bags bags --force
 
 test: setup
 	@$(ISO) $(VENV)/bin/python -m pytest $(PYTEST_ARGS)

@@ -42,9 +42,16 @@ TUNER = {
     'pid': {'target': 'pid'},
     'fstpid': {'target': 'fstpid'},
 }
+# The demo's identification horizons [s of simulated time]: a 3 s chirp (0.2..60 Hz) and
+# 0.5 s per validation signal fit the 2-minute budget (the node answers a lockstep sample in
+# several ms); the node's defaults (8 s, 2 s) are for a long run.
+DEMO = {
+    'identification': {'chirp.duration': 3.0, 'validation.duration': 0.5, 'settle_time': 0.2},
+}
 # --short: the same path on small horizons (seconds of simulated time, a small colony).
 SHORT = {
-    'identification': {'chirp.duration': 2.0, 'validation.duration': 0.5, 'settle_time': 0.2},
+    'identification': {'chirp.duration': 1.0, 'validation.duration': 0.25,
+                       'settle_time': 0.1, 'structures': ['p1', 'p2']},
     'acs_tuner': {'acs.ants': 6, 'acs.iterations': 4},
     'duration': 1.0,
     't_step': 0.5,
@@ -111,11 +118,17 @@ def _load_gain(idres: dict, spv: float) -> float:
         raise GraphError(f'identified model unusable for the load gain: {exc}') from None
 
 
-def _record(sess, bag: Path):
-    """Start a recorder on ``bag`` (speed and voltage_command subscribed); returns its spec."""
-    from .cmd_experiment import LOOP_TOPICS, start_recorder
+def stop_recorder(sess, spec) -> int | None:
+    from .cmd_experiment import stop_recorder as stop
 
-    return start_recorder(sess, bag, list(LOOP_TOPICS[:2]))
+    return stop(sess, spec)
+
+
+def _record(sess, bag: Path):
+    """Start a recorder on ``bag`` (the experiment topics); returns its spec."""
+    from .cmd_experiment import EXPERIMENT_TOPICS, LOOP_TOPICS, start_recorder
+
+    return start_recorder(sess, bag, list(LOOP_TOPICS[:2]), record=EXPERIMENT_TOPICS)
 
 
 class _ProgressLog:
@@ -148,8 +161,36 @@ def _tune(c, tuner: str, progress: _ProgressLog, params: dict, what: str) -> dic
     return res
 
 
+def identify_recorded(sess, bag: Path, timeout: float = 300.0) -> dict:
+    """Call ``identification/identify`` with the run recorded into ``bag``; returns its JSON.
+
+    The record starts at rest: the plant is paused and reset and the controller set off (so
+    nothing answers the samples until the identification node does) before the recorder and
+    the plant start; afterwards the plant is paused again and the controller's mode restored.
+    """
+    c = sess.client
+    ctrl = next(s.name for s in sess.specs if s.role == 'controller')
+    plant = next(s.name for s in sess.specs if s.role == 'plant')
+    ident = next(s.name for s in sess.specs if s.role == 'identification')
+    mode = c.get_parameters(ctrl, ['mode'])['mode']
+    c.set_parameters(plant, {'paused': True, 'pause_at': -1.0})
+    ok, msg = c.trigger(f'{plant}/reset')
+    if not ok:
+        raise GraphError(f'{plant}/reset failed: {msg}')
+    c.set_parameters(ctrl, {'mode': 'off'})
+    rec = _record(sess, bag)
+    try:
+        c.set_parameters(plant, {'paused': False})
+        ok, msg = c.trigger(f'{ident}/identify', timeout=timeout)
+    finally:
+        c.set_parameters(plant, {'paused': True})
+        stop_recorder(sess, rec)
+        c.set_parameters(ctrl, {'mode': mode})
+    return _json_answer(ok, msg, 'identification')
+
+
 def run_demo(args: argparse.Namespace) -> int:
-    from .cmd_experiment import run_one, stop_recorder
+    from .cmd_experiment import run_one
     from .cmd_launch import GraphSession, parse_sets
     from .experiments import NORMAL_LOAD, make_experiment
     from .report import write_report
@@ -173,9 +214,9 @@ def run_demo(args: argparse.Namespace) -> int:
     ov = {'identification': {'model_path': str(ident_dir / 'model.yaml'),
                              'figure_dir': str(ident_dir / 'figures'),
                              'reset_plant': True}}
-    if args.short:
-        for node in ('identification', 'acs_tuner'):
-            ov.setdefault(node, {}).update(SHORT[node])
+    for node, vals in (SHORT if args.short else DEMO).items():
+        if isinstance(vals, dict):
+            ov.setdefault(node, {}).update(vals)
     for node, vals in overrides.items():
         ov.setdefault(node, {}).update(vals)
     meta = {'command': 'pmsm demo ' + ' '.join(shlex.quote(a) for a in sys.argv[2:]),
@@ -208,7 +249,6 @@ def run_demo(args: argparse.Namespace) -> int:
         ctrl = next(s.name for s in sess.specs if s.role == 'controller')
         plant = next(s.name for s in sess.specs if s.role == 'plant')
         tuner = next(s.name for s in sess.specs if s.role == 'tuner')
-        ident = next(s.name for s in sess.specs if s.role == 'identification')
         defaults = c.get_parameters(ctrl, ['ke', 'kde'])
         # A lockstep loop runs flat out: keep the plant paused unless a phase needs it, so
         # that the tuner gets the CPU.
@@ -216,15 +256,8 @@ def run_demo(args: argparse.Namespace) -> int:
 
         # -- identification ---------------------------------------------------------------
         t0 = time.monotonic()
-        rec = _record(sess, ident_dir / 'bag')
-        c.set_parameters(plant, {'pause_at': -1.0, 'paused': False})
         say('identify: chirp, fit, validation ...')
-        try:
-            ok, msg = c.trigger(f'{ident}/identify', timeout=300.0)
-        finally:
-            c.set_parameters(plant, {'paused': True})
-            stop_recorder(sess, rec)
-        idres = _json_answer(ok, msg, 'identification')
+        idres = identify_recorded(sess, ident_dir / 'bag')
         (run / 'identify.json').write_text(json.dumps(idres, indent=2) + '\n')
         phase('identify', t0)
         say(f'identify: {idres.get("best")} num={idres.get("num")} den={idres.get("den")}')

@@ -121,7 +121,7 @@ def start_recorder(sess, bag: Path, topics: list[str], timeout: float = 30.0,
     return spec
 
 
-def stop_recorder(sess, spec, drain: float = 1.0) -> int | None:
+def stop_recorder(sess, spec, drain: float = 0.5) -> int | None:
     """Let the recorder take what is in flight (``drain`` [s]), SIGINT it (it finalizes the
     bag), reap it, wait until it has left the graph. Returns its exit code."""
     if sess.client is not None and drain > 0:
