@@ -22,6 +22,7 @@ import time
 import warnings
 from pathlib import Path
 
+import numba
 import numpy as np
 from pmsm_acs_tuner.acs import AcsParams, acs_minimize
 from pmsm_acs_tuner.tuner import Tuner
@@ -111,6 +112,58 @@ def python_control_baseline(tuner: Tuner, n: int = 30) -> float:
     return n / (time.perf_counter() - t0)
 
 
+@numba.njit(cache=True)
+def _lean_pid_loop(ad, bd, cd, gains, r, ts, tf, tt, umin, umax, iae_out):
+    """The law's PID equations (derivative on the measurement, filtered; back-calculation;
+    integral clamp [umin, umax]) written inline for a second-order plant: a yardstick of
+    what the loop costs without the general kernel's overhead. Not used by the tuner."""
+    a = ts / (tf + ts)
+    g = min(ts / tt, 1.0)
+    for b in range(gains.shape[0]):
+        kp, ki, kd = gains[b, 0], gains[b, 1], gains[b, 2]
+        x0 = 0.0
+        x1 = 0.0
+        integ = 0.0
+        df = 0.0
+        sp = 0.0
+        iae = 0.0
+        for k in range(r.shape[0]):
+            y = cd[0] * x0 + cd[1] * x1
+            e = r[k] - y
+            if k > 0:
+                df += a * ((-y - sp) / ts - df)
+            sp = -y
+            v = kp * e + integ + kd * df
+            u = min(max(v, umin), umax)
+            integ = min(max(integ + ki * e * ts + g * (u - v), umin), umax)
+            n0 = bd[0] * u + ad[0, 0] * x0 + ad[0, 1] * x1
+            x1 = bd[1] * u + ad[1, 0] * x0 + ad[1, 1] * x1
+            x0 = n0
+            iae += abs(e)
+        iae_out[b] = iae * ts
+
+
+def lean_pid(tuner: Tuner, g: np.ndarray) -> float:
+    """Evaluations per second of :func:`_lean_pid_loop`, checked against the real loop."""
+    m, sp, loop = tuner.loop.model, tuner.spec, tuner.loop
+    out = np.empty(g.shape[0])
+
+    def go():
+        _lean_pid_loop(m.ad, m.bd, m.cd, g, loop.r, m.ts, sp.d_filter_tau, sp.tracking_tau,
+                       sp.u_min, sp.u_max, out)
+
+    # Same results as the law on settled loops (limit cycles amplify rounding differences).
+    check = np.array([[0.15, 4.0, 8e-4], [0.1, 2.0, 5e-4], [0.05, 1.0, 0.0]])
+    ref = loop.simulate(check).metrics.iae
+    got = np.empty(check.shape[0])
+    _lean_pid_loop(m.ad, m.bd, m.cd, check, loop.r, m.ts, sp.d_filter_tau, sp.tracking_tau,
+                   sp.u_min, sp.u_max, got)
+    if not np.allclose(got, ref, rtol=1e-9, atol=1e-12):
+        raise AssertionError('lean PID loop disagrees with the law')
+    go()
+    return g.shape[0] / _best_time(go)
+
+
 def speed(tuner: Tuner) -> dict:
     rng = np.random.default_rng(1)
     g1000 = _gains(rng, tuner, 1000)
@@ -123,6 +176,7 @@ def speed(tuner: Tuner) -> dict:
     tnp = _best_time(lambda: loop.simulate_numpy(g200), reps=1)
     t20np = _best_time(lambda: loop.simulate_numpy(g20), reps=1)
     pc = python_control_baseline(tuner)
+    lean = lean_pid(tuner, g1000)
     n = tuner.spec.n_samples
     jit1000 = 1000 / t1000
     return {
@@ -138,6 +192,9 @@ def speed(tuner: Tuner) -> dict:
                                                      'plain numpy at the colony size'),
         'numba_over_numpy_closed_loop': fig(jit1000 / (200 / tnp), 'ratio',
                                             'jitted batch 1000 over numpy batch 200'),
+        'lean_pid_loop_evals_per_s_batch1000': fig(
+            lean, 'evals/s', 'yardstick, not used by the tuner: the same PID equations '
+            'inline in the loop (checked equal to the law to 1e-9), batch 1000'),
         'python_control_evals_per_s': fig(
             pc, 'evals/s', 'naive baseline per candidate: c2d, feedback, step_response, '
             'step_info (linear, no clamp)'),
