@@ -64,13 +64,19 @@ def test_lockstep_run_replays_exactly(ros, procs, tmp_path, mode):
     assert ros.spin_until(lambda: ref.get_subscription_count() >= 2, 15)
     ref.publish(Float64(data=20 * math.pi))          # 2 V of speed signal
     ros.spin_for(0.2)
-    plant = _start_plant(ros, procs, node, rec, 'clock:=lockstep', 'pause_at:=0.6')
+    # hold_timeout 10 s: on a loaded machine the controller can take over 1 s to receive the
+    # first sample; a hold would make the run not reproducible (the plant applies a command
+    # the controller did not compute for that sample)
+    plant = _start_plant(ros, procs, node, rec, 'clock:=lockstep', 'pause_at:=0.6',
+                         'hold_timeout:=10.0')
     assert plant.wait_for(r'paused at t=', 90), plant.output()
     ros.spin_for(0.5)
     assert rec.stop(20) == 0, rec.output()
     # a recorder starved of CPU loses messages from the keep-last-10 loop publishers (the
     # middleware reports it): then the bag cannot replay exactly, say so plainly
     assert ', 0 reported lost by the middleware' in rec.output(), rec.output()[-600:]
+    plant.stop(20)
+    assert 'holds=0' in plant.output(), plant.output()[-600:]
     counts = read_back(bag)
     # 600 samples; on a loaded machine the recorder can still miss the very first one
     assert counts['/pmsm/speed'] in (599, 600) and counts['/pmsm/voltage_command'] >= 599

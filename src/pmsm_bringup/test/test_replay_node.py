@@ -35,7 +35,7 @@ def test_replay_rate_selection_remap_clock(ros, tmp_path):
     sink.create_subscription(Float64, '/pmsm/speed_reference', got['ref'].append, q)
     sink.create_subscription(Clock, '/clock', lambda m: got['clock'].append(
         m.clock.sec * 10**9 + m.clock.nanosec), q)
-    # let the sink's subscriptions exist before the replay starts publishing
+    t_created = time.monotonic()
     node = _replay(ros, bag=str(bag), rate=2.0, loop=False, publish_clock=True,
                    topics=['/pmsm/voltage_command', '/pmsm/speed'],
                    remap=['/pmsm/voltage_command:=/replayed/u'], wait_for_subscribers=1)
@@ -49,9 +49,10 @@ def test_replay_rate_selection_remap_clock(ros, tmp_path):
     recorded = [decode('std_msgs/msg/Float64', m.data).data for m in node.messages
                 if m.topic == '/pmsm/voltage_command']
     assert [v for _, v in got['u']] == recorded
-    # the recorded timing at twice the speed: never earlier than scheduled
+    # the recorded timing at twice the speed: the last message is never earlier than its
+    # schedule (the pass starts after the node is created)
     span = (node.messages[-1].log_ns - node.messages[0].log_ns) * 1e-9 / 2.0
-    assert got['u'][-1][0] - got['u'][0][0] >= 0.9 * span
+    assert got['u'][-1][0] - t_created >= span
     # /clock carries the bag time (log time from the first message)
     assert set(got['clock']) == {m.log_ns - node.messages[0].log_ns for m in node.messages}
     assert node.messages[0].log_ns >= T0
