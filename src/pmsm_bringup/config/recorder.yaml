@@ -22,5 +22,8 @@
     discovery_period: 0.5
     # subscription queue depth
     queue_depth: 1000
+    # events: EventsExecutor (fast; publish time = receive time); single: SingleThreadedExecutor
+    # (the publishers' source timestamps recorded as publish time, about 3x the CPU)
+    executor: events
     # node whose full parameter set is written once into /parameter_events when it appears
     controller: /pmsm/fstpid_controller
