@@ -31,9 +31,12 @@ def _graph(ros):
     return ctl, pubs, Float64, JointState
 
 
+CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'recorder.yaml'
+
+
 def _start(procs, bag: Path, *extra: str):
-    return procs.start(['recorder', '--ros-args', '-r', '__ns:=/pmsm',
-                        '-p', f'output:={bag}', *extra], name='recorder')
+    return procs.start(['recorder', '--ros-args', '-r', '__ns:=/pmsm', '--params-file',
+                        str(CONFIG), '-p', f'output:={bag}', *extra], name='recorder')
 
 
 def _publish(ros, pubs, Float64, JointState, n: int, period: float = 0.001) -> float:
