@@ -57,7 +57,8 @@ def pi_law(params, t, r, y, state):
 
 def write_run(path: Path, n: int = 400, ref: float = 20.0, kp: float = 0.05, ki: float = 2.0,
               lockstep: bool = True, change_at: int | None = None,
-              speed_type: str = 'sensor_msgs/msg/JointState') -> Path:
+              speed_type: str = 'sensor_msgs/msg/JointState', drop_sample: int | None = None,
+              swap: bool = False, watchdog_after: int | None = None) -> Path:
     """A synthetic closed-loop run (first-order plant, PI law above), lockstep-like."""
     w = BagWriter(path, chunk_size=4096)
     w.add_topic('/pmsm/speed', speed_type)
@@ -79,12 +80,18 @@ def write_run(path: Path, n: int = 400, ref: float = 20.0, kp: float = 0.05, ki:
             w.write('/parameter_events',
                     param_event('/pmsm/fstpid_controller', {'kp': kp * 2}), t_log - 100)
         t = base + k * 1e-3
-        if speed_type == 'sensor_msgs/msg/JointState':
-            w.write('/pmsm/speed', joint_state(t, y), t_log)
-        else:
-            w.write('/pmsm/speed', float64(y), t_log)
         u, integ = pi_law(params, np.array([t]), np.array([ref]), np.array([y]), integ)
-        w.write('/pmsm/voltage_command', float64(u[0]), t_log + 1000)
+        # swap: the answer reaches the recorder before its sample
+        t_cmd = t_log - 1000 if swap else t_log + 1000
+        if k != drop_sample:
+            if speed_type == 'sensor_msgs/msg/JointState':
+                w.write('/pmsm/speed', joint_state(t, y), t_log)
+            else:
+                w.write('/pmsm/speed', float64(y), t_log)
+        w.write('/pmsm/voltage_command', float64(u[0]), t_cmd)
+        if k == watchdog_after:
+            w.write('/pmsm/voltage_command', float64(0.0), t_log + 100_000_000)
+            break
         y += 1e-3 / 0.05 * (31.4 * u[0] - y)   # first-order plant, 50 ms, gain 31.4 rad/s/V
     w.close()
     return path

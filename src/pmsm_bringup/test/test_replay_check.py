@@ -37,6 +37,30 @@ def test_lockstep_run_matches_exactly(tmp_path, capsys):
     assert 'match (exact): 500 commands' in capsys.readouterr().out
 
 
+def test_swapped_receive_order_is_paired_one_to_one(tmp_path):
+    bag = write_run(tmp_path / 'run', n=300, swap=True)
+    res = replay_check(load_run(str(bag)), PI)
+    assert res.ok and res.compared == 300 and res.by_count and res.offset == 0
+
+
+def test_first_sample_missing_is_an_alignment_offset(tmp_path):
+    # the recorder missed sample 0 but has its answer: the replay from sample 1 cannot match
+    # the controller (whose integral saw sample 0) under any alignment, and says so
+    bag = write_run(tmp_path / 'run', n=300, drop_sample=0)
+    run = load_run(str(bag))
+    assert run.count_offsets() == [0, 1]
+    res = replay_check(run, PI)
+    assert not res.ok
+
+
+def test_last_answer_missing_and_watchdog_command(tmp_path):
+    bag = write_run(tmp_path / 'run', n=300, watchdog_after=199)
+    run = load_run(str(bag))
+    assert run.watchdog_commands().sum() == 1
+    res = replay_check(run, PI)
+    assert res.ok and res.compared == 200
+
+
 def test_parameter_change_is_applied_where_recorded(tmp_path):
     bag = write_run(tmp_path / 'run', n=400, change_at=150)
     run = load_run(str(bag))
