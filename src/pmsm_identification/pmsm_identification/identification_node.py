@@ -32,7 +32,10 @@ with the reason. No sample for ``sample_timeout`` [s] aborts too. A request whil
 answers busy at once. After any failure the previous model (file and tuner) stays in force.
 
 The service callback is a coroutine: it waits by polling its own state on short one-shot
-timers, so the speed subscription keeps running in any executor (single- or multi-threaded).
+timers, so the speed subscription keeps running in any executor (``main`` uses a
+SingleThreadedExecutor; the fit runs in a worker thread). Before the first experiment one
+speed sample is left unanswered on purpose to resynchronize a lockstep plant (see
+``_settle``).
 """
 
 from __future__ import annotations
@@ -58,7 +61,7 @@ from rcl_interfaces.msg import (
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
@@ -132,6 +135,20 @@ PARAMS = {
 }
 
 
+def estimate_period(stamps) -> float:
+    """Sample period [s] from sample stamps [s]: the mean period ``span / (n - 1)`` (exact
+    for a plant on absolute deadlines, whatever its jitter) unless a gap makes it differ from
+    the median difference by more than 5 %, then the median; nan if undeterminable."""
+    st = np.asarray(stamps, dtype=float)
+    d = np.diff(st)
+    d = d[d > 0]
+    if st.size < 3 or d.size == 0:
+        return float('nan')
+    med = float(np.median(d))
+    mean = float((st[-1] - st[0]) / (st.size - 1))
+    return mean if mean > 0 and abs(mean / med - 1.0) < 0.05 else med
+
+
 class Abort(Exception):
     """An experiment ended early; the message is the reason."""
 
@@ -148,6 +165,8 @@ class _Run:
         self.y: np.ndarray | None = None
         self.stamps: np.ndarray | None = None
         self.abort: str | None = None
+        self.skip = 0             # settle samples left unanswered on purpose
+        self.base_ns: int | None = None
         self.last_sample = time.monotonic()
         self.samples = 0
         self.commands = 0
@@ -217,14 +236,17 @@ class IdentificationNode(Node):
     # ----------------------------------------------------------------- loop callback
     def _on_speed(self, msg: JointState) -> None:
         """Answer each sample with exactly one command while an experiment runs."""
-        run = self._run
         with self._lock:
+            run = self._run
             if run.state == 'idle':
                 return
             run.last_sample = time.monotonic()
             run.samples += 1
             w = float(msg.velocity[0]) if len(msg.velocity) else float('nan')
-            stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+            ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            if run.base_ns is None:
+                run.base_ns = ns
+            stamp = (ns - run.base_ns) * 1e-9     # exact: no 1e9 s offset in a double
             u = 0.0
             if run.state == 'stopped':
                 u = 0.0
@@ -235,6 +257,9 @@ class IdentificationNode(Node):
             elif run.state == 'settle':
                 u = run.hold
                 run.settle_stamps.append(stamp)
+                if run.skip > 0:          # resynchronize a lockstep plant (see _settle)
+                    run.skip -= 1
+                    return
             elif run.state == 'run':
                 i = run.idx
                 u = float(run.seq[i])
@@ -360,11 +385,20 @@ class IdentificationNode(Node):
                              'running?)')
                 raise Abort(run.abort)
 
-    async def _settle(self, hold: float, settle_time: float) -> list[float]:
+    async def _settle(self, hold: float, settle_time: float, skip: int = 0) -> list[float]:
+        """Hold ``hold`` [V] for ``settle_time`` of sample time.
+
+        ``skip = 1`` leaves the first sample unanswered. A lockstep plant then either waits
+        its hold timeout and goes on, or consumes a command some other node sent beyond one
+        per sample (e.g. a controller's watchdog before it was switched off) that would
+        otherwise answer every later sample one sample early. Either way each later command
+        answers the sample it was computed for. A wall-clock plant just holds its command.
+        """
         run = self._run
         with self._lock:
             run.hold = hold
             run.settle_stamps = []
+            run.skip = skip
             run.state = 'settle'
         while True:
             self._check_abort()
@@ -396,13 +430,11 @@ class IdentificationNode(Node):
         ts = None
         inputs = None
         with self._lock:
-            self._run.last_sample = time.monotonic()
-        for name, u0 in firsts.items():
-            stamps = await self._settle(u0, settle_time)
+            self._run = _Run()          # fresh state: no abort, stamps, skip from before
+        for i, (name, u0) in enumerate(firsts.items()):
+            stamps = await self._settle(u0, settle_time, skip=1 if i == 0 else 0)
             if ts is None:
-                d = np.diff(np.asarray(stamps))
-                d = d[d > 0]
-                ts = float(np.median(d)) if d.size else float('nan')
+                ts = estimate_period(stamps)
                 if not (math.isfinite(ts) and ts > 0):
                     raise Abort('cannot determine the sample period from the speed stamps')
                 try:
@@ -431,7 +463,10 @@ class IdentificationNode(Node):
             self._busy.release()
         response.success = ok
         response.message = msg
-        (self.get_logger().info if ok else self.get_logger().error)(f'identify: {msg}')
+        if ok:
+            self.get_logger().info(f'identify: {msg}')
+        else:
+            self.get_logger().error(f'identify: {msg}')
         return response
 
     async def _identify(self) -> tuple[bool, str]:
@@ -548,7 +583,9 @@ def main(args=None) -> None:
     node = None
     try:
         node = IdentificationNode()
-        ex = MultiThreadedExecutor(num_threads=3)
+        # The service callback is a coroutine and the fit runs in a worker thread, so one
+        # thread serves the loop (the configuration the node tests run).
+        ex = SingleThreadedExecutor()
         ex.add_node(node)
         while rclpy.ok():
             ex.spin_once(timeout_sec=0.1)

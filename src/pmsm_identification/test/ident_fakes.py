@@ -23,7 +23,7 @@ class FakePlant(Node):
     commands per sample (``extra`` counts second answers to one sample).
     """
 
-    def __init__(self, num=None, den=None, ts=1e-3, noise=0.0, hold=0.2, seed=0, **kw):
+    def __init__(self, num=None, den=None, ts=1e-3, noise=0.0, hold=1.0, seed=0, **kw):
         super().__init__('fake_plant', **kw)
         if num is None:
             num, den = synthetic.table1_tf()

@@ -148,3 +148,26 @@ def test_refuses_when_someone_else_drives(ros, tmp_path):
     res = _identify(ros, n, 30.0)
     assert not res.success and 'refusing to drive' in res.message
     assert n['plant'].commands == []
+
+
+def test_period_estimate():
+    import numpy as np
+    from pmsm_identification.identification_node import estimate_period
+
+    rng = np.random.default_rng(0)
+    st = np.arange(1000) * 1e-3 + rng.uniform(0, 4e-4, 1000)   # jittered deadlines
+    assert estimate_period(st) == pytest.approx(1e-3, rel=1e-3)
+    gap = np.concatenate([np.arange(500), 600 + np.arange(500)]) * 1e-3
+    assert estimate_period(gap) == pytest.approx(1e-3)
+    assert math.isnan(estimate_period([0.0, 0.0, 0.0]))
+
+
+def test_second_run_after_abort_succeeds(ros, tmp_path):
+    n = _make(ros, tmp_path, {'max_speed': 120.0, 'structures': ['p2'],
+                              'validation.signals': ['step']})
+    r1 = _identify(ros, n)
+    assert not r1.success and 'max_speed' in r1.message
+    n['ident'].set_parameters([Parameter('max_speed', value=400.0)])
+    r2 = _identify(ros, n)
+    assert r2.success, r2.message
+    assert json.loads(r2.message)['best'] == 'p2'
