@@ -169,11 +169,11 @@ class AcsParams:
     ants: int = 20
     iterations: int = 50
     q0: float = 0.5
-    beta: float = 1.0
+    beta: float = 2.0
     rho: float = 0.5
     alpha: float = 0.1
     tau0: float = 0.0
-    heuristic: str = 'uniform'
+    heuristic: str = 'best'
     patience: int = 0
     tol: float = 1e-9
     seed: int = 0

@@ -46,7 +46,8 @@ def test_finds_the_exact_optimum_of_a_digit_cost():
         return np.abs(enc.encode(x) - target).sum(axis=1).astype(float)
 
     # Exploitation-heavy settings suit a separable cost.
-    r = acs_minimize(f, enc, AcsParams(ants=20, iterations=100, q0=0.9, rho=0.1, seed=3))
+    r = acs_minimize(f, enc, AcsParams(ants=20, iterations=100, q0=0.9, rho=0.1, beta=1.0,
+                                       heuristic='uniform', seed=3))
     np.testing.assert_allclose(r.x, opt[0], atol=1e-12)
     assert r.cost == 0.0
     assert r.evaluations == 20 * r.iterations

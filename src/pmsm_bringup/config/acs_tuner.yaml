@@ -38,11 +38,11 @@
     acs.ants: 20                           # colony size
     acs.iterations: 50                     # maximum iterations
     acs.q0: 0.5                            # exploitation probability
-    acs.beta: 1.0                          # heuristic weight
+    acs.beta: 2.0                          # heuristic weight
     acs.rho: 0.5                           # local evaporation
     acs.alpha: 0.1                         # global evaporation
     acs.tau0: 0.0                          # initial pheromone (0: automatic)
-    acs.heuristic: uniform                 # best | uniform
+    acs.heuristic: best                    # best | uniform
     acs.patience: 0                        # early stop after this many iterations without improvement (0: off)
     acs.tol: 1.0e-09                       # relative improvement that counts
     acs.seed: 0                            # random seed (deterministic for a seed)
