@@ -98,11 +98,12 @@ def bench_fuzzy(tables) -> dict:
     den = rng.uniform(-1, 1, B)
     out = np.empty((B, 3))
     fuzzy.fuzzy_kernel(tables.in_mf, tables.out_mf, tables.rules, en[:10], den[:10], out[:10])
-    best = np.inf
-    for _ in range(9):
+    runs = []
+    for _ in range(30):
         t0 = time.perf_counter()
         fuzzy.fuzzy_kernel(tables.in_mf, tables.out_mf, tables.rules, en, den, out)
-        best = min(best, time.perf_counter() - t0)
+        runs.append(time.perf_counter() - t0)
+    best = min(runs)
     nbest = np.inf
     for _ in range(3):
         t0 = time.perf_counter()
@@ -121,8 +122,10 @@ def bench_fuzzy(tables) -> dict:
     ts *= 1e-3
     return {
         'fuzzy_evals_per_s_batch10k': fig(B / best, '1/s', 'fuzzy_kernel, 3 outputs per '
-                                          'eval, exact centroid, one thread, best of 9; '
-                                          'goal >= 1e6'),
+                                          'eval, exact centroid, one thread, best of 30 '
+                                          f'(load avg {os.getloadavg()[0]:.1f}); goal >= 1e6'),
+        'fuzzy_evals_per_s_batch10k_median': fig(B / np.median(runs), '1/s', 'same, median '
+                                                 'of the 30 runs'),
         'fuzzy_numpy_evals_per_s_batch10k': fig(B / nbest, '1/s', 'baseline: '
                                                 'fuzzy_multipliers_numpy, same batch'),
         'fuzzy_eval_us_batch1': fig(_pct(ts, 50), 'us', 'fuzzy_kernel at batch 1 from '
