@@ -183,9 +183,11 @@ def identify_recorded(sess, bag: Path, timeout: float = 300.0) -> dict:
         c.set_parameters(plant, {'paused': False})
         ok, msg = c.trigger(f'{ident}/identify', timeout=timeout)
     finally:
-        c.set_parameters(plant, {'paused': True})
-        stop_recorder(sess, rec)
-        c.set_parameters(ctrl, {'mode': mode})
+        try:
+            c.set_parameters(plant, {'paused': True})
+        finally:
+            stop_recorder(sess, rec)
+    c.set_parameters(ctrl, {'mode': mode})
     return _json_answer(ok, msg, 'identification')
 
 

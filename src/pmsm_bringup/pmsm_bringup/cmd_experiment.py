@@ -101,32 +101,38 @@ def _recorder_spec(sess, bag: Path, topics: list[str] | None = None):
 
 
 def start_recorder(sess, bag: Path, topics: list[str], timeout: float = 30.0,
-                   record: list[str] | None = None):
+                   record: list[str] | None = None, snapshot: bool = False):
     """Start a recorder process on ``bag``; wait until it is matched on every topic.
 
     The recorder logs ``matched N publisher(s) on TOPIC`` from its subscriptions' matched
     events: that (in this instance's output) is the event waited for, since a subscription
     shown on the graph may not be matched to the publisher yet on a loaded machine, and the
-    graph may still list the previous recorder's subscriptions.
+    graph may still list the previous recorder's subscriptions. With ``snapshot`` it also
+    waits until the recorder has written the controller's parameter set into the bag.
     """
     import re
 
     c = sess.client
     spec = _recorder_spec(sess, bag, record)
     sess.sup.start(spec)
-    for t in topics:
-        rx = re.compile(rf'matched [1-9]\d* publisher\(s\) on {re.escape(c.full(t))}\b')
-        c.spin_until(lambda rx=rx: bool(rx.search(sess.sup.output(spec.name))), timeout,
-                     f'the recorder to match the publisher of {c.full(t)}')
+    waits = [(re.compile(rf'matched [1-9]\d* publisher\(s\) on {re.escape(c.full(t))}\b'),
+              f'the recorder to match the publisher of {c.full(t)}') for t in topics]
+    if snapshot:
+        waits.append((re.compile(r'recorded the \d+ parameters of '),
+                      "the recorder's snapshot of the controller's parameters"))
+    for rx, what in waits:
+        c.spin_until(lambda rx=rx: bool(rx.search(sess.sup.output(spec.name))), timeout, what)
     return spec
 
 
 def stop_recorder(sess, spec, drain: float = 0.5) -> int | None:
     """Let the recorder take what is in flight (``drain`` [s]), SIGINT it (it finalizes the
     bag), reap it, wait until it has left the graph. Returns its exit code."""
-    if sess.client is not None and drain > 0:
-        sess.client.spin(drain)
-    code = sess.sup.stop([spec.name]).get(spec.name)
+    try:
+        if sess.client is not None and drain > 0:
+            sess.client.spin(drain)
+    finally:  # even when the drain is cut short by a node dying: finalize the bag
+        code = sess.sup.stop([spec.name]).get(spec.name)
     if sess.client is not None:
         sess.client.wait_node_gone(spec.name, 5.0)
     return code
@@ -142,16 +148,15 @@ def _record_run(sess, drv, exp: Experiment, controller: dict, bag: Path, ctrl: s
     from .bag_mcap import BagError
     from .experiments import read_trace
 
-    drv.pause()
-    drv.wait_paused(10.0)
+    drv.prepare(controller)
     topics = [t.replace('fstpid_controller', ctrl) for t in LOOP_TOPICS]
     spec = start_recorder(sess, bag, topics,
                           record=[t.replace('fstpid_controller', ctrl)
-                                  for t in EXPERIMENT_TOPICS])
+                                  for t in EXPERIMENT_TOPICS], snapshot=True)
     rec_ok = False
     try:
         say(f'{name}: recording to {bag}')
-        drv.run([tuple(s) for s in exp.segments], exp.duration, controller, say)
+        drv.drive([tuple(s) for s in exp.segments], exp.duration, say)
         rec_ok = True
     finally:
         code = stop_recorder(sess, spec)
@@ -175,7 +180,7 @@ def _record_run(sess, drv, exp: Experiment, controller: dict, bag: Path, ctrl: s
 
 
 def run_one(sess, exp: Experiment, controller: dict, out: Path, name: str,
-            say=None, timeout: float = 120.0, retries: int = 1) -> dict:
+            say=None, timeout: float = 120.0, retries: int = 2) -> dict:
     """Run one experiment on a started :class:`~pmsm_bringup.cmd_launch.GraphSession`.
 
     Parameters

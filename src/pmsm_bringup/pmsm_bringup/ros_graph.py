@@ -8,7 +8,8 @@ dying mid-wait ends the wait at once (the supervisor's ``check`` raises).
 :class:`ExperimentDriver` runs one experiment on the graph by the deterministic lockstep
 protocol::
 
-    plant paused -> reset plant and controller -> set controller mode and gains
+    plant paused -> set controller mode and gains -> reset plant and controller
+    -> (the caller starts its recorder here)
     -> publish load and reference, wait for the controller's ~/state to show the reference
     -> pause_at = t_step (or the end) -> resume -> wait until the plant pauses itself
     -> publish the new load and reference, wait for ~/state -> pause_at = end -> resume
@@ -325,24 +326,30 @@ class ExperimentDriver:
         # spin lets the load torque arrive before the plant resumes.
         self.c.spin(0.05)
 
-    def run(self, segments: list[tuple[float, float, float | None]], duration: float,
-            controller_params: dict, progress: Callable[[str], None] | None = None) -> None:
-        """Run the experiment.
+    def prepare(self, controller_params: dict) -> None:
+        """Pause the plant, set the controller's parameters, reset plant and controller.
+
+        The parameters are set before the reset and before a recorder starts, so that the
+        law starts from its reset state under them and the recorder's parameter snapshot
+        already holds them (no parameter event inside the recorded run).
+        """
+        self.pause()
+        self.wait_paused(10.0)
+        self.c.set_parameters(self.plant, {'pause_at': -1.0})
+        self.c.set_parameters(self.controller, controller_params)
+        self.reset()
+
+    def drive(self, segments: list[tuple[float, float, float | None]], duration: float,
+              progress: Callable[[str], None] | None = None) -> None:
+        """Run the prepared experiment.
 
         Parameters
         ----------
         segments : list of (t_start [s], reference [rad/s], load [N m] or None)
             Piecewise-constant inputs; the first starts at 0.
         duration : float [s]
-        controller_params : dict
-            Set on the controller (mode, kp, ki, kd, ...) before the start.
         """
         say = progress or (lambda s: None)
-        self.pause()
-        self.wait_paused(10.0)
-        self.c.set_parameters(self.plant, {'pause_at': -1.0})
-        self.reset()
-        self.c.set_parameters(self.controller, controller_params)
         for i, (t0, ref, load) in enumerate(segments):
             if i > 0:
                 say(f'pause at {t0:.3f} s: reference {ref:.4g} rad/s, load {load}')
@@ -352,3 +359,9 @@ class ExperimentDriver:
             self.c.set_parameters(self.plant, {'paused': False})
             self.wait_paused()
         self.c.set_parameters(self.plant, {'pause_at': -1.0})
+
+    def run(self, segments: list[tuple[float, float, float | None]], duration: float,
+            controller_params: dict, progress: Callable[[str], None] | None = None) -> None:
+        """:meth:`prepare` then :meth:`drive`."""
+        self.prepare(controller_params)
+        self.drive(segments, duration, progress)

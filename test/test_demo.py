@@ -1,0 +1,54 @@
+"""The demo's whole path on a short horizon: graph up, identify, tune (PID, then FSTOPID with
+Ke and Kde), the experiments, the report; one new run folder; every process stopped."""
+
+from __future__ import annotations
+
+import json
+import re
+import uuid
+from pathlib import Path
+
+import pytest
+
+pytestmark = [pytest.mark.graph, pytest.mark.slow]
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+
+
+def test_demo_short_path(procs, tmp_path):
+    import sys
+
+    sys.path.insert(0, str(ROOT / 'src' / 'pmsm_bringup' / 'test'))
+    from graphkit import wait_gone
+
+    token = f'PMSM_TEST_TOKEN_{uuid.uuid4().hex}'
+    runs = tmp_path / 'runs'
+    p = procs.start(['pmsm', 'demo', '--short', '--tests', '2', '--runs', str(runs)],
+                    env={token: '1'})
+    assert p.popen.wait(400) == 0, p.output()
+    out = p.output()
+    for phase in ('graph ready', 'identify:', 'tune: ACS on the PID gains',
+                  'tune: ACS on Kp, Ki, Kd, Ke, Kde', 'test2_pid:', 'test2_fstpid:',
+                  'test2_fstpid_acs:', 'report:', 'graph stopped'):
+        assert phase in out, (phase, out)
+    assert wait_gone(token, 10) == []
+    (run,) = list(runs.iterdir())
+    assert re.fullmatch(r'\d{8}T\d{6}Z', run.name)
+    meta = json.loads((run / 'run.json').read_text())
+    assert meta['errors'] == [] and meta['short'] is True
+    ident = json.loads((run / 'identify.json').read_text())
+    assert ident['best'] and ident['den'][0] == 1.0
+    tune = json.loads((run / 'tune_pid.json').read_text())
+    assert set(tune['gains']) == {'kp', 'ki', 'kd'} and tune['history']
+    tune_f = json.loads((run / 'tune_fstpid.json').read_text())
+    assert {'ke', 'kde'} <= set(tune_f['gains'])
+    for v in ('pid', 'fstpid', 'fstpid_acs'):
+        res = json.loads((run / 'experiments' / f'test2_{v}' / 'result.json').read_text())
+        assert res['samples'] == 1000 and set(res['metrics']) >= {'rise_time', 'iae'}
+        assert (run / 'experiments' / f'test2_{v}' / 'bag' / 'metadata.yaml').is_file()
+    assert (run / 'identification' / 'bag' / 'metadata.yaml').is_file()
+    report = (run / 'report.md').read_text()
+    assert '## 5. The paper\'s claim, measured' in report
+    assert (run / 'figures' / 'test2_speed.png').is_file()
+    assert (run / 'figures' / 'test2_u.png').is_file()
