@@ -211,7 +211,7 @@ def run_tune(args) -> int:
     gains = ', '.join(f'{k}={v:.6g}' for k, v in res.gains.items())
     print(f'gains (topic units): {gains}')
     print(f'cost ({tuner.cost_spec.kind}): {res.cost:.6g}   J1 (eq. 4): '
-          f'{"inf (all targets met)" if out["j1"] is None else format(out["j1"], ".6g")}')
+          f'{"undefined (denominator <= 0)" if out["j1"] is None else format(out["j1"], ".6g")}')
     print(f'metrics: {_fmt_metrics(out["metrics"])}')
     print(f'{res.evaluations} evaluations in {res.iterations} iterations, '
           f'{res.seconds:.3f} s{" (stopped early)" if res.stopped_early else ""}')
