@@ -1,6 +1,3 @@
-import os
-from glob import glob
-
 from setuptools import find_packages, setup
 
 package_name = 'pmsm_acs_tuner'
@@ -18,7 +15,8 @@ setup(
     zip_safe=True,
     maintainer='pmsm servo-drive maintainers',
     maintainer_email='pmsm-drive@example.org',
-    description='Batched closed-loop simulation, step metrics, costs and the Ant Colony System PID tuner; node acs_tuner.',
+    description=('Batched closed-loop simulation, step metrics, costs and the Ant Colony System '
+                 'PID tuner; node acs_tuner.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

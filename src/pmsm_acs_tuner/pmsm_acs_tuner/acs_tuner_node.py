@@ -137,8 +137,8 @@ class AcsTunerNode(Node):
         self.declare_parameter('controller_node', 'fstpid_controller', _descriptor(
             'controller node whose kp, ki, kd (ke, kde) are set', d.PARAMETER_STRING))
         self.declare_parameter('controller_timeout', 5.0, _descriptor(
-            'seconds to wait for the controller parameter service', d.PARAMETER_DOUBLE,
-            0.0, 600.0))
+            'seconds to wait for the controller parameter service and its answer',
+            d.PARAMETER_DOUBLE, 0.1, 600.0))
         self.declare_parameter('target', 'pid', _descriptor(
             'pid: tune kp, ki, kd; fstpid: also the fuzzy normalizing gains ke, kde',
             d.PARAMETER_STRING))
@@ -220,7 +220,7 @@ class AcsTunerNode(Node):
         done = threading.Event()
         fut = client.call_async(req)
         fut.add_done_callback(lambda _f: done.set())
-        if not done.wait(timeout if timeout > 0 else None):
+        if not done.wait(timeout):
             client.remove_pending_request(fut)
             return False, f'controller {name!r} did not answer in {timeout} s'
         res = fut.result()
