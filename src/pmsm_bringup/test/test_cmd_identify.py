@@ -131,3 +131,29 @@ def test_too_little_excitation_is_bad_input(capsys, tmp_path):
     _one_line_error(code, err, 'too little excitation')
     code, _, err = _run(capsys, '--bag', bag, '--structures', 'q9')
     _one_line_error(code, err, 'unknown model structure')
+
+
+def test_reads_bags_of_the_project_recorder_writer(tmp_path):
+    """bagread reads what pmsm_bringup.bag_mcap.BagWriter (the recorder's writer) writes."""
+    from pmsm_bringup.bag_mcap import BagWriter
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    T = store.types
+    js, f64 = 'sensor_msgs/msg/JointState', 'std_msgs/msg/Float64'
+    w = BagWriter(tmp_path / 'bag')
+    w.add_topic('/pmsm/speed', js)
+    w.add_topic('/pmsm/voltage_command', f64)
+    for k in range(50):
+        st = T['builtin_interfaces/msg/Time'](sec=0, nanosec=k * 1_000_000)
+        m = T[js](header=T['std_msgs/msg/Header'](stamp=st, frame_id=''), name=['motor'],
+                  position=np.zeros(1), velocity=np.array([float(k)]), effort=np.zeros(0))
+        w.write('/pmsm/speed', store.serialize_cdr(m, js), 10**9 + k * 10**6)
+        w.write('/pmsm/voltage_command', store.serialize_cdr(T[f64](data=k * 0.01), f64),
+                10**9 + k * 10**6 + 300_000)
+    w.close()
+    s = bagread.read_series(tmp_path / 'bag', ['/pmsm/speed', '/pmsm/voltage_command'])
+    np.testing.assert_allclose(s['/pmsm/speed'].value, np.arange(50.0))
+    np.testing.assert_allclose(s['/pmsm/speed'].stamp, np.arange(50) * 1e-3)
+    u, y, _ = bagread.hold_align(s['/pmsm/voltage_command'], s['/pmsm/speed'])
+    np.testing.assert_allclose(u, np.arange(50) * 0.01)
