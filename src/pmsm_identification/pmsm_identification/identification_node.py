@@ -43,6 +43,7 @@ from __future__ import annotations
 import concurrent.futures
 import json
 import math
+import sys
 import threading
 import time
 import traceback
@@ -50,6 +51,7 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
+import rclpy.exceptions
 from rcl_interfaces.msg import (
     FloatingPointRange,
     IntegerRange,
@@ -582,7 +584,11 @@ def main(args=None) -> None:
     rclpy.init(args=args)
     node = None
     try:
-        node = IdentificationNode()
+        try:
+            node = IdentificationNode()
+        except (ValueError, rclpy.exceptions.InvalidParameterValueException) as e:
+            print(f'identification: {e}', file=sys.stderr)
+            raise SystemExit(2) from None
         # The service callback is a coroutine and the fit runs in a worker thread, so one
         # thread serves the loop (the configuration the node tests run).
         ex = SingleThreadedExecutor()

@@ -54,3 +54,11 @@ def test_identify_on_lockstep_sim_plant(procs, ros, tmp_path):
     r = ros.call(cli, GetParameters.Request(names=['mode']), timeout=10.0)
     assert r is not None and r.values[0].string_value == 'pid'
     assert 'Traceback' not in ident.output()
+
+
+def test_bad_parameter_at_start_exits_2(procs):
+    p = procs.start(['identification', '--ros-args', '-p', 'structures:=[q9]'],
+                    name='identification')
+    assert p.popen.wait(60) == 2
+    out = p.output()
+    assert 'unknown model structure' in out and 'Traceback' not in out
