@@ -161,7 +161,7 @@ def _tune(c, tuner: str, progress: _ProgressLog, params: dict, what: str) -> dic
     return res
 
 
-def identify_recorded(sess, bag: Path, timeout: float = 300.0) -> dict:
+def identify_recorded(sess, bag: Path, timeout: float = 300.0, say=None) -> dict:
     """Call ``identification/identify`` with the run recorded into ``bag``; returns its JSON.
 
     The record starts at rest: the plant is paused and reset and the controller set off (so
@@ -179,6 +179,8 @@ def identify_recorded(sess, bag: Path, timeout: float = 300.0) -> dict:
         raise GraphError(f'{plant}/reset failed: {msg}')
     c.set_parameters(ctrl, {'mode': 'off'})
     rec = _record(sess, bag)
+    if say:
+        say(f'identify: recording to {bag}')
     try:
         c.set_parameters(plant, {'paused': False})
         ok, msg = c.trigger(f'{ident}/identify', timeout=timeout)
@@ -259,7 +261,7 @@ def run_demo(args: argparse.Namespace) -> int:
         # -- identification ---------------------------------------------------------------
         t0 = time.monotonic()
         say('identify: chirp, fit, validation ...')
-        idres = identify_recorded(sess, ident_dir / 'bag')
+        idres = identify_recorded(sess, ident_dir / 'bag', say=say)
         (run / 'identify.json').write_text(json.dumps(idres, indent=2) + '\n')
         phase('identify', t0)
         say(f'identify: {idres.get("best")} num={idres.get("num")} den={idres.get("den")}')

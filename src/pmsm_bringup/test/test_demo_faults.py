@@ -30,7 +30,7 @@ def test_identification_dying_stops_the_demo(procs, tmp_path):
     token = f'PMSM_TEST_TOKEN_{uuid.uuid4().hex}'
     runs = tmp_path / 'runs'
     p = procs.start(['pmsm', 'demo', '--short', '--runs', str(runs)], env={token: '1'})
-    assert p.wait_for(r'identify: chirp', 120), p.output()
+    assert p.wait_for(r'identify: recording to', 120), p.output()
     pids = dict(re.findall(r'(\w+)\[(\d+)\]', p.output()))
     os.kill(int(pids['identification']), signal.SIGKILL)
     assert p.popen.wait(120) == 1, p.output()
