@@ -127,14 +127,13 @@ def start_recorder(sess, bag: Path, topics: list[str], timeout: float = 30.0,
 
 def stop_recorder(sess, spec, drain: float = 0.5) -> int | None:
     """Let the recorder take what is in flight (``drain`` [s]), SIGINT it (it finalizes the
-    bag), reap it, wait until it has left the graph. Returns its exit code."""
+    bag) and reap it. Returns its exit code. (The next recorder is awaited on its own matched
+    events, so the graph's stale entries of this one do not matter.)"""
     try:
         if sess.client is not None and drain > 0:
             sess.client.spin(drain)
     finally:  # even when the drain is cut short by a node dying: finalize the bag
         code = sess.sup.stop([spec.name]).get(spec.name)
-    if sess.client is not None:
-        sess.client.wait_node_gone(spec.name, 5.0)
     return code
 
 
