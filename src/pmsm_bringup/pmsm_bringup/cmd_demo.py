@@ -193,7 +193,27 @@ def identify_recorded(sess, bag: Path, timeout: float = 300.0, say=None) -> dict
     return _json_answer(ok, msg, 'identification')
 
 
+def _prewarm() -> None:
+    """Import the heavy modules of the later phases while the graph starts (seconds each on
+    a busy machine: scipy.signal, matplotlib, python-control, the bag type store)."""
+    try:
+        import matplotlib
+
+        matplotlib.use('Agg')
+        import control  # noqa: F401
+        import matplotlib.pyplot  # noqa: F401
+        import pmsm_acs_tuner.metrics  # noqa: F401
+        import pmsm_daq_bridge.plant  # noqa: F401
+        from rosbags.typesys import Stores, get_typestore
+
+        get_typestore(Stores.ROS2_JAZZY)
+    except Exception:  # noqa: BLE001 - only a head start; the phases import what they need
+        pass
+
+
 def run_demo(args: argparse.Namespace) -> int:
+    import threading
+
     from .cmd_experiment import run_one
     from .cmd_launch import GraphSession, parse_sets
     from .experiments import NORMAL_LOAD, make_experiment
@@ -237,6 +257,7 @@ def run_demo(args: argparse.Namespace) -> int:
     spv = float(sess.cfg.common.get('speed_per_volt', 10 * math.pi))
     meta['speed_per_volt'] = spv
     raise_on_termination()
+    threading.Thread(target=_prewarm, name='prewarm', daemon=True).start()
     rc = 0
     t_all = time.monotonic()
 

@@ -151,6 +151,8 @@ def _fmt(v, digits: int = 4) -> str:
     if isinstance(v, (int, float)):
         if not math.isfinite(v):
             return 'n/a'
+        if abs(v) < 1e-9:
+            return '0'
         return f'{v:.{digits}g}'
     return str(v)
 
