@@ -13,6 +13,8 @@ Sampling period: ``dt_k = stamp_k - stamp_{k-1}`` (so wall and lockstep/sim time
 Bad input: a NaN/inf speed or reference is ignored and counted; the speed sample is still
 answered, with the held last command. No valid speed for ``stale_timeout`` [s] -> one 0 V
 command and the stale flag; when valid samples return the law restarts bumplessly from 0 V.
+Under ``use_sim_time`` (a lockstep plant) the watchdog measures simulated time, so a paused plant
+never makes the controller stale.
 
 ``~/state`` (std_msgs/Float64MultiArray, one row, field names comma-separated in
 ``layout.dim[0].label``): see STATE_FIELDS. Published every ``state_decimation`` samples and
@@ -124,7 +126,11 @@ class FstpidController(Node):
         self._warm_up()
         self.reference = 0.0
         self.last_stamp: float | None = None
-        self.last_valid_mono = time.monotonic()
+        # The stale watchdog runs on the node's clock: wall (monotonic) time, or simulated time
+        # under use_sim_time (a lockstep plant): a paused or waiting plant stops /clock, so it
+        # never makes the controller stale, and no unsolicited 0 V answers a pending sample.
+        self._sim_time = bool(self.get_parameter('use_sim_time').value)
+        self.last_valid_mono = self._now()
         self.stale = False
         self.resume = False
         self.count = 0
@@ -263,7 +269,7 @@ class FstpidController(Node):
                     dt = nominal
                     self.dt_guarded += 1
             self.last_stamp = stamp
-            self.last_valid_mono = time.monotonic()
+            self.last_valid_mono = self._now()
             self.last_dt, self.last_speed, self.last_t = dt, y, stamp
             self._r[0], self._y[0], self._dt[0] = self.reference, y, dt
             if self.stale or self.resume:
@@ -296,10 +302,16 @@ class FstpidController(Node):
         if self.count % self._values['state_decimation'] == 0:
             self._publish_state()
 
+    def _now(self) -> float:
+        """Watchdog time [s]: the ROS clock under use_sim_time, else monotonic wall time."""
+        if self._sim_time:
+            return self.get_clock().now().nanoseconds * 1e-9
+        return time.monotonic()
+
     def _watchdog(self) -> None:
         if self.stale or self.last_stamp is None and self.count == 0:
             return
-        if time.monotonic() - self.last_valid_mono > self._values['stale_timeout']:
+        if self._now() - self.last_valid_mono > self._values['stale_timeout']:
             self.stale = True
             self.state[0, law.S_U] = 0.0
             self.state[0, law.S_DF] = 0.0

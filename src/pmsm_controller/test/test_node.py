@@ -185,6 +185,34 @@ def test_stale_watchdog_zero_volts_then_bumpless_return(ros):
     assert 0.0 <= u <= 20.0 * 15.0 * 1e-3 + 1e-9
 
 
+def test_stale_watchdog_follows_sim_time_under_use_sim_time(ros):
+    """A lockstep plant that pauses stops /clock: no stale 0 V until sim time moves on."""
+    from rosgraph_msgs.msg import Clock
+
+    rig = Rig(ros, kp=0.1, ki=20.0, stale_timeout=0.2, use_sim_time=True)
+    pub_clock = rig.h.create_publisher(Clock, '/clock', 10)
+    assert ros.spin_until(lambda: pub_clock.get_subscription_count() > 0, 5.0)
+
+    def clock(t: float) -> None:
+        msg = Clock()
+        msg.clock.sec = int(t)
+        msg.clock.nanosec = int(round((t - int(t)) * 1e9))
+        pub_clock.publish(msg)
+
+    rig.ref(20.0)
+    for k in range(30):
+        clock(k * 1e-3)
+        u = rig.send(5.0)
+    assert u > 1.0
+    n = len(rig.cmds)
+    ros.spin_for(0.6)                       # three stale_timeouts of wall time, clock frozen
+    assert len(rig.cmds) == n and rig.states[-1]['stale'] == 0.0
+    clock(0.5)                              # sim time moves past the timeout, no sample
+    assert ros.spin_until(lambda: len(rig.cmds) > n, 2.0)
+    assert rig.cmds[-1] == 0.0
+    assert ros.spin_until(lambda: rig.states[-1]['stale'] == 1.0, 1.0)
+
+
 def test_reset_service(ros):
     rig = Rig(ros, kp=0.0, ki=50.0)
     rig.ref(20.0)
