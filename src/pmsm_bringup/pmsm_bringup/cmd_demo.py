@@ -357,6 +357,9 @@ def run_demo(args: argparse.Namespace) -> int:
         phase('report', t0)
         (run / 'run.json').write_text(json.dumps(meta, indent=2) + '\n')
         say(f'report: {path}')
+        text = path.read_text()
+        if "## 5. The paper's claim, measured" in text:
+            print(text[text.index("## 5. The paper's claim, measured"):].rstrip())
     except Exception as exc:  # noqa: BLE001 - the report must not hide the run's own status
         print(f'pmsm demo: report failed: {type(exc).__name__}: {exc}', file=sys.stderr)
         rc = rc or 1
