@@ -220,6 +220,28 @@ def _plot_tests(run: Path, figs: Path, exps: dict, spv: float) -> dict:
             fig.savefig(figs / name, dpi=110)
             plt.close(fig)
             names[kind] = name
+        fz = [(v, tr) for v, (_res, tr) in have if v != 'pid' and 'kp_eff' in tr.state]
+        pid = exps.get(f'test{n}_pid')
+        if fz and pid is not None and pid[1] is not None:
+            base = pid[1].state
+            lo, hi = (exp.t_step - 0.02, exp.t_step + 0.3)
+            fig, axes = plt.subplots(1, 3, figsize=(12, 3.2))
+            for ax, key in zip(axes, ('kp_eff', 'ki_eff', 'kd_eff'), strict=True):
+                for v, tr in [('pid', pid[1]), *fz]:
+                    st = tr.state if v != 'pid' else base
+                    if key not in st:
+                        continue
+                    sel = (st['t'] >= lo) & (st['t'] <= hi)
+                    ax.step(st['t'][sel], st[key][sel], where='post', color=colors[v],
+                            lw=1.0, label=LABELS[v])
+                ax.set_title(key.replace('_eff', ' (effective)'), fontsize=9)
+                ax.set_xlabel('time [s]')
+                ax.grid(alpha=0.3)
+            axes[0].legend(fontsize=7)
+            fig.tight_layout()
+            names['gains'] = f'test{n}_gains.png'
+            fig.savefig(figs / names['gains'], dpi=110)
+            plt.close(fig)
         out[n] = names
     return out
 
@@ -436,6 +458,10 @@ def write_report(run: Path | str, ts: float = 1e-3, speed_per_volt: float = 10 *
         if n in plots:
             w(f'![speed, test {n}](figures/{plots[n]["speed"]})\n')
             w(f'![controller output, test {n}](figures/{plots[n]["u"]})\n')
+            if 'gains' in plots[n]:
+                w('Effective gains (eq. 7: Kp Kp1, Ki Ki1, Kd Kd1) after the step, from the '
+                  "controller's `~/state` (every 10th sample):\n")
+                w(f'![effective gains, test {n}](figures/{plots[n]["gains"]})\n')
         rows = {}
         for v in VARIANTS:
             rt = exps.get(f'test{n}_{v}')

@@ -21,7 +21,8 @@ search (8, 16, 32, ... samples) and then bisection. The
 band is held for ``hold`` seconds after ``N`` only (``M = N + hold / Ts``): fewer constraints
 than "settled until the end of the test", hence still a valid lower bound, and a small LP.
 The result is ``N Ts`` [s]: the time-optimal settling time, the bound every controller's
-measured settling time is compared with.
+measured settling time is compared with. The input returned is, among those settling at
+``N``, the one of least total variation (a second LP), so that a plot of it is readable.
 """
 
 from __future__ import annotations
@@ -64,6 +65,26 @@ class TimeOptimalResult:
         st = self.settling_time
         return {'settling_time': st if math.isfinite(st) else None, 'ts': self.ts,
                 'lp_solves': self.lp_solves}
+
+
+def _smoothest(h, free, n: int, n_hold: int, r: float, tol: float, lo: float, hi: float):
+    """Among the inputs settling at ``n``, the one of least total variation
+    ``sum |u[k+1] - u[k]|`` (the feasibility LP returns an arbitrary, chattering vertex)."""
+    m = n + n_hold
+    idx = np.arange(n, m)
+    phi = h[idx[:, None] - np.arange(m)[None, :]]
+    phi[idx[:, None] < np.arange(m)[None, :]] = 0.0
+    d = np.zeros((m - 1, m))
+    d[np.arange(m - 1), np.arange(m - 1)] = -1.0
+    d[np.arange(m - 1), np.arange(1, m)] = 1.0
+    eye = np.eye(m - 1)
+    z = np.zeros((phi.shape[0], m - 1))
+    a_ub = np.block([[phi, z], [-phi, z], [d, -eye], [-d, -eye]])
+    b_ub = np.concatenate([r + tol - free[idx], -(r - tol) + free[idx], np.zeros(2 * (m - 1))])
+    c = np.concatenate([np.zeros(m), np.ones(m - 1)])
+    bounds = [(lo, hi)] * m + [(0.0, None)] * (m - 1)
+    res = scipy.optimize.linprog(c, A_ub=a_ub, b_ub=b_ub, bounds=bounds, method='highs')
+    return res.x[:m] if res.status == 0 else None
 
 
 def time_optimal_settling(num, den, ts: float, r: float, y0: float = 0.0,
@@ -166,7 +187,10 @@ def time_optimal_settling(num, den, ts: float, r: float, y0: float = 0.0,
             b = mid
         else:
             a = mid
-    u = feasible(b)
+    u = _smoothest(h, free, b, n_hold, r, tol, lo, hi)
+    if u is None:  # numerically borderline: keep the vertex the search found
+        u = feasible(b)
+    solves += 1
     m = u.size
     phi = h[np.arange(m)[:, None] - np.arange(m)[None, :]]
     phi[np.arange(m)[:, None] < np.arange(m)[None, :]] = 0.0
