@@ -252,8 +252,13 @@ class RecorderNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
+    import faulthandler
+    import signal
+
+    faulthandler.register(signal.SIGUSR1)   # `kill -USR1 PID` prints every thread's stack
     rclpy.init(args=args)
     node = None
+    ex = None
     code = 0
     try:
         node = RecorderNode()
@@ -272,6 +277,10 @@ def main(args: list[str] | None = None) -> None:
         pass
     finally:
         if node is not None:
+            # stop taking messages first, then complete the bag
+            if ex is not None:
+                ex.remove_node(node)
+                ex.shutdown(timeout_sec=1.0)
             if not node.close() or node.failed:
                 code = 1
             node.destroy_node()
