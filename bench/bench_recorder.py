@@ -158,7 +158,17 @@ def _run_load(rate: float, duration: float, target: str, tmp: Path, tag: str) ->
         res = json.loads(load.stdout.strip().splitlines()[-1])
     finally:
         os.killpg(proc.pid, signal.SIGINT)
-        proc.wait(120)
+        try:
+            proc.wait(120)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGUSR1)     # thread stacks into the log
+            time.sleep(1)
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(10)
+            keep = Path(tempfile.gettempdir()) / f'bench_recorder_{tag}_hung.log'
+            keep.write_text(log.read_text(errors='replace'))
+            raise RuntimeError(f'{target} did not stop within 120 s of SIGINT (log: {keep})') \
+                from None
     published = res['per_topic'] * len(TOPICS)
     if target == 'recorder':
         info = yaml.safe_load((bag / 'metadata.yaml').read_text())
