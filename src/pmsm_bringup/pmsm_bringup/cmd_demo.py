@@ -51,7 +51,8 @@ DEMO = {
 # --short: the same path on small horizons (seconds of simulated time, a small colony).
 SHORT = {
     'identification': {'chirp.duration': 1.0, 'validation.duration': 0.25,
-                       'settle_time': 0.1, 'structures': ['p1', 'p2']},
+                       'validation.signals': ['step'], 'settle_time': 0.1,
+                       'structures': ['p1', 'p2']},
     'acs_tuner': {'acs.ants': 6, 'acs.iterations': 4},
     'duration': 1.0,
     't_step': 0.5,

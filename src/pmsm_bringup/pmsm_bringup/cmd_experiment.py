@@ -147,6 +147,7 @@ def _record_run(sess, drv, exp: Experiment, controller: dict, bag: Path, ctrl: s
     from .bag_mcap import BagError
     from .experiments import read_trace
 
+    period = 1.0 / float(sess.client.get_parameters(drv.plant, ['rate_hz'])['rate_hz'])
     drv.prepare(controller)
     topics = [t.replace('fstpid_controller', ctrl) for t in LOOP_TOPICS]
     spec = start_recorder(sess, bag, topics,
@@ -168,13 +169,18 @@ def _record_run(sess, drv, exp: Experiment, controller: dict, bag: Path, ctrl: s
         trace = read_trace(bag, sess.cfg.namespace, ctrl)
     except BagError as exc:
         raise GraphError(f'{name}: {exc}') from None
-    trace.t = trace.t - trace.t[0]
-    ts = trace.ts
-    expected = int(round(exp.duration / ts)) if ts > 0 else 0
-    if trace.t.size != expected or not np.all(np.isfinite(trace.u)):
-        missing_u = int((~np.isfinite(trace.u)).sum())
-        raise _Incomplete(f'the bag holds {trace.t.size} speed samples of {expected} and '
-                          f'{trace.t.size - missing_u} commands')
+    # Sample n is taken at n Ts of plant time (the plant counts samples, and stops counting
+    # while paused); in lockstep that is the stamp, on the wall clock the stamps also hold the
+    # pauses, so the time axis is the sample index.
+    trace.t = np.arange(trace.t.size) * period
+    expected = int(round(exp.duration / period))
+    n, nc = trace.t.size, trace.n_commands
+    lockstep = sess.clock == 'lockstep'
+    # (wall clock: sim_plant skips the sample at a pause_at instant, one per mid-run pause)
+    ok = (n == expected and nc == n) if lockstep else \
+        (expected - (len(exp.segments) - 1) <= n <= expected and nc >= n - 2)
+    if not ok:
+        raise _Incomplete(f'the bag holds {n} speed samples of {expected} and {nc} commands')
     return trace
 
 
@@ -245,7 +251,9 @@ def run_one(sess, exp: Experiment, controller: dict, out: Path, name: str,
         'gains': {k: controller[k] for k in ('kp', 'ki', 'kd', 'ke', 'kde') if k in controller},
         'metrics': {k: metrics[k] for k in METRIC_KEYS},
         'samples': int(trace.t.size),
-        'u_range': [float(trace.u.min()), float(trace.u.max())],
+        'u_range': ([float(np.nanmin(trace.u)), float(np.nanmax(trace.u))]
+                    if np.isfinite(trace.u).any() else None),
+        'clock': sess.clock,
         'experiment': exp.to_dict(),
         'bag': str(bag),
         'incomplete_attempts': attempts,

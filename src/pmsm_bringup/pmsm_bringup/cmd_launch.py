@@ -79,6 +79,7 @@ class GraphSession:
                  overrides: dict | None = None, say=None, ready_timeout: float | None = None,
                  nodes: list[str] | None = None) -> None:
         self.cfg = load_graph_config(config)
+        self.clock = 'wall' if hardware else clock
         self.log_dir = Path(log_dir)
         self.specs = node_specs(self.cfg, self.log_dir, clock=clock, hardware=hardware,
                                 record=record, overrides=overrides)

@@ -157,6 +157,8 @@ class Trace:
         Load torque in force (NaN where none was recorded).
     state : dict of ndarray
         The controller's ``~/state`` fields, on their own time base ``state['t']``.
+    n_commands : int
+        How many commands the bag held (-1: unknown).
     """
 
     t: np.ndarray
@@ -165,6 +167,7 @@ class Trace:
     u: np.ndarray
     load: np.ndarray
     state: dict = field(default_factory=dict)
+    n_commands: int = -1
 
     @property
     def ts(self) -> float:
@@ -245,12 +248,19 @@ def read_trace(bag: Path | str, namespace: str = '/pmsm',
         k = np.searchsorted(np.asarray(speed_log), np.asarray(cmd_log), side='right') - 1
         ok = k >= 0
         u[k[ok]] = np.asarray(cmd_v)[ok]
+        # the command in force at each sample: hold the last one (wall clock: a late answer
+        # acts one period later)
+        idx = np.where(np.isfinite(u), np.arange(u.size), 0)
+        np.maximum.accumulate(idx, out=idx)
+        u = np.where(np.isfinite(u[idx]), u[idx], u)
     state = {}
     if st_rows and st_fields:
         arr = np.vstack(st_rows)
         state = {f: arr[:, i] for i, f in enumerate(st_fields)}
-    return Trace(np.asarray(speed_t), np.asarray(speed_v), np.asarray(ref), u,
-                 np.asarray(load), state)
+    tr = Trace(np.asarray(speed_t), np.asarray(speed_v), np.asarray(ref), u,
+               np.asarray(load), state)
+    tr.n_commands = len(cmd_v)
+    return tr
 
 
 def experiment_metrics(exp: Experiment, t, y, ss_window: float = 0.1) -> dict:
