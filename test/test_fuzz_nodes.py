@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -211,3 +211,111 @@ def test_plant_parameters(ros, stop_plant, sets, atomic):
     assert rig.alive(), 'the plant stopped publishing'
     assert not rig.watch.applied_outside(start=a0), rig.watch.applied_outside(start=a0)[:5]
     assert rig.params.get(['u_min', 'u_max']) == {'u_min': U_MIN, 'u_max': U_MAX}
+
+
+# --------------------------------------------------------------------------- tuner
+
+
+class TunerRig:
+    """The tuner on its own multi-threaded executor (as in its main), the controller and a
+    probe on the fixture's executor, all on the fixture's private context."""
+
+    def __init__(self, ros) -> None:
+        import threading
+
+        from pmsm_acs_tuner.acs_tuner_node import AcsTunerNode
+        from pmsm_controller.fstpid_controller_node import FstpidController
+        from rclpy.executors import MultiThreadedExecutor
+
+        self.ros = ros
+        self.ctl = ros.add(FstpidController(context=ros.context, namespace='/pmsm'))
+        self.tuner = AcsTunerNode(context=ros.context, namespace='/pmsm', parameter_overrides=[
+            Parameter('acs.ants', value=2), Parameter('acs.iterations', value=1),
+            Parameter('loop.horizon', value=0.05), Parameter('controller_timeout', value=2.0)])
+        self.ex = MultiThreadedExecutor(num_threads=3, context=ros.context)
+        self.ex.add_node(self.tuner)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+        self.h = ros.node('fuzz_tuner_probe')
+        self.params = ParamClient(self.h, '/pmsm/acs_tuner', ros.spin_until)
+        self.ctl_params = ParamClient(self.h, '/pmsm/fstpid_controller', ros.spin_until)
+        from std_srvs.srv import Trigger
+
+        self.tune_cli = self.h.create_client(Trigger, '/pmsm/acs_tuner/tune')
+        self.names = _names(self.tuner)
+        self.successes = 0
+
+    def _spin(self) -> None:
+        while not self.stop.is_set() and self.ros.context.ok():
+            self.ex.spin_once(timeout_sec=0.05)
+
+    def tune(self):
+        from std_srvs.srv import Trigger
+
+        return self.ros.call(self.tune_cli, Trigger.Request(), 60.0)
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(5.0)
+        self.ex.remove_node(self.tuner)
+        self.tuner.destroy_node()
+        self.ex.shutdown(timeout_sec=1.0)
+
+
+@pytest.fixture
+def tuner_rig(ros):
+    rig = TunerRig(ros)
+    yield rig
+    rig.close()
+
+
+model_coeffs = st.lists(st.one_of(floats, st.sampled_from([0.0, 673556.0, 92.0, 22044.0])),
+                        min_size=0, max_size=4)
+
+
+@settings(max_examples=12, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(st.lists(st.tuples(st.integers(0, 1000), values), min_size=0, max_size=3),
+       model_coeffs, model_coeffs)
+@example([], [673556.0], [1.0, 92.0, 22044.0])       # Table 1: a tune that runs and applies
+@example([], [math.nan], [1.0, 92.0, 22044.0])
+@example([], [673556.0], [1.0, -92.0, 22044.0])     # unstable
+def test_tuner_parameters_and_tune(ros, tuner_rig, sets, num, den):
+    import json
+
+    rig = tuner_rig
+    asked = {rig.names[i % len(rig.names)]: v for i, v in sets}
+    asked.update({'model.num': [float(x) for x in num] or [0.0],
+                  'model.den': [float(x) for x in den] or [0.0]})
+    for name, value in asked.items():          # one by one: each refusal must say why
+        _check_results(rig.params.set({name: value}), [(name, value)])
+    rig.params.set_atomically({'acs.ants': 2, 'acs.iterations': 1, 'loop.horizon': 0.05,
+                               'loop.ts': 0.001})        # keep every tune short
+    gains_before = rig.ctl_params.get(['kp', 'ki', 'kd'])
+    res = rig.tune()
+    assert res is not None, 'the tuner did not answer'
+    body = json.loads(res.message)
+    gains_after = rig.ctl_params.get(['kp', 'ki', 'kd'])
+    if res.success:
+        assert body['applied'] and all(math.isfinite(g) and g >= 0 for g in gains_after.values())
+        tuner_rig.successes += 1
+    else:
+        assert body.get('reason', '').strip(), body
+        assert gains_after == gains_before, 'a failed tune changed the gains'
+
+
+def test_tuner_table1_tune_applies_gains(ros, tuner_rig):
+    """The success branch above is real: a tune on the Table 1 model sets the gains."""
+    import json
+
+    rig = tuner_rig
+    assert all(r.successful for r in rig.params.set({'model.num': [673556.0],
+                                                     'model.den': [1.0, 92.0, 22044.0]}))
+    before = rig.ctl_params.get(['kp', 'ki', 'kd'])
+    res = rig.tune()
+    assert res is not None and res.success, res
+    body = json.loads(res.message)
+    after = rig.ctl_params.get(['kp', 'ki', 'kd'])
+    assert after == pytest.approx({k: body['gains'][k] for k in ('kp', 'ki', 'kd')})
+    assert after != before
