@@ -32,6 +32,7 @@ from dataclasses import dataclass, fields
 
 import numba
 import numpy as np
+from pmsm_controller.fuzzy import partition_mask
 from pmsm_controller.rules import FuzzyTables, load_rules
 from pmsm_identification.lti import DiscreteModel, discretize, validate_tf
 from scipy.signal import BadCoefficients
@@ -41,7 +42,7 @@ from pmsm_controller import law
 from .metrics import StepMetrics
 
 __all__ = ['GAIN_NAMES', 'ClosedLoop', 'LoopSpec', 'SimResult', 'validate_model',
-           'closed_loop_kernel']
+           'closed_loop_kernel', 'closed_loop_kernel_parallel']
 
 GAIN_NAMES = {'pid': ('kp', 'ki', 'kd'), 'fstpid': ('kp', 'ki', 'kd', 'ke', 'kde')}
 
@@ -193,10 +194,126 @@ class SimResult:
     u: np.ndarray | None = None
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model='numpy', inline='always')
+def _candidate(b, ad, bd, cd, params, opts, in_mf, out_mf, rules, r, dist, ts, r_final, y0,
+               band, k_exit, x, state, acc, y_out, u_out, part, t, xl, xn, h, xs,
+               res, fuzzy) -> None:
+    # One candidate over the whole horizon; its plant state lives in ``xl`` / ``xn``, its law
+    # state in ``state[b]`` (one contiguous row), metrics in locals.
+    n = r.shape[0]
+    nx = ad.shape[0]
+    record = y_out.shape[0] == params.shape[0]
+    amp = r_final - y0
+    lim = band * abs(amp)
+    inf = np.inf
+    p = params[b]
+    o = opts[b]
+    s = state[b]
+    umin = p[law.P_UMIN]
+    umax = p[law.P_UMAX]
+    a, g = law.law_coefficients(p, ts)
+    for i in range(nx):
+        xl[i] = x[b, i]
+    t10 = inf
+    t90 = inf
+    pprev = 0.0
+    pmax = -inf
+    settle = 0.0
+    dprev = 0.0
+    was_out = False
+    iae = 0.0
+    ise = 0.0
+    itae = 0.0
+    y = 0.0
+    status = 1.0
+    kend = n
+    for k in range(n):
+        y = 0.0
+        for i in range(nx):
+            y += cd[i] * xl[i]
+        if not np.isfinite(y):
+            status = 0.0
+            kend = k
+            break
+        u = law.law_core(p, o, in_mf, out_mf, rules, r[k], y, ts, a, g, s, t, h, xs, res,
+                         part, fuzzy, False)
+        if u < umin:
+            u = umin
+        elif u > umax:
+            u = umax
+        if record:
+            y_out[b, k] = y
+            u_out[b, k] = u
+        v = u + dist[k]
+        for i in range(nx):
+            acc_i = bd[i] * v
+            for j in range(nx):
+                acc_i += ad[i, j] * xl[j]
+            xn[i] = acc_i
+        for i in range(nx):
+            xl[i] = xn[i]
+        # Step metrics of y_k (same definitions as metrics.step_metrics).
+        pk = (y - y0) / amp
+        if t10 == inf and pk >= 0.1:
+            t10 = 0.0 if k == 0 else (k - 1 + (0.1 - pprev) / (pk - pprev)) * ts
+        if t90 == inf and pk >= 0.9:
+            t90 = 0.0 if k == 0 else (k - 1 + (0.9 - pprev) / (pk - pprev)) * ts
+        if pk > pmax:
+            pmax = pk
+        pprev = pk
+        ae = abs(r_final - y)
+        d = ae - lim
+        if d >= 0.0:
+            was_out = True
+            if k >= k_exit:
+                # Outside the band this late: the settling time is >= k ts, the candidate
+                # cannot count as settled; stop here.
+                status = 2.0
+                kend = k + 1
+                break
+        elif was_out:
+            settle = (k - 1 + dprev / (dprev - d)) * ts
+            was_out = False
+        dprev = d
+        iae += ae
+        ise += ae * ae
+        itae += k * ts * ae
+    if record:
+        for k2 in range(kend, n):
+            y_out[b, k2] = np.nan
+            u_out[b, k2] = np.nan
+    for i in range(nx):
+        x[b, i] = xl[i]
+    acc[b, A_T10] = t10
+    acc[b, A_T90] = t90
+    acc[b, A_PMAX] = pmax
+    acc[b, A_SETTLE] = inf if was_out else settle
+    acc[b, A_IAE] = iae * ts
+    acc[b, A_ISE] = ise * ts
+    acc[b, A_ITAE] = itae * ts
+    acc[b, A_YLAST] = y
+    acc[b, A_FINITE] = status
+
+
+@numba.njit(cache=True, error_model='numpy', inline='always')
+def _dispatch(b, ad, bd, cd, params, opts, in_mf, out_mf, rules, r, dist, ts, r_final, y0,
+              band, k_exit, x, state, acc, y_out, u_out, part, t, xl, xn, h, xs, res) -> None:
+    # A PID candidate runs the law compiled without its fuzzy branch (law_core fuzzy=False:
+    # the same arithmetic; the branch cannot be taken in mode pid).
+    if opts[b, law.O_MODE] == law.MODE_FSTPID:
+        _candidate(b, ad, bd, cd, params, opts, in_mf, out_mf, rules, r, dist, ts, r_final,
+                   y0, band, k_exit, x, state, acc, y_out, u_out, part, t, xl, xn, h, xs, res,
+                   True)
+    else:
+        _candidate(b, ad, bd, cd, params, opts, in_mf, out_mf, rules, r, dist, ts, r_final,
+                   y0, band, k_exit, x, state, acc, y_out, u_out, part, t, xl, xn, h, xs, res,
+                   False)
+
+
+@numba.njit(cache=True, error_model='numpy')
 def closed_loop_kernel(ad, bd, cd, params, opts, in_mf, out_mf, rules, r, dist, ts, r_final,
-                       y0, band, x, state, acc, y_out, u_out, h, xs, res) -> None:
-    """The closed loop for a batch, in place.
+                       y0, band, k_exit, x, state, acc, y_out, u_out) -> None:
+    """The closed loop for a batch, in place, candidate after candidate on one core.
 
     Parameters
     ----------
@@ -211,107 +328,54 @@ def closed_loop_kernel(ad, bd, cd, params, opts, in_mf, out_mf, rules, r, dist, 
     ts : float [s]
     r_final, y0, band : float
         Metrics reference, initial value and settling band (relative).
+    k_exit : int
+        From this sample on, a sample outside the band ends the candidate (status 2 in
+        ``acc[:, A_FINITE]``, its other accumulators partial); ``N`` or more: never.
     x : (B, nx)
         Plant state, advanced in place.
     state : (B, NS)
         Law state, advanced in place.
     acc : (B, NA)
-        Out: metric accumulators (A_* columns).
+        Out: metric accumulators (A_* columns); A_FINITE is 1 (ran to the end), 0 (the
+        output became non-finite) or 2 (ended early outside the band).
     y_out, u_out : (B, N) or (0, 0)
-        Out: speed and applied command, when their first dimension is B.
-    h, xs, res
-        Law scratch (``pmsm_controller.law.make_scratch()``).
+        Out: speed and applied command, when their first dimension is B (NaN after an early
+        end).
     """
-    n = r.shape[0]
-    nb = params.shape[0]
     nx = ad.shape[0]
-    record = y_out.shape[0] == nb
-    amp = r_final - y0
-    aamp = abs(amp)
-    t = np.empty(law.NT)
-    xl = np.empty(nx)
-    xn = np.empty(nx)
-    inf = np.inf
-    for b in range(nb):
-        p = params[b]
-        o = opts[b]
-        s = state[b]
-        umin = p[law.P_UMIN]
-        umax = p[law.P_UMAX]
-        for i in range(nx):
-            xl[i] = x[b, i]
-        t10 = inf
-        t90 = inf
-        pprev = 0.0
-        pmax = -inf
-        settle = 0.0
-        dprev = 0.0
-        was_out = False
-        iae = 0.0
-        ise = 0.0
-        itae = 0.0
-        y = 0.0
-        finite = True
-        kbad = n
-        for k in range(n):
-            y = 0.0
-            for i in range(nx):
-                y += cd[i] * xl[i]
-            if not np.isfinite(y):
-                finite = False
-                kbad = k
-                break
-            u = law.step_one(p, o, in_mf, out_mf, rules, r[k], y, ts, s, t, h, xs, res)
-            if u < umin:
-                u = umin
-            elif u > umax:
-                u = umax
-            if record:
-                y_out[b, k] = y
-                u_out[b, k] = u
-            v = u + dist[k]
-            for i in range(nx):
-                acc_i = bd[i] * v
-                for j in range(nx):
-                    acc_i += ad[i, j] * xl[j]
-                xn[i] = acc_i
-            for i in range(nx):
-                xl[i] = xn[i]
-            # Step metrics of y_k (same definitions as metrics.step_metrics).
-            pk = (y - y0) / amp
-            if t10 == inf and pk >= 0.1:
-                t10 = 0.0 if k == 0 else (k - 1 + (0.1 - pprev) / (pk - pprev)) * ts
-            if t90 == inf and pk >= 0.9:
-                t90 = 0.0 if k == 0 else (k - 1 + (0.9 - pprev) / (pk - pprev)) * ts
-            if pk > pmax:
-                pmax = pk
-            pprev = pk
-            ae = abs(r_final - y)
-            d = ae - band * aamp
-            if d >= 0.0:
-                was_out = True
-            elif was_out:
-                settle = (k - 1 + dprev / (dprev - d)) * ts
-                was_out = False
-            dprev = d
-            iae += ae
-            ise += ae * ae
-            itae += k * ts * ae
-        if record:
-            for k2 in range(kbad, n):
-                y_out[b, k2] = np.nan
-                u_out[b, k2] = np.nan
-        for i in range(nx):
-            x[b, i] = xl[i]
-        acc[b, A_T10] = t10
-        acc[b, A_T90] = t90
-        acc[b, A_PMAX] = pmax
-        acc[b, A_SETTLE] = inf if was_out else settle
-        acc[b, A_IAE] = iae * ts
-        acc[b, A_ISE] = ise * ts
-        acc[b, A_ITAE] = itae * ts
-        acc[b, A_YLAST] = y
-        acc[b, A_FINITE] = 1.0 if finite else 0.0
+    part = partition_mask(out_mf)
+    for b in range(params.shape[0]):
+        # Fresh scratch per candidate (not per sample): the compiler then knows it aliases
+        # nothing else and keeps it out of memory; measured about 2x faster than shared
+        # scratch.
+        t = np.empty(law.NT)
+        xl = np.empty(nx)
+        xn = np.empty(nx)
+        h, xs, res = law.make_scratch_jit()
+        _dispatch(b, ad, bd, cd, params, opts, in_mf, out_mf, rules, r, dist, ts, r_final,
+                  y0, band, k_exit, x, state, acc, y_out, u_out, part, t, xl, xn, h, xs, res)
+
+
+@numba.njit(cache=True, error_model='numpy', parallel=True)
+def closed_loop_kernel_parallel(ad, bd, cd, params, opts, in_mf, out_mf, rules, r, dist, ts,
+                                r_final, y0, band, k_exit, x, state, acc, y_out,
+                                u_out) -> None:
+    """:func:`closed_loop_kernel` with the candidates spread over numba's threads
+    (``numba.prange``); each candidate is computed exactly as in the serial kernel.
+
+    Also the faster one on ONE thread: numba compiles a prange body with its arrays marked
+    as not aliasing each other (they do not: params, state, x, acc are separate arrays), so
+    the law's parameters and state need not be reloaded after every store; measured about
+    2x faster than :func:`closed_loop_kernel` (doc/tuner.md)."""
+    nx = ad.shape[0]
+    part = partition_mask(out_mf)
+    for b in numba.prange(params.shape[0]):
+        t = np.empty(law.NT)
+        xl = np.empty(nx)
+        xn = np.empty(nx)
+        h, xs, res = law.make_scratch_jit()
+        _dispatch(b, ad, bd, cd, params, opts, in_mf, out_mf, rules, r, dist, ts, r_final,
+                  y0, band, k_exit, x, state, acc, y_out, u_out, part, t, xl, xn, h, xs, res)
 
 
 def _metrics_from_acc(acc: np.ndarray, r_final: float, y0: float) -> StepMetrics:
@@ -324,7 +388,7 @@ def _metrics_from_acc(acc: np.ndarray, r_final: float, y0: float) -> StepMetrics
                     settling_time=acc[:, A_SETTLE].copy(), steady_state_error=ess,
                     steady_state_error_percent=100.0 * ess / amp, iae=acc[:, A_IAE].copy(),
                     ise=acc[:, A_ISE].copy(), itae=acc[:, A_ITAE].copy())
-    bad = acc[:, A_FINITE] == 0.0
+    bad = acc[:, A_FINITE] != 1.0
     if bad.any():
         for a in m.as_arrays().values():
             a[bad] = np.inf
@@ -380,8 +444,36 @@ class ClosedLoop:
                                tracking_tau=sp.tracking_tau, ke=cols.get('ke', sp.ke),
                                kde=cols.get('kde', sp.kde), batch=g.shape[0])
 
-    def simulate(self, gains, record: bool = False) -> SimResult:
-        """Simulate the step for a batch of gains ``(B, G)`` with the jitted loop."""
+    def exit_sample(self, hold: float) -> int:
+        """First sample ``k`` with ``k Ts > (1 - hold) T_h`` (``T_h`` the time of the last
+        sample): a response outside the band there settles later than the cost allows."""
+        if not 0.0 <= hold < 1.0:
+            raise ValueError(f'hold must be in [0, 1), got {hold!r}')
+        late = self.t > (1.0 - hold) * float(self.t[-1])
+        return int(np.argmax(late)) if late.any() else self.t.size
+
+    def simulate(self, gains, record: bool = False, exit_hold: float | None = None,
+                 threads: int = 1) -> SimResult:
+        """Simulate the step for a batch of gains ``(B, G)`` with the jitted loop.
+
+        Parameters
+        ----------
+        gains : array_like (B, G)
+            Columns :attr:`gain_names`.
+        record : bool
+            Also return the traces ``y`` and ``u``.
+        exit_hold : float in [0, 1), optional
+            Early end: a candidate still outside the settling band after
+            ``(1 - exit_hold)`` of the horizon stops there and gets infinite metrics (it
+            scores worst under a cost with ``hold = exit_hold``, see
+            :func:`pmsm_acs_tuner.cost.cost`); every other candidate is unchanged, bit for
+            bit. Default: run every candidate to the end.
+        threads : int >= 0
+            Threads the candidates are spread over (``numba.prange``, at most
+            ``numba.config.NUMBA_NUM_THREADS``); 1 (default): one core. 0: the plain serial
+            kernel :func:`closed_loop_kernel` (same results, bit for bit; slower, see
+            doc/tuner.md).
+        """
         params = self.pack(gains)
         nb = params.shape[0]
         opts = np.ascontiguousarray(np.broadcast_to(self._opts1, (nb, law.NO)))
@@ -390,13 +482,26 @@ class ClosedLoop:
         state = law.init_state(nb)
         acc = np.empty((nb, NA))
         n = self.t.size
+        k_exit = n if exit_hold is None else self.exit_sample(exit_hold)
         y_out = np.empty((nb, n)) if record else np.empty((0, 0))
         u_out = np.empty((nb, n)) if record else np.empty((0, 0))
         tb = self.tables
-        h, xs, res = law.make_scratch()
-        closed_loop_kernel(m.ad, m.bd, m.cd, params, opts, tb.in_mf, tb.out_mf, tb.rules,
-                           self.r, self.dist, m.ts, float(self.spec.reference), 0.0,
-                           self.spec.band, x, state, acc, y_out, u_out, h, xs, res)
+        args = (m.ad, m.bd, m.cd, params, opts, tb.in_mf, tb.out_mf, tb.rules, self.r,
+                self.dist, m.ts, float(self.spec.reference), 0.0, self.spec.band, k_exit, x,
+                state, acc, y_out, u_out)
+        threads = int(threads)
+        if threads < 0:
+            raise ValueError(f'threads must be >= 0, got {threads}')
+        if threads == 0:
+            closed_loop_kernel(*args)
+        else:
+            # numba's thread count is per calling thread: set it for this call only.
+            before = numba.get_num_threads()
+            numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+            try:
+                closed_loop_kernel_parallel(*args)
+            finally:
+                numba.set_num_threads(before)
         return SimResult(metrics=_metrics_from_acc(acc, float(self.spec.reference), 0.0),
                          t=self.t, y=y_out if record else None, u=u_out if record else None)
 

@@ -194,6 +194,10 @@ class Tuner:
         Default :func:`default_encoding` of the target.
     acs : AcsParams, optional
     target : {'pid', 'fstpid'}
+    threads : int >= 0
+        Threads of the closed-loop evaluation (:meth:`ClosedLoop.simulate`; 1: one core).
+    tables : FuzzyTables, optional
+        Fuzzy rule base of the law (default: pmsm_controller's default rules).
 
     Raises
     ------
@@ -203,7 +207,8 @@ class Tuner:
 
     def __init__(self, num, den, loop: LoopSpec | None = None,
                  cost_spec: CostSpec | None = None, encoding: Encoding | None = None,
-                 acs: AcsParams | None = None, target: str = 'pid') -> None:
+                 acs: AcsParams | None = None, target: str = 'pid', threads: int = 1,
+                 tables=None) -> None:
         loop = LoopSpec() if loop is None else loop
         cost_spec = CostSpec() if cost_spec is None else cost_spec
         acs = AcsParams() if acs is None else acs
@@ -211,7 +216,7 @@ class Tuner:
             raise ValueError(f'target must be one of {TARGETS}, got {target!r}')
         if loop.mode != target:
             loop = LoopSpec(**{**asdict(loop), 'mode': target})
-        self.loop = ClosedLoop(num, den, loop)
+        self.loop = ClosedLoop(num, den, loop, tables=tables)
         self.spec = loop
         self.cost_spec = cost_spec
         self.encoding = encoding if encoding is not None else default_encoding(target)
@@ -221,6 +226,7 @@ class Tuner:
         if self.encoding.n_gains != len(names):
             raise ValueError(f'encoding has {self.encoding.n_gains} gains, target {target!r} '
                              f'needs {len(names)} ({", ".join(names)})')
+        self.threads = int(threads)
         self.evaluations = 0
 
     @property
@@ -232,11 +238,13 @@ class Tuner:
         """Time of the last simulated sample [s]."""
         return float(self.loop.t[-1])
 
-    def evaluate(self, gains) -> tuple[np.ndarray, StepMetrics]:
+    def evaluate(self, gains, early_exit: bool = False) -> tuple[np.ndarray, StepMetrics]:
         """Cost ``(B,)`` and metrics of gains ``(B, G)``.
 
         Candidates the law refuses (a negative gain, or ke / kde of 0 for fstpid) score
-        ``worst`` with infinite metrics.
+        ``worst`` with infinite metrics. With ``early_exit``, a candidate still outside the
+        band after ``(1 - cost.hold)`` of the horizon stops there (it scores worst whatever
+        follows) and gets infinite metrics; the cost of every candidate is unchanged.
         """
         g = np.atleast_2d(np.asarray(gains, dtype=float))
         if g.ndim != 2 or g.shape[1] != len(self.gain_names):
@@ -246,7 +254,8 @@ class Tuner:
             ok &= np.all(g[:, 3:] > 0, axis=1)
         safe = g.copy()
         safe[~ok] = 1.0
-        res = self.loop.simulate(safe)
+        res = self.loop.simulate(safe, exit_hold=self.cost_spec.hold if early_exit else None,
+                                 threads=self.threads)
         m = res.metrics
         if not ok.all():
             for a in m.as_arrays().values():
@@ -256,8 +265,8 @@ class Tuner:
         return c, m
 
     def cost_fn(self, gains) -> np.ndarray:
-        """Cost only (the function ACS minimizes)."""
-        return self.evaluate(gains)[0]
+        """Cost only (the function ACS minimizes; hopeless candidates end early)."""
+        return self.evaluate(gains, early_exit=True)[0]
 
     def summary(self, gains) -> dict:
         """Gains, cost, metrics, J1 and, for PID, the unsaturated loop's spectral radius."""
@@ -371,7 +380,7 @@ def specs_from_parameters(values: dict) -> dict:
     return built
 
 
-def tuner_from_parameters(values: dict) -> Tuner:
+def tuner_from_parameters(values: dict, tables=None, threads: int = 1) -> Tuner:
     """A :class:`Tuner` from flat parameter values (the node's, or a parameter YAML's).
 
     Raises
@@ -386,4 +395,5 @@ def tuner_from_parameters(values: dict) -> Tuner:
         raise ValueError('no model: set model.num and model.den')
     specs = specs_from_parameters(values)
     return Tuner(num, den, loop=specs['loop'], cost_spec=specs['cost'],
-                 encoding=specs['encoding'], acs=specs['acs'], target=vals['target'])
+                 encoding=specs['encoding'], acs=specs['acs'], target=vals['target'],
+                 threads=threads, tables=tables)

@@ -48,8 +48,9 @@ import numba
 import numpy as np
 
 __all__ = [
-    'NSETS', 'MAX_BREAKS', 'uniform_sets', 'tri', 'membership', 'clip_levels',
-    'centroid_exact', 'centroid_partition', 'is_partition', 'fuzzy_eval_one', 'fuzzy_kernel',
+    'NSETS', 'MAX_BREAKS', 'SCRATCH_BREAKS', 'uniform_sets', 'tri', 'membership', 'clip_levels',
+    'centroid_exact', 'centroid_partition', 'is_partition', 'partition_mask', 'fuzzy_eval_one',
+    'fuzzy_eval_mask', 'fuzzy_kernel',
     'fuzzy_multipliers', 'centroid_dense',
 ]
 
@@ -57,6 +58,9 @@ NSETS = 7
 # Candidate breakpoints for one output: 2 universe ends + 5 per set + 2N edges pairwise +
 # 2N edges x N levels.  With N = 7: 2 + 35 + 91 + 98 = 226.
 MAX_BREAKS = 256
+# Scratch length of ``xs``: the breakpoints, then room for the 2N edge slopes and intercepts
+# that centroid_exact keeps (so that it allocates nothing when given this much).
+SCRATCH_BREAKS = MAX_BREAKS + 4 * NSETS
 
 
 def uniform_sets(lo: float, hi: float, n: int = NSETS) -> np.ndarray:
@@ -239,7 +243,7 @@ def centroid_exact(mf: np.ndarray, h: np.ndarray, lo: float, hi: float,
     lo, hi : float
         Universe.
     xs : ndarray (>= MAX_BREAKS,)
-        Scratch space.
+        Scratch space (with ``>= SCRATCH_BREAKS`` entries nothing is allocated).
 
     Returns
     -------
@@ -252,9 +256,15 @@ def centroid_exact(mf: np.ndarray, h: np.ndarray, lo: float, hi: float,
     nb += 1
     xs[nb] = hi
     nb += 1
-    # Edge lines of the active sets: slope s, intercept t (y = s x + t).
-    es = np.empty(2 * n)
-    et = np.empty(2 * n)
+    # Edge lines of the active sets: slope s, intercept t (y = s x + t), kept behind the
+    # breakpoints in ``xs`` when it is long enough (SCRATCH_BREAKS), else allocated.
+    if xs.shape[0] >= MAX_BREAKS + 4 * n:
+        ed = xs
+        o_s = MAX_BREAKS
+    else:
+        ed = np.empty(4 * n)
+        o_s = 0
+    o_t = o_s + 2 * n
     ne = 0
     for k in range(n):
         hk = h[k]
@@ -272,23 +282,25 @@ def centroid_exact(mf: np.ndarray, h: np.ndarray, lo: float, hi: float,
             if lo < x < hi:
                 xs[nb] = x
                 nb += 1
-            es[ne] = 1.0 / (b - a)
-            et[ne] = -a / (b - a)
+            ed[o_s + ne] = 1.0 / (b - a)
+            ed[o_t + ne] = -a / (b - a)
             ne += 1
         if c > b:
             x = c - hk * (c - b)
             if lo < x < hi:
                 xs[nb] = x
                 nb += 1
-            es[ne] = -1.0 / (c - b)
-            et[ne] = c / (c - b)
+            ed[o_s + ne] = -1.0 / (c - b)
+            ed[o_t + ne] = c / (c - b)
             ne += 1
     for p in range(ne):
+        sp = ed[o_s + p]
+        tp = ed[o_t + p]
         for q in range(p + 1, ne):
-            nb = _add_line_breaks(xs, nb, es[p], et[p], es[q], et[q], lo, hi)
+            nb = _add_line_breaks(xs, nb, sp, tp, ed[o_s + q], ed[o_t + q], lo, hi)
         for k in range(n):
             if h[k] > 0.0 and h[k] < 1.0:
-                nb = _add_line_breaks(xs, nb, es[p], et[p], 0.0, h[k], lo, hi)
+                nb = _add_line_breaks(xs, nb, sp, tp, 0.0, h[k], lo, hi)
     # Insertion sort of the breakpoints.
     for p in range(1, nb):
         v = xs[p]
@@ -316,10 +328,24 @@ def centroid_exact(mf: np.ndarray, h: np.ndarray, lo: float, hi: float,
 
 
 @numba.njit(cache=True)
-def _eval_flags(in_mf, out_mf, rules, en, den, h, xs, res, part) -> None:
+def partition_mask(out_mf: np.ndarray) -> int:
+    """Bit ``o`` set when output ``o``'s sets form a partition (:func:`is_partition`)."""
+    m = 0
+    for o in range(out_mf.shape[0]):
+        if is_partition(out_mf[o]):
+            m |= 1 << o
+    return m
+
+
+@numba.njit(cache=True)
+def fuzzy_eval_mask(in_mf: np.ndarray, out_mf: np.ndarray, rules: np.ndarray, en: float,
+                    den: float, h: np.ndarray, xs: np.ndarray, res: np.ndarray,
+                    part: int) -> None:
+    """:func:`fuzzy_eval_one` with the partition mask ``part`` of ``out_mf`` given
+    (:func:`partition_mask`), for callers that evaluate the same tables many times."""
     clip_levels(in_mf, rules, en, den, h)
     for o in range(rules.shape[0]):
-        if part[o]:
+        if (part >> o) & 1:
             c = centroid_partition(out_mf[o], h[o], xs)
         else:
             lo = out_mf[o, 0, 0]
@@ -336,8 +362,7 @@ def fuzzy_eval_one(in_mf: np.ndarray, out_mf: np.ndarray, rules: np.ndarray, en:
     ``h`` (5, 7) and ``xs`` (MAX_BREAKS,) are scratch; ``res`` (3,) is overwritten.
     Partition output sets use :func:`centroid_partition`, any others :func:`centroid_exact`.
     """
-    part = (is_partition(out_mf[0]), is_partition(out_mf[1]), is_partition(out_mf[2]))
-    _eval_flags(in_mf, out_mf, rules, en, den, h, xs, res, part)
+    fuzzy_eval_mask(in_mf, out_mf, rules, en, den, h, xs, res, partition_mask(out_mf))
 
 
 @numba.njit(cache=True)
@@ -345,13 +370,13 @@ def fuzzy_kernel(in_mf: np.ndarray, out_mf: np.ndarray, rules: np.ndarray, en: n
                  den: np.ndarray, out: np.ndarray) -> None:
     """Batched multipliers: ``out[b, o]`` for inputs ``en[b], den[b]`` (clipped here)."""
     h = np.empty((rules.shape[0] + 2, out_mf.shape[1]))
-    xs = np.empty(MAX_BREAKS)
+    xs = np.empty(MAX_BREAKS + 4 * out_mf.shape[1])
     res = np.empty(rules.shape[0])
-    part = (is_partition(out_mf[0]), is_partition(out_mf[1]), is_partition(out_mf[2]))
+    part = partition_mask(out_mf)
     for b in range(en.shape[0]):
         e = min(max(en[b], -1.0), 1.0)
         d = min(max(den[b], -1.0), 1.0)
-        _eval_flags(in_mf, out_mf, rules, e, d, h, xs, res, part)
+        fuzzy_eval_mask(in_mf, out_mf, rules, e, d, h, xs, res, part)
         for o in range(rules.shape[0]):
             out[b, o] = res[o]
 

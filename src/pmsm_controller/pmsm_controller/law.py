@@ -96,7 +96,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from pmsm_controller.fuzzy import MAX_BREAKS, NSETS, fuzzy_eval_one
+from pmsm_controller.fuzzy import NSETS, SCRATCH_BREAKS, fuzzy_eval_mask, partition_mask
 
 __all__ = [
     'NP', 'NO', 'NS', 'NT',
@@ -110,7 +110,9 @@ __all__ = [
     'T_KI1', 'T_KD1', 'T_DE', 'TERM_NAMES',
     'ST_OK', 'ST_HOLD', 'ST_REJECT', 'ST_OFF',
     'DEFAULTS', 'pack_params', 'pack_options', 'init_state', 'track_output', 'make_scratch',
-    'step_one', 'step_kernel', 'trace_kernel', 'step', 'run_trace', 'step_numpy',
+    'make_scratch_jit',
+    'law_coefficients', 'law_core', 'step_one', 'step_kernel', 'trace_kernel', 'step',
+    'run_trace', 'step_numpy',
 ]
 
 # -- params columns ------------------------------------------------------------------------
@@ -285,16 +287,20 @@ def track_output(state: np.ndarray, u) -> np.ndarray:
 
 
 def make_scratch() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Scratch arrays ``(h, xs, res)`` for :func:`step_one`."""
+    """Scratch arrays ``(h, xs, res)`` for :func:`step_one` and :func:`law_core`."""
     return _make_scratch()
 
 
 @numba.njit(cache=True)
-def _make_scratch():
-    return np.empty((5, NSETS)), np.empty(MAX_BREAKS), np.empty(3)
+def make_scratch_jit():
+    """:func:`make_scratch`, callable from jitted code."""
+    return np.empty((5, NSETS)), np.empty(SCRATCH_BREAKS), np.empty(3)
 
 
-@numba.njit(cache=True)
+_make_scratch = make_scratch_jit
+
+
+@numba.njit(cache=True, inline='always')
 def _clip(x, lo, hi):
     if x < lo:
         return lo
@@ -303,29 +309,68 @@ def _clip(x, lo, hi):
     return x
 
 
-@numba.njit(cache=True)
-def step_one(p, o, in_mf, out_mf, rules, r, y, dt, s, t, h, xs, res) -> float:
-    """One sample of the law for one batch element, in place on ``s`` (NS,) and ``t`` (NT,).
+@numba.njit(cache=True, error_model='numpy', inline='always')
+def law_coefficients(p, dt):
+    """Per-period constants of the law: ``(a, g)`` for period ``dt`` [s] and params ``p``.
 
-    ``p`` (NP,), ``o`` (NO,) are that element's params and options; ``h``, ``xs``, ``res`` are
-    scratch from :func:`make_scratch`. Returns ``u`` [V].
+    ``a = dt / (Tf + dt)`` (derivative filter) and ``g = min(dt / Tt, 1)`` (back-calculation
+    gain). A caller with a constant period (the tuner's loop) computes them once; the values
+    are bit for bit those :func:`step_one` computes per sample.
+    """
+    a = dt / (p[P_TF] + dt)
+    g = dt / p[P_TT]
+    if g > 1.0:
+        g = 1.0
+    return a, g
+
+
+@numba.njit(cache=True, error_model='numpy', inline='always')
+def law_core(p, o, in_mf, out_mf, rules, r, y, dt, a, g, s, t, h, xs, res, part,
+             fuzzy=True, terms=True) -> float:
+    """The law itself, one sample of one batch element (inlined into every caller).
+
+    Same as :func:`step_one`, with the per-period constants ``a, g`` from
+    :func:`law_coefficients` (for this ``dt``) and ``part`` the partition mask of the output
+    sets (:func:`pmsm_controller.fuzzy.partition_mask`, or -1: computed when needed) passed
+    in, so a loop at a constant period computes them once. Writes every ``t`` column.
+
+    Two compile-time switches (pass them as literals) let a caller drop code it cannot use;
+    the arithmetic of ``u`` and ``s`` is the same either way:
+
+    * ``fuzzy=False`` is allowed only when ``o[O_MODE] != MODE_FSTPID`` on every call (the
+      tuner's loop for a PID candidate): the fuzzy branch and its array arguments vanish.
+    * ``terms=False``: ``t`` is not written (a caller that reads only ``u`` and ``s``).
     """
     u_last = s[S_U]
-    t[T_U] = u_last
-    t[T_SAT] = 0.0
-    t[T_I] = s[S_I]
-    for k in (T_E, T_P, T_D, T_KP, T_KI, T_KD, T_KP1, T_KI1, T_KD1, T_DE):
-        t[k] = np.nan
+    if terms:
+        t[T_U] = u_last
+        t[T_SAT] = 0.0
+        t[T_I] = s[S_I]
+        nan = np.nan
+        t[T_E] = nan
+        t[T_P] = nan
+        t[T_D] = nan
+        t[T_KP] = nan
+        t[T_KI] = nan
+        t[T_KD] = nan
+        t[T_KP1] = nan
+        t[T_KI1] = nan
+        t[T_KD1] = nan
+        t[T_DE] = nan
     if not (np.isfinite(r) and np.isfinite(y) and np.isfinite(dt)) or dt < 0.0:
-        t[T_STATUS] = ST_REJECT
+        if terms:
+            t[T_STATUS] = ST_REJECT
         return u_last
     e = r - y
     if not np.isfinite(e):
-        t[T_STATUS] = ST_REJECT
+        if terms:
+            t[T_STATUS] = ST_REJECT
         return u_last
-    t[T_E] = e
+    if terms:
+        t[T_E] = e
     if dt == 0.0:
-        t[T_STATUS] = ST_HOLD
+        if terms:
+            t[T_STATUS] = ST_HOLD
         return u_last
     mode = o[O_MODE]
     sig = e if o[O_DERIV] == DERIV_ERROR else -y
@@ -334,15 +379,16 @@ def step_one(p, o, in_mf, out_mf, rules, r, y, dt, s, t, h, xs, res) -> float:
         s[S_EPREV] = e
         s[S_INIT] = 1.0
         s[S_MODE] = MODE_OFF
-        t[T_STATUS] = ST_OFF
+        if terms:
+            t[T_STATUS] = ST_OFF
         return u_last
     kp = p[P_KP]
     ki = p[P_KI]
     kd = p[P_KD]
     # Everything is computed into locals first; the state is written only when the result is
     # finite (a finite but absurd sample such as 1e308 rad/s can overflow to inf/nan).
-    a = dt / (p[P_TF] + dt)
-    if s[S_INIT] > 0.0:
+    init = s[S_INIT] > 0.0
+    if init:
         df = s[S_DF] + a * ((sig - s[S_DPREV]) / dt - s[S_DF])
         ef = s[S_EF] + a * ((e - s[S_EPREV]) / dt - s[S_EF])
     else:
@@ -351,11 +397,12 @@ def step_one(p, o, in_mf, out_mf, rules, r, y, dt, s, t, h, xs, res) -> float:
     m1 = 1.0
     m2 = 1.0
     m3 = 1.0
-    if mode == MODE_FSTPID:
+    if fuzzy and mode == MODE_FSTPID:
         en = _clip(p[P_KE] * e, -1.0, 1.0)
         dn = _clip(p[P_KDE] * ef, -1.0, 1.0)
         if np.isfinite(en) and np.isfinite(dn):
-            fuzzy_eval_one(in_mf, out_mf, rules, en, dn, h, xs, res)
+            pm = part if part >= 0 else partition_mask(out_mf)
+            fuzzy_eval_mask(in_mf, out_mf, rules, en, dn, h, xs, res, pm)
             m1 = res[0]
             m2 = res[1]
             m3 = res[2]
@@ -368,8 +415,8 @@ def step_one(p, o, in_mf, out_mf, rules, r, y, dt, s, t, h, xs, res) -> float:
     imax = p[P_IMAX]
     I = s[S_I]
     # Bumpless transfer on a mode change or a change of the base Kp / Kd.
-    if s[S_INIT] > 0.0 and (s[S_MODE] != mode or (s[S_MODE] > 0.0 and (
-            kp != s[S_KP] or kd != s[S_KD]))):
+    was = s[S_MODE]
+    if init and (was != mode or (was > 0.0 and (kp != s[S_KP] or kd != s[S_KD]))):
         I = _clip(u_last - P - D, imin, imax)
     v = P + I + D
     umin = p[P_UMIN]
@@ -383,9 +430,6 @@ def step_one(p, o, in_mf, out_mf, rules, r, y, dt, s, t, h, xs, res) -> float:
     inc = ki2 * e * dt
     aw = o[O_AW]
     if aw == AW_BACK_CALC:
-        g = dt / p[P_TT]
-        if g > 1.0:
-            g = 1.0
         inew = I + inc + g * (u - v)
     elif aw == AW_CONDITIONAL:
         inew = I if sat * inc > 0.0 else I + inc
@@ -393,7 +437,8 @@ def step_one(p, o, in_mf, out_mf, rules, r, y, dt, s, t, h, xs, res) -> float:
         inew = I + inc
     inew = _clip(inew, imin, imax)
     if not (np.isfinite(v) and np.isfinite(inew) and np.isfinite(df) and np.isfinite(ef)):
-        t[T_STATUS] = ST_REJECT
+        if terms:
+            t[T_STATUS] = ST_REJECT
         return u_last
     s[S_DF] = df
     s[S_EF] = ef
@@ -405,6 +450,8 @@ def step_one(p, o, in_mf, out_mf, rules, r, y, dt, s, t, h, xs, res) -> float:
     s[S_MODE] = mode
     s[S_KP] = kp
     s[S_KD] = kd
+    if not terms:
+        return u
     t[T_U] = u
     t[T_P] = P
     t[T_I] = I
@@ -421,27 +468,47 @@ def step_one(p, o, in_mf, out_mf, rules, r, y, dt, s, t, h, xs, res) -> float:
     return u
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model='numpy')
+def step_one(p, o, in_mf, out_mf, rules, r, y, dt, s, t, h, xs, res) -> float:
+    """One sample of the law for one batch element, in place on ``s`` (NS,) and ``t`` (NT,).
+
+    ``p`` (NP,), ``o`` (NO,) are that element's params and options; ``h``, ``xs``, ``res`` are
+    scratch from :func:`make_scratch`. Returns ``u`` [V]. (:func:`law_core` with the
+    per-period constants computed here.)
+    """
+    a, g = law_coefficients(p, dt)
+    return law_core(p, o, in_mf, out_mf, rules, r, y, dt, a, g, s, t, h, xs, res, -1)
+
+
+@numba.njit(cache=True, error_model='numpy')
 def step_kernel(params, opts, in_mf, out_mf, rules, r, y, dt, state, terms) -> None:
     """One sample for the whole batch, in place on ``state`` (B, NS) and ``terms`` (B, NT).
 
     ``r``, ``y``, ``dt`` are (B,) float64 [rad/s, rad/s, s].
     """
     h, xs, res = _make_scratch()
+    part = partition_mask(out_mf)
     for b in range(params.shape[0]):
-        step_one(params[b], opts[b], in_mf, out_mf, rules, r[b], y[b], dt[b], state[b],
-                 terms[b], h, xs, res)
+        p = params[b]
+        a, g = law_coefficients(p, dt[b])
+        law_core(p, opts[b], in_mf, out_mf, rules, r[b], y[b], dt[b], a, g, state[b],
+                 terms[b], h, xs, res, part)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model='numpy')
 def trace_kernel(params, opts, in_mf, out_mf, rules, r, y, dt, state, u, terms) -> None:
     """A whole trace: ``r``, ``y`` (B, N), ``dt`` (N,); writes ``u`` (B, N), ``terms``
     (B, N, NT); ``state`` (B, NS) is advanced in place."""
     h, xs, res = _make_scratch()
+    part = partition_mask(out_mf)
     for b in range(params.shape[0]):
+        p = params[b]
+        o = opts[b]
+        s = state[b]
         for k in range(r.shape[1]):
-            u[b, k] = step_one(params[b], opts[b], in_mf, out_mf, rules, r[b, k], y[b, k],
-                               dt[k], state[b], terms[b, k], h, xs, res)
+            a, g = law_coefficients(p, dt[k])
+            u[b, k] = law_core(p, o, in_mf, out_mf, rules, r[b, k], y[b, k], dt[k], a, g, s,
+                               terms[b, k], h, xs, res, part)
 
 
 def _batch_in(x, batch: int, name: str) -> np.ndarray:
