@@ -261,7 +261,12 @@ def test_daq_fake_backend_error_midrun_zero_volts_and_reconnect(procs, probe):
     assert probe.spin_until(lambda: any(s == 'connected' and t > t_err for t, s in status),
                             5.0), status
     t_back = next(t for t, s in status if s == 'connected' and t > t_err)
-    assert 0.5 <= t_back - t_err <= 3.0, t_back - t_err      # two failed reopens, 0.3 s apart
+    # two failed reopens 0.3 s apart: from the bridge's own log stamps (the probe's receive
+    # times of the latched status bunch up on a loaded machine)
+    t_err_log = logged_after(bridge, 'device error', 0.0)
+    t_back_log = logged_after(bridge, 'device reconnected', 0.0)
+    assert t_err_log and t_back_log and 0.5 <= t_back_log - t_err_log <= 3.0, \
+        (t_err_log, t_back_log)
     zero = _first_zero_after(applied, t_err - 0.05)
     assert zero is not None and zero[0] <= t_err + 0.05, 'no 0 V at the error'
     assert not [v for t, v in applied if t_err < t < t_back and v != 0.0]
@@ -325,8 +330,8 @@ def test_tune_killed_halfway_keeps_gains(procs, probe):
     cli = probe.node.create_client(Trigger, '/pmsm/acs_tuner/tune')
     assert probe.spin_until(cli.service_is_ready, 20.0), tuner.output()[-800:]
     fut = cli.call_async(Trigger.Request())
-    assert probe.spin_until(lambda: len(progress) >= 1, 60.0), tuner.output()[-800:]
-    assert not fut.done()
+    assert probe.spin_until(lambda: len(progress) >= 1, 90.0), tuner.output()[-800:]
+    assert not fut.done(), fut.result()
     tuner.signal(signal.SIGKILL)
     tuner.popen.wait(10)
     n = len(w.commands)
