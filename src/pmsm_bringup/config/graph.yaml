@@ -45,6 +45,10 @@ graph:
     config: recorder.yaml
     role: recorder
     output_parameter: output
+    # A lockstep loop runs flat out on both cores; a recorder that falls more than the
+    # writers' 10-sample history behind loses messages. Its process gets the CPU first
+    # (a negative nice needs CAP_SYS_NICE; without it the setting is dropped).
+    nice: -5
   # every node gets these (a generated params file with the key /**, given first)
   common:
     speed_per_volt: 31.41592653589793

@@ -105,6 +105,9 @@ class NodeSpec:
         ``-p name:=value`` overrides, applied after the files.
     role : str
         Free label (``plant``, ``controller``, ``recorder``, ...).
+    nice : int, optional
+        Scheduling niceness of the process (-20..19; a negative one needs CAP_SYS_NICE and
+        is dropped silently without it).
     """
 
     name: str
@@ -112,6 +115,7 @@ class NodeSpec:
     params_files: tuple[Path, ...] = ()
     parameters: dict = field(default_factory=dict)
     role: str = ''
+    nice: int | None = None
 
 
 def _yaml_value(v) -> str:
@@ -279,18 +283,25 @@ def node_specs(cfg: GraphConfig, work_dir: Path, clock: str = 'lockstep',
                                            f'/**/{name}'))
         exe = e['executable']
         command = tuple(exe) if isinstance(exe, list) else (resolve_executable(exe),)
+        nice = e.get('nice')
         out.append(NodeSpec(name=name, command=command, params_files=tuple(files),
-                            role=str(e.get('role', ''))))
+                            role=str(e.get('role', '')),
+                            nice=None if nice is None else int(nice)))
     return out
 
 
-def _pdeathsig_preexec(parent: int) -> Callable[[], None]:
+def _pdeathsig_preexec(parent: int, nice: int | None = None) -> Callable[[], None]:
     libc = ctypes.CDLL(None, use_errno=True)
 
     def pre() -> None:
         libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
         if os.getppid() != parent:  # the launcher died between fork and prctl
             os._exit(1)
+        if nice is not None:
+            try:
+                os.setpriority(os.PRIO_PROCESS, 0, nice)
+            except OSError:
+                pass
 
     return pre
 
@@ -363,7 +374,7 @@ class Supervisor:
                 popen = subprocess.Popen(
                     argv, stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT,
                     env=self.env, start_new_session=True,
-                    preexec_fn=_pdeathsig_preexec(os.getpid()))
+                    preexec_fn=_pdeathsig_preexec(os.getpid(), spec.nice))
             except OSError as exc:
                 raise GraphError(f'cannot start node {spec.name} ({argv[0]}): '
                                  f'{exc.strerror}') from exc
