@@ -8,7 +8,28 @@ response: ``success`` and, in ``message``, a JSON object::
 
     {"gains": {"kp", "ki", "kd"[, "ke", "kde"]}, "cost", "metrics": {...}, "j1",
      "evaluations", "iterations", "seconds", "applied": bool, "controller": name,
-     "reason": text}
+     "reason": text, "loop": {...}, "loop_source": "controller" | "parameters"}
+
+The loop that really runs: before a tune (``loop.from_controller: true``, the default) the
+node reads the controller node's law settings through its standard ``get_parameters``
+service and scores the candidates on exactly that loop::
+
+    controller parameter    ->  closed-loop model
+    u_min, u_max            ->  loop.u_min, loop.u_max        [V]
+    d_filter_tau            ->  loop.d_filter_tau             [s]
+    derivative_on           ->  loop.derivative_on
+    anti_windup             ->  loop.anti_windup
+    tracking_tau            ->  loop.tracking_tau             [s]
+    rate_hz                 ->  loop.ts = 1 / rate_hz         [s]
+    ke, kde                 ->  loop.ke, loop.kde             (fuzzy gains when not tuned)
+    rules_file              ->  the fuzzy rule base ('' = packaged default)
+
+(the integral clamp is the law's default ``[-(u_max - u_min), u_max - u_min]`` on both
+sides: the controller has no parameter for it). If they cannot be read (no service, no
+answer, a setting missing or of the wrong type, a rules file that does not load) the tune
+fails with the reason and no gain changes. With ``loop.from_controller: false`` the node's own
+``loop.*`` parameters are used instead. The settings used are in the response
+(``"loop"``, ``"loop_source"``).
 
 ``success`` is true only when the tune ran AND the controller accepted the gains. Bad input
 (no model, an unstable or non-physical model, bad settings) -> success false and the reason;
@@ -29,6 +50,7 @@ from __future__ import annotations
 import json
 import math
 import threading
+from dataclasses import asdict
 
 import rclpy
 from rcl_interfaces.msg import (
@@ -40,10 +62,11 @@ from rcl_interfaces.msg import (
     ParameterValue,
     SetParametersResult,
 )
-from rcl_interfaces.srv import SetParametersAtomically
+from rcl_interfaces.srv import GetParameters, ListParameters, SetParametersAtomically
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import QoSProfile
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -59,6 +82,20 @@ from .tuner import (
 __all__ = ['AcsTunerNode', 'main']
 
 _NAMES = ['controller_node', 'controller_timeout', *parameter_defaults()]
+
+# Controller parameter -> (tuner loop parameter, expected Python type).
+LAW_SETTINGS = {
+    'u_min': ('loop.u_min', float),
+    'u_max': ('loop.u_max', float),
+    'd_filter_tau': ('loop.d_filter_tau', float),
+    'derivative_on': ('loop.derivative_on', str),
+    'anti_windup': ('loop.anti_windup', str),
+    'tracking_tau': ('loop.tracking_tau', float),
+    'rate_hz': ('loop.ts', float),
+    'ke': ('loop.ke', float),
+    'kde': ('loop.kde', float),
+    'rules_file': (None, str),
+}
 
 
 def _descriptor(text: str, ptype: int | None = None, lo=None, hi=None,
@@ -139,6 +176,10 @@ class AcsTunerNode(Node):
         self.declare_parameter('controller_timeout', 5.0, _descriptor(
             'seconds to wait for the controller parameter service and its answer',
             d.PARAMETER_DOUBLE, 0.1, 600.0))
+        self.declare_parameter('loop.from_controller', True, _descriptor(
+            "true: read the controller's law settings (limits, filter, anti-windup, rate, "
+            'ke, kde, rules) before each tune; false: use the loop.* parameters',
+            d.PARAMETER_BOOL))
         self.declare_parameter('target', 'pid', _descriptor(
             'pid: tune kp, ki, kd; fstpid: also the fuzzy normalizing gains ke, kde',
             d.PARAMETER_STRING))
@@ -153,6 +194,8 @@ class AcsTunerNode(Node):
         self._client_group = MutuallyExclusiveCallbackGroup()
         self._client = None
         self._client_name = ''
+        self._get_client = None
+        self._get_client_name = ''
         self.create_service(Trigger, '~/tune', self._on_tune, callback_group=self._svc_group)
         self.get_logger().info('ready: call ~/tune to tune the controller on the current model')
 
@@ -179,10 +222,100 @@ class AcsTunerNode(Node):
             return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
 
-    def make_tuner(self) -> Tuner:
-        """A Tuner from the current parameters (ValueError with the reason if unusable)."""
-        vals = {k: v for k, v in self._values().items() if k in parameter_defaults()}
-        return tuner_from_parameters(vals)
+    def make_tuner(self, overrides: dict | None = None, tables=None) -> Tuner:
+        """A Tuner from the current parameters, ``overrides`` (flat tuner parameter names)
+        applied on top (ValueError with the reason if unusable)."""
+        vals = {k: v for k, v in self._values(overrides).items() if k in parameter_defaults()}
+        return tuner_from_parameters(vals, tables=tables)
+
+    def _wait(self, client, req, what: str):
+        # Call a service from inside the tune callback (the client is in its own group of
+        # the multi-threaded executor) with the controller timeout.
+        timeout = float(self.get_parameter('controller_timeout').value)
+        name = self.get_parameter('controller_node').value
+        if not client.wait_for_service(timeout_sec=timeout):
+            raise LookupError(f'controller {name!r} unreachable (no {what} service in '
+                              f'{timeout} s)')
+        done = threading.Event()
+        fut = client.call_async(req)
+        fut.add_done_callback(lambda _f: done.set())
+        if not done.wait(timeout):
+            client.remove_pending_request(fut)
+            raise LookupError(f'controller {name!r} did not answer {what} in {timeout} s')
+        res = fut.result()
+        if res is None:
+            raise LookupError(f'controller {name!r}: no result from {what}')
+        return res
+
+    def read_controller_loop(self) -> tuple[dict, object]:
+        """The controller's law settings as tuner overrides, and its fuzzy tables.
+
+        Returns
+        -------
+        overrides : dict
+            Flat tuner parameters (``loop.*``) from the controller's parameters.
+        tables : FuzzyTables or None
+            The controller's rules file, loaded (None: the packaged default).
+
+        Raises
+        ------
+        LookupError
+            The settings cannot be read (unreachable, no answer, missing or mistyped).
+        """
+        name = self.get_parameter('controller_node').value
+        if self._get_client is None or name != self._get_client_name:
+            if self._get_client is not None:
+                self.destroy_client(self._get_client)
+            self._get_client = self.create_client(
+                GetParameters, f'{name}/get_parameters', callback_group=self._client_group)
+            self._get_client_name = name
+        names = list(LAW_SETTINGS)
+        res = self._wait(self._get_client, GetParameters.Request(names=names),
+                         'get_parameters')
+        if len(res.values) != len(names):
+            # rclpy answers nothing at all when one name is not declared: say which.
+            lc = self.create_client(ListParameters, f'{name}/list_parameters',
+                                    callback_group=self._client_group)
+            try:
+                have = set(self._wait(lc, ListParameters.Request(), 'list_parameters')
+                           .result.names)
+            finally:
+                self.destroy_client(lc)
+            missing = [n for n in names if n not in have] or names
+            raise LookupError(f'controller {name!r} has no parameter(s) '
+                              f'{", ".join(missing)}: cannot tell which loop runs')
+        got, missing = {}, []
+        for n, v in zip(names, res.values, strict=True):
+            if v.type == ParameterType.PARAMETER_NOT_SET:
+                missing.append(n)
+                continue
+            got[n] = parameter_value_to_python(v)
+        if missing:
+            raise LookupError(f'controller {name!r} has no parameter(s) '
+                              f'{", ".join(missing)}: cannot tell which loop runs')
+        overrides = {}
+        for n, (target, typ) in LAW_SETTINGS.items():
+            v = got[n]
+            if typ is float and isinstance(v, int) and not isinstance(v, bool):
+                v = float(v)
+            if not isinstance(v, typ) or isinstance(v, bool):
+                raise LookupError(f'controller {name!r}: parameter {n} has type '
+                                  f'{type(v).__name__}, expected {typ.__name__}')
+            if n == 'rate_hz':
+                if not (math.isfinite(v) and v > 0):
+                    raise LookupError(f'controller {name!r}: rate_hz {v!r} is not > 0')
+                v = 1.0 / v
+            if target is not None:
+                overrides[target] = v
+        tables = None
+        if got['rules_file']:
+            from pmsm_controller.rules import RulesError, load_rules
+            try:
+                tables = load_rules(got['rules_file'])
+            except (RulesError, OSError, ValueError) as exc:
+                raise LookupError(f'controller {name!r}: rules file '
+                                  f'{got["rules_file"]!r} does not load: {exc}') from None
+        return overrides, tables
 
     # -- the service -----------------------------------------------------------------------
     def _publish_progress(self, entry: dict, total: int) -> None:
@@ -235,11 +368,25 @@ class AcsTunerNode(Node):
             response.message = json.dumps({'reason': 'busy: a tune is already running'})
             return response
         try:
+            overrides, tables, source = {}, None, 'parameters'
+            if self.get_parameter('loop.from_controller').value:
+                try:
+                    overrides, tables = self.read_controller_loop()
+                    source = 'controller'
+                except LookupError as exc:
+                    why = (f"cannot read the controller's law settings: {exc} (set "
+                           'loop.from_controller: false to tune on the loop.* parameters)')
+                    response.success = False
+                    response.message = json.dumps({'reason': why, 'applied': False})
+                    self.get_logger().error(f'tune refused: {why}')
+                    return response
             try:
-                tuner = self.make_tuner()
+                tuner = self.make_tuner(overrides, tables)
             except ValueError as exc:
+                where = (' (with the settings read from the controller)'
+                         if source == 'controller' else '')
                 response.success = False
-                response.message = json.dumps({'reason': f'bad input: {exc}'})
+                response.message = json.dumps({'reason': f'bad input{where}: {exc}'})
                 self.get_logger().error(f'tune refused: {exc}')
                 return response
             total = tuner.acs.iterations
@@ -253,7 +400,7 @@ class AcsTunerNode(Node):
             out = result.to_dict(history=False)
             out.pop('settings', None)
             out.update({'applied': applied, 'controller': self._client_name,
-                        'reason': reason})
+                        'reason': reason, 'loop': asdict(tuner.spec), 'loop_source': source})
             response.success = applied
             response.message = json.dumps(json_safe(out))
             gains = ', '.join(f'{k}={v:.6g}' for k, v in result.gains.items())

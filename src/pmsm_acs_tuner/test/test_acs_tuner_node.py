@@ -24,15 +24,23 @@ DEN = [1.0, 92.0, 22044.0]
 FAST = {'loop.horizon': 0.3, 'acs.ants': 8, 'acs.iterations': 4}
 
 
-class FakeController(Node):
-    """Declares kp, ki, kd, ke, kde; refuses negatives (or everything); records each set."""
+LAW = {'u_min': 0.0, 'u_max': 5.0, 'd_filter_tau': 0.002, 'derivative_on': 'measurement',
+       'anti_windup': 'back_calculation', 'tracking_tau': 0.02, 'rate_hz': 1000.0,
+       'rules_file': ''}
 
-    def __init__(self, context, refuse_all: bool = False, name: str = 'fstpid_controller'):
+
+class FakeController(Node):
+    """Declares kp, ki, kd, ke, kde and the law settings (unless ``law`` is None); refuses
+    negatives (or everything); records each set."""
+
+    def __init__(self, context, refuse_all: bool = False, name: str = 'fstpid_controller',
+                 law: dict | None = LAW):
         super().__init__(name, context=context)
         self.refuse_all = False
         self.calls: list[list[str]] = []
         self.add_on_set_parameters_callback(self._on_set)
-        for n, v in (('kp', 0.01), ('ki', 0.1), ('kd', 0.0), ('ke', 0.0159), ('kde', 0.001)):
+        for n, v in (('kp', 0.01), ('ki', 0.1), ('kd', 0.0), ('ke', 0.0159), ('kde', 0.001),
+                     *(law or {}).items()):
             self.declare_parameter(n, v)
         self.calls.clear()
         self.refuse_all = refuse_all
@@ -42,7 +50,7 @@ class FakeController(Node):
         if self.refuse_all:
             return SetParametersResult(successful=False, reason='refused for the test')
         for p in params:
-            if p.value < 0:
+            if isinstance(p.value, float) and p.value < 0:
                 return SetParametersResult(successful=False, reason=f'{p.name} negative')
         return SetParametersResult(successful=True)
 
@@ -131,10 +139,46 @@ def test_refusing_controller_leaves_gains_unchanged(ros, tuner_factory):
 
 
 def test_unreachable_controller(ros, tuner_factory):
+    # Its law settings cannot be read: no tune at all.
     tuner_factory(**{'model.num': NUM, 'model.den': DEN, 'controller_node': 'nobody',
                      'controller_timeout': 0.5, **FAST})
     ok, out = _tune(ros, ros.node('tester'))
+    assert not ok and 'unreachable' in out['reason'] and 'cannot read' in out['reason']
+    assert 'gains' not in out and not out['applied']
+
+
+def test_unreachable_controller_with_own_loop_settings(ros, tuner_factory):
+    # loop.from_controller false: the tune runs on loop.*, then the gains cannot be set.
+    tuner_factory(**{'model.num': NUM, 'model.den': DEN, 'controller_node': 'nobody',
+                     'controller_timeout': 0.5, 'loop.from_controller': False, **FAST})
+    ok, out = _tune(ros, ros.node('tester'))
     assert not ok and 'unreachable' in out['reason'] and out['gains']
+    assert out['loop_source'] == 'parameters'
+
+
+def test_controller_without_law_settings_refused_or_own_settings_used(ros, tuner_factory):
+    ctrl = ros.add(FakeController(ros.context, law=None))
+    tuner_factory(**{'model.num': NUM, 'model.den': DEN, **FAST})
+    me = ros.node('tester')
+    ok, out = _tune(ros, me)
+    assert not ok and 'cannot read' in out['reason'] and 'rate_hz' in out['reason']
+    assert not ctrl.calls
+    cli = me.create_client(SetParameters, '/acs_tuner/set_parameters')
+    req = SetParameters.Request(parameters=[Parameter(
+        name='loop.from_controller',
+        value=ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=False))])
+    res = ros.call(cli, req)
+    assert res is not None and res.results[0].successful
+    ok, out = _tune(ros, me)
+    assert ok, out
+    assert out['loop_source'] == 'parameters' and ctrl.calls == [['kd', 'ki', 'kp']]
+
+
+def test_mistyped_law_setting_refused(ros, tuner_factory):
+    ctrl = ros.add(FakeController(ros.context, law={**LAW, 'rate_hz': 'fast'}))
+    tuner_factory(**{'model.num': NUM, 'model.den': DEN, **FAST})
+    ok, out = _tune(ros, ros.node('tester'))
+    assert not ok and 'rate_hz' in out['reason'] and not ctrl.calls
 
 
 @pytest.mark.parametrize('params, why', [
@@ -215,5 +259,37 @@ def test_fstpid_target_against_the_real_controller_node(ros, tuner_factory):
     tuner_factory(**{'model.num': NUM, 'model.den': DEN, 'target': 'fstpid', **FAST})
     ok, out = _tune(ros, ros.node('tester'))
     assert ok, out
+    for k in ('kp', 'ki', 'kd', 'ke', 'kde'):
+        assert ctrl.get_parameter(k).value == out['gains'][k]
+
+
+def test_tunes_the_loop_the_real_controller_runs(ros, tuner_factory):
+    """The controller's limits, filter, anti-windup, rate and fuzzy gains are the loop the
+    tuner scores: the gains equal an offline tune on exactly that loop, not on loop.*."""
+    from pmsm_acs_tuner.tuner import tuner_from_parameters
+    from pmsm_controller.fstpid_controller_node import FstpidController
+    from rclpy.parameter import Parameter as P
+
+    law = {'u_min': 0.5, 'u_max': 4.0, 'd_filter_tau': 0.005, 'derivative_on': 'error',
+           'anti_windup': 'conditional_integration', 'tracking_tau': 0.05, 'rate_hz': 500.0,
+           'ke': 0.02, 'kde': 0.002}
+    ctrl = ros.add(FstpidController(context=ros.context,
+                                    parameter_overrides=[P(k, value=v) for k, v in law.items()]))
+    # The tuner's own loop.* differ everywhere; they must not be used.
+    tuner_factory(**{'model.num': NUM, 'model.den': DEN, 'target': 'fstpid', **FAST,
+                     'loop.u_max': 5.0, 'loop.ts': 0.001, 'loop.anti_windup': 'none'})
+    ok, out = _tune(ros, ros.node('tester'))
+    assert ok, out
+    assert out['loop_source'] == 'controller'
+    used = out['loop']
+    assert used['ts'] == 1.0 / 500.0 and used['u_min'] == 0.5 and used['u_max'] == 4.0
+    assert used['d_filter_tau'] == 0.005 and used['tracking_tau'] == 0.05
+    assert used['derivative_on'] == 'error' and used['anti_windup'] == 'conditional_integration'
+    assert used['ke'] == 0.02 and used['kde'] == 0.002
+    offline = tuner_from_parameters({
+        'model.num': NUM, 'model.den': DEN, 'target': 'fstpid', **FAST,
+        **{f'loop.{k}': v for k, v in law.items() if k != 'rate_hz'},
+        'loop.ts': 1.0 / 500.0}).tune()
+    assert out['gains'] == offline.gains and out['cost'] == offline.cost
     for k in ('kp', 'ki', 'kd', 'ke', 'kde'):
         assert ctrl.get_parameter(k).value == out['gains'][k]
