@@ -114,7 +114,7 @@ def test_no_topic_makes_the_plant_leave_its_limits(ros, loop):
     assert not watch.commands_outside(start=c0), watch.commands_outside(start=c0)[:5]
     # C: loads that drive the speed to both ADC rails: the reported speed stays clamped
     s0 = len(watch.speeds)
-    for load in (1e6, -1e6):
+    for load in (1e3, -1e3):                 # the largest loads the plant accepts [N m]
         pub_load.publish(Float64(data=load))
         _spin(ros, 0.5)
     speeds = [v for _, _, v in watch.speeds[s0:]]

@@ -31,11 +31,12 @@ Clocks (parameter ``clock``, fixed at start):
   0 waits until a ``speed`` subscriber and a ``voltage_command`` publisher are matched (when
   ``wait_for_peers``), so the first answer is not lost to discovery.
 
-Safety: a NaN/inf command is rejected and the last valid one held; a command outside
-``[u_min, u_max]`` is clamped; both are counted and logged (throttled). With no valid command
-for ``command_timeout`` (wall time in ``wall``, sample time in ``lockstep``) the plant applies
-0 V and warns, until commands return. On shutdown the applied voltage goes to 0 V.
-``paused`` stops the plant before it publishes the next sample (the state is frozen);
+Safety: a load_torque that is non-finite or beyond +-MAX_LOAD (1000 N m) is rejected (the
+last one stays in effect); a NaN/inf command is rejected and the last valid one held; a
+command outside ``[u_min, u_max]`` is clamped; both are counted and logged (throttled). With
+no valid command for ``command_timeout`` (wall time in ``wall``, sample time in ``lockstep``)
+the plant applies 0 V and warns, until commands return. On shutdown the applied voltage goes
+to 0 V. ``paused`` stops the plant before it publishes the next sample (the state is frozen);
 ``pause_at`` [s of sample time] sets ``paused`` by itself when the next sample time reaches it
 (one-shot: it returns to -1).
 """
@@ -73,6 +74,7 @@ LOOP_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 CLOCKS = ('wall', 'lockstep')
 EXECUTORS = ('events', 'single')
 WALL_LOOPS = ('thread', 'timer')
+MAX_LOAD = 1.0e3    # N m: far beyond any load of this drive; keeps the plant state finite
 # Chosen by measurement (bench/bench_plant.py, doc/plant.md): on this 2-core machine the
 # EventsExecutor with an rclpy timer (itself on absolute deadlines: rcl advances the next call
 # time by whole periods) held 1 kHz with the fewest late periods, ahead of a Python thread
@@ -319,9 +321,11 @@ class SimPlantNode(Node):
 
     def _on_load(self, msg: Float64) -> None:
         v = float(msg.data)
-        if not math.isfinite(v):
+        if not (math.isfinite(v) and abs(v) <= MAX_LOAD):
+            # a finite but absurd load (1e308 N m) would overflow the plant state to inf
             self.load_rejected += 1
-            self.get_logger().warn(f'non-finite load_torque rejected ({self.load_rejected})',
+            self.get_logger().warn(f'load_torque {v:g} N m rejected (non-finite or beyond '
+                                   f'+-{MAX_LOAD:g} N m; {self.load_rejected} so far)',
                                    throttle_duration_sec=1.0)
             return
         with self._lock:
