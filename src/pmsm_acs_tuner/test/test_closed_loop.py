@@ -135,3 +135,53 @@ def test_ultimate_gain_matches_python_control_gain_margin():
     gm, _, wg, _ = control.margin(control.c2d(control.tf(NUM, DEN), cl.spec.ts))
     assert ku == pytest.approx(gm, rel=1e-6)
     assert tu == pytest.approx(2 * math.pi / wg, rel=1e-6)
+
+
+def test_the_loop_runs_the_law_bit_for_bit():
+    """Each command of the jitted loop is exactly what the law (run_trace, the node's
+    step_one per sample) answers to the speed the loop saw: same law, same bits."""
+    for spec, g in ((LoopSpec(horizon=0.3), GAINS),
+                    (LoopSpec(horizon=0.2, mode='fstpid', derivative_on='error'),
+                     np.hstack([GAINS, np.full((3, 1), 0.02), np.full((3, 1), 2e-3)]))):
+        cl = ClosedLoop(NUM, DEN, spec)
+        res = cl.simulate(g, record=True)
+        u, _, _ = law.run_trace(cl.pack(g), cl._opts1, cl.tables, cl.r, res.y, spec.ts,
+                                law.init_state(g.shape[0]))
+        np.testing.assert_array_equal(u, res.u)
+
+
+def test_threads_and_the_serial_kernel_give_the_same_bits():
+    import numba
+
+    rng = np.random.default_rng(3)
+    tu = Tuner(NUM, DEN)
+    g = rng.random((37, 3)) * tu.encoding.max_value[None, :]
+    cl = tu.loop
+    one = cl.simulate(g, record=True, threads=1)
+    for threads in (0, 2, numba.config.NUMBA_NUM_THREADS):
+        other = cl.simulate(g, record=True, threads=threads)
+        np.testing.assert_array_equal(other.y, one.y)
+        for name, a in other.metrics.as_arrays().items():
+            np.testing.assert_array_equal(a, getattr(one.metrics, name), err_msg=name)
+    with pytest.raises(ValueError, match='threads'):
+        cl.simulate(g, threads=-1)
+
+
+@pytest.mark.parametrize('target', ['pid', 'fstpid'])
+def test_early_exit_changes_no_cost_and_ends_only_hopeless_candidates(target):
+    rng = np.random.default_rng(7)
+    tu = Tuner(NUM, DEN, target=target)
+    g = rng.random((300, len(tu.gain_names))) * tu.encoding.max_value[None, :]
+    if target == 'fstpid':
+        g[:, 3:] = np.maximum(g[:, 3:], 1e-4)
+    full_cost, full_m = tu.evaluate(g)
+    fast_cost, fast_m = tu.evaluate(g, early_exit=True)
+    np.testing.assert_array_equal(fast_cost, full_cost)
+    worst = full_cost == tu.cost_spec.worst
+    assert 0 < worst.sum() < g.shape[0]          # the batch has both kinds
+    ended = ~np.isfinite(fast_m.iae) & np.isfinite(full_m.iae)
+    assert ended.any() and np.all(worst[ended])
+    for name, a in fast_m.as_arrays().items():    # everything else untouched
+        np.testing.assert_array_equal(a[~ended], getattr(full_m, name)[~ended], err_msg=name)
+    res = tu.loop.simulate(g, record=True, exit_hold=tu.cost_spec.hold)
+    assert np.all(np.isnan(res.y[ended, -1])) and np.all(np.isfinite(res.y[~ended]))

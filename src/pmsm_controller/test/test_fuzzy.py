@@ -86,6 +86,9 @@ def test_exact_centroid_with_irregular_overlapping_sets():
     exact = fuzzy.centroid_exact(mf, h, 0.0, 2.0, xs)
     assert not fuzzy.is_partition(mf)
     assert abs(exact - fuzzy.centroid_dense(mf, h, 0.0, 2.0)) < 1e-6 * 2.0
+    # With the long scratch of make_scratch the edges live in it (no allocation): same bits.
+    long = np.full(fuzzy.SCRATCH_BREAKS, np.nan)
+    assert fuzzy.centroid_exact(mf, h, 0.0, 2.0, long) == exact
 
 
 def test_numpy_twin_equals_the_kernel():
