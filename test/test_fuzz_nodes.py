@@ -183,6 +183,8 @@ def stop_plant(ros):
 @SETTINGS
 @given(st.lists(st.tuples(st.sampled_from(['voltage_command', 'load_torque']), floats),
                 min_size=1, max_size=15))
+@example([('load_torque', 1e308)])        # once overflowed the state and killed the plant
+@example([('voltage_command', 1e308), ('load_torque', -1e308)])
 def test_plant_topics(ros, stop_plant, actions):
     rig = _plant(ros)
     a0 = len(rig.watch.applied)
