@@ -16,6 +16,7 @@
 from __future__ import annotations
 
 import math
+import os
 import subprocess
 import sys
 import time
@@ -164,14 +165,40 @@ def lean_pid(tuner: Tuner, g: np.ndarray) -> float:
     return g.shape[0] / _best_time(go)
 
 
+def _cpu_best(fn, reps: int = 3) -> float:
+    """Best thread CPU time of ``fn`` [s] (this thread only: single-threaded calls)."""
+    best = math.inf
+    for _ in range(reps):
+        t0 = time.thread_time()
+        fn()
+        best = min(best, time.thread_time() - t0)
+    return best
+
+
+def _load() -> str:
+    a, b, c = os.getloadavg()
+    return f'load avg {a:.1f}/{b:.1f}/{c:.1f} on {os.cpu_count()} cores'
+
+
 def speed(tuner: Tuner) -> dict:
     rng = np.random.default_rng(1)
     g1000 = _gains(rng, tuner, 1000)
     g20 = g1000[:20]
     loop = tuner.loop
-    loop.simulate(g20)   # load the jitted code
-    t1000 = _best_time(lambda: loop.simulate(g1000))
-    t20 = _best_time(lambda: loop.simulate(g20), reps=20)
+    for th in (0, 1, 2):
+        loop.simulate(g20, threads=th)   # load the jitted code
+    t1000 = _best_time(lambda: loop.simulate(g1000, threads=1))
+    c1000 = _cpu_best(lambda: loop.simulate(g1000, threads=1))
+    t1000_2 = _best_time(lambda: loop.simulate(g1000, threads=2))
+    t1000_serial = _best_time(lambda: loop.simulate(g1000, threads=0))
+    t1000_exit = _best_time(lambda: loop.simulate(g1000, threads=1, exit_hold=0.1))
+    t20 = _best_time(lambda: loop.simulate(g20, threads=1), reps=20)
+    # FSTOPID candidates (same gains, the default fuzzy normalizing gains).
+    fz = Tuner(NUM, DEN, target='fstpid')
+    gf = np.hstack([g1000, np.full((1000, 1), fz.spec.ke), np.full((1000, 1), fz.spec.kde)])
+    fz.loop.simulate(gf[:20])
+    tf1000 = _best_time(lambda: fz.loop.simulate(gf, threads=1))
+    tf1000_2 = _best_time(lambda: fz.loop.simulate(gf, threads=2))
     g200 = g1000[:200]
     tnp = _best_time(lambda: loop.simulate_numpy(g200), reps=1)
     t20np = _best_time(lambda: loop.simulate_numpy(g20), reps=1)
@@ -179,22 +206,43 @@ def speed(tuner: Tuner) -> dict:
     lean = lean_pid(tuner, g1000)
     n = tuner.spec.n_samples
     jit1000 = 1000 / t1000
+    ns = 1e9 / (1000 * n)
+    load = _load()
     return {
         'acs_evals_per_s_batch1000': fig(
-            jit1000, 'evals/s', f'jitted closed loop (law.step_one in one numba loop), '
-            f'1 s horizon at 1 kHz ({n} samples), goal 1e5; '
-            f'{t1000 / (1000 * n) * 1e9:.0f} ns per candidate-sample'),
-        'acs_evals_per_s_batch20': fig(20 / t20, 'evals/s', 'the same at the colony size'),
+            jit1000, 'evals/s', f'jitted closed loop (law.law_core inlined in the prange '
+            f'kernel), ONE thread, mode pid, 1 s horizon at 1 kHz ({n} samples), goal 1e5; '
+            f'{t1000 * ns:.1f} ns per candidate-sample wall, {c1000 * ns:.1f} ns CPU; '
+            f'best of 3; {load}'),
+        'acs_evals_per_s_batch1000_cpu': fig(
+            1000 / c1000, 'evals/s', 'the same from the thread CPU time (what one core '
+            'delivers when it is not shared)'),
+        'acs_evals_per_s_batch1000_2threads': fig(
+            1000 / t1000_2, 'evals/s', f'the same on 2 threads (numba.prange over candidates); '
+            f'{load}'),
+        'acs_evals_per_s_batch1000_serial_kernel': fig(
+            1000 / t1000_serial, 'evals/s', 'closed_loop_kernel (plain loop, no prange, same '
+            'bits): slower, its arrays may alias so the law state is reloaded every sample'),
+        'acs_evals_per_s_batch1000_early_exit': fig(
+            1000 / t1000_exit, 'evals/s', 'one thread, candidates still outside the band '
+            'after 90% of the horizon end there (what the tuner runs; same costs)'),
+        'acs_evals_per_s_batch20': fig(20 / t20, 'evals/s', 'one thread at the colony size'),
+        'acs_fstpid_evals_per_s_batch1000': fig(
+            1000 / tf1000, 'evals/s', f'mode fstpid (3 exact centroids per sample), one '
+            f'thread; {tf1000 * ns:.0f} ns per candidate-sample'),
+        'acs_fstpid_evals_per_s_batch1000_2threads': fig(1000 / tf1000_2, 'evals/s',
+                                                         'mode fstpid, 2 threads'),
         'numpy_closed_loop_evals_per_s_batch200': fig(
             200 / tnp, 'evals/s', 'the same loop in plain numpy (law.step_numpy vectorized '
             'over the batch, Python loop over time), batch 200'),
         'numpy_closed_loop_evals_per_s_batch20': fig(20 / t20np, 'evals/s',
                                                      'plain numpy at the colony size'),
         'numba_over_numpy_closed_loop': fig(jit1000 / (200 / tnp), 'ratio',
-                                            'jitted batch 1000 over numpy batch 200'),
+                                            'jitted batch 1000 (one thread) over numpy '
+                                            'batch 200'),
         'lean_pid_loop_evals_per_s_batch1000': fig(
             lean, 'evals/s', 'yardstick, not used by the tuner: the same PID equations '
-            'inline in the loop (checked equal to the law to 1e-9), batch 1000'),
+            'inline in a plain loop (checked equal to the law to 1e-9), batch 1000'),
         'python_control_evals_per_s': fig(
             pc, 'evals/s', 'naive baseline per candidate: c2d, feedback, step_response, '
             'step_info (linear, no clamp)'),
@@ -204,10 +252,25 @@ def speed(tuner: Tuner) -> dict:
 def tune_time(tuner: Tuner) -> dict:
     tuner.tune()
     times = []
-    for _ in range(3):
+    for _ in range(5):
         t0 = time.perf_counter()
         r = tuner.tune()
         times.append(time.perf_counter() - t0)
+    two = Tuner(NUM, DEN, threads=2)
+    two.tune()
+    times2 = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        r2 = two.tune()
+        times2.append(time.perf_counter() - t0)
+    same = r2.gains == r.gains and r2.cost == r.cost
+    fz = Tuner(NUM, DEN, target='fstpid')
+    fz.tune()
+    timesf = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        rf = fz.tune()
+        timesf.append(time.perf_counter() - t0)
     t0 = time.perf_counter()
     proc = subprocess.run([str(VENV_BIN / 'pmsm'), 'tune', '--json'], capture_output=True,
                           text=True, timeout=300)
@@ -216,7 +279,14 @@ def tune_time(tuner: Tuner) -> dict:
     return {
         'acs_tune_s_paper_size': fig(
             float(np.median(times)), 's', f'20 ants x 50 iterations, 1 s horizon at 1 kHz, '
-            f'{r.evaluations} evaluations, warm process, one core, median of 3; goal <= 1 s'),
+            f'{r.evaluations} evaluations, warm process, ONE thread, median of 5; goal <= 1 s; '
+            f'{_load()}'),
+        'acs_tune_s_paper_size_2threads': fig(
+            float(np.median(times2)), 's', 'the same on 2 threads (same result: '
+            f'{"yes" if same else "NO"})'),
+        'acs_tune_s_paper_size_fstpid': fig(
+            float(np.median(timesf)), 's', f'target fstpid (25-line graph, {rf.evaluations} '
+            'evaluations), one thread, median of 3'),
         'pmsm_tune_cli_s': fig(cli if ok else math.nan, 's',
                                'pmsm tune --json in a fresh process (imports and numba cache '
                                'loads included)'),
