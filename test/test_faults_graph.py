@@ -267,9 +267,14 @@ def test_daq_fake_backend_error_midrun_zero_volts_and_reconnect(procs, probe):
     t_back_log = logged_after(bridge, 'device reconnected', 0.0)
     assert t_err_log and t_back_log and 0.5 <= t_back_log - t_err_log <= 3.0, \
         (t_err_log, t_back_log)
-    zero = _first_zero_after(applied, t_err - 0.05)
-    assert zero is not None and zero[0] <= t_err + 0.05, 'no 0 V at the error'
-    assert not [v for t, v in applied if t_err < t < t_back and v != 0.0]
+    # while disconnected nothing is written: the longest silence in ~/applied_voltage is the
+    # outage, and the last value before it is the 0 V written at the error
+    assert probe.spin_until(lambda: applied and applied[-1][0] > t_back, 5.0)
+    gaps = [(b[0] - a[0], i) for i, (a, b) in enumerate(zip(applied, applied[1:],
+                                                              strict=False))]
+    gap, i = max(gaps)
+    assert gap >= 0.5, gap
+    assert applied[i][1] == 0.0, applied[i - 3:i + 2]
     n = len(w.speeds)
     assert probe.spin_until(lambda: len(w.speeds) > n + 50, 5.0), 'no samples after reconnect'
     assert all(U_MIN <= v <= U_MAX for _, v in applied)
