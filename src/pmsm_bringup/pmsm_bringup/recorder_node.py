@@ -20,9 +20,12 @@ parameter services and written as one ``rcl_interfaces/msg/ParameterEvent`` (``n
 controller, ``new_parameters`` = all of them) so a bag always holds the gains in force from
 its start even if the controller started before the recorder.
 
-Matching: each subscription logs ``matched N publisher(s) on TOPIC`` when a publisher is
-matched (experiments wait for it before starting a run: DDS discovery on a loaded machine
-can take seconds) and counts the middleware's message-lost events.
+Matching: the recorder logs ``N publisher(s) on TOPIC`` when the number of publishers of a
+recorded topic changes (experiments wait for it before starting a run: DDS discovery on a
+loaded machine can take seconds). With ``executor: single`` this comes from the
+subscription's matched event, and the middleware's message-lost events are counted; with the
+EventsExecutor (which can deadlock in QoS event handlers in this rclpy) it comes from the
+graph, polled every ``discovery_period``.
 
 Faults: a write error (unwritable path, full disk) is logged as one line, the node stops and
 the process exits with code 1; nothing else in the graph is touched. SIGINT/SIGTERM close
@@ -126,6 +129,14 @@ class RecorderNode(Node):
             if name in self._subs or not self._wanted(name) or not types:
                 continue
             self._subscribe(name, types[0])
+        if self.executor_kind == 'events':
+            # no matched events with the EventsExecutor: report publishers seen on the graph
+            for name, sub in self._subs.items():
+                if sub is not None:
+                    n = self.count_publishers(name)
+                    if n != self.matched.get(name, 0):
+                        self.matched[name] = n
+                        self.get_logger().info(f'{n} publisher(s) on {name}')
         if self._snapshot_state == 'wait' and self.controller:
             self._maybe_snapshot()
 
@@ -164,7 +175,8 @@ class RecorderNode(Node):
             # (current_count_change reads 0 in this rmw: compare with the last count)
             if info.current_count != self.matched.get(_name, 0):
                 self.matched[_name] = info.current_count
-                self.get_logger().info(f'matched {info.current_count} publisher(s) on {_name}')
+                self.get_logger().info(f'{info.current_count} publisher(s) on {_name} '
+                                       '(matched)')
 
         def lost(info, _name: str = name) -> None:
             self.lost[_name] = self.lost.get(_name, 0) + info.total_count_change
@@ -172,9 +184,13 @@ class RecorderNode(Node):
                                       'before the recorder took them',
                                       throttle_duration_sec=1.0)
 
-        events = SubscriptionEventCallbacks(matched=matched, message_lost=lost)
-        self._subs[name] = self.create_subscription(msg_type, name, cb, qos, raw=True,
-                                                    event_callbacks=events)
+        # QoS event handlers only with the SingleThreadedExecutor: this rclpy's EventsExecutor
+        # can deadlock in the event handler's take_data (seen when publishers go away)
+        kw = {}
+        if self.executor_kind == 'single':
+            kw['event_callbacks'] = SubscriptionEventCallbacks(matched=matched,
+                                                               message_lost=lost)
+        self._subs[name] = self.create_subscription(msg_type, name, cb, qos, raw=True, **kw)
         if not known:
             self.get_logger().info(f'recording {name} [{type_name}]')
 

@@ -27,7 +27,7 @@ def _start_plant(ros, procs, node, rec, *params: str):
 
     plant = procs.start(['sim_plant', '--ros-args', '-r', '__ns:=/pmsm', '-p', 'paused:=true',
                          *[x for p in params for x in ('-p', p)]], name='sim_plant')
-    assert rec.wait_for(r'matched 1 publisher\(s\) on /pmsm/speed\n', 60), rec.output()
+    assert rec.wait_for(r'1 publisher\(s\) on /pmsm/speed\n', 60), rec.output()
     # the reader side matched; give the plant's writer side a moment to match it too, or the
     # first sample (volatile) is not sent to the recorder
     ros.spin_for(0.5)
@@ -74,7 +74,7 @@ def test_lockstep_run_replays_exactly(ros, procs, tmp_path, mode):
     assert rec.stop(20) == 0, rec.output()
     # a recorder starved of CPU loses messages from the keep-last-10 loop publishers (the
     # middleware reports it): then the bag cannot replay exactly, say so plainly
-    assert ', 0 reported lost by the middleware' in rec.output(), rec.output()[-600:]
+    assert ', 0 dropped' in rec.output(), rec.output()[-600:]
     plant.stop(20)
     assert 'holds=0' in plant.output(), plant.output()[-600:]
     counts = read_back(bag)
