@@ -25,6 +25,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     'replay-check': ('pmsm_bringup.cmd_bag', 'replay a bag through the controller law'),
     'metrics': ('pmsm_bringup.cmd_bag', 'step metrics of a recorded run'),
     'bag-recover': ('pmsm_bringup.cmd_bag', 'rebuild a bag from a recorder killed mid-run'),
+    'call': ('pmsm_bringup.cmd_call', 'call a Trigger service of the running graph'),
+    'param': ('pmsm_bringup.cmd_call', 'get or set (atomically) parameters of a running node'),
     'report': ('pmsm_bringup.cmd_report', 'write the report of a run folder'),
     'margins': ('pmsm_bringup.cmd_report', 'margins and stability of a PID loop at 1 kHz'),
     'make-bags': ('pmsm_bringup.cmd_bags', 'regenerate the reference bags (bags/)'),
