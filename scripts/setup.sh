@@ -21,6 +21,8 @@ if ! "$VENV/bin/python" -m pip install -q --disable-pip-version-check --no-deps 
   cat "$log" >&2; rm -f "$log"; exit 1
 fi
 rm -f "$log"
+# Compile the numba kernels into their cache now, not at the first node start or tune.
+"$VENV/bin/python" scripts/warm_numba.py
 rm -f "$VENV"/.pmsm-setup-*
 touch "$stamp"
 echo "setup: done" >&2

@@ -1,0 +1,47 @@
+"""Compile the numba kernels once into their on-disk cache (run by scripts/setup.sh).
+
+Every node and command that runs the control law loads the compiled kernels from numba's
+cache (``cache=True``) instead of compiling them at start; on a fresh checkout compiling
+takes tens of seconds, which would otherwise fall on the first node start or the first tune.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+
+def main() -> int:
+    t0 = time.perf_counter()
+    from pmsm_acs_tuner.acs import AcsParams
+    from pmsm_acs_tuner.tuner import Tuner
+    from pmsm_controller.rules import load_rules
+
+    from pmsm_controller import law
+
+    tables = load_rules()
+    for mode in ('pid', 'fstpid'):
+        params = law.pack_params(kp=np.array([0.1]), ki=np.array([5.0]), kd=np.array([5e-4]))
+        opts = law.pack_options(mode=mode, batch=1)
+        state = law.init_state(1)
+        r, y = np.full((1, 4), 60.0), np.zeros((1, 4))
+        law.step(params, opts, tables, r[:, 0], y[:, 0], np.full(1, 1e-3), state)
+        law.run_trace(params, opts, tables, r, y, np.full(4, 1e-3), state)
+        h, xs, res = law.make_scratch()
+        terms = np.empty((1, law.NT))
+        law.step_one(params[0], opts[0], tables.in_mf, tables.out_mf, tables.rules, 1.0, 0.0,
+                     1e-3, state[0], terms[0], h, xs, res)
+        law.step_kernel(params, opts, tables.in_mf, tables.out_mf, tables.rules, r[:, 0],
+                        y[:, 0], np.full(1, 1e-3), state, terms)
+        for threads in (0, 1):
+            Tuner([2.144e4 * 10 * np.pi], [1.0, 92.0, 22044.0], target=mode, threads=threads,
+                  acs=AcsParams(ants=2, iterations=1)).tune()
+    print(f'numba kernels compiled or loaded from cache in {time.perf_counter() - t0:.1f} s',
+          file=sys.stderr)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
