@@ -58,6 +58,12 @@ LATENCY_WINDOW = 1000   # samples over which latency_us_p50 / _p99 are taken
 DAC_RANGE = (0.0, 5.0)   # V, NI USB-6008 analog output
 LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                       reliability=ReliabilityPolicy.RELIABLE)
+# Publishers of the loop topics keep a longer history than subscribers take: a reliable
+# reader that falls behind for a moment (the recorder on a loaded machine, while a lockstep
+# loop runs flat out) is served from the writer's history instead of losing samples. The
+# loop's own subscriptions stay at depth 10, so a late controller never works off a backlog.
+PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                     reliability=ReliabilityPolicy.RELIABLE)
 GAIN_MAX = 1.0e4
 
 
@@ -142,8 +148,8 @@ class FstpidController(Node):
         self.last_t = math.nan
         self.latency_us = math.nan
         self._lat = np.full(LATENCY_WINDOW, np.nan)
-        self.pub_cmd = self.create_publisher(Float64, 'voltage_command', LOOP_QOS)
-        self.pub_state = self.create_publisher(Float64MultiArray, '~/state', LOOP_QOS)
+        self.pub_cmd = self.create_publisher(Float64, 'voltage_command', PUB_QOS)
+        self.pub_state = self.create_publisher(Float64MultiArray, '~/state', PUB_QOS)
         self.create_subscription(JointState, 'speed', self._on_speed, LOOP_QOS)
         self.create_subscription(Float64, 'speed_reference', self._on_reference, LOOP_QOS)
         self._track_sub = None

@@ -71,6 +71,12 @@ from pmsm_daq_bridge.ros_runtime import run_node
 from pmsm_daq_bridge.scaling import DEFAULT_SPEED_PER_VOLT
 
 LOOP_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+# Publishers of the loop topics keep a longer history than subscribers take: a reliable
+# reader that falls behind for a moment (the recorder on a loaded machine, while a lockstep
+# loop runs flat out) is served from the writer's history instead of losing samples. The
+# loop's own subscriptions stay at depth 10, so a late controller never works off a backlog.
+PUB_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+
 CLOCKS = ('wall', 'lockstep')
 EXECUTORS = ('events', 'single')
 WALL_LOOPS = ('thread', 'timer')
@@ -151,10 +157,10 @@ class SimPlantNode(Node):
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
-        self.pub_speed = self.create_publisher(JointState, 'speed', LOOP_QOS)
-        self.pub_applied = self.create_publisher(Float64, '~/applied_voltage', LOOP_QOS)
-        self.pub_load = self.create_publisher(Float64, '~/applied_load', LOOP_QOS)
-        self.pub_clock = (self.create_publisher(Clock, '/clock', LOOP_QOS)
+        self.pub_speed = self.create_publisher(JointState, 'speed', PUB_QOS)
+        self.pub_applied = self.create_publisher(Float64, '~/applied_voltage', PUB_QOS)
+        self.pub_load = self.create_publisher(Float64, '~/applied_load', PUB_QOS)
+        self.pub_clock = (self.create_publisher(Clock, '/clock', PUB_QOS)
                           if self.clock_mode == 'lockstep' else None)
         self.sub_cmd = self.create_subscription(Float64, 'voltage_command', self._on_command,
                                                 LOOP_QOS)
