@@ -25,7 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ['BagReadError', 'Series', 'read_series', 'hold_align', 'DEFAULT_FIELDS']
+__all__ = ['BagReadError', 'Series', 'read_series', 'hold_align', 'lockstep_align', 'align',
+           'bag_topics', 'DEFAULT_FIELDS']
 
 DEFAULT_FIELDS = {
     'std_msgs/msg/Float64': 'data',
@@ -186,3 +187,95 @@ def hold_align(inputs: Series, outputs: Series) -> tuple[np.ndarray, np.ndarray,
     if not np.any(keep):
         raise BagReadError(f'no {inputs.topic} message before the last {outputs.topic} sample')
     return cv[idx[keep]], outputs.value[keep], outputs.stamp[keep]
+
+
+def bag_topics(bag: os.PathLike | str) -> dict[str, str]:
+    """Topic -> message type of the bag (empty when it cannot be read)."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    try:
+        with AnyReader([Path(bag)], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:
+            return {c.topic: c.msgtype for c in r.connections}
+    except Exception:  # noqa: BLE001 - the reader of the series reports the error itself
+        return {}
+
+
+def lockstep_align(inputs: Series, outputs: Series, gap: float = 0.25,
+                   clock: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Pair samples and commands by index when the record comes from a lockstep plant.
+
+    A lockstep plant publishes sample ``k + 1`` only after the command answering sample ``k``
+    (or after its hold timeout, then holding the last command), so the answers are one per
+    sample, in order, whatever order the recorder logged the two topics in. The record is cut
+    where the speed log times jump by more than ``gap`` [s] (a hold timeout or a pause); the
+    commands logged in ``[first sample of the piece - gap / 2, first sample of the next piece
+    - gap / 2)`` belong to a piece. A piece of ``n`` samples must have ``n`` commands (paired
+    in order) or ``n - 1`` (its last sample went unanswered: it gets the command the plant
+    held, the previous one). Samples before the first command are dropped.
+
+    Lockstep is recognized by a ``/clock`` topic (``clock=True``) or by sample stamps in sim
+    time: starting below 1e6 s and advancing by 0 or one period exactly (1e-9 s).
+
+    Returns
+    -------
+    (u, y, stamp) or None
+        None when the record is not lockstep or a piece's counts do not fit.
+    """
+    st, tl = outputs.stamp, outputs.log_time
+    if tl.size < 2 or inputs.log_time.size == 0:
+        return None
+    d = np.diff(st)
+    pos = d[d > 0]
+    if not clock:
+        if st[0] >= 1e6 or pos.size == 0:
+            return None
+        ts = float(np.median(pos))
+        if not np.all((np.abs(d) <= 1e-9) | (np.abs(d - ts) <= 1e-9)):
+            return None
+    order = np.argsort(tl, kind='stable')
+    tl, y, st = tl[order], outputs.value[order], st[order]
+    corder = np.argsort(inputs.log_time, kind='stable')
+    cl, cv = inputs.log_time[corder], inputs.value[corder]
+    cuts = np.flatnonzero(np.diff(tl) > gap) + 1
+    starts = np.concatenate([[0], cuts])
+    ends = np.concatenate([cuts, [tl.size]])
+    bounds = np.concatenate([tl[starts] - gap / 2, [np.inf]])
+    bounds[0] = -np.inf
+    u = np.full(tl.size, np.nan)
+    last = np.nan
+    for a, b, lo, hi in zip(starts, ends, bounds[:-1], bounds[1:], strict=True):
+        c = cv[(cl >= lo) & (cl < hi)]
+        n = b - a
+        if c.size == n:
+            u[a:b] = c
+        elif c.size == n - 1:
+            u[a:b - 1] = c
+            u[b - 1] = c[-1] if c.size else last
+        else:
+            return None
+        if np.isfinite(u[b - 1]):
+            last = u[b - 1]
+    keep = np.flatnonzero(np.isfinite(u))
+    if keep.size == 0:
+        return None
+    k0 = keep[0]
+    if not np.all(np.isfinite(u[k0:])):
+        return None
+    return u[k0:], y[k0:], st[k0:]
+
+
+def align(inputs: Series, outputs: Series, clock: bool = False,
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+    """:func:`lockstep_align` when the record is lockstep, else :func:`hold_align`.
+
+    Returns
+    -------
+    u, y, stamp : ndarray
+    method : str
+        ``'index'`` (lockstep) or ``'log_time'``.
+    """
+    out = lockstep_align(inputs, outputs, clock=clock)
+    if out is not None:
+        return (*out, 'index')
+    return (*hold_align(inputs, outputs), 'log_time')

@@ -2,7 +2,9 @@
 
 The bag's ``voltage_command`` (std_msgs/Float64, V) and ``speed`` (sensor_msgs/JointState,
 ``velocity[0]`` rad/s) are read with rosbags, each speed sample is paired with the command
-that answered it (zero-order hold on the recorder's log times, :func:`bagread.hold_align`),
+that answered it: by index when the bag comes from a lockstep plant (a ``/clock`` topic or
+sim-time stamps, one answer per sample: :func:`bagread.lockstep_align`), otherwise by a
+zero-order hold on the recorder's log times (:func:`bagread.hold_align`),
 the period is the median difference of the speed stamps, and every structure is fitted by
 output-error NLS (:mod:`pmsm_identification.nls`). The record is assumed to start at rest
 under its first command (``--start`` skips a lead-in).
@@ -28,7 +30,7 @@ import sys
 
 import numpy as np
 
-from pmsm_bringup.bagread import BagReadError, hold_align, read_series
+from pmsm_bringup.bagread import BagReadError, align, bag_topics, read_series
 
 
 def add_identify_arguments(parser: argparse.ArgumentParser) -> None:
@@ -64,9 +66,11 @@ def _fail(text: str) -> int:
     return 2
 
 
-def _record(bag: str, args) -> tuple[np.ndarray, np.ndarray, float]:
+def _record(bag: str, args) -> tuple[np.ndarray, np.ndarray, float, str]:
     series = read_series(bag, [args.input_topic, args.output_topic])
-    u, y, stamp = hold_align(series[args.input_topic], series[args.output_topic])
+    clock = '/clock' in bag_topics(bag)
+    u, y, stamp, method = align(series[args.input_topic], series[args.output_topic],
+                                clock=clock)
     d = np.diff(stamp)
     d = d[d > 0]
     if d.size == 0:
@@ -74,7 +78,7 @@ def _record(bag: str, args) -> tuple[np.ndarray, np.ndarray, float]:
     ts = float(np.median(d))
     t = stamp - stamp[0]
     keep = (t >= args.start - 1e-12) & (t <= args.end)
-    return u[keep], y[keep], ts
+    return u[keep], y[keep], ts, method
 
 
 def run_identify(args: argparse.Namespace) -> int:
@@ -91,10 +95,10 @@ def run_identify(args: argparse.Namespace) -> int:
     if not structures:
         return _fail('--structures is empty')
     try:
-        u, y, ts = _record(args.bag, args)
+        u, y, ts, pairing = _record(args.bag, args)
         records = {}
         for i, vb in enumerate(args.validate):
-            uv, yv, tsv = _record(vb, args)
+            uv, yv, tsv, _ = _record(vb, args)
             if abs(tsv - ts) > 1e-3 * ts:
                 return _fail(f'validation bag {vb}: period {tsv:g} s differs from {ts:g} s')
             records[f'validation{i + 1}' if len(args.validate) > 1 else 'validation'] = (uv, yv)
@@ -112,6 +116,7 @@ def run_identify(args: argparse.Namespace) -> int:
     summ = modelio.summary(result, args.speed_per_volt)
     summ['bag'] = str(args.bag)
     summ['samples'] = int(u.size)
+    summ['pairing'] = pairing
     try:
         if args.out:
             modelio.save_model(args.out, summ)
@@ -125,7 +130,7 @@ def run_identify(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summ, indent=1))
         return 0
-    print(f'{u.size} samples at Ts = {ts:.6g} s from {args.bag}')
+    print(f'{u.size} samples at Ts = {ts:.6g} s from {args.bag} (paired by {pairing})')
     print(f'{"model":<8} {"mean fit %":>10}  num / den (rad/s per V)')
     for m in summ['models']:
         mf = m['mean_fit_percent']

@@ -157,3 +157,74 @@ def test_reads_bags_of_the_project_recorder_writer(tmp_path):
     np.testing.assert_allclose(s['/pmsm/speed'].stamp, np.arange(50) * 1e-3)
     u, y, _ = bagread.hold_align(s['/pmsm/voltage_command'], s['/pmsm/speed'])
     np.testing.assert_allclose(u, np.arange(50) * 0.01)
+
+
+def _series(topic, stamp, log_time, value):
+    return bagread.Series(topic, 'x', np.asarray(stamp, float), np.asarray(log_time, float),
+                          np.asarray(value, float))
+
+
+def _lockstep_log(n, rng, swap=0.3):
+    """Sim-time samples; each answer logged up to 0.4 ms off, so a fraction ``swap`` of the
+    answers is logged after the next sample (the recorder's two readers)."""
+    u = rng.uniform(0.0, 5.0, n)
+    t = np.arange(n) * 1.1e-3
+    late = rng.random(n) < swap
+    tc = t + np.where(late, 1.1e-3 + 2e-4, 3e-4)
+    return u, t, tc
+
+
+def test_lockstep_pairing_by_index_survives_swapped_log_times():
+    rng = np.random.default_rng(3)
+    n = 2000
+    u, t, tc = _lockstep_log(n, rng)
+    y = rng.standard_normal(n)
+    sp = _series('/s', np.arange(n) * TS, t, y)
+    cmd = _series('/c', tc, tc, u)
+    uu, yy, st, how = bagread.align(cmd, sp)
+    assert how == 'index'
+    np.testing.assert_array_equal(uu, u)
+    np.testing.assert_array_equal(yy, y)
+    # the log-time hold pairs the swapped ones with the next command
+    uh, _, _ = bagread.hold_align(cmd, sp)
+    assert np.mean(uh != u) > 0.2
+
+
+def test_lockstep_unanswered_samples_get_the_held_command():
+    rng = np.random.default_rng(4)
+    n = 600
+    u, t, tc = _lockstep_log(n, rng, swap=0.0)
+    # samples 0 and 300 unanswered: the plant waits its 1 s hold timeout, then goes on
+    t = t + np.where(np.arange(n) > 0, 1.0, 0.0) + np.where(np.arange(n) > 300, 1.0, 0.0)
+    tc = tc + np.where(np.arange(n) > 0, 1.0, 0.0) + np.where(np.arange(n) > 300, 1.0, 0.0)
+    answered = np.ones(n, bool)
+    answered[[0, 300]] = False
+    y = np.arange(n, dtype=float)
+    sp = _series('/s', np.arange(n) * TS, t, y)
+    cmd = _series('/c', tc[answered], tc[answered], u[answered])
+    uu, yy, st, how = bagread.align(cmd, sp)
+    assert how == 'index'
+    # sample 0 has no command before it (dropped); sample 300 holds the command of 299
+    want = u.copy()
+    want[300] = u[299]
+    np.testing.assert_array_equal(uu, want[1:])
+    np.testing.assert_array_equal(yy, y[1:])
+    np.testing.assert_allclose(st, np.arange(1, n) * TS)
+
+
+def test_wall_clock_or_ill_fitting_records_are_paired_by_log_time():
+    rng = np.random.default_rng(5)
+    n = 500
+    u, t, tc = _lockstep_log(n, rng, swap=0.0)
+    y = rng.standard_normal(n)
+    wall = _series('/s', 1.7e9 + t, 1.7e9 + t, y)        # system-time stamps: not lockstep
+    cmd = _series('/c', 1.7e9 + tc, 1.7e9 + tc, u)
+    assert bagread.lockstep_align(cmd, wall) is None
+    assert bagread.align(cmd, wall)[3] == 'log_time'
+    # a /clock topic marks lockstep whatever the stamps
+    assert bagread.align(cmd, wall, clock=True)[3] == 'index'
+    # sim-time stamps but two commands per sample (a second publisher): not one answer each
+    sim = _series('/s', np.arange(n) * TS, t, y)
+    two = _series('/c', np.r_[tc, tc + 1e-5], np.r_[tc, tc + 1e-5], np.r_[u, u])
+    assert bagread.lockstep_align(two, sim) is None
+    assert bagread.align(two, sim)[3] == 'log_time'

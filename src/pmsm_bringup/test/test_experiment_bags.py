@@ -54,18 +54,26 @@ def test_bag_metrics_as_recorded(name):
 def test_chirp_bag_reidentifies_the_plant(capsys):
     from pmsm_bringup import cli
 
-    rc = cli.main(['identify', '--bag', str(BAGS / 'identification_chirp'), '--json'])
+    # --start 0.3: the record begins with the plant at rest at 0 V before the first command;
+    # the fit assumes rest under the first command, so the lead-in is skipped
+    rc = cli.main(['identify', '--bag', str(BAGS / 'identification_chirp'), '--json',
+                   '--start', '0.3'])
     out = capsys.readouterr()
     assert rc == 0, out.err
     res = json.loads(out.out)
+    # a lockstep record (sim-time stamps, one answer per sample): paired by index
+    assert res['pairing'] == 'index'
     best = next(m for m in res['models'] if m['name'] == res['best'])
     p2 = next(m for m in res['models'] if m['name'] == 'p2')
     den = p2['den']
     k = p2['paper']['num'][-1]
-    # Table 1: k = 2.144e4, b = 92, c = 22044 (noise-free lockstep record, 12-bit converters;
-    # the offline fit pairs samples and commands by log time, hence the 5 % tolerance)
-    assert den[1] == pytest.approx(92.0, rel=0.05)
-    assert den[2] == pytest.approx(22044.0, rel=0.05)
-    assert k == pytest.approx(2.144e4, rel=0.05)
+    # Table 1: k = 2.144e4, b = 92, c = 22044 (noise-free lockstep record, 12-bit converters).
+    # Paired by index the errors are ~0.003 %; paired by log time (the recorder can swap a
+    # sample and its answer) b is 0.18 % off and the mean fit 97.4 %, so this test fails
+    # with the log-time pairing.
+    assert den[1] == pytest.approx(92.0, rel=5e-4)
+    assert den[2] == pytest.approx(22044.0, rel=5e-4)
+    assert k == pytest.approx(2.144e4, rel=5e-4)
+    assert p2['mean_fit_percent'] > 99.5
     assert best['name'] in {'p2', 'p2z1', 'p3'}
     assert math.isfinite(best['mean_fit_percent'] or float('nan'))
