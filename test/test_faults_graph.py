@@ -244,12 +244,15 @@ def test_daq_fake_backend_error_midrun_zero_volts_and_reconnect(procs, probe):
                    durability=DurabilityPolicy.TRANSIENT_LOCAL))
     probe.node.create_subscription(Float64, '/pmsm/daq_bridge/applied_voltage',
                                    lambda m: applied.append((time.monotonic(), m.data)), QOS)
-    # 2 device operations per period at 100 Hz: the error comes about 2 s into the run
+    # 2 device operations per period at 100 Hz: the error comes about 6 s into the run
     bridge = start(procs, 'daq_bridge', 'backend:=fake', 'rate_hz:=100.0',
-                   'fake.fail_after:=400', 'fake.fail_for:=3', 'reconnect_period:=0.3')
+                   'fake.fail_after:=1200', 'fake.fail_for:=3', 'reconnect_period:=0.3')
     start(procs, 'fstpid_controller', 'mode:=pid', 'rate_hz:=100.0')
     w = probe.watch
-    assert probe.spin_until(lambda: len(w.commands) > 20, 40.0), bridge.output()[-1000:]
+    assert probe.spin_until(lambda: len(w.commands) > 20 and len(applied) > 20, 40.0), \
+        bridge.output()[-1000:]
+    # the probe must be matched before the error, or it cannot see the outage
+    assert not any(s.startswith('error') for _, s in status), 'error before the probe matched'
     set_reference(probe, 20.0)
 
     def err():
