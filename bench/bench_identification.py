@@ -7,8 +7,14 @@ DAC/ADC quantization and 10 mV (speed-volt) noise, as in the acceptance test.
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import scipy.optimize
@@ -17,6 +23,8 @@ import scipy.signal
 from pmsm_identification import excitation, nls, synthetic
 
 TS = 1e-3
+VENV_BIN = Path(sys.executable).parent
+CONFIG = Path(__file__).resolve().parents[1] / 'src' / 'pmsm_bringup' / 'config'
 STRUCTS = ('p1', 'p2', 'p2z1', 'p3')
 
 
@@ -57,6 +65,185 @@ def _lsim_fit(u, y, st, x0_num, x0_den, max_nfev=300):
     return res
 
 
+def _pct(a, q) -> float:
+    return float(np.percentile(a, q)) if len(a) else math.nan
+
+
+def _spawn(argv: list[str]) -> subprocess.Popen:
+    return subprocess.Popen([str(VENV_BIN / argv[0]), *argv[1:]], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    proc.send_signal(2)
+    try:
+        proc.wait(10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(5)
+
+
+def _ros():
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    return rclpy, ctx, SingleThreadedExecutor(context=ctx)
+
+
+def bench_answer(extra: list[str] | None = None, chirp_s: float = 3.0) -> dict:
+    """A real ``identification`` process driven by a lockstep plant in this process.
+
+    The feeder publishes speed sample k (Table 1 model, stamp k Ts), waits for the one command
+    answering it (at most 0.1 s), applies it and publishes k+1 at once: the round trip feeder
+    publish -> command received (2 hops) is the node's answer time as a lockstep plant sees it
+    (the same measure as controller_roundtrip_us).
+    """
+    from rclpy.node import Node
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+    from std_srvs.srv import Trigger
+
+    from pmsm_identification import lti
+
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                     reliability=ReliabilityPolicy.RELIABLE)
+    tmp = tempfile.mkdtemp(prefix='bench_ident_')
+    proc = _spawn(['identification', *(extra or []), '--ros-args', '-r', '__ns:=/bench',
+                   '--params-file', str(CONFIG / 'identification.yaml'),
+                   '-p', f'model_path:={tmp}/m.yaml', '-p', 'figures:=false',
+                   '-p', f'chirp.duration:={chirp_s}', '-p', 'validation.duration:=1.0',
+                   '-p', 'settle_time:=0.3', '-p', 'service_timeout:=0.2'])
+    rclpy, ctx, ex = _ros()
+    node = Node('bench_plant', namespace='/bench', context=ctx)
+    ex.add_node(node)
+    model = lti.discretize(*synthetic.table1_tf(), TS)
+    x = model.initial_state(1)
+    got = []
+    node.create_subscription(Float64, 'voltage_command', lambda m: got.append(m.data), qos)
+    pub = node.create_publisher(JointState, 'speed', qos)
+    cli = node.create_client(Trigger, 'identification/identify')
+    rt = []
+    answered = []
+    try:
+        deadline = time.monotonic() + 60.0
+        while not cli.service_is_ready() or pub.get_subscription_count() == 0:
+            if time.monotonic() > deadline:
+                raise RuntimeError('identification did not come up')
+            ex.spin_once(timeout_sec=0.05)
+        fut = cli.call_async(Trigger.Request())
+        msg = JointState()
+        msg.name = ['motor']
+        k = 0
+        u = 0.0
+        t_run = time.perf_counter()
+        while not fut.done():
+            t = k * TS
+            msg.header.stamp.sec = int(t)
+            msg.header.stamp.nanosec = int(round((t - int(t)) * 1e9))
+            msg.velocity = [float((x @ model.cd)[0])]
+            n0 = len(got)
+            t0 = time.perf_counter_ns()
+            pub.publish(msg)
+            t_end = time.perf_counter() + 0.1
+            while len(got) == n0 and not fut.done() and time.perf_counter() < t_end:
+                ex.spin_once(timeout_sec=t_end - time.perf_counter())
+            if len(got) > n0:
+                rt.append((time.perf_counter_ns() - t0) * 1e-3)
+                u = got[-1]
+            answered.append(len(got) > n0)
+            _, x = model.step(x, np.array([u]))
+            k += 1
+            if time.perf_counter() - t_run > 300.0:
+                raise RuntimeError('identify did not finish')
+        res = fut.result()
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        _stop(proc)
+    if not res.success:
+        raise RuntimeError(f'identify failed: {res.message}')
+    a = np.flatnonzero(answered)
+    # unanswered samples between the first and the last answer (the resync sample before the
+    # first experiment is left unanswered on purpose and comes before the first answer)
+    missing = int(a[-1] - a[0] + 1 - a.size) if a.size else 0
+    return {'rt': np.asarray(rt), 'missing': missing, 'samples': k}
+
+
+def bench_service(extra: list[str] | None = None) -> dict:
+    """Wall time of a whole ~/identify (default parameters) on a lockstep sim_plant process."""
+    from rcl_interfaces.srv import GetParameters
+    from rclpy.node import Node
+    from std_srvs.srv import Trigger
+
+    ns = ['--ros-args', '-r', '__ns:=/bench']
+    tmp = tempfile.mkdtemp(prefix='bench_ident_')
+    plant = _spawn(['sim_plant', *ns, '--params-file', str(CONFIG / 'sim_plant.yaml'),
+                    '-p', 'clock:=lockstep', '-p', 'noise_std:=0.01'])
+    ctrl = _spawn(['fstpid_controller', *ns, '--params-file',
+                   str(CONFIG / 'fstpid_controller.yaml')])
+    ident = _spawn(['identification', *(extra or []), *ns, '--params-file',
+                    str(CONFIG / 'identification.yaml'), '-p', f'model_path:={tmp}/m.yaml'])
+    rclpy, ctx, ex = _ros()
+    node = Node('bench_caller', namespace='/bench', context=ctx)
+    ex.add_node(node)
+    cli = node.create_client(Trigger, 'identification/identify')
+    ctrl_cli = node.create_client(GetParameters, 'fstpid_controller/get_parameters')
+    try:
+        deadline = time.monotonic() + 60.0
+        while (not cli.service_is_ready() or node.count_publishers('speed') == 0
+               or not ctrl_cli.service_is_ready()):
+            if time.monotonic() > deadline:
+                raise RuntimeError('identification or sim_plant did not come up')
+            ex.spin_once(timeout_sec=0.05)
+        t0 = time.perf_counter()
+        fut = cli.call_async(Trigger.Request())
+        while not fut.done() and time.perf_counter() - t0 < 600.0:
+            ex.spin_once(timeout_sec=0.1)
+        wall = time.perf_counter() - t0
+        res = fut.result()
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        _stop(ident)
+        _stop(ctrl)
+        _stop(plant)
+    if res is None or not res.success:
+        raise RuntimeError(f'identify failed: {res.message if res else "no answer"}')
+    return {'wall': wall, 'out': json.loads(res.message)}
+
+
+def bench_node() -> dict:
+    load = os.getloadavg()[0]
+    out = {}
+    for kind, sfx in (('events', ''), ('single', '_single')):
+        a = bench_answer(['--executor', kind])
+        name = 'EventsExecutor' if kind == 'events' else 'SingleThreadedExecutor'
+        out[f'identification_answer_us_p50{sfx}'] = {
+            'value': _pct(a['rt'], 50), 'unit': 'us',
+            'note': f'identification node ({name}) answering a lockstep plant in the bench '
+                    f'process: speed publish -> its command received, {a["rt"].size} samples '
+                    f'(3 s chirp + 3 x 1 s validation); load avg {load:.1f}'}
+        out[f'identification_answer_us_p99{sfx}'] = {
+            'value': _pct(a['rt'], 99), 'unit': 'us', 'note': 'same, p99'}
+        out[f'identification_answer_missing{sfx}'] = {
+            'value': a['missing'], 'unit': '1',
+            'note': 'samples between the first and the last answer not answered within 0.1 s'}
+    for kind, sfx in (('events', ''), ('single', '_single')):
+        s = bench_service(['--executor', kind])
+        o = s['out']
+        out[f'identify_service_s{sfx}'] = {
+            'value': s['wall'], 'unit': 's',
+            'note': f'whole ~/identify, default parameters (8 s chirp, 3 x 2 s validation, '
+                    f'1 s settles = 18000 samples), lockstep sim_plant and fstpid_controller '
+                    f'processes, '
+                    f'{kind} executor, figures on; best {o["best"]}, '
+                    f'mean fit {o["mean_fit_percent"][o["best"]]:.1f} %'}
+    return out
+
+
 def run() -> dict:
     u, y = _data()
     t_fast, models = _best_of(lambda: nls.fit_all(u, y, TS, STRUCTS), 3)
@@ -83,7 +270,8 @@ def run() -> dict:
     tt = np.arange(u.size) * TS
     t_lsim, _ = _best_of(lambda: [scipy.signal.lsim((num, den), u, tt, interp=False)
                                   for _ in range(10)], 3)
-    return {
+    out = bench_node() if os.environ.get('PMSM_IN_NETNS') == '1' else {}
+    return out | {
         'identify_s_8k_all_structures': {
             'value': t_fast, 'unit': 's',
             'note': 'nls.fit_all p1,p2,p2z1,p3 on 8000 samples (ZOH+lfilter, log-pole '

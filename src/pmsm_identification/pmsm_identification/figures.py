@@ -22,8 +22,11 @@ __all__ = ['write_figures']
 
 
 def _save(fig: Figure, path: Path) -> Path:
+    # fixed margins: tight_layout measured every tick label and took 40 % of the time
     FigureCanvasAgg(fig)
-    fig.tight_layout()
+    h = fig.get_figheight()
+    fig.subplots_adjust(left=0.1, right=0.98, bottom=0.45 / h, top=1.0 - 0.45 / h,
+                        hspace=min(0.6, 1.6 / h))
     fig.savefig(path, dpi=90)
     return path
 

@@ -177,7 +177,8 @@ class _Run:
 class IdentificationNode(Node):
     """The identification node; ``**kwargs`` go to :class:`rclpy.node.Node`."""
 
-    def __init__(self, node_name: str = 'identification', **kwargs) -> None:
+    def __init__(self, node_name: str = 'identification', loop_node: bool = False,
+                 **kwargs) -> None:
         super().__init__(node_name, **kwargs)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         for name, (default, desc) in PARAMS.items():
@@ -192,9 +193,17 @@ class IdentificationNode(Node):
         self._srv_group = ReentrantCallbackGroup()
         self._aux_group = ReentrantCallbackGroup()
         self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix='ident_fit')
-        self.pub_cmd = self.create_publisher(Float64, 'voltage_command', LOOP_QOS)
-        self.sub_speed = self.create_subscription(JointState, 'speed', self._on_speed,
-                                                  LOOP_QOS, callback_group=self._loop_group)
+        # The loop (speed in, voltage_command out) lives on this node, or with
+        # ``loop_node=True`` on a child node ``<name>_loop`` that ``main`` serves from its own
+        # EventsExecutor, so that the per-sample path does not pay for the service side's
+        # entities, timers and coroutine in the same wait set.
+        self.loop = (Node(f'{self.get_name()}_loop', context=self.context,
+                          namespace=self.get_namespace()) if loop_node else self)
+        self._cmd_msg = Float64()
+        self.pub_cmd = self.loop.create_publisher(Float64, 'voltage_command', LOOP_QOS)
+        self.sub_speed = self.loop.create_subscription(
+            JointState, 'speed', self._on_speed, LOOP_QOS,
+            callback_group=self._loop_group if self.loop is self else None)
         self.srv = self.create_service(Trigger, '~/identify', self._on_identify,
                                        callback_group=self._srv_group)
         self.model: dict | None = None     # the model in force (last successful run)
@@ -279,7 +288,9 @@ class IdentificationNode(Node):
                 run.state = 'stopped'
                 u = 0.0
             run.commands += 1
-        self.pub_cmd.publish(Float64(data=u))
+            m = self._cmd_msg
+            m.data = u
+            self.pub_cmd.publish(m)
 
     # ----------------------------------------------------------------- async helpers
     async def _sleep(self, seconds: float) -> None:
@@ -325,9 +336,23 @@ class IdentificationNode(Node):
         v = res.values[0]
         return v.string_value if v.type == ParameterType.PARAMETER_STRING else None
 
+    def _in_graph(self, node: str) -> bool:
+        """Whether a node of this (relative or absolute) name is in the ROS graph now."""
+        ns = self.get_namespace().rstrip('/')
+        full = node if node.startswith('/') else f'{ns}/{node}'
+        return any(f'{s.rstrip("/")}/{n}' == full
+                   for n, s in self.get_node_names_and_namespaces())
+
     async def _set_params(self, node: str, values: dict, timeout: float,
-                          atomic: bool = False) -> tuple[bool | None, str]:
-        """Set parameters on ``node``; (None, why) when absent, (ok, reason) otherwise."""
+                          atomic: bool = False,
+                          if_in_graph: bool = False) -> tuple[bool | None, str]:
+        """Set parameters on ``node``; (None, why) when absent, (ok, reason) otherwise.
+
+        ``if_in_graph``: a node not in the graph now is absent at once (no wait for its
+        service; used after the experiments, when discovery is long complete).
+        """
+        if if_in_graph and not self._in_graph(node):
+            return None, f'{node} not present'
         msgs = []
         for k, v in values.items():
             pv = ParameterValue()
@@ -535,7 +560,7 @@ class IdentificationNode(Node):
         tuner = str(p('tuner_node'))
         ok, why = await self._set_params(tuner, {'model.num': best['num'],
                                                  'model.den': best['den']}, timeout,
-                                         atomic=True)
+                                         atomic=True, if_in_graph=True)
         notes.append(f'tuner {tuner}: model set' if ok else
                      f'tuner {why}' if ok is None else f'tuner {tuner} refused: {why}')
         self.model = modelio.load_model(files['model'])
@@ -577,31 +602,71 @@ class IdentificationNode(Node):
 
     def destroy_node(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)
+        if self.loop is not self:
+            self.loop.destroy_node()
         super().destroy_node()
 
 
-def main(args=None) -> None:
-    rclpy.init(args=args)
+def _executor(kind: str):
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    return SingleThreadedExecutor()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point; ``--executor events|single`` (default events) picks the executor."""
+    argv = list(sys.argv if args is None else args)
+    kind = 'events'
+    if '--executor' in argv:
+        i = argv.index('--executor')
+        kind = argv[i + 1] if i + 1 < len(argv) else ''
+        del argv[i:i + 2]
+        if kind not in ('events', 'single'):
+            print(f'identification: --executor must be events or single, got {kind!r}',
+                  file=sys.stderr)
+            return 2
+    rclpy.init(args=argv)
     node = None
+    side = None
+    stop = threading.Event()
     try:
         try:
-            node = IdentificationNode()
+            node = IdentificationNode(loop_node=True)
         except (ValueError, rclpy.exceptions.InvalidParameterValueException) as e:
             print(f'identification: {e}', file=sys.stderr)
-            raise SystemExit(2) from None
-        # The service callback is a coroutine and the fit runs in a worker thread, so one
-        # thread serves the loop (the configuration the node tests run).
-        ex = SingleThreadedExecutor()
-        ex.add_node(node)
+            return 2
+        # The loop node runs in this thread on ``kind``; the service side (a coroutine that
+        # polls on short timers, parameter services, clients) on a SingleThreadedExecutor
+        # in a second thread, and the fit in a worker thread. The EventsExecutor's spin()
+        # and spin_once() without a timeout busy-loop in this rclpy: always with a timeout.
+        side_ex = SingleThreadedExecutor()
+        side_ex.add_node(node)
+
+        def serve_side() -> None:
+            try:
+                while not stop.is_set() and rclpy.ok():
+                    side_ex.spin_once(timeout_sec=0.1)
+            except (ExternalShutdownException, rclpy.executors.ShutdownException):
+                pass
+
+        side = threading.Thread(target=serve_side, name='ident_service', daemon=True)
+        side.start()
+        ex = _executor(kind)
+        ex.add_node(node.loop)
         while rclpy.ok():
             ex.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        stop.set()
+        if side is not None:
+            side.join(timeout=2.0)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+    return 0
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

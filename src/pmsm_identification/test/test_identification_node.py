@@ -17,7 +17,8 @@ FAST = {  # a shorter run than the defaults: 4 s chirp, 1 s per validation signa
 }
 
 
-def _make(ros, tmp_path, overrides=None, controller=True, tuner=True, plant=True, **pk):
+def _make(ros, tmp_path, overrides=None, controller=True, tuner=True, plant=True,
+          loop_node=False, **pk):
     from ident_fakes import FakeController, FakePlant, FakeTuner
     from pmsm_identification.identification_node import IdentificationNode
 
@@ -25,7 +26,10 @@ def _make(ros, tmp_path, overrides=None, controller=True, tuner=True, plant=True
     params.update(overrides or {})
     over = [Parameter(k, value=v) for k, v in params.items()]
     ctx = dict(context=ros.context, namespace='pmsm')
-    nodes = {'ident': ros.add(IdentificationNode(parameter_overrides=over, **ctx))}
+    nodes = {'ident': ros.add(IdentificationNode(parameter_overrides=over,
+                                                 loop_node=loop_node, **ctx))}
+    if loop_node:
+        nodes['loop'] = ros.add(nodes['ident'].loop)
     if controller:
         nodes['ctrl'] = ros.add(FakeController(**ctx))
     if tuner:
@@ -171,3 +175,23 @@ def test_second_run_after_abort_succeeds(ros, tmp_path):
     r2 = _identify(ros, n)
     assert r2.success, r2.message
     assert json.loads(r2.message)['best'] == 'p2'
+
+
+def test_loop_on_its_own_node(ros, tmp_path):
+    """``loop_node=True`` (what ``main`` runs): speed and voltage_command on the child node
+    ``identification_loop``; the same safety and one answer per sample."""
+    n = _make(ros, tmp_path, {'max_speed': 120.0, 'structures': ['p2'],
+                              'validation.signals': ['step']}, loop_node=True)
+    assert n['loop'].get_name() == 'identification_loop'
+    assert n['loop'].get_namespace() == '/pmsm'
+    r1 = _identify(ros, n)
+    assert not r1.success and 'max_speed' in r1.message and 'aborted at 0 V' in r1.message
+    plant = n['plant']
+    i = next(k for k, w in enumerate(plant.speeds) if abs(w) > 120.0)
+    assert plant.commands[i] == 0.0
+    n['ident'].set_parameters([Parameter('max_speed', value=400.0)])
+    r2 = _identify(ros, n)
+    assert r2.success, r2.message
+    assert json.loads(r2.message)['best'] == 'p2'
+    assert plant.extra == 0
+    assert all(0.0 <= c <= 5.0 for c in plant.commands)
