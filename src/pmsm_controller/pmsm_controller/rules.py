@@ -91,8 +91,11 @@ def _universe(doc: dict, name: str) -> tuple[float, float]:
 
 
 def _labels(doc: dict, key: str, expected: tuple[str, ...]) -> None:
-    if key in doc and tuple(str(x) for x in (doc[key] or ())) != expected:
-        raise RulesError(f'{key}: must be {list(expected)}, got {doc[key]!r}')
+    if key not in doc:
+        return
+    v = doc[key]
+    if not isinstance(v, (list, tuple)) or tuple(str(x) for x in v) != expected:
+        raise RulesError(f'{key}: must be {list(expected)}, got {v!r}')
 
 
 def tables_from_dict(doc: dict, path: str = '') -> FuzzyTables:
@@ -144,9 +147,11 @@ def load_rules(path: str | Path | None = None) -> FuzzyTables:
     """
     p = Path(path) if path else default_rules_path()
     try:
-        text = p.read_text()
+        text = p.read_text(encoding='utf-8')
     except OSError as exc:
         raise RulesError(f'{p}: cannot read: {exc.strerror or exc}') from None
+    except UnicodeDecodeError as exc:
+        raise RulesError(f'{p}: not a UTF-8 text file (byte {exc.start})') from None
     try:
         doc = yaml.safe_load(text)
     except yaml.YAMLError as exc:

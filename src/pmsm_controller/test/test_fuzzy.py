@@ -140,3 +140,18 @@ def test_refuses_unreadable_or_non_yaml_files(tmp_path):
     d['input_labels'] = list(reversed(INPUT_LABELS))
     with pytest.raises(RulesError, match='input_labels'):
         load_rules(_write(tmp_path, d))
+
+
+@pytest.mark.parametrize('labels', [True, 7, {'NB': 1}])
+def test_refuses_label_lists_that_are_not_lists(tmp_path, labels):
+    d = copy.deepcopy(DOC)
+    d['input_labels'] = labels
+    with pytest.raises(RulesError, match='input_labels: must be'):
+        load_rules(_write(tmp_path, d))
+
+
+def test_refuses_a_file_that_is_not_utf8_naming_it(tmp_path):
+    p = tmp_path / 'rules.yaml'
+    p.write_bytes(b'source: \xff\xfe broken\n')
+    with pytest.raises(RulesError, match=r'rules\.yaml: not a UTF-8 text file'):
+        load_rules(p)
