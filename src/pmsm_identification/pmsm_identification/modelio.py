@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from .lti import validate_tf
 from .validation import IdentificationResult
 
 __all__ = ['SPEED_PER_VOLT', 'summary', 'save_model', 'load_model']
@@ -128,15 +129,29 @@ def load_model(path: str | os.PathLike) -> dict:
     """
     path = Path(path)
     try:
-        doc = yaml.safe_load(path.read_text())
+        doc = yaml.safe_load(path.read_text(encoding='utf-8'))
     except OSError as e:
         raise ValueError(f'cannot read model file {path}: {e.strerror}') from None
+    except UnicodeDecodeError as e:
+        raise ValueError(f'model file {path} is not UTF-8 text (byte {e.start})') from None
     except yaml.YAMLError as e:
         raise ValueError(f'model file {path} is not valid YAML: {e}') from None
     m = doc.get('model') if isinstance(doc, dict) else None
     if not isinstance(m, dict) or 'num' not in m or 'den' not in m:
         raise ValueError(f'model file {path} has no model section with num and den')
     m = dict(m)
-    m['num'] = _fl(m['num'])
-    m['den'] = _fl(m['den'])
+    for key in ('num', 'den'):
+        v = m[key]
+        if not isinstance(v, (list, tuple, int, float)) or isinstance(v, bool):
+            raise ValueError(f'model file {path}: model.{key} must be a list of numbers, '
+                             f'got {v!r}')
+        try:
+            m[key] = _fl(v)
+        except (TypeError, ValueError):
+            raise ValueError(f'model file {path}: model.{key} is not a list of numbers: '
+                             f'{v!r}') from None
+    try:
+        validate_tf(m['num'], m['den'])
+    except ValueError as e:
+        raise ValueError(f'model file {path}: {e}') from None
     return m
