@@ -83,13 +83,15 @@ def _stop(proc: subprocess.Popen) -> None:
         proc.wait(5)
 
 
-def _ros():
+def _ros(events: bool = False):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
+    from rclpy.experimental import EventsExecutor
 
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
-    return rclpy, ctx, SingleThreadedExecutor(context=ctx)
+    ex = EventsExecutor(context=ctx) if events else SingleThreadedExecutor(context=ctx)
+    return rclpy, ctx, ex
 
 
 def bench_answer(extra: list[str] | None = None, chirp_s: float = 3.0) -> dict:
@@ -116,7 +118,7 @@ def bench_answer(extra: list[str] | None = None, chirp_s: float = 3.0) -> dict:
                    '-p', f'model_path:={tmp}/m.yaml', '-p', 'figures:=false',
                    '-p', f'chirp.duration:={chirp_s}', '-p', 'validation.duration:=1.0',
                    '-p', 'settle_time:=0.3', '-p', 'service_timeout:=0.2'])
-    rclpy, ctx, ex = _ros()
+    rclpy, ctx, ex = _ros(events=True)   # the cheaper executor, as sim_plant runs
     node = Node('bench_plant', namespace='/bench', context=ctx)
     ex.add_node(node)
     model = lti.discretize(*synthetic.table1_tf(), TS)
@@ -224,8 +226,9 @@ def bench_node() -> dict:
         out[f'identification_answer_us_p50{sfx}'] = {
             'value': _pct(a['rt'], 50), 'unit': 'us',
             'note': f'identification node ({name}) answering a lockstep plant in the bench '
-                    f'process: speed publish -> its command received, {a["rt"].size} samples '
-                    f'(3 s chirp + 3 x 1 s validation); load avg {load:.1f}'}
+                    f'process (EventsExecutor): speed publish -> its command received, '
+                    f'{a["rt"].size} samples (3 s chirp + 3 x 1 s validation); load avg '
+                    f'{load:.1f}'}
         out[f'identification_answer_us_p99{sfx}'] = {
             'value': _pct(a['rt'], 99), 'unit': 'us', 'note': 'same, p99'}
         out[f'identification_answer_missing{sfx}'] = {
