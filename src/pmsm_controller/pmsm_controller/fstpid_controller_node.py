@@ -28,7 +28,9 @@ callback to the return of the command ``publish()`` for the last sample; ``laten
 from __future__ import annotations
 
 import math
+import signal
 import sys
+import threading
 import time
 
 import numpy as np
@@ -43,6 +45,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 from std_srvs.srv import Trigger
@@ -378,7 +381,16 @@ def main(args: list[str] | None = None) -> int:
             print(f'fstpid_controller: --executor must be events or single, got {kind!r}',
                   file=sys.stderr)
             return 2
-    rclpy.init(args=argv)
+    # Own SIGINT/SIGTERM handling: the spin ends within 0.1 s with the context still valid,
+    # so no callback runs on a context that rclpy's default handler already shut down.
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+
+    def request_stop(signum, frame) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, request_stop)
+    signal.signal(signal.SIGTERM, request_stop)
     node = None
     try:
         try:
@@ -389,11 +401,14 @@ def main(args: list[str] | None = None) -> int:
             return 2
         ex = _executor(kind)
         ex.add_node(node)
-        while rclpy.ok():
+        while rclpy.ok() and not stop.is_set():
             ex.spin_once(timeout_sec=0.1)
+        ex.remove_node(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

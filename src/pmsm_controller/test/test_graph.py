@@ -69,3 +69,35 @@ def test_process_answers_samples_and_stops_on_sigint(procs, ros):
         assert ros.spin_until(lambda n=k: len(cmds) > n, 5)
     assert cmds == pytest.approx([0.6] * 5)
     assert p.stop() == 0
+
+
+@pytest.mark.parametrize('sig', ['SIGINT', 'SIGTERM'])
+def test_stop_signal_while_samples_flow_is_clean(procs, ros, sig):
+    """A stop signal in the middle of a running loop: exit 0, no traceback, no FATAL."""
+    import signal
+
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                     reliability=ReliabilityPolicy.RELIABLE)
+    p = procs.start(['fstpid_controller', '--ros-args', '-r', '__ns:=/gs', '-p', 'kp:=0.1'])
+    assert p.wait_for('fstpid_controller ready', 60), p.output()
+    h = ros.node('feeder', namespace='/gs')
+    cmds = []
+    h.create_subscription(Float64, 'voltage_command', lambda m: cmds.append(m.data), qos)
+    pub = h.create_publisher(JointState, 'speed', qos)
+    assert ros.spin_until(lambda: pub.get_subscription_count() > 0
+                          and h.count_publishers('voltage_command') > 0, 20)
+    for k in range(400):
+        msg = JointState(name=['motor'], velocity=[1.0])
+        msg.header.stamp.nanosec = k * 1_000_000
+        pub.publish(msg)
+        if k == 200:
+            assert cmds, p.output()
+            p.signal(getattr(signal, sig))
+        ros.spin_for(0.001)
+    assert p.popen.wait(20) == 0, p.output()
+    out = p.output()
+    assert 'Traceback' not in out and 'FATAL' not in out, out[-2000:]
