@@ -104,10 +104,12 @@ def start_recorder(sess, bag: Path, topics: list[str], timeout: float = 30.0,
                    record: list[str] | None = None, snapshot: bool = False):
     """Start a recorder process on ``bag``; wait until it is matched on every topic.
 
-    The recorder logs ``matched N publisher(s) on TOPIC`` from its subscriptions' matched
-    events: that (in this instance's output) is the event waited for, since a subscription
-    shown on the graph may not be matched to the publisher yet on a loaded machine, and the
-    graph may still list the previous recorder's subscriptions. With ``snapshot`` it also
+    The recorder logs ``N publisher(s) on TOPIC`` when its own participant sees the topic's
+    publishers (from the subscription's matched event with ``executor: single``, from its own
+    graph view with ``executor: events``, the default): that line (in this instance's output)
+    is the event waited for, since a subscription shown on the pmsm process's graph may not be
+    matched to the publisher yet on a loaded machine, and the graph may still list the
+    previous recorder's subscriptions. With ``snapshot`` it also
     waits until the recorder has written the controller's parameter set into the bag.
     """
     import re
@@ -115,7 +117,7 @@ def start_recorder(sess, bag: Path, topics: list[str], timeout: float = 30.0,
     c = sess.client
     spec = _recorder_spec(sess, bag, record)
     sess.sup.start(spec)
-    waits = [(re.compile(rf'matched [1-9]\d* publisher\(s\) on {re.escape(c.full(t))}\b'),
+    waits = [(re.compile(rf'\b[1-9]\d* publisher\(s\) on {re.escape(c.full(t))}\b'),
               f'the recorder to match the publisher of {c.full(t)}') for t in topics]
     if snapshot:
         waits.append((re.compile(r'recorded the \d+ parameters of '),
