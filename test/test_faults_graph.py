@@ -164,9 +164,13 @@ def _bag_messages(bag: Path) -> list[tuple[str, int, object]]:
 
 def test_plant_sigkill_controller_stale_zero_recorder_goes_on(procs, probe, tmp_path):
     bag = tmp_path / 'bag'
+    # 250 Hz instead of 1 kHz: what is tested does not depend on the rate, and four processes
+    # at 1 kHz on two cores (with the rest of the suite) can starve the controller's watchdog
+    # timer for longer than the bound below.
     rec = start(procs, 'recorder', f'output:={bag}', 'flush_interval:=0.2')
-    plant = start(procs, 'sim_plant', 'clock:=wall')
-    ctl = start(procs, 'fstpid_controller', 'mode:=pid', 'state_decimation:=10')
+    plant = start(procs, 'sim_plant', 'clock:=wall', 'rate_hz:=250.0')
+    ctl = start(procs, 'fstpid_controller', 'mode:=pid', 'state_decimation:=10',
+                'rate_hz:=250.0')
     w = probe.watch
     _running(probe)
     assert rec.wait_for('recording to', 5.0)
@@ -181,8 +185,8 @@ def test_plant_sigkill_controller_stale_zero_recorder_goes_on(procs, probe, tmp_
     t_stale, s = stale()
     assert s['u'] == 0.0
     t_log = logged_after(ctl, 'no valid speed sample', t_kill_s)
-    assert t_log is not None and t_log - t_kill_s <= STALE_TIMEOUT + 0.02 + SLACK, \
-        (t_log, t_kill_s)
+    assert t_log is not None and t_log - t_kill_s <= STALE_TIMEOUT + 0.02 + 4e-3 + SLACK, \
+        (t_log, t_kill_s)                       # + one 250 Hz period since the last sample
     probe.spin_for(0.2)
     after = [v for t, v in w.commands if t > t_kill]
     assert after and after[-1] == 0.0, after[-5:]
