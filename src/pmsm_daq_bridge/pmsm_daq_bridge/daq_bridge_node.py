@@ -48,16 +48,9 @@ from pmsm_daq_bridge.backends import (
 )
 from pmsm_daq_bridge.command_guard import CLAMPED, REJECTED, CommandGuard
 from pmsm_daq_bridge.daq_profile import USB6008
-from pmsm_daq_bridge.ros_runtime import run_node
+from pmsm_daq_bridge.ros_runtime import LOOP_QOS, PUB_QOS, run_node
 from pmsm_daq_bridge.scaling import DEFAULT_SPEED_PER_VOLT
 from pmsm_daq_bridge.sim_plant_node import set_timer_slack_ns
-
-LOOP_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-# Publishers of the loop topics keep a longer history than subscribers take: a reliable
-# reader that falls behind for a moment (the recorder on a loaded machine, while a lockstep
-# loop runs flat out) is served from the writer's history instead of losing samples. The
-# loop's own subscriptions stay at depth 10, so a late controller never works off a backlog.
-PUB_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
 STATUS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)

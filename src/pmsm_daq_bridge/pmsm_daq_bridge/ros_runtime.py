@@ -10,6 +10,7 @@ import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
 __all__ = ['make_executor', 'spin', 'run_node']
@@ -23,6 +24,14 @@ def make_executor(name: str, context=None):
         return EventsExecutor(context=context)
     return SingleThreadedExecutor(context=context)
 
+
+# QoS of the loop topics (speed, voltage_command, ...), shared by both plant nodes.
+LOOP_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+# Publishers of the loop topics keep a longer history than subscribers take: a reliable
+# reader that falls behind for a moment (the recorder on a loaded machine, while a lockstep
+# loop runs flat out) is served from the writer's history instead of losing samples. The
+# loop's own subscriptions stay at depth 10, so a late controller never works off a backlog.
+PUB_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
 _STOP = threading.Event()
 

@@ -58,7 +58,6 @@ from rcl_interfaces.msg import (
 )
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
@@ -67,15 +66,8 @@ from std_srvs.srv import Trigger
 from pmsm_daq_bridge.command_guard import CLAMPED, REJECTED, CommandGuard
 from pmsm_daq_bridge.daq_profile import USB6008
 from pmsm_daq_bridge.plant import TABLE1_DEN, TABLE1_NUM, Plant, load_gain_v_per_nm
-from pmsm_daq_bridge.ros_runtime import run_node
+from pmsm_daq_bridge.ros_runtime import LOOP_QOS, PUB_QOS, run_node
 from pmsm_daq_bridge.scaling import DEFAULT_SPEED_PER_VOLT
-
-LOOP_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-# Publishers of the loop topics keep a longer history than subscribers take: a reliable
-# reader that falls behind for a moment (the recorder on a loaded machine, while a lockstep
-# loop runs flat out) is served from the writer's history instead of losing samples. The
-# loop's own subscriptions stay at depth 10, so a late controller never works off a backlog.
-PUB_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
 CLOCKS = ('wall', 'lockstep')
 EXECUTORS = ('events', 'single')
