@@ -430,7 +430,11 @@ class SimPlantNode(Node):
                 self._emit_sample()
 
     def _peers_ready(self) -> bool:
-        return (self.pub_speed.get_subscription_count() > 0
+        # Every speed subscriber the graph knows of must be matched by this writer (a recorder
+        # matched first must not release sample 0 before the controller's reader is matched:
+        # that volatile sample would never reach it), and a command publisher matched here.
+        matched = self.pub_speed.get_subscription_count()
+        return (matched > 0 and matched >= self.count_subscribers(self.pub_speed.topic_name)
                 and self.sub_cmd.get_publisher_count() > 0)
 
     def _wall_tick(self) -> None:
