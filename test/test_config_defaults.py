@@ -44,7 +44,7 @@ DRIVE_VALUES: dict[str, dict[str, object]] = {
     'acs_tuner': {'loop.ts': lambda d: d.ts, 'loop.u_min': lambda d: d.u_min,
                   'loop.u_max': lambda d: d.u_max},
     'identification': {'speed_per_volt': lambda d: d.speed_per_volt},
-    'daq_bridge': {'u_min': lambda d: d.u_min, 'u_max': lambda d: d.u_max,
+    'daq_bridge': {'rate_hz': lambda d: d.rate_hz, 'u_min': lambda d: d.u_min, 'u_max': lambda d: d.u_max,
                    'speed_per_volt': lambda d: d.speed_per_volt},
 }
 # node -> why a node with PARAMS has no config file.
@@ -176,3 +176,46 @@ def test_graph_common_parameters_are_the_node_defaults():
             d = pset.defaults()[name]
             assert _ros_type(v) == _ros_type(d) and v == d, (
                 f'graph.common.{name} = {v!r}, but {node} defaults to {d!r}')
+
+
+@pytest.mark.parametrize('name', __import__('pmsm_common.drive').drive.profile_names())
+def test_profile_wildcard_files_are_current(name):
+    from pmsm_common.drive import load_profile, wildcard_params_text
+    path = SRC / 'pmsm_bringup' / 'config' / 'profiles' / f'{name}.yaml'
+    assert path.is_file(), f'{path} missing: write it with pmsm_common.drive.wildcard_params_text'
+    assert path.read_text() == wildcard_params_text(load_profile(name)), (
+        f'{path.name} is stale: regenerate it from the profile')
+
+
+@pytest.mark.parametrize('profile', ['usb6008', 'fast_daq'])
+def test_every_node_follows_the_active_profile(profile):
+    """Under ``PMSM_PROFILE=<profile>`` every node defaults to that profile's values, and the
+    names it declares agree with the profile's wildcard parameter file."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    mods = {n: MODULES[n] for n in DRIVE_VALUES}
+    code = (
+        'import json, importlib, sys\n'
+        'from pmsm_common.params import ParamSet\n'
+        'out = {}\n'
+        f'for n, m in {mods!r}.items():\n'
+        '    out[n] = importlib.import_module(m).PARAMS.defaults()\n'
+        'print(json.dumps(out))\n')
+    env = dict(os.environ, PMSM_PROFILE=profile)
+    r = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    got = json.loads(r.stdout)
+    from pmsm_common.drive import load_profile, node_parameters
+    usb = load_profile(profile)
+    wild = node_parameters(usb)
+    for node, values in DRIVE_VALUES.items():
+        for name, of in values.items():
+            assert got[node][name] == pytest.approx(of(usb), rel=1e-12), (node, name)
+        for name, v in got[node].items():
+            if name in wild:
+                assert v == pytest.approx(wild[name], rel=1e-12), (
+                    f'{node}.{name} = {v!r} under {profile}, its wildcard file says {wild[name]!r}')

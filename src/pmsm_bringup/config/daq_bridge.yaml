@@ -10,7 +10,6 @@
     ai_min: -10.0
     ai_max: 10.0
     max_speed: 314.1592653589793
-    rate_hz: 100.0            # software-timed single samples (USB-6008: ~150 S/s at most)
     command_timeout: 0.2
     reconnect_period: 1.0
     executor: events

@@ -5,6 +5,10 @@ Reads ``config/graph.yaml`` of pmsm_bringup (the same file ``pmsm launch`` reads
 parameter files of :func:`pmsm_bringup.graph.graph_nodes`: the very layering the ``pmsm``
 launcher passes (generated ``common.yaml``, ``config/<node>.yaml``, an overrides file keyed
 ``/**/<node>`` with the lockstep or wall clock and the recorder's output).
+
+``profile:=NAME|PATH`` picks the drive profile of every node: ``$PMSM_PROFILE`` in each node's
+environment (the nodes read it once at start), and the profile's ``/**`` parameter file
+(``config/profiles/<name>.yaml``) first in each node's parameter list.
 """
 
 from __future__ import annotations
@@ -26,10 +30,20 @@ def _nodes(context, hardware: bool):
     cfg = load_graph_config(os.path.join(share, 'config', 'graph.yaml'))
     clock = LaunchConfiguration('clock').perform(context)
     record = LaunchConfiguration('record').perform(context)
+    profile = LaunchConfiguration('profile').perform(context).strip()
+    env, first = {}, []
+    if profile:
+        if profile.endswith(('.yaml', '.yml')) or os.sep in profile:
+            profile = os.path.abspath(profile)
+        env['PMSM_PROFILE'] = profile
+        packaged = os.path.join(share, 'config', 'profiles', f'{profile}.yaml')
+        if os.path.isfile(packaged):
+            first.append(packaged)
     work = Path(tempfile.mkdtemp(prefix='pmsm_launch_'))
     return [Node(package=n.package, executable=n.executable, name=n.name,
-                 namespace=cfg.namespace, parameters=[str(f) for f in n.params_files],
-                 output='screen', emulate_tty=True)
+                 namespace=cfg.namespace,
+                 parameters=first + [str(f) for f in n.params_files],
+                 additional_env=env, output='screen', emulate_tty=True)
             for n in graph_nodes(cfg, work, clock=clock, hardware=hardware,
                                  record=Path(record) if record else None)]
 
@@ -38,6 +52,9 @@ def graph_description(hardware: bool) -> LaunchDescription:
     return LaunchDescription([
         DeclareLaunchArgument('clock', default_value='wall' if hardware else 'lockstep',
                               description='plant clock: lockstep (deterministic) or wall'),
+        DeclareLaunchArgument('profile', default_value='usb6008' if hardware else '',
+                              description='drive profile (name or .yaml path; "" = '
+                                          '$PMSM_PROFILE or fast_daq)'),
         DeclareLaunchArgument('record', default_value='',
                               description='bag directory for the recorder ("" = no recorder)'),
         OpaqueFunction(function=lambda context: _nodes(context, hardware)),

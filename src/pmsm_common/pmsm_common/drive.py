@@ -31,12 +31,17 @@ from pathlib import Path
 
 import yaml
 
-__all__ = ['Converters', 'NominalModel', 'MotorData', 'DriveProfile', 'ProfileError',
-           'PROFILE_DIR', 'DEFAULT_PROFILE', 'profile_names', 'load_profile', 'DRIVE']
+__all__ = ['Converters', 'NominalModel', 'MotorData', 'Timing', 'DriveProfile', 'ProfileError',
+           'PROFILE_DIR', 'DEFAULT_PROFILE', 'PROFILE_ENV', 'profile_names', 'load_profile',
+           'active_profile_name', 'node_parameters', 'wildcard_params_text', 'DRIVE']
 
 PROFILE_DIR = Path(__file__).resolve().parent / 'profiles'
 DEFAULT_PROFILE = 'fast_daq'
 """Name of the profile used when none is chosen (``PMSM_PROFILE`` overrides it)."""
+PROFILE_ENV = 'PMSM_PROFILE'
+"""Environment variable naming the active profile (a packaged name or a YAML path): read once,
+when this module is first imported, so every process of a graph started with it set (``pmsm
+launch --profile``, the launch files' ``profile:=``) runs on the same profile."""
 
 
 class ProfileError(ValueError):
@@ -143,6 +148,61 @@ class MotorData:
 
 
 @dataclass(frozen=True)
+class Timing:
+    """What the DAQ can do in time, and the I/O delay of the loop through it.
+
+    Attributes
+    ----------
+    device : str
+        The DAQ (and how it is timed), for the log and the report.
+    ao_timing : {'software', 'hardware'}
+        How the analog output is updated: on demand by the host (``software``: every update
+        is one USB transaction), or from a sample clock.
+    ao_max_rate_hz : float > 0 [Hz]
+        Highest analog-output update rate the device supports: the highest loop rate.
+    ai_max_rate_hz : float > 0 [Hz]
+        Highest analog-input sample rate (aggregate).
+    io_delay_s : float >= 0 [s]
+        Mean delay from the instant the speed is sampled to the instant the command computed
+        from it reaches the drive's input (read transfer, computation, write transfer). The
+        plant sees the command of sample ``k`` from ``t_k + io_delay_s`` on.
+    io_jitter_s : float >= 0 [s]
+        Half-width of the spread of that delay (uniform), ``<= io_delay_s``.
+    source : str
+        Where the figures come from.
+    """
+
+    device: str
+    ao_timing: str
+    ao_max_rate_hz: float
+    ai_max_rate_hz: float
+    io_delay_s: float = 0.0
+    io_jitter_s: float = 0.0
+    source: str = ''
+
+    def __post_init__(self) -> None:
+        if self.ao_timing not in ('software', 'hardware'):
+            raise ProfileError(f"timing.ao_timing: 'software' or 'hardware', got "
+                               f'{self.ao_timing!r}')
+        for f in ('ao_max_rate_hz', 'ai_max_rate_hz'):
+            if not _finite(f'timing.{f}', getattr(self, f)) > 0.0:
+                raise ProfileError(f'timing.{f}: must be > 0')
+        for f in ('io_delay_s', 'io_jitter_s'):
+            if not _finite(f'timing.{f}', getattr(self, f)) >= 0.0:
+                raise ProfileError(f'timing.{f}: must be >= 0')
+        if self.io_jitter_s > self.io_delay_s:
+            raise ProfileError(f'timing.io_jitter_s ({self.io_jitter_s}) must not exceed '
+                               f'io_delay_s ({self.io_delay_s})')
+        object.__setattr__(self, 'device', str(self.device))
+        object.__setattr__(self, 'source', str(self.source).strip())
+
+    @property
+    def max_rate_hz(self) -> float:
+        """Highest loop rate the device supports: one AI sample and one AO update a period."""
+        return min(self.ao_max_rate_hz, self.ai_max_rate_hz)
+
+
+@dataclass(frozen=True)
 class DriveProfile:
     """One rig: loop rate, speed scaling, converters, nominal model and motor.
 
@@ -157,6 +217,8 @@ class DriveProfile:
     model : NominalModel
         Command V to speed-signal V.
     motor : MotorData
+    timing : Timing
+        The DAQ's rate limits and the loop's I/O delay.
     description : str
     path : str
         The file it was read from ('' when built in code).
@@ -168,12 +230,16 @@ class DriveProfile:
     converters: Converters
     model: NominalModel
     motor: MotorData
+    timing: Timing
     description: str = ''
     path: str = ''
 
     def __post_init__(self) -> None:
         if not _finite('rate_hz', self.rate_hz) > 0.0:
             raise ProfileError(f'rate_hz: must be > 0, got {self.rate_hz!r}')
+        if self.rate_hz > self.timing.max_rate_hz:
+            raise ProfileError(f'rate_hz {self.rate_hz:g} Hz exceeds what {self.timing.device} '
+                               f'supports ({self.timing.max_rate_hz:g} Hz)')
         if not _finite('speed_per_volt', self.speed_per_volt) > 0.0:
             raise ProfileError(f'speed_per_volt: must be > 0, got {self.speed_per_volt!r}')
 
@@ -201,6 +267,11 @@ class DriveProfile:
     def max_speed(self) -> float:
         """Largest speed the ADC can report, ``ai_max * speed_per_volt`` [rad/s]."""
         return self.converters.ai_max * self.speed_per_volt
+
+    @property
+    def io_delay_samples(self) -> float:
+        """The loop's mean I/O delay in periods ``io_delay_s * rate_hz`` (fractional)."""
+        return self.timing.io_delay_s * self.rate_hz
 
     def model_rad(self) -> tuple[list[float], list[float]]:
         """The nominal model in rad/s per command V: ``(num * speed_per_volt, den)``."""
@@ -257,7 +328,7 @@ def _section(cls, data, where: str):
 def load_profile(name_or_path: str | os.PathLike | None = None) -> DriveProfile:
     """Read a drive profile: a packaged name (see :func:`profile_names`) or a YAML path.
 
-    ``None`` takes ``$PMSM_PROFILE`` if set, else :data:`DEFAULT_PROFILE`.
+    ``None`` takes the active profile: ``$PMSM_PROFILE`` if set, else :data:`DEFAULT_PROFILE`.
 
     Raises
     ------
@@ -265,7 +336,7 @@ def load_profile(name_or_path: str | os.PathLike | None = None) -> DriveProfile:
         Unknown name, unreadable or malformed file, or invalid values (one line).
     """
     if name_or_path is None or name_or_path == '':
-        name_or_path = os.environ.get('PMSM_PROFILE') or DEFAULT_PROFILE
+        name_or_path = active_profile_name()
     s = str(name_or_path)
     by_path = s.endswith(('.yaml', '.yml')) or os.sep in s
     path = Path(s) if by_path else PROFILE_DIR / f'{s}.yaml'
@@ -285,11 +356,11 @@ def load_profile(name_or_path: str | os.PathLike | None = None) -> DriveProfile:
             model = {k: (tuple(v) if k in ('num', 'den') and isinstance(v, list) else v)
                      for k, v in model.items()}
         known = {'name', 'description', 'rate_hz', 'speed_per_volt', 'converters', 'model',
-                 'motor'}
+                 'motor', 'timing'}
         extra = sorted(set(data) - known)
         if extra:
             raise ProfileError(f'unknown key {extra[0]!r}')
-        for key in ('rate_hz', 'speed_per_volt', 'converters', 'model', 'motor'):
+        for key in ('rate_hz', 'speed_per_volt', 'converters', 'model', 'motor', 'timing'):
             if key not in data:
                 raise ProfileError(f'missing key {key!r}')
         return DriveProfile(
@@ -298,10 +369,55 @@ def load_profile(name_or_path: str | os.PathLike | None = None) -> DriveProfile:
             converters=_section(Converters, data['converters'], 'converters'),
             model=_section(NominalModel, model, 'model'),
             motor=_section(MotorData, data['motor'], 'motor'),
+            timing=_section(Timing, data['timing'], 'timing'),
             description=str(data.get('description', '')).strip(), path=str(path))
     except (ProfileError, TypeError) as exc:
         raise ProfileError(f'{path}: {exc}') from None
 
 
-DRIVE: DriveProfile = load_profile(DEFAULT_PROFILE)
-"""The default drive profile (the packaged ``fast_daq``)."""
+def node_parameters(profile: DriveProfile) -> dict[str, object]:
+    """The profile's values under the parameter names the nodes declare them with.
+
+    Every node takes these defaults from :data:`DRIVE`; this mapping is what a ``/**`` wildcard
+    parameter file gives a node started without ``$PMSM_PROFILE`` (:func:`wildcard_params_text`).
+    A node ignores the names it does not declare.
+    """
+    d = profile
+    return {
+        'rate_hz': d.rate_hz, 'speed_per_volt': d.speed_per_volt,
+        'u_min': d.u_min, 'u_max': d.u_max, 'max_speed': d.max_speed,
+        'num': list(d.model.num), 'den': list(d.model.den),
+        'i_min': -(d.u_max - d.u_min), 'i_max': d.u_max - d.u_min,
+        'io_delay': d.timing.io_delay_s, 'io_jitter': d.timing.io_jitter_s,
+        'loop.ts': d.ts, 'loop.u_min': d.u_min, 'loop.u_max': d.u_max,
+        'loop.io_delay': d.timing.io_delay_s,
+    }
+
+
+def wildcard_params_text(profile: DriveProfile) -> str:
+    """A ROS 2 parameter file (``/**``: every node) holding :func:`node_parameters`."""
+    head = (f'# Drive profile {profile.name!r} as node parameters, for nodes started without\n'
+            f'# $PMSM_PROFILE ({PROFILE_ENV}={profile.name} gives the same values). Generated from\n'
+            f'# pmsm_common/profiles/{profile.name}.yaml by pmsm_common.drive.wildcard_params_text;\n'
+            '# test/test_config_defaults.py checks that it is current.\n')
+    return head + yaml.safe_dump({'/**': {'ros__parameters': node_parameters(profile)}},
+                                 sort_keys=False, default_flow_style=None)
+
+
+def active_profile_name() -> str:
+    """The profile this process runs on: ``$PMSM_PROFILE`` if set, else :data:`DEFAULT_PROFILE`."""
+    return os.environ.get(PROFILE_ENV, '').strip() or DEFAULT_PROFILE
+
+
+def _load_active() -> DriveProfile:
+    try:
+        return load_profile(None)
+    except ProfileError as exc:
+        # A bad $PMSM_PROFILE must not surface as an import traceback in every node.
+        raise SystemExit(f'{PROFILE_ENV}: {exc}') from None
+
+
+DRIVE: DriveProfile = _load_active()
+"""The active drive profile: ``$PMSM_PROFILE`` when this module was first imported, else the
+packaged ``fast_daq``. Every node's defaults, the tuner's loop, identification, the CLI and the
+report read it."""

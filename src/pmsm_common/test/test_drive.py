@@ -45,3 +45,53 @@ def test_unknown_name_and_unknown_key(tmp_path):
     f.write_text(open(DRIVE.path).read() + 'extra_key: 1\n')
     with pytest.raises(ProfileError, match='extra_key'):
         load_profile(f)
+
+
+def test_usb6008_profile_runs_within_the_device_limits():
+    p = load_profile('usb6008')
+    assert p.timing.ao_timing == 'software'
+    assert p.rate_hz <= p.timing.max_rate_hz == p.timing.ao_max_rate_hz
+    # a software-timed loop has an I/O delay; the profile says how much, with its spread
+    assert 0.0 < p.timing.io_jitter_s <= p.timing.io_delay_s < p.ts
+    assert p.io_delay_samples == pytest.approx(p.timing.io_delay_s * p.rate_hz)
+    assert 'Specifications' in p.timing.source
+    # the same drive as fast_daq: only the DAQ differs
+    f = load_profile('fast_daq')
+    assert (p.model, p.motor, p.converters, p.speed_per_volt) == \
+        (f.model, f.motor, f.converters, f.speed_per_volt)
+
+
+def _profile_text(**timing):
+    import yaml
+    from pmsm_common.drive import PROFILE_DIR
+    data = yaml.safe_load((PROFILE_DIR / 'usb6008.yaml').read_text())
+    data['timing'].update(timing)
+    return yaml.safe_dump(data)
+
+
+@pytest.mark.parametrize('timing, words', [
+    ({'ao_max_rate_hz': 50.0}, 'exceeds what NI USB-6008'),
+    ({'io_jitter_s': 0.01}, 'io_jitter_s'),
+    ({'io_delay_s': -1.0}, 'io_delay_s'),
+    ({'ao_timing': 'buffered'}, 'ao_timing'),
+])
+def test_bad_timing_is_refused(tmp_path, timing, words):
+    f = tmp_path / 'rig.yaml'
+    f.write_text(_profile_text(**timing))
+    with pytest.raises(ProfileError, match=words):
+        load_profile(str(f))
+
+
+def test_the_environment_picks_the_profile_of_a_process(tmp_path):
+    import os
+    import subprocess
+    import sys
+    code = 'from pmsm_common.drive import DRIVE; print(DRIVE.name, DRIVE.rate_hz)'
+    env = dict(os.environ, PMSM_PROFILE='usb6008')
+    out = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True, text=True,
+                         check=True).stdout.split()
+    assert out == ['usb6008', '100.0']
+    env['PMSM_PROFILE'] = 'no_such_rig'
+    r = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True, text=True)
+    assert r.returncode == 1 and 'Traceback' not in r.stderr
+    assert "PMSM_PROFILE: drive profile 'no_such_rig' not found" in r.stderr

@@ -89,9 +89,8 @@ PARAMS = ParamSet([
           DRIVE.u_max, read_only=True),
     Param('max_speed', DRIVE.max_speed, 'clamp of the reported speed [rad/s]', 1e-3, 1e5,
           read_only=True),
-    # Not the drive profile's rate: the USB-6008's analog I/O is software-timed here.
-    Param('rate_hz', 100.0, 'AI sampling loop rate [Hz] (USB-6008 software-timed: about '
-          '150 S/s at most)', 1.0, 1000.0, read_only=True),
+    Param('rate_hz', DRIVE.rate_hz, "AI sampling loop rate [Hz] (default the drive profile's)",
+          1.0, 2e4, read_only=True),
     Param('speed_per_volt', DRIVE.speed_per_volt, 'speed signal scaling [rad/s per V]', 1e-3,
           1e4, read_only=True),
     Param('command_timeout', 0.2, 'watchdog: no command for this long -> 0 V [s]', 1e-3, 60.0),

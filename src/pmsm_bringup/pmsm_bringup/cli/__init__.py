@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.util
+import os
 import sys
 
 from pmsm_common.dds import use_profile
@@ -36,6 +37,52 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     'margins': ('pmsm_bringup.cli.report', 'margins and stability of a PID loop at 1 kHz'),
     'make-bags': ('pmsm_bringup.cli.make_bags', 'regenerate the reference bags (bags/)'),
 }
+
+
+def profile_from_argv(argv: list[str]) -> str | None:
+    """The value of ``--profile`` in ``argv`` (``--profile X`` or ``--profile=X``), else None."""
+    for i, a in enumerate(argv):
+        if a == '--':
+            break
+        if a == '--profile' and i + 1 < len(argv):
+            return argv[i + 1]
+        if a.startswith('--profile='):
+            return a.partition('=')[2]
+    return None
+
+
+def select_profile(argv: list[str]) -> str | None:
+    """Make ``--profile`` of ``argv`` the drive profile of this process and of every process it
+    starts: sets ``$PMSM_PROFILE`` before any module reads ``pmsm_common.drive.DRIVE``.
+
+    Returns
+    -------
+    str or None
+        An error line (unknown or invalid profile, or a profile other than the one this process
+        already runs on), else None.
+    """
+    value = profile_from_argv(argv)
+    if value is None:
+        return None
+    if value.endswith(('.yaml', '.yml')) or os.sep in value:
+        value = os.path.abspath(value)      # children may run in another directory
+    loaded = sys.modules.get('pmsm_common.drive')
+    if loaded is None:
+        os.environ['PMSM_PROFILE'] = value
+    try:
+        from pmsm_common import drive
+    except SystemExit as exc:               # drive refuses a bad $PMSM_PROFILE with one line
+        return f'--profile: {exc}'
+    try:
+        wanted = drive.load_profile(value)
+    except drive.ProfileError as exc:
+        return f'--profile: {exc}'
+    if (wanted.name, wanted.path) != (drive.DRIVE.name, drive.DRIVE.path):
+        return (f'--profile {value}: this process already runs on the profile '
+                f'{drive.DRIVE.name!r}; the profile is chosen once per process '
+                f'(set ${drive.PROFILE_ENV})')
+    os.environ[drive.PROFILE_ENV] = value
+    return None
 
 
 def _available() -> dict[str, tuple[str, str]]:
@@ -61,6 +108,10 @@ def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    error = select_profile(argv)
+    if error:
+        print(f'pmsm: {error}', file=sys.stderr)
+        return 2
     selected = next((a for a in argv if not a.startswith('-')), None)
     parser = build_parser(selected)
     args = parser.parse_args(argv)

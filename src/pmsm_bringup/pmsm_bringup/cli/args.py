@@ -8,6 +8,11 @@ type, :func:`comma_list`)::
 (a list that starts with a negative number needs ``=``: ``--num=-1,2``). Malformed lists are
 argparse errors (exit code 2).
 
+The drive profile: ``--profile NAME|PATH`` (:func:`add_profile_argument`) on every command that
+runs the loop, tunes or reports. ``pmsm`` reads it before any module reads the profile and sets
+``$PMSM_PROFILE`` for itself and every process it starts (``pmsm_bringup.cli.select_profile``),
+so the whole graph runs on the one profile.
+
 Parameter overrides of a graph node: ``--set NODE.PARAM=VALUE`` (repeatable), the value parsed
 as YAML (:func:`parse_sets`).
 """
@@ -23,7 +28,16 @@ import yaml
 
 from ..graph import GraphError
 
-__all__ = ['comma_list', 'parse_sets']
+__all__ = ['comma_list', 'parse_sets', 'add_profile_argument']
+
+
+def add_profile_argument(parser: argparse.ArgumentParser) -> None:
+    """``--profile NAME|PATH``: the drive profile of the whole run (read by ``pmsm`` first)."""
+    from pmsm_common.drive import DRIVE, profile_names
+    parser.add_argument(
+        '--profile', metavar='NAME|PATH', default=DRIVE.name,
+        help=f'drive profile: {", ".join(profile_names())} or a .yaml path; sets '
+             f'$PMSM_PROFILE for every process started (default: {DRIVE.name})')
 
 
 def comma_list(item: Callable[[str], Any] = float, *, length: int | None = None,

@@ -32,10 +32,11 @@ import numpy as np
 from pmsm_bags.series import BagReadError, align, bag_topics, read_series
 from pmsm_common.drive import DRIVE
 
-from .args import comma_list
+from .args import add_profile_argument, comma_list
 
 
 def add_identify_arguments(parser: argparse.ArgumentParser) -> None:
+    add_profile_argument(parser)
     parser.add_argument('--bag', required=True, help='rosbag2 directory with the chirp run')
     parser.add_argument('--input-topic', default='/pmsm/voltage_command',
                         help='command topic, std_msgs/Float64 [V]')

@@ -24,7 +24,7 @@ from pathlib import Path
 
 from pmsm_common.drive import DRIVE
 
-from .args import comma_list
+from .args import add_profile_argument, comma_list
 
 __all__ = ['add_report_arguments', 'run_report', 'add_margins_arguments', 'run_margins']
 
@@ -56,6 +56,7 @@ def _num(v) -> str:
 
 
 def add_margins_arguments(p: argparse.ArgumentParser) -> None:
+    add_profile_argument(p)
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument('--gains', metavar='KP,KI,KD',
                    type=comma_list(float, length=3, minimum=0.0, what='gains KP,KI,KD'),

@@ -36,10 +36,11 @@ from pmsm_common.drive import DRIVE
 
 from pmsm_controller import controllers
 
-from .args import comma_list
+from .args import add_profile_argument, comma_list
 
 
 def add_tune_arguments(p: argparse.ArgumentParser) -> None:
+    add_profile_argument(p)
     p.add_argument('--num', type=comma_list(float), metavar='B,...',
                    help='model numerator, descending powers of s [rad/s per V] '
                         "(default: the drive profile's model x speed_per_volt)")

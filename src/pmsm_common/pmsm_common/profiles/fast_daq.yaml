@@ -3,7 +3,8 @@
 name: fast_daq
 description: >-
   SEW MOVIDRIVE B with its analog speed setpoint and analog speed output, on a hardware-timed
-  DAQ at 1 kHz with the NI USB-6008's converter ranges and resolution.
+  DAQ at 1 kHz with the NI USB-6008's converter ranges and resolution (a PCIe or hardware-timed
+  single-point device; not the USB-6008, whose output cannot update at 1 kHz: see usb6008).
 # loop rate [Hz]: one speed sample and one command per period
 rate_hz: 1000.0
 # the drive's analog speed signal: omega [rad/s] = v [V] * speed_per_volt (10 pi: 10 V = 3000 rpm)
@@ -32,3 +33,15 @@ motor:
   jg: 0.12e-4     # gear inertia referred to the motor shaft [kg m^2]
   bg: 509.0       # gear viscous damping at the output shaft [N m s / rad]
   n: 105.28       # gear reduction ratio [-]
+# the DAQ's timing: rate limits and the loop's I/O delay (sample to command at the drive)
+timing:
+  device: hardware-timed DAQ (hardware-timed single point, 1 kHz)
+  ao_timing: hardware
+  ao_max_rate_hz: 10000.0
+  ai_max_rate_hz: 10000.0
+  # the command of sample k reaches the drive within the same period: no modelled delay
+  io_delay_s: 0.0
+  io_jitter_s: 0.0
+  source: >-
+    idealized fast DAQ (the behaviour of the 1 kHz loop without I/O delay); use it to compare
+    the paper's 1 kHz results, not to predict the USB-6008 rig
