@@ -243,3 +243,24 @@ def test_report_command_bad_folder(tmp_path):
 def test_run_folders_never_overwritten(tmp_path):
     a, b = new_run_dir(tmp_path), new_run_dir(tmp_path)
     assert a != b and a.is_dir() and b.is_dir()
+
+
+def test_measured_rate_from_stamps_and_the_mismatch_line():
+    from pmsm_bringup.experiments.report import _recorded_table, measured_rate_hz
+
+    rng = np.random.default_rng(0)
+    t = np.cumsum(0.01 + rng.uniform(-1e-3, 1e-3, 500))
+    assert measured_rate_hz(t) == pytest.approx(100.0, rel=0.03)
+    assert measured_rate_hz([0.0]) is None
+
+    class Tr:
+        def __init__(self, t):
+            self.t = t
+
+    lines = []
+    rec = {'test1_pid': {'mode': 'pid', 'rate_hz': 1000.0},
+           'test2_pid': {'mode': 'pid', 'rate_hz': 100.0}}
+    _recorded_table(lines.append, rec, {'test1_pid': (None, Tr(t)), 'test2_pid': (None, Tr(t))})
+    text = '\n'.join(lines)
+    assert 'measured rate [Hz]' in text
+    assert 'Rate mismatch:** test1_pid ran at 100' in text and 'test2_pid ran' not in text

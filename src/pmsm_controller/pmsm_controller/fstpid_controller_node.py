@@ -53,7 +53,7 @@ from pmsm_controller.speed_controller import SETTINGS, SpeedController, check_se
 STATE_FIELDS = ('t', 'reference', 'speed', 'error', 'p', 'i', 'd', 'kp_eff', 'ki_eff',
                 'kd_eff', 'u', 'saturated', 'stale', 'mode', 'kp1', 'ki1', 'kd1', 'derror',
                 'status', 'dt', 'latency_us', 'bad_speed', 'bad_reference', 'dt_guarded',
-                'latency_us_p50', 'latency_us_p99')
+                'latency_us_p50', 'latency_us_p99', 'measured_rate_hz')
 LATENCY_WINDOW = 1000   # samples over which latency_us_p50 / _p99 are taken
 WATCHDOG_PERIOD = 0.005   # s, how often the stale watchdog looks
 
@@ -126,7 +126,7 @@ class FstpidController(Node):
             log.warn(text, throttle_duration_sec=1.0)
         elif kind == 'bad_reference':
             log.warn(text, throttle_duration_sec=1.0)
-        elif kind == 'stale':
+        elif kind in ('stale', 'rate_mismatch'):
             log.warn(text)
         else:
             log.info(text)
@@ -189,7 +189,7 @@ class FstpidController(Node):
                t.ki_eff, t.kd_eff, 0.0 if c.stale else t.u, t.saturated, float(c.stale),
                float(c.mode_code), t.kp1, t.ki1, t.kd1, t.derror, t.status, c.last_dt,
                self.latency_us, float(c.bad_speed), float(c.bad_reference),
-               float(c.dt_guarded), *self._latency_stats()]
+               float(c.dt_guarded), *self._latency_stats(), c.measured_rate_hz]
         msg = Float64MultiArray()
         msg.layout.dim = [MultiArrayDimension(label=','.join(STATE_FIELDS),
                                               size=len(STATE_FIELDS), stride=len(STATE_FIELDS))]

@@ -28,7 +28,12 @@ Per speed sample (``on_sample``), in this order:
 * the law (:func:`pmsm_controller.law.step_one`) with the reference in force; a finite sample
   that overflows the law (status reject, e.g. 1e308 rad/s) leaves the state untouched, is
   counted as a bad speed and is answered with the held output;
-* mode ``off``: the law's off step (it keeps the derivative history); nothing to publish.
+* mode ``off``: the law's off step (it keeps the derivative history); nothing to publish;
+* the rate check: every :data:`RATE_WINDOW` valid stamp differences, their median is the
+  measured sample period (:attr:`SpeedController.measured_rate_hz`); one that differs from
+  ``1 / rate_hz`` by more than :data:`RATE_TOLERANCE` is said once (event ``'rate_mismatch'``)
+  until the rate agrees again (``'rate_ok'``): a plant on another drive profile than the
+  controller, or a loop that cannot keep its rate.
 
 The settings (:data:`SETTINGS`) are the node's law parameters with their defaults and
 ranges; :func:`check_settings` is the whole-set check (the node's on-set validation).
@@ -53,6 +58,8 @@ __all__ = ['SETTINGS', 'ADDED_SETTINGS', 'Terms', 'SpeedController', 'check_sett
            'settings_defaults', 'missing_settings']
 
 TRACKING_TAU_MIN = 1e-6   # s, smallest explicit back-calculation time constant
+RATE_WINDOW = 64          # stamp differences per rate check
+RATE_TOLERANCE = 0.10     # relative difference of the measured and the nominal period
 # Columns read or written per sample (module constants: no attribute lookup in the loop).
 _S_U, _S_DF, _S_EF = law.S_U, law.S_DF, law.S_EF
 _T_STATUS, _ST_REJECT = law.T_STATUS, law.ST_REJECT
@@ -198,7 +205,8 @@ class SpeedController:
         Rule base; default: loaded from ``values['rules_file']`` ('' = packaged default).
     on_event : callable, optional
         ``on_event(kind, text)`` on notable events, for logging: ``'bad_speed'``,
-        ``'overflow'``, ``'bad_reference'``, ``'stale'``, ``'resumed'``.
+        ``'overflow'``, ``'bad_reference'``, ``'stale'``, ``'resumed'``, ``'rate_mismatch'``,
+        ``'rate_ok'``.
 
     Raises
     ------
@@ -232,6 +240,10 @@ class SpeedController:
         self.last_dt = math.nan
         self.last_speed = math.nan
         self.last_stamp = math.nan
+        self._dts = np.empty(RATE_WINDOW)
+        self._n_dt = 0
+        self.measured_rate_hz = math.nan
+        self.rate_mismatch = False
 
     # -- settings ------------------------------------------------------------------------
     def _apply(self, vals: dict[str, Any]) -> None:
@@ -347,6 +359,11 @@ class SpeedController:
             if not (0.0 < dt <= self._max_dt):
                 dt = self._nominal
                 self.dt_guarded += 1
+            else:
+                self._dts[self._n_dt] = dt
+                self._n_dt += 1
+                if self._n_dt == RATE_WINDOW:
+                    self._check_rate()
         self._prev_stamp = stamp
         if now is not None:
             self._last_valid = now
@@ -371,6 +388,24 @@ class SpeedController:
             self._event('overflow', f'speed sample {speed:g} rad/s overflows the law: '
                         f'ignored ({self.bad_speed})')
         return u if self._active else None
+
+    def _check_rate(self) -> None:
+        self._n_dt = 0
+        period = float(np.median(self._dts))
+        self.measured_rate_hz = 1.0 / period
+        nominal_hz = 1.0 / self._nominal
+        off = abs(period / self._nominal - 1.0) > RATE_TOLERANCE
+        if off and not self.rate_mismatch:
+            self.rate_mismatch = True
+            self._event('rate_mismatch',
+                        f'speed samples arrive at {self.measured_rate_hz:.4g} Hz (median stamp '
+                        f'difference {period * 1e3:.4g} ms), the controller runs at '
+                        f'rate_hz {nominal_hz:g} Hz: are the plant and the controller on the '
+                        'same drive profile?')
+        elif not off and self.rate_mismatch:
+            self.rate_mismatch = False
+            self._event('rate_ok', f'speed samples at {self.measured_rate_hz:.4g} Hz again, '
+                        f'the nominal {nominal_hz:g} Hz')
 
     def on_foreign_command(self, u: float) -> None:
         """Another node's command [V] while off: the next active sample starts from it

@@ -255,3 +255,15 @@ def test_reset_can_keep_the_integral(ros):
     res = ros.call(cli, Trigger.Request())
     assert res is not None and res.success and 'integral kept' in res.message
     assert rig.send(0.0) == pytest.approx(u + 10.0 * 20.0 * 1e-3)
+
+
+def test_samples_at_another_rate_than_rate_hz_show_on_the_state(ros):
+    from pmsm_controller.speed_controller import RATE_WINDOW
+    rig = Rig(ros, kp=0.01, rate_hz=1000.0)
+    for _ in range(RATE_WINDOW + 2):              # a plant stamping at 100 Hz
+        n = len(rig.cmds)
+        rig.speed(1.0, period=0.01)
+        assert ros.spin_until(lambda: len(rig.cmds) > n, 3.0)
+    assert ros.spin_until(lambda: rig.states and rig.states[-1]['measured_rate_hz'] > 0, 2.0)
+    assert rig.states[-1]['measured_rate_hz'] == pytest.approx(100.0)
+    assert rig.ctl.ctl.rate_mismatch

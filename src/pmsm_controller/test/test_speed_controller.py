@@ -174,3 +174,36 @@ def test_integral_limits_default_to_the_span_of_the_given_range():
     assert (ctl.values['i_min'], ctl.values['i_max']) == (-3.0, 3.0)
     ctl, _ = make(i_max=math.inf)
     assert ctl.values['i_max'] == math.inf
+
+
+def test_a_rate_other_than_the_nominal_is_said_once_from_the_stamps():
+    from pmsm_controller.speed_controller import RATE_WINDOW
+    events = []
+    ctl = SpeedController({'kp': 0.05, 'ki': 0.5, 'rate_hz': 1000.0, 'max_dt': 0.05},
+                          on_event=lambda k, t: events.append((k, t)))
+    t = 0.0
+    for _ in range(3 * RATE_WINDOW + 1):          # samples every 10 ms: a 100 Hz plant
+        ctl.on_sample(t, 1.0)
+        t += 0.01
+    kinds = [k for k, _ in events]
+    assert kinds == ['rate_mismatch']
+    assert ctl.rate_mismatch and ctl.measured_rate_hz == pytest.approx(100.0)
+    assert '100 Hz' in events[0][1] and 'rate_hz 1000 Hz' in events[0][1]
+    for _ in range(2 * RATE_WINDOW):              # the plant back at the nominal rate
+        ctl.on_sample(t, 1.0)
+        t += 0.001
+    assert [k for k, _ in events] == ['rate_mismatch', 'rate_ok'] and not ctl.rate_mismatch
+
+
+def test_the_nominal_rate_with_jitter_and_gaps_raises_nothing():
+    from pmsm_controller.speed_controller import RATE_WINDOW
+    events = []
+    ctl = SpeedController({'kp': 0.05, 'rate_hz': 100.0},
+                          on_event=lambda k, t: events.append(k))
+    rng = np.random.default_rng(1)
+    t = 0.0
+    for k in range(10 * RATE_WINDOW):
+        ctl.on_sample(t, 1.0)
+        t += 0.01 + rng.uniform(-0.002, 0.002) + (0.5 if k % 97 == 0 else 0.0)
+    assert 'rate_mismatch' not in events
+    assert ctl.measured_rate_hz == pytest.approx(100.0, rel=0.05)

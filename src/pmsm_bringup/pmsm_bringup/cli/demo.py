@@ -125,6 +125,10 @@ def run_demo(args: argparse.Namespace) -> int:
     meta = {'command': 'pmsm demo ' + ' '.join(shlex.quote(a) for a in sys.argv[2:]),
             'started': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime()),
             'clock': args.clock, 'plant': args.plant, 'short': bool(args.short),
+            'profile': {'name': DRIVE.name, 'path': DRIVE.path, 'rate_hz': DRIVE.rate_hz,
+                        'device': DRIVE.timing.device,
+                        'io_delay_ms': DRIVE.timing.io_delay_s * 1e3,
+                        'io_jitter_ms': DRIVE.timing.io_jitter_s * 1e3},
             'phases': {}, 'errors': [],
             'overrides': ov}
     say(f'run folder {run}')

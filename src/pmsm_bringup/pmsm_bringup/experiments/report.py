@@ -403,6 +403,11 @@ def write_report(run: Path | str, speed_per_volt: float = DRIVE.speed_per_volt,
     w = L.append
     w(f'# Run report: {run.name}\n')
     if meta:
+        prof = meta.get('profile') or {}
+        if prof:
+            w(f'Drive profile: **{prof.get("name", "?")}** ({_fmt(prof.get("rate_hz"))} Hz, '
+              f'{prof.get("device", "?")}, I/O delay {_fmt(prof.get("io_delay_ms"))} ms '
+              f'+- {_fmt(prof.get("io_jitter_ms"))} ms).\n')
         w(f'Clock: **{meta.get("clock", "?")}**; plant: **{meta.get("plant", "lti")}**; '
           f'started {meta.get("started", "?")}; '
           f'total {_fmt(meta.get("seconds"))} s. Command: `{meta.get("command", "")}`.\n')
@@ -504,7 +509,7 @@ def write_report(run: Path | str, speed_per_volt: float = DRIVE.speed_per_volt,
 
     # -- per test --------------------------------------------------------------------------
     w('## 4. Tests 1-3: responses and controller outputs\n')
-    _recorded_table(w, recorded)
+    _recorded_table(w, recorded, exps)
     plots = _plot_tests(run, figs, exps, spv, u_limits)
     bounds = (_bounds(model_num, model_den, spv, ts, u_limits)
               if (timeopt and model_num and ctl) else {})
@@ -607,17 +612,37 @@ def write_report(run: Path | str, speed_per_volt: float = DRIVE.speed_per_volt,
     return path
 
 
-def _recorded_table(w, recorded: dict[str, dict]) -> None:
-    """The controller's recorded parameters of every experiment, one row each."""
+def measured_rate_hz(t) -> float | None:
+    """The rate a run actually had: ``1 / median(diff(t))`` of its sample stamps [Hz]."""
+    t = np.asarray(t, dtype=float)
+    d = np.diff(t[np.isfinite(t)])
+    d = d[d > 0]
+    return float(1.0 / np.median(d)) if d.size else None
+
+
+def _recorded_table(w, recorded: dict[str, dict], exps: dict | None = None) -> None:
+    """The controller's recorded parameters of every experiment, one row each, with the rate
+    the run had (from the speed samples' stamps)."""
     if not recorded:
         w('_No controller parameters recorded in the experiments\' bags._\n')
         return
     keys = ('mode', 'kp', 'ki', 'kd', 'ke', 'kde', 'rate_hz', 'd_filter_tau')
-    w('The controller\'s parameters as recorded in each experiment\'s bag:\n')
-    w('| experiment | ' + ' | '.join(keys) + ' |\n| --- ' + '| --- ' * len(keys) + '|')
+    w('The controller\'s parameters as recorded in each experiment\'s bag, and the rate each '
+      'run had (the median difference of the speed samples\' stamps):\n')
+    w('| experiment | ' + ' | '.join(keys) + ' | measured rate [Hz] |\n| --- '
+      + '| --- ' * (len(keys) + 1) + '|')
+    off = []
     for name, p in recorded.items():
-        w(f'| {name} | ' + ' | '.join(_fmt(p.get(k)) for k in keys) + ' |')
+        tr = (exps or {}).get(name, (None, None))[1]
+        rate = measured_rate_hz(tr.t) if tr is not None else None
+        nominal = p.get('rate_hz')
+        if rate and isinstance(nominal, (int, float)) and abs(rate / nominal - 1) > 0.1:
+            off.append(f'{name} ran at {_fmt(rate)} Hz, its controller at {_fmt(nominal)} Hz')
+        w(f'| {name} | ' + ' | '.join(_fmt(p.get(k)) for k in keys) + f' | {_fmt(rate)} |')
     w('')
+    if off:
+        w('**Rate mismatch:** ' + '; '.join(off) + ' (plant and controller on different drive '
+          'profiles, or a loop that did not keep its rate).\n')
 
 
 def _faster(a, b):
