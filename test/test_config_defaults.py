@@ -44,7 +44,8 @@ DRIVE_VALUES: dict[str, dict[str, object]] = {
     'acs_tuner': {'loop.ts': lambda d: d.ts, 'loop.u_min': lambda d: d.u_min,
                   'loop.u_max': lambda d: d.u_max},
     'identification': {'speed_per_volt': lambda d: d.speed_per_volt},
-    'daq_bridge': {'rate_hz': lambda d: d.rate_hz, 'u_min': lambda d: d.u_min, 'u_max': lambda d: d.u_max,
+    'daq_bridge': {'rate_hz': lambda d: d.rate_hz, 'u_min': lambda d: d.u_min,
+                   'u_max': lambda d: d.u_max,
                    'speed_per_volt': lambda d: d.speed_per_volt},
 }
 # node -> why a node with PARAMS has no config file.
@@ -218,4 +219,5 @@ def test_every_node_follows_the_active_profile(profile):
         for name, v in got[node].items():
             if name in wild:
                 assert v == pytest.approx(wild[name], rel=1e-12), (
-                    f'{node}.{name} = {v!r} under {profile}, its wildcard file says {wild[name]!r}')
+                    f'{node}.{name} = {v!r} under {profile}, the wildcard file says '
+                    f'{wild[name]!r}')

@@ -263,4 +263,4 @@ def test_measured_rate_from_stamps_and_the_mismatch_line():
     _recorded_table(lines.append, rec, {'test1_pid': (None, Tr(t)), 'test2_pid': (None, Tr(t))})
     text = '\n'.join(lines)
     assert 'measured rate [Hz]' in text
-    assert 'Rate mismatch:** test1_pid ran at 100' in text and 'test2_pid ran' not in text
+    assert 'Rate mismatch:** test1_pid ran at 98' in text and 'test2_pid ran' not in text

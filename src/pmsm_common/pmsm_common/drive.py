@@ -397,9 +397,10 @@ def node_parameters(profile: DriveProfile) -> dict[str, object]:
 def wildcard_params_text(profile: DriveProfile) -> str:
     """A ROS 2 parameter file (``/**``: every node) holding :func:`node_parameters`."""
     head = (f'# Drive profile {profile.name!r} as node parameters, for nodes started without\n'
-            f'# $PMSM_PROFILE ({PROFILE_ENV}={profile.name} gives the same values). Generated from\n'
-            f'# pmsm_common/profiles/{profile.name}.yaml by pmsm_common.drive.wildcard_params_text;\n'
-            '# test/test_config_defaults.py checks that it is current.\n')
+            f'# ${PROFILE_ENV} ({PROFILE_ENV}={profile.name} gives the same values).\n'
+            f'# Generated from pmsm_common/profiles/{profile.name}.yaml by\n'
+            '# pmsm_common.drive.wildcard_params_text; test/test_config_defaults.py checks that\n'
+            '# it is current.\n')
     return head + yaml.safe_dump({'/**': {'ros__parameters': node_parameters(profile)}},
                                  sort_keys=False, default_flow_style=None)
 

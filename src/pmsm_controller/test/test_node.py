@@ -263,7 +263,7 @@ def test_samples_at_another_rate_than_rate_hz_show_on_the_state(ros):
     for _ in range(RATE_WINDOW + 2):              # a plant stamping at 100 Hz
         n = len(rig.cmds)
         rig.speed(1.0, period=0.01)
-        assert ros.spin_until(lambda: len(rig.cmds) > n, 3.0)
+        assert ros.spin_until(lambda n=n: len(rig.cmds) > n, 3.0)
     assert ros.spin_until(lambda: rig.states and rig.states[-1]['measured_rate_hz'] > 0, 2.0)
     assert rig.states[-1]['measured_rate_hz'] == pytest.approx(100.0)
     assert rig.ctl.ctl.rate_mismatch

@@ -1,7 +1,8 @@
 # Drive profile 'fast_daq' as node parameters, for nodes started without
-# $PMSM_PROFILE (PMSM_PROFILE=fast_daq gives the same values). Generated from
-# pmsm_common/profiles/fast_daq.yaml by pmsm_common.drive.wildcard_params_text;
-# test/test_config_defaults.py checks that it is current.
+# $PMSM_PROFILE (PMSM_PROFILE=fast_daq gives the same values).
+# Generated from pmsm_common/profiles/fast_daq.yaml by
+# pmsm_common.drive.wildcard_params_text; test/test_config_defaults.py checks that
+# it is current.
 /**:
   ros__parameters:
     rate_hz: 1000.0

@@ -1,7 +1,8 @@
 # Drive profile 'usb6008' as node parameters, for nodes started without
-# $PMSM_PROFILE (PMSM_PROFILE=usb6008 gives the same values). Generated from
-# pmsm_common/profiles/usb6008.yaml by pmsm_common.drive.wildcard_params_text;
-# test/test_config_defaults.py checks that it is current.
+# $PMSM_PROFILE (PMSM_PROFILE=usb6008 gives the same values).
+# Generated from pmsm_common/profiles/usb6008.yaml by
+# pmsm_common.drive.wildcard_params_text; test/test_config_defaults.py checks that
+# it is current.
 /**:
   ros__parameters:
     rate_hz: 100.0
