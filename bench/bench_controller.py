@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from benchkit import fig
 from pmsm_common.drive import DRIVE
 from pmsm_controller.fuzzy_numpy import fuzzy_multipliers_numpy
 from pmsm_controller.rules import INPUT_LABELS, OUTPUT_LABELS, OUTPUTS, load_rules
@@ -24,10 +25,6 @@ from pmsm_controller import fuzzy, law
 
 VENV_BIN = Path(sys.executable).parent
 TS = DRIVE.ts      # the loop period [s]
-
-
-def fig(value, unit: str, note: str) -> dict:
-    return {'value': float(value), 'unit': unit, 'note': note}
 
 
 def _pct(a, q) -> float:

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import scipy.optimize
 import scipy.signal
+from benchkit import median_time
 from pmsm_common.drive import DRIVE
 
 from pmsm_identification import excitation, nls, synthetic
@@ -34,16 +35,6 @@ def _data():
     u = excitation.chirp(excitation.ChirpSpec(duration=8.0), TS)
     y = synthetic.measure(num, den, u, TS, noise_v=0.01, rng=np.random.default_rng(1))
     return u, y
-
-
-def _best_of(fn, repeat):
-    ts = []
-    out = None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn()
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts)), out
 
 
 def _lsim_fit(u, y, st, x0_num, x0_den, max_nfev=300):
@@ -252,7 +243,7 @@ def bench_node() -> dict:
 
 def run() -> dict:
     u, y = _data()
-    t_fast, models = _best_of(lambda: nls.fit_all(u, y, TS, STRUCTS), 3)
+    t_fast, models = median_time(lambda: nls.fit_all(u, y, TS, STRUCTS), 3)
     p2 = next(m for m in models if m.name == 'p2')
     k = p2.num[0] / DRIVE.speed_per_volt
     b, c = p2.den[1], p2.den[2]
@@ -267,14 +258,14 @@ def run() -> dict:
     def baseline():
         return [_lsim_fit(u, y, st, n0, d0) for st, n0, d0 in starts]
 
-    t_base, base = _best_of(baseline, 1)
+    t_base, base = median_time(baseline, 1)
     nfev_base = sum(r.nfev for r in base)
     base_p2 = base[1].x
     # one simulation of 8,000 samples each way
     num, den = p2.num, p2.den
-    t_sim, _ = _best_of(lambda: [nls.simulate_tf(num, den, TS, u) for _ in range(100)], 3)
+    t_sim, _ = median_time(lambda: [nls.simulate_tf(num, den, TS, u) for _ in range(100)], 3)
     tt = np.arange(u.size) * TS
-    t_lsim, _ = _best_of(lambda: [scipy.signal.lsim((num, den), u, tt, interp=False)
+    t_lsim, _ = median_time(lambda: [scipy.signal.lsim((num, den), u, tt, interp=False)
                                   for _ in range(10)], 3)
     out = bench_node() if os.environ.get('PMSM_IN_NETNS') == '1' else {}
     return out | {

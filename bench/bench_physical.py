@@ -22,24 +22,11 @@ from pathlib import Path
 
 import numpy as np
 import scipy.signal
+from benchkit import best_time, load_note
 
 ROOT = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
 RUN_DEMO = os.environ.get('PMSM_BENCH_PHYSICAL_DEMO', '1') != '0'
-
-
-def _best(fn, repeat: int = 5) -> float:
-    best = float('inf')
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
-
-
-def _load() -> str:
-    la = os.getloadavg()
-    return f'load average {la[0]:.2f} on {os.cpu_count()} cores'
 
 
 def core_figures() -> dict:
@@ -64,12 +51,12 @@ def core_figures() -> dict:
         return run
 
     phys.simulate(u[:10])   # load the compiled kernels
-    t_phys = _best(float_path(phys), 3) / n
-    t_lti = _best(float_path(lti), 3) / n
-    t_sim1 = _best(lambda: phys.simulate(u, 1.0), 3) / n
+    t_phys = best_time(float_path(phys), 3) / n
+    t_lti = best_time(float_path(lti), 3) / n
+    t_sim1 = best_time(lambda: phys.simulate(u, 1.0), 3) / n
     b, m = 1000, 1000
     ub = np.random.default_rng(2).uniform(0.0, 5.0, (b, m))
-    t_b = _best(lambda: phys.simulate(ub, 1.0), 1)
+    t_b = best_time(lambda: phys.simulate(ub, 1.0), 1)
     n_in = int(round(DRIVE.ts * drive.inner_rate_hz))
     figs = {
         'physical_plant_period_us': {
@@ -77,7 +64,7 @@ def core_figures() -> dict:
             'note': f'physical model, batch 1, one {DRIVE.ts * 1e3:g} ms loop period '
                     f'({n_in} inner periods at {drive.inner_rate_hz / 1e3:g} kHz: current '
                     f'loop, speed loop every {drive.decimation}, RK4 motor) on the float path '
-                    f'sim_plant runs (numba kernel); best of 3 x {n}; {_load()}'},
+                    f'sim_plant runs (numba kernel); best of 3 x {n}; {load_note()}'},
         'physical_plant_period_us_lti': {
             'value': t_lti * 1e6, 'unit': 'us',
             'note': 'the LTI (Table 1) plant, same float path, same run'},
@@ -114,14 +101,14 @@ def gem_figures(drive, n_in: int, t_phys: float) -> dict:
             for a in acts:
                 system.simulate(a)
 
-        t = _best(run, 3) / periods
+        t = best_time(run, 3) / periods
         out[f'physical_gem_period_us_{solver}'] = {
             'value': t * 1e6, 'unit': 'us',
             'note': f'gym-electric-motor 3.0.3 SynchronousMotorSystem ({solver}), the motor '
                     f'alone (no drive loops), {n_in} steps of {drive.dt * 1e6:.1f} us = one '
                     f'loop period; {t / t_phys:.0f}x the physical model with its loops; '
                     f'{"cannot" if t > 0.5e-3 else "could barely"} keep a 1 kHz wall loop '
-                    f'(the node needs the rest of the period); {_load()}'}
+                    f'(the node needs the rest of the period); {load_note()}'}
     return out
 
 
@@ -185,7 +172,7 @@ def demo_figures() -> dict:
         'note': f'validation fit of the model identified on the physical plant '
                 f'({gap["identified"]["best"]}: num {gap["identified"]["num"]}, den '
                 f'{gap["identified"]["den"]}); pmsm demo --plant physical, {seconds:.0f} s, '
-                f'{_load()}'}}
+                f'{load_note()}'}}
     for where, m in (gap.get('margins') or {}).items():
         if where == 'gains' or m.get('phase_margin_deg') is None:
             continue

@@ -15,19 +15,11 @@ from pathlib import Path
 
 import numpy as np
 import scipy.signal
+from benchkit import best_time
 
 ROOT = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
 NODE_SECONDS = float(os.environ.get('PMSM_BENCH_NODE_SECONDS', '10'))
-
-
-def _best(fn, repeat: int = 5) -> float:
-    best = float('inf')
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
 
 
 def core_figures() -> dict:
@@ -45,7 +37,7 @@ def core_figures() -> dict:
         for _ in range(steps):
             s, x, _, _ = p.step(x, u, 0.0, rng)
 
-    t_step = _best(node_like, 3) / steps
+    t_step = best_time(node_like, 3) / steps
 
     def node_path():
         x = [0.0] * p.nx
@@ -54,12 +46,12 @@ def core_figures() -> dict:
             p.measure_scalar(x, a, rng)
             x = p.advance_scalar(x, a)
 
-    t_scalar = _best(node_path, 3) / steps
+    t_scalar = best_time(node_path, 3) / steps
     b, n = 1000, 2000
     u = np.random.default_rng(1).uniform(*DRIVE.u_range, size=(b, n))
-    t_batch = _best(lambda: p.simulate(u), 3)
+    t_batch = best_time(lambda: p.simulate(u), 3)
     ideal = Plant(profile=None, speed_per_volt=1.0)
-    t_ideal = _best(lambda: ideal.simulate(u), 3)
+    t_ideal = best_time(lambda: ideal.simulate(u), 3)
     with warnings.catch_warnings():
         warnings.simplefilter('ignore', scipy.signal.BadCoefficients)
         a_, b_, c_, d_ = scipy.signal.tf2ss(num, den)
@@ -69,9 +61,9 @@ def core_figures() -> dict:
         for i in range(b):
             scipy.signal.dlsim(sysd, u[i])
 
-    t_dlsim = _best(dlsim_all, 1)
+    t_dlsim = best_time(dlsim_all, 1)
     dnum, dden, _ = scipy.signal.cont2discrete((num, den), ts, method='zoh')
-    t_lfilter = _best(lambda: scipy.signal.lfilter(dnum.ravel(), dden, u, axis=1), 3)
+    t_lfilter = best_time(lambda: scipy.signal.lfilter(dnum.ravel(), dden, u, axis=1), 3)
     # same numbers: the ideal plant against dlsim on a few rows
     ref = np.stack([scipy.signal.dlsim(sysd, u[i])[1].ravel() for i in range(3)])
     err = float(np.max(np.abs(ideal.simulate(u[:3]).speed - ref)))

@@ -16,7 +16,6 @@
 from __future__ import annotations
 
 import math
-import os
 import subprocess
 import sys
 import time
@@ -24,6 +23,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+from benchkit import best_time, fig, load_note
 from pmsm_acs_tuner.acs import AcsParams, acs_minimize
 from pmsm_acs_tuner.tuner import Tuner
 from pmsm_common.drive import DRIVE
@@ -33,19 +33,6 @@ VENV_BIN = Path(sys.executable).parent
 NUM, DEN = DRIVE.model_rad()      # the nominal model (Table 1) in rad/s per V
 # Seeds other than the 0..4 the ACS defaults were chosen on (doc/tuner.md).
 SEEDS = (10, 11, 12, 13, 14)
-
-
-def fig(value, unit: str, note: str) -> dict:
-    return {'value': float(value), 'unit': unit, 'note': note}
-
-
-def _best_time(fn, reps: int = 3) -> float:
-    best = math.inf
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
 
 
 def _gains(rng, tuner: Tuner, b: int) -> np.ndarray:
@@ -162,7 +149,7 @@ def lean_pid(tuner: Tuner, g: np.ndarray) -> float:
     if not np.allclose(got, ref, rtol=1e-9, atol=1e-12):
         raise AssertionError('lean PID loop disagrees with the law')
     go()
-    return g.shape[0] / _best_time(go)
+    return g.shape[0] / best_time(go)
 
 
 def _cpu_best(fn, reps: int = 3) -> float:
@@ -175,11 +162,6 @@ def _cpu_best(fn, reps: int = 3) -> float:
     return best
 
 
-def _load() -> str:
-    a, b, c = os.getloadavg()
-    return f'load avg {a:.1f}/{b:.1f}/{c:.1f} on {os.cpu_count()} cores'
-
-
 def speed(tuner: Tuner) -> dict:
     rng = np.random.default_rng(1)
     g1000 = _gains(rng, tuner, 1000)
@@ -187,27 +169,27 @@ def speed(tuner: Tuner) -> dict:
     loop = tuner.loop
     for th in (0, 1, 2):
         loop.simulate(g20, threads=th)   # load the jitted code
-    t1000 = _best_time(lambda: loop.simulate(g1000, threads=1))
+    t1000 = best_time(lambda: loop.simulate(g1000, threads=1))
     c1000 = _cpu_best(lambda: loop.simulate(g1000, threads=1))
-    t1000_2 = _best_time(lambda: loop.simulate(g1000, threads=2))
-    t1000_serial = _best_time(lambda: loop.simulate(g1000, threads=0))
-    t1000_exit = _best_time(lambda: loop.simulate(g1000, threads=1, exit_hold=0.1))
-    t20 = _best_time(lambda: loop.simulate(g20, threads=1), reps=20)
+    t1000_2 = best_time(lambda: loop.simulate(g1000, threads=2))
+    t1000_serial = best_time(lambda: loop.simulate(g1000, threads=0))
+    t1000_exit = best_time(lambda: loop.simulate(g1000, threads=1, exit_hold=0.1))
+    t20 = best_time(lambda: loop.simulate(g20, threads=1), reps=20)
     # FSTOPID candidates (same gains, the default fuzzy normalizing gains).
     fz = Tuner(NUM, DEN, target='fstpid')
     gf = np.hstack([g1000, np.full((1000, 1), fz.spec.ke), np.full((1000, 1), fz.spec.kde)])
     fz.loop.simulate(gf[:20])
-    tf1000 = _best_time(lambda: fz.loop.simulate(gf, threads=1))
-    tf1000_2 = _best_time(lambda: fz.loop.simulate(gf, threads=2))
+    tf1000 = best_time(lambda: fz.loop.simulate(gf, threads=1))
+    tf1000_2 = best_time(lambda: fz.loop.simulate(gf, threads=2))
     g200 = g1000[:200]
-    tnp = _best_time(lambda: loop.simulate_numpy(g200), reps=1)
-    t20np = _best_time(lambda: loop.simulate_numpy(g20), reps=1)
+    tnp = best_time(lambda: loop.simulate_numpy(g200), reps=1)
+    t20np = best_time(lambda: loop.simulate_numpy(g20), reps=1)
     pc = python_control_baseline(tuner)
     lean = lean_pid(tuner, g1000)
     n = tuner.spec.n_samples
     jit1000 = 1000 / t1000
     ns = 1e9 / (1000 * n)
-    load = _load()
+    load = load_note()
     return {
         'acs_evals_per_s_batch1000': fig(
             jit1000, 'evals/s', f'jitted closed loop (law.law_core inlined in the prange '
@@ -280,7 +262,7 @@ def tune_time(tuner: Tuner) -> dict:
         'acs_tune_s_paper_size': fig(
             float(np.median(times)), 's', f'20 ants x 50 iterations, 1 s horizon at 1 kHz, '
             f'{r.evaluations} evaluations, warm process, ONE thread, median of 5; goal <= 1 s; '
-            f'{_load()}'),
+            f'{load_note()}'),
         'acs_tune_s_paper_size_2threads': fig(
             float(np.median(times2)), 's', 'the same on 2 threads (same result: '
             f'{"yes" if same else "NO"})'),

@@ -70,8 +70,11 @@ def add_margins_arguments(p: argparse.ArgumentParser) -> None:
                    help="model denominator (default the drive profile's)")
     p.add_argument('--rate', type=float, default=DRIVE.rate_hz,
                    help=f"loop rate [Hz] (default the drive profile's, {DRIVE.rate_hz:g})")
-    p.add_argument('--d-filter-tau', type=float, default=0.002,
-                   help='derivative filter time constant [s] (default 0.002, 0 = none)')
+    from pmsm_controller.law import DEFAULTS
+    tf = DEFAULTS['d_filter_tau']
+    p.add_argument('--d-filter-tau', type=float, default=tf,
+                   help=f"derivative filter time constant [s] (default the law's, {tf:g}; "
+                        '0 = none)')
     p.add_argument('--json', action='store_true')
 
 
