@@ -14,6 +14,14 @@ Pairing: the controller answers each sample with exactly one command, so command
 answer to the latest sample published before it, and the reference of sample ``k`` is the
 latest reference published before it.
 
+References are placed by the controller's own account when the bag has its ``~/state``
+(``/pmsm/fstpid_controller/state``): the node publishes a state row the moment a new reference
+arrives, whose ``t`` is the stamp of the last sample it had handled, so the reference is in
+force from the next sample on (:func:`anchor_references`). Publish times of different
+publishers cannot order a reference against the samples on their own: the recorder's
+EventsExecutor gives receive times only, and a sample repaired by the reliable transport can
+reach the recorder after a reference published later.
+
 Replay-check (:func:`controller_simulator`) replays the controller node's sample handling on
 these events and compares its output ``u[k]`` with the recorded ``u_rec``: lockstep runs must
 match exactly (``u == u_rec`` as float64); wall-clock runs within ``|u - u_rec| <= atol``
@@ -39,6 +47,7 @@ COMMAND = '/pmsm/voltage_command'
 PARAMS = '/parameter_events'
 CLOCK = '/clock'
 CONTROLLER = '/pmsm/fstpid_controller'
+STATE_TYPE = 'std_msgs/msg/Float64MultiArray'
 EXPECTED = {
     SPEED: 'sensor_msgs/msg/JointState',
     REFERENCE: 'std_msgs/msg/Float64',
@@ -170,8 +179,14 @@ def load_run(path: str, controller: str = CONTROLLER,
         _check_types(reader, list(required))
         t, y, ylog, rlog, r, clog, c = [], [], [], [], [], [], []
         params: list[tuple[int, dict[str, Any]]] = []
+        changes: list[tuple[float, float, int]] = []  # (new reference, t, time) of ~/state rows
         clock = 0
+        state_topic = f'{controller}/state'
+        st = reader.topics.get(state_topic)
         topics = [SPEED, REFERENCE, COMMAND, PARAMS, CLOCK]
+        if st is not None and st.type == STATE_TYPE:
+            topics.append(state_topic)
+        shown = 0.0
         for m in reader.messages([x for x in topics if x in reader.topics]):
             if m.topic == SPEED:
                 js = decode(EXPECTED[SPEED], m.data)
@@ -191,6 +206,15 @@ def load_run(path: str, controller: str = CONTROLLER,
                 if ev.node != controller:
                     continue
                 params.append((m.publish_ns, _param_update(ev)))
+            elif m.topic == state_topic:
+                row = decode(STATE_TYPE, m.data)
+                names = row.layout.dim[0].label.split(',') if len(row.layout.dim) else []
+                if 'reference' in names and 't' in names and len(row.data) >= len(names):
+                    ref_now = float(row.data[names.index('reference')])
+                    if ref_now != shown:
+                        changes.append((ref_now, float(row.data[names.index('t')]),
+                                        m.publish_ns))
+                        shown = ref_now
             else:
                 clock += 1
     # order of events = publish time (the publisher's source timestamp when the recorder
@@ -199,8 +223,62 @@ def load_run(path: str, controller: str = CONTROLLER,
     rlog, ro = _sorted(rlog)
     clog, co = _sorted(clog)
     params.sort(key=lambda tp: tp[0])
-    return RecordedRun(np.array(t)[yo], np.array(y)[yo], ylog, rlog, np.array(r)[ro], clog,
-                       np.array(c)[co], params, clock)
+    t_s, r_s = np.array(t)[yo], np.array(r)[ro]
+    if changes:
+        rlog, ro2 = _sorted(anchor_references(rlog, r_s, t_s, ylog, changes).tolist())
+        r_s = r_s[ro2]
+    return RecordedRun(t_s, np.array(y)[yo], ylog, rlog, r_s, clog, np.array(c)[co], params,
+                       clock)
+
+
+def anchor_references(ref_log: np.ndarray, ref: np.ndarray, t: np.ndarray,
+                      speed_log: np.ndarray, changes: list[tuple[float, float, int]]
+                      ) -> np.ndarray:
+    """The references' times placed by the controller's account of when each one arrived.
+
+    Parameters
+    ----------
+    ref_log, ref : (m,) arrays
+        The references' recorded times [ns] (time order) and values [rad/s].
+    t, speed_log : (n,) arrays
+        The samples' stamps [s] and recorded times [ns].
+    changes : list of (value, t_last, time)
+        From the controller's ``~/state`` rows, in their order: each new reference it showed,
+        the stamp of the last sample it had handled then (NaN: none yet) and the row's
+        recorded time [ns]. A row recorded before the bag's first sample shows a reference
+        that arrived before that sample, whatever its ``t_last`` (a sample of an earlier run:
+        lockstep stamps restart at 0).
+
+    Returns
+    -------
+    (m,) int64 array
+        Each reference's time: the next sample's recorded time (a reference sorts before a
+        sample of the same time) for a reference the controller showed, else as recorded.
+    """
+    out = np.array(ref_log, dtype=np.int64, copy=True)
+    if not changes or t.size == 0:
+        return out
+    current = 0.0
+    j = 0
+    for i, v in enumerate(np.asarray(ref, dtype=float)):
+        if not np.isfinite(v) or v == current:
+            continue            # ignored by the controller, or no change it could show
+        current = float(v)
+        while j < len(changes) and changes[j][0] != current:
+            j += 1
+        if j == len(changes):
+            break               # the rest as recorded
+        _, last, row_ns = changes[j]
+        j += 1
+        if not np.isfinite(last) or row_ns < speed_log[0]:
+            k = 0               # before the first sample
+        else:
+            hit = np.nonzero(t == last)[0]
+            if hit.size == 0:
+                continue
+            k = int(hit[0]) + 1
+        out[i] = speed_log[k] if k < speed_log.size else speed_log[-1] + 1
+    return out
 
 
 def _sorted(times: list[int]) -> tuple[np.ndarray, np.ndarray]:

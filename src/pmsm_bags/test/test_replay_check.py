@@ -126,3 +126,43 @@ def test_recorded_parameters_are_the_last_in_force(tmp_path):
     nop = without_topic(bag, tmp_path / 'nop', '/parameter_events')
     with pytest.raises(BagError, match='no messages on /parameter_events'):
         recorded_parameters(str(nop))
+
+
+def _rewrite_with_late_samples(src, dst, drop_state: bool = False):
+    """Copy a reference bag with the speed samples before Test 2's step recorded after the
+    step's reference (a sample the reliable transport repaired late reaches the recorder
+    after a reference published later): publish time = log time, as the recorder writes."""
+    from pmsm_bags.bag import BagReader, BagWriter, decode
+
+    with BagReader(src) as r:
+        topics = {n: t.type for n, t in r.topics.items()}
+        msgs = list(r.messages(list(topics)))
+    step_ref = [m for m in msgs if m.topic == REFERENCE][-1]
+    late = []
+    for m in msgs:
+        if m.topic == SPEED:
+            js = decode('sensor_msgs/msg/JointState', m.data)
+            t = js.header.stamp.sec + 1e-9 * js.header.stamp.nanosec
+            if 1.133 <= t < 1.5 and m.publish_ns < step_ref.publish_ns:
+                late.append(m)
+    assert len(late) > 300
+    w = BagWriter(dst)
+    for n, ty in topics.items():
+        if not (drop_state and n.endswith('/state')):
+            w.add_topic(n, ty)
+    shift = {id(m): step_ref.publish_ns + 1000 + i for i, m in enumerate(late)}
+    out = sorted(((shift.get(id(m), m.publish_ns), m) for m in msgs
+                  if not (drop_state and m.topic.endswith('/state'))), key=lambda x: x[0])
+    for ns, m in out:
+        w.write(m.topic, m.data, ns, ns)
+    w.close()
+
+
+def test_references_are_placed_by_the_controllers_account_not_the_receive_order(tmp_path):
+    src = Path(__file__).resolve().parents[3] / 'bags' / 'test2_pid'
+    _rewrite_with_late_samples(src, tmp_path / 'late')
+    res = replay_check(load_run(str(tmp_path / 'late')))
+    assert res.ok and res.max_abs_diff == 0.0
+    # without the controller's ~/state the receive order puts the step 367 samples early
+    _rewrite_with_late_samples(src, tmp_path / 'nostate', drop_state=True)
+    assert not replay_check(load_run(str(tmp_path / 'nostate'))).ok
