@@ -154,12 +154,14 @@ class Procs:
 
     def start(self, cmd: list[str], name: str | None = None, env: dict | None = None,
               cwd: Path | None = None) -> Proc:
-        """Start ``cmd`` (a console script name is looked up in the venv's bin/)."""
+        """Start ``cmd`` (a console script name is looked up in the venv's bin/); an ``env``
+        value None removes that variable."""
         exe = VENV_BIN / cmd[0]
         argv = [str(exe), *cmd[1:]] if exe.exists() else list(cmd)
         name = name or Path(cmd[0]).name
         log = self.tmp / f'{name}-{len(self.items)}.log'
-        full_env = {**os.environ, 'PYTHONUNBUFFERED': '1', **(env or {})}
+        full_env = {k: v for k, v in {**os.environ, 'PYTHONUNBUFFERED': '1',
+                                      **(env or {})}.items() if v is not None}
         fh = open(log, 'wb')  # noqa: SIM115 - closed by the process's exit
         p = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, env=full_env,
                              cwd=cwd, start_new_session=True)

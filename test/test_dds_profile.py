@@ -60,3 +60,27 @@ def test_graph_nodes_listen_on_no_shared_memory_port(procs):
     assert plant.wait_for('sim_plant: clock=wall', 30), plant.output()
     assert ctl.wait_for('fstpid_controller ready', 30), ctl.output()
     assert _shm_ports(plant.popen.pid) == set() and _shm_ports(ctl.popen.pid) == set()
+
+
+def test_private_graph_defaults_and_explicit_choices():
+    from pmsm_common.dds import machine_domain_id, private_graph
+
+    d = machine_domain_id()
+    assert 1 <= d <= 100 and d == machine_domain_id()
+    env: dict = {}
+    line = private_graph(env=env)
+    assert env == {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'ROS_DOMAIN_ID': str(d)}
+    assert 'only this machine' in line and f'ROS domain {d}' in line
+    env = {}
+    assert 'every host of the subnet' in private_graph(network=True, env=env)
+    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET'
+    env = {'ROS_DOMAIN_ID': '42', 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'}
+    line = private_graph(env=env)
+    assert env == {'ROS_DOMAIN_ID': '42', 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'}
+    assert 'from $ROS_DOMAIN_ID' in line and 'from $ROS_AUTOMATIC_DISCOVERY_RANGE' in line
+
+
+def test_the_pypi_fast_dds_has_no_security_plugins():
+    from pmsm_common.dds import security_available
+
+    assert security_available() is False

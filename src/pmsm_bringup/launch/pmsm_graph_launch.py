@@ -6,6 +6,10 @@ parameter files of :func:`pmsm_bringup.graph.graph_nodes`: the very layering the
 launcher passes (generated ``common.yaml``, ``config/<node>.yaml``, an overrides file keyed
 ``/**/<node>`` with the lockstep or wall clock and the recorder's output).
 
+Private by default: every node gets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a ROS
+domain id of this machine's own (:func:`pmsm_common.dds.private_graph`) unless the launch's
+environment sets them or ``network:=true`` (subnet discovery); the launch log says which.
+
 ``profile:=NAME|PATH`` picks the drive profile of every node: ``$PMSM_PROFILE`` in each node's
 environment (the nodes read it once at start), and the profile's ``/**`` parameter file
 (``config/profiles/<name>.yaml``) first in each node's parameter list.
@@ -19,10 +23,11 @@ from pathlib import Path
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.actions import DeclareLaunchArgument, LogInfo, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from pmsm_bringup.graph import graph_nodes, load_graph_config
+from pmsm_common.dds import DOMAIN_ENV, RANGE_ENV, private_graph, security_available
 
 
 def _nodes(context, hardware: bool):
@@ -31,7 +36,11 @@ def _nodes(context, hardware: bool):
     clock = LaunchConfiguration('clock').perform(context)
     record = LaunchConfiguration('record').perform(context)
     profile = LaunchConfiguration('profile').perform(context).strip()
-    env, first = {}, []
+    network = LaunchConfiguration('network').perform(context).lower() in ('1', 'true', 'yes')
+    base = dict(os.environ)
+    line = private_graph(network=network, env=base)
+    have = security_available()
+    env, first = {RANGE_ENV: base[RANGE_ENV], DOMAIN_ENV: base[DOMAIN_ENV]}, []
     if profile:
         if profile.endswith(('.yaml', '.yml')) or os.sep in profile:
             profile = os.path.abspath(profile)
@@ -40,12 +49,15 @@ def _nodes(context, hardware: bool):
         if os.path.isfile(packaged):
             first.append(packaged)
     work = Path(tempfile.mkdtemp(prefix='pmsm_launch_'))
-    return [Node(package=n.package, executable=n.executable, name=n.name,
-                 namespace=cfg.namespace,
-                 parameters=first + [str(f) for f in n.params_files],
-                 additional_env=env, output='screen', emulate_tty=True)
+    note = {True: 'DDS security available', False: 'DDS security unavailable in this '
+            'install (doc/security.md)', None: 'DDS security: no Fast DDS library found'}[have]
+    nodes = [Node(package=n.package, executable=n.executable, name=n.name,
+                  namespace=cfg.namespace,
+                  parameters=first + [str(f) for f in n.params_files],
+                  additional_env=env, output='screen', emulate_tty=True)
             for n in graph_nodes(cfg, work, clock=clock, hardware=hardware,
                                  record=Path(record) if record else None)]
+    return [LogInfo(msg=f'pmsm: {line}; {note}'), *nodes]
 
 
 def graph_description(hardware: bool) -> LaunchDescription:
@@ -55,6 +67,9 @@ def graph_description(hardware: bool) -> LaunchDescription:
         DeclareLaunchArgument('profile', default_value='usb6008' if hardware else '',
                               description='drive profile (name or .yaml path; "" = '
                                           '$PMSM_PROFILE or fast_daq)'),
+        DeclareLaunchArgument('network', default_value='false',
+                              description='discovery across the subnet (default: this '
+                                          'machine only)'),
         DeclareLaunchArgument('record', default_value='',
                               description='bag directory for the recorder ("" = no recorder)'),
         OpaqueFunction(function=lambda context: _nodes(context, hardware)),

@@ -138,3 +138,44 @@ def test_launcher_started_with_sigint_ignored_stops_on_sigint(procs, tmp_path):
     assert p.popen.wait(20) == 0, p.output()
     assert 'stopped: alpha=0, beta=0' in p.output(), p.output()
     assert wait_gone(token, 5) == []
+
+
+def _environ(pid: int) -> dict:
+    raw = Path(f'/proc/{pid}/environ').read_bytes().split(b'\0')
+    return dict(x.decode().partition('=')[::2] for x in raw if b'=' in x)
+
+
+def test_graph_is_private_by_default_and_says_so(procs, tmp_path):
+    """Without ROS_DOMAIN_ID and ROS_AUTOMATIC_DISCOVERY_RANGE, every node of `pmsm launch`
+    runs with localhost discovery on this machine's domain; --network opens the subnet; a
+    value the user set is kept. (Inside the test's private network namespace throughout.)"""
+    from pmsm_common.dds import machine_domain_id
+
+    unset = {'ROS_DOMAIN_ID': None, 'ROS_AUTOMATIC_DISCOVERY_RANGE': None}
+    dom = str(machine_domain_id())
+    for extra, env, want in [
+            ([], unset, ('LOCALHOST', dom)),
+            (['--network'], unset, ('SUBNET', dom)),
+            ([], {'ROS_DOMAIN_ID': '7', 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'},
+             ('LOCALHOST', '7'))]:
+        token = f'PMSM_TEST_TOKEN_{uuid.uuid4().hex}'
+        cfg = write_graph(tmp_path, {'alpha': ['reset']}, services=['alpha/reset'])
+        p = procs.start(['pmsm', 'launch', '--config', str(cfg), '--log-dir',
+                         str(tmp_path / 'logs'), *extra], env={token: '1', **env})
+        assert p.wait_for(r'graph ready', 40), p.output()
+        e = _environ(child_pids(p.output())['alpha'])
+        assert (e['ROS_AUTOMATIC_DISCOVERY_RANGE'], e['ROS_DOMAIN_ID']) == want
+        line = next(ln for ln in p.output().splitlines() if 'graph on ROS domain' in ln)
+        assert f'ROS domain {want[1]}' in line and f'discovery {want[0]}' in line
+        assert 'DDS security unavailable in this install' in line
+        p.signal(signal.SIGINT)
+        assert p.popen.wait(20) == 0, p.output()
+        assert wait_gone(token, 5) == []
+
+
+def test_security_requested_on_an_install_without_it_is_refused(procs, tmp_path):
+    cfg = write_graph(tmp_path, {'alpha': ['reset']}, services=['alpha/reset'])
+    p = procs.start(['pmsm', 'launch', '--config', str(cfg), '--log-dir',
+                     str(tmp_path / 'logs')], env={'ROS_SECURITY_ENABLE': 'true'})
+    assert p.popen.wait(30) == 2, p.output()
+    assert 'no DDS Security plugins' in p.output() and 'Traceback' not in p.output()

@@ -19,7 +19,11 @@ import importlib.util
 import os
 import sys
 
-from pmsm_common.dds import use_profile
+from pmsm_common.dds import private_graph, security_available, use_profile
+
+# Subcommands that start node processes: they say once which domain and discovery range the
+# graph uses, and whether DDS security is available.
+STARTS_GRAPH = frozenset({'demo', 'launch', 'experiment', 'make-bags'})
 
 # name -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -121,6 +125,21 @@ def main(argv: list[str] | None = None) -> int:
     name = args.command.replace('-', '_')
     run = getattr(args._module, f'run_{name}', None) or args._module.run
     use_profile()       # every node this command starts gets the workspace's Fast DDS profile
+    # private by default: localhost discovery on this machine's domain (joins of `pmsm call`
+    # and `pmsm param` land on the same domain)
+    network = bool(getattr(args, 'network', False))
+    line = private_graph(network=network)
+    if args.command in STARTS_GRAPH:
+        secure = os.environ.get('ROS_SECURITY_ENABLE', '').lower() == 'true'
+        have = security_available()
+        if secure and have is False:
+            print('pmsm: ROS_SECURITY_ENABLE=true, but this install\'s Fast DDS has no DDS '
+                  'Security plugins (the PyPI wheels are built without them): refusing to '
+                  'start an unsecured graph; see doc/security.md', file=sys.stderr)
+            return 2
+        sec = {True: 'DDS security available', False: 'DDS security unavailable in this '
+               'install (doc/security.md)', None: 'DDS security: no Fast DDS library found'}
+        print(f'pmsm: {line}; {sec[have]}', file=sys.stderr)
     try:
         return int(run(args) or 0)
     except KeyboardInterrupt:

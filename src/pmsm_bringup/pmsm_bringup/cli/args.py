@@ -28,7 +28,15 @@ import yaml
 
 from ..graph import GraphError
 
-__all__ = ['comma_list', 'parse_sets', 'add_profile_argument']
+__all__ = ['comma_list', 'parse_sets', 'add_profile_argument', 'add_network_argument']
+
+
+def add_network_argument(parser: argparse.ArgumentParser) -> None:
+    """``--network``: let the graph be discovered on the subnet (read by ``pmsm`` first)."""
+    parser.add_argument(
+        '--network', action='store_true',
+        help='discovery across the subnet (default: this machine only, on a ROS domain of '
+             "the machine's own; $ROS_AUTOMATIC_DISCOVERY_RANGE / $ROS_DOMAIN_ID win)")
 
 
 def add_profile_argument(parser: argparse.ArgumentParser) -> None:

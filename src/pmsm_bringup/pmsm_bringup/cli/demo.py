@@ -54,13 +54,14 @@ from ..experiments.phases import (
     tune_loop,
 )
 from ..graph import CLOCKS, GraphError, NodeDied, TerminationRequested, raise_on_termination
-from .args import add_profile_argument, comma_list, parse_sets
+from .args import add_network_argument, add_profile_argument, comma_list, parse_sets
 
 __all__ = ['add_demo_arguments', 'run_demo']
 
 
 def add_demo_arguments(p: argparse.ArgumentParser) -> None:
     add_profile_argument(p)
+    add_network_argument(p)
     p.add_argument('--clock', choices=CLOCKS, default='lockstep')
     p.add_argument('--plant', choices=['lti', 'physical'], default='lti',
                    help='simulated plant: the Table 1 model (lti) or the physical drive model')

@@ -35,13 +35,14 @@ from pmsm_controller import controllers
 from ..experiments import METRIC_KEYS, TESTS, make_experiment
 from ..experiments.phases import default_gains, load_gains_file
 from ..graph import CLOCKS, GraphError, NodeDied, TerminationRequested, raise_on_termination
-from .args import add_profile_argument, comma_list, parse_sets
+from .args import add_network_argument, add_profile_argument, comma_list, parse_sets
 
 __all__ = ['add_experiment_arguments', 'run_experiment']
 
 
 def add_experiment_arguments(p: argparse.ArgumentParser) -> None:
     add_profile_argument(p)
+    add_network_argument(p)
     p.add_argument('--test', type=int, required=True, metavar='N', help='paper test 1, 2 or 3')
     p.add_argument('--controller', choices=controllers.names(), required=True)
     g = p.add_mutually_exclusive_group()

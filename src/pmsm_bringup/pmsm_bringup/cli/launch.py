@@ -30,7 +30,7 @@ from ..graph import (
     TerminationRequested,
     raise_on_termination,
 )
-from .args import add_profile_argument, parse_sets
+from .args import add_network_argument, add_profile_argument, parse_sets
 
 __all__ = ['add_launch_arguments', 'run_launch']
 
@@ -41,6 +41,7 @@ def default_log_dir() -> Path:
 
 def add_launch_arguments(p: argparse.ArgumentParser) -> None:
     add_profile_argument(p)
+    add_network_argument(p)
     p.add_argument('--clock', choices=CLOCKS, default='lockstep',
                    help='plant clock (default lockstep: deterministic)')
     p.add_argument('--hardware', action='store_true',
