@@ -1,0 +1,113 @@
+"""One commander at a time: who may publish a topic, and the foreign publishers (no rclpy).
+
+The plant side (``sim_plant``, ``daq_bridge``) names the nodes that may command it on
+``voltage_command`` (parameter ``commanders``); the controller names the nodes that may publish
+``speed`` (parameter ``plants``). A node polls the graph's publishers of the topic
+(``rclpy.node.Node.get_publishers_info_by_topic``: node name, namespace and the endpoint's GID)
+and feeds them to an :class:`ExclusiveTopic`; any publisher of another node is foreign, and
+while one is present the node is in conflict: the plant applies 0 V, the controller goes
+stale. The conflict is said once when it starts (which node, on which host and process) and
+once when it ends.
+
+Names are fully qualified (``/pmsm/fstpid_controller``); a relative name in the list is taken
+in the node's own namespace. A node's own publishers are never foreign. Fast DDS GIDs carry
+the GUID prefix of the publisher's participant: bytes 2-3 are a host id (derived from the
+host's addresses), bytes 4-7 the process id, which is what :func:`describe` prints.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+__all__ = ['Endpoint', 'ExclusiveTopic', 'qualify', 'describe']
+
+
+def qualify(name: str, namespace: str) -> str:
+    """``name`` in ``namespace`` unless it is absolute (``/``-prefixed)."""
+    if name.startswith('/'):
+        return name
+    ns = namespace.rstrip('/')
+    return f'{ns}/{name}' if ns else f'/{name}'
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """A publisher of the watched topic: its node (fully qualified) and its GID bytes."""
+
+    node: str
+    gid: bytes = b''
+
+    @property
+    def host_id(self) -> str:
+        return self.gid[2:4].hex() if len(self.gid) >= 8 else '?'
+
+    @property
+    def pid(self) -> int | None:
+        return int.from_bytes(self.gid[4:8], 'little') if len(self.gid) >= 8 else None
+
+
+def describe(ep: Endpoint) -> str:
+    """``/x/rogue (host 1a2b, pid 4242)``."""
+    pid = ep.pid
+    return f'{ep.node} (host {ep.host_id}, pid {pid if pid is not None else "?"})'
+
+
+class ExclusiveTopic:
+    """The publishers a topic may have, and whether others are present.
+
+    Parameters
+    ----------
+    topic : str
+        For the messages.
+    allowed : iterable of str
+        Node names that may publish (relative ones in ``namespace``). Empty: no check (every
+        publisher is accepted).
+    own : str
+        This node's fully qualified name (its own publishers are never foreign).
+    namespace : str
+    """
+
+    def __init__(self, topic: str, allowed: Iterable[str], own: str, namespace: str = '/'
+                 ) -> None:
+        self.topic = topic
+        self.allowed = frozenset(qualify(a, namespace) for a in allowed if a)
+        self.own = own
+        self.foreign: tuple[Endpoint, ...] = ()
+        self.conflicts = 0      # how many times a conflict began
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.allowed)
+
+    @property
+    def conflict(self) -> bool:
+        return bool(self.foreign)
+
+    def update(self, publishers: Iterable[Endpoint]) -> str | None:
+        """Take the topic's publishers now; returns a line to log when the conflict begins,
+        changes or ends, else None."""
+        if not self.enabled:
+            return None
+        foreign = tuple(sorted({p for p in publishers
+                                if p.node not in self.allowed and p.node != self.own},
+                               key=lambda e: (e.node, e.gid)))
+        was = self.foreign
+        self.foreign = foreign
+        if foreign and not was:
+            self.conflicts += 1
+            return (f'conflict on {self.topic}: foreign publisher '
+                    f'{", ".join(describe(e) for e in foreign)}; allowed: '
+                    f'{", ".join(sorted(self.allowed))}')
+        if was and not foreign:
+            return f'conflict on {self.topic} gone: only the allowed publishers remain'
+        if foreign and {e.node for e in foreign} != {e.node for e in was}:
+            return (f'conflict on {self.topic}: foreign publisher now '
+                    f'{", ".join(describe(e) for e in foreign)}')
+        return None
+
+    def status(self) -> str:
+        """For ``~/status``: ``'none'`` or the foreign publishers."""
+        if not self.enabled:
+            return 'not checked'
+        return ', '.join(describe(e) for e in self.foreign) if self.foreign else 'none'

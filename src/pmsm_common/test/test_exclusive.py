@@ -1,0 +1,36 @@
+"""ExclusiveTopic: allowed publishers, foreign ones, the lines said on change."""
+
+from __future__ import annotations
+
+from pmsm_common.exclusive import Endpoint, ExclusiveTopic, describe, qualify
+
+
+def gid(host: int, pid: int) -> bytes:
+    return bytes([1, 15]) + host.to_bytes(2, 'big') + pid.to_bytes(4, 'little') + bytes(16)
+
+
+def test_qualify():
+    assert qualify('fstpid_controller', '/pmsm') == '/pmsm/fstpid_controller'
+    assert qualify('/x/y', '/pmsm') == '/x/y' and qualify('a', '/') == '/a'
+
+
+def test_conflict_begins_changes_and_ends_once_each():
+    g = ExclusiveTopic('voltage_command', ['fstpid_controller', 'identification'],
+                       own='/pmsm/sim_plant', namespace='/pmsm')
+    ours = [Endpoint('/pmsm/fstpid_controller', gid(1, 10)),
+            Endpoint('/pmsm/identification', gid(1, 11)), Endpoint('/pmsm/sim_plant')]
+    assert g.update(ours) is None and not g.conflict
+    rogue = Endpoint('/lab/other_controller', gid(0x2a2b, 4242))
+    line = g.update([*ours, rogue])
+    assert g.conflict and g.conflicts == 1
+    assert '/lab/other_controller (host 2a2b, pid 4242)' in line
+    assert g.update([*ours, rogue]) is None                 # said once
+    assert 'now' in g.update([*ours, Endpoint('/lab/third', gid(3, 1))])
+    assert 'gone' in g.update(ours) and not g.conflict and g.status() == 'none'
+
+
+def test_an_empty_list_checks_nothing():
+    g = ExclusiveTopic('speed', [], own='/pmsm/fstpid_controller', namespace='/pmsm')
+    assert g.update([Endpoint('/anyone')]) is None and not g.conflict
+    assert g.status() == 'not checked'
+    assert describe(Endpoint('/n')) == '/n (host ?, pid ?)'
