@@ -29,10 +29,18 @@ under the first input sample ``u[0]`` (every experiment starts so), so the simul
     yhat = g u[0] + lfilter(Bd, Ad, u[n - d] - u[0])      (u[n - d] = u[0] for n < d)
 
 and ``scipy.optimize.least_squares`` minimizes ``sum (yhat - y)^2`` over ``theta``
-(Levenberg-Marquardt, finite-difference Jacobian). Starting values come from an ARX
-least-squares fit (``y[n] + a_1 y[n-1] + ... = b_1 u[n-1-d] + ...``) whose discrete poles are
-mapped to ``s = ln(z) / ts`` and projected into the stable region, with the gain then solved
-linearly; larger structures also start from the fitted smaller ones.
+(Levenberg-Marquardt; forward-difference Jacobian whose perturbed models are discretized in
+one batch: :func:`_zoh_batch`). Starting values come from an ARX least-squares fit
+(``y[n] + a_1 y[n-1] + ... = b_1 u[n-1-d] + ...``) whose discrete poles are mapped to
+``s = ln(z) / ts`` and projected into the stable region, with the gain then solved linearly;
+larger structures also start from the fitted smaller ones.
+
+Input delay
+-----------
+Each structure is fitted at the delays ``d = 0..max_delay`` (default 5 samples,
+:data:`DEFAULT_MAX_DELAY`; :func:`fit_candidates` says how the search is kept cheap); the
+delay is then chosen by validation with the parsimony rule
+(:func:`pmsm_identification.validation.identify`), or by the lowest cost in :func:`fit_all`.
 
 Standard errors
 ---------------
@@ -51,8 +59,9 @@ import numpy as np
 import scipy.optimize
 import scipy.signal
 
-__all__ = ['Structure', 'FittedModel', 'parse_structure', 'DEFAULT_STRUCTURES', 'check_data',
-           'fit_structure', 'fit_all', 'simulate_tf', 'zoh_tf', 'arx_fit']
+__all__ = ['Structure', 'FittedModel', 'parse_structure', 'DEFAULT_STRUCTURES',
+           'DEFAULT_MAX_DELAY', 'check_data', 'fit_structure', 'fit_candidates', 'fit_all',
+           'simulate_tf', 'zoh_tf', 'arx_fit']
 
 _NAME_RX = re.compile(r'^p(\d)(?:z(\d))?(?:d(\d+))?$')
 
@@ -113,39 +122,67 @@ def parse_structure(name: str) -> Structure:
 
 
 DEFAULT_STRUCTURES = ('p1', 'p2', 'p2z1', 'p3')
+DEFAULT_MAX_DELAY = 5
+"""Input delays searched by default [samples]: software-timed I/O adds at least one."""
 
 
 # --------------------------------------------------------------------------- parameterization
 _LOG_MIN = -60.0
 _FAST = 200.0     # poles beyond 200/ts [rad/s] act as a pure gain at the data's rate
+_SCAN_TOL = 1e-4   # relative tolerance of the fits that only rank the delays
+_FD_REL = math.sqrt(np.finfo(float).eps)    # relative finite-difference step
+
+
+def _polymul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise polynomial product (descending powers): ``(B, m) x (B, k) -> (B, m + k - 1)``."""
+    m, k = a.shape[1], b.shape[1]
+    out = np.zeros((a.shape[0], m + k - 1))
+    for j in range(k):
+        out[:, j:j + m] += a * b[:, j:j + 1]
+    return out
+
+
+def _den_batch(th_den: np.ndarray, n_poles: int, ts: float | None = None) -> np.ndarray:
+    """Monic denominators ``(B, n_poles + 1)`` from log factor parameters ``(B, n_poles)``;
+    with ``ts`` the factors are clipped at ``|s| ~ 200 / ts`` (far beyond Nyquist: keeps
+    ``expm`` cheap and ``exp`` finite)."""
+    th = np.atleast_2d(np.asarray(th_den, dtype=float))
+    hi = math.log(_FAST / ts) if ts else 60.0
+    den = np.ones((th.shape[0], 1))
+    i = 0
+    for _ in range(n_poles // 2):
+        b = np.exp(np.clip(th[:, i], _LOG_MIN, hi))
+        c = np.exp(np.clip(th[:, i + 1], 2 * _LOG_MIN, 2 * hi))
+        den = _polymul(den, np.stack([np.ones_like(b), b, c], axis=1))
+        i += 2
+    if n_poles % 2:
+        p = np.exp(np.clip(th[:, i], _LOG_MIN, hi))
+        den = _polymul(den, np.stack([np.ones_like(p), p], axis=1))
+    return den
 
 
 def _den_from_theta(th_den: np.ndarray, n_poles: int, ts: float | None = None) -> np.ndarray:
-    """Monic denominator from log factor parameters; with ``ts`` the factors are clipped at
-    ``|s| ~ 200 / ts`` (far beyond Nyquist: keeps ``expm`` cheap and ``exp`` finite)."""
-    hi = math.log(_FAST / ts) if ts else 60.0
-    den = np.ones(1)
-    i = 0
-    for _ in range(n_poles // 2):
-        b = math.exp(min(max(th_den[i], _LOG_MIN), hi))
-        c = math.exp(min(max(th_den[i + 1], 2 * _LOG_MIN), 2 * hi))
-        den = np.convolve(den, [1.0, b, c])
-        i += 2
-    if n_poles % 2:
-        den = np.convolve(den, [1.0, math.exp(min(max(th_den[i], _LOG_MIN), hi))])
-    return den
+    """One monic denominator from log factor parameters (see :func:`_den_batch`)."""
+    return _den_batch(np.asarray(th_den, dtype=float)[None, :], n_poles, ts)[0]
+
+
+def _tf_batch(theta: np.ndarray, st: Structure, tau: float, ts: float | None = None
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """``(num (B, n_zeros + 1), den (B, n_poles + 1))`` of a batch of ``theta (B, n_theta)``."""
+    theta = np.atleast_2d(theta)
+    npl, nz = st.n_poles, st.n_zeros
+    den = _den_batch(theta[:, :npl], npl, ts)
+    g = theta[:, npl]
+    q = theta[:, npl + 1:] * tau ** np.arange(1, nz + 1)
+    # 1 + sum q_j (s tau)^j in descending powers of s
+    poly = np.concatenate([q[:, ::-1], np.ones((theta.shape[0], 1))], axis=1)
+    return (g * den[:, -1])[:, None] * poly, den
 
 
 def _tf_from_theta(theta: np.ndarray, st: Structure, tau: float, ts: float | None = None
                    ) -> tuple[np.ndarray, np.ndarray]:
-    npl = st.n_poles
-    den = _den_from_theta(theta[:npl], npl, ts)
-    g = theta[npl]
-    q = theta[npl + 1:]
-    # 1 + sum q_j (s tau)^j in descending powers of s
-    poly = np.concatenate([(q * tau ** np.arange(1, st.n_zeros + 1))[::-1], [1.0]])
-    num = g * den[-1] * poly
-    return num, den
+    num, den = _tf_batch(np.asarray(theta, dtype=float)[None, :], st, tau, ts)
+    return num[0], den[0]
 
 
 def _theta_den_from_poles(poles: np.ndarray, n_poles: int) -> np.ndarray:
@@ -182,52 +219,108 @@ def _tau_of(den: np.ndarray) -> float:
 
 
 # --------------------------------------------------------------------------- simulation
-def _expm_small(a: np.ndarray) -> np.ndarray:
-    """``expm(a)`` of a small matrix: scaling and squaring with a degree-14 Taylor series.
+def _expm_batch(a: np.ndarray) -> np.ndarray:
+    """``expm`` of each small matrix of ``a (B, k, k)``: scaling and squaring with a degree-14
+    Taylor series, each matrix scaled by its own power of two.
 
     Plain numpy on purpose: ``scipy.linalg.expm`` goes through a multi-threaded BLAS whose
     thread start-up costs ~1 ms per call on a loaded machine (100x its idle cost), and the
     fit calls this thousands of times. After scaling ``||a / 2^s||_1 <= 1/2`` the truncation
     error is below ``0.5^15 / 15! ~ 2e-17``.
     """
-    nrm = float(np.max(np.sum(np.abs(a), axis=0)))
-    s = max(0, math.ceil(math.log2(nrm / 0.5))) if nrm > 0.5 else 0
-    a = a / (2.0 ** s)
-    eye = np.eye(a.shape[0])
+    a = np.asarray(a, dtype=float)
+    nrm = np.max(np.sum(np.abs(a), axis=-2), axis=-1)            # 1-norm of each matrix
+    nrm = np.where(np.isfinite(nrm), nrm, 0.0)       # a non-finite matrix stays non-finite
+    s = np.ceil(np.log2(np.maximum(nrm, 0.5) / 0.5)).astype(int)
+    a = a / np.exp2(s)[:, None, None]
+    eye = np.eye(a.shape[-1])
     r = eye + a / 14.0
     for k in range(13, 0, -1):
         r = eye + (a @ r) / k
-    for _ in range(s):
-        r = r @ r
+    for j in range(int(s.max(initial=0))):
+        r = r @ r if j < s.min() else np.where((s > j)[:, None, None], r @ r, r)
     return r
+
+
+def _expm_small(a: np.ndarray) -> np.ndarray:
+    """``expm(a)`` of one small matrix (:func:`_expm_batch`)."""
+    return _expm_batch(np.asarray(a, dtype=float)[None])[0]
+
+
+def _charpoly(a: np.ndarray) -> np.ndarray:
+    """``det(zI - a)`` of each matrix of ``a (B, n, n)``: ``(B, n + 1)``, leading 1
+    (Faddeev-LeVerrier, exact in n matrix products; n <= 4 here)."""
+    b, n, _ = a.shape
+    out = np.empty((b, n + 1))
+    out[:, 0] = 1.0
+    eye = np.eye(n)
+    mk = np.broadcast_to(eye, a.shape)
+    for k in range(1, n + 1):
+        am = a @ mk
+        ck = -np.trace(am, axis1=1, axis2=2) / k
+        out[:, k] = ck
+        mk = am + ck[:, None, None] * eye
+    return out
+
+
+def _zoh_batch(num: np.ndarray, den: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """ZOH discretization of a batch: ``num (B, <= n + 1)``, monic ``den (B, n + 1)`` ->
+    ``(Bd, Ad)``, each ``(B, n + 1)`` in powers of ``z^-1``, ``Ad[:, 0] = 1``.
+
+    Controllable canonical form, one ``expm([[A, B], [0, 0]] ts)`` per model (batched);
+    ``Ad(z) = det(zI - Ad)`` and ``Bd(z) = Dd Ad(z) + sum_k (sum_j a_j h_{k-j}) z^-k`` from the
+    Markov parameters ``h_k = C Ad^(k-1) Bd``.
+    """
+    b, n1 = den.shape
+    n = n1 - 1
+    numf = np.zeros((b, n1))
+    numf[:, n1 - num.shape[1]:] = num
+    d = numf[:, 0]
+    c = numf[:, 1:] - d[:, None] * den[:, 1:]
+    m = np.zeros((b, n1, n1))
+    m[:, 0, :n] = -den[:, 1:] * ts
+    if n > 1:
+        m[:, 1:n, :n - 1] = np.eye(n - 1) * ts
+    m[:, 0, n] = ts
+    e = _expm_batch(m)
+    ad = e[:, :n, :n]
+    x = e[:, :n, n]
+    a_poly = _charpoly(ad)
+    h = np.empty((b, n))
+    for k in range(n):
+        h[:, k] = np.einsum('bi,bi->b', c, x)
+        x = np.einsum('bij,bj->bi', ad, x)
+    b_poly = d[:, None] * a_poly
+    for k in range(1, n1):
+        b_poly[:, k] += np.einsum('bj,bj->b', a_poly[:, :k], h[:, k - 1::-1])
+    return b_poly, a_poly
 
 
 def zoh_tf(num, den, ts: float) -> tuple[np.ndarray, np.ndarray]:
     """ZOH-discretized transfer function ``(Bd, Ad)`` in powers of ``z^-1`` (``Ad[0] = 1``).
 
     Realizes ``num/den`` in controllable canonical form, takes ``expm([[A, B], [0, 0]] ts)``
-    and returns ``Ad(z) = det(zI - Ad)``, ``Bd(z) = det(zI - Ad + Bd Cd) + (Dd - 1) Ad(z)``.
+    and returns ``Ad(z) = det(zI - Ad)`` and ``Bd(z)`` from the Markov parameters
+    (:func:`_zoh_batch`).
     """
-    num = np.asarray(num, float)
-    den = np.asarray(den, float)
+    num = np.atleast_1d(np.asarray(num, float))
+    den = np.atleast_1d(np.asarray(den, float))
+    num = num / den[0]
     den = den / den[0]
-    n = den.size - 1
-    numf = np.concatenate([np.zeros(n + 1 - num.size), num / 1.0]) if num.size <= n + 1 \
-        else num
-    numf = numf / 1.0
-    d = numf[0]
-    c = numf[1:] - d * den[1:]
-    m = np.zeros((n + 1, n + 1))
-    m[0, :n] = -den[1:] * ts
-    if n > 1:
-        m[1:n, :n - 1] = np.eye(n - 1) * ts
-    m[0, n] = ts
-    e = _expm_small(m)
-    ad = e[:n, :n]
-    bd = e[:n, n]
-    a_poly = np.real(np.poly(ad))
-    b_poly = np.real(np.poly(ad - np.outer(bd, c))) + (d - 1.0) * a_poly
-    return b_poly, a_poly
+    if num.size > den.size:
+        raise ValueError(f'improper model: {num.size - 1} zeros, {den.size - 1} poles')
+    b, a = _zoh_batch(num[None, :], den[None, :], ts)
+    return b[0], a[0]
+
+
+def _delayed(du: np.ndarray, delay: int) -> np.ndarray:
+    """``du[n - delay]`` (0 before the record)."""
+    if not delay:
+        return du
+    out = np.zeros_like(du)
+    if delay < du.size:
+        out[delay:] = du[:-delay]
+    return out
 
 
 def simulate_tf(num, den, ts: float, u: np.ndarray, delay: int = 0) -> np.ndarray:
@@ -253,11 +346,22 @@ def simulate_tf(num, den, ts: float, u: np.ndarray, delay: int = 0) -> np.ndarra
 
 def _sim(bd, ad, gain, u, delay):
     u0 = u[0]
-    du = u - u0
-    if delay:
-        du = np.concatenate([np.zeros(min(delay, u.size)), du[:-delay] if delay < u.size
-                             else du[:0]])
-    return gain * u0 + scipy.signal.lfilter(bd, ad, du)
+    return gain * u0 + scipy.signal.lfilter(bd, ad, _delayed(u - u0, delay))
+
+
+def _responses(thetas: np.ndarray, st: Structure, tau: float, ts: float, u0: float,
+               du: np.ndarray) -> np.ndarray:
+    """Responses ``(B, N)`` of a batch of parameter vectors to the (already delayed)
+    deviation input ``du`` from rest at ``u0``; a non-finite response is 1e150 throughout."""
+    num, den = _tf_batch(thetas, st, tau, ts)
+    bd, ad = _zoh_batch(num, den, ts)
+    gain = num[:, -1] / den[:, -1]
+    out = np.empty((thetas.shape[0], du.size))
+    for i in range(thetas.shape[0]):
+        out[i] = gain[i] * u0 + scipy.signal.lfilter(bd[i], ad[i], du)
+    bad = ~np.all(np.isfinite(out), axis=1)
+    out[bad] = 1e150
+    return out
 
 
 # --------------------------------------------------------------------------- data checks
@@ -401,15 +505,16 @@ def _gain_ls(st: Structure, th_den: np.ndarray, q: np.ndarray, tau: float, u, y,
     return float(h @ y / hh) if hh > 0 else 1.0
 
 
-def _starts(st: Structure, u, y, ts, prior: list[FittedModel]) -> list[tuple[np.ndarray,
-                                                                             float]]:
+def _starts(st: Structure, u, y, ts, prior: list[FittedModel], arx_start: bool = True
+            ) -> list[tuple[np.ndarray, float]]:
     """Candidate ``(theta, tau)`` starting points for ``st``."""
     starts = []
     npl, nz = st.n_poles, st.n_zeros
     pole_sets = []
     try:
-        a, _ = arx_fit(u, y, npl, st.delay)
-        pole_sets.append(_poles_from_arx(a, ts))
+        if arx_start:
+            a, _ = arx_fit(u, y, npl, st.delay)
+            pole_sets.append(_poles_from_arx(a, ts))
     except np.linalg.LinAlgError:
         pass
     for m in prior:          # a smaller fitted model plus extra fast/slow poles
@@ -434,8 +539,9 @@ def _starts(st: Structure, u, y, ts, prior: list[FittedModel]) -> list[tuple[np.
 
 
 def fit_structure(structure: Structure | str, u, y, ts: float,
-                  prior: list[FittedModel] | None = None, max_nfev: int = 400
-                  ) -> FittedModel:
+                  prior: list[FittedModel] | None = None, max_nfev: int = 400,
+                  arx_start: bool = True, warm: FittedModel | None = None,
+                  tol: float = 1e-10, max_starts: int | None = None) -> FittedModel:
     """Fit one structure to ``(u, y)`` sampled at ``ts`` [s] by output-error NLS.
 
     Parameters
@@ -448,7 +554,15 @@ def fit_structure(structure: Structure | str, u, y, ts: float,
     prior : list of FittedModel, optional
         Already fitted (smaller) models used as extra starting points.
     max_nfev : int
-        Budget of model simulations per start.
+        Budget of model simulations per start (Jacobians included).
+    arx_start : bool
+        Start from the ARX fit of the structure too (else only from ``prior`` and ``warm``).
+    warm : FittedModel, optional
+        A fit of the same structure (at any delay) to start from as it is.
+    tol : float > 0
+        Relative tolerance on the cost and the step (``ftol``, ``xtol``).
+    max_starts : int, optional
+        Run the optimizer only from this many starts, those of the lowest initial cost.
 
     Returns
     -------
@@ -467,25 +581,46 @@ def fit_structure(structure: Structure | str, u, y, ts: float,
     if y.size <= st.n_theta + st.delay + st.n_poles + 1:
         raise ValueError(f'too few samples ({y.size}) for structure {st.name}')
     best = None
-    nfev = 0
-    for theta0, tau in _starts(st, u, y, ts, prior or []):
+    starts = _starts(st, u, y, ts, prior or [], arx_start)
+    if warm is not None:
+        if (warm.structure.n_poles, warm.structure.n_zeros) != (st.n_poles, st.n_zeros):
+            raise ValueError(f'warm start {warm.name} is not of structure {st.name}')
+        starts.append((warm.theta.copy(), warm.tau))
+    u0 = float(u[0])
+    du = _delayed(u - u0, st.delay)
+    sims = [0]
+    if max_starts is not None and len(starts) > max_starts:
+        cost0 = [float(np.sum((_responses(th[None, :], st, tau, ts, u0, du)[0] - y) ** 2))
+                 for th, tau in starts]
+        sims[0] += len(starts)
+        starts = [starts[k] for k in np.argsort(cost0, kind='stable')[:max_starts]]
+    for theta0, tau in starts:
+        cache: dict = {}
 
-        def resid(th, tau=tau):
-            num, den = _tf_from_theta(th, st, tau, ts)
-            bd, ad = zoh_tf(num, den, ts)
-            r = _sim(bd, ad, float(num[-1] / den[-1]), u, st.delay) - y
-            if not np.all(np.isfinite(r)):
-                return np.full_like(y, 1e150)
+        def resid(th, tau=tau, cache=cache):
+            r = _responses(th[None, :], st, tau, ts, u0, du)[0] - y
+            sims[0] += 1
+            cache['x'], cache['r'] = th.copy(), r
             return r
 
+        def jac(th, tau=tau, cache=cache):
+            # forward differences, every perturbed model in one batch (scipy's '2-point' step)
+            r0 = cache['r'] if np.array_equal(cache.get('x'), th) else resid(th)
+            h = _FD_REL * np.where(th >= 0, 1.0, -1.0) * np.maximum(1.0, np.abs(th))
+            h = (th + h) - th
+            rp = _responses(th[None, :] + np.diag(h), st, tau, ts, u0, du) - y
+            sims[0] += th.size
+            return ((rp - r0) / h[:, None]).T
+
         try:
-            res = scipy.optimize.least_squares(resid, theta0, method='lm', x_scale='jac',
-                                               max_nfev=max_nfev, xtol=1e-10, ftol=1e-10)
+            res = scipy.optimize.least_squares(
+                resid, theta0, jac=jac, method='lm', x_scale='jac',
+                max_nfev=max(10, max_nfev // (theta0.size + 1)), xtol=tol, ftol=tol)
         except (ValueError, np.linalg.LinAlgError, FloatingPointError):
             continue
-        nfev += res.nfev
         if np.isfinite(res.cost) and (best is None or res.cost < best[0].cost):
             best = (res, tau)
+    nfev = sims[0]
     if best is None:
         raise ValueError(f'structure {st.name}: no starting point converged')
     res, tau = best
@@ -520,32 +655,80 @@ def fit_structure(structure: Structure | str, u, y, ts: float,
         theta=theta.copy(), tau=float(tau))
 
 
-def fit_all(u, y, ts: float, structures=DEFAULT_STRUCTURES, max_delay: int = 0,
-            min_samples: int = 200) -> list[FittedModel]:
-    """Fit every structure (smallest first, each seeding the larger ones).
+def fit_candidates(u, y, ts: float, structures=DEFAULT_STRUCTURES,
+                   max_delay: int = DEFAULT_MAX_DELAY, min_samples: int = 200
+                   ) -> list[list[FittedModel]]:
+    """Fit every structure at every input delay ``0..max_delay`` [samples].
 
-    With ``max_delay > 0`` each structure's input delay is chosen in ``0..max_delay`` by the
-    estimation cost (the name then carries ``dN``).
+    A structure named with a delay (``p2d1``) is fitted at that delay only. Structures are
+    fitted smallest first; per structure:
+
+    1. delay 0 from the ARX start and the smaller structures' delay-0 fits (each plus a fast
+       pole, 3x and 10x its fastest);
+    2. each delay ``d = 1, 2, ...`` by one LM run to a relative tolerance of 1e-4 (enough to
+       rank the delays) from the start of the lowest cost among: the ARX fit at ``d``, the
+       smaller structures' fits at ``d`` (plus a fast pole) and this structure's fit at
+       ``d - 1``; up to ``max_delay`` or until the cost has risen at two delays in a row
+       (the search assumes the cost rises on both sides of the best delay);
+    3. if a delay ``d > 0`` has the lowest cost, its fit continued to the full tolerance
+       (1e-10).
+
+    So delay 0 and a better delay are fitted as fully as a structure without the search; the
+    other delays are ranked.
 
     Returns
     -------
-    list of FittedModel, in the order of ``structures``.
+    list of list of FittedModel
+        Per structure (in the order of ``structures``) its fits, by increasing delay
+        (``FittedModel.delay``; the search may stop before ``max_delay``).
     """
     u, y = check_data(u, y, min_samples=min_samples, what='estimation data')
     sts = [parse_structure(s) if isinstance(s, str) else s for s in structures]
     if not sts:
         raise ValueError('no model structure to fit')
+    max_delay = int(max_delay)
+    if max_delay < 0:
+        raise ValueError(f'max_delay must be >= 0 samples, got {max_delay}')
     order = sorted(range(len(sts)), key=lambda i: (sts[i].n_theta, i))
-    fitted: dict[int, FittedModel] = {}
+    fitted: dict[int, list[FittedModel]] = {}
     for i in order:
         st = sts[i]
-        delays = [st.delay] if max_delay <= 0 else range(0, int(max_delay) + 1)
-        prior = [m for m in fitted.values() if m.structure.n_poles <= st.n_poles]
-        best = None
-        for d in delays:
-            m = fit_structure(st.with_delay(d), u, y, ts,
-                              prior=[p for p in prior if p.delay == d])
-            if best is None or m.cost < best.cost:
-                best = m
-        fitted[i] = best
+        smaller = [c for j, cs in fitted.items() for c in cs
+                   if sts[j].n_poles <= st.n_poles]
+
+        def prior(d, smaller=smaller):
+            return [c for c in smaller if c.delay == d]
+
+        if st.delay:
+            fitted[i] = [fit_structure(st, u, y, ts, prior=prior(st.delay))]
+            continue
+        cands = [fit_structure(st, u, y, ts, prior=prior(0))]
+        rises = 0
+        for d in range(1, max_delay + 1):
+            cands.append(fit_structure(st.with_delay(d), u, y, ts, prior=prior(d),
+                                       warm=cands[-1], tol=_SCAN_TOL, max_starts=1))
+            rises = rises + 1 if cands[-1].cost > cands[-2].cost else 0
+            if rises == 2:          # two rises in a row: the best delay is behind
+                break
+        d = min(range(len(cands)), key=lambda k: cands[k].cost)
+        if d > 0:
+            again = fit_structure(st.with_delay(d), u, y, ts, arx_start=False, warm=cands[d])
+            again.nfev += cands[d].nfev
+            cands[d] = again
+        fitted[i] = cands
     return [fitted[i] for i in range(len(sts))]
+
+
+def fit_all(u, y, ts: float, structures=DEFAULT_STRUCTURES,
+            max_delay: int = DEFAULT_MAX_DELAY, min_samples: int = 200) -> list[FittedModel]:
+    """Fit every structure (:func:`fit_candidates`); each structure's delay in
+    ``0..max_delay`` [samples] is the one of the lowest estimation cost (the name then carries
+    ``dN``). :func:`pmsm_identification.validation.identify` chooses the delay by validation
+    with the parsimony rule instead.
+
+    Returns
+    -------
+    list of FittedModel, in the order of ``structures``.
+    """
+    return [min(cs, key=lambda m: m.cost)
+            for cs in fit_candidates(u, y, ts, structures, max_delay, min_samples)]
