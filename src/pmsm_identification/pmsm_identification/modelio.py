@@ -12,7 +12,7 @@ The model YAML (``save_model``)::
       name: p2
       num: [...]           # rad/s per V, descending powers of s
       den: [1.0, ...]      # monic
-      delay_samples: 0
+      delay_samples: 0     # input delay [samples of ts]: u acts delay_samples periods late
       ts: 0.001            # s, sample period of the data it was fitted on
       units: rad/s per V
       paper: {num: [...], den: [...], units: V/V}
@@ -127,6 +127,9 @@ def save_model(path: str | os.PathLike, summ: dict) -> Path:
 def load_model(path: str | os.PathLike) -> dict:
     """Read the ``model`` section of a model YAML: ``{name, num, den, delay_samples, ts, ...}``.
 
+    ``num``, ``den`` become lists of float, ``delay_samples`` an int >= 0 (0 when absent),
+    ``ts`` [s] a positive float when present: the delay is ``delay_samples * ts`` seconds.
+
     Raises
     ------
     ValueError
@@ -159,6 +162,20 @@ def load_model(path: str | os.PathLike) -> dict:
         validate_tf(m['num'], m['den'])
     except ValueError as e:
         raise ValueError(f'model file {path}: {e}') from None
+    d = m.get('delay_samples', 0)
+    if isinstance(d, float) and d.is_integer():
+        d = int(d)
+    if isinstance(d, bool) or not isinstance(d, int) or d < 0:
+        raise ValueError(f'model file {path}: model.delay_samples must be an integer >= 0, '
+                         f'got {d!r}')
+    m['delay_samples'] = d
+    if 'ts' in m:
+        ts = m['ts']
+        if isinstance(ts, bool) or not isinstance(ts, (int, float)) or not (
+                math.isfinite(ts) and ts > 0):
+            raise ValueError(f'model file {path}: model.ts must be a positive period [s], '
+                             f'got {ts!r}')
+        m['ts'] = float(ts)
     return m
 
 

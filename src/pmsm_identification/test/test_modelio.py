@@ -60,3 +60,37 @@ def test_output_paths_default_under_the_ros_home_never_the_cwd(monkeypatch, tmp_
     monkeypatch.delenv('ROS_HOME')
     monkeypatch.setenv('HOME', str(tmp_path / 'home'))
     assert modelio.default_output_dir() == tmp_path / 'home' / '.ros' / 'pmsm' / 'identification'
+
+
+def test_ts_and_delay_round_trip(tmp_path):
+    """save_model -> load_model keeps the chosen model's delay and period (what the tuner
+    side reads with it), from a fit of a delayed plant at 100 Hz."""
+    import numpy as np
+    from pmsm_common.drive import DRIVE
+
+    from pmsm_identification import excitation, synthetic, validation
+
+    ts = 0.01
+    num, den = synthetic.table1_tf()
+    u = excitation.chirp(excitation.ChirpSpec.for_rate(1 / ts, duration=6.0), ts)
+    y = synthetic.measure(num, den, u, ts, delay=2, rng=np.random.default_rng(4))
+    res = validation.identify(u, y, ts, structures=['p2'])
+    summ = modelio.summary(res, DRIVE.speed_per_volt)
+    m = load_model(modelio.save_model(tmp_path / 'm.yaml', summ))
+    assert m['name'] == 'p2d2' and m['delay_samples'] == 2 and isinstance(m['delay_samples'], int)
+    assert m['ts'] == ts and isinstance(m['ts'], float)
+    best = next(c for c in summ['models'] if c['name'] == summ['best'])
+    assert m['num'] == best['num'] and m['den'] == best['den']
+
+
+def test_delay_and_ts_defaults_and_refusals(tmp_path):
+    m = load_model(_write(tmp_path, {'model': {'num': [1.0], 'den': [1.0, 2.0]}}))
+    assert m['delay_samples'] == 0 and 'ts' not in m
+    for key, value, match in (('delay_samples', -1, 'delay_samples must be an integer'),
+                              ('delay_samples', 1.5, 'delay_samples must be an integer'),
+                              ('delay_samples', True, 'delay_samples must be an integer'),
+                              ('ts', 0.0, 'model.ts must be a positive period'),
+                              ('ts', 'fast', 'model.ts must be a positive period')):
+        doc = {'model': dict(GOOD['model'], **{key: value})}
+        with pytest.raises(ValueError, match=match):
+            load_model(_write(tmp_path, doc))
