@@ -43,7 +43,10 @@ DRIVE_VALUES: dict[str, dict[str, object]] = {
                           'i_max': lambda d: d.u_max - d.u_min},
     'acs_tuner': {'loop.ts': lambda d: d.ts, 'loop.u_min': lambda d: d.u_min,
                   'loop.u_max': lambda d: d.u_max},
-    'identification': {'speed_per_volt': lambda d: d.speed_per_volt},
+    'identification': {'speed_per_volt': lambda d: d.speed_per_volt,
+                       'rate_hz': lambda d: d.rate_hz,
+                       # the chirp's end follows the rate: min(60 Hz, 0.25 rate_hz)
+                       'chirp.f1': lambda d: min(60.0, 0.25 * d.rate_hz)},
     'daq_bridge': {'rate_hz': lambda d: d.rate_hz, 'u_min': lambda d: d.u_min,
                    'u_max': lambda d: d.u_max,
                    'speed_per_volt': lambda d: d.speed_per_volt},

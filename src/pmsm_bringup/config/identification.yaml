@@ -2,7 +2,8 @@
 # See doc/identification.md for every parameter.
 /**/identification:
   ros__parameters:
-    # drive values (rate, limits, speed_per_volt) come from the drive profile
+    # drive values (rate_hz, limits, speed_per_volt) come from the drive profile; so does
+    # chirp.f1 (min(60 Hz, 0.25 rate_hz): a chirp end above 0.4 rate_hz is refused)
     controller_node: fstpid_controller   # its `mode` is set off during the experiments
     tuner_node: acs_tuner                # receives model.num / model.den [rad/s per V]
     plant_node: sim_plant
@@ -13,7 +14,6 @@
     figures: true
     # chirp of eq. (1): u = offset + amplitude sin(phi0 + 2 pi f0 (k^t - 1)/ln k), 0.5..4.5 V
     chirp.f0: 0.2                        # Hz
-    chirp.f1: 60.0                       # Hz
     chirp.duration: 8.0                  # s
     chirp.amplitude: 2.0                 # V
     chirp.offset: 2.5                    # V
@@ -39,7 +39,7 @@
     service_timeout: 5.0                 # s to wait for the controller / tuner
     # fitting
     structures: [p1, p2, p2z1, p3]
-    max_delay: 0                         # samples; > 0 searches 0..max_delay per structure
+    max_delay: 5                         # samples: input delays 0..max_delay searched (0: none)
     parsimony_tol: 0.5                   # fit points a larger structure must gain
     min_samples: 200
     min_input_span: 0.05                 # V

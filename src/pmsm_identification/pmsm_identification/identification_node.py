@@ -9,7 +9,13 @@ Interfaces (relative names)::
 ``~/identify`` does, in order:
 
 1. builds the chirp (eq. 1) and the step, square and sine inputs and checks them against the
-   DAC range (nothing is sent when one leaves it);
+   DAC range (nothing is sent when one leaves it). That they fit the loop rate ``rate_hz``
+   (default the drive profile's) is a parameter check: a chirp end (or sine) above 0.4
+   ``rate_hz``, or a step or square hold shorter than 5 samples, is refused when set (at
+   start-up: one line, exit 2), and one above 0.25 ``rate_hz`` logs a warning
+   (:mod:`pmsm_identification.excitation`); ``chirp.f1`` defaults to
+   ``min(60 Hz, 0.25 rate_hz)``. The inputs are built at the period of the samples, and
+   refused again (the run aborts) if they do not fit it;
 2. reads the controller's ``mode`` (node ``controller_node``) and sets it to ``off`` through the
    standard parameter services (a missing controller is noted, not an error);
 3. for each experiment: holds the input's first value for ``settle_time`` of sample time (the
@@ -27,7 +33,9 @@ Interfaces (relative names)::
    folder, never under the current directory: :func:`pmsm_identification.modelio.output_paths`),
    sets
    ``model.num`` and ``model.den`` [rad/s per V] on node ``tuner_node`` atomically (a missing
-   tuner is noted in the answer), and answers ``success=True`` with a JSON summary.
+   tuner is noted in the answer), and answers ``success=True`` with a JSON summary (the
+   chosen model with its ``delay_samples`` and ``ts``: the input delay is searched in
+   ``0..max_delay`` samples, default 5, and chosen by the parsimony rule).
 
 Safety: a speed sample beyond ``max_speed`` (or non-finite) or a command outside
 ``[dac_min, dac_max]`` aborts the experiment: that sample is answered with 0 V, the node keeps
@@ -101,7 +109,60 @@ def _v(name: str, default: float, text: str, lo: float = -10.0, hi: float = 10.0
     return Param(name, default, text, lo, hi)
 
 
+def make_inputs(values, ts: float, lo: float = -math.inf, hi: float = math.inf
+                ) -> dict[str, np.ndarray]:
+    """The chirp and the validation inputs of the parameter ``values`` at period ``ts`` [s],
+    inside ``[lo, hi]`` [V] (``ValueError`` from :mod:`pmsm_identification.excitation`
+    otherwise, or when a signal does not fit the rate)."""
+    p = values.__getitem__
+    spec = excitation.ChirpSpec(f0=p('chirp.f0'), f1=p('chirp.f1'),
+                                duration=p('chirp.duration'), amplitude=p('chirp.amplitude'),
+                                offset=p('chirp.offset'), phi0=p('chirp.phi0'))
+    dur = p('validation.duration')
+    out = {'chirp': excitation.chirp(spec, ts, lo, hi)}
+    makers = {
+        'step': lambda: excitation.step(dur, ts, p('step.initial'), p('step.final'),
+                                        p('step.t_step'), lo, hi),
+        'square': lambda: excitation.square(dur, ts, p('square.low'), p('square.high'),
+                                            p('square.frequency'), lo, hi),
+        'sine': lambda: excitation.sine(dur, ts, p('sine.offset'), p('sine.amplitude'),
+                                        p('sine.frequency'), lo, hi),
+    }
+    for name in p('validation.signals'):
+        out[name] = makers[name]()
+    return out
+
+
+def rate_warnings(values, rate_hz: float) -> list[str]:
+    """Warnings for signal frequencies between 0.25 and 0.4 of ``rate_hz``
+    (:func:`pmsm_identification.excitation.band_limit`)."""
+    out = []
+    for name, f in (('chirp.f1', values['chirp.f1']), ('chirp.f0', values['chirp.f0']),
+                    ('sine.frequency', values['sine.frequency'])):
+        if name != 'sine.frequency' or 'sine' in values['validation.signals']:
+            try:
+                w = excitation.band_limit(f, rate_hz, name)
+            except ValueError:
+                continue
+            if w:
+                out.append(w)
+    return out
+
+
+def _rate_check(v: dict) -> str | None:
+    """The chirp and the validation signals fit the loop rate ``rate_hz`` (their band below
+    0.4 of it, every hold at least 5 samples; the DAC range is checked per run)."""
+    try:
+        make_inputs(v, 1.0 / v['rate_hz'])
+    except ValueError as e:
+        return f'at rate_hz {v["rate_hz"]:g} Hz: {e}'
+    return None
+
+
 PARAMS = ParamSet([
+    Param('rate_hz', DRIVE.rate_hz, 'loop rate the experiments are designed for [Hz] (the '
+          'plant sets the period; the chirp and the validation signals must fit this rate)',
+          1.0, 2e4, read_only=True),
     Param('controller_node', 'fstpid_controller', 'controller whose mode is set off meanwhile'),
     Param('tuner_node', 'acs_tuner', 'node that receives model.num / model.den'),
     Param('plant_node', 'sim_plant', 'plant whose ~/reset is called first (reset_plant)'),
@@ -112,7 +173,9 @@ PARAMS = ParamSet([
     Param('figure_dir', '', 'PNG figures; empty: <model_path dir>/identification_figures'),
     Param('figures', True, 'write the PNG figures'),
     Param('chirp.f0', 0.2, 'chirp start frequency [Hz]', 1e-3, 1e4),
-    Param('chirp.f1', 60.0, 'chirp end frequency [Hz]', 1e-3, 1e4),
+    Param('chirp.f1', excitation.ChirpSpec.for_rate(DRIVE.rate_hz).f1,
+          'chirp end frequency [Hz], at most 0.4 rate_hz (default min(60, 0.25 rate_hz))',
+          1e-3, 1e4),
     Param('chirp.duration', 8.0, 'chirp duration [s]', 0.01, 3600.0),
     _v('chirp.amplitude', 2.0, 'chirp amplitude [V]', 0.0),
     _v('chirp.offset', 2.5, 'chirp offset [V]'),
@@ -140,7 +203,8 @@ PARAMS = ParamSet([
     Param('service_timeout', 5.0, 'wait for the controller / tuner services [s]', 0.0, 60.0),
     Param('structures', list(nls.DEFAULT_STRUCTURES), 'structures to fit (p1, p2, p2z1, p3, '
           'p2d1, ...)', check=_structures_check),
-    Param('max_delay', 0, 'search input delays 0..N samples', 0, 50),
+    Param('max_delay', nls.DEFAULT_MAX_DELAY, 'search input delays 0..N samples (chosen by '
+          'the parsimony rule; 0: no search)', 0, 50),
     Param('parsimony_tol', 0.5, 'a larger structure must gain this many fit points', 0.0,
           100.0),
     Param('min_samples', 200, 'fewest chirp samples accepted', check=_min_samples_check),
@@ -149,7 +213,7 @@ PARAMS = ParamSet([
           1e6),
     executor_param('events', why='of the loop node; the service side runs on a '
                    'SingleThreadedExecutor'),
-])
+], check=_rate_check)
 """The node's parameters (drive values from ``pmsm_common.drive.DRIVE``)."""
 
 
@@ -196,7 +260,9 @@ class IdentificationNode(Node):
     def __init__(self, node_name: str = 'identification', loop_node: bool = False,
                  **kwargs) -> None:
         super().__init__(node_name, **kwargs)
-        self.params = declare_parameters(self, PARAMS)
+        self.params = declare_parameters(self, PARAMS, self._on_params)
+        for w in rate_warnings(self.params, self.params['rate_hz']):
+            self.get_logger().warning(w)
         self._lock = threading.Lock()
         self._busy = threading.Lock()
         self._run = _Run()
@@ -241,6 +307,11 @@ class IdentificationNode(Node):
     # ----------------------------------------------------------------- parameters
     def _p(self, name: str):
         return self.params[name]
+
+    def _on_params(self, values: dict, changed: list[str]) -> None:
+        if {'chirp.f0', 'chirp.f1', 'sine.frequency', 'validation.signals'} & set(changed):
+            for w in rate_warnings(values, values['rate_hz']):
+                self.get_logger().warning(w)
 
     def output_paths(self) -> tuple[Path, Path]:
         """The model YAML and the figure folder this node writes (resolved parameters)."""
@@ -379,29 +450,12 @@ class IdentificationNode(Node):
 
     # ----------------------------------------------------------------- experiments
     def _build_inputs(self, ts: float) -> dict[str, np.ndarray]:
-        p = self._p
-        lo, hi = self._dac
-        spec = excitation.ChirpSpec(f0=p('chirp.f0'), f1=p('chirp.f1'),
-                                    duration=p('chirp.duration'),
-                                    amplitude=p('chirp.amplitude'), offset=p('chirp.offset'),
-                                    phi0=p('chirp.phi0'))
-        dur = p('validation.duration')
-        out = {'chirp': excitation.chirp(spec, ts, lo, hi)}
-        makers = {
-            'step': lambda: excitation.step(dur, ts, p('step.initial'), p('step.final'),
-                                            p('step.t_step'), lo, hi),
-            'square': lambda: excitation.square(dur, ts, p('square.low'), p('square.high'),
-                                                p('square.frequency'), lo, hi),
-            'sine': lambda: excitation.sine(dur, ts, p('sine.offset'), p('sine.amplitude'),
-                                            p('sine.frequency'), lo, hi),
-        }
-        for name in p('validation.signals'):
-            out[name] = makers[name]()
-        return out
+        return make_inputs(self.params, ts, *self._dac)
 
     def _first_values(self) -> dict[str, float]:
-        """Each experiment's first input value (what the plant settles at), ts-free."""
-        return {k: float(v[0]) for k, v in self._build_inputs(1e-4).items()}
+        """Each experiment's first input value (what the plant settles at; the same at any
+        period), from the inputs at ``rate_hz``."""
+        return {k: float(v[0]) for k, v in self._build_inputs(1.0 / self._p('rate_hz')).items()}
 
     def _check_abort(self) -> None:
         run = self._run
@@ -452,8 +506,10 @@ class IdentificationNode(Node):
                     return run.y.copy(), run.stamps.copy()
             await self._sleep(0.02)
 
-    async def _experiments(self, firsts: dict[str, float]) -> tuple[dict, float]:
-        """Run every experiment; returns ({name: (u, y)}, ts)."""
+    async def _experiments(self, firsts: dict[str, float], notes: list[str]
+                           ) -> tuple[dict, float]:
+        """Run every experiment; returns ({name: (u, y)}, ts). The inputs are built at the
+        period of the samples; a period off ``rate_hz`` by more than 5 % is noted."""
         settle_time = float(self._p('settle_time'))
         records = {}
         ts = None
@@ -466,6 +522,11 @@ class IdentificationNode(Node):
                 ts = estimate_period(stamps)
                 if not (math.isfinite(ts) and ts > 0):
                     raise Abort('cannot determine the sample period from the speed stamps')
+                rate = float(self._p('rate_hz'))
+                if abs(ts * rate - 1.0) > 0.05:
+                    notes.append(f'samples at {1.0 / ts:.4g} Hz, not rate_hz {rate:g} Hz: '
+                                 'the inputs are built at the samples\' rate')
+                    self.get_logger().warning(notes[-1])
                 try:
                     inputs = self._build_inputs(ts)
                 except ValueError as e:
@@ -534,7 +595,7 @@ class IdentificationNode(Node):
         failure = None
         records, ts = {}, None
         try:
-            records, ts = await self._experiments(firsts)
+            records, ts = await self._experiments(firsts, notes)
             self.last_records = records
         except Abort as e:
             failure = f'aborted at 0 V: {e}'
@@ -571,6 +632,7 @@ class IdentificationNode(Node):
             'best': summ['best'],
             'num': best['num'],
             'den': best['den'],
+            'delay_samples': best['delay_samples'],
             'units': best['units'],
             'ts': summ['ts'],
             'mean_fit_percent': {m['name']: m['mean_fit_percent'] for m in summ['models']},

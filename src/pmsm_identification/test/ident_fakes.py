@@ -3,6 +3,8 @@ a controller with a ``mode`` parameter and a tuner with ``model.num`` / ``model.
 
 from __future__ import annotations
 
+import collections
+
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
@@ -20,11 +22,14 @@ class FakePlant(Node):
     """Lockstep plant: publishes sample k, applies the command answering it, publishes k+1.
 
     If no answer comes within ``hold`` [s] it applies the last command and goes on. Counts
-    commands per sample (``extra`` counts second answers to one sample).
+    commands per sample (``extra`` counts second answers to one sample). ``delay`` [samples]:
+    the command answering sample k acts from sample k + delay on (an I/O delay).
     """
 
-    def __init__(self, num=None, den=None, ts=1e-3, noise=0.0, hold=1.0, seed=0, **kw):
+    def __init__(self, num=None, den=None, ts=1e-3, noise=0.0, hold=1.0, seed=0, delay=0,
+                 **kw):
         super().__init__('fake_plant', **kw)
+        self.queue = collections.deque([0.0] * delay)
         if num is None:
             num, den = synthetic.table1_tf()
         self.model = lti.discretize(num, den, ts)
@@ -68,7 +73,8 @@ class FakePlant(Node):
             self.extra += 1
             return
         self.answered = True
-        self.u = float(msg.data)
+        self.queue.append(float(msg.data))
+        self.u = self.queue.popleft()
         self._advance()
 
     def _poll(self):

@@ -215,3 +215,50 @@ def test_outputs_go_under_the_ros_home_not_the_current_directory(ros, tmp_path, 
     assert (base / 'pmsm_model.yaml').is_file()
     assert list((base / 'identification_figures').glob('*.png'))
     assert list(cwd.iterdir()) == []
+
+
+def test_chirp_beyond_the_rate_is_refused_at_start_and_on_set(ros, tmp_path):
+    """rate_hz 100 (the USB-6008's loop) with a chirp to 60 Hz: refused at start-up with the
+    highest allowed value; a running node refuses 45 Hz and warns at 30 Hz."""
+    from pmsm_common.params import ParamError
+    from pmsm_identification.identification_node import IdentificationNode
+
+    with pytest.raises(ParamError, match='chirp f1 = 60 Hz .* at most 40 Hz'):
+        IdentificationNode(context=ros.context, parameter_overrides=[
+            Parameter('rate_hz', value=100.0), Parameter('chirp.f1', value=60.0)])
+    with pytest.raises(ParamError, match='square at 40 Hz: a hold of'):
+        IdentificationNode(context=ros.context, parameter_overrides=[
+            Parameter('rate_hz', value=100.0), Parameter('chirp.f1', value=25.0),
+            Parameter('square.frequency', value=40.0)])
+    n = _make(ros, tmp_path, {'rate_hz': 100.0, 'chirp.f1': 25.0}, plant=False)
+    node = n['ident']
+    [r] = node.set_parameters([Parameter('chirp.f1', value=45.0)])
+    assert not r.successful and 'at most 40 Hz' in r.reason
+    assert node.get_parameter('chirp.f1').value == 25.0
+    [r] = node.set_parameters([Parameter('chirp.f1', value=30.0)])
+    assert r.successful and node.params['chirp.f1'] == 30.0
+    from pmsm_identification.identification_node import rate_warnings
+    assert [w for w in rate_warnings(node.params, 100.0) if w.startswith('chirp.f1 = 30 Hz')]
+
+
+def test_identify_at_100_hz_with_one_sample_delay(ros, tmp_path):
+    """A lockstep plant at 100 Hz (the drive profile's model) whose commands act one sample
+    late: the chirp at the rate's default end, p2 with delay 1 chosen, Table 1 recovered; the
+    answer and the model file carry the delay and the period."""
+    from pmsm_identification import excitation
+
+    f1 = excitation.ChirpSpec.for_rate(100.0).f1
+    n = _make(ros, tmp_path, {'rate_hz': 100.0, 'chirp.f1': f1, 'chirp.duration': 8.0,
+                              'validation.duration': 2.0}, ts=0.01, delay=1, noise=0.05)
+    res = _identify(ros, n)
+    assert res is not None and res.success, res and res.message
+    out = json.loads(res.message)
+    assert out['best'] == 'p2d1', out['explanation']
+    assert out['delay_samples'] == 1 and out['ts'] == pytest.approx(0.01)
+    spv = DRIVE.speed_per_volt
+    assert out['num'][0] / spv == pytest.approx(DRIVE.model.num[0], rel=0.01)
+    assert out['den'][1] == pytest.approx(DRIVE.model.den[1], rel=0.01)
+    assert out['den'][2] == pytest.approx(DRIVE.model.den[2], rel=0.01)
+    m = modelio.load_model(tmp_path / 'model.yaml')
+    assert m['delay_samples'] == 1 and m['ts'] == pytest.approx(0.01)
+    assert max(n['plant'].commands) <= 5.0 and n['plant'].extra == 0
