@@ -78,8 +78,10 @@ def test_identify_json_with_validation_bag(bags, capsys):
     assert code == 0, err
     doc = json.loads(out)
     assert doc['best'] == 'p2', doc['explanation']
-    assert {m['name'] for m in doc['models']} == {'p1', 'p2', 'p2z1', 'p3'}
+    # every structure, each at the delay the search chose (p1 takes one to mimic a pole)
+    assert {m['name'].split('d')[0] for m in doc['models']} == {'p1', 'p2', 'p2z1', 'p3'}
     p2 = next(m for m in doc['models'] if m['name'] == 'p2')
+    assert p2['delay_samples'] == 0
     assert p2['den'][0] == 1.0
     assert p2['paper']['num'][0] == pytest.approx(K, rel=5e-3)
     assert p2['num'][0] == pytest.approx(K * SPV, rel=5e-3)
@@ -230,3 +232,92 @@ def test_wall_clock_or_ill_fitting_records_are_paired_by_log_time():
     two = _series('/c', np.r_[tc, tc + 1e-5], np.r_[tc, tc + 1e-5], np.r_[u, u])
     assert series.lockstep_align(two, sim) is None
     assert series.align(two, sim)[3] == 'log_time'
+
+
+def write_project_bag(path, u, y, ts=TS):
+    """A lockstep-like log written with the project's bag writer (pmsm_bags.bag.BagWriter,
+    the recorder's): sample k stamped k ts (sim time), logged at 1 s + k ts, its answer u[k]
+    0.3 ms later."""
+    from pmsm_bags.bag import BagWriter
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    T = store.types
+    js, f64 = 'sensor_msgs/msg/JointState', 'std_msgs/msg/Float64'
+    w = BagWriter(path)
+    w.add_topic('/pmsm/speed', js)
+    w.add_topic('/pmsm/voltage_command', f64)
+    for k in range(len(u)):
+        ns = int(round(k * ts * 1e9))
+        st = T['builtin_interfaces/msg/Time'](sec=ns // 10**9, nanosec=ns % 10**9)
+        m = T[js](header=T['std_msgs/msg/Header'](stamp=st, frame_id=''), name=['motor'],
+                  position=np.zeros(1), velocity=np.array([float(y[k])]), effort=np.zeros(0))
+        w.write('/pmsm/speed', store.serialize_cdr(m, js), 10**9 + ns)
+        w.write('/pmsm/voltage_command', store.serialize_cdr(T[f64](data=float(u[k])), f64),
+                10**9 + ns + 300_000)
+    w.close()
+    return path
+
+
+# The plant of issue 12 (speed-V per V) behind 2 samples of input delay, 20 mV noise, 12 bit.
+DK, DB, DC = 1.8e4, 120.0, 30000.0
+
+
+def _delayed_record(u, seed):
+    return synthetic.measure([DK * SPV], [1.0, DB, DC], u, TS, noise_v=0.02, bits=12, delay=2,
+                             rng=np.random.default_rng(seed))
+
+
+@pytest.fixture(scope='module')
+def delayed_bags(tmp_path_factory):
+    d = tmp_path_factory.mktemp('delayed')
+    u = ex.chirp(ex.ChirpSpec(duration=8.0), TS)
+    uv = np.concatenate([ex.step(1.0, TS, 0.0, 2.0, 0.05), ex.square(1.0, TS, 1.0, 3.0, 2.0),
+                         ex.sine(1.0, TS, 2.5, 1.5, 5.0)])
+    return {'chirp': write_project_bag(d / 'chirp', u, _delayed_record(u, 11)),
+            'val': write_project_bag(d / 'val', uv, _delayed_record(uv, 12))}
+
+
+def test_delayed_plant_bag_gives_p2_with_its_delay(delayed_bags, capsys, tmp_path):
+    """Acceptance (issue 12): by default the delay is searched and p2 with 2 samples chosen,
+    k, b, c within 2 %; the model file carries the delay and the period."""
+    code, out, err = _run(capsys, '--bag', delayed_bags['chirp'], '--validate',
+                          delayed_bags['val'], '--json', '--out', tmp_path / 'm.yaml')
+    assert code == 0, err
+    doc = json.loads(out)
+    assert doc['pairing'] == 'index'
+    assert doc['best'] == 'p2d2', doc['explanation']
+    best = next(m for m in doc['models'] if m['name'] == doc['best'])
+    assert best['delay_samples'] == 2
+    assert best['paper']['num'][0] == pytest.approx(DK, rel=0.02)
+    assert best['den'][1] == pytest.approx(DB, rel=0.02)
+    assert best['den'][2] == pytest.approx(DC, rel=0.02)
+    assert 50.0 < doc['input_band_hz'] < 62.0
+    from pmsm_identification import modelio
+    m = modelio.load_model(tmp_path / 'm.yaml')
+    assert m['delay_samples'] == 2 and m['ts'] == pytest.approx(TS)
+    # the same bag without the search: not p2 within 2 % (the issue's p3, k 20 % off)
+    code, out, err = _run(capsys, '--bag', delayed_bags['chirp'], '--validate',
+                          delayed_bags['val'], '--json', '--max-delay', '0')
+    assert code == 0, err
+    doc = json.loads(out)
+    best = next(m for m in doc['models'] if m['name'] == doc['best'])
+    assert best['delay_samples'] == 0
+    assert doc['best'] != 'p2' or abs(best['paper']['num'][0] / DK - 1) > 0.02
+
+
+def test_input_band_beyond_the_rate_is_refused_and_near_it_warned(capsys, tmp_path):
+    import scipy.signal
+
+    t = np.arange(3000) * TS
+    low = 1.2 * scipy.signal.chirp(t, 0.2, t[-1], 20.0, method='logarithmic')
+    for f, name in ((450.0, 'fast'), (300.0, 'near')):     # a tone at 0.45 / 0.3 of the rate
+        u = 2.5 + low + 0.8 * np.sin(2 * np.pi * f * t)
+        write_project_bag(tmp_path / name, u, _plant_record(u, 5))
+    code, _, err = _run(capsys, '--bag', tmp_path / 'fast', '--structures', 'p2',
+                        '--max-delay', '0')
+    _one_line_error(code, err, 'above 0.4')
+    code, out, err = _run(capsys, '--bag', tmp_path / 'near', '--structures', 'p2',
+                          '--max-delay', '0')
+    assert code == 0, err
+    assert 'warning' in err and 'band' in err and len(err.strip().splitlines()) == 1

@@ -6,8 +6,14 @@ that answered it: by index when the bag comes from a lockstep plant (a ``/clock`
 sim-time stamps, one answer per sample: :func:`pmsm_bags.series.lockstep_align`), otherwise by a
 zero-order hold on the recorder's log times (:func:`pmsm_bags.series.hold_align`),
 the period is the median difference of the speed stamps, and every structure is fitted by
-output-error NLS (:mod:`pmsm_identification.nls`). The record is assumed to start at rest
-under its first command (``--start`` skips a lead-in).
+output-error NLS (:mod:`pmsm_identification.nls`) at each input delay ``0..--max-delay``
+samples (default 5; the delay chosen by the parsimony rule). The record is assumed to start
+at rest under its first command (``--start`` skips a lead-in).
+
+The estimation input must fit the bag's rate: the band holding 99 % of its energy
+(:func:`pmsm_identification.excitation.input_band`, in the JSON as ``input_band_hz``) above
+0.4 of the sample rate is refused (exit 2: the chirp was too fast for the rate), above 0.25
+it gets a warning on stderr (:func:`pmsm_identification.excitation.band_limit`).
 
 Validation: each ``--validate BAG`` is a fresh record; without any, the last
 ``--val-fraction`` of the record is held out (the fit uses the head only; the models are
@@ -18,7 +24,8 @@ Output: a table, or with ``--json`` one JSON object ``{"best", "explanation", "t
 "speed_per_volt", "models": [{"name", "num", "den", "num_std", "den_std", "paper": {...},
 "fit_percent": {...}, "sae": {...}, ...}]}``; ``--out FILE`` writes the model YAML,
 ``--figures DIR`` the PNG figures. Exit codes: 0 ok, 2 bad input (bag missing, truncated,
-lacking the topics, too little data or excitation), one line on stderr.
+lacking the topics, too little data or excitation, an input band beyond 0.4 of the rate), one
+line on stderr.
 """
 
 from __future__ import annotations
@@ -53,8 +60,11 @@ def add_identify_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--structures', type=comma_list(str, what='structures'),
                         default=['p1', 'p2', 'p2z1', 'p3'], metavar='LIST',
                         help='structures to fit, e.g. p1,p2,p2z1,p3 (default; also p2d1...)')
-    parser.add_argument('--max-delay', type=int, default=0,
-                        help='search input delays 0..N samples')
+    from pmsm_identification.nls import DEFAULT_MAX_DELAY
+
+    parser.add_argument('--max-delay', type=int, default=DEFAULT_MAX_DELAY,
+                        help='search input delays 0..N samples, chosen by the parsimony rule '
+                             f'(default {DEFAULT_MAX_DELAY}; 0: none)')
     parser.add_argument('--tol', type=float, default=0.5,
                         help='parsimony margin, fit percentage points (default 0.5)')
     parser.add_argument('--speed-per-volt', type=float, default=DRIVE.speed_per_volt,
@@ -86,9 +96,15 @@ def _record(bag: str, args) -> tuple[np.ndarray, np.ndarray, float, str]:
     return u[keep], y[keep], ts, method
 
 
-def run_identify(args: argparse.Namespace) -> int:
-    from pmsm_identification import modelio, nls, validation
+def _warn(text: str) -> None:
+    print(f'pmsm identify: warning: {text}', file=sys.stderr)
 
+
+def run_identify(args: argparse.Namespace) -> int:
+    from pmsm_identification import excitation, modelio, nls, validation
+
+    if args.max_delay < 0:
+        return _fail(f'--max-delay must be >= 0 samples, got {args.max_delay}')
     if not (math.isfinite(args.speed_per_volt) and args.speed_per_volt > 0):
         return _fail(f'--speed-per-volt must be positive, got {args.speed_per_volt}')
     if not 0.0 < args.val_fraction < 1.0:
@@ -113,12 +129,18 @@ def run_identify(args: argparse.Namespace) -> int:
             n_est = int(round(u.size * (1.0 - args.val_fraction)))
             ue, ye = u[:n_est], y[:n_est]
             records['holdout'] = (u, y, n_est)
+        band = excitation.input_band(ue, ts)
+        warning = excitation.band_limit(band, 1.0 / ts, 'the estimation input\'s band '
+                                        '(99 % of its energy)')
+        if warning:
+            _warn(warning)
         result = validation.identify(ue, ye, ts, records, structures=structures,
                                      max_delay=args.max_delay, tol=args.tol,
                                      min_samples=args.min_samples)
     except (BagReadError, ValueError) as e:
         return _fail(str(e))
     summ = modelio.summary(result, args.speed_per_volt)
+    summ['input_band_hz'] = band
     summ['bag'] = str(args.bag)
     summ['samples'] = int(u.size)
     summ['pairing'] = pairing
@@ -142,5 +164,7 @@ def run_identify(args: argparse.Namespace) -> int:
         print(f'{m["name"]:<8} {mf:>10.2f}  {m["num"]} / {m["den"]}')
     best = next(m for m in summ['models'] if m['name'] == summ['best'])
     print(f'paper units (speed V per V): {best["paper"]["num"]} / {best["paper"]["den"]}')
+    d = best['delay_samples']
+    print(f'input delay: {d} samples ({d * ts * 1e3:.4g} ms)')
     print(summ['explanation'])
     return 0
