@@ -180,7 +180,6 @@ class GraphProbe:
         self.ns = ns
         self.watch = attach_probe(self.node, ns)
         self.pub_ref = self.node.create_publisher(Float64, f'{ns}/speed_reference', QOS)
-        self.pub_cmd = self.node.create_publisher(Float64, f'{ns}/voltage_command', QOS)
         self.pub_load = self.node.create_publisher(Float64, f'{ns}/load_torque', QOS)
 
     def spin_until(self, pred, timeout: float = 10.0) -> bool:
@@ -195,6 +194,28 @@ class GraphProbe:
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
             self.ex.spin_once(timeout_sec=0.01)
+
+    def status(self, node: str, pred=lambda values: True, timeout: float = 10.0):
+        """The first ``~/status`` of ``node`` (a dict of its key/values, and 'message' and
+        'level') for which ``pred`` holds, within ``timeout`` s; None if none."""
+        from diagnostic_msgs.msg import DiagnosticStatus
+        from pmsm_daq_bridge.ros_status import STATUS_QOS
+
+        got: list[dict] = []
+
+        def on(m) -> None:
+            d = {kv.key: kv.value for kv in m.values}
+            d.update(message=m.message, level=int.from_bytes(m.level, 'little')
+                     if isinstance(m.level, bytes) else int(m.level))
+            got.append(d)
+
+        sub = self.node.create_subscription(DiagnosticStatus, f'{self.ns}/{node}/status', on,
+                                            STATUS_QOS)
+        try:
+            self.spin_until(lambda: any(pred(d) for d in got), timeout)
+        finally:
+            self.node.destroy_subscription(sub)
+        return next((d for d in got if pred(d)), None)
 
     def params(self, node: str) -> ParamClient:
         return ParamClient(self.node, f'{self.ns}/{node}', self.spin_until)

@@ -22,7 +22,11 @@ ROOT = Path(__file__).resolve().parents[1]
 SRC = ROOT / 'src'
 
 # (node, parameter) -> why the config file sets another value than the node's default.
-OVERRIDES: dict[tuple[str, str], str] = {}
+OVERRIDES: dict[tuple[str, str], str] = {
+    ('sim_plant', 'commanders'): 'the graph names its commanders; a bare node checks none',
+    ('daq_bridge', 'commanders'): 'the graph names its commanders; a bare node checks none',
+    ('fstpid_controller', 'plants'): 'the graph names its plants; a bare node checks none',
+}
 # (node, parameter) -> why the config file leaves a parameter of the node out.
 NOT_IN_FILE: dict[tuple[str, str], str] = {
     ('daq_bridge', 'fake.fail_after'): 'fault injection of the fake backend, for tests only',

@@ -15,3 +15,6 @@
     executor: events
     late_tolerance: 0.5       # a device write later than this part of a period is late
     status_period: 1.0        # s between ~/status reports
+    # the only nodes that may publish voltage_command (doc/safety.md): the controller and the
+    # identification's experiment; any other publisher -> 0 V until it is gone ([''] = no check)
+    commanders: [fstpid_controller, identification_loop]

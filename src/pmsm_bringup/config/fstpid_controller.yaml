@@ -23,3 +23,6 @@
     reset_keeps_integral: false   # ~/reset keeps the integral term
     state_decimation: 10   # publish ~/state every N samples (and on every new reference)
     executor: events       # read-only: events | single
+    # the only nodes that may publish speed (doc/safety.md): the simulated or the real drive;
+    # any other publisher -> stale, 0 V until it is gone ([''] = no check)
+    plants: [sim_plant, daq_bridge]

@@ -12,7 +12,8 @@ once when it ends.
 Names are fully qualified (``/pmsm/fstpid_controller``); a relative name in the list is taken
 in the node's own namespace. A node's own publishers are never foreign. Fast DDS GIDs carry
 the GUID prefix of the publisher's participant: bytes 2-3 are a host id (derived from the
-host's addresses), bytes 4-7 the process id, which is what :func:`describe` prints.
+host's addresses), bytes 4-5 the low 16 bits of the process id (little-endian; checked against
+real processes in test/test_commander_graph.py), which is what :func:`describe` prints.
 """
 
 from __future__ import annotations
@@ -20,7 +21,28 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import dataclass
 
-__all__ = ['Endpoint', 'ExclusiveTopic', 'qualify', 'describe']
+from pmsm_common.params import Param
+
+__all__ = ['Endpoint', 'ExclusiveTopic', 'qualify', 'describe', 'commanders_param',
+           'plants_param']
+
+
+UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'
+"""The node name rmw gives an endpoint whose participant has not told its nodes (yet)."""
+
+
+def commanders_param() -> Param:
+    """The plant side's ``commanders``: the nodes that may publish ``voltage_command``."""
+    return Param('commanders', [''], 'nodes that may publish voltage_command (relative names in '
+                 "this namespace); any other publisher -> 0 V until it is gone; [''] = no check",
+                 read_only=True)
+
+
+def plants_param() -> Param:
+    """The controller's ``plants``: the nodes that may publish ``speed``."""
+    return Param('plants', [''], 'nodes that may publish speed (relative names in this '
+                 "namespace); any other publisher -> stale (0 V) until it is gone; [''] = no "
+                 'check', read_only=True)
 
 
 def qualify(name: str, namespace: str) -> str:
@@ -43,8 +65,13 @@ class Endpoint:
         return self.gid[2:4].hex() if len(self.gid) >= 8 else '?'
 
     @property
+    def unknown(self) -> bool:
+        """The node of this endpoint is not known (yet)."""
+        return UNKNOWN_NODE in self.node
+
+    @property
     def pid(self) -> int | None:
-        return int.from_bytes(self.gid[4:8], 'little') if len(self.gid) >= 8 else None
+        return int.from_bytes(self.gid[4:6], 'little') if len(self.gid) >= 8 else None
 
 
 def describe(ep: Endpoint) -> str:
@@ -74,7 +101,8 @@ class ExclusiveTopic:
         self.allowed = frozenset(qualify(a, namespace) for a in allowed if a)
         self.own = own
         self.foreign: tuple[Endpoint, ...] = ()
-        self.conflicts = 0      # how many times a conflict began
+        self.named = False      # a foreign node is known by name
+        self.conflicts = 0      # how many times a conflict with a named node began
 
     @property
     def enabled(self) -> bool:
@@ -86,24 +114,37 @@ class ExclusiveTopic:
 
     def update(self, publishers: Iterable[Endpoint]) -> str | None:
         """Take the topic's publishers now; returns a line to log when the conflict begins,
-        changes or ends, else None."""
+        changes or ends, else None (:attr:`named`: whether a foreign node is named in it).
+
+        A publisher whose node is not known yet (discovery gives the endpoint before its
+        node's name: ``_NODE_NAME_UNKNOWN_`` for a moment, or for good when the publisher is
+        no ROS node at all) counts as foreign until it is known."""
         if not self.enabled:
             return None
         foreign = tuple(sorted({p for p in publishers
                                 if p.node not in self.allowed and p.node != self.own},
                                key=lambda e: (e.node, e.gid)))
-        was = self.foreign
+        was, was_named = self.foreign, self.named
         self.foreign = foreign
-        if foreign and not was:
+        named = tuple(e for e in foreign if not e.unknown)
+        self.named = bool(named)
+        if named and not was_named:
             self.conflicts += 1
             return (f'conflict on {self.topic}: foreign publisher '
-                    f'{", ".join(describe(e) for e in foreign)}; allowed: '
+                    f'{", ".join(describe(e) for e in named)}; allowed: '
                     f'{", ".join(sorted(self.allowed))}')
-        if was and not foreign:
-            return f'conflict on {self.topic} gone: only the allowed publishers remain'
-        if foreign and {e.node for e in foreign} != {e.node for e in was}:
+        if named and {e.node for e in named} != {e.node for e in was if not e.unknown}:
             return (f'conflict on {self.topic}: foreign publisher now '
-                    f'{", ".join(describe(e) for e in foreign)}')
+                    f'{", ".join(describe(e) for e in named)}')
+        if was_named and not named:
+            return (f'conflict on {self.topic} gone: only the allowed publishers remain'
+                    if not foreign else
+                    f'conflict on {self.topic}: only publishers of nodes not known yet remain')
+        if foreign and not was:
+            return (f'a publisher on {self.topic} whose node is not known yet '
+                    f'({", ".join(describe(e) for e in foreign)}): held until it is')
+        if was and not foreign:
+            return f'the new publisher on {self.topic} is an allowed node'
         return None
 
     def status(self) -> str:

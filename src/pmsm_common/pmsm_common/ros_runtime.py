@@ -29,6 +29,7 @@ from rcl_interfaces.msg import (
     ParameterDescriptor,
     SetParametersResult,
 )
+from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.executors import (
     ExternalShutdownException,
@@ -40,11 +41,12 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
 from pmsm_common import dds
+from pmsm_common.exclusive import Endpoint, ExclusiveTopic, qualify
 from pmsm_common.params import Param, ParamError, ParamSet
 
 __all__ = ['LOOP_QOS', 'PUB_QOS', 'EXECUTORS', 'LOOP_EXECUTORS', 'MULTI_THREADS', 'DDS_PROFILE',
            'use_dds_profile', 'make_executor', 'executor_param', 'spin', 'run_node',
-           'descriptor', 'declare_parameters']
+           'descriptor', 'declare_parameters', 'PublisherWatch', 'WATCH_PERIOD']
 
 EXECUTORS = ('events', 'single', 'multi')
 """Executors :func:`make_executor` builds: ``events`` (rclpy EventsExecutor: the cheapest at the
@@ -242,3 +244,49 @@ def declare_parameters(node: Node, pset: ParamSet, apply=None) -> dict:
         if reason:
             raise ParamError(reason)
     return values
+
+
+WATCH_PERIOD = 0.05
+"""How often a :class:`PublisherWatch` reads the graph [s] (steady clock)."""
+
+
+class PublisherWatch:
+    """Who publishes ``topic``: the graph's publishers, read every ``period`` s on the steady
+    clock (lockstep and sim time alike), fed to :class:`pmsm_common.exclusive.ExclusiveTopic`.
+
+    ``allowed`` lists the node names that may publish (relative ones in the node's namespace;
+    empty strings ignored; none at all: no watch, no timer). ``on_change(conflict, line)`` is
+    called when a conflict begins (``conflict`` True), changes, or ends (False), with the line
+    to log (``self.check.named``: a foreign node is known by name).
+
+    A publisher's messages reach this node only once discovery has matched it, and the graph
+    lists it from the same discovery: the watch sees a newcomer at most ``period`` after its
+    first message can arrive.
+    """
+
+    def __init__(self, node: Node, topic: str, allowed, on_change,
+                 period: float = WATCH_PERIOD) -> None:
+        self._node = node
+        self.topic = node.resolve_topic_name(topic)
+        self.check = ExclusiveTopic(self.topic, [a for a in allowed if a],
+                                    node.get_fully_qualified_name(), node.get_namespace())
+        self._on_change = on_change
+        self.timer = None
+        if self.check.enabled:
+            self.timer = node.create_timer(period, self.poll,
+                                           clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    @property
+    def conflict(self) -> bool:
+        return self.check.conflict
+
+    def poll(self) -> None:
+        try:
+            infos = self._node.get_publishers_info_by_topic(self.topic)
+        except Exception:  # noqa: BLE001 - a graph read at shutdown is best effort
+            return
+        line = self.check.update(
+            Endpoint(qualify(i.node_name, i.node_namespace), bytes(i.endpoint_gid))
+            for i in infos)
+        if line is not None:
+            self._on_change(self.check.conflict, line)

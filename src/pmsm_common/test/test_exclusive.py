@@ -6,7 +6,9 @@ from pmsm_common.exclusive import Endpoint, ExclusiveTopic, describe, qualify
 
 
 def gid(host: int, pid: int) -> bytes:
-    return bytes([1, 15]) + host.to_bytes(2, 'big') + pid.to_bytes(4, 'little') + bytes(16)
+    # Fast DDS: vendor, host id, the pid's low 16 bits, 2 more bytes, then the entity
+    return (bytes([1, 15]) + host.to_bytes(2, 'big') + pid.to_bytes(2, 'little') + b'\x75\xfd'
+            + bytes(16))
 
 
 def test_qualify():
@@ -34,3 +36,22 @@ def test_an_empty_list_checks_nothing():
     assert g.update([Endpoint('/anyone')]) is None and not g.conflict
     assert g.status() == 'not checked'
     assert describe(Endpoint('/n')) == '/n (host ?, pid ?)'
+
+
+UNKNOWN = '_NODE_NAMESPACE_UNKNOWN_/_NODE_NAME_UNKNOWN_'
+
+
+def test_a_publisher_of_an_unknown_node_is_held_until_known():
+    g = ExclusiveTopic('voltage_command', ['fstpid_controller'], own='/pmsm/sim_plant',
+                       namespace='/pmsm')
+    ours = [Endpoint('/pmsm/fstpid_controller', gid(1, 10))]
+    # the allowed controller, discovered before its node's name: held, said quietly
+    line = g.update([Endpoint(UNKNOWN, gid(1, 10))])
+    assert g.conflict and not g.named and g.conflicts == 0 and 'not known yet' in line
+    assert 'allowed node' in g.update(ours) and not g.conflict
+    # a rogue: held while unknown, then named (one conflict), then gone
+    g.update([*ours, Endpoint(UNKNOWN, gid(2, 99))])
+    assert g.conflict and not g.named
+    line = g.update([*ours, Endpoint('/pmsm/rogue', gid(2, 99))])
+    assert g.named and g.conflicts == 1 and 'foreign publisher /pmsm/rogue' in line
+    assert 'gone' in g.update(ours) and not g.conflict and g.conflicts == 1

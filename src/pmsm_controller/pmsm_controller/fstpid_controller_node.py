@@ -35,10 +35,12 @@ import sys
 import time
 
 import numpy as np
+from pmsm_common.exclusive import plants_param
 from pmsm_common.params import Param, ParamSet
 from pmsm_common.ros_runtime import (
     LOOP_QOS,
     PUB_QOS,
+    PublisherWatch,
     declare_parameters,
     executor_param,
     run_node,
@@ -60,6 +62,7 @@ WATCHDOG_PERIOD = 0.005   # s, how often the stale watchdog looks
 PARAMS = ParamSet([
     *SETTINGS,
     Param('state_decimation', 10, 'publish ~/state every N speed samples', lo=1, hi=100000),
+    plants_param(),
     executor_param(),
 ], check=check_settings)
 """The node's parameters (config/fstpid_controller.yaml holds their defaults)."""
@@ -92,6 +95,7 @@ class FstpidController(Node):
         self.create_service(Trigger, '~/reset', self._on_reset)
         # checked every 5 ms: 0 V at most 5 ms (plus scheduling) after stale_timeout
         self.create_timer(WATCHDOG_PERIOD, self._watchdog)
+        self.watch = PublisherWatch(self, 'speed', self._values['plants'], self._on_plants)
         v = self._values
         self.get_logger().info(
             f'fstpid_controller ready: mode={v["mode"]} kp={v["kp"]} ki={v["ki"]} '
@@ -165,6 +169,23 @@ class FstpidController(Node):
         u = self.ctl.on_timeout()
         if u is not None:
             self.pub_cmd.publish(Float64(data=u))
+        self._publish_state()
+
+    def _on_plants(self, conflict: bool, line: str) -> None:
+        # A second publisher of speed: its samples cannot be told from the plant's, so the
+        # controller is stale (0 V) until it is gone.
+        log = self.get_logger()
+        if conflict:
+            if self.watch.check.named:
+                log.error(line + ': stale, 0 V until it is gone')
+            else:
+                log.info(line + ': stale, 0 V')
+            u = self.ctl.hold(line)
+            if u is not None:
+                self.pub_cmd.publish(Float64(data=u))
+        else:
+            log.info(line + ': leaving the stale state on the next sample')
+            self.ctl.release()
         self._publish_state()
 
     def _on_reset(self, request, response):

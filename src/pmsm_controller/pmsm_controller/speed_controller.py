@@ -12,12 +12,16 @@ still reproduces the recorded runs)::
     ctl.on_foreign_command(u_other)           # mode off: another node's command, tracked
     if ctl.overdue(now):                      # no valid sample for stale_timeout
         u = ctl.on_timeout()                  # 0 V to publish (None in mode off), stale
+    u = ctl.hold('second plant on speed')     # samples not trusted: stale, 0 V until ...
+    ctl.release()                             # ... the next valid sample resumes
     ctl.configure({'kp': 0.2, 'ki': 3.0})     # validated as a whole, applied at once
     ctl.reset()                               # law state at rest
     ctl.last_terms.p, ctl.mode, ctl.bad_speed
 
 Per speed sample (``on_sample``), in this order:
 
+* while held (:meth:`SpeedController.hold`: another node than the plant publishes ``speed``,
+  :mod:`pmsm_common.exclusive`) a sample is counted and answered with 0 V, nothing else;
 * a non-finite speed is ignored and counted (``bad_speed``); it is answered with the held
   output (0 V while stale), the law state is untouched;
 * ``dt = stamp - stamp_prev`` of the previous valid sample; ``1 / rate_hz`` for the first
@@ -231,6 +235,7 @@ class SpeedController:
         self._apply(vals)
         self.reference = 0.0
         self.stale = False
+        self.held: str | None = None
         self._prev_stamp: float | None = None
         self._last_valid: float | None = None
         self.samples = 0
@@ -344,6 +349,10 @@ class SpeedController:
         self.samples += 1
         if now is not None and self._last_valid is None:
             self._last_valid = now
+        if self.held is not None:
+            if now is not None:
+                self._last_valid = now
+            return 0.0 if self._active else None
         s = self._s
         if not math.isfinite(speed):
             self.bad_speed += 1
@@ -426,13 +435,33 @@ class SpeedController:
         """No valid sample for too long: stale, output 0 V, derivative filters cleared.
 
         Returns 0.0 (the command to publish) or None in mode off."""
+        self._go_stale(f'no valid speed sample for {self._stale_timeout} s: 0 V, stale')
+        return 0.0 if self._active else None
+
+    def hold(self, reason: str) -> float | None:
+        """The speed samples are not to be trusted (``reason``: e.g. a second publisher of
+        ``speed``): stale, 0 V, derivative filters cleared, samples answered with 0 V until
+        :meth:`release`. Returns 0.0 (the command to publish) or None in mode off."""
+        if self.held is None and not self.stale:
+            self._go_stale(f'{reason}: 0 V, stale')
+        self.held = str(reason)
+        return 0.0 if self._active else None
+
+    def release(self) -> None:
+        """End a :meth:`hold`: the next valid sample leaves the stale state bumplessly (its dt
+        is the nominal one)."""
+        if self.held is None:
+            return
+        self.held = None
+        self._prev_stamp = None
+
+    def _go_stale(self, text: str) -> None:
         self.stale = True
         s = self._s
         s[_S_U] = 0.0
         s[_S_DF] = 0.0
         s[_S_EF] = 0.0
-        self._event('stale', f'no valid speed sample for {self._stale_timeout} s: 0 V, stale')
-        return 0.0 if self._active else None
+        self._event('stale', text)
 
     def reset(self, keep_integral: bool | None = None) -> None:
         """Law state at rest: no history, last output 0 V, integral 0 (kept with

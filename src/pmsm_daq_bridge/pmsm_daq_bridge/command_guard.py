@@ -14,6 +14,11 @@ and the voltage to apply at time ``t``::
 A 'stale' event is reported once when the gap first exceeds the timeout (also when no command
 came at all within the timeout after :meth:`reset`), 'resumed' when commands return.
 
+While the guard is *blocked* (:meth:`block`: a publisher that may not command the plant is on
+the topic, :mod:`pmsm_common.exclusive`) the output is the safe voltage whatever arrives; on
+:meth:`unblock` the last command is forgotten (it may have been the foreign one) and the output
+stays safe until a new command arrives.
+
 The time base is the caller's: wall time for a real-time loop, sample time for lockstep (so the
 watchdog is deterministic there).
 """
@@ -36,6 +41,7 @@ class GuardCounters:
     clamped: int = 0
     rejected: int = 0
     stale_events: int = 0
+    blocked_events: int = 0
 
 
 class CommandGuard:
@@ -59,7 +65,22 @@ class CommandGuard:
         self.command_timeout = float(command_timeout)
         self.safe = min(max(0.0, self.u_min), self.u_max)
         self.counters = GuardCounters()
+        self.blocked: str | None = None
         self.reset(None)
+
+    def block(self, reason: str) -> None:
+        """Output the safe voltage until :meth:`unblock` (``reason`` for the status)."""
+        if self.blocked is None:
+            self.counters.blocked_events += 1
+        self.blocked = str(reason)
+
+    def unblock(self, t: float) -> None:
+        """End a block at ``t`` [s]: the last command is dropped, a new one is needed (the
+        timeout counts from ``t``)."""
+        if self.blocked is None:
+            return
+        self.blocked = None
+        self.reset(t)
 
     def reset(self, t: float | None) -> None:
         """Forget the last command: output the safe voltage until a new command arrives; the
@@ -103,6 +124,8 @@ class CommandGuard:
         elif not stale and self.stale:
             event = 'resumed'
         self.stale = stale
+        if self.blocked is not None:
+            return self.safe, event
         return (self.safe if stale or self.last_time is None else self.last), event
 
     def touch(self, t: float) -> None:

@@ -39,10 +39,12 @@ import time
 from diagnostic_msgs.msg import DiagnosticStatus
 from pmsm_common.deadline import DeadlineAccount
 from pmsm_common.drive import DRIVE
+from pmsm_common.exclusive import commanders_param
 from pmsm_common.params import Param, ParamSet
 from pmsm_common.ros_runtime import (
     LOOP_QOS,
     PUB_QOS,
+    PublisherWatch,
     declare_parameters,
     executor_param,
     run_node,
@@ -104,6 +106,7 @@ PARAMS = ParamSet([
           2**31 - 1, read_only=True),
     Param('fake.fail_for', 3, 'fake backend: consecutive failing operations', 0, 10**6,
           read_only=True),
+    commanders_param(),
 ], check=_limits_check)
 """The node's parameters (ranges and scaling: the drive profile, ``pmsm_common.drive``)."""
 
@@ -172,6 +175,8 @@ class DaqBridgeNode(Node):
         self.pub_status = self.create_publisher(DiagnosticStatus, '~/status', STATUS_QOS)
         self.sub_cmd = self.create_subscription(Float64, 'voltage_command', self._on_command,
                                                 LOOP_QOS)
+        self.watch = PublisherWatch(self, 'voltage_command', p['commanders'],
+                                    self._on_commanders)
         self._msg = JointState()
         self._msg.name = ['motor']
         self._msg.position = [0.0]
@@ -221,7 +226,9 @@ class DaqBridgeNode(Node):
                         'commands_accepted': c.accepted, 'commands_clamped': c.clamped,
                         'commands_rejected': c.rejected, 'watchdog_events': c.stale_events,
                         'watchdog_zero': self.guard.stale, 'device_errors': self.device_errors,
-                        'reconnects': self.reconnects, 'applied_voltage': self.applied}
+                        'reconnects': self.reconnects, 'applied_voltage': self.applied,
+                        'foreign_commanders': self.watch.check.status(),
+                        'commander_conflicts': self.watch.check.conflicts}
             if self.deadlines.running:
                 counters['schedule_origin_unix_ns'] = (
                     self.deadlines.t0 + time.time_ns() - time.monotonic_ns())
@@ -229,13 +236,28 @@ class DaqBridgeNode(Node):
             missed = stats.missed
             if state.startswith('error'):
                 level = ERROR
-            elif missed > self._missed_reported or self.guard.stale:
+            elif (missed > self._missed_reported or self.guard.stale
+                  or self.guard.blocked is not None):
                 level = WARN
             else:
                 level = OK
             self._missed_reported = missed
         self.pub_status.publish(status_message(self.get_fully_qualified_name(), state, level,
                                                stats, counters))
+
+    def _on_commanders(self, conflict: bool, line: str) -> None:
+        # A foreign voltage_command publisher: 0 V until it is gone, then a fresh command.
+        with self._lock:
+            if conflict:
+                self.guard.block(line)
+            else:
+                self.guard.unblock(time.monotonic())
+        if conflict and self.watch.check.named:
+            self.get_logger().error(line + ': applying 0 V until it is gone')
+        else:
+            self.get_logger().info(line + (': applying 0 V' if conflict
+                                           else ': commands accepted again'))
+        self._status()
 
     def _on_command(self, msg: Float64) -> None:
         with self._lock:

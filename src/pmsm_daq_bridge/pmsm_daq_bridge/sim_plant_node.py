@@ -66,10 +66,12 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus
 from pmsm_common.deadline import DeadlineAccount
 from pmsm_common.drive import DRIVE
+from pmsm_common.exclusive import commanders_param
 from pmsm_common.params import Param, ParamSet
 from pmsm_common.ros_runtime import (
     LOOP_QOS,
     PUB_QOS,
+    PublisherWatch,
     declare_parameters,
     executor_param,
     run_node,
@@ -152,6 +154,7 @@ PARAMS = ParamSet([
           'period after its deadline is late', 0.0, 0.99, read_only=True),
     Param('status_period', 1.0, '~/status every this many seconds [s]', 0.01, 3600.0,
           read_only=True),
+    commanders_param(),
 ], check=_limits_check)
 """The node's parameters (defaults: the drive profile, ``pmsm_common.drive.DRIVE``)."""
 
@@ -237,6 +240,8 @@ class SimPlantNode(Node):
                                                  LOOP_QOS)
         self.pub_status = self.create_publisher(DiagnosticStatus, '~/status', STATUS_QOS)
         self.srv_reset = self.create_service(Trigger, '~/reset', self._on_reset)
+        self.watch = PublisherWatch(self, 'voltage_command', p['commanders'],
+                                    self._on_commanders)
         self._msg = JointState()
         self._msg.name = ['motor']
         self._msg.position = [0.0]
@@ -398,6 +403,20 @@ class SimPlantNode(Node):
                 self.deadlines.stop(time.monotonic_ns())
         self._publish_status()
 
+    def _on_commanders(self, conflict: bool, line: str) -> None:
+        # A foreign voltage_command publisher: 0 V until it is gone, then a fresh command.
+        with self._lock:
+            if conflict:
+                self.guard.block(line)
+            else:
+                self.guard.unblock(self._guard_now())
+        if conflict and self.watch.check.named:
+            self.get_logger().error(line + ': applying 0 V until it is gone')
+        else:
+            self.get_logger().info(line + (': applying 0 V' if conflict
+                                           else ': commands accepted again'))
+        self._publish_status()
+
     def _publish_status(self) -> None:
         """``~/status``: state, deadline accounting and counters (pmsm_daq_bridge.ros_status)."""
         with self._lock:
@@ -414,12 +433,15 @@ class SimPlantNode(Node):
                         'commands_clamped': c.clamped, 'commands_rejected': c.rejected,
                         'watchdog_events': c.stale_events, 'watchdog_zero': self.guard.stale,
                         'lockstep_holds': self.hold_timeouts, 'load_rejected': self.load_rejected,
-                        'applied_voltage': self.applied}
+                        'applied_voltage': self.applied,
+                        'foreign_commanders': self.watch.check.status(),
+                        'commander_conflicts': self.watch.check.conflicts}
             if self.deadlines is not None and self.deadlines.running:
                 counters['schedule_origin_unix_ns'] = (
                     self.deadlines.t0 + time.time_ns() - time.monotonic_ns())
         missed = stats.missed if stats is not None else 0
-        level = WARN if missed > self._missed_reported or self.guard.stale else OK
+        level = (WARN if missed > self._missed_reported or self.guard.stale
+                 or self.guard.blocked is not None else OK)
         self._missed_reported = missed
         if not self.context.ok():
             return

@@ -47,3 +47,22 @@ def test_safe_voltage_inside_range():
 def test_bad_construction(args):
     with pytest.raises(ValueError):
         CommandGuard(*args)
+
+
+def test_block_holds_safe_and_needs_a_new_command():
+    g = CommandGuard(0.0, 5.0, 0.1)
+    g.submit(3.0, 0.0)
+    assert g.output(0.01) == (3.0, None)
+    g.block('foreign publisher /x/rogue')
+    g.submit(4.0, 0.02)                  # whoever sent it, the output stays safe
+    assert g.output(0.03) == (0.0, None)
+    assert g.counters.blocked_events == 1
+    g.block('still')                     # a block that goes on is one event
+    assert g.counters.blocked_events == 1
+    g.unblock(0.04)
+    assert g.blocked is None
+    assert g.output(0.05) == (0.0, None)  # the 4 V of the block is not applied
+    g.submit(2.0, 0.06)
+    assert g.output(0.07) == (2.0, None)
+    g.unblock(0.08)                      # not blocked: nothing changes
+    assert g.output(0.09) == (2.0, None)
