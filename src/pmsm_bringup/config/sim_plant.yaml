@@ -14,6 +14,8 @@
     load_gain: -1.0                     # V per N m; -1 = derived (0.7073, doc/plant.md)
     noise_std: 0.0                      # speed-V
     seed: 0
+    # the I/O delay (io_delay, io_jitter) is the drive profile's timing; its jitter's seed:
+    io_seed: 0
     command_timeout: 0.1                # s (sample time in lockstep)
     hold_timeout: 1.0                   # s of wall time, lockstep only
     wait_for_peers: true

@@ -8,7 +8,10 @@ sources: ``data/physical_drive.yaml``; motor and gear: paper Table 3 via
 second order nor linear. One loop period ``ts`` (the DAQ's, 1 kHz) is ``n = ts / dt`` inner
 periods ``dt`` (16 kHz); in inner period ``j``::
 
-    DAQ command  u = DAC(u_cmd)                  held over the loop period (ZOH)
+    DAQ command  u = DAC(u_cmd)                  held over the loop period (ZOH); with an I/O
+                                                 delay the command switches at the first
+                                                 inner period starting at or after its
+                                                 arrival (pmsm_daq_bridge.io_delay)
     every m-th inner period (speed loop, T_w = m dt):
         w*   <- a_sp w* + (1 - a_sp) k_sp u      analog setpoint: scaling, first-order filter
         e     = w* - w_n
@@ -61,6 +64,7 @@ from pmsm_daq_bridge.daq_profile import (
     dac,
     dac_scalar,
 )
+from pmsm_daq_bridge.io_delay import IoTiming, schedule, switch_index
 from pmsm_daq_bridge.plant import PlantRun, measured_run
 
 __all__ = ['PhysicalDrive', 'PhysicalPlant', 'load_physical_drive', 'small_signal_tf',
@@ -424,6 +428,43 @@ def simulate_kernel(x, u, tl, p, y):
 
 
 @njit
+def advance_switch_kernel(x, u0, sw_j, sw_v, cnt, tl, p):
+    """One loop period of ``B`` plants whose input switches within it: ``u0`` (B,) in effect
+    at the start, then ``sw_v[b, s]`` from inner period ``sw_j[b, s]`` on (``cnt[b]``
+    switches, in order); ``x`` (B, nx) advanced in place."""
+    nin = int(p[P_NIN])
+    for b in range(x.shape[0]):
+        xb = x[b]
+        u = u0[b]
+        s = 0
+        c = cnt[b]
+        for j in range(nin):
+            while s < c and sw_j[b, s] <= j:
+                u = sw_v[b, s]
+                s += 1
+            _inner(xb, u, tl[b], p)
+
+
+@njit
+def simulate_switch_kernel(x, u0, sw_j, sw_v, cnt, tl, p, y):
+    """:func:`simulate_kernel` through the delay line: per period ``k`` the input ``u0[b, k]``,
+    then ``sw_v[b, k, s]`` from inner period ``sw_j[b, k, s]`` on (``cnt[b, k]`` switches)."""
+    nin = int(p[P_NIN])
+    for b in range(x.shape[0]):
+        xb = x[b]
+        for k in range(u0.shape[1]):
+            y[b, k] = xb[VAO]
+            u = u0[b, k]
+            s = 0
+            c = cnt[b, k]
+            for j in range(nin):
+                while s < c and sw_j[b, k, s] <= j:
+                    u = sw_v[b, k, s]
+                    s += 1
+                _inner(xb, u, tl[b, k], p)
+
+
+@njit
 def motor_kernel(x, v, tl, p, out):
     """The motor alone (no drive): ``x = (i_d, i_q, w)`` under dq voltages ``v`` (N, 2) and
     load ``tl`` (N,), one inner period each; ``out`` (N, 3) the state after each period."""
@@ -555,6 +596,10 @@ class PhysicalPlant:
         Converters (None: ideal, no clamp).
     max_speed : float > 0 [rad/s], optional
         Clamp of the reported speed (default the ADC range).
+    io_delay, io_jitter : float >= 0 [s]
+        I/O delay of the commands and its spread (:mod:`pmsm_daq_bridge.io_delay`): the drive
+        sees a command from the first inner period that starts at or after its arrival.
+        Default 0: the plain zero-order hold, bit for bit.
 
     The plant holds no state; noise is drawn from a caller-owned generator, one ``(B,)`` draw
     per sample, as in :class:`~pmsm_daq_bridge.plant.Plant`. ``load_gain`` is kept for the
@@ -565,7 +610,8 @@ class PhysicalPlant:
 
     def __init__(self, drive: PhysicalDrive | None = None, ts: float = DRIVE.ts, *,
                  speed_per_volt: float = DRIVE.speed_per_volt, noise_std: float = 0.0,
-                 profile: DaqProfile | None = CONVERTERS, max_speed: float | None = None) -> None:
+                 profile: DaqProfile | None = CONVERTERS, max_speed: float | None = None,
+                 io_delay: float = 0.0, io_jitter: float = 0.0) -> None:
         if not (math.isfinite(speed_per_volt) and speed_per_volt > 0):
             raise ValueError(f'speed_per_volt must be > 0, got {speed_per_volt!r}')
         if not (math.isfinite(noise_std) and noise_std >= 0):
@@ -583,6 +629,7 @@ class PhysicalPlant:
         if not max_speed > 0:
             raise ValueError(f'max_speed must be > 0, got {max_speed!r}')
         self.max_speed = float(max_speed)
+        self.io = IoTiming(self._ts, io_delay, io_jitter)
         self._one_u = np.zeros(1)
         self._one_l = np.zeros(1)
         self._buf = np.zeros((1, NX))
@@ -642,6 +689,9 @@ class PhysicalPlant:
         x = np.asarray(x, dtype=float)
         u = np.broadcast_to(np.asarray(u, dtype=float), (x.shape[0],))
         applied, clamped = self.command(u)
+        if self.io.active:
+            raise ValueError('step() has no command history: with io_delay use simulate() '
+                             'or advance_delayed_scalar()')
         speed, _ = self.measure(x, None, rng)
         return speed, self.advance(x, applied, load), applied, clamped
 
@@ -668,9 +718,30 @@ class PhysicalPlant:
         advance_kernel(buf, self._one_u, self._one_l, self.params)
         return buf[0].tolist()
 
-    def simulate(self, u, load=None, x0=None, rng: np.random.Generator | None = None) -> PlantRun:
-        """Simulate ``N`` samples of ``B`` plants (as :meth:`Plant.simulate`); ``speed_volts``
-        is the drive's analog speed output before noise and ADC."""
+    def advance_delayed_scalar(self, x, start: float, switches: list[tuple[float, float]],
+                               load: float):
+        """One loop period of one plant through the I/O delay (as
+        :meth:`Plant.advance_delayed_scalar`): returns ``(x_next, u_in)``."""
+        dt = self.drive.dt
+        c = len(switches)
+        sw_j = np.empty((1, max(c, 1)), dtype=np.int64)
+        sw_v = np.empty((1, max(c, 1)))
+        for i, (tau, v) in enumerate(switches):
+            sw_j[0, i] = switch_index(tau, dt)
+            sw_v[0, i] = v
+        buf = self._buf
+        buf[0, :] = x
+        self._one_u[0], self._one_l[0] = start, load
+        advance_switch_kernel(buf, self._one_u, sw_j, sw_v, np.array([c], dtype=np.int64),
+                              self._one_l, self.params)
+        end = switches[-1][1] if switches else start
+        return buf[0].tolist(), (float(end), float(load))
+
+    def simulate(self, u, load=None, x0=None, rng: np.random.Generator | None = None,
+                 io_rng: np.random.Generator | None = None) -> PlantRun:
+        """Simulate ``N`` samples of ``B`` plants (as :meth:`Plant.simulate`, through the I/O
+        delay if any); ``speed_volts`` is the drive's analog speed output before noise and
+        ADC."""
         u = np.asarray(u, dtype=float)
         squeeze = u.ndim == 1
         u2 = np.atleast_2d(u)
@@ -683,5 +754,12 @@ class PhysicalPlant:
             raise ValueError(f'x0 must have shape {(b, NX)}, got {x.shape}')
         applied, clamped = self.command(u2)
         y = np.empty_like(u2)
-        simulate_kernel(x, np.ascontiguousarray(applied), load2, self.params, y)
+        if self.io.active:
+            sch = schedule(self.io, applied, io_rng)
+            sw_j = np.ascontiguousarray(switch_index(sch.tau, self.drive.dt))
+            simulate_switch_kernel(x, np.ascontiguousarray(sch.start), sw_j,
+                                   np.ascontiguousarray(sch.value), sch.count,
+                                   np.ascontiguousarray(load2), self.params, y)
+        else:
+            simulate_kernel(x, np.ascontiguousarray(applied), load2, self.params, y)
         return measured_run(self, y, applied, clamped, x, rng, squeeze)

@@ -16,6 +16,20 @@ u_eff[n]``). One sample of the plant, for a batch of ``B`` plants with state ``x
     omega   = clip(v_meas * speed_per_volt, -max_speed, max_speed)     [rad/s]
     x       = Ad x + Bd u_eff
 
+With an I/O delay (``io_delay``, ``io_jitter``: :mod:`pmsm_daq_bridge.io_delay`) the command
+of sample ``n`` reaches the input at ``t_n + d_n``, so within a period the input switches from
+the command in effect to the new one at the offset ``tau`` of its arrival. The zero-order hold
+splits there: with ``Gamma(s) = int_0^s e^{A r} dr B`` and ``Ad(s) = e^{A s}``, the state
+moves over ``tau`` under the old input and over ``ts - tau`` under the new one::
+
+    x = Ad x + B_old u_old + B_new u_new,   B_old = Ad(ts - tau) Gamma(tau),
+                                            B_new = Gamma(ts - tau)
+
+Without jitter ``tau`` is the same every period and both are discretized once; with jitter
+each switch costs one ``Gamma(ts - tau)`` (``x = Ad x + Bd u_start + sum_i Gamma(ts - tau_i)
+(u_i - u_{i-1})``, the same update written per switch). The load is not delayed (it acts on
+the shaft), and ``Dd`` multiplies the input in effect just before the sample instant.
+
 Load gain ``g_L`` [V per N m] (derivation, Table 3 of the paper). Motor and gear unit referred
 to the motor shaft have viscous damping ``B = B_m + B_g / N^2 = 3.5e-4 + 509 / 105.28^2 =
 0.04627 N m s/rad``. A steady load torque ``T_L`` lowers the shaft speed by ``T_L / B``
@@ -38,11 +52,13 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 import scipy.signal
 from pmsm_common.drive import DRIVE, load_gain
-from pmsm_identification.lti import DiscreteModel, discretize
+from pmsm_identification.lti import DiscreteModel, discretize, tf_to_ss
 
 from pmsm_daq_bridge.daq_profile import CONVERTERS, IDEAL, DaqProfile, adc, dac
+from pmsm_daq_bridge.io_delay import IoTiming, schedule
 
 __all__ = ['Plant', 'PlantRun', 'derived_load_gain']
 
@@ -135,6 +151,9 @@ class Plant:
     max_speed : float > 0 [rad/s], optional
         Clamp of the reported speed (default ``ai_max * speed_per_volt`` of the profile, or
         none without a profile).
+    io_delay, io_jitter : float >= 0 [s]
+        I/O delay of the commands and its uniform spread (``io_jitter <= io_delay``; see the
+        module docstring). Default 0: the plain zero-order hold, bit for bit.
 
     The plant holds no state: ``x`` goes in and comes out (``lfilter``-with-``zi`` style).
     Noise is drawn from a caller-owned ``numpy.random.Generator``, one ``(B,)`` draw per
@@ -147,7 +166,8 @@ class Plant:
     def __init__(self, num=DRIVE.model.num, den=DRIVE.model.den, ts: float = DRIVE.ts, *,
                  speed_per_volt: float = DRIVE.speed_per_volt, load_gain: float | None = None,
                  noise_std: float = 0.0, profile: DaqProfile | None = CONVERTERS,
-                 max_speed: float | None = None) -> None:
+                 max_speed: float | None = None, io_delay: float = 0.0,
+                 io_jitter: float = 0.0) -> None:
         if not (math.isfinite(speed_per_volt) and speed_per_volt > 0):
             raise ValueError(f'speed_per_volt must be > 0, got {speed_per_volt!r}')
         if not (math.isfinite(noise_std) and noise_std >= 0):
@@ -170,11 +190,35 @@ class Plant:
         if not max_speed > 0:
             raise ValueError(f'max_speed must be > 0, got {max_speed!r}')
         self.max_speed = float(max_speed)
+        self.io = IoTiming(self.model.ts, io_delay, io_jitter)
+        if self.io.active:
+            # the continuous realization discretize() used (same state coordinates)
+            a, b, _, _ = tf_to_ss(num, den)
+            n = a.shape[0]
+            self._aug = np.zeros((n + 1, n + 1))
+            self._aug[:n, :n] = a
+            self._aug[:n, n] = b[:, 0]
+            f = self.io.frac
+            if f == 0.0:        # whole periods: the switch is at the period's start
+                self._b_old, self._b_new = np.zeros(n), self.model.bd.copy()
+            else:
+                e_new = scipy.linalg.expm(self._aug * (self.model.ts - f))
+                self._b_new = e_new[:n, n].copy()
+                self._b_old = e_new[:n, :n] @ self.gamma(f)
 
     @property
     def ts(self) -> float:
         """Sampling period [s]."""
         return self.model.ts
+
+    def gamma(self, s):
+        """``Gamma(s) = int_0^s e^{A r} dr B`` [state per V] for ``s`` [s] (scalar: (nx,);
+        array (...): (..., nx)), from the augmented matrix exponential (one per value)."""
+        n = self.nx
+        if np.ndim(s) == 0:
+            return scipy.linalg.expm(self._aug * float(s))[:n, n].copy()
+        s = np.asarray(s, dtype=float)
+        return scipy.linalg.expm(self._aug * s[..., None, None])[..., :n, n]
 
     @property
     def nx(self) -> int:
@@ -222,7 +266,8 @@ class Plant:
         return _advance(x, self.model.ad, self.model.bd, np.asarray(u_eff, dtype=float))
 
     def step(self, x: np.ndarray, u, load=0.0, rng: np.random.Generator | None = None):
-        """One sample ``n``: command ``u[n]`` (B,) [V] held over ``[n ts, (n+1) ts)``.
+        """One sample ``n``: command ``u[n]`` (B,) [V] held over ``[n ts, (n+1) ts)`` (no I/O
+        delay: a delayed plant needs the commands' history, :meth:`simulate` or the node).
 
         Returns
         -------
@@ -231,6 +276,9 @@ class Plant:
         applied : ndarray (B,) [V]       DAC output
         clamped : ndarray (B,) of bool
         """
+        if self.io.active:
+            raise ValueError('step() has no command history: with io_delay use simulate() '
+                             'or advance_delayed_scalar()')
         x = np.asarray(x, dtype=float)
         u = np.broadcast_to(np.asarray(u, dtype=float), (x.shape[0],))
         applied, clamped = self.command(u)
@@ -305,8 +353,48 @@ class Plant:
             out.append(v + u_eff * bd[i])
         return out
 
-    def simulate(self, u, load=None, x0=None, rng: np.random.Generator | None = None) -> PlantRun:
-        """Simulate ``N`` samples of ``B`` plants.
+    def _delay_constants(self):
+        c = getattr(self, '_dc', None)
+        if c is None:
+            c = self._dc = (self._b_old.tolist(), self._b_new.tolist())
+        return c
+
+    def advance_delayed_scalar(self, x: list[float], start: float,
+                               switches: list[tuple[float, float]],
+                               load: float) -> tuple[list[float], float]:
+        """One period of one plant through the I/O delay: DAC outputs ``start`` [V] in effect
+        at the period's start and ``switches`` ``[(tau [s], applied [V]), ...]`` (a
+        :class:`~pmsm_daq_bridge.io_delay.CommandDelay` period), load ``load`` [N m].
+
+        Returns the next state and the input in effect at the period's end (what
+        :meth:`measure_scalar` takes for the next sample)."""
+        _, ad, bd, _, _, _, _, _ = self._scalar_constants()
+        gl = self.load_gain * load
+        u0 = start - gl
+        nx = len(ad)
+        if self.io.jitter == 0.0 and switches:
+            # one switch, at the fixed offset: the two discretizations over f and ts - f
+            b_old, b_new = self._delay_constants()
+            v = switches[0][1] - gl
+            out = []
+            for i, row in enumerate(ad):
+                s = x[0] * row[0]
+                for j in range(1, nx):
+                    s = s + x[j] * row[j]
+                out.append(s + u0 * b_old[i] + v * b_new[i])
+            return out, v
+        out = self.advance_scalar(x, u0)
+        prev, ts = start, self.ts
+        for tau, v in switches:
+            g = self.gamma(ts - tau)
+            dv = v - prev
+            out = [out[i] + float(g[i]) * dv for i in range(nx)]
+            prev = v
+        return out, prev - gl
+
+    def simulate(self, u, load=None, x0=None, rng: np.random.Generator | None = None,
+                 io_rng: np.random.Generator | None = None) -> PlantRun:
+        """Simulate ``N`` samples of ``B`` plants (through the I/O delay, if any).
 
         Parameters
         ----------
@@ -317,6 +405,9 @@ class Plant:
             Initial state (at rest by default).
         rng : numpy.random.Generator, optional
             Needed when ``noise_std > 0``.
+        io_rng : numpy.random.Generator, optional
+            The I/O jitter's draws, needed when ``io_jitter > 0`` (one ``(B,)`` draw per
+            sample, as the node draws them).
         """
         u = np.asarray(u, dtype=float)
         squeeze = u.ndim == 1
@@ -332,8 +423,40 @@ class Plant:
         u_eff = self.effective_input(applied, load2)
         cd, dd, ad, bd = self.model.cd, self.model.dd, self.model.ad, self.model.bd
         y = np.empty_like(u2)
+        if self.io.active:
+            x = self._simulate_delayed(x, applied, load2, io_rng, y)
+            return measured_run(self, y, applied, clamped, x, rng, squeeze)
         for k in range(n):
             uk = u_eff[:, k]
             y[:, k] = _dot(x, cd) + dd * uk
             x = _advance(x, ad, bd, uk)
         return measured_run(self, y, applied, clamped, x, rng, squeeze)
+
+    def _simulate_delayed(self, x, applied, load, io_rng, y) -> np.ndarray:
+        """The loop of :meth:`simulate` through the delay line (``y`` filled in place); the
+        same operations in the same order as :meth:`advance_delayed_scalar`."""
+        sch = schedule(self.io, applied, io_rng)
+        cd, dd, ad, bd = self.model.cd, self.model.dd, self.model.ad, self.model.bd
+        gl = self.load_gain * load
+        start = sch.start - gl
+        ts = self.ts
+        fixed = self.io.jitter == 0.0
+        for k in range(applied.shape[1]):
+            u0 = start[:, k]
+            y[:, k] = _dot(x, cd) + dd * u0
+            if fixed and sch.count[0, k]:
+                v = sch.value[:, k, 0] - gl[:, k]
+                out = np.empty_like(x)
+                for i in range(ad.shape[0]):
+                    out[:, i] = _dot(x, ad[i]) + u0 * self._b_old[i] + v * self._b_new[i]
+                x = out
+                continue
+            x = _advance(x, ad, bd, u0)
+            if not fixed:
+                prev = sch.start[:, k]
+                for s in range(int(sch.count[:, k].max(initial=0))):
+                    g = self.gamma(ts - sch.tau[:, k, s])           # (B, nx)
+                    v = sch.value[:, k, s]
+                    x = x + g * (v - prev)[:, None]
+                    prev = v
+        return x

@@ -19,6 +19,14 @@ model with the load referred to its input::
 
     x[n+1] = Ad x[n] + Bd (DAC(u[n]) - g_L T_L[n]),    speed[n] = ADC(Cd x[n] + noise) spv
 
+With an I/O delay (``io_delay`` [s], ``io_jitter`` [s], defaults: the drive profile's
+``timing``) the command answering sample ``n`` reaches the model's input at ``n Ts + d_n``,
+``d_n = io_delay + io_jitter (2 r_n - 1)`` with ``r_n`` uniform from a generator seeded with
+``io_seed`` (one draw per period, in sample order): within the period the input switches from
+the command in effect to the new one at that offset (``pmsm_daq_bridge.io_delay``; a delay
+beyond a period shifts by whole periods plus the fraction). ``~/applied_voltage`` is the
+command as written (after the DAC); it acts from its arrival on.
+
 ``model: physical`` (``pmsm_daq_bridge.physical``) is the PMSM with the drive's current and
 speed loops, friction, the load torque on the shaft and the analog speed output, parameters
 from ``physical_drive`` (a YAML path; '' = the packaged ``physical_drive.yaml``); ``num``,
@@ -29,7 +37,8 @@ Clocks (parameter ``clock``, fixed at start):
 * ``wall``: sample ``n`` is published at the ``n``-th deadline ``t0 + n Ts`` (an rclpy timer,
   or with ``wall_loop: thread`` a thread sleeping to absolute monotonic deadlines); the
   command applied over the next period is the last one received before that deadline (a late
-  answer acts one period later, as on the real drive). The stamp is the system time when the
+  answer acts one period later, as on the real drive; the modelled I/O delay comes on top of
+  that). The stamp is the system time when the
   sample is taken. Every period is accounted against the nominal schedule (the timer's phase,
   or the thread's deadlines; pmsm_common.deadline): on time, late (the sample taken more than
   ``late_tolerance`` of a period after its deadline), overrun (the period's work ended after
@@ -83,6 +92,7 @@ from std_srvs.srv import Trigger
 
 from pmsm_daq_bridge.command_guard import CLAMPED, REJECTED, CommandGuard
 from pmsm_daq_bridge.daq_profile import CONVERTERS
+from pmsm_daq_bridge.io_delay import CommandDelay
 from pmsm_daq_bridge.physical import PhysicalPlant, load_physical_drive
 from pmsm_daq_bridge.plant import Plant, derived_load_gain
 from pmsm_daq_bridge.ros_status import OK, STATUS_QOS, WARN, status_message
@@ -107,6 +117,8 @@ def _load_gain_check(v: float) -> str | None:
 def _limits_check(v) -> str | None:
     if not v['u_min'] < v['u_max']:
         return f"u_min ({v['u_min']}) must be < u_max ({v['u_max']})"
+    if v['io_jitter'] > v['io_delay']:
+        return f"io_jitter ({v['io_jitter']:g} s) must not exceed io_delay ({v['io_delay']:g} s)"
     return None
 
 
@@ -136,6 +148,11 @@ PARAMS = ParamSet([
           'model and Table 3', -1.0, 100.0, check=_load_gain_check),
     Param('noise_std', 0.0, 'measurement noise std [speed-V]', 0.0, 1.0),
     Param('seed', 0, 'noise seed', 0, 2**31 - 1, read_only=True),
+    Param('io_delay', DRIVE.timing.io_delay_s, 'I/O delay: sample to its command at the '
+          "model's input [s] (the drive profile's)", 0.0, 1.0, read_only=True),
+    Param('io_jitter', DRIVE.timing.io_jitter_s, 'uniform spread (half-width) of the I/O '
+          "delay [s], <= io_delay (the drive profile's)", 0.0, 1.0, read_only=True),
+    Param('io_seed', 0, 'seed of the I/O jitter', 0, 2**31 - 1, read_only=True),
     Param('command_timeout', 0.1, 'watchdog: no command for this long -> 0 V [s] (sample '
           'time in lockstep)', 1e-3, 60.0),
     Param('hold_timeout', 1.0, 'lockstep: wall time to wait for the answer before applying '
@@ -195,13 +212,18 @@ class SimPlantNode(Node):
             self.plant = PhysicalPlant(load_physical_drive(p['physical_drive'] or None),
                                        self.ts, speed_per_volt=p['speed_per_volt'],
                                        noise_std=p['noise_std'], profile=profile,
-                                       max_speed=p['max_speed'])
+                                       max_speed=p['max_speed'], io_delay=p['io_delay'],
+                                       io_jitter=p['io_jitter'])
         else:
             self.plant = Plant(num, den, self.ts, speed_per_volt=p['speed_per_volt'],
                                load_gain=None if lg < 0 else lg, noise_std=p['noise_std'],
-                               profile=profile, max_speed=p['max_speed'])
+                               profile=profile, max_speed=p['max_speed'],
+                               io_delay=p['io_delay'], io_jitter=p['io_jitter'])
         self.guard = CommandGuard(p['u_min'], p['u_max'], p['command_timeout'])
         self.rng = np.random.default_rng(p['seed'])
+        # the commands on their way to the model's input (None: the plain zero-order hold)
+        self.delay_line = (CommandDelay(self.plant.io, np.random.default_rng(p['io_seed']))
+                           if self.plant.io.active else None)
         self.hold_timeout = p['hold_timeout']
         self.wait_for_peers = p['wait_for_peers']
         self.paused = p['paused']
@@ -247,7 +269,8 @@ class SimPlantNode(Node):
         self.get_logger().info(
             f'sim_plant: clock={self.clock_mode} rate={self.rate_hz:g} Hz {g.describe()} '
             f'u=[{self.guard.u_min:g}, {self.guard.u_max:g}] V '
-            f'speed_per_volt={g.speed_per_volt:.6g} rad/s/V noise_std={g.noise_std:g} V')
+            f'speed_per_volt={g.speed_per_volt:.6g} rad/s/V noise_std={g.noise_std:g} V '
+            + (g.io.describe() if g.io.active else 'no I/O delay'))
         if self.clock_mode == 'lockstep':
             self._t0_wall = time.monotonic()
             self.guard.reset(0.0)
@@ -345,6 +368,8 @@ class SimPlantNode(Node):
             self.applied = 0.0
             self.u_eff = 0.0
             self.awaiting = False
+            if self.delay_line is not None:
+                self.delay_line.reset(0.0)
             self.guard.reset(self._guard_now())
             self._publish_applied(0.0)
             if self.clock_mode == 'wall':
@@ -367,8 +392,13 @@ class SimPlantNode(Node):
         elif event == 'resumed':
             self.get_logger().info('voltage_command resumed')
         self.applied, _ = self.plant.command_scalar(u)
-        self.u_eff = self.plant.input_scalar(self.applied, self.load)
-        self.x = self.plant.advance_scalar(self.x, self.u_eff)
+        if self.delay_line is None:
+            self.u_eff = self.plant.input_scalar(self.applied, self.load)
+            self.x = self.plant.advance_scalar(self.x, self.u_eff)
+        else:
+            start, switches = self.delay_line.period(self.applied)
+            self.x, self.u_eff = self.plant.advance_delayed_scalar(self.x, start, switches,
+                                                                   self.load)
         self.k += 1
         self._publish_applied(self.applied)
 
@@ -414,7 +444,8 @@ class SimPlantNode(Node):
                         'commands_clamped': c.clamped, 'commands_rejected': c.rejected,
                         'watchdog_events': c.stale_events, 'watchdog_zero': self.guard.stale,
                         'lockstep_holds': self.hold_timeouts, 'load_rejected': self.load_rejected,
-                        'applied_voltage': self.applied}
+                        'applied_voltage': self.applied, 'io_delay_s': self.plant.io.delay,
+                        'io_jitter_s': self.plant.io.jitter}
             if self.deadlines is not None and self.deadlines.running:
                 counters['schedule_origin_unix_ns'] = (
                     self.deadlines.t0 + time.time_ns() - time.monotonic_ns())

@@ -278,3 +278,60 @@ def numbers(msg) -> dict:
         except ValueError:
             pass
     return out
+
+
+def _answer(m) -> float:
+    """A deterministic controller: a step at sample 10 (from the stamp, 100 Hz)."""
+    return 2.0 if stamp_ns(m) >= 100_000_000 else 0.5
+
+
+@pytest.mark.parametrize('model', ['lti', 'physical'])
+def test_lockstep_io_delay_and_jitter_are_deterministic(ros, probe_factory, model):
+    """Three lockstep plants at the USB-6008's timing (100 Hz, 2 ms +- 1 ms): the same io_seed
+    gives the same samples, bit for bit, and the core's simulate gives them too; another seed
+    gives others."""
+    from pmsm_daq_bridge.physical import PhysicalPlant
+
+    n = 120
+    io = {'rate_hz': 100.0, 'io_delay': 0.002, 'io_jitter': 0.001}
+    runs = {}
+    for ns, seed in (('/a', 7), ('/b', 7), ('/c', 8)):
+        over = [Parameter(k, value=v) for k, v in
+                {'clock': 'lockstep', 'model': model, 'pause_at': n * 0.01, 'io_seed': seed,
+                 **io}.items()]
+        plant = ros.add(SimPlantNode(context=ros.context, namespace=ns,
+                                     parameter_overrides=over))
+        assert plant.delay_line is not None
+        runs[ns] = (plant, probe_factory('sim_plant', ns=ns, answer=_answer))
+    assert ros.spin_until(lambda: all(p.get_parameter('paused').value
+                                      for p, _ in runs.values()), 60.0)
+    speeds = {ns: np.array([m.velocity[0] for m in probe.samples])
+              for ns, (_, probe) in runs.items()}
+    for plant, probe in runs.values():
+        assert len(probe.samples) == n and plant.hold_timeouts == 0
+    np.testing.assert_array_equal(speeds['/a'], speeds['/b'])
+    assert not np.array_equal(speeds['/a'], speeds['/c'])
+    u = np.array([_answer(m) for m in runs['/a'][1].samples])
+    core = (PhysicalPlant(ts=0.01, io_delay=0.002, io_jitter=0.001) if model == 'physical'
+            else Plant(ts=0.01, io_delay=0.002, io_jitter=0.001))
+    ref = core.simulate(u, io_rng=np.random.default_rng(7)).speed
+    np.testing.assert_array_equal(speeds['/a'], ref)
+    # the delay is there: the plain plant answers the same commands otherwise
+    plain = (PhysicalPlant(ts=0.01) if model == 'physical' else Plant(ts=0.01)).simulate(u)
+    assert not np.array_equal(speeds['/a'], plain.speed)
+
+
+def test_io_delay_zero_is_todays_lockstep_plant(ros, probe_factory):
+    plant = make(ros, clock='lockstep', io_delay=0.0, io_jitter=0.0, pause_at=0.3)
+    assert plant.delay_line is None
+    probe = probe_factory('sim_plant', answer=lambda m: 1.0)
+    assert ros.spin_until(lambda: plant.get_parameter('paused').value, 15.0)
+    speeds = np.array([m.velocity[0] for m in probe.samples])
+    np.testing.assert_array_equal(speeds, _lockstep_reference(len(speeds), 1.0))
+
+
+def test_io_jitter_beyond_the_delay_is_refused(ros):
+    from pmsm_common.params import ParamError
+
+    with pytest.raises(ParamError, match='io_jitter'):
+        make(ros, io_delay=0.001, io_jitter=0.002)
