@@ -27,7 +27,10 @@ moves over ``tau`` under the old input and over ``ts - tau`` under the new one::
 
 Without jitter ``tau`` is the same every period and both are discretized once; with jitter
 each switch costs one ``Gamma(ts - tau)`` (``x = Ad x + Bd u_start + sum_i Gamma(ts - tau_i)
-(u_i - u_{i-1})``, the same update written per switch). The load is not delayed (it acts on
+(u_i - u_{i-1})``, the same update written per switch), evaluated in the modal form of ``A``
+(a few complex exponentials; a matrix exponential when ``A`` is not diagonalizable) on
+floats, row by row in :meth:`Plant.simulate` too, so the node and ``simulate`` agree bit for
+bit. The load is not delayed (it acts on
 the shaft), and ``Dd`` multiplies the input in effect just before the sample instant.
 
 Load gain ``g_L`` [V per N m] (derivation, Table 3 of the paper). Motor and gear unit referred
@@ -47,6 +50,7 @@ experiments can support, since its Table 1 model lumps drive, motor and load.
 
 from __future__ import annotations
 
+import cmath
 import math
 import warnings
 from dataclasses import dataclass
@@ -61,6 +65,45 @@ from pmsm_daq_bridge.daq_profile import CONVERTERS, IDEAL, DaqProfile, adc, dac
 from pmsm_daq_bridge.io_delay import IoTiming, schedule
 
 __all__ = ['Plant', 'PlantRun', 'derived_load_gain']
+
+_SERIES = 1e-5      # |lambda s| below which (e^z - 1)/lambda is summed as a series
+
+
+class _ModalGamma:
+    """``Gamma(s) = int_0^s e^{A r} dr B`` on Python floats for a diagonalizable ``A``::
+
+        Gamma(s) = sum_i v_i w_i (e^{lambda_i s} - 1) / lambda_i,   A = V diag(lambda) V^-1,
+                                                                   w = V^-1 B
+
+    (``s`` for a pole at the origin; a short series for ``|lambda s| < 1e-5``): a few complex
+    exponentials per call instead of a matrix exponential. ``None`` from :meth:`build` when
+    ``A`` is not safely diagonalizable (repeated poles, an ill-conditioned eigenbasis)."""
+
+    def __init__(self, lam, vw) -> None:
+        self.lam = [complex(v) for v in lam]
+        self.vw = [[complex(v) for v in row] for row in vw]
+
+    @classmethod
+    def build(cls, a: np.ndarray, b: np.ndarray) -> _ModalGamma | None:
+        lam, v = np.linalg.eig(a)
+        if not np.all(np.isfinite(lam)) or np.linalg.cond(v) > 1e6:
+            return None
+        w = np.linalg.solve(v, b.astype(complex))
+        return cls(lam, v * w[None, :])
+
+    def __call__(self, s: float) -> list[float]:
+        g = []
+        for lam in self.lam:
+            z = lam * s
+            g.append(s * (1.0 + z * (0.5 + z / 6.0)) if abs(z) < _SERIES
+                     else (cmath.exp(z) - 1.0) / lam)
+        out = []
+        for row in self.vw:
+            acc = row[0] * g[0]
+            for i in range(1, len(g)):
+                acc = acc + row[i] * g[i]
+            out.append(acc.real)
+        return out
 
 
 def derived_load_gain(num=DRIVE.model.num, den=DRIVE.model.den,
@@ -198,6 +241,7 @@ class Plant:
             self._aug = np.zeros((n + 1, n + 1))
             self._aug[:n, :n] = a
             self._aug[:n, n] = b[:, 0]
+            self._modal = _ModalGamma.build(a, b[:, 0])
             f = self.io.frac
             if f == 0.0:        # whole periods: the switch is at the period's start
                 self._b_old, self._b_new = np.zeros(n), self.model.bd.copy()
@@ -219,6 +263,13 @@ class Plant:
             return scipy.linalg.expm(self._aug * float(s))[:n, n].copy()
         s = np.asarray(s, dtype=float)
         return scipy.linalg.expm(self._aug * s[..., None, None])[..., :n, n]
+
+    def _gamma_floats(self, s: float) -> list[float]:
+        """:meth:`gamma` of one value as floats, the modal form when ``A`` allows it (what
+        a jittered switch costs per sample)."""
+        if self._modal is not None:
+            return self._modal(s)
+        return self.gamma(s).tolist()
 
     @property
     def nx(self) -> int:
@@ -386,9 +437,9 @@ class Plant:
         out = self.advance_scalar(x, u0)
         prev, ts = start, self.ts
         for tau, v in switches:
-            g = self.gamma(ts - tau)
+            g = self._gamma_floats(ts - tau)
             dv = v - prev
-            out = [out[i] + float(g[i]) * dv for i in range(nx)]
+            out = [out[i] + g[i] * dv for i in range(nx)]
             prev = v
         return out, prev - gl
 
@@ -453,10 +504,15 @@ class Plant:
                 continue
             x = _advance(x, ad, bd, u0)
             if not fixed:
-                prev = sch.start[:, k]
-                for s in range(int(sch.count[:, k].max(initial=0))):
-                    g = self.gamma(ts - sch.tau[:, k, s])           # (B, nx)
-                    v = sch.value[:, k, s]
-                    x = x + g * (v - prev)[:, None]
-                    prev = v
+                # one Gamma per switch, row by row on floats: the node's operations exactly
+                for r in np.flatnonzero(sch.count[:, k]):
+                    prev = float(sch.start[r, k])
+                    row = x[r].tolist()
+                    for s in range(int(sch.count[r, k])):
+                        g = self._gamma_floats(ts - float(sch.tau[r, k, s]))
+                        v = float(sch.value[r, k, s])
+                        dv = v - prev
+                        row = [row[i] + g[i] * dv for i in range(len(row))]
+                        prev = v
+                    x[r] = row
         return x

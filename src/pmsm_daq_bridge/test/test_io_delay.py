@@ -186,6 +186,21 @@ def test_lti_zero_delay_is_todays_plant_bit_for_bit():
     np.testing.assert_array_equal(a.x_final, b.x_final)
 
 
+@pytest.mark.parametrize('num, den', [(NUM, DEN), ((3.0, 50.0), (1.0, 30.0, 900.0, 4000.0)),
+                                      ((0.5, 2.0, 30.0), (1.0, 8.0, 40.0)),
+                                      ((5.0,), (1.0, 10.0, 0.0)), ((1.0,), (1.0, 2.0, 1.0))])
+def test_modal_gamma_is_the_matrix_exponential(num, den):
+    # the per-switch Gamma of a jittered plant: modal form (or the matrix exponential for a
+    # repeated pole) against the augmented matrix exponential, over the whole period
+    p = Plant(num, den, TS, load_gain=0.0, io_delay=0.002, io_jitter=0.001)
+    if den == (1.0, 2.0, 1.0):
+        assert p._modal is None
+    for s in (0.0, 1e-9, 1e-4, 0.003, 0.00999):
+        ref = p.gamma(s)
+        np.testing.assert_allclose(p._gamma_floats(s), ref, rtol=0,
+                                   atol=1e-11 * np.max(np.abs(p.gamma(TS))))
+
+
 def test_lti_gamma_is_the_models_discretization():
     p = Plant(NUM, DEN, TS, io_delay=0.002)
     np.testing.assert_allclose(p.gamma(TS), p.model.bd, rtol=1e-12)
