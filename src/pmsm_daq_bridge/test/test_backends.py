@@ -131,3 +131,93 @@ def test_nidaqmx_backend_against_a_stand_in_driver(monkeypatch):
     assert ao.written[-1] == 0.0 and ai.closed and ao.closed
     with pytest.raises(BackendUnavailable, match="'Dev7' not found"):
         NidaqmxBackend(device='Dev7').open()
+
+
+class _ClockedTask(_FakeTask):
+    """A stand-in AI task with a sample clock: records the timing, serves queued blocks."""
+
+    def __init__(self):
+        super().__init__()
+        self.timing_cfg, self.started, self.blocks, self.read_args = None, False, [], []
+        outer = self
+
+        class _Timing:
+            def cfg_samp_clk_timing(self, rate, sample_mode, samps_per_chan):
+                outer.timing_cfg = (rate, sample_mode, samps_per_chan)
+
+        class _Stream:
+            @property
+            def avail_samp_per_chan(self):
+                return len(outer.blocks[0]) if outer.blocks else 0
+
+        self.timing, self.in_stream = _Timing(), _Stream()
+
+    def start(self):
+        self.started = True
+
+    def read(self, number_of_samples_per_channel=None, timeout=None):
+        self.read_args.append((number_of_samples_per_channel, timeout))
+        if number_of_samples_per_channel is None or self.fail:
+            return super().read()
+        if not self.blocks:
+            return [0.5]                       # the one sample waited for
+        return self.blocks.pop(0)
+
+
+def test_nidaqmx_backend_clocked_ai_mean(monkeypatch):
+    import nidaqmx
+    import nidaqmx.system
+    from nidaqmx.constants import READ_ALL_AVAILABLE, AcquisitionType
+
+    class _Dev:
+        name = 'Dev1'
+
+    class _Sys:
+        devices = [_Dev()]
+
+    monkeypatch.setattr(nidaqmx.system.System, 'local', staticmethod(lambda: _Sys()))
+    monkeypatch.setattr(nidaqmx, 'Task', _ClockedTask)
+    _FakeTask.instances.clear()
+    b = NidaqmxBackend(device='Dev1', rate_hz=100.0, ai_oversample=10)
+    b.open()
+    ai, ao = _FakeTask.instances
+    # a continuous hardware-timed task at 10 samples per period, two seconds of buffer
+    assert ai.timing_cfg == (1000.0, AcquisitionType.CONTINUOUS, 2000) and ai.started
+    assert ao.timing_cfg is None and not ao.started        # the AO stays on demand
+    # all available samples are read; the mean is over the last period's 10
+    ai.blocks.append([9.0] * 5 + [float(i) for i in range(10)])
+    assert b.read_speed_volts() == pytest.approx(4.5) and b.ai_samples == 10
+    assert ai.read_args[-1] == (READ_ALL_AVAILABLE, 0.0)
+    # a short block (the loop came early): the mean of what arrived
+    ai.blocks.append([1.0, 2.0, 3.0])
+    assert b.read_speed_volts() == pytest.approx(2.0) and b.ai_samples == 3
+    # nothing new: wait (at most two periods) for one sample
+    assert b.read_speed_volts() == 0.5 and b.ai_waits == 1
+    assert ai.read_args[-1] == (1, pytest.approx(0.02))
+    ai.fail = True
+    ai.blocks.append([1.0])
+    with pytest.raises(DaqError, match='read failed'):
+        b.read_speed_volts()
+    b.close()
+    assert ao.written[-1] == 0.0 and ai.closed
+
+
+def test_nidaqmx_backend_on_demand_with_one_sample(monkeypatch):
+    import nidaqmx
+    import nidaqmx.system
+
+    class _Dev:
+        name = 'Dev1'
+
+    class _Sys:
+        devices = [_Dev()]
+
+    monkeypatch.setattr(nidaqmx.system.System, 'local', staticmethod(lambda: _Sys()))
+    monkeypatch.setattr(nidaqmx, 'Task', _ClockedTask)
+    _FakeTask.instances.clear()
+    b = NidaqmxBackend(device='Dev1', rate_hz=100.0, ai_oversample=1)
+    b.open()
+    ai, _ = _FakeTask.instances
+    assert ai.timing_cfg is None and not ai.started
+    assert b.read_speed_volts() == 1.25 and b.ai_samples == 1
+    assert ai.read_args == [(None, None)]
