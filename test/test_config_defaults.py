@@ -27,6 +27,11 @@ OVERRIDES: dict[tuple[str, str], str] = {}
 NOT_IN_FILE: dict[tuple[str, str], str] = {
     ('daq_bridge', 'fake.fail_after'): 'fault injection of the fake backend, for tests only',
     ('daq_bridge', 'fake.fail_for'): 'fault injection of the fake backend, for tests only',
+    ('daq_bridge', 'fake.noise_std'): 'signal model of the fake backend, for tests only',
+    ('daq_bridge', 'fake.ripple_amplitude'): 'signal model of the fake backend, for tests only',
+    ('daq_bridge', 'fake.ripple_hz'): 'signal model of the fake backend, for tests only',
+    ('daq_bridge', 'fake.read_delay'): 'a deliberately slow fake device, for tests only',
+    ('daq_bridge', 'fake.seed'): 'noise seed of the fake backend, for tests only',
 }
 # Drive values: every node takes them from the drive profile (pmsm_common/profiles/*.yaml), so
 # the loop rate, the model and the converter limits live in one file. A parameter file that
@@ -51,7 +56,9 @@ DRIVE_VALUES: dict[str, dict[str, object]] = {
                        'chirp.f1': lambda d: min(60.0, 0.25 * d.rate_hz)},
     'daq_bridge': {'rate_hz': lambda d: d.rate_hz, 'u_min': lambda d: d.u_min,
                    'u_max': lambda d: d.u_max,
-                   'speed_per_volt': lambda d: d.speed_per_volt},
+                   'speed_per_volt': lambda d: d.speed_per_volt,
+                   'max_rate_hz': lambda d: d.timing.max_rate_hz,
+                   'ai_max_rate_hz': lambda d: d.timing.ai_max_rate_hz},
 }
 # node -> why a node with PARAMS has no config file.
 NO_CONFIG: dict[str, str] = {

@@ -1,7 +1,8 @@
 # daq_bridge (pmsm_daq_bridge): the real drive through an NI USB-6008. See doc/plant.md.
 /**/daq_bridge:
   ros__parameters:
-    # drive values (rate, limits, speed_per_volt) come from the drive profile
+    # drive values (rate, limits, device rate limits, speed_per_volt) come from the drive
+    # profile
     backend: nidaqmx          # or fake (a simulated device, for tests)
     device: Dev1
     ao_channel: ao0           # to the MOVIDRIVE analog speed setpoint
@@ -10,6 +11,8 @@
     ai_min: -10.0
     ai_max: 10.0
     max_speed: 314.1592653589793
+    allow_beyond_device_limit: false  # true: run a rate_hz beyond the device's (a warning)
+    ai_oversample: 1          # N > 1: mean of N samples a period of a clocked AI task
     command_timeout: 0.2
     reconnect_period: 1.0
     executor: events

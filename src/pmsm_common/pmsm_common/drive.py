@@ -389,6 +389,7 @@ def node_parameters(profile: DriveProfile) -> dict[str, object]:
         'num': list(d.model.num), 'den': list(d.model.den),
         'i_min': -(d.u_max - d.u_min), 'i_max': d.u_max - d.u_min,
         'io_delay': d.timing.io_delay_s, 'io_jitter': d.timing.io_jitter_s,
+        'max_rate_hz': d.timing.max_rate_hz, 'ai_max_rate_hz': d.timing.ai_max_rate_hz,
         'loop.ts': d.ts, 'loop.u_min': d.u_min, 'loop.u_max': d.u_max,
         'loop.io_delay': d.timing.io_delay_s,
     }

@@ -9,12 +9,20 @@ Same topics as ``sim_plant`` (no ``load_torque``, no /clock)::
                                                    error: ... | stopped; deadline accounting
                                                    and counters (pmsm_daq_bridge.ros_status)
 
-The bridge is clocked by its analog-input loop at ``rate_hz`` (absolute deadlines). Each
-period ``n``::
+The bridge is clocked by its loop at ``rate_hz`` (absolute deadlines). Each period ``n``::
 
     AO <- u[n] = guard(latest voltage_command)     clamp to [u_min, u_max], watchdog -> 0 V
     v  <- AI                                       drive's speed signal [V]
     publish speed[n] = v * speed_per_volt           stamp = system time of the read
+
+The device decides how fast that can be: ``rate_hz`` beyond ``max_rate_hz`` (the drive
+profile's ``timing.max_rate_hz``: the USB-6008's software-timed AO, 150 Hz) is refused with
+one line (exit code 2 at start; a refused parameter set while running), unless
+``allow_beyond_device_limit`` is set, which one warning line says. The AI reading is the
+mean of the ``ai_oversample`` samples of a continuous hardware-timed AI task over the period
+(``pmsm_daq_bridge.ai_average``: less noise and aliasing than one on-demand sample, at the
+cost of ``(N - 1) / (2 N)`` of a period of delay); 0 or 1 (the default, the delay the drive
+profile's timing models) reads one sample on demand. doc/plant.md says why.
 
 A NaN/inf command is rejected (the last valid one held), an out-of-range command clamped; both
 counted and logged with throttling. With no valid command for ``command_timeout`` [s] the
@@ -27,7 +35,13 @@ Every period is accounted against the nominal schedule ``t0 + n / rate_hz``
 (pmsm_common.deadline): on time, late (the device written more than ``late_tolerance`` of a
 period after the deadline), overrun (the period's I/O and publish ended after the next
 deadline) or skipped (no sample in that period: the loop was held up, or the device was
-disconnected); ``~/status`` reports them every ``status_period`` s and on every state change.
+disconnected); ``~/status`` reports them every ``status_period`` s and on every state change,
+with the bridge's own I/O time over the window since the previous report
+(``pmsm_daq_bridge.io_stats``: ``read_us``, ``write_us``, ``io_us`` as last/mean/p50/p99/max,
+``io_us_max_all`` since start, ``sample_to_write_us``: from the end of a read to the end of
+the write of the first command received after it), the AI samples averaged per period
+(min/p50/max) and the averaging's own delay ``ai_average_delay_s``. When misses begin, one
+warning line says so (again only after 10 s without a miss; ``miss_episodes`` counts them).
 A loop more than a period late skips to the next deadline of the schedule (no burst).
 """
 
@@ -51,6 +65,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
+from pmsm_daq_bridge.ai_average import ai_clock_rate, average_delay
 from pmsm_daq_bridge.backends import (
     TERMINAL_CONFIGS,
     BackendUnavailable,
@@ -58,16 +73,39 @@ from pmsm_daq_bridge.backends import (
     make_backend,
 )
 from pmsm_daq_bridge.command_guard import CLAMPED, REJECTED, CommandGuard
+from pmsm_daq_bridge.io_stats import IoWindow, MissOnset
 from pmsm_daq_bridge.ros_status import ERROR, OK, STATUS_QOS, WARN, status_message
 from pmsm_daq_bridge.sim_plant_node import set_timer_slack_ns
 
 BACKENDS = ('nidaqmx', 'fake')
 _CONV = DRIVE.converters
+_TIMING = DRIVE.timing
 
 
-def _limits_check(v) -> str | None:
+def _device(max_rate_hz: float) -> str:
+    """The device a limit belongs to (the profile's, unless the limit was given otherwise)."""
+    if max_rate_hz == _TIMING.max_rate_hz:
+        return f'{_TIMING.device}, drive profile {DRIVE.name!r}'
+    return 'max_rate_hz as given'
+
+
+def beyond_limit(v) -> bool:
+    """The loop rate exceeds what the device supports."""
+    return v['rate_hz'] > v['max_rate_hz']
+
+
+def _check(v) -> str | None:
     if not v['u_min'] < v['u_max']:
         return f"u_min ({v['u_min']}) must be < u_max ({v['u_max']})"
+    if beyond_limit(v) and not v['allow_beyond_device_limit']:
+        return (f"rate_hz {v['rate_hz']:g} Hz is beyond the device limit max_rate_hz "
+                f"{v['max_rate_hz']:g} Hz ({_device(v['max_rate_hz'])}); "
+                'allow_beyond_device_limit:=true runs it anyway')
+    n, clock = v['ai_oversample'], ai_clock_rate(v['ai_oversample'], v['rate_hz'])
+    if clock > v['ai_max_rate_hz']:
+        return (f"ai_oversample {n} at {v['rate_hz']:g} Hz needs an AI clock of {clock:g} "
+                f"S/s, beyond ai_max_rate_hz {v['ai_max_rate_hz']:g} S/s: at most "
+                f"{int(v['ai_max_rate_hz'] // v['rate_hz'])} samples per period")
     return None
 
 
@@ -89,8 +127,17 @@ PARAMS = ParamSet([
           DRIVE.u_max, read_only=True),
     Param('max_speed', DRIVE.max_speed, 'clamp of the reported speed [rad/s]', 1e-3, 1e5,
           read_only=True),
-    Param('rate_hz', DRIVE.rate_hz, "AI sampling loop rate [Hz] (default the drive profile's)",
+    Param('rate_hz', DRIVE.rate_hz, "loop rate [Hz] (default the drive profile's)",
           1.0, 2e4, read_only=True),
+    Param('max_rate_hz', _TIMING.max_rate_hz, "highest loop rate the device supports [Hz] "
+          "(the drive profile's timing)", 1.0, 1e6, read_only=True),
+    Param('allow_beyond_device_limit', False, 'run a rate_hz beyond max_rate_hz anyway '
+          '(logged as such)'),
+    Param('ai_oversample', 1, 'AI samples averaged per period from a continuous '
+          'hardware-timed AI task (adds (N - 1) / (2 N) of a period of delay); 0 or 1 = one '
+          'on-demand sample', 0, 1000, read_only=True),
+    Param('ai_max_rate_hz', _TIMING.ai_max_rate_hz, "highest AI sample clock of the device "
+          "[S/s] (the drive profile's timing)", 1.0, 1e9, read_only=True),
     Param('speed_per_volt', DRIVE.speed_per_volt, 'speed signal scaling [rad/s per V]', 1e-3,
           1e4, read_only=True),
     Param('command_timeout', 0.2, 'watchdog: no command for this long -> 0 V [s]', 1e-3, 60.0),
@@ -104,7 +151,15 @@ PARAMS = ParamSet([
           2**31 - 1, read_only=True),
     Param('fake.fail_for', 3, 'fake backend: consecutive failing operations', 0, 10**6,
           read_only=True),
-], check=_limits_check)
+    Param('fake.noise_std', 0.0, 'fake backend: noise on each AI sample [V]', 0.0, 1.0,
+          read_only=True),
+    Param('fake.read_delay', 0.0, 'fake backend: each read takes at least this long [s]', 0.0,
+          10.0, read_only=True),
+    Param('fake.ripple_amplitude', 0.0, 'fake backend: sinusoid on the speed signal [V]', 0.0,
+          10.0, read_only=True),
+    Param('fake.ripple_hz', 0.0, 'fake backend: its frequency [Hz]', 0.0, 1e5, read_only=True),
+    Param('fake.seed', 0, 'fake backend: noise seed', 0, 2**31 - 1, read_only=True),
+], check=_check)
 """The node's parameters (ranges and scaling: the drive profile, ``pmsm_common.drive``)."""
 
 
@@ -141,19 +196,32 @@ class DaqBridgeNode(Node):
         self.max_speed = p['max_speed']
         self.reconnect_period = p['reconnect_period']
         self.guard = CommandGuard(p['u_min'], p['u_max'], p['command_timeout'])
+        self.ai_oversample = max(p['ai_oversample'], 1)
         if backend is None:
             name = p['backend']
             if name == 'fake':
                 backend = make_backend('fake', ts=self.period_ns * 1e-9,
                                        fail_after=p['fake.fail_after'],
-                                       fail_for=p['fake.fail_for'])
+                                       fail_for=p['fake.fail_for'],
+                                       ai_oversample=self.ai_oversample,
+                                       noise_std=p['fake.noise_std'],
+                                       read_delay=p['fake.read_delay'],
+                                       ripple_amplitude=p['fake.ripple_amplitude'],
+                                       ripple_hz=p['fake.ripple_hz'], seed=p['fake.seed'])
             else:
                 backend = make_backend('nidaqmx', device=p['device'],
                                        ao_channel=p['ao_channel'], ai_channel=p['ai_channel'],
                                        ai_terminal=p['ai_terminal'], ai_min=p['ai_min'],
                                        ai_max=p['ai_max'], ao_min=p['u_min'],
-                                       ao_max=p['u_max'])
+                                       ao_max=p['u_max'], rate_hz=self.rate_hz,
+                                       ai_oversample=self.ai_oversample)
         self.backend = backend
+        self.ai_oversample = max(int(getattr(backend, 'ai_oversample', 1)), 1)
+        self.ai_average_delay = average_delay(self.ai_oversample, self.period_ns * 1e-9)
+        self.io = IoWindow()
+        self.miss_onset = MissOnset()
+        self._last_read_end: int | None = None   # monotonic ns of the latest sample
+        self._command_since_read = False
         self.connected = False
         self.device_errors = 0
         self.reconnects = 0
@@ -188,10 +256,20 @@ class DaqBridgeNode(Node):
         self.guard.reset(time.monotonic())
         self._status('connected')
         self._ready = True
+        ai = (f'AI mean of {self.ai_oversample} samples per period (clock '
+              f'{ai_clock_rate(self.ai_oversample, self.rate_hz):g} S/s, '
+              f'{self.ai_average_delay * 1e3:.3g} ms of delay)' if self.ai_oversample > 1
+              else 'AI one on-demand sample per period')
         self.get_logger().info(
             f"daq_bridge: backend={p['backend']} rate={self.rate_hz:g} Hz "
+            f"(device limit {p['max_rate_hz']:g} Hz) "
             f"u=[{self.guard.u_min:g}, {self.guard.u_max:g}] V "
-            f'speed_per_volt={self.speed_per_volt:.6g} rad/s/V')
+            f'speed_per_volt={self.speed_per_volt:.6g} rad/s/V; {ai}')
+        if beyond_limit(p):
+            self.get_logger().warn(
+                f"rate_hz {self.rate_hz:g} Hz is beyond the device limit {p['max_rate_hz']:g} "
+                f"Hz ({_device(p['max_rate_hz'])}): running anyway "
+                '(allow_beyond_device_limit); expect late and skipped periods')
         self.create_timer(p['status_period'], lambda: self._status())
         if start:
             self._thread = threading.Thread(target=self._loop, name='daq_bridge_loop',
@@ -217,11 +295,17 @@ class DaqBridgeNode(Node):
                 self._state = state
             stats = self.deadlines.stats(time.monotonic_ns())
             c = self.guard.counters
-            counters = {'rate_hz': self.rate_hz, 'samples': self.samples_published,
+            counters = {'rate_hz': self.rate_hz, 'max_rate_hz': self.params['max_rate_hz'],
+                        'beyond_device_limit': beyond_limit(self.params),
+                        'samples': self.samples_published,
                         'commands_accepted': c.accepted, 'commands_clamped': c.clamped,
                         'commands_rejected': c.rejected, 'watchdog_events': c.stale_events,
                         'watchdog_zero': self.guard.stale, 'device_errors': self.device_errors,
-                        'reconnects': self.reconnects, 'applied_voltage': self.applied}
+                        'reconnects': self.reconnects, 'applied_voltage': self.applied,
+                        **self.io.summary(),
+                        'ai_oversample': self.ai_oversample,
+                        'ai_clock_hz': ai_clock_rate(self.ai_oversample, self.rate_hz),
+                        'ai_average_delay_s': self.ai_average_delay}
             if self.deadlines.running:
                 counters['schedule_origin_unix_ns'] = (
                     self.deadlines.t0 + time.time_ns() - time.monotonic_ns())
@@ -234,12 +318,23 @@ class DaqBridgeNode(Node):
             else:
                 level = OK
             self._missed_reported = missed
+            began = self.miss_onset.update(missed, time.monotonic())
+            counters['miss_episodes'] = self.miss_onset.episodes
+        if began:
+            self.get_logger().warn(
+                f'deadline misses began: {missed} of {stats.periods} periods missed '
+                f'(late {stats.late}, overruns {stats.overruns}, skipped {stats.skipped}; '
+                f"worst I/O {counters['io_us_max_all']:.0f} us against a period of "
+                f'{self.period_ns * 1e-3:.0f} us); counted on ~/status, said again only after '
+                f'{self.miss_onset.quiet_s:g} s without a miss')
         self.pub_status.publish(status_message(self.get_fully_qualified_name(), state, level,
                                                stats, counters))
 
     def _on_command(self, msg: Float64) -> None:
         with self._lock:
             res = self.guard.submit(msg.data, time.monotonic())
+            if res != REJECTED:
+                self._command_since_read = True
         if res == REJECTED:
             self.get_logger().warn(
                 f'non-finite voltage_command rejected ({self.guard.counters.rejected} so far); '
@@ -279,13 +374,22 @@ class DaqBridgeNode(Node):
             elif event == 'resumed':
                 self.get_logger().info('voltage_command resumed')
             try:
+                t0 = time.monotonic_ns()
                 self.backend.write_voltage(u)
+                t1 = time.monotonic_ns()
                 self.applied = u
                 v = self.backend.read_speed_volts()
+                t2 = time.monotonic_ns()
             except DaqError as e:
                 self._device_error(e, now)
                 return False
             stamp = time.time_ns()
+            answer = (t1 - self._last_read_end
+                      if self._command_since_read and self._last_read_end is not None else None)
+            self.io.record(t2 - t1, t1 - t0, t2 - t0, getattr(self.backend, 'ai_samples', 1),
+                           answer)
+            self._last_read_end = t2
+            self._command_since_read = False
         speed = min(max(v * self.speed_per_volt, -self.max_speed), self.max_speed)
         m = self._msg
         m.header.stamp.sec = stamp // 1_000_000_000
@@ -299,6 +403,7 @@ class DaqBridgeNode(Node):
     def _device_error(self, e: Exception, now: float) -> None:
         self.device_errors += 1
         self.connected = False
+        self._last_read_end = None
         self._next_reconnect = now + self.reconnect_period
         self.get_logger().error(f'device error: {e}; output to 0 V, reconnecting every '
                                 f'{self.reconnect_period:g} s')

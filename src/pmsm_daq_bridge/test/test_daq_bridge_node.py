@@ -6,6 +6,8 @@ from __future__ import annotations
 import math
 import time
 
+import numpy as np
+import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 from pmsm_common.drive import DRIVE
 from pmsm_daq_bridge.backends import FakeBackend
@@ -15,6 +17,17 @@ from rclpy.parameter import Parameter
 
 NS = '/pmsm'
 SPV = DRIVE.speed_per_volt
+
+
+def _numbers(msg: DiagnosticStatus) -> dict[str, float]:
+    """The numeric values of a ~/status message (true/false and text left out)."""
+    out = {}
+    for k, x in status_values(msg).items():
+        try:
+            out[k] = float(x)
+        except ValueError:
+            pass
+    return out
 
 
 def make(ros, backend=None, **params) -> DaqBridgeNode:
@@ -156,8 +169,7 @@ def test_deadline_accounting_counts_an_overloaded_loop(ros, probe_factory):
     assert ros.spin_until(lambda: backend.reads >= 4 * backend.every + 4, 30.0)
     bridge.stop()
     assert ros.spin_until(lambda: status and status[-1].message == 'stopped', 5.0)
-    v = {k: float(x) for k, x in status_values(status[-1]).items()
-         if k != 'watchdog_zero'}
+    v = _numbers(status[-1])
     stalls = backend.stalls
     assert v['overruns'] >= stalls
     assert v['skipped'] >= 2 * stalls
@@ -168,3 +180,118 @@ def test_deadline_accounting_counts_an_overloaded_loop(ros, probe_factory):
     assert v['on_time_percent'] == 100.0 * v['on_time'] / v['periods']
     assert v['work_max_s'] >= 3.7 / rate
     assert any(m.level == WARN for m in status)
+
+
+# ------------------------------------------------------------------- the device's limits
+def test_rate_beyond_the_device_limit_is_refused_before_the_device_is_touched(ros):
+    from pmsm_common.params import ParamError
+
+    backend = FakeBackend(ts=1.0 / 200.0)
+    with pytest.raises(ParamError, match=r'rate_hz 200 Hz is beyond the device limit '
+                       r'max_rate_hz 150 Hz.*allow_beyond_device_limit'):
+        make(ros, backend=backend, rate_hz=200.0, max_rate_hz=150.0)
+    assert backend.opens == 0 and backend.writes == []      # no task started, nothing written
+
+
+def test_rate_beyond_the_device_limit_allowed_runs_and_says_so(ros, probe_factory):
+    bridge = make(ros, rate_hz=200.0, max_rate_hz=150.0, allow_beyond_device_limit=True,
+                  status_period=0.1)
+    status: list[DiagnosticStatus] = []
+    probe = probe_factory('daq_bridge', answer=lambda m: 1.0)
+    probe.node.create_subscription(DiagnosticStatus, f'{NS}/daq_bridge/status',
+                                   status.append, STATUS_QOS)
+    assert ros.spin_until(lambda: len(probe.samples) > 20 and status, 10.0)
+    v = status_values(status[-1])
+    assert v['beyond_device_limit'] == 'true' and float(v['max_rate_hz']) == 150.0
+    # the limit cannot be re-imposed under the running loop
+    r = probe.set_params(ros, allow_beyond_device_limit=False)
+    assert not r[0].successful and 'beyond the device limit' in r[0].reason
+    assert bridge.get_parameter('allow_beyond_device_limit').value
+
+
+USB = {'PMSM_PROFILE': 'usb6008'}
+
+
+def test_process_refuses_a_rate_beyond_the_usb6008_in_one_line(procs):
+    p = procs.start(['daq_bridge', '--ros-args', '-r', '__ns:=/pmsm', '-p', 'backend:=fake',
+                     '-p', 'rate_hz:=200.0'], name='daq_bridge_beyond', env=USB)
+    assert p.popen.wait(60) == 2
+    out = p.output()
+    lines = [ln for ln in out.splitlines() if ln.strip()]
+    assert len(lines) == 1 and 'Traceback' not in out, out
+    assert 'beyond the device limit max_rate_hz 150 Hz' in lines[0]
+    assert 'NI USB-6008' in lines[0] and 'allow_beyond_device_limit' in lines[0]
+
+
+def test_process_allowed_beyond_the_usb6008_warns(procs):
+    p = procs.start(['daq_bridge', '--ros-args', '-r', '__ns:=/pmsm', '-p', 'backend:=fake',
+                     '-p', 'rate_hz:=200.0', '-p', 'allow_beyond_device_limit:=true'],
+                    name='daq_bridge_allowed', env=USB)
+    assert p.wait_for(r'beyond the device limit 150 Hz .*running anyway', 60.0), p.output()
+    assert p.stop() == 0
+    assert 'stopped: 0 V out' in p.output()
+
+
+def test_ai_clock_beyond_the_device_is_refused(ros):
+    from pmsm_common.params import ParamError
+
+    with pytest.raises(ParamError, match='at most 10 samples per period'):
+        make(ros, rate_hz=1000.0, ai_oversample=11, ai_max_rate_hz=10000.0)
+
+
+# ------------------------------------------------------------------- AI read
+def _rest_speeds(ros, probe_factory, ns: str, n_over: int) -> tuple[np.ndarray, dict]:
+    over = {'backend': 'fake', 'rate_hz': 100.0, 'ai_oversample': n_over,
+            'fake.noise_std': 0.05, 'fake.ripple_amplitude': 0.2, 'fake.ripple_hz': 130.0,
+            'status_period': 0.2}
+    bridge = ros.add(DaqBridgeNode(context=ros.context, namespace=ns, parameter_overrides=[
+        Parameter(k, value=v) for k, v in over.items()]))
+    status: list[DiagnosticStatus] = []
+    probe = probe_factory('daq_bridge', ns=ns, answer=lambda m: 0.0)
+    probe.node.create_subscription(DiagnosticStatus, f'{ns}/daq_bridge/status',
+                                   status.append, STATUS_QOS)
+    assert ros.spin_until(lambda: len(probe.samples) >= 300, 30.0)
+    bridge.stop()
+    assert ros.spin_until(lambda: status and status[-1].message == 'stopped', 5.0)
+    speeds = np.array([m.velocity[0] for m in probe.samples[:300]]) / SPV
+    return speeds, status_values(status[-2])
+
+
+def test_oversampled_ai_is_quieter_and_rejects_the_ripple(ros, probe_factory):
+    # at rest, 50 mV of noise and a 0.2 V ripple at 130 Hz (above the 50 Hz Nyquist frequency
+    # of a 100 Hz loop): one sample a period reads about 0.15 V rms; the mean of 10 about
+    # 0.032 V rms (the ripple through the boxcar's gain 0.2, the noise / sqrt(10))
+    one, s1 = _rest_speeds(ros, probe_factory, '/one', 1)
+    ten, s10 = _rest_speeds(ros, probe_factory, '/ten', 10)
+    rms1, rms10 = np.sqrt(np.mean(one**2)), np.sqrt(np.mean(ten**2))
+    assert rms1 == pytest.approx(math.sqrt(0.2**2 / 2 + 0.05**2), rel=0.1)
+    assert rms10 < 0.3 * rms1
+    assert float(s1['ai_samples_p50']) == 1.0 and float(s10['ai_samples_p50']) == 10.0
+    assert float(s10['ai_clock_hz']) == 1000.0
+    assert float(s10['ai_average_delay_s']) == pytest.approx(0.0045)
+    assert float(s1['ai_average_delay_s']) == 0.0
+
+
+# ------------------------------------------------------------------- deadlines
+def test_a_read_stalling_three_periods_is_counted_and_logged_once(ros, probe_factory, capfd):
+    # every read takes 3 periods: each sample's period overruns and the two windows after it
+    # pass without a sample (skipped); the status counts them, one line says misses began
+    rate = 100.0
+    bridge = make(ros, rate_hz=rate, status_period=0.1, **{'fake.read_delay': 3.0 / rate})
+    status: list[DiagnosticStatus] = []
+    probe = probe_factory('daq_bridge', answer=lambda m: 1.0)
+    probe.node.create_subscription(DiagnosticStatus, f'{NS}/daq_bridge/status',
+                                   status.append, STATUS_QOS)
+    assert ros.spin_until(lambda: len(status) >= 12 and len(probe.samples) >= 10, 30.0)
+    bridge.stop()
+    assert ros.spin_until(lambda: status[-1].message == 'stopped', 5.0)
+    v = _numbers(status[-1])
+    n = v['samples']
+    assert v['overruns'] >= n - 1 and v['skipped'] >= 2 * (n - 1)
+    assert v['periods'] == v['skipped'] + n - v['extra']
+    assert v['on_time'] <= 1
+    assert v['io_us_max_all'] >= 3e6 / rate and v['read_us_mean'] >= 3e6 / rate
+    assert v['read_us_max'] >= v['read_us_mean'] >= v['write_us_mean']
+    assert v['miss_episodes'] == 1.0
+    err = capfd.readouterr().err
+    assert err.count('deadline misses began') == 1, err

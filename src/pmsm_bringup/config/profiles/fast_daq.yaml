@@ -16,6 +16,8 @@
     i_max: 5.0
     io_delay: 0.0
     io_jitter: 0.0
+    max_rate_hz: 10000.0
+    ai_max_rate_hz: 10000.0
     loop.ts: 0.001
     loop.u_min: 0.0
     loop.u_max: 5.0

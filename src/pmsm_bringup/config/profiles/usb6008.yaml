@@ -16,6 +16,8 @@
     i_max: 5.0
     io_delay: 0.002
     io_jitter: 0.001
+    max_rate_hz: 150.0
+    ai_max_rate_hz: 10000.0
     loop.ts: 0.01
     loop.u_min: 0.0
     loop.u_max: 5.0
