@@ -43,8 +43,12 @@ Clocks (parameter ``clock``, fixed at start):
   or the thread's deadlines; pmsm_common.deadline): on time, late (the sample taken more than
   ``late_tolerance`` of a period after its deadline), overrun (the period's work ended after
   the next deadline) or skipped (no sample in that period: a missed deadline), reported on
-  ``~/status`` every ``status_period`` s and in the shutdown line. A paused plant owes no
-  periods; the schedule restarts when it resumes.
+  ``~/status`` every ``status_period`` s and in the shutdown line, with the period's own work
+  time (``write_us``: the model step under the command, ``read_us``: the sample and its
+  publication, ``io_us``: both; last/mean/p50/p99/max over the report window, ``io_us_max_all``
+  since start; pmsm_daq_bridge.io_stats). One warning line says when misses begin (again only
+  after 10 s without one; ``miss_episodes`` counts them). A paused plant owes no periods; the
+  schedule restarts when it resumes.
 * ``lockstep``: sample ``n`` (stamp ``n Ts`` of simulated time, also published on /clock) is
   published, then the plant waits for the ``voltage_command`` answering it and advances one
   period at once; after ``hold_timeout`` [s] of wall time without an answer it applies the last
@@ -93,6 +97,7 @@ from std_srvs.srv import Trigger
 from pmsm_daq_bridge.command_guard import CLAMPED, REJECTED, CommandGuard
 from pmsm_daq_bridge.daq_profile import CONVERTERS
 from pmsm_daq_bridge.io_delay import CommandDelay
+from pmsm_daq_bridge.io_stats import IoWindow, MissOnset
 from pmsm_daq_bridge.physical import PhysicalPlant, load_physical_drive
 from pmsm_daq_bridge.plant import Plant, derived_load_gain
 from pmsm_daq_bridge.ros_status import OK, STATUS_QOS, WARN, status_message
@@ -244,6 +249,8 @@ class SimPlantNode(Node):
                                           int(p['late_tolerance'] * self.period_ns))
                           if self.clock_mode == 'wall' else None)
         self._missed_reported = 0
+        self.io = IoWindow() if self.deadlines is not None else None
+        self.miss_onset = MissOnset()
         self._state = 'running'
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -446,12 +453,26 @@ class SimPlantNode(Node):
                         'lockstep_holds': self.hold_timeouts, 'load_rejected': self.load_rejected,
                         'applied_voltage': self.applied, 'io_delay_s': self.plant.io.delay,
                         'io_jitter_s': self.plant.io.jitter}
+            if self.io is not None:
+                io = self.io.summary()
+                counters.update({k: v for k, v in io.items()
+                                 if not k.startswith(('sample_to_write', 'ai_samples'))})
             if self.deadlines is not None and self.deadlines.running:
                 counters['schedule_origin_unix_ns'] = (
                     self.deadlines.t0 + time.time_ns() - time.monotonic_ns())
-        missed = stats.missed if stats is not None else 0
-        level = WARN if missed > self._missed_reported or self.guard.stale else OK
-        self._missed_reported = missed
+            missed = stats.missed if stats is not None else 0
+            level = WARN if missed > self._missed_reported or self.guard.stale else OK
+            self._missed_reported = missed
+            began = self.miss_onset.update(missed, time.monotonic())
+            if self.deadlines is not None:
+                counters['miss_episodes'] = self.miss_onset.episodes
+        if began:
+            self.get_logger().warn(
+                f'deadline misses began: {missed} of {stats.periods} periods missed '
+                f'(late {stats.late}, overruns {stats.overruns}, skipped {stats.skipped}; '
+                f"worst period's work {counters['io_us_max_all']:.0f} us against a period of "
+                f'{self.period_ns * 1e-3:.0f} us); counted on ~/status, said again only after '
+                f'{self.miss_onset.quiet_s:g} s without a miss')
         if not self.context.ok():
             return
         try:
@@ -535,8 +556,12 @@ class SimPlantNode(Node):
                 self._wall_resync = False
             elif self.k > 0 or self.samples_published > 0:
                 self._advance()
+            t1 = time.monotonic_ns()
             if self._emit_sample(time.time_ns()):
-                acc.record(start, time.monotonic_ns())
+                end = time.monotonic_ns()
+                acc.record(start, end)
+                # "write": the model step under the command; "read": the sample, published
+                self.io.record(end - t1, t1 - start, end - start)
 
     def _wall_thread(self) -> None:
         set_timer_slack_ns(1)

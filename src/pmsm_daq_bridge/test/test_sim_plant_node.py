@@ -231,7 +231,7 @@ def test_physical_model_bad_file_is_one_line(ros, tmp_path):
 
 
 @pytest.mark.parametrize('loop', ['timer', 'thread'])
-def test_wall_deadline_accounting_counts_an_overloaded_loop(ros, probe_factory, loop):
+def test_wall_deadline_accounting_counts_an_overloaded_loop(ros, probe_factory, loop, capfd):
     # every 20th period the plant step takes 3.7 periods: that period overruns, the next two
     # windows pass without a sample (skipped) and the third is late or skipped; a loaded
     # machine can only add misses. A pause owes no periods.
@@ -267,6 +267,15 @@ def test_wall_deadline_accounting_counts_an_overloaded_loop(ros, probe_factory, 
     assert v['period_s'] == 1.0 / rate and v['work_max_s'] >= 3.7 / rate
     assert status[-1].name == f'{NS}/sim_plant'
     assert any(m.level == DiagnosticStatus.WARN for m in status)
+    # the period's own time: the stalled model steps are the "write" (the command applied)
+    wall = [w for w in map(numbers, status) if w.get('io_window_periods', 0) > 0]
+    assert max(w['write_us_max'] for w in wall) >= 3.7e6 / rate
+    assert v['io_us_max_all'] >= 3.7e6 / rate
+    assert all(w['io_us_max'] >= w['io_us_mean'] > 0.0 for w in wall)
+    # the misses began with the first stall, and that is said once (they never stop for 10 s)
+    assert v['miss_episodes'] == 1.0
+    err = capfd.readouterr().err
+    assert err.count('deadline misses began') == 1, err
 
 
 def numbers(msg) -> dict:
