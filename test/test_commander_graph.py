@@ -73,14 +73,14 @@ def _rogue(procs, tmp_path, topic: str, value: float, name: str):
     return procs.start([sys.executable, str(script), topic, str(value), name], name=name)
 
 
-def _log(probe, proc, text: str, t_wall: float, timeout: float) -> float | None:
+def _log(probe, proc, text: str, t_wall: float, timeout: float) -> float | None:  # noqa: F811
     """The wall stamp of ``proc``'s first log line with ``text`` after ``t_wall``; the probe
     spins meanwhile, so its receive times stay the messages' arrival times."""
     probe.spin_until(lambda: logged_after(proc, text, t_wall, 0.0) is not None, timeout)
     return logged_after(proc, text, t_wall, 0.0)
 
 
-def _stop(probe, rogue) -> tuple[float, float]:
+def _stop(probe, rogue) -> tuple[float, float]:  # noqa: F811
     """SIGINT the rogue (it leaves the graph cleanly); its first and last publish times."""
     rogue.signal(signal.SIGINT)
     assert probe.spin_until(lambda: rogue.popen.poll() is not None, 30.0)
