@@ -1,15 +1,23 @@
 """Batched closed-loop step simulation: the controller law of pmsm_controller on a model.
 
 The plant is the identified model ``G(s) = num(s) / den(s)`` in topic units (speed [rad/s]
-per drive-input volt), ZOH-discretized at the controller period ``Ts``
-(:func:`pmsm_identification.lti.discretize`), strictly proper so ``y`` does not depend on the
-same sample's command. Each sample ``k`` (time ``t_k = k Ts``), for every candidate ``b`` of
-the batch::
+per drive-input volt), driven through a zero-order hold at the controller period ``Ts``,
+strictly proper so ``y`` does not depend on the same sample's command, with the loop's I/O
+delay ``io_delay = m Ts + f`` (``0 <= f < Ts``): the command computed from the speed sampled
+at ``t_k`` reaches the drive at ``t_k + io_delay``. Within the period ``[t_k, t_{k+1})`` the
+plant input is ``u_{k-m-1}`` until ``t_k + f`` and ``u_{k-m}`` after, integrated exactly
+(:func:`pmsm_acs_tuner.margins.sample_plant`: ``Ad``, ``Bd`` of
+:func:`pmsm_identification.lti.discretize`, ``B1`` the part of ``Bd`` over the first ``f``
+of the period). Each sample ``k`` (time ``t_k = k Ts``), for every candidate ``b`` of the
+batch::
 
     y_k      = Cd x_k                                          speed [rad/s]
     u_k      = law(r_k, y_k, Ts; state)                        pmsm_controller.law.step_one
     u_k      <- clip(u_k, u_min, u_max)                        what the DAC can output [V]
-    x_{k+1}  = Ad x_k + Bd (u_k + d_k)
+    x_{k+1}  = Ad x_k + Bd (u_{k-m} + d_k) + B1 (u_{k-m-1} - u_{k-m})
+
+(no delay: ``x_{k+1} = Ad x_k + Bd (u_k + d_k)``, the same arithmetic as without the delay
+line; commands before the first one are 0 V, the plant starts at rest.)
 
 ``r_k`` is the reference (a step to ``reference`` at ``t = 0``, default 2 V of speed signal:
 20 pi rad/s with the drive profile's ``speed_per_volt``) and ``d_k`` the optional load torque
@@ -21,14 +29,14 @@ referred to the drive input::
 very kernel the live controller node runs (same derivative filter, clamp and anti-windup),
 called from inside one jitted loop. The loop runs candidate by candidate over the whole
 horizon (the candidates are independent, so the order does not change a single bit, and
-each candidate's state then stays in registers), and the step metrics of
+each candidate's state then stays in registers, its last ``m + 1`` commands in a small ring),
+and the step metrics of
 :mod:`pmsm_acs_tuner.metrics` are accumulated on the fly, so no trace needs storing.
 """
 
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import dataclass, fields
 
 import numba
@@ -37,11 +45,11 @@ from pmsm_common.drive import DRIVE
 from pmsm_common.jit import njit
 from pmsm_controller.fuzzy import partition_mask
 from pmsm_controller.rules import FuzzyTables, load_rules
-from pmsm_identification.lti import DiscreteModel, discretize, validate_tf
-from scipy.signal import BadCoefficients
+from pmsm_identification.lti import DiscreteModel, validate_tf
 
 from pmsm_controller import controllers, law
 
+from .margins import SampledPlant, sample_plant, split_delay
 from .metrics import StepMetrics
 
 __all__ = ['GAIN_NAMES', 'ClosedLoop', 'LoopSpec', 'SimResult', 'validate_model',
@@ -91,6 +99,9 @@ class LoopSpec:
     ----------
     ts : float > 0 [s]
         Controller (and plant) period (default the drive profile's).
+    io_delay : float >= 0 [s]
+        Delay from the speed sample to the command at the drive (default the drive profile's
+        ``timing.io_delay_s``); fractional and whole periods alike, shorter than the horizon.
     horizon : float > 0 [s]
         Simulated time.
     reference : float != 0 [rad/s]
@@ -130,6 +141,7 @@ class LoopSpec:
     """
 
     ts: float = DRIVE.ts
+    io_delay: float = DRIVE.timing.io_delay_s
     horizon: float = 1.0
     reference: float = 2.0 * DRIVE.speed_per_volt
     mode: str = controllers.DEFAULT
@@ -165,6 +177,11 @@ class LoopSpec:
                 raise ValueError(f'{f.name} must be a finite number, got {v!r}')
         if self.ts <= 0:
             raise ValueError(f'ts must be > 0 [s], got {self.ts!r}')
+        if self.io_delay < 0:
+            raise ValueError(f'io_delay must be >= 0 [s], got {self.io_delay!r}')
+        if self.io_delay >= self.horizon:
+            raise ValueError(f'io_delay ({self.io_delay!r} s) must be shorter than the '
+                             f'horizon ({self.horizon!r} s)')
         if self.horizon < 10 * self.ts:
             raise ValueError(f'horizon must cover at least 10 periods, got {self.horizon!r} s')
         if self.horizon / self.ts > 1e7:
@@ -188,9 +205,30 @@ class LoopSpec:
         if not 0 < self.band < 1:
             raise ValueError(f'band must be in (0, 1), got {self.band!r}')
 
+    @classmethod
+    def from_profile(cls, profile, **overrides) -> LoopSpec:
+        """The loop of a drive profile (:class:`pmsm_common.drive.DriveProfile`): its period,
+        I/O delay, command limits (and the integral clamp +-(u_max - u_min)), the 2 V reference
+        of its speed signal and its load gain; ``overrides`` (field names) on top."""
+        span = profile.u_max - profile.u_min
+        kw = {'ts': profile.ts, 'io_delay': profile.timing.io_delay_s,
+              'reference': 2.0 * profile.speed_per_volt, 'u_min': profile.u_min,
+              'u_max': profile.u_max, 'i_min': -span, 'i_max': span,
+              'volts_per_newton_metre': profile.load_gain}
+        unknown = sorted(set(overrides) - {f.name for f in fields(cls)})
+        if unknown:
+            raise ValueError(f'LoopSpec has no field {unknown[0]!r}')
+        kw.update(overrides)
+        return cls(**kw)
+
     @property
     def n_samples(self) -> int:
         return int(round(self.horizon / self.ts))
+
+    @property
+    def delay_periods(self) -> tuple[int, float]:
+        """``io_delay = m ts + f``: ``(m, f)`` (:func:`pmsm_acs_tuner.margins.split_delay`)."""
+        return split_delay(self.io_delay, self.ts)
 
     @property
     def gain_names(self) -> tuple[str, ...]:
@@ -208,7 +246,8 @@ class SimResult:
     y : ndarray (B, N) [rad/s] or None
         Speed (when recorded).
     u : ndarray (B, N) [V] or None
-        Command applied to the plant (when recorded).
+        Command of each sample, clamped (when recorded); it reaches the plant
+        ``io_delay`` later.
     """
 
     metrics: StepMetrics
@@ -218,13 +257,26 @@ class SimResult:
 
 
 @njit(error_model='numpy', inline='always')
-def _candidate(b, ad, bd, cd, params, opts, in_mf, out_mf, rules, r, dist, ts, r_final, y0,
-               band, k_exit, x, state, acc, y_out, u_out, part, t, xl, xn, h, xs,
+def _candidate(b, ad, bb, cd, params, opts, in_mf, out_mf, rules, r, dist, ts, r_final, y0,
+               band, k_exit, x, state, acc, y_out, u_out, part, t, xl, xn, ring, h, xs,
                res, fuzzy) -> None:
     # One candidate over the whole horizon; its plant state lives in ``xl`` / ``xn``, its law
-    # state in ``state[b]`` (one contiguous row), metrics in locals.
+    # state in ``state[b]`` (one contiguous row), metrics in locals. ``bb`` holds Bd and B1
+    # (rows); with a delay of ``nd`` whole periods the last nd + 1 commands are in ``ring``
+    # (u_{k-nd-1} at ``pos``). At most 30 arguments: CPython passes more as a tuple, which
+    # numba cannot inline.
     n = r.shape[0]
     nx = ad.shape[0]
+    nr = ring.shape[0]
+    nd = nr - 1
+    for i in range(nr):
+        ring[i] = 0.0
+    pos = 0
+    uprev = 0.0
+    frac = False
+    for i in range(nx):
+        if bb[1, i] != 0.0:
+            frac = True
     record = y_out.shape[0] == params.shape[0]
     amp = r_final - y0
     lim = band * abs(amp)
@@ -267,12 +319,34 @@ def _candidate(b, ad, bd, cd, params, opts, in_mf, out_mf, rules, r, dist, ts, r
         if record:
             y_out[b, k] = y
             u_out[b, k] = u
-        v = u + dist[k]
-        for i in range(nx):
-            acc_i = bd[i] * v
-            for j in range(nx):
-                acc_i += ad[i, j] * xl[j]
-            xn[i] = acc_i
+        # The command reaching the plant in this period: u_{k-nd} from t_k + f on, u_{k-nd-1}
+        # before.
+        if nd == 0:
+            unew = u
+            uold = uprev
+            uprev = u
+        else:
+            uold = ring[pos]
+            nxt = pos + 1
+            if nxt == nr:
+                nxt = 0
+            unew = ring[nxt]
+            ring[pos] = u
+            pos = nxt
+        v = unew + dist[k]
+        if frac:
+            du = uold - unew
+            for i in range(nx):
+                acc_i = bb[0, i] * v + bb[1, i] * du
+                for j in range(nx):
+                    acc_i += ad[i, j] * xl[j]
+                xn[i] = acc_i
+        else:
+            for i in range(nx):
+                acc_i = bb[0, i] * v
+                for j in range(nx):
+                    acc_i += ad[i, j] * xl[j]
+                xn[i] = acc_i
         for i in range(nx):
             xl[i] = xn[i]
         # Step metrics of y_k (same definitions as metrics.step_metrics).
@@ -319,29 +393,35 @@ def _candidate(b, ad, bd, cd, params, opts, in_mf, out_mf, rules, r, dist, ts, r
 
 
 @njit(error_model='numpy', inline='always')
-def _dispatch(b, ad, bd, cd, params, opts, in_mf, out_mf, rules, r, dist, ts, r_final, y0,
-              band, k_exit, x, state, acc, y_out, u_out, part, t, xl, xn, h, xs, res) -> None:
+def _dispatch(b, ad, bb, cd, params, opts, in_mf, out_mf, rules, r, dist, ts, r_final, y0,
+              band, k_exit, x, state, acc, y_out, u_out, part, t, xl, xn, ring, h, xs,
+              res) -> None:
     # A PID candidate runs the law compiled without its fuzzy branch (law_core fuzzy=False:
     # the same arithmetic; the branch cannot be taken in mode pid).
     if law.uses_fuzzy(opts[b, law.O_MODE]):
-        _candidate(b, ad, bd, cd, params, opts, in_mf, out_mf, rules, r, dist, ts, r_final,
-                   y0, band, k_exit, x, state, acc, y_out, u_out, part, t, xl, xn, h, xs, res,
-                   True)
+        _candidate(b, ad, bb, cd, params, opts, in_mf, out_mf, rules, r, dist, ts, r_final,
+                   y0, band, k_exit, x, state, acc, y_out, u_out, part, t, xl, xn, ring, h, xs,
+                   res, True)
     else:
-        _candidate(b, ad, bd, cd, params, opts, in_mf, out_mf, rules, r, dist, ts, r_final,
-                   y0, band, k_exit, x, state, acc, y_out, u_out, part, t, xl, xn, h, xs, res,
-                   False)
+        _candidate(b, ad, bb, cd, params, opts, in_mf, out_mf, rules, r, dist, ts, r_final,
+                   y0, band, k_exit, x, state, acc, y_out, u_out, part, t, xl, xn, ring, h, xs,
+                   res, False)
 
 
 @njit(error_model='numpy')
-def closed_loop_kernel(ad, bd, cd, params, opts, in_mf, out_mf, rules, r, dist, ts, r_final,
-                       y0, band, k_exit, x, state, acc, y_out, u_out) -> None:
+def closed_loop_kernel(ad, bd, b1, nd, cd, params, opts, in_mf, out_mf, rules, r, dist, ts,
+                       r_final, y0, band, k_exit, x, state, acc, y_out, u_out) -> None:
     """The closed loop for a batch, in place, candidate after candidate on one core.
 
     Parameters
     ----------
-    ad, bd, cd : (nx, nx), (nx,), (nx,)
-        Discrete plant (strictly proper).
+    ad, bd, b1, cd : (nx, nx), (nx,), (nx,), (nx,)
+        Discrete plant (strictly proper) and the input vector of the fractional delay
+        (:class:`pmsm_acs_tuner.margins.SampledPlant`).
+        ``b1`` all zero: no fractional delay (the loop then skips it, the same arithmetic as
+        a plant without delay).
+    nd : int >= 0
+        Whole periods of the I/O delay.
     params, opts : (B, NP), (B, NO)
         Law parameters and options (pmsm_controller.law).
     in_mf, out_mf, rules
@@ -362,11 +442,15 @@ def closed_loop_kernel(ad, bd, cd, params, opts, in_mf, out_mf, rules, r, dist, 
         Out: metric accumulators (A_* columns); A_FINITE is 1 (ran to the end), 0 (the
         output became non-finite) or 2 (ended early outside the band).
     y_out, u_out : (B, N) or (0, 0)
-        Out: speed and applied command, when their first dimension is B (NaN after an early
+        Out: speed and command (clamped), when their first dimension is B (NaN after an early
         end).
     """
     nx = ad.shape[0]
     part = partition_mask(out_mf)
+    bb = np.empty((2, nx))
+    for i in range(nx):
+        bb[0, i] = bd[i]
+        bb[1, i] = b1[i]
     for b in range(params.shape[0]):
         # Fresh scratch per candidate (not per sample): the compiler then knows it aliases
         # nothing else and keeps it out of memory; measured about 2x faster than shared
@@ -374,14 +458,16 @@ def closed_loop_kernel(ad, bd, cd, params, opts, in_mf, out_mf, rules, r, dist, 
         t = np.empty(law.NT)
         xl = np.empty(nx)
         xn = np.empty(nx)
+        ring = np.empty(nd + 1)
         h, xs, res = law.make_scratch_jit()
-        _dispatch(b, ad, bd, cd, params, opts, in_mf, out_mf, rules, r, dist, ts, r_final,
-                  y0, band, k_exit, x, state, acc, y_out, u_out, part, t, xl, xn, h, xs, res)
+        _dispatch(b, ad, bb, cd, params, opts, in_mf, out_mf, rules, r, dist, ts, r_final,
+                  y0, band, k_exit, x, state, acc, y_out, u_out, part, t, xl, xn, ring, h, xs,
+                  res)
 
 
 @njit(error_model='numpy', parallel=True)
-def closed_loop_kernel_parallel(ad, bd, cd, params, opts, in_mf, out_mf, rules, r, dist, ts,
-                                r_final, y0, band, k_exit, x, state, acc, y_out,
+def closed_loop_kernel_parallel(ad, bd, b1, nd, cd, params, opts, in_mf, out_mf, rules, r,
+                                dist, ts, r_final, y0, band, k_exit, x, state, acc, y_out,
                                 u_out) -> None:
     """:func:`closed_loop_kernel` with the candidates spread over numba's threads
     (``numba.prange``); each candidate is computed exactly as in the serial kernel.
@@ -392,13 +478,19 @@ def closed_loop_kernel_parallel(ad, bd, cd, params, opts, in_mf, out_mf, rules, 
     2x faster than :func:`closed_loop_kernel` (doc/tuner.md)."""
     nx = ad.shape[0]
     part = partition_mask(out_mf)
+    bb = np.empty((2, nx))
+    for i in range(nx):
+        bb[0, i] = bd[i]
+        bb[1, i] = b1[i]
     for b in numba.prange(params.shape[0]):
         t = np.empty(law.NT)
         xl = np.empty(nx)
         xn = np.empty(nx)
+        ring = np.empty(nd + 1)
         h, xs, res = law.make_scratch_jit()
-        _dispatch(b, ad, bd, cd, params, opts, in_mf, out_mf, rules, r, dist, ts, r_final,
-                  y0, band, k_exit, x, state, acc, y_out, u_out, part, t, xl, xn, h, xs, res)
+        _dispatch(b, ad, bb, cd, params, opts, in_mf, out_mf, rules, r, dist, ts, r_final,
+                  y0, band, k_exit, x, state, acc, y_out, u_out, part, t, xl, xn, ring, h, xs,
+                  res)
 
 
 def _metrics_from_acc(acc: np.ndarray, r_final: float, y0: float) -> StepMetrics:
@@ -435,10 +527,8 @@ class ClosedLoop:
         self.num, self.den = validate_model(num, den)
         self.spec = spec
         self.tables = tables if tables is not None else load_rules()
-        with warnings.catch_warnings():
-            # scipy's tf2ss warns about the zero-padded numerator that validate_tf returns.
-            warnings.simplefilter('ignore', BadCoefficients)
-            self.model: DiscreteModel = discretize(self.num, self.den, spec.ts)
+        self.plant: SampledPlant = sample_plant(self.num, self.den, spec.ts, spec.io_delay)
+        self.model: DiscreteModel = self.plant.model
         n = spec.n_samples
         self.t = np.arange(n) * spec.ts
         self.r = np.full(n, float(spec.reference))
@@ -514,9 +604,10 @@ class ClosedLoop:
         y_out = np.empty((nb, n)) if record else np.empty((0, 0))
         u_out = np.empty((nb, n)) if record else np.empty((0, 0))
         tb = self.tables
-        args = (m.ad, m.bd, m.cd, params, opts, tb.in_mf, tb.out_mf, tb.rules, self.r,
-                self.dist, m.ts, float(self.spec.reference), 0.0, self.spec.band, k_exit, x,
-                state, acc, y_out, u_out)
+        p = self.plant
+        args = (m.ad, m.bd, p.b1, p.whole, m.cd, params, opts, tb.in_mf,
+                tb.out_mf, tb.rules, self.r, self.dist, m.ts, float(self.spec.reference), 0.0,
+                self.spec.band, k_exit, x, state, acc, y_out, u_out)
         threads = int(threads)
         if threads < 0:
             raise ValueError(f'threads must be >= 0, got {threads}')
@@ -549,12 +640,19 @@ class ClosedLoop:
         u_out = np.empty((nb, n))
         adt = m.ad.T
         umin, umax = self.spec.u_min, self.spec.u_max
+        p = self.plant
+        past = np.zeros((nb, p.whole + 1))      # u_{k-m-1} .. u_{k-1}
         for k in range(n):
             y = x @ m.cd
             u, state, _ = law.step_numpy(params, opts, self.tables, self.r[k], y, m.ts, state)
             u = np.clip(u, umin, umax)
             y_out[:, k] = y
             u_out[:, k] = u
-            x = x @ adt + (u + self.dist[k])[:, None] * m.bd
+            past = np.concatenate([past, u[:, None]], axis=1)
+            uold, unew = past[:, 0], past[:, 1]
+            past = past[:, 1:]
+            x = x @ adt + (unew + self.dist[k])[:, None] * m.bd
+            if p.frac > 0.0:
+                x = x + (uold - unew)[:, None] * p.b1
         met = step_metrics(y_out, float(self.spec.reference), m.ts, band=self.spec.band)
         return SimResult(metrics=met, t=self.t, y=y_out, u=u_out)
