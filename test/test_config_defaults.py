@@ -42,7 +42,8 @@ DRIVE_VALUES: dict[str, dict[str, object]] = {
                           'i_min': lambda d: -(d.u_max - d.u_min),
                           'i_max': lambda d: d.u_max - d.u_min},
     'acs_tuner': {'loop.ts': lambda d: d.ts, 'loop.u_min': lambda d: d.u_min,
-                  'loop.u_max': lambda d: d.u_max},
+                  'loop.u_max': lambda d: d.u_max,
+                  'loop.io_delay': lambda d: d.timing.io_delay_s},
     'identification': {'speed_per_volt': lambda d: d.speed_per_volt,
                        'rate_hz': lambda d: d.rate_hz,
                        # the chirp's end follows the rate: min(60 Hz, 0.25 rate_hz)

@@ -7,8 +7,17 @@ on the controller node (parameter ``controller_node``) with ONE call of its stan
 response: ``success`` and, in ``message``, a JSON object::
 
     {"gains": {"kp", "ki", "kd"[, "ke", "kde"]}, "cost", "metrics": {...}, "j1",
-     "evaluations", "iterations", "seconds", "applied": bool, "controller": name,
-     "reason": text, "loop": {...}, "loop_source": "controller" | "parameters"}
+     "margins": {...}, "evaluations", "iterations", "seconds", "applied": bool,
+     "controller": name, "reason": text, "loop": {...},
+     "loop_source": "controller" | "parameters"}
+
+``margins``: the discrete margins of the gains at the loop's rate and I/O delay
+(``gain_margin_db``, ``phase_margin_deg``, ``modulus_margin``, ``max_pole_magnitude``,
+``stable``, ...; :meth:`pmsm_acs_tuner.tuner.Tuner.margins`). The loop's period and I/O delay
+default to the drive profile's (``loop.ts``, ``loop.io_delay`` from
+:data:`pmsm_common.drive.DRIVE`, i.e. ``$PMSM_PROFILE``); the controller's ``rate_hz`` replaces
+``loop.ts`` when the loop is read from it. Gains that are unstable there are never applied:
+the tune answers ``success: false`` with the reason (:class:`pmsm_acs_tuner.tuner.TuneError`).
 
 The loop that really runs: before a tune (``loop.from_controller: true``, the default) the
 node reads the controller node's law settings through its standard ``get_parameters``
@@ -55,6 +64,7 @@ import math
 import threading
 from dataclasses import asdict
 
+from pmsm_common.drive import DRIVE
 from pmsm_common.params import Param, ParamSet
 from pmsm_common.ros_runtime import declare_parameters, executor_param, run_node
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
@@ -70,6 +80,7 @@ from pmsm_controller import controllers
 
 from .tuner import (
     TARGETS,
+    TuneError,
     Tuner,
     json_safe,
     parameter_defaults,
@@ -100,7 +111,9 @@ LAW_SETTINGS = {
 
 
 _HELP = {
-    'loop.ts': 'controller period Ts [s]',
+    'loop.ts': 'controller period Ts [s] (default the drive profile\'s)',
+    'loop.io_delay': 'I/O delay from the speed sample to the command at the drive [s] '
+                     '(default the drive profile\'s timing.io_delay_s)',
     'loop.horizon': 'simulated step horizon [s]',
     'loop.reference': 'reference step [rad/s] (20 pi = 2 V of speed signal)',
     'loop.u_min': 'command lower limit [V]',
@@ -145,7 +158,8 @@ _HELP = {
     'acs.seed': 'random seed (deterministic for a seed)',
     'encoding.digits': 'digits (graph lines) per gain',
     'encoding.points': 'digits before the decimal point per gain ([0]: the target default)',
-    'encoding.scales': 'scale per gain ([0.0]: 1 for every gain)',
+    'encoding.scales': 'scale per gain ([0.0]: the Kp, Ki, Kd box from the ultimate gains of '
+                       'the plant at loop.ts with loop.io_delay)',
 }
 
 
@@ -192,6 +206,14 @@ PARAMS = ParamSet([
 _NAMES = ['controller_node', 'controller_timeout', *_DEFAULTS]
 
 
+def _fmt_db(v) -> str:
+    return 'inf' if v is None else f'{v:.3g} dB'
+
+
+def _fmt_deg(v) -> str:
+    return 'inf' if v is None else f'{v:.3g} deg'
+
+
 class AcsTunerNode(Node):
     """The ``acs_tuner`` node (see the module docstring). ``kwargs`` go to ``Node``."""
 
@@ -209,7 +231,10 @@ class AcsTunerNode(Node):
         self._get_client = None
         self._get_client_name = ''
         self.create_service(Trigger, '~/tune', self._on_tune, callback_group=self._svc_group)
-        self.get_logger().info('ready: call ~/tune to tune the controller on the current model')
+        self.get_logger().info(
+            f'ready: call ~/tune to tune the controller on the current model (drive profile '
+            f'{DRIVE.name!r}: loop.ts {self.params["loop.ts"]:g} s, loop.io_delay '
+            f'{self.params["loop.io_delay"]:g} s)')
 
     # -- parameters ------------------------------------------------------------------------
     def _values(self, overrides: dict | None = None) -> dict:
@@ -364,7 +389,8 @@ class AcsTunerNode(Node):
         try:
             record_last_tune(result.gains, result.cost, tuner.target,
                              f'acs_tuner node {self.get_fully_qualified_name()}',
-                             {'num': list(tuner.loop.num), 'den': list(tuner.loop.den)})
+                             {'num': list(tuner.loop.num), 'den': list(tuner.loop.den)},
+                             margins=result.margins)
         except OSError as exc:
             self.get_logger().warning(f'last tune not recorded: {exc}')
 
@@ -400,8 +426,16 @@ class AcsTunerNode(Node):
                 f'tuning {tuner.target} ({", ".join(tuner.gain_names)}): {tuner.acs.ants} ants '
                 f'x {total} iterations, {tuner.spec.n_samples} samples per evaluation')
             ctx = self.context
-            result = tuner.tune(progress=lambda e: self._publish_progress(e, total),
-                                should_stop=lambda: not ctx.ok() or self._closing.is_set())
+            try:
+                result = tuner.tune(progress=lambda e: self._publish_progress(e, total),
+                                    should_stop=lambda: not ctx.ok() or self._closing.is_set())
+            except TuneError as exc:
+                response.success = False
+                response.message = json.dumps(json_safe({
+                    'reason': str(exc), 'applied': False, 'loop': asdict(tuner.spec),
+                    'loop_source': source}))
+                self.get_logger().error(f'tune {exc}')
+                return response
             applied, reason = self._apply(result.gains)
             out = result.to_dict(history=False)
             out.pop('settings', None)
@@ -410,9 +444,15 @@ class AcsTunerNode(Node):
             response.success = applied
             response.message = json.dumps(json_safe(out))
             gains = ', '.join(f'{k}={v:.6g}' for k, v in result.gains.items())
+            mg = result.margins
+            where = (f'at {mg["rate_hz"]:g} Hz with {mg["io_delay"] * 1e3:g} ms I/O delay: gain '
+                     f'margin {_fmt_db(mg["gain_margin_db"])}, phase margin '
+                     f'{_fmt_deg(mg["phase_margin_deg"])}, max |pole| '
+                     f'{mg["max_pole_magnitude"]:.4f}')
             if applied:
                 self.get_logger().info(f'tuned: {gains}, cost {result.cost:.6g} in '
-                                       f'{result.seconds:.2f} s; set on {self._client_name}')
+                                       f'{result.seconds:.2f} s; set on {self._client_name}; '
+                                       f'{where}')
                 self._record(tuner, result)
             else:
                 self.get_logger().error(f'tuned {gains} but not applied: {reason}')

@@ -29,12 +29,16 @@ def last_tune_path() -> Path:
 
 
 def record_last_tune(gains: dict, cost: float, target: str, source: str,
-                     model: dict | None = None, path: Path | None = None) -> Path:
-    """Write the record atomically; returns its path. Raises OSError if it cannot."""
+                     model: dict | None = None, path: Path | None = None,
+                     margins: dict | None = None) -> Path:
+    """Write the record atomically; returns its path. Raises OSError if it cannot.
+
+    ``margins``: the tune's discrete margins (:attr:`pmsm_acs_tuner.tuner.TuneResult.margins`),
+    kept with the gains (JSON-safe, None where not finite)."""
     path = Path(path) if path is not None else last_tune_path()
     doc = {'gains': {k: float(v) for k, v in gains.items()},
            'cost': float(cost) if math.isfinite(cost) else None, 'target': target,
-           'model': model, 'source': source,
+           'model': model, 'source': source, 'margins': margins,
            'time': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())}
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix='.last_tune.', suffix='.json')

@@ -12,11 +12,27 @@ K_delta_e) of FSTOPID (the fuzzy-tuned law of eq. 7) on a 25-line graph.
 Gains are in the topic units of the loop: ``kp`` [V s/rad], ``ki`` [V/rad], ``kd``
 [V s^2/rad], ``ke`` [s/rad], ``kde`` [s^2/rad]. The default encoding (``DEFAULT_POINTS``)
 puts the decimal point so that the ranges cover the gains that suit the paper's Table 1 plant
-in these units (see doc/tuner.md): ``kp = 0.ddddd``, ``ki = d.dddd``, ``kd = 0.000ddddd``,
-i.e. ``kp < 1`` (3.6 times the ultimate gain ``Ku = 0.278`` of the loop sampled at 1 kHz),
-``ki < 10`` (``0.5 Ku / Tu`` with the ultimate period ``Tu = 13.9 ms``: an integral time
-``Kp / Ki`` no shorter than ``Tu`` for ``Kp`` near ``Ku / 2``) and ``kd < 1e-3`` (3.4 times
-the Ziegler-Nichols ``0.075 Ku Tu``); see :func:`ultimate_gain`.
+in these units at 1 kHz without delay (see doc/tuner.md): ``kp = 0.ddddd``, ``ki = d.dddd``,
+``kd = 0.000ddddd``.
+
+Search bounds from the sampled plant (:func:`search_bounds`): with the default encoding the
+range of Kp, Ki, Kd is shrunk (never widened) to the ultimate gains of the plant sampled at the
+loop's period with its I/O delay (:mod:`pmsm_acs_tuner.margins`), rounded up to the next
+1-2-5 value::
+
+    kp < up125(2 Ku),   ki < up125(2 Ki_u),   kd < up125(0.15 Ku Tu)
+
+``Ku``, ``Tu``: ultimate gain and period of the P-only loop, ``Ki_u``: the smallest Ki that
+destabilizes the I-only loop. At 1 kHz without delay (Ku = 0.278, Tu = 13.9 ms, Ki_u = 2.78 on
+Table 1) the bounds are the decimal ranges above (1, 10, 1e-3), which stay as they were; at
+100 Hz with 2 ms of delay (Ku = 0.0292, Tu = 37.3 ms, Ki_u = 2.16) they are 0.1, 5 and 2e-4,
+where the search finds stable gains.
+
+The tuner never returns unstable gains: after ACS the best gains are checked on the
+unsaturated loop at the loop's period and delay (the drive profile's by default; FSTOPID
+linearized at the setpoint, its fuzzy multipliers at ``E = DE = 0``); a closed-loop pole on or
+outside the unit circle raises :class:`TuneError`. The result carries the discrete margins
+(:func:`pmsm_acs_tuner.margins.loop_margins`) of those gains.
 """
 
 from __future__ import annotations
@@ -31,15 +47,27 @@ from pmsm_common.drive import DRIVE
 
 from pmsm_controller import controllers
 
+from . import margins as _margins
 from .acs import AcsParams, Encoding, acs_minimize
 from .closed_loop import ClosedLoop, LoopSpec
 from .cost import CostSpec, cost, j1_paper
+from .margins import ultimate_gain
 from .metrics import StepMetrics
 
-__all__ = ['DEFAULT_POINTS', 'TARGETS', 'TuneResult', 'Tuner', 'default_encoding',
+__all__ = ['DEFAULT_POINTS', 'TARGETS', 'BOUND_FACTORS', 'TuneError', 'TuneResult', 'Tuner',
+           'default_encoding', 'up_125', 'search_bounds', 'bounded_encoding',
            'linear_spectral_radius', 'paper_encoding', 'ultimate_gain', 'json_safe',
            'parameter_defaults', 'flatten_parameters', 'specs_from_parameters',
            'tuner_from_parameters']
+
+BOUND_FACTORS = {'kp': 2.0, 'ki': 2.0, 'kd': 0.15}
+"""Search bounds as multiples of the sampled plant's ultimate gains, before rounding up to a
+1-2-5 value (module docstring): ``2 Ku``, ``2 Ki_u``, ``0.15 Ku Tu``."""
+
+
+class TuneError(ValueError):
+    """A tune that cannot return gains: the best gains found are unstable on the loop they are
+    for (one line, says at which rate and delay)."""
 
 TARGETS = controllers.names()
 # Digits before the decimal point per gain, for the default encoding (5 digits each).
@@ -78,63 +106,50 @@ def json_safe(v):
 
 
 def linear_spectral_radius(model, kp: float, ki: float, kd: float, d_filter_tau: float) -> float:
-    """Spectral radius of the unsaturated closed loop: plant + the law's PID discretization.
-
-    With ``z = [x, I, df, s_prev]``, ``s = -C x`` (zero reference), ``a = Ts / (Tf + Ts)``::
-
-        df' = (1 - a) df + (a / Ts) (s - s_prev),   v = -kp C x + I + kd df'
-        I'  = I - ki Ts C x,   s_prev' = s,   x' = Ad x + Bd v
+    """Spectral radius of the unsaturated closed loop: plant (with its I/O delay when
+    ``model`` is a :class:`pmsm_acs_tuner.margins.SampledPlant`) + the law's PID
+    (:func:`pmsm_acs_tuner.margins.loop_matrix` has the equations).
 
     A radius above 1 means the loop diverges as long as the command stays inside the limits
     (with the clamp it then ends in a limit cycle between them).
     """
-    ad, bd, cd, ts = model.ad, model.bd, model.cd, model.ts
-    nx = ad.shape[0]
-    a = ts / (d_filter_tau + ts)
-    n = nx + 3
-    ix, ii, idf, isp = slice(0, nx), nx, nx + 1, nx + 2
-    # Rows: df', then v as a combination of the current state.
-    df_row = np.zeros(n)
-    df_row[ix] = -(a / ts) * cd
-    df_row[idf] = 1.0 - a
-    df_row[isp] = -(a / ts)
-    v_row = kd * df_row
-    v_row[ix] += -kp * cd
-    v_row[ii] += 1.0
-    m = np.zeros((n, n))
-    m[ix, :] = np.outer(bd, v_row)
-    m[ix, ix] += ad
-    m[ii, ix] = -ki * ts * cd
-    m[ii, ii] = 1.0
-    m[idf, :] = df_row
-    m[isp, ix] = -cd
-    return float(np.max(np.abs(np.linalg.eigvals(m))))
+    return float(_margins.spectral_radius(model, kp, ki, kd, d_filter_tau)[0])
 
 
-def ultimate_gain(model, kp_max: float = 1e3) -> tuple[float, float]:
-    """Ultimate gain ``Ku`` [V s/rad] and period ``Tu`` [s] of the sampled P-only loop.
+def up_125(x: float) -> float:
+    """The smallest value of the 1-2-5 series (``{1, 2, 5} 10^n``) that is ``>= x > 0``."""
+    if not (math.isfinite(x) and x > 0.0):
+        return x
+    e = math.floor(math.log10(x))
+    for m in (1.0, 2.0, 5.0, 10.0):
+        v = m * 10.0**e
+        if v >= x * (1.0 - 1e-12):
+            return v
+    return 10.0 ** (e + 1)
 
-    ``Ku`` is the smallest ``kp`` for which ``Ad - kp Bd Cd`` has an eigenvalue on the unit
-    circle (bisection on the spectral radius), ``Tu = 2 pi Ts / |arg(lambda)|`` from that
-    eigenvalue. Returns ``(inf, nan)`` if the loop is stable up to ``kp_max``.
-    """
-    ad, bd, cd, ts = model.ad, model.bd, model.cd, model.ts
 
-    def radius(k):
-        return float(np.max(np.abs(np.linalg.eigvals(ad - k * np.outer(bd, cd)))))
+def search_bounds(plant) -> dict[str, float]:
+    """Upper bounds of Kp, Ki, Kd for the search on ``plant`` (a sampled plant with its
+    delay): :data:`BOUND_FACTORS` times its ultimate gains, rounded up to a 1-2-5 value
+    (inf where there is none)."""
+    ku, tu = _margins.ultimate_gain(plant)
+    kiu = _margins.integral_ultimate_gain(plant)
+    f = BOUND_FACTORS
+    kd = f['kd'] * ku * tu if math.isfinite(ku) and math.isfinite(tu) else math.inf
+    return {'kp': up_125(f['kp'] * ku), 'ki': up_125(f['ki'] * kiu), 'kd': up_125(kd)}
 
-    if radius(kp_max) < 1.0:
-        return math.inf, math.nan
-    lo, hi = 0.0, kp_max
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if radius(mid) < 1.0 else (lo, mid)
-        if hi - lo <= 1e-12 * hi:
-            break
-    ev = np.linalg.eigvals(ad - hi * np.outer(bd, cd))
-    lam = ev[np.argmax(np.abs(ev))]
-    ang = abs(np.angle(lam))
-    return hi, (2.0 * math.pi * ts / ang) if ang > 0 else math.nan
+
+def bounded_encoding(encoding: Encoding, names, plant) -> Encoding:
+    """``encoding`` with the range of Kp, Ki, Kd (``scale 10^point``: the gains lie below it)
+    cut to :func:`search_bounds` of ``plant``; a range already within its bound is kept."""
+    bounds = search_bounds(plant)
+    span = encoding.max_value + encoding.resolution
+    scales = list(encoding.scales)
+    for i, n in enumerate(names):
+        bound = bounds.get(n, math.inf)
+        if math.isfinite(bound) and bound < span[i] * (1.0 - 1e-9):
+            scales[i] *= bound / span[i]
+    return Encoding(points=encoding.points, scales=tuple(scales), digits=encoding.digits)
 
 
 @dataclass
@@ -155,6 +170,10 @@ class TuneResult:
     stopped_early : bool
     history : list of dict
     settings : dict
+    margins : dict
+        Discrete margins of the returned gains on the unsaturated loop at the loop's period
+        and I/O delay (:meth:`Tuner.margins`): ``gain_margin_db``, ``phase_margin_deg``,
+        ``modulus_margin``, ``max_pole_magnitude``, ``stable``, ...
     """
 
     gains: dict
@@ -167,12 +186,13 @@ class TuneResult:
     stopped_early: bool
     history: list = field(default_factory=list)
     settings: dict = field(default_factory=dict)
+    margins: dict = field(default_factory=dict)
 
     def to_dict(self, history: bool = True) -> dict:
         d = {'gains': self.gains, 'cost': self.cost, 'metrics': self.metrics, 'j1': self.j1,
-             'evaluations': self.evaluations, 'iterations': self.iterations,
-             'seconds': self.seconds, 'stopped_early': self.stopped_early,
-             'settings': self.settings}
+             'margins': self.margins, 'evaluations': self.evaluations,
+             'iterations': self.iterations, 'seconds': self.seconds,
+             'stopped_early': self.stopped_early, 'settings': self.settings}
         if history:
             d['history'] = [[h['iteration'], h['best_cost'], h['iteration_median'],
                              h['evaluations']] for h in self.history]
@@ -193,7 +213,8 @@ class Tuner:
         ``mode`` is set from ``target``.
     cost_spec : CostSpec, optional
     encoding : Encoding, optional
-        Default :func:`default_encoding` of the target.
+        Default :func:`default_encoding` of the target, its Kp, Ki, Kd box shrunk to the
+        plant sampled at ``loop.ts`` with ``loop.io_delay`` (:func:`bounded_encoding`).
     acs : AcsParams, optional
     target : str
         A controller type (pmsm_controller.controllers: 'pid', 'fstpid').
@@ -223,7 +244,10 @@ class Tuner:
         self.loop = ClosedLoop(num, den, loop, tables=tables)
         self.spec = loop
         self.cost_spec = cost_spec
-        self.encoding = encoding if encoding is not None else default_encoding(target)
+        if encoding is None:
+            encoding = bounded_encoding(default_encoding(target), controllers.get(target).gains,
+                                        self.loop.plant)
+        self.encoding = encoding
         self.acs = acs
         self.target = target
         names = self.loop.gain_names
@@ -232,6 +256,7 @@ class Tuner:
                              f'needs {len(names)} ({", ".join(names)})')
         self.threads = int(threads)
         self.evaluations = 0
+        self._m1: tuple[float, float, float] | None = None
 
     @property
     def gain_names(self) -> tuple[str, ...]:
@@ -269,8 +294,40 @@ class Tuner:
         return c, m
 
     def cost_fn(self, gains) -> np.ndarray:
-        """Cost only (the function ACS minimizes; hopeless candidates end early)."""
-        return self.evaluate(gains, early_exit=True)[0]
+        """Cost only (the function ACS minimizes; hopeless candidates end early), with the
+        candidates whose small-signal loop is unstable (:meth:`spectral_radius` >= 1) scored
+        ``worst``: a limit cycle inside the settling band does not count as settled."""
+        g = np.atleast_2d(np.asarray(gains, dtype=float))
+        c = self.evaluate(g, early_exit=True)[0]
+        with np.errstate(all='ignore'):
+            unstable = ~(self.spectral_radius(g) < 1.0)
+        c[unstable] = np.maximum(c[unstable], self.cost_spec.worst)
+        return c
+
+    def spectral_radius(self, gains) -> np.ndarray:
+        """Largest closed-loop pole magnitude ``(B,)`` of the small-signal loops of gains
+        ``(B, G)`` at the loop's period and I/O delay (:meth:`linear_gains`; nan for gains
+        that are not finite)."""
+        g = np.atleast_2d(np.asarray(gains, dtype=float))
+        ok = np.all(np.isfinite(g), axis=1)
+        out = np.full(g.shape[0], np.nan)
+        if ok.any():
+            cols = dict(zip(self.gain_names, g[ok].T, strict=True))
+            kp, ki, kd = cols['kp'], cols['ki'], cols['kd']
+            if controllers.get(self.target).fuzzy:
+                m1 = self._setpoint_multipliers()
+                kp, ki, kd = kp * m1[0], ki * m1[1], kd * m1[2]
+            out[ok] = _margins.spectral_radius(self.loop.plant, kp, ki, kd,
+                                               self.spec.d_filter_tau)
+        return out
+
+    def _setpoint_multipliers(self) -> tuple[float, float, float]:
+        if self._m1 is None:
+            from pmsm_controller.fuzzy import fuzzy_multipliers
+
+            m1 = fuzzy_multipliers(0.0, 0.0, self.loop.tables)[0]
+            self._m1 = (float(m1[0]), float(m1[1]), float(m1[2]))
+        return self._m1
 
     def summary(self, gains) -> dict:
         """Gains, cost, metrics, J1 and, for PID, the unsaturated loop's spectral radius."""
@@ -283,22 +340,71 @@ class Tuner:
         kind = controllers.get(self.target)
         if not kind.fuzzy and kind.gains == ('kp', 'ki', 'kd'):    # the plain linear PID
             out['linear_spectral_radius'] = linear_spectral_radius(
-                self.loop.model, *map(float, g[0]), self.spec.d_filter_tau)
+                self.loop.plant, *map(float, g[0]), self.spec.d_filter_tau)
+        out['margins'] = self.margins(g[0])
         return json_safe(out)
+
+    def linear_gains(self, gains) -> tuple[float, float, float]:
+        """The PID gains of the small-signal loop at the setpoint for one gain set ``(G,)``:
+        Kp, Ki, Kd themselves; for a fuzzy target times its multipliers at ``E = DE = 0``
+        (``u = Kp Kp1(E, DE) e + ...`` linearized about ``e = 0``)."""
+        g = dict(zip(self.gain_names, map(float, np.asarray(gains, dtype=float).ravel()),
+                     strict=True))
+        kp, ki, kd = g['kp'], g['ki'], g['kd']
+        if controllers.get(self.target).fuzzy:
+            m1 = self._setpoint_multipliers()
+            kp, ki, kd = kp * m1[0], ki * m1[1], kd * m1[2]
+        return kp, ki, kd
+
+    def margins(self, gains) -> dict:
+        """Discrete margins and poles of one gain set ``(G,)`` on the unsaturated loop at the
+        loop's period and I/O delay (:func:`pmsm_acs_tuner.margins.loop_margins` of
+        :meth:`linear_gains`), with ``ts``, ``rate_hz``, ``io_delay`` and the linear gains."""
+        kp, ki, kd = self.linear_gains(gains)
+        m = _margins.loop_margins(self.loop.plant, kp, ki, kd, self.spec.d_filter_tau)
+        return json_safe({'ts': self.spec.ts, 'rate_hz': 1.0 / self.spec.ts,
+                          'io_delay': self.spec.io_delay, 'linear_gains':
+                          {'kp': kp, 'ki': ki, 'kd': kd}, **m.as_dict()})
+
+    def check_stable(self, gains, settled: bool = True) -> dict:
+        """:meth:`margins` of ``gains``; raises :class:`TuneError` when the loop is unstable
+        (a closed-loop pole on or outside the unit circle). ``settled`` False: no candidate
+        of the search settled (said in the message)."""
+        m = self.margins(gains)
+        if not m['stable']:
+            why = ('' if settled else '; no candidate of the search settled')
+            shown = ', '.join(f'{k}={v:.4g}' for k, v in
+                              zip(self.gain_names, np.ravel(gains), strict=True))
+            raise TuneError(
+                f'refused: the best gains found ({shown}) are unstable at '
+                f'{m["rate_hz"]:g} Hz with {self.spec.io_delay * 1e3:g} ms I/O delay (max '
+                f'|pole| {m["max_pole_magnitude"]:.4g}){why}; narrow the search '
+                f'(encoding.scales) or lengthen loop.horizon')
+        return m
 
     def settings(self) -> dict:
         return json_safe({
             'target': self.target, 'model': {'num': self.loop.num, 'den': self.loop.den},
             'loop': asdict(self.spec), 'cost': asdict(self.cost_spec),
-            'encoding': asdict(self.encoding), 'acs': asdict(self.acs)})
+            'encoding': asdict(self.encoding),
+            'search_max': dict(zip(self.gain_names, self.encoding.max_value.tolist(),
+                                   strict=True)),
+            'acs': asdict(self.acs)})
 
     def tune(self, progress: Callable[[dict], None] | None = None,
              should_stop: Callable[[], bool] | None = None) -> TuneResult:
-        """Run ACS; ``progress`` gets each iteration's history entry."""
+        """Run ACS; ``progress`` gets each iteration's history entry.
+
+        Raises
+        ------
+        TuneError
+            The best gains are unstable at the loop's period and delay (:meth:`check_stable`).
+        """
         t0 = time.perf_counter()
         before = self.evaluations
         r = acs_minimize(self.cost_fn, self.encoding, self.acs, progress=progress,
                          should_stop=should_stop)
+        margins = self.check_stable(r.x, settled=r.cost < self.cost_spec.worst)
         c, m = self.evaluate(r.x[None, :])
         self.evaluations -= 1
         return TuneResult(
@@ -307,7 +413,7 @@ class Tuner:
             j1=json_safe(float(j1_paper(m, self.cost_spec, self.horizon)[0])),
             evaluations=self.evaluations - before, iterations=r.iterations,
             seconds=time.perf_counter() - t0, stopped_early=r.stopped_early,
-            history=r.history, settings=self.settings())
+            history=r.history, settings=self.settings(), margins=margins)
 
 
 _GROUPS = (('loop', LoopSpec), ('cost', CostSpec), ('acs', AcsParams))
@@ -322,7 +428,8 @@ def parameter_defaults() -> dict:
     """Flat parameter names of the tuner (as the node declares them) and their defaults.
 
     ``encoding.points = [0]`` and ``encoding.scales = [0.0]`` stand for the target's default
-    encoding; an empty or all-zero ``model.den`` for "no model".
+    encoding (scales: the box of :func:`bounded_encoding` on the loop's sampled plant); an
+    empty or all-zero ``model.den`` for "no model".
     """
     d = {'model.num': [0.0], 'model.den': [0.0], 'target': controllers.DEFAULT}
     for prefix, cls in _GROUPS:
@@ -355,7 +462,8 @@ def _as(f, v, name: str):
 
 def specs_from_parameters(values: dict) -> dict:
     """LoopSpec, CostSpec, AcsParams and Encoding from flat parameter values (defaults for
-    the missing ones); ValueError names the parameter at fault."""
+    the missing ones); ValueError names the parameter at fault. ``'bounded'``: the scales are
+    the default ``[0.0]`` (the tuner then shrinks the box to :func:`search_bounds`)."""
     vals = {**parameter_defaults(), **values}
     unknown = sorted(set(values) - set(parameter_defaults()))
     if unknown:
@@ -382,6 +490,7 @@ def specs_from_parameters(values: dict) -> dict:
         raise ValueError(f'encoding.points and encoding.scales need {base.n_gains} entries '
                          f'for target {target!r}')
     built['encoding'] = Encoding(points=tuple(points), scales=tuple(scales), digits=digits)
+    built['bounded'] = [float(x) for x in vals['encoding.scales']] == [0.0]
     return built
 
 
@@ -399,6 +508,9 @@ def tuner_from_parameters(values: dict, tables=None, threads: int = 1) -> Tuner:
     if not any(den) or not any(num):
         raise ValueError('no model: set model.num and model.den')
     specs = specs_from_parameters(values)
-    return Tuner(num, den, loop=specs['loop'], cost_spec=specs['cost'],
-                 encoding=specs['encoding'], acs=specs['acs'], target=vals['target'],
-                 threads=threads, tables=tables)
+    tuner = Tuner(num, den, loop=specs['loop'], cost_spec=specs['cost'],
+                  encoding=specs['encoding'], acs=specs['acs'], target=vals['target'],
+                  threads=threads, tables=tables)
+    if specs['bounded']:
+        tuner.encoding = bounded_encoding(tuner.encoding, tuner.gain_names, tuner.loop.plant)
+    return tuner

@@ -331,3 +331,63 @@ def test_config_target_is_a_registered_controller_type():
     cfg = Path(__file__).resolve().parents[2] / 'pmsm_bringup' / 'config' / 'acs_tuner.yaml'
     doc = yaml.safe_load(cfg.read_text())['/**/acs_tuner']['ros__parameters']
     assert doc['target'] in controllers.names()
+
+
+USB_LOOP = {'loop.from_controller': False, 'loop.ts': 0.01, 'loop.io_delay': 0.002}
+
+
+def test_tune_answers_the_margins_at_the_loop_rate_and_delay(ros, tuner_factory):
+    ros.add(FakeController(ros.context))
+    tuner_factory(**{'model.num': NUM, 'model.den': DEN, **USB_LOOP})
+    ok, out = _tune(ros, ros.node('tester'))
+    assert ok, out
+    m = out['margins']
+    assert m['rate_hz'] == pytest.approx(100.0) and m['io_delay'] == 0.002
+    assert m['stable'] and m['max_pole_magnitude'] < 1.0
+    assert m['gain_margin_db'] > 0 and m['phase_margin_deg'] > 0 and m['modulus_margin'] > 0
+    assert out['loop']['io_delay'] == 0.002
+
+
+def test_unstable_gains_are_refused_and_not_applied(ros, tuner_factory):
+    ctrl = ros.add(FakeController(ros.context))
+    # the 1 kHz box (scales 1) on the 100 Hz loop with 2 ms of delay: ACS ends on unstable gains
+    tuner_factory(**{'model.num': NUM, 'model.den': DEN, **USB_LOOP,
+                     'encoding.scales': [1.0, 1.0, 1.0], 'acs.seed': 1})
+    before = ctrl.gains()
+    ok, out = _tune(ros, ros.node('tester'))
+    assert not ok and not out['applied']
+    assert 'unstable at 100 Hz with 2 ms I/O delay' in out['reason']
+    assert '\n' not in out['reason']
+    assert ctrl.calls == [] and ctrl.gains() == before
+
+
+def test_the_node_follows_the_drive_profile(tmp_path):
+    """Started with PMSM_PROFILE=usb6008, the node's loop is the profile's rate and delay."""
+    import os
+    import subprocess
+    import sys
+
+    code = '''if True:
+        import json
+        import rclpy
+        from rclpy.context import Context
+        from pmsm_acs_tuner.acs_tuner_node import AcsTunerNode
+        ctx = Context()
+        rclpy.init(context=ctx)
+        node = AcsTunerNode(context=ctx)
+        print(json.dumps({n: node.get_parameter(n).value
+                          for n in ('loop.ts', 'loop.io_delay', 'loop.u_max')}))
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+    '''
+    from pmsm_common.drive import load_profile
+
+    for name in ('usb6008', 'fast_daq'):
+        p = load_profile(name)
+        env = {**os.environ, 'PMSM_PROFILE': name, 'ROS_HOME': str(tmp_path)}
+        r = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                           env=env, timeout=120)
+        assert r.returncode == 0, r.stderr
+        got = json.loads(r.stdout.strip().splitlines()[-1])
+        assert got == {'loop.ts': p.ts, 'loop.io_delay': p.timing.io_delay_s,
+                       'loop.u_max': p.u_max}

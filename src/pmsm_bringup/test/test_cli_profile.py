@@ -56,3 +56,28 @@ def test_profile_by_path_and_bad_profiles(tmp_path):
     rig.write_text(rig.read_text().replace('rate_hz: 50.0', 'rate_hz: 400.0'))
     r = _pmsm('margins', '--gains', '0.05,0.5,0', '--profile', str(rig))
     assert r.returncode == 2 and 'exceeds what NI USB-6008' in r.stderr
+
+
+def test_tune_at_the_usb6008_profile_gives_stable_gains_with_margins(tmp_path):
+    env = {'ROS_HOME': str(tmp_path)}
+    r = _pmsm('tune', '--json', '--profile', 'usb6008', env=env)
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    m = d['margins']
+    assert m['rate_hz'] == pytest.approx(100.0) and m['io_delay'] == pytest.approx(0.002)
+    assert m['stable'] and m['gain_margin_db'] > 0 and m['phase_margin_deg'] > 0
+    assert d['settings']['loop']['io_delay'] == pytest.approx(0.002)
+    rec = json.loads((tmp_path / 'pmsm' / 'last_tune.json').read_text())
+    assert rec['gains'] == d['gains'] and rec['margins'] == m
+    text = _pmsm('tune', '--profile', 'usb6008', env=env)
+    assert text.returncode == 0 and 'margins at 100 Hz with 2 ms I/O delay' in text.stdout
+
+
+def test_tune_refuses_unstable_gains_with_exit_2(tmp_path):
+    env = {'ROS_HOME': str(tmp_path)}
+    r = _pmsm('tune', '--profile', 'usb6008', '--seed', '1', '--set',
+              'encoding.scales=[1.0, 1.0, 1.0]', env=env)
+    assert r.returncode == 2 and 'Traceback' not in r.stderr, r.stderr
+    assert 'unstable at 100 Hz with 2 ms I/O delay' in r.stderr
+    assert r.stderr.count('\n') == 1 and r.stdout == ''
+    assert not (tmp_path / 'pmsm' / 'last_tune.json').exists()

@@ -18,10 +18,17 @@ Output: a summary (a progress bar on a terminal), or with ``--json`` one JSON ob
 "iterations", "seconds", "history", "history_fields", "settings"}``, gains in the topic units
 (V s/rad, V/rad, V s^2/rad).
 
+The loop runs at the drive profile's rate with its I/O delay (``--profile``; ``--set
+loop.ts=..`` / ``loop.io_delay=..`` override them), and the search box of Kp, Ki, Kd follows
+that sampled, delayed plant (:func:`pmsm_acs_tuner.tuner.bounded_encoding`). The answer
+carries ``"margins"``: gain margin [dB], phase margin [deg], modulus margin and the largest
+closed-loop pole of the gains on that loop. Gains that are unstable there are refused: one
+line on stderr, exit 2, nothing recorded.
+
 ``--evaluate`` scores given gains on the same loop instead of tuning, with the spectral radius
-of the unsaturated linear loop; ``--paper-units`` reads them in the paper's units (V per
-speed-volt, divided by ``speed_per_volt``). Exit codes: 0 ok, 1 the evaluated gains do not
-give a settled loop, 2 bad input (one line on stderr).
+of the unsaturated linear loop and its margins; ``--paper-units`` reads them in the paper's
+units (V per speed-volt, divided by ``speed_per_volt``). Exit codes: 0 ok, 1 the evaluated
+gains do not give a settled loop, 2 bad input or refused gains (one line on stderr).
 """
 
 from __future__ import annotations
@@ -170,8 +177,18 @@ def _fmt_metrics(m: dict) -> str:
             f'{f(m["steady_state_error"], "rad/s")}, IAE {f(m["iae"], "rad")}')
 
 
+def _fmt_margins(m: dict) -> str:
+    def f(v, unit):
+        return 'inf' if v is None else f'{v:.3g} {unit}'
+
+    return (f'at {m["rate_hz"]:g} Hz with {m["io_delay"] * 1e3:g} ms I/O delay: gain margin '
+            f'{f(m["gain_margin_db"], "dB")}, phase margin {f(m["phase_margin_deg"], "deg")}, '
+            f'modulus margin {m["modulus_margin"]:.3g}, max |pole| '
+            f'{m["max_pole_magnitude"]:.4f} ({"stable" if m["stable"] else "UNSTABLE"})')
+
+
 def run_tune(args) -> int:
-    from pmsm_acs_tuner.tuner import json_safe, tuner_from_parameters
+    from pmsm_acs_tuner.tuner import TuneError, json_safe, tuner_from_parameters
 
     try:
         vals = _collect(args)
@@ -201,10 +218,13 @@ def run_tune(args) -> int:
                 rho = s['linear_spectral_radius']
                 print(f'unsaturated linear loop: spectral radius {rho:.6g} '
                       f'({"stable" if rho < 1 else "UNSTABLE"})')
+            print(f'margins {_fmt_margins(s["margins"])}')
         return 0 if s['scored'] else 1
     bar = _Bar(tuner.acs.iterations)
     try:
         res = tuner.tune(progress=bar)
+    except TuneError as exc:
+        return _fail(str(exc))
     finally:
         bar.close()
     out = res.to_dict()
@@ -212,7 +232,8 @@ def run_tune(args) -> int:
 
     try:
         where = record_last_tune(res.gains, res.cost, tuner.target, 'pmsm tune',
-                                 {'num': list(tuner.loop.num), 'den': list(tuner.loop.den)})
+                                 {'num': list(tuner.loop.num), 'den': list(tuner.loop.den)},
+                                 margins=res.margins)
         print(f'pmsm tune: recorded as the last tune in {where}', file=sys.stderr)
     except OSError as exc:
         print(f'pmsm tune: last tune not recorded: {exc}', file=sys.stderr)
@@ -224,6 +245,7 @@ def run_tune(args) -> int:
     print(f'cost ({tuner.cost_spec.kind}): {res.cost:.6g}   J1 (eq. 4): '
           f'{"undefined (denominator <= 0)" if out["j1"] is None else format(out["j1"], ".6g")}')
     print(f'metrics: {_fmt_metrics(out["metrics"])}')
+    print(f'margins {_fmt_margins(res.margins)}')
     print(f'{res.evaluations} evaluations in {res.iterations} iterations, '
           f'{res.seconds:.3f} s{" (stopped early)" if res.stopped_early else ""}')
     return 0
