@@ -264,3 +264,39 @@ def test_measured_rate_from_stamps_and_the_mismatch_line():
     text = '\n'.join(lines)
     assert 'measured rate [Hz]' in text
     assert 'Rate mismatch:** test1_pid ran at 98' in text and 'test2_pid ran' not in text
+
+
+def test_report_margins_at_the_runs_rate_and_io_delay(tmp_path):
+    ctl = {**CONTROLLER, 'rate_hz': 100.0, 'kp': 0.005, 'ki': 1.0, 'kd': 3e-5}
+    run = _fake_run(tmp_path, pid_settles_faster=False, controller=ctl)
+    meta = json.loads((run / 'run.json').read_text())
+    num, den = [2.15e4 * SPV], [1.0, 91.0, 22000.0]
+    for delay in (0.002, 0.0):
+        prof = {'name': 'rig', 'rate_hz': 100.0, 'io_delay_ms': delay * 1e3}
+        (run / 'run.json').write_text(json.dumps({**meta, 'profile': prof}))
+        text = report.write_report(run).read_text()
+        assert f'Discrete loop at 100 Hz with {delay * 1e3:g} ms I/O delay' in text
+        la = report.loop_analysis(num, den, 0.005, 1.0, 3e-5, 0.01, CONTROLLER['d_filter_tau'],
+                                  delay)
+        assert f'{la["max_pole_magnitude"]:.4f}' in text
+    # the same function as the tuner's check
+    from pmsm_acs_tuner.margins import pid_loop_analysis
+    assert la == pid_loop_analysis(num, den, 0.005, 1.0, 3e-5, 0.01,
+                                   CONTROLLER['d_filter_tau'], 0.0)
+    # a profile named without its delay: the packaged profile's
+    (run / 'run.json').write_text(json.dumps({**meta, 'profile': {'name': 'usb6008'}}))
+    assert report.run_io_delay(json.loads((run / 'run.json').read_text())) == 0.002
+    assert 'with 2 ms I/O delay' in report.write_report(run).read_text()
+
+
+def test_margins_command_takes_the_io_delay():
+    base = ['margins', '--gains', '0.005,1,3e-5', '--rate', '100', '--json']
+    r0, r2 = (subprocess.run([*PMSM, *base, '--io-delay', d], capture_output=True, text=True,
+                             timeout=120) for d in ('0', '0.002'))
+    a, b = json.loads(r0.stdout), json.loads(r2.stdout)
+    assert a['io_delay'] == 0.0 and b['io_delay'] == 0.002
+    assert b['phase_margin_deg'] < a['phase_margin_deg']
+    assert b['ultimate_gain'] < a['ultimate_gain']
+    bad = subprocess.run([*PMSM, *base, '--io-delay', '-1'], capture_output=True, text=True,
+                         timeout=120)
+    assert bad.returncode == 2 and '--io-delay' in bad.stderr and 'Traceback' not in bad.stderr

@@ -38,7 +38,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     'call': ('pmsm_bringup.cli.call', 'call a Trigger service of the running graph'),
     'param': ('pmsm_bringup.cli.call', 'get or set (atomically) parameters of a running node'),
     'report': ('pmsm_bringup.cli.report', 'write the report of a run folder'),
-    'margins': ('pmsm_bringup.cli.report', 'margins and stability of a PID loop at 1 kHz'),
+    'margins': ('pmsm_bringup.cli.report', "margins and stability of a PID loop at the "
+                "profile's rate and I/O delay"),
     'make-bags': ('pmsm_bringup.cli.make_bags', 'regenerate the reference bags (bags/)'),
 }
 

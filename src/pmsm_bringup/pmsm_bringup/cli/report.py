@@ -3,12 +3,15 @@
 ::
 
     pmsm report runs/<run>            # report.md + figures/ from what the run recorded
-    pmsm margins --gains KP,KI,KD [--paper] [--num B,... --den A,...] [--rate HZ] [--json]
+    pmsm margins --gains KP,KI,KD [--paper] [--num B,... --den A,...] [--rate HZ]
+                 [--io-delay S] [--profile NAME|PATH] [--json]
 
 ``pmsm margins`` analyses the discrete PID loop as the controller implements it
-(:func:`pmsm_bringup.experiments.report.loop_analysis`) on a model (default: the drive
-profile's nominal model, the paper's Table 1, in rad/s per V with its speed_per_volt = 10 pi,
-at its loop rate), and the ideal continuous PID on the same model.
+(:func:`pmsm_acs_tuner.margins.pid_loop_analysis`, the tuner's own check) on a model
+(default: the drive profile's nominal model, the paper's Table 1, in rad/s per V with its
+speed_per_volt = 10 pi), at the profile's loop rate with its I/O delay (``--rate``,
+``--io-delay`` override them), and the ideal continuous PID on the same model: gain, phase and
+modulus margins, the largest closed-loop pole, the ultimate gain of the sampled, delayed plant.
 ``--paper`` takes the paper's Table 2 gains (60, 20, 3, in its volt-per-volt units) and shows
 that they are unstable when sampled at 1 kHz although the continuous loop is stable.
 Exit codes: 0 done (for margins: the loop is stable), 1 the loop is unstable, 2 bad input.
@@ -70,6 +73,9 @@ def add_margins_arguments(p: argparse.ArgumentParser) -> None:
                    help="model denominator (default the drive profile's)")
     p.add_argument('--rate', type=float, default=DRIVE.rate_hz,
                    help=f"loop rate [Hz] (default the drive profile's, {DRIVE.rate_hz:g})")
+    p.add_argument('--io-delay', type=float, default=DRIVE.timing.io_delay_s, metavar='S',
+                   help='I/O delay from the speed sample to the command at the drive [s] '
+                        f"(default the drive profile's, {DRIVE.timing.io_delay_s:g})")
     from pmsm_controller.law import DEFAULTS
     tf = DEFAULTS['d_filter_tau']
     p.add_argument('--d-filter-tau', type=float, default=tf,
@@ -94,12 +100,15 @@ def run_margins(args: argparse.Namespace) -> int:
             raise ValueError('--rate must be > 0 [Hz]')
         if not (args.d_filter_tau >= 0):
             raise ValueError('--d-filter-tau must be >= 0 [s]')
-        la = loop_analysis(num, den, kp, ki, kd, 1.0 / args.rate, args.d_filter_tau)
+        if not (math.isfinite(args.io_delay) and args.io_delay >= 0):
+            raise ValueError('--io-delay must be >= 0 [s]')
+        la = loop_analysis(num, den, kp, ki, kd, 1.0 / args.rate, args.d_filter_tau,
+                           args.io_delay)
         cp = continuous_poles(num, den, kp, ki, kd)
     except (ValueError, TypeError, np.linalg.LinAlgError) as exc:
         print(f'pmsm margins: {exc}', file=sys.stderr)
         return 2
-    out = {**la, 'num': num, 'den': den,
+    out = {**la, 'profile': DRIVE.name, 'num': num, 'den': den,
            'continuous_poles': [[float(p.real), float(p.imag)] for p in cp],
            'continuous_stable': bool(np.all(cp.real < 0))}
     if args.json:
@@ -109,8 +118,10 @@ def run_margins(args: argparse.Namespace) -> int:
               f'{kp * SPV:.4g}, {ki * SPV:.4g}, {kd * SPV:.4g}); plant {num} / {den}')
         print(f'continuous PID loop: closed-loop poles {np.round(cp, 3).tolist()} -> '
               f'{"stable" if out["continuous_stable"] else "UNSTABLE"}')
-        print(f'discrete at {args.rate:g} Hz (Tf = {args.d_filter_tau:g} s): max |pole| = '
+        print(f'discrete at {args.rate:g} Hz with {args.io_delay * 1e3:g} ms I/O delay '
+              f'(profile {DRIVE.name}, Tf = {args.d_filter_tau:g} s): max |pole| = '
               f'{la["max_pole_magnitude"]:.4f} -> {"stable" if la["stable"] else "UNSTABLE"}; '
               f'gain margin {_num(la["gain_margin_db"])} dB, phase margin '
-              f'{_num(la["phase_margin_deg"])} deg')
+              f'{_num(la["phase_margin_deg"])} deg, modulus margin '
+              f'{_num(la["modulus_margin"])}; ultimate gain {_num(la["ultimate_gain"])}')
     return 0 if la['stable'] else 1

@@ -17,14 +17,17 @@ from what was recorded, never assumed: each experiment's bag holds the controlle
 bag of the ACS-PID run. What it computes itself:
 
 * the loop of the tuned PID as recorded, ``L(z) = C(z) P(z)`` at the recorded loop period
-  ``Ts = 1 / rate_hz``, with ``P(z)`` the ZOH discretization of the identified model and
+  ``Ts = 1 / rate_hz`` and the run's I/O delay (``run.json`` ``profile.io_delay_ms``,
+  :func:`run_io_delay`), with ``P(z)`` the ZOH discretization of the identified model with
+  that delay (:mod:`pmsm_acs_tuner.margins`) and
   ``C(z)`` the controller's discrete law as implemented in ``pmsm_controller.law`` (integral
   updated after the output, derivative through the first-order filter of the recorded time
   constant ``Tf = d_filter_tau``, backward Euler)::
 
       C(z) = Kp + Ki Ts / (z - 1) + Kd (a / Ts) (z - 1) / (z - (1 - a)),   a = Ts / (Tf + Ts)
 
-  and its gain and phase margins (``control.margin``), and the closed-loop poles;
+  and its gain, phase and modulus margins and the closed-loop poles
+  (:func:`pmsm_acs_tuner.margins.pid_loop_analysis`, the tuner's own check);
 * the time-optimal settling bound of each test under the recorded output limits
   (:func:`pmsm_bringup.experiments.time_optimal.time_optimal_settling` on the identified
   model) and each controller's distance from it;
@@ -44,8 +47,8 @@ from pmsm_common.drive import DRIVE, load_gain
 
 from .paper_tests import METRIC_KEYS, Trace, make_experiment
 
-__all__ = ['TABLE1', 'TABLE2', 'pid_tf', 'loop_analysis', 'recorded_controllers',
-           'write_report', 'error_removal_time']
+__all__ = ['TABLE1', 'TABLE2', 'pid_tf', 'loop_analysis', 'run_io_delay',
+           'recorded_controllers', 'write_report', 'error_removal_time']
 
 TABLE1 = ({'k': DRIVE.model.num[0], 'a': DRIVE.model.den[0], 'b': DRIVE.model.den[1],
            'c': DRIVE.model.den[2]}
@@ -73,8 +76,13 @@ def pid_tf(kp: float, ki: float, kd: float, ts: float, tf: float):
     return c
 
 
-def loop_analysis(num, den, kp: float, ki: float, kd: float, ts: float, tf: float) -> dict:
+def loop_analysis(num, den, kp: float, ki: float, kd: float, ts: float, tf: float,
+                  io_delay: float = 0.0) -> dict:
     """Margins and closed-loop poles of the discrete PID loop on ``num/den``.
+
+    The tuner's own analysis (:func:`pmsm_acs_tuner.margins.pid_loop_analysis`): ZOH plant
+    with the I/O delay ``io_delay`` (whole and fractional periods), the controller's discrete
+    law.
 
     Parameters
     ----------
@@ -85,41 +93,38 @@ def loop_analysis(num, den, kp: float, ki: float, kd: float, ts: float, tf: floa
     ts : float [s]
     tf : float [s]
         Derivative filter time constant.
+    io_delay : float >= 0 [s]
+        From the speed sample to the command at the drive.
 
     Returns
     -------
     dict
-        ``gain_margin`` (ratio and dB), ``phase_margin`` [deg], crossover frequencies
-        [rad/s], ``max_pole_magnitude`` and ``stable`` of the closed loop.
+        ``gain_margin`` (ratio and dB), ``phase_margin_deg``, crossover frequencies [rad/s],
+        ``modulus_margin``, ``max_pole_magnitude`` and ``stable`` of the closed loop, the
+        ultimate gain and period, ``ts``, ``io_delay`` (None where not finite).
     """
-    import warnings
+    from pmsm_acs_tuner.margins import pid_loop_analysis
 
-    import control
+    return pid_loop_analysis(num, den, kp, ki, kd, ts, tf, io_delay=io_delay)
 
-    with warnings.catch_warnings():
-        warnings.simplefilter('ignore')
-        p = control.c2d(control.tf(list(num), list(den)), ts, method='zoh')
-        loop = pid_tf(kp, ki, kd, ts, tf) * p
-        cl = control.feedback(loop, 1)
-        poles = np.asarray(control.poles(cl))
-        gm, pm, wcg, wcp = control.margin(loop)
-    mag = float(np.max(np.abs(poles))) if poles.size else 0.0
 
-    def fin(x):
-        x = float(x)
-        return x if math.isfinite(x) else None
+def run_io_delay(meta: dict) -> float:
+    """The I/O delay of a run [s]: its ``run.json`` ``profile.io_delay_ms``, else that of the
+    packaged profile it names (``profile.name``), else the active profile's."""
+    from pmsm_common.drive import ProfileError, load_profile
 
-    return {
-        'ts': ts, 'd_filter_tau': tf, 'kp': kp, 'ki': ki, 'kd': kd,
-        'gain_margin': fin(gm),
-        'gain_margin_db': fin(20 * math.log10(gm)) if gm and math.isfinite(gm) and gm > 0
-        else None,
-        'phase_margin_deg': fin(pm),
-        'gain_crossover_rad_s': fin(wcp),
-        'phase_crossover_rad_s': fin(wcg),
-        'max_pole_magnitude': mag,
-        'stable': bool(mag < 1.0),
-    }
+    prof = meta.get('profile')
+    prof = {'name': prof} if isinstance(prof, str) else (prof if isinstance(prof, dict) else {})
+    v = prof.get('io_delay_ms')
+    if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0:
+        return float(v) * 1e-3
+    name = prof.get('name')
+    if isinstance(name, str) and name:
+        try:
+            return load_profile(name).timing.io_delay_s
+        except ProfileError:
+            pass
+    return DRIVE.timing.io_delay_s
 
 
 def continuous_poles(num, den, kp: float, ki: float, kd: float) -> np.ndarray:
@@ -398,6 +403,7 @@ def write_report(run: Path | str, speed_per_volt: float = DRIVE.speed_per_volt,
     settings = _loop_settings(recorded)
     ctl = settings[1] if settings else None
     ts = 1.0 / float(ctl['rate_hz']) if ctl else None
+    io_delay = run_io_delay(meta)
     u_limits = (float(ctl['u_min']), float(ctl['u_max'])) if ctl else None
     L: list[str] = []
     w = L.append
@@ -479,24 +485,27 @@ def write_report(run: Path | str, speed_per_volt: float = DRIVE.speed_per_volt,
     if ctl and model_num:
         tf = float(ctl['d_filter_tau'])
         la = loop_analysis(model_num, model_den, float(ctl['kp']), float(ctl['ki']),
-                           float(ctl['kd']), ts, tf)
+                           float(ctl['kd']), ts, tf, io_delay)
         w(f'The controller as recorded in `experiments/{settings[0]}/bag` (its parameter '
           f'events): mode {ctl.get("mode", "?")}, kp = {_fmt(ctl["kp"])}, '
           f'ki = {_fmt(ctl["ki"])}, kd = {_fmt(ctl["kd"])}, rate_hz = {_fmt(ctl["rate_hz"])}, '
           f'd_filter_tau = {_fmt(tf)} s, output {_fmt(u_limits[0])}..{_fmt(u_limits[1])} V.'
           + ('' if not gains or all(gains[k] == ctl[k] for k in ('kp', 'ki', 'kd')) else
              ' These gains differ from the tuner\'s answer above.') + '\n')
-        w(f'Discrete loop at {1 / ts:g} Hz (ZOH plant from the identified model, the '
-          'controller\'s own discrete PID with its derivative filter of '
+        w(f'Discrete loop at {1 / ts:g} Hz with {io_delay * 1e3:g} ms I/O delay (ZOH plant '
+          'from the identified model, the command reaching the drive that long after its '
+          'speed sample; the controller\'s own discrete PID with its derivative filter of '
           f'{tf * 1e3:g} ms, no saturation):\n')
-        w('| gain margin | phase margin | gain crossover | phase crossover | closed loop |\n'
-          '| --- | --- | --- | --- | --- |')
+        w('| gain margin | phase margin | modulus margin | gain crossover | phase crossover | '
+          'closed loop |\n| --- | --- | --- | --- | --- | --- |')
         w(f'| {_fmt(la["gain_margin_db"])} dB ({_fmt(la["gain_margin"])}x) | '
-          f'{_fmt(la["phase_margin_deg"])} deg | {_fmt(la["gain_crossover_rad_s"])} rad/s | '
+          f'{_fmt(la["phase_margin_deg"])} deg | {_fmt(la["modulus_margin"])} | '
+          f'{_fmt(la["gain_crossover_rad_s"])} rad/s | '
           f'{_fmt(la["phase_crossover_rad_s"])} rad/s | max pole |z| = '
           f'{la["max_pole_magnitude"]:.4f} ({"stable" if la["stable"] else "UNSTABLE"}) |\n')
         pg = {k: v / spv for k, v in TABLE2.items()}
-        lp = loop_analysis(model_num, model_den, pg['kp'], pg['ki'], pg['kd'], ts, tf)
+        lp = loop_analysis(model_num, model_den, pg['kp'], pg['ki'], pg['kd'], ts, tf,
+                           io_delay)
         cp = continuous_poles(model_num, model_den, pg['kp'], pg['ki'], pg['kd'])
         w(f'The paper\'s Table 2 gains (60, 20, 3 in its units) on the same loop: max '
           f'closed-loop pole |z| = {lp["max_pole_magnitude"]:.3f} '
