@@ -3,7 +3,7 @@
 <package format="3">
   <name>pmsm_bags</name>
   <version>0.1.0</version>
-  <description>Recorded runs: rosbag2 bags with MCAP storage (write, read, recover), the recorder and replay nodes, the loop signals of a bag, replay-check and step metrics.</description>
+  <description>Recorded runs: rosbag2 bags with MCAP storage (write, read, recover), the recorder, replay and live view (Foxglove) nodes, the loop signals of a bag, replay-check and step metrics.</description>
   <maintainer email="pmsm-drive@example.org">pmsm servo-drive maintainers</maintainer>
   <license>Apache-2.0</license>
 
@@ -17,6 +17,8 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <!-- foxglove-sdk (PyPI, pinned in requirements.txt): the view node's WebSocket server -->
 
   <test_depend>python3-pytest</test_depend>
 

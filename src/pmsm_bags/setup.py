@@ -15,13 +15,14 @@ setup(
     maintainer='pmsm servo-drive maintainers',
     maintainer_email='pmsm-drive@example.org',
     description=('Recorded runs: rosbag2 bags with MCAP storage (write, read, recover), the '
-                 'recorder and replay nodes, the loop signals of a bag, replay-check and step '
-                 'metrics.'),
+                 'recorder, replay and live view nodes, the loop signals of a bag, replay-check '
+                 'and step metrics.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
             'recorder = pmsm_bags.recorder_node:main',
             'replay = pmsm_bags.replay_node:main',
+            'view = pmsm_bags.view_node:main',
         ],
     },
 )

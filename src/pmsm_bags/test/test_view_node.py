@@ -1,0 +1,156 @@
+"""The view node in-process: its channels and schemas, subscriptions that follow the clients,
+the derived ACS-progress and gains channels, and its refusals (real processes, one line,
+exit code 2).
+
+A real Foxglove-protocol client (:mod:`foxglove_kit`, on ``websockets``) talks to it.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from foxglove_kit import FoxgloveClient, schema_types  # noqa: E402
+
+VENV_BIN = Path(sys.executable).parent
+
+
+@pytest.fixture
+def view(ros):
+    from pmsm_bags.view_node import ViewNode
+    from rclpy.parameter import Parameter
+
+    def make(**over):
+        over.setdefault('port', 0)
+        node = ros.add(ViewNode(context=ros.context, namespace='pmsm',
+                                parameter_overrides=[Parameter(k, value=v)
+                                                     for k, v in over.items()]))
+        return node, FoxgloveClient(f'ws://127.0.0.1:{node.port}')
+
+    clients = []
+
+    def made(**over):
+        node, cli = make(**over)
+        clients.append(cli)
+        return node, cli
+
+    yield made
+    for c in clients:
+        c.close()
+
+
+def test_every_graph_topic_is_a_cdr_channel_with_its_ros2msg_schema(view, ros):
+    from pmsm_bags.bag import message_definition
+    from pmsm_bags.view_node import VIEW_TYPES
+
+    node, cli = view()
+    assert ros.spin_until(lambda: set(VIEW_TYPES) <= cli.topics(), 10.0), cli.topics()
+    assert cli.server_info is not None
+    for topic, type_name in VIEW_TYPES.items():
+        ch = cli.channel(topic)
+        assert (ch['encoding'], ch['schemaEncoding'], ch['schemaName']) == \
+            ('cdr', 'ros2msg', type_name), ch
+        assert ch['schema'] == message_definition(type_name)
+        schema_types(ch)        # a generic reader can build every type from the text alone
+    for derived in ('/pmsm/view/gains', '/pmsm/view/acs_progress'):
+        ch = cli.channel(derived)
+        assert ch['encoding'] == 'json' and ch['schemaEncoding'] == 'jsonschema', ch
+    assert '/clock' not in cli.topics()
+
+
+def test_a_topic_is_subscribed_only_while_a_client_wants_it(view, ros):
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    node, cli = view()
+    probe = ros.node('probe', namespace='pmsm')
+    pub = probe.create_publisher(JointState, 'speed', 10)
+    ros.spin_for(0.3)
+    assert pub.get_subscription_count() == 0        # no client: the view takes nothing
+    sid = cli.subscribe('/pmsm/speed')
+    assert ros.spin_until(lambda: pub.get_subscription_count() == 1, 10.0)
+    msgs = []
+
+    def publish_until_received() -> bool:
+        msg = JointState(name=['motor'], velocity=[float(len(msgs) + 1)])
+        pub.publish(msg)
+        msgs.append(msg)
+        ros.spin_for(0.02)
+        return len(cli.received(sid)) >= 3
+
+    assert ros.spin_until(publish_until_received, 10.0)
+    got = [deserialize_message(d, JointState) for _, d in cli.received(sid)]
+    sent = {m.velocity[0] for m in msgs}
+    assert all(g.name == ['motor'] and g.velocity[0] in sent for g in got)
+    cli.unsubscribe(sid)
+    assert ros.spin_until(lambda: pub.get_subscription_count() == 0, 10.0)
+
+
+def test_acs_progress_is_a_json_channel_of_the_tuner_report(view, ros):
+    from std_msgs.msg import String
+
+    node, cli = view()
+    probe = ros.node('progress_probe', namespace='pmsm/acs_tuner')
+    pub = probe.create_publisher(String, 'progress', 10)
+    sid = cli.subscribe('/pmsm/view/acs_progress')
+    assert ros.spin_until(lambda: pub.get_subscription_count() == 1, 10.0)
+    entries = [{'iteration': k, 'iterations': 3, 'best_cost': 1.0 / k, 'iteration_best': 2.0,
+                'iteration_median': 3.0, 'evaluations': 10 * k, 'seconds': 0.1 * k,
+                'other': 'dropped'} for k in (1, 2, 3)]
+    pub.publish(String(data='not json'))             # skipped with a warning
+    for e in entries:
+        pub.publish(String(data=json.dumps(e)))
+    assert ros.spin_until(lambda: len(cli.received(sid)) >= 3, 10.0)
+    got = [json.loads(d) for _, d in cli.received(sid)]
+    assert got == [{k: v for k, v in e.items() if k != 'other'} for e in entries]
+
+
+def test_a_topic_that_appears_later_is_served(view, ros):
+    from std_msgs.msg import Float64
+
+    node, cli = view(discovery_period=0.1)
+    probe = ros.node('late_probe', namespace='pmsm')
+    probe.create_publisher(Float64, 'some_new_signal', 10)
+    assert ros.spin_until(lambda: '/pmsm/some_new_signal' in cli.topics(), 10.0)
+    assert cli.channel('/pmsm/some_new_signal')['schemaName'] == 'std_msgs/msg/Float64'
+    outside = ros.node('outside_probe')
+    outside.create_publisher(Float64, '/elsewhere', 10)
+    ros.spin_for(0.5)
+    assert '/elsewhere' not in cli.topics()
+
+
+def _run_view(*ros_args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([str(VENV_BIN / 'view'), '--ros-args', *ros_args],
+                          capture_output=True, text=True, timeout=60)
+
+
+def test_port_in_use_is_one_line_and_exit_2(ros):
+    with socket.socket() as s:
+        s.bind(('127.0.0.1', 0))
+        s.listen()
+        port = s.getsockname()[1]
+        r = _run_view('-p', f'port:={port}')
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    lines = [x for x in r.stderr.splitlines() if x.strip()]
+    assert lines == [f'view: cannot serve on ws://127.0.0.1:{port}: Address already in use'], \
+        r.stderr
+    assert 'Traceback' not in r.stdout + r.stderr
+
+
+@pytest.mark.parametrize('args, says', [
+    (['-p', 'host:=no.such.host.invalid'], 'cannot serve on ws://no.such.host.invalid'),
+    (['-p', 'port:=70000'], 'port'),
+    (['-p', "host:=''"], 'host must not be empty'),
+])
+def test_bad_parameters_are_one_line_and_exit_2(ros, args, says):
+    r = _run_view(*args)
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    lines = [x for x in r.stderr.splitlines() if x.strip()]
+    assert len(lines) == 1 and lines[0].startswith('view: ') and says in lines[0], r.stderr
+    assert 'Traceback' not in r.stdout + r.stderr
