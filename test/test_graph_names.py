@@ -18,8 +18,8 @@ pytestmark = [pytest.mark.graph, pytest.mark.slow]
 def test_no_two_nodes_share_a_name_and_the_launcher_leaves(procs, ros, tmp_path):
     from rcl_interfaces.srv import ListParameters
 
-    p = procs.start(['pmsm', 'launch', '--record', str(tmp_path / 'bag'), '--log-dir',
-                     str(tmp_path / 'logs')])
+    p = procs.start(['pmsm', 'launch', '--record', str(tmp_path / 'bag'), '--view', '--set',
+                     'view.port=0', '--log-dir', str(tmp_path / 'logs')])
     assert p.wait_for(r'graph ready', 120), p.output()
     probe = ros.node('names_probe')
 
@@ -27,7 +27,7 @@ def test_no_two_nodes_share_a_name_and_the_launcher_leaves(procs, ros, tmp_path)
         return [(ns.rstrip('/') or '/', n) for n, ns in probe.get_node_names_and_namespaces()]
 
     expected = {'sim_plant', 'fstpid_controller', 'identification', 'identification_loop',
-                'acs_tuner', 'recorder'}
+                'acs_tuner', 'recorder', 'view'}
     # the graph is discovered and the launcher's helper node pmsm_cli_<pid> has left
     assert ros.spin_until(lambda: expected <= {n for ns, n in names() if ns == '/pmsm'}
                           and not any(n.startswith('pmsm_cli_') for _, n in names()), 20.0), \

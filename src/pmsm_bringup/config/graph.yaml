@@ -49,6 +49,14 @@ graph:
     # writers' 10-sample history behind loses messages. Its process gets the CPU first
     # (a negative nice needs CAP_SYS_NICE; without it the setting is dropped).
     nice: -5
+  # the live view, started only on request (`pmsm launch --view`, the launch files'
+  # view:=true): a Foxglove WebSocket server on ws://127.0.0.1:8765 (config/view.yaml)
+  view:
+    name: view
+    package: pmsm_bags
+    executable: view
+    config: view.yaml
+    role: view
   # every node gets these (a generated params file with the key /**, given first); drive
   # values (rate, model, speed_per_volt, limits) are the drive profile's, never set here
   common: {}

@@ -1,5 +1,6 @@
 """The pmsm graph on the real drive: ``ros2 launch pmsm_bringup hardware.launch.py
-[record:=DIR]``: daq_bridge (NI USB-6008 through nidaqmx) in place of sim_plant, wall clock."""
+[record:=DIR] [view:=true]``: daq_bridge (NI USB-6008 through nidaqmx) in place of sim_plant,
+wall clock; view:=true adds the live view (Foxglove WebSocket server)."""
 
 import os
 import sys

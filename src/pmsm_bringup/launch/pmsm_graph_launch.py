@@ -13,6 +13,9 @@ environment sets them or ``network:=true`` (subnet discovery); the launch log sa
 ``profile:=NAME|PATH`` picks the drive profile of every node: ``$PMSM_PROFILE`` in each node's
 environment (the nodes read it once at start), and the profile's ``/**`` parameter file
 (``config/profiles/<name>.yaml``) first in each node's parameter list.
+
+Arguments: ``clock:=lockstep|wall``, ``record:=DIR`` (also the recorder), ``view:=true`` (also
+the live view: a Foxglove WebSocket server on ws://127.0.0.1:8765, config/view.yaml).
 """
 
 from __future__ import annotations
@@ -48,6 +51,7 @@ def _nodes(context, hardware: bool):
         packaged = os.path.join(share, 'config', 'profiles', f'{profile}.yaml')
         if os.path.isfile(packaged):
             first.append(packaged)
+    view = LaunchConfiguration('view').perform(context) == 'true'
     work = Path(tempfile.mkdtemp(prefix='pmsm_launch_'))
     note = {True: 'DDS security available', False: 'DDS security unavailable in this '
             'install (doc/security.md)', None: 'DDS security: no Fast DDS library found'}[have]
@@ -56,7 +60,8 @@ def _nodes(context, hardware: bool):
                   parameters=first + [str(f) for f in n.params_files],
                   additional_env=env, output='screen', emulate_tty=True)
             for n in graph_nodes(cfg, work, clock=clock, hardware=hardware,
-                                 record=Path(record) if record else None)]
+                                 record=Path(record) if record else None,
+                                 view=view)]
     return [LogInfo(msg=f'pmsm: {line}; {note}'), *nodes]
 
 
@@ -72,5 +77,8 @@ def graph_description(hardware: bool) -> LaunchDescription:
                                           'machine only)'),
         DeclareLaunchArgument('record', default_value='',
                               description='bag directory for the recorder ("" = no recorder)'),
+        DeclareLaunchArgument('view', default_value='false', choices=['true', 'false'],
+                              description='true: also the live view (Foxglove WebSocket '
+                                          'server, ws://127.0.0.1:8765)'),
         OpaqueFunction(function=lambda context: _nodes(context, hardware)),
     ])

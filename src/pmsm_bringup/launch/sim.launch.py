@@ -1,6 +1,7 @@
 """The pmsm graph on the simulated drive: ``ros2 launch pmsm_bringup sim.launch.py
-[clock:=lockstep|wall] [record:=DIR]`` (nodes and parameters from config/graph.yaml and
-config/<node>.yaml; sim_plant in lockstep by default)."""
+[clock:=lockstep|wall] [record:=DIR] [view:=true]`` (nodes and parameters from
+config/graph.yaml and config/<node>.yaml; sim_plant in lockstep by default; view:=true adds the
+live view, a Foxglove WebSocket server on ws://127.0.0.1:8765)."""
 
 import os
 import sys

@@ -23,7 +23,8 @@ def _console_scripts(pkg: str) -> set[str]:
 def test_every_node_is_a_declared_executable_with_its_config():
     cfg = load_graph_config()
     assert cfg.namespace == '/pmsm'
-    for name, e in {**cfg.nodes, cfg.recorder['name']: cfg.recorder}.items():
+    for name, e in {**cfg.nodes, cfg.recorder['name']: cfg.recorder,
+                    cfg.view['name']: cfg.view}.items():
         assert e['executable'] in _console_scripts(e['package']), name
         assert (PKG / 'config' / e['config']).is_file(), e['config']
         data = yaml.safe_load((PKG / 'config' / e['config']).read_text())
@@ -48,7 +49,14 @@ def test_argv_lockstep_and_overrides(tmp_path):
     hw = {s.name for s in node_specs(cfg, tmp_path, hardware=True)}
     assert 'daq_bridge' in hw and 'sim_plant' not in hw
     with_rec = {s.name for s in node_specs(cfg, tmp_path, record=tmp_path / 'bag')}
-    assert 'recorder' in with_rec
+    assert 'recorder' in with_rec and 'view' not in with_rec
+    view = {s.name: s for s in node_specs(cfg, tmp_path, view=True,
+                                          overrides={'view': {'port': 0}})}
+    assert set(view) == set(specs) | {'view'}
+    files = [Path(f) for f in view['view'].params_files]
+    assert files[1].name == 'view.yaml'
+    assert yaml.safe_load(files[-1].read_text()) == {'/**/view': {'ros__parameters':
+                                                                  {'port': 0}}}
     with pytest.raises(GraphError, match='unknown clock'):
         node_specs(cfg, tmp_path, clock='fast')
 
@@ -105,6 +113,12 @@ def test_launch_files_and_launcher_share_one_parameter_layering(tmp_path):
     assert rec.package == 'pmsm_bags'
     over = yaml.safe_load(rec.params_files[-1].read_text())
     assert over['/**/recorder']['ros__parameters']['output'] == str(tmp_path / 'bag')
+    launch_args = {n.args[0].value for n in ast.walk(tree) if isinstance(n, ast.Call)
+                   and getattr(n.func, 'id', '') == 'DeclareLaunchArgument'}
+    assert {'clock', 'record', 'view'} <= launch_args
+    passed = {k.arg for n in ast.walk(tree) if isinstance(n, ast.Call)
+              and getattr(n.func, 'id', '') == 'graph_nodes' for k in n.keywords}
+    assert {'clock', 'hardware', 'record', 'view'} <= passed
     plant = next(n for n in nodes if n.name == 'sim_plant')
     assert yaml.safe_load(plant.params_files[-1].read_text()) == \
         {'/**/sim_plant': {'ros__parameters': {'clock': 'wall'}}}

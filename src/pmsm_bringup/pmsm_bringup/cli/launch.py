@@ -2,8 +2,9 @@
 
 ::
 
-    pmsm launch [--clock lockstep|wall] [--hardware] [--record DIR] [--config graph.yaml]
-                [--log-dir DIR] [--set NODE.PARAM=VALUE ...] [--duration S]
+    pmsm launch [--clock lockstep|wall] [--hardware] [--record DIR] [--view]
+                [--config graph.yaml] [--log-dir DIR] [--set NODE.PARAM=VALUE ...]
+                [--duration S]
 
 Each node of ``config/graph.yaml`` runs as ``<exe> --ros-args -r __ns:=/pmsm --params-file
 ...`` (see :mod:`pmsm_bringup.graph`). The launcher waits until every node and service is on
@@ -48,6 +49,9 @@ def add_launch_arguments(p: argparse.ArgumentParser) -> None:
                    help='daq_bridge (NI USB-6008) in place of sim_plant')
     p.add_argument('--record', type=Path, metavar='DIR',
                    help='also run the recorder, writing a bag to DIR')
+    p.add_argument('--view', action='store_true',
+                   help='also run the live view: a Foxglove WebSocket server on '
+                        'ws://127.0.0.1:8765 (view.host, view.port)')
     p.add_argument('--config', type=Path, metavar='YAML', help='graph.yaml to use')
     p.add_argument('--log-dir', type=Path, metavar='DIR',
                    help='node logs (default log/launch-<UTC time>-<pid>)')
@@ -70,7 +74,7 @@ def run_launch(args: argparse.Namespace) -> int:
     try:
         sess = GraphSession(log_dir, args.config, clock=args.clock, hardware=args.hardware,
                             record=args.record, overrides=parse_sets(args.set), say=say,
-                            ready_timeout=args.ready_timeout)
+                            ready_timeout=args.ready_timeout, view=args.view)
     except GraphError as exc:
         print(f'pmsm launch: {exc}', file=sys.stderr)
         return 2

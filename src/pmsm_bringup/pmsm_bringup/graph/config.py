@@ -63,6 +63,8 @@ class GraphConfig:
     recorder : dict
         The recorder's entry (same keys, and ``name``, ``output_parameter``), started on
         request only.
+    view : dict
+        The live view's entry (same keys, and ``name``), started on request only.
     common : dict
         Parameters given to every node (``/**`` in a generated params file).
     lockstep : dict
@@ -79,6 +81,7 @@ class GraphConfig:
     namespace: str
     nodes: dict
     recorder: dict
+    view: dict
     common: dict
     lockstep: dict
     services: list
@@ -89,6 +92,10 @@ class GraphConfig:
     @property
     def recorder_name(self) -> str:
         return str(self.recorder.get('name', 'recorder'))
+
+    @property
+    def view_name(self) -> str:
+        return str(self.view.get('name', 'view'))
 
 
 def load_graph_config(path: Path | str | None = None) -> GraphConfig:
@@ -119,6 +126,7 @@ def load_graph_config(path: Path | str | None = None) -> GraphConfig:
         namespace=str(g.get('namespace', NAMESPACE)),
         nodes=dict(nodes),
         recorder=dict(g.get('recorder') or {}),
+        view=dict(g.get('view') or {}),
         common=dict(g.get('common') or {}),
         lockstep=dict(g.get('lockstep') or {}),
         services=list(g.get('services') or []),
@@ -165,7 +173,7 @@ class NodeLaunch:
 
 def graph_nodes(cfg: GraphConfig, work_dir: Path, clock: str = 'lockstep',
                 hardware: bool = False, record: Path | None = None,
-                overrides: dict | None = None) -> list[NodeLaunch]:
+                overrides: dict | None = None, view: bool = False) -> list[NodeLaunch]:
     """The nodes of one graph run with their layered parameter files (module docstring).
 
     Parameters
@@ -182,6 +190,8 @@ def graph_nodes(cfg: GraphConfig, work_dir: Path, clock: str = 'lockstep',
         Also start the recorder, writing its bag to this folder.
     overrides : dict, optional
         node name -> extra parameters (they win over everything else).
+    view : bool
+        Also start the live view (the Foxglove WebSocket server of ``graph.view``).
     """
     if clock not in CLOCKS:
         raise GraphError(f'unknown clock {clock!r} (lockstep or wall)')
@@ -194,6 +204,10 @@ def graph_nodes(cfg: GraphConfig, work_dir: Path, clock: str = 'lockstep',
         if not cfg.recorder:
             raise GraphError('graph config has no recorder entry')
         entries[cfg.recorder_name] = cfg.recorder
+    if view:
+        if not cfg.view:
+            raise GraphError('graph config has no view entry')
+        entries[cfg.view_name] = cfg.view
     out = []
     for name, e in entries.items():
         hw = e.get('hardware')

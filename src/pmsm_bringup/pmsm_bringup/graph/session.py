@@ -31,6 +31,8 @@ class GraphSession:
     hardware : bool
     record : Path, optional
         Start the recorder into this bag folder too.
+    view : bool
+        Start the live view (Foxglove WebSocket server) too.
     overrides : dict
         node -> {param: value}.
     say : callable
@@ -40,12 +42,12 @@ class GraphSession:
     def __init__(self, log_dir: Path, config: Path | None = None, clock: str = 'lockstep',
                  hardware: bool = False, record: Path | None = None,
                  overrides: dict | None = None, say=None, ready_timeout: float | None = None,
-                 nodes: list[str] | None = None) -> None:
+                 nodes: list[str] | None = None, view: bool = False) -> None:
         self.cfg = load_graph_config(config)
         self.clock = 'wall' if hardware else clock
         self.log_dir = Path(log_dir)
         self.specs = node_specs(self.cfg, self.log_dir, clock=clock, hardware=hardware,
-                                record=record, overrides=overrides)
+                                record=record, overrides=overrides, view=view)
         if nodes is not None:
             unknown = set(nodes) - {s.name for s in self.specs}
             if unknown:
