@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -264,3 +265,21 @@ def test_measured_rate_from_stamps_and_the_mismatch_line():
     text = '\n'.join(lines)
     assert 'measured rate [Hz]' in text
     assert 'Rate mismatch:** test1_pid ran at 98' in text and 'test2_pid ran' not in text
+
+
+def test_report_links_every_bag_of_the_run(tmp_path):
+    run = _fake_run(tmp_path, pid_settles_faster=False)
+    parameters_bag(run / 'identification' / 'bag', '/pmsm/identification', {'x': 1.0})
+    text = report.write_report(run).read_text()
+    links = re.findall(r'\]\(([^)]+)\)', text)
+    mcaps = [x for x in links if x.endswith('.mcap')]
+    want = {f'experiments/test{n}_{v}/bag/bag_0.mcap' for n in (1, 2, 3)
+            for v in ('pid', 'fstpid')} | {'identification/bag/bag_0.mcap'}
+    assert want <= set(mcaps), mcaps
+    for x in links:                      # every link resolves from the report's folder
+        if not x.startswith(('http', '#')):
+            assert (run / x).exists(), x
+    assert '## Bags of this run' in text and 'PlotJuggler' in text
+    assert '| test1_pid | pid |' in text and 'bag_0.mcap](experiments/test1_pid/bag/' in text
+    assert 'The chirp experiment is recorded in `identification/bag`' in text
+    assert report.run_bags(tmp_path / 'nothing') == []

@@ -10,7 +10,9 @@ A run folder (``runs/<UTC time>/``, made by ``pmsm demo``) holds::
     experiments/<name>/           bag/, trace.npz, result.json per experiment
                                   (<name> = test<N>_<pid|fstpid|fstpid_acs>)
 
-:func:`write_report` adds ``report.md`` and ``figures/``. The controller's settings are read
+:func:`write_report` adds ``report.md`` and ``figures/``; the report links every bag of the run
+(:func:`run_bags`: the folder and its ``.mcap`` file, relative to the report, the file Foxglove
+and PlotJuggler open). The controller's settings are read
 from what was recorded, never assumed: each experiment's bag holds the controller's parameters
 (its ``/parameter_events``: gains, mode, ``rate_hz``, ``d_filter_tau``, ``u_min``, ``u_max``;
 :func:`pmsm_bags.recorded_run.recorded_parameters`), and the loop analysis takes them from the
@@ -38,13 +40,14 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from urllib.parse import quote
 
 import numpy as np
 from pmsm_common.drive import DRIVE, load_gain
 
 from .paper_tests import METRIC_KEYS, Trace, make_experiment
 
-__all__ = ['TABLE1', 'TABLE2', 'pid_tf', 'loop_analysis', 'recorded_controllers',
+__all__ = ['TABLE1', 'TABLE2', 'pid_tf', 'loop_analysis', 'recorded_controllers', 'run_bags',
            'write_report', 'error_removal_time']
 
 TABLE1 = ({'k': DRIVE.model.num[0], 'a': DRIVE.model.den[0], 'b': DRIVE.model.den[1],
@@ -204,6 +207,31 @@ def recorded_controllers(run: Path | str, node: str | None = None) -> dict[str, 
             except BagError:
                 continue
     return out
+
+
+def run_bags(run: Path | str) -> list[tuple[Path, Path, int | None]]:
+    """Every bag of a run folder (the identification's chirp, each experiment's run, a kept
+    incomplete recording): ``(bag folder, its .mcap file, messages)``, the paths relative to
+    the run folder; ``messages`` from its metadata.yaml (None if unreadable)."""
+    from pmsm_bags.bag import BagError, find_mcap, read_metadata
+
+    run = Path(run)
+    out = []
+    for meta in sorted(run.rglob('metadata.yaml')):
+        try:
+            d, mcap = find_mcap(meta.parent)
+        except BagError:
+            continue
+        try:
+            count = int(read_metadata(d).get('message_count'))
+        except (BagError, TypeError, ValueError):
+            count = None
+        out.append((d.relative_to(run), mcap.relative_to(run), count))
+    return out
+
+
+def _link(path: Path, text: str | None = None) -> str:
+    return f'[{text or path.name}]({quote(path.as_posix())})'
 
 
 def _loop_settings(recorded: dict[str, dict]) -> tuple[str, dict] | None:
@@ -394,6 +422,7 @@ def write_report(run: Path | str, speed_per_volt: float = DRIVE.speed_per_volt,
     tunes = {'ACS-PID (Kp, Ki, Kd)': _load(run / 'tune_pid.json'),
              'ACS-FSTOPID (Kp, Ki, Kd, Ke, Kde)': _load(run / 'tune_fstpid.json')}
     exps = _experiments(run)
+    bags = run_bags(run)
     recorded = recorded_controllers(run)
     settings = _loop_settings(recorded)
     ctl = settings[1] if settings else None
@@ -443,6 +472,10 @@ def write_report(run: Path | str, speed_per_volt: float = DRIVE.speed_per_volt,
         if fits:
             w('Mean validation fit (step, square, sine), per candidate: '
               + ', '.join(f'{k} {_fmt(v)} %' for k, v in fits.items()) + '\n')
+        chirp = [b for b in bags if b[0].parts[:1] == ('identification',)]
+        if chirp:
+            w('The chirp experiment is recorded in ' + ', '.join(
+                f'`{d}` ({_link(m)})' for d, m, _ in chirp) + '.\n')
         fdir = run / 'identification' / 'figures'
         for png in sorted(fdir.glob('*.png')) if fdir.is_dir() else []:
             w(f'![{png.stem}]({png.relative_to(run)})\n')
@@ -509,7 +542,7 @@ def write_report(run: Path | str, speed_per_volt: float = DRIVE.speed_per_volt,
 
     # -- per test --------------------------------------------------------------------------
     w('## 4. Tests 1-3: responses and controller outputs\n')
-    _recorded_table(w, recorded, exps)
+    _recorded_table(w, recorded, exps, bags)
     plots = _plot_tests(run, figs, exps, spv, u_limits)
     bounds = (_bounds(model_num, model_den, spv, ts, u_limits)
               if (timeopt and model_num and ctl) else {})
@@ -607,6 +640,7 @@ def write_report(run: Path | str, speed_per_volt: float = DRIVE.speed_per_volt,
         from .sim_gap import markdown
 
         w(markdown(gap))
+    _bags_section(w, bags)
     path = run / 'report.md'
     path.write_text('\n'.join(L) + '\n')
     return path
@@ -620,17 +654,19 @@ def measured_rate_hz(t) -> float | None:
     return float(1.0 / np.median(d)) if d.size else None
 
 
-def _recorded_table(w, recorded: dict[str, dict], exps: dict | None = None) -> None:
+def _recorded_table(w, recorded: dict[str, dict], exps: dict | None = None,
+                    bags: list | None = None) -> None:
     """The controller's recorded parameters of every experiment, one row each, with the rate
-    the run had (from the speed samples' stamps)."""
+    the run had (from the speed samples' stamps) and a link to the experiment's bag."""
     if not recorded:
         w('_No controller parameters recorded in the experiments\' bags._\n')
         return
+    mcap = {d.as_posix(): m for d, m, _ in bags or ()}
     keys = ('mode', 'kp', 'ki', 'kd', 'ke', 'kde', 'rate_hz', 'd_filter_tau')
     w('The controller\'s parameters as recorded in each experiment\'s bag, and the rate each '
       'run had (the median difference of the speed samples\' stamps):\n')
-    w('| experiment | ' + ' | '.join(keys) + ' | measured rate [Hz] |\n| --- '
-      + '| --- ' * (len(keys) + 1) + '|')
+    w('| experiment | ' + ' | '.join(keys) + ' | measured rate [Hz] | bag |\n| --- '
+      + '| --- ' * (len(keys) + 2) + '|')
     off = []
     for name, p in recorded.items():
         tr = (exps or {}).get(name, (None, None))[1]
@@ -638,11 +674,28 @@ def _recorded_table(w, recorded: dict[str, dict], exps: dict | None = None) -> N
         nominal = p.get('rate_hz')
         if rate and isinstance(nominal, (int, float)) and abs(rate / nominal - 1) > 0.1:
             off.append(f'{name} ran at {_fmt(rate)} Hz, its controller at {_fmt(nominal)} Hz')
-        w(f'| {name} | ' + ' | '.join(_fmt(p.get(k)) for k in keys) + f' | {_fmt(rate)} |')
+        m = mcap.get(f'experiments/{name}/bag')
+        w(f'| {name} | ' + ' | '.join(_fmt(p.get(k)) for k in keys) + f' | {_fmt(rate)} | '
+          + f'{_link(m) if m else "-"} |')
     w('')
     if off:
         w('**Rate mismatch:** ' + '; '.join(off) + ' (plant and controller on different drive '
           'profiles, or a loop that did not keep its rate).\n')
+
+
+def _bags_section(w, bags: list) -> None:
+    """The bags of the run, linked: what Foxglove and PlotJuggler open."""
+    w('## Bags of this run\n')
+    if not bags:
+        w('_No bag in this run folder._\n')
+        return
+    w('Each bag is a rosbag2 folder with MCAP storage (ros2msg schemas, CDR messages): open '
+      'its `.mcap` file in Foxglove (Open local file) or PlotJuggler (Load Data; the ROS 2 '
+      'plugins or the MCAP loader), see the README\'s "Bags in Foxglove and PlotJuggler".\n')
+    w('| bag | MCAP file | messages |\n| --- | --- | --- |')
+    for d, m, n in bags:
+        w(f'| {_link(d, d.as_posix())} | {_link(m)} | {"?" if n is None else n} |')
+    w('')
 
 
 def _faster(a, b):
