@@ -35,7 +35,6 @@ from __future__ import annotations
 import importlib
 import json
 import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -96,7 +95,7 @@ GAINS_SCHEMA = {'title': 'pmsm.ViewGains', 'type': 'object',
 PROGRESS_SCHEMA = {'title': 'pmsm.AcsProgress', 'type': 'object',
                    'properties': {f: dict(_NUMBER) for f in PROGRESS_FIELDS}}
 
-Handler = Callable[[bytes, int], None]
+Handler = Callable[[bytes], None]
 
 
 @dataclass
@@ -208,8 +207,8 @@ class ViewNode(Node):
                               schema=foxglove.Schema(name=type_name, encoding='ros2msg',
                                                      data=schema.encode()))
 
-        def forward(data: bytes, now: int, _log=ch.log) -> None:
-            _log(data, log_time=now)
+        def forward(data: bytes, _log=ch.base.log) -> None:
+            _log(data, None, None)          # log time: now, taken by the SDK
 
         s.outputs.append((ch, forward))
         self._served.add(name)
@@ -241,9 +240,8 @@ class ViewNode(Node):
                 qos = LATCHED_QOS if s.name in LATCHED_TOPICS else LOOP_QOS
 
                 def cb(data: bytes, _s: _Source = s) -> None:
-                    now = time.time_ns()
                     for h in _s.active:
-                        h(data, now)
+                        h(data)
 
                 s.sub = self.create_subscription(s.msg_class, s.name, cb, qos, raw=True)
                 self.get_logger().info(f'subscribed {s.name}')
@@ -254,7 +252,7 @@ class ViewNode(Node):
 
     # -- derived channels --------------------------------------------------------------------
 
-    def _on_state(self, data: bytes, now: int) -> None:
+    def _on_state(self, data: bytes) -> None:
         msg = deserialize_message(data, Float64MultiArray)
         label = msg.layout.dim[0].label if msg.layout.dim else ''
         if label != self._gain_index[0]:
@@ -268,9 +266,9 @@ class ViewNode(Node):
         n = len(values)
         out = {f: (_finite(float(values[i])) if 0 <= i < n else None)
                for f, i in zip(GAIN_FIELDS, self._gain_index[1], strict=True)}
-        self.gains.log(json.dumps(out).encode(), log_time=now)
+        self.gains.log(json.dumps(out).encode())
 
-    def _on_progress(self, data: bytes, now: int) -> None:
+    def _on_progress(self, data: bytes) -> None:
         text = deserialize_message(data, String).data
         try:
             entry = json.loads(text)
@@ -281,7 +279,7 @@ class ViewNode(Node):
         if not isinstance(entry, dict):
             return
         out = {f: entry.get(f) for f in PROGRESS_FIELDS}
-        self.progress.log(json.dumps(out).encode(), log_time=now)
+        self.progress.log(json.dumps(out).encode())
 
     def destroy_node(self) -> None:
         server = getattr(self, 'server', None)
@@ -293,6 +291,7 @@ class ViewNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point (``ros2 run pmsm_bags view``)."""
+    foxglove.set_log_level('WARNING')       # the server's warnings (a slow client) in the log
     raise SystemExit(run_node(ViewNode, 'view', args))
 
 
