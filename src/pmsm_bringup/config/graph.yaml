@@ -57,6 +57,9 @@ graph:
     executable: view
     config: view.yaml
     role: view
+    # A client viewing every channel costs the view a good part of a core at 1 kHz (bench
+    # view_cpu_percent, and the loop's latency beside it): it yields the CPU to the loop.
+    nice: 10
   # every node gets these (a generated params file with the key /**, given first); drive
   # values (rate, model, speed_per_volt, limits) are the drive profile's, never set here
   common: {}

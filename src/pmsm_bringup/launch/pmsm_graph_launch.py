@@ -55,10 +55,13 @@ def _nodes(context, hardware: bool):
     work = Path(tempfile.mkdtemp(prefix='pmsm_launch_'))
     note = {True: 'DDS security available', False: 'DDS security unavailable in this '
             'install (doc/security.md)', None: 'DDS security: no Fast DDS library found'}[have]
+    # a positive nice (the view yields the CPU to the loop) needs no privilege; a negative
+    # one (the recorder's) does, and is left to `pmsm launch`, which drops it without
     nodes = [Node(package=n.package, executable=n.executable, name=n.name,
                   namespace=cfg.namespace,
                   parameters=first + [str(f) for f in n.params_files],
-                  additional_env=env, output='screen', emulate_tty=True)
+                  additional_env=env, output='screen', emulate_tty=True,
+                  prefix=f'nice -n {n.nice}' if n.nice and n.nice > 0 else None)
             for n in graph_nodes(cfg, work, clock=clock, hardware=hardware,
                                  record=Path(record) if record else None,
                                  view=view)]

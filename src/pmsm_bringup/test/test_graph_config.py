@@ -55,6 +55,7 @@ def test_argv_lockstep_and_overrides(tmp_path):
     assert set(view) == set(specs) | {'view'}
     files = [Path(f) for f in view['view'].params_files]
     assert files[1].name == 'view.yaml'
+    assert view['view'].nice > 0            # yields the CPU to the loop, needs no privilege
     assert yaml.safe_load(files[-1].read_text()) == {'/**/view': {'ros__parameters':
                                                                   {'port': 0}}}
     with pytest.raises(GraphError, match='unknown clock'):
@@ -119,6 +120,9 @@ def test_launch_files_and_launcher_share_one_parameter_layering(tmp_path):
     passed = {k.arg for n in ast.walk(tree) if isinstance(n, ast.Call)
               and getattr(n.func, 'id', '') == 'graph_nodes' for k in n.keywords}
     assert {'clock', 'hardware', 'record', 'view'} <= passed
+    node_kw = {k.arg for n in ast.walk(tree) if isinstance(n, ast.Call)
+               and getattr(n.func, 'id', '') == 'Node' for k in n.keywords}
+    assert 'prefix' in node_kw              # the view's positive nice, as pmsm launch gives it
     plant = next(n for n in nodes if n.name == 'sim_plant')
     assert yaml.safe_load(plant.params_files[-1].read_text()) == \
         {'/**/sim_plant': {'ros__parameters': {'clock': 'wall'}}}
