@@ -690,8 +690,8 @@ def _bags_section(w, bags: list) -> None:
         w('_No bag in this run folder._\n')
         return
     w('Each bag is a rosbag2 folder with MCAP storage (ros2msg schemas, CDR messages): open '
-      'its `.mcap` file in Foxglove (Open local file) or PlotJuggler (Load Data; the ROS 2 '
-      'plugins or the MCAP loader), see the README\'s "Bags in Foxglove and PlotJuggler".\n')
+      'its `.mcap` file in Foxglove (Open local file) or PlotJuggler (Load Data: its MCAP '
+      'loader), see the README\'s "Recorded bags in Foxglove and PlotJuggler".\n')
     w('| bag | MCAP file | messages |\n| --- | --- | --- |')
     for d, m, n in bags:
         w(f'| {_link(d, d.as_posix())} | {_link(m)} | {"?" if n is None else n} |')
