@@ -50,13 +50,8 @@ from pmsm_common.drive import DRIVE, load_gain
 
 from .paper_tests import METRIC_KEYS, Trace, make_experiment
 
-<<<<<<< HEAD
 __all__ = ['TABLE1', 'TABLE2', 'pid_tf', 'loop_analysis', 'run_io_delay',
-           'recorded_controllers', 'write_report', 'error_removal_time']
-=======
-__all__ = ['TABLE1', 'TABLE2', 'pid_tf', 'loop_analysis', 'recorded_controllers', 'run_bags',
-           'write_report', 'error_removal_time']
->>>>>>> live-view
+           'recorded_controllers', 'run_bags', 'write_report', 'error_removal_time']
 
 TABLE1 = ({'k': DRIVE.model.num[0], 'a': DRIVE.model.den[0], 'b': DRIVE.model.den[1],
            'c': DRIVE.model.den[2]}
