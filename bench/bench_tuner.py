@@ -174,7 +174,7 @@ def speed(tuner: Tuner) -> dict:
     t1000_2 = best_time(lambda: loop.simulate(g1000, threads=2))
     t1000_serial = best_time(lambda: loop.simulate(g1000, threads=0))
     t1000_exit = best_time(lambda: loop.simulate(g1000, threads=1, exit_hold=0.1))
-    t20 = best_time(lambda: loop.simulate(g20, threads=1), reps=20)
+    t20 = best_time(lambda: loop.simulate(g20, threads=1), repeat=20)
     # FSTOPID candidates (same gains, the default fuzzy normalizing gains).
     fz = Tuner(NUM, DEN, target='fstpid')
     gf = np.hstack([g1000, np.full((1000, 1), fz.spec.ke), np.full((1000, 1), fz.spec.kde)])
@@ -182,8 +182,8 @@ def speed(tuner: Tuner) -> dict:
     tf1000 = best_time(lambda: fz.loop.simulate(gf, threads=1))
     tf1000_2 = best_time(lambda: fz.loop.simulate(gf, threads=2))
     g200 = g1000[:200]
-    tnp = best_time(lambda: loop.simulate_numpy(g200), reps=1)
-    t20np = best_time(lambda: loop.simulate_numpy(g20), reps=1)
+    tnp = best_time(lambda: loop.simulate_numpy(g200), repeat=1)
+    t20np = best_time(lambda: loop.simulate_numpy(g20), repeat=1)
     pc = python_control_baseline(tuner)
     lean = lean_pid(tuner, g1000)
     n = tuner.spec.n_samples
