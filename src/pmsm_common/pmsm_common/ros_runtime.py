@@ -196,7 +196,7 @@ def descriptor(p: Param) -> ParameterDescriptor:
     return d
 
 
-def declare_parameters(node: Node, pset: ParamSet, apply=None) -> dict:
+def declare_parameters(node: Node, pset: ParamSet, apply=None, log=()) -> dict:
     """Declare every parameter of ``pset`` on ``node``, validated in one place.
 
     The on-set callback is registered before the declarations, so start-up overrides are
@@ -210,7 +210,13 @@ def declare_parameters(node: Node, pset: ParamSet, apply=None) -> dict:
     changed), the place where a node swaps in new gains; it is not called for the
     declarations themselves: the node reads its start values from the returned dict. That
     dict holds the validated (coerced) values and is updated in place on every accepted set.
+
+    Every accepted change of a parameter named in ``log`` (gains, mode: what moves the motor)
+    is logged once, old and new values. ROS 2 does not pass the caller of a parameter service
+    to the node; the graph's own setters (tuner, identification) log their side, and
+    ``/parameter_events`` records the change with this node's name.
     """
+    logged = frozenset(log)
     values: dict = {}
     pending: dict = {}      # thread -> the validated values of the set in progress there
     declared = False
@@ -230,7 +236,12 @@ def declare_parameters(node: Node, pset: ParamSet, apply=None) -> dict:
         if new is None:
             return
         changed = [p.name for p in params if p.name in pset]
+        moved = [(n, values.get(n), new[n]) for n in changed if n in logged
+                 and values.get(n) != new[n]] if declared else []
         values.update(new)
+        if moved:
+            node.get_logger().info('parameters set: ' + ', '.join(
+                f'{n} {old!r} -> {v!r}' for n, old, v in moved))
         if apply is not None and declared and changed:
             apply(values, changed)
 

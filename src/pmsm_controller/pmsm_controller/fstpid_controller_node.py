@@ -66,6 +66,8 @@ PARAMS = ParamSet([
     executor_param(),
 ], check=check_settings)
 """The node's parameters (config/fstpid_controller.yaml holds their defaults)."""
+LOGGED = tuple(p.name for p in SETTINGS)
+"""Every change of these (the law's settings: gains, mode, limits, filters) is logged."""
 
 
 class FstpidController(Node):
@@ -74,7 +76,7 @@ class FstpidController(Node):
     def __init__(self, node_name: str = 'fstpid_controller', **kwargs) -> None:
         super().__init__(node_name, **kwargs)
         self.ctl: SpeedController | None = None
-        self._values = declare_parameters(self, PARAMS, self._apply)
+        self._values = declare_parameters(self, PARAMS, self._apply, log=LOGGED)
         self.ctl = SpeedController(self._values, on_event=self._on_event)
         t0 = time.perf_counter()
         self.ctl.warm_up()

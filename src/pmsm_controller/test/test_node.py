@@ -109,6 +109,30 @@ def test_parameter_refusals_give_reasons(ros):
     assert ctl.get_parameter('kp').value == 0.05
 
 
+def test_every_change_of_gains_or_mode_is_logged_once(ros):
+    rig = Rig(ros)
+    ctl = rig.ctl
+    lines: list[str] = []
+
+    class Log:
+        def info(self, text, **kw):
+            lines.append(text)
+
+        def __getattr__(self, name):
+            return lambda *a, **k: None
+
+    ctl.get_logger = Log
+    mode = ctl.get_parameter('mode').value
+    other = 'off' if mode != 'off' else 'pid'
+    assert ctl.set_parameters_atomically([Parameter('kp', value=0.2),
+                                          Parameter('mode', value=other)]).successful
+    assert lines == [f'parameters set: kp 0.05 -> 0.2, mode {mode!r} -> {other!r}'], lines
+    assert ctl.set_parameters([Parameter('kp', value=0.2)])[0].successful   # no change
+    assert not ctl.set_parameters([Parameter('kp', value=-1.0)])[0].successful  # refused
+    assert ctl.set_parameters([Parameter('state_decimation', value=5)])[0].successful
+    assert len(lines) == 1, lines
+
+
 def test_limit_outside_the_dac_range_is_refused_at_start(ros):
     from pmsm_controller.fstpid_controller_node import FstpidController
 
