@@ -15,7 +15,10 @@ environment (the nodes read it once at start), and the profile's ``/**`` paramet
 (``config/profiles/<name>.yaml``) first in each node's parameter list.
 
 Arguments: ``clock:=lockstep|wall``, ``record:=DIR`` (also the recorder), ``view:=true`` (also
-the live view: a Foxglove WebSocket server on ws://127.0.0.1:8765, config/view.yaml).
+the live view: a Foxglove WebSocket server on ws://127.0.0.1:8765, config/view.yaml),
+``secure:=true`` (DDS Security, enforced: each node in its enclave ``/pmsm/<node>`` of the
+keystore ``$ROS_SECURITY_KEYSTORE``, made from config/security/policy.xml, doc/safety.md;
+refused where the Fast DDS library has no security plugins).
 """
 
 from __future__ import annotations
@@ -52,6 +55,14 @@ def _nodes(context, hardware: bool):
         if os.path.isfile(packaged):
             first.append(packaged)
     view = LaunchConfiguration('view').perform(context) == 'true'
+    secure = LaunchConfiguration('secure').perform(context) == 'true'
+    if secure:
+        if have is False:
+            raise RuntimeError('secure:=true: this install\'s Fast DDS has no DDS Security '
+                               'plugins (doc/security.md)')
+        if not os.environ.get('ROS_SECURITY_KEYSTORE'):
+            raise RuntimeError('secure:=true needs ROS_SECURITY_KEYSTORE (doc/safety.md)')
+        env.update(ROS_SECURITY_ENABLE='true', ROS_SECURITY_STRATEGY='Enforce')
     work = Path(tempfile.mkdtemp(prefix='pmsm_launch_'))
     note = {True: 'DDS security available', False: 'DDS security unavailable in this '
             'install (doc/security.md)', None: 'DDS security: no Fast DDS library found'}[have]
@@ -61,6 +72,8 @@ def _nodes(context, hardware: bool):
                   namespace=cfg.namespace,
                   parameters=first + [str(f) for f in n.params_files],
                   additional_env=env, output='screen', emulate_tty=True,
+                  ros_arguments=(['--enclave', f'{cfg.namespace}/{n.name}'] if secure
+                                 else None),
                   prefix=f'nice -n {n.nice}' if n.nice and n.nice > 0 else None)
             for n in graph_nodes(cfg, work, clock=clock, hardware=hardware,
                                  record=Path(record) if record else None,
@@ -83,5 +96,8 @@ def graph_description(hardware: bool) -> LaunchDescription:
         DeclareLaunchArgument('view', default_value='false', choices=['true', 'false'],
                               description='true: also the live view (Foxglove WebSocket '
                                           'server, ws://127.0.0.1:8765)'),
+        DeclareLaunchArgument('secure', default_value='false', choices=['true', 'false'],
+                              description='true: DDS Security enforced, one enclave per node '
+                                          '(needs ROS_SECURITY_KEYSTORE; doc/safety.md)'),
         OpaqueFunction(function=lambda context: _nodes(context, hardware)),
     ])
