@@ -13,7 +13,6 @@ ROOT = Path(__file__).resolve().parents[1]
 # dependencies a wheel does not declare.
 TOOLS = {
     'pytest': 'the test runner',
-    'pytest-rerunfailures': 'a pytest plugin (fault tests)',
     'ruff': 'the linter (make lint, test_lint)',
     'colcon-core': 'make colcon, test_colcon', 'colcon-bash': 'install/setup.bash',
     'colcon-ros': 'colcon: ament_python packages',
