@@ -45,4 +45,10 @@ def main() -> None:
 
 
 if __name__ == '__main__':
-    main()
+    # rclpy's SIGINT handler both shuts the context down (spin ends) and chains to Python's
+    # (a KeyboardInterrupt): the latter may land after the try above, in its finally, and an
+    # uncaught KeyboardInterrupt ends Python by SIGINT (exit -2) instead of 0.
+    try:
+        main()
+    except KeyboardInterrupt:
+        pass
