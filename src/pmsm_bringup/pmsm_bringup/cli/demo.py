@@ -26,6 +26,12 @@ loops, ``pmsm_daq_bridge.physical``) in place of the Table 1 transfer function; 
 tests the same gains run offline on the identified model (:mod:`pmsm_bringup.experiments.sim_gap`,
 ``sim_gap.json``) and the report shows the gap.
 
+``--compare PROFILE`` runs the same job once more, at that drive profile (its own process
+and graph), into ``compare/<time>/`` of the run folder, and the report's section 6 puts the two
+side by side: settling, overshoot and IAE of every experiment, the discrete margins of each
+ACS-PID loop and the time-optimal settling bound at each rate (``pmsm demo --profile usb6008
+--compare fast_daq``: what the USB-6008's rate costs).
+
 ``--short`` shortens every horizon (chirp, validation, ACS colony, 1 s tests) for the test
 suite; the path is the same. Exit codes: 0 done, 1 a phase failed (message says which; every
 process stopped, partial bags finalized, the report of what was done written), 2 bad input.
@@ -76,6 +82,9 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--config', type=Path, metavar='YAML', help='graph.yaml to use')
     p.add_argument('--set', action='append', metavar='NODE.PARAM=VALUE',
                    help='a start-up parameter override (repeatable)')
+    p.add_argument('--compare', metavar='PROFILE',
+                   help='then the same job at another drive profile (name or YAML), in '
+                        'compare/ of the run folder; the report puts both side by side')
 
 
 def _prewarm() -> None:
@@ -94,6 +103,29 @@ def _prewarm() -> None:
         get_typestore(Stores.ROS2_JAZZY)
     except Exception:  # noqa: BLE001 - only a head start; the phases import what they need
         pass
+
+
+def _compare_run(args: argparse.Namespace, run: Path, say) -> str | None:
+    """The same demo at ``args.compare`` in ``run/compare/``; its folder relative to ``run``
+    (None when it failed)."""
+    import subprocess
+
+    cmd = [sys.executable, '-m', 'pmsm_bringup.cli', 'demo', '--profile', args.compare,
+           '--runs', str(run / 'compare'), '--clock', args.clock, '--plant', args.plant,
+           '--tests', ','.join(str(n) for n in args.tests)]
+    cmd += ['--short'] * bool(args.short) + ['--no-fuzzy-tune'] * bool(args.no_fuzzy_tune)
+    cmd += ['--network'] * bool(getattr(args, 'network', False))
+    if args.config:
+        cmd += ['--config', str(args.config)]
+    for item in args.set or ():
+        cmd += ['--set', item]
+    say(f'compare: the same job at drive profile {args.compare} ...')
+    rc = subprocess.run(cmd, check=False).returncode
+    done = sorted((run / 'compare').glob('*/run.json'))
+    if rc != 0 or not done:
+        print(f'pmsm demo: the comparison at {args.compare} exited {rc}', file=sys.stderr)
+        return None
+    return str(done[-1].parent.relative_to(run))
 
 
 def run_demo(args: argparse.Namespace) -> int:
@@ -246,6 +278,15 @@ def run_demo(args: argparse.Namespace) -> int:
             meta['errors'].append(f'sim gap: {type(exc).__name__}: {exc}')
             print(f'pmsm demo: sim gap: {type(exc).__name__}: {exc}', file=sys.stderr)
             rc = 1
+    if args.compare and rc == 0:
+        t0 = time.monotonic()
+        rel = _compare_run(args, run, say)
+        if rel is None:
+            meta['errors'].append(f'comparison at {args.compare} failed (see its output)')
+            rc = 1
+        else:
+            meta['compare'] = rel
+        phase(f'compare ({args.compare})', t0)
     try:
         t0 = time.monotonic()
         meta['seconds'] = round(time.monotonic() - t_all, 2)

@@ -51,7 +51,8 @@ from pmsm_common.drive import DRIVE, load_gain
 from .paper_tests import METRIC_KEYS, Trace, make_experiment
 
 __all__ = ['TABLE1', 'TABLE2', 'pid_tf', 'loop_analysis', 'run_io_delay',
-           'recorded_controllers', 'run_bags', 'write_report', 'error_removal_time']
+           'recorded_controllers', 'run_bags', 'run_summary', 'write_report',
+           'error_removal_time']
 
 TABLE1 = ({'k': DRIVE.model.num[0], 'a': DRIVE.model.den[0], 'b': DRIVE.model.den[1],
            'c': DRIVE.model.den[2]}
@@ -649,10 +650,91 @@ def write_report(run: Path | str, speed_per_volt: float = DRIVE.speed_per_volt,
         from .sim_gap import markdown
 
         w(markdown(gap))
+    if meta.get('compare'):
+        _compare_section(w, run, meta, spv, timeopt)
     _bags_section(w, bags)
     path = run / 'report.md'
     path.write_text('\n'.join(L) + '\n')
     return path
+
+
+def run_summary(run: Path, spv: float, timeopt: bool = True) -> dict:
+    """What the comparison of two runs needs from one run folder: its profile, its rate and
+    I/O delay as recorded, the discrete margins of its ACS-PID loop, each experiment's
+    settling time, overshoot and IAE, and the time-optimal settling bound of each test at the
+    recorded rate."""
+    meta = _load(run / 'run.json') or {}
+    ident = _load(run / 'identify.json') or {}
+    settings = _loop_settings(recorded_controllers(run))
+    out = {'profile': (meta.get('profile') or {}).get('name', '?'), 'rate_hz': None,
+           'io_delay_ms': None, 'margins': None, 'tests': {}, 'bounds': {}}
+    for name, (res, _) in _experiments(run).items():
+        m = res.get('metrics', {})
+        out['tests'][name] = {k: m.get(k) for k in ('settling_time', 'overshoot_percent', 'iae')}
+    if not settings or not ident.get('num'):
+        return out
+    ctl = settings[1]
+    ts = 1.0 / float(ctl['rate_hz'])
+    delay = run_io_delay(meta)
+    out.update(rate_hz=float(ctl['rate_hz']), io_delay_ms=delay * 1e3)
+    out['margins'] = loop_analysis(ident['num'], ident['den'], float(ctl['kp']),
+                                   float(ctl['ki']), float(ctl['kd']), ts,
+                                   float(ctl['d_filter_tau']), delay)
+    if timeopt:
+        lim = (float(ctl['u_min']), float(ctl['u_max']))
+        out['bounds'] = {n: b['settling_time'] for n, b in
+                         _bounds(ident['num'], ident['den'], spv, ts, lim).items()}
+    return out
+
+
+def _ms(v) -> str:
+    return 'not settled' if v is None else f'{v * 1e3:.1f}'
+
+
+def _compare_section(w, run: Path, meta: dict, spv: float, timeopt: bool) -> None:
+    """Section 6: the same job at another drive profile (``pmsm demo --compare``)."""
+    other = (run / meta['compare']).resolve()
+    w('## 6. The same job at another drive profile\n')
+    if not (other / 'run.json').exists():
+        w(f'_The comparison run `{meta["compare"]}` is missing._\n')
+        return
+    a, b = run_summary(run, spv, timeopt), run_summary(other, spv, timeopt)
+    ha = f'{a["profile"]} ({_fmt(a["rate_hz"])} Hz, {_fmt(a["io_delay_ms"])} ms)'
+    hb = f'{b["profile"]} ({_fmt(b["rate_hz"])} Hz, {_fmt(b["io_delay_ms"])} ms)'
+    w(f'This run ({ha}) beside [{meta["compare"]}]({meta["compare"]}/report.md) ({hb}): '
+      'identified, tuned and tested the same way, each at its own rate and I/O delay. '
+      'Settling times in ms (2 % band).\n')
+    w(f'| experiment | settling {ha} | settling {hb} | overshoot [%] | IAE [rad] |\n'
+      '| --- | --- | --- | --- | --- |')
+    for name in sorted(set(a['tests']) | set(b['tests'])):
+        ra, rb = a['tests'].get(name, {}), b['tests'].get(name, {})
+        w(f'| {name} | {_ms(ra.get("settling_time"))} | {_ms(rb.get("settling_time"))} | '
+          f'{_fmt(ra.get("overshoot_percent"))} / {_fmt(rb.get("overshoot_percent"))} | '
+          f'{_fmt(ra.get("iae"))} / {_fmt(rb.get("iae"))} |')
+    w('')
+    rows = []
+    for s in (a, b):
+        m = s['margins']
+        if m is None:
+            continue
+        rows.append(f'| {s["profile"]} | {_fmt(m["gain_margin_db"])} dB | '
+                    f'{_fmt(m["phase_margin_deg"])} deg | {_fmt(m["modulus_margin"])} | '
+                    f'{m["max_pole_magnitude"]:.4f} | ' + ' / '.join(
+                        _ms(s['bounds'].get(n)) for n in (1, 2, 3)) + ' |')
+    if rows:
+        w('| profile | gain margin | phase margin | modulus margin | max pole \\|z\\| | '
+          'time-optimal settling, tests 1 / 2 / 3 [ms] |\n| --- | --- | --- | --- | --- | --- |')
+        w('\n'.join(rows) + '\n')
+    costs = []
+    for n in (1, 2, 3):
+        for v in VARIANTS:
+            sa = a['tests'].get(f'test{n}_{v}', {}).get('settling_time')
+            sb = b['tests'].get(f'test{n}_{v}', {}).get('settling_time')
+            if sa is not None and sb is not None:
+                costs.append((n, v, sa - sb))
+    if costs:
+        w('What this run\'s rate costs against the other (settling, ms; positive: slower here): '
+          + '; '.join(f'test {n} {LABELS[v]} {d * 1e3:+.1f}' for n, v, d in costs) + '.\n')
 
 
 def measured_rate_hz(t) -> float | None:
