@@ -319,3 +319,38 @@ def test_report_links_every_bag_of_the_run(tmp_path):
     assert '| test1_pid | pid |' in text and 'bag_0.mcap](experiments/test1_pid/bag/' in text
     assert 'The chirp experiment is recorded in `identification/bag`' in text
     assert report.run_bags(tmp_path / 'nothing') == []
+
+
+def test_report_compares_the_run_with_the_same_job_at_another_profile(tmp_path):
+    slow_ctl = {**CONTROLLER, 'rate_hz': 100.0, 'kp': 0.005, 'ki': 1.0, 'kd': 3e-5}
+    run = _fake_run(tmp_path, pid_settles_faster=True, controller=slow_ctl)
+    other_root = tmp_path / 'other'
+    other_root.mkdir()
+    other = _fake_run(other_root, pid_settles_faster=False)
+    (run / 'compare').mkdir()
+    other = other.rename(run / 'compare' / 'fast')
+    meta = json.loads((run / 'run.json').read_text())
+    meta.update(profile={'name': 'usb6008', 'rate_hz': 100.0, 'io_delay_ms': 2.0},
+                compare='compare/fast')
+    (run / 'run.json').write_text(json.dumps(meta))
+    om = json.loads((other / 'run.json').read_text())
+    om['profile'] = {'name': 'fast_daq', 'rate_hz': 1000.0, 'io_delay_ms': 0.0}
+    (other / 'run.json').write_text(json.dumps(om))
+    text = report.write_report(run, timeopt=False).read_text()
+    sec = text[text.index('## 6. The same job at another drive profile'):]
+    assert 'usb6008 (100 Hz, 2 ms)' in sec and 'fast_daq (1000 Hz, 0 ms)' in sec
+    a, b = report.run_summary(run, SPV, False), report.run_summary(other, SPV, False)
+    st_a = a['tests']['test1_pid']['settling_time']
+    st_b = b['tests']['test1_pid']['settling_time']
+    assert f'| test1_pid | {st_a * 1e3:.1f} | {st_b * 1e3:.1f} |' in sec
+    # the margins of each loop at its own rate and delay, as loop_analysis gives them
+    assert a['margins'] == report.loop_analysis(
+        [2.15e4 * SPV], [1.0, 91.0, 22000.0], 0.005, 1.0, 3e-5, 0.01,
+        CONTROLLER['d_filter_tau'], 0.002)
+    assert f'{a["margins"]["max_pole_magnitude"]:.4f}' in sec
+    assert f'{b["margins"]["max_pole_magnitude"]:.4f}' in sec
+    assert f'test 1 ACS-PID {(st_a - st_b) * 1e3:+.1f}' in sec
+    # a comparison folder that went missing is said, not a crash
+    meta['compare'] = 'compare/gone'
+    (run / 'run.json').write_text(json.dumps(meta))
+    assert 'is missing' in report.write_report(run, timeopt=False).read_text()

@@ -1,0 +1,103 @@
+"""The paper's rig at the rate it really runs: the main job at the usb6008 drive profile beside
+the same job at fast_daq (1 kHz), and a wall-clock soak at the usb6008 rate.
+
+1. ``pmsm demo --profile usb6008 --compare fast_daq`` (lockstep: the figures are those of the
+   simulated drive with the profile's timing model, the same on every machine): identify,
+   tune and run Tests 1-3 at 100 Hz with the 2 ms +- 1 ms I/O delay, then the same at 1 kHz.
+   Figures ``usb6008_test{1,2,3}_settling_ms_{pid,fstpid}`` and
+   ``fast_daq_test{1,2,3}_settling_ms_{pid,fstpid}`` (``fstpid``: FSTOPID with its ACS-tuned
+   Ke, Kde), from each experiment's ``result.json``; a test that never settles is ``None``.
+   The time-optimal bounds and margins are in the run's report (section 6).
+2. The soak of ``bench_soak`` (sim_plant on the wall clock, the controller, the recorder on),
+   every process on the usb6008 profile (``PMSM_PROFILE``): ``PMSM_USB6008_SOAK_S`` seconds
+   (default 600). ``usb6008_soak_periods_on_time_percent``: periods answered within their
+   10 ms window over the NOMINAL count of the plant's schedule (a skipped or late period is a
+   miss); ``usb6008_soak_lost_messages``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+from benchkit import load_note  # noqa: E402
+
+PMSM = Path(sys.executable).parent / 'pmsm'
+VARIANTS = {'pid': 'pid', 'fstpid': 'fstpid_acs'}
+
+
+def _settling(run: Path, prefix: str, note: str) -> dict:
+    out = {}
+    for n in (1, 2, 3):
+        for key, v in VARIANTS.items():
+            res = json.loads((run / 'experiments' / f'test{n}_{v}' / 'result.json').read_text())
+            st = res['metrics'].get('settling_time')
+            out[f'{prefix}_test{n}_settling_ms_{key}'] = {
+                'value': None if st is None else round(st * 1e3, 2), 'unit': 'ms',
+                'note': note + ('' if st is not None else '; not settled within the test')}
+    return out
+
+
+def demo_figures(work: Path) -> dict:
+    t0 = time.monotonic()
+    p = subprocess.run([str(PMSM), 'demo', '--profile', 'usb6008', '--compare', 'fast_daq',
+                        '--runs', str(work)], capture_output=True, text=True, timeout=3600)
+    if p.returncode != 0:
+        raise RuntimeError(f'pmsm demo exited {p.returncode}: {p.stderr[-2000:]}')
+    run = Path(p.stdout.strip().splitlines()[-1])
+    meta = json.loads((run / 'run.json').read_text())
+    other = run / meta['compare']
+    wall = time.monotonic() - t0
+    note = (f'pmsm demo --profile usb6008 --compare fast_daq (lockstep, the simulated drive '
+            f'with the profile\'s I/O delay model), both jobs {wall:.0f} s')
+    return {**_settling(run, 'usb6008', note + '; 100 Hz, 2 ms +- 1 ms I/O delay'),
+            **_settling(other, 'fast_daq', note + '; 1 kHz, no I/O delay')}
+
+
+def soak_figures(work: Path) -> dict:
+    import bench_soak
+
+    duration = float(os.environ.get('PMSM_USB6008_SOAK_S', '600'))
+    before = os.environ.get('PMSM_PROFILE')
+    os.environ['PMSM_PROFILE'] = 'usb6008'
+    try:
+        r = bench_soak.soak(duration, work)
+    finally:
+        if before is None:
+            os.environ.pop('PMSM_PROFILE', None)
+        else:
+            os.environ['PMSM_PROFILE'] = before
+    f = r['final']
+    plant = ', '.join(f'{k} {f.get(k, "?")}' for k in ('periods', 'on_time', 'late', 'overruns',
+                                                       'skipped'))
+    where = (f'{r["t_run"]:.0f} s at 100 Hz (usb6008 profile) on the wall clock, recorder on; '
+             f'{load_note()}')
+    lost = int(max(r['lost_speed'], 0) + max(r['lost_cmd'], 0))
+    return {
+        'usb6008_soak_periods_on_time_percent': {
+            'value': round(100.0 * r['on_time'] / r['nominal'], 4) if r['nominal'] else None,
+            'unit': '%',
+            'note': f'periods answered within their 10 ms window over the nominal count '
+                    f'({r["on_time"]} of {r["nominal"]}; a skipped or late period is a miss); '
+                    f'the plant: {plant}; goal >= 99.99; {where}'},
+        'usb6008_soak_lost_messages': {
+            'value': lost, 'unit': 'msgs',
+            'note': f'speed: plant published {r["published"]}, bag {r["n_speed"]}; commands: '
+                    f'plant received {r["received"]}, bag {r["n_cmd"]}; goal 0; {where}'},
+    }
+
+
+def run() -> dict:
+    with tempfile.TemporaryDirectory(prefix='pmsm_usb6008_') as tmp:
+        figs = demo_figures(Path(tmp) / 'runs')
+        soak = Path(tmp) / 'soak'
+        soak.mkdir()
+        figs.update(soak_figures(soak))
+    return figs
