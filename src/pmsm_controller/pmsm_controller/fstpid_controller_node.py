@@ -62,8 +62,8 @@ WATCHDOG_PERIOD = 0.005   # s, how often the stale watchdog looks
 PARAMS = ParamSet([
     *SETTINGS,
     Param('state_decimation', 10, 'publish ~/state every N speed samples', lo=1, hi=100000),
-    plants_param(),
     executor_param(),
+    plants_param(),
 ], check=check_settings)
 """The node's parameters (config/fstpid_controller.yaml holds their defaults)."""
 LOGGED = tuple(p.name for p in SETTINGS)

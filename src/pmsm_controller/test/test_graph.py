@@ -22,8 +22,11 @@ def test_config_file_matches_the_declared_parameters():
     defaults = PARAMS.defaults()
     assert list(doc) == [k for k in defaults if k not in FROM_PROFILE]
     for k, v in doc.items():
-        assert v == pytest.approx(defaults[k]), k
         PARAMS[k].validate(v)
+        if k == 'plants':       # the graph names its plants; a bare node checks none
+            assert v != defaults[k]
+            continue
+        assert v == pytest.approx(defaults[k]), k
 
 
 def test_bad_rules_file_exits_2_with_one_clear_line(procs, tmp_path):

@@ -290,8 +290,12 @@ def test_a_read_stalling_three_periods_is_counted_and_logged_once(ros, probe_fac
     assert v['overruns'] >= n - 1 and v['skipped'] >= 2 * (n - 1)
     assert v['periods'] == v['skipped'] + n - v['extra']
     assert v['on_time'] <= 1
-    assert v['io_us_max_all'] >= 3e6 / rate and v['read_us_mean'] >= 3e6 / rate
-    assert v['read_us_max'] >= v['read_us_mean'] >= v['write_us_mean']
+    assert v['io_us_max_all'] >= 3e6 / rate
+    # the window figures are per status period: the last window (up to the stop) may hold no
+    # read at all (nan), so take the last report whose window had reads
+    w = next(x for x in map(_numbers, reversed(status)) if math.isfinite(x['read_us_mean']))
+    assert w['read_us_mean'] >= 3e6 / rate
+    assert w['read_us_max'] >= w['read_us_mean'] >= w['write_us_mean']
     assert v['miss_episodes'] == 1.0
     err = capfd.readouterr().err
     assert err.count('deadline misses began') == 1, err
