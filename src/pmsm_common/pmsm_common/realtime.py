@@ -1,0 +1,211 @@
+"""Real-time settings of a loop thread: scheduling policy and priority, locked memory, CPU
+affinity (Linux; no rclpy).
+
+A loop thread calls :func:`apply_realtime` once, from itself, when it starts (as ros2_control's
+controller_manager does with its ``thread_priority`` and ``lock_memory``)::
+
+    req = RtRequest.from_values(params)       # rt.policy, rt.priority, rt.lock_memory, ...
+    report = apply_realtime(req)              # policy and affinity of the calling thread
+    for line in report.refusals: log.warn(line)
+
+* ``policy``: ``other`` (SCHED_OTHER, the default: nothing is changed), ``fifo``
+  (SCHED_FIFO) or ``rr`` (SCHED_RR), with ``priority`` 1..99 (``os.sched_setscheduler`` on
+  the calling thread: on Linux pid 0 is the thread, not the process).
+* ``lock_memory``: ``mlockall(MCL_CURRENT | MCL_FUTURE)`` for the whole process (no page fault
+  in the loop once it runs).
+* ``cpu_affinity``: the CPUs the thread may run on (``os.sched_setaffinity``); empty = any.
+
+Each setting is tried on its own; one that the system refuses (``EPERM`` without
+``CAP_SYS_NICE`` or an ``rtprio`` limit, ``ENOMEM``/``EPERM`` beyond the ``memlock`` limit,
+``EINVAL`` for a CPU the machine does not have) leaves that setting as it was and gives one
+line in :attr:`RtReport.refusals`; the loop runs on. doc/realtime.md says what a user needs.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import errno
+import os
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+from pmsm_common.params import Param
+
+__all__ = ['POLICIES', 'RtRequest', 'RtReport', 'apply_realtime', 'rt_params', 'mlockall',
+           'current_policy', 'describe', 'rt_check']
+
+POLICIES = ('other', 'fifo', 'rr')
+_SCHED = {'other': os.SCHED_OTHER, 'fifo': os.SCHED_FIFO, 'rr': os.SCHED_RR}
+_NAMES = {v: k for k, v in _SCHED.items()}
+MCL_CURRENT = 1
+MCL_FUTURE = 2
+DOC = 'doc/realtime.md'
+
+
+def rt_params() -> list[Param]:
+    """The loop thread's real-time parameters (read-only: applied once, at start)."""
+    return [
+        Param('rt.policy', 'other', 'loop thread scheduling: other (SCHED_OTHER) | fifo '
+              '(SCHED_FIFO) | rr (SCHED_RR); refused without CAP_SYS_NICE or an rtprio limit',
+              read_only=True, choices=POLICIES),
+        Param('rt.priority', 0, 'loop thread priority for fifo/rr (1..99; 0 with other)', 0, 99,
+              read_only=True),
+        Param('rt.lock_memory', False, 'mlockall(MCL_CURRENT | MCL_FUTURE) at start (needs a '
+              'memlock limit above the process size)', read_only=True),
+        Param('rt.cpu_affinity', [-1], 'CPUs the loop thread may run on; [-1] = any',
+              read_only=True),
+    ]
+
+
+@dataclass(frozen=True)
+class RtRequest:
+    """What the loop thread asks for (see the module docstring).
+
+    Raises
+    ------
+    ValueError
+        An unknown policy, a priority out of range for the policy, a negative CPU.
+    """
+
+    policy: str = 'other'
+    priority: int = 0
+    lock_memory: bool = False
+    cpu_affinity: tuple[int, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.policy not in POLICIES:
+            raise ValueError(f'rt.policy {self.policy!r}: one of {", ".join(POLICIES)}')
+        if self.policy == 'other':
+            if self.priority != 0:
+                raise ValueError(f'rt.priority {self.priority}: must be 0 with rt.policy other')
+        elif not 1 <= self.priority <= 99:
+            raise ValueError(f'rt.priority {self.priority}: must be in 1..99 with rt.policy '
+                             f'{self.policy}')
+        bad = [c for c in self.cpu_affinity if c < 0]
+        if bad:
+            raise ValueError(f'rt.cpu_affinity: CPU numbers must be >= 0, got {bad[0]}')
+
+    @classmethod
+    def from_values(cls, values: Mapping) -> RtRequest:
+        """From a node's parameter values (``rt.*``; ``rt.cpu_affinity`` ``[-1]`` = any)."""
+        cpus = tuple(int(c) for c in values.get('rt.cpu_affinity', ()) or ())
+        if cpus == (-1,):
+            cpus = ()
+        return cls(policy=str(values.get('rt.policy', 'other')),
+                   priority=int(values.get('rt.priority', 0)),
+                   lock_memory=bool(values.get('rt.lock_memory', False)),
+                   cpu_affinity=cpus)
+
+    @property
+    def default(self) -> bool:
+        """Nothing asked: the thread runs as created."""
+        return self.policy == 'other' and not self.lock_memory and not self.cpu_affinity
+
+
+@dataclass(frozen=True)
+class RtReport:
+    """What the thread got: its policy and priority, locked memory, CPUs, and the refusals."""
+
+    policy: str
+    priority: int
+    memory_locked: bool
+    cpus: tuple[int, ...]
+    refusals: tuple[str, ...] = field(default=())
+
+    @property
+    def ok(self) -> bool:
+        return not self.refusals
+
+    def as_dict(self) -> dict:
+        """Keys for ``~/status``: ``rt_policy``, ``rt_priority``, ``rt_memory_locked``,
+        ``rt_cpus`` (comma-separated), ``rt_refused`` ('' when every setting was applied)."""
+        return {'rt_policy': self.policy, 'rt_priority': self.priority,
+                'rt_memory_locked': self.memory_locked,
+                'rt_cpus': ','.join(str(c) for c in self.cpus),
+                'rt_refused': '; '.join(self.refusals)}
+
+
+def _errtext(exc: OSError) -> str:
+    code = exc.errno
+    name = errno.errorcode.get(code, str(code)) if code is not None else '?'
+    return f'{name}: {os.strerror(code) if code is not None else exc}'
+
+
+def mlockall(flags: int = MCL_CURRENT | MCL_FUTURE) -> None:
+    """``mlockall(flags)`` through libc; raises OSError with the errno on failure."""
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.mlockall(ctypes.c_int(flags)) != 0:
+        code = ctypes.get_errno()
+        raise OSError(code, os.strerror(code))
+
+
+def current_policy() -> tuple[str, int]:
+    """(policy name, priority) of the calling thread."""
+    pol = os.sched_getscheduler(0)
+    return _NAMES.get(pol, str(pol)), os.sched_getparam(0).sched_priority
+
+
+def apply_realtime(req: RtRequest, *,
+                   setscheduler: Callable = os.sched_setscheduler,
+                   setaffinity: Callable = os.sched_setaffinity,
+                   lock: Callable[[], None] = mlockall,
+                   getaffinity: Callable = os.sched_getaffinity) -> RtReport:
+    """Apply ``req`` to the calling thread (policy, affinity) and process (memory).
+
+    The keyword arguments are the system calls (replaceable in tests). Never raises for a
+    refusal: each refused setting adds a line to :attr:`RtReport.refusals`.
+    """
+    refusals: list[str] = []
+    if req.policy != 'other':
+        try:
+            setscheduler(0, _SCHED[req.policy], os.sched_param(req.priority))
+        except OSError as exc:
+            hint = (' (needs CAP_SYS_NICE or an rtprio limit >= the priority in '
+                    f'/etc/security/limits.conf, see {DOC})'
+                    if exc.errno == errno.EPERM else f' (see {DOC})')
+            refusals.append(f'rt.policy {req.policy} priority {req.priority} refused '
+                            f'({_errtext(exc)}){hint}; the loop runs at SCHED_OTHER')
+    locked = False
+    if req.lock_memory:
+        try:
+            lock()
+            locked = True
+        except OSError as exc:
+            refusals.append(f'rt.lock_memory refused ({_errtext(exc)}): raise the memlock limit '
+                            f'(ulimit -l, /etc/security/limits.conf, see {DOC}); memory is '
+                            'not locked')
+    if req.cpu_affinity:
+        try:
+            setaffinity(0, set(req.cpu_affinity))
+        except OSError as exc:
+            refusals.append(f'rt.cpu_affinity {list(req.cpu_affinity)} refused '
+                            f'({_errtext(exc)}; this machine has CPUs '
+                            f'{sorted(getaffinity(0))}); the thread may run on any CPU')
+    try:
+        policy, prio = current_policy()
+    except OSError:
+        policy, prio = 'other', 0
+    try:
+        cpus = tuple(sorted(getaffinity(0)))
+    except OSError:
+        cpus = ()
+    return RtReport(policy=policy, priority=prio, memory_locked=locked, cpus=cpus,
+                    refusals=tuple(refusals))
+
+
+def describe(req: RtRequest, report: RtReport) -> str:
+    """One line: what was asked and what the thread runs with."""
+    asked = f'{req.policy}' + (f'/{req.priority}' if req.policy != 'other' else '')
+    return (f'real-time settings: asked {asked}, lock_memory={req.lock_memory}, '
+            f'cpus={list(req.cpu_affinity) or "any"}; running {report.policy}/{report.priority}'
+            f', memory locked={report.memory_locked}, cpus={list(report.cpus)}')
+
+
+
+def rt_check(values: Mapping) -> str | None:
+    """The whole-set check of the ``rt.*`` parameters: None, or why they are refused."""
+    try:
+        RtRequest.from_values(values)
+    except ValueError as exc:
+        return str(exc)
+    return None

@@ -1,0 +1,117 @@
+"""pmsm_common.realtime: requests, their validation, and the refusal path."""
+
+from __future__ import annotations
+
+import errno
+import os
+import threading
+
+import pytest
+from pmsm_common.params import ParamSet
+from pmsm_common.realtime import (
+    RtReport,
+    RtRequest,
+    apply_realtime,
+    current_policy,
+    describe,
+    rt_check,
+    rt_params,
+)
+
+
+def _in_thread(fn):
+    """Run ``fn`` in a fresh thread (a policy or affinity set there stays there)."""
+    out = {}
+
+    def run():
+        out['value'] = fn()
+
+    t = threading.Thread(target=run)
+    t.start()
+    t.join(timeout=10.0)
+    assert not t.is_alive()
+    return out['value']
+
+
+def test_request_validation():
+    assert RtRequest().default
+    RtRequest('fifo', 50)
+    RtRequest('rr', 1, cpu_affinity=(0,))
+    with pytest.raises(ValueError, match='rt.policy'):
+        RtRequest('deadline', 1)
+    with pytest.raises(ValueError, match='1..99'):
+        RtRequest('fifo', 0)
+    with pytest.raises(ValueError, match='must be 0'):
+        RtRequest('other', 10)
+    with pytest.raises(ValueError, match='>= 0'):
+        RtRequest(cpu_affinity=(-2,))
+
+
+def test_from_values_and_params():
+    pset = ParamSet(rt_params())
+    values = {p.name: p.default for p in pset}
+    req = RtRequest.from_values(values)
+    assert req == RtRequest() and req.default
+    values.update({'rt.policy': 'fifo', 'rt.priority': 80, 'rt.cpu_affinity': [1],
+                   'rt.lock_memory': True})
+    assert RtRequest.from_values(values) == RtRequest('fifo', 80, True, (1,))
+    assert rt_check(values) is None
+    values['rt.priority'] = 0
+    assert '1..99' in rt_check(values)
+
+
+def test_default_request_changes_nothing():
+    calls = []
+    rep = apply_realtime(RtRequest(), setscheduler=lambda *a: calls.append(a),
+                         setaffinity=lambda *a: calls.append(a),
+                         lock=lambda: calls.append('lock'))
+    assert calls == [] and rep.ok
+    assert rep.policy == current_policy()[0]
+    assert set(rep.cpus) == os.sched_getaffinity(0)
+
+
+def test_refused_policy_and_memory_are_reported_not_raised():
+    def eperm(*_a):
+        raise OSError(errno.EPERM, os.strerror(errno.EPERM))
+
+    def enomem():
+        raise OSError(errno.ENOMEM, os.strerror(errno.ENOMEM))
+
+    req = RtRequest('fifo', 70, lock_memory=True)
+    rep = apply_realtime(req, setscheduler=eperm, lock=enomem)
+    assert not rep.ok and len(rep.refusals) == 2
+    assert 'EPERM' in rep.refusals[0] and 'CAP_SYS_NICE' in rep.refusals[0]
+    assert 'rtprio' in rep.refusals[0] and 'SCHED_OTHER' in rep.refusals[0]
+    assert 'ENOMEM' in rep.refusals[1] and 'memlock' in rep.refusals[1]
+    assert not rep.memory_locked
+    d = rep.as_dict()
+    assert d['rt_refused'].count('refused') == 2 and d['rt_memory_locked'] is False
+    assert 'asked fifo/70' in describe(req, rep)
+
+
+def test_cpu_the_machine_does_not_have_is_refused_for_real():
+    # a CPU number beyond any this machine has: sched_setaffinity answers EINVAL
+    rep = _in_thread(lambda: apply_realtime(RtRequest(cpu_affinity=(4095,))))
+    assert len(rep.refusals) == 1 and 'EINVAL' in rep.refusals[0]
+    assert set(rep.cpus) == os.sched_getaffinity(0)
+
+
+def test_affinity_applies_to_the_calling_thread_only():
+    cpu = min(os.sched_getaffinity(0))
+    rep = _in_thread(lambda: apply_realtime(RtRequest(cpu_affinity=(cpu,))))
+    assert rep.ok and rep.cpus == (cpu,)
+    assert rep.as_dict()['rt_cpus'] == str(cpu)
+    # this (the calling) thread keeps its own CPUs
+    assert len(os.sched_getaffinity(0)) >= 1
+
+
+def test_fifo_in_a_thread_real_or_refused():
+    # Whatever this process may do: granted (root, CAP_SYS_NICE) -> the thread reports
+    # fifo/10; refused -> one line naming the refusal, and the thread stays as it was.
+    rep = _in_thread(lambda: apply_realtime(RtRequest('fifo', 10)))
+    assert isinstance(rep, RtReport)
+    if rep.ok:
+        assert (rep.policy, rep.priority) == ('fifo', 10)
+    else:
+        assert rep.policy == 'other' and 'refused' in rep.refusals[0]
+    assert current_policy()[0] == 'other'
