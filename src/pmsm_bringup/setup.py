@@ -29,6 +29,7 @@ setup(
     entry_points={
         'console_scripts': [
             'pmsm = pmsm_bringup.cli:main',
+            'pmsm_loop = pmsm_bringup.composed_loop:main',
         ],
     },
 )

@@ -37,6 +37,17 @@ graph:
       executable: acs_tuner
       config: acs_tuner.yaml
       role: tuner
+  # none: every node its own process; loop: the plant and the controller as two nodes of one
+  # process (graph.composed.loop), one loop thread driving the period and calling the
+  # controller's law directly (pmsm_bringup.composed_loop, doc/realtime.md); the topics,
+  # node names, parameters and services stay the same. `pmsm launch --compose` overrides it.
+  compose: none
+  composed:
+    loop:
+      name: pmsm_loop
+      package: pmsm_bringup
+      executable: pmsm_loop
+      nodes: [sim_plant, fstpid_controller]
   # started only on request (`pmsm launch --record DIR`, one per experiment in `pmsm experiment`)
   recorder:
     name: recorder

@@ -68,7 +68,9 @@ def _nodes(context, hardware: bool):
             'install (doc/security.md)', None: 'DDS security: no Fast DDS library found'}[have]
     # a positive nice (the view yields the CPU to the loop) needs no privilege; a negative
     # one (the recorder's) does, and is left to `pmsm launch`, which drops it without
-    nodes = [Node(package=n.package, executable=n.executable, name=n.name,
+    # (a composed process, graph.compose: loop, keeps its nodes' own names: no name remap)
+    nodes = [Node(package=n.package, executable=n.executable,
+                  name=None if n.nodes else n.name,
                   namespace=cfg.namespace,
                   parameters=first + [str(f) for f in n.params_files],
                   additional_env=env, output='screen', emulate_tty=True,

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 import sys
+import threading
 import time
 
 import numpy as np
@@ -71,11 +72,21 @@ LOGGED = tuple(p.name for p in SETTINGS)
 
 
 class FstpidController(Node):
-    """The controller node; ``**kwargs`` go to :class:`rclpy.node.Node`."""
+    """The controller node; ``**kwargs`` go to :class:`rclpy.node.Node`.
 
-    def __init__(self, node_name: str = 'fstpid_controller', **kwargs) -> None:
+    ``composed=True`` (a composed process, ``pmsm_bringup.composed_loop``): no ``speed``
+    subscription; the loop thread hands each sample to :meth:`answer` and applies the command
+    it returns. Every command the node publishes (answers, the watchdog's and a hold's 0 V) is
+    also given to ``command_sink(u)``. Callbacks and :meth:`answer` are serialized by a lock.
+    """
+
+    def __init__(self, node_name: str = 'fstpid_controller', composed: bool = False,
+                 command_sink=None, **kwargs) -> None:
         super().__init__(node_name, **kwargs)
         self.ctl: SpeedController | None = None
+        self.composed = bool(composed)
+        self._sink = command_sink
+        self._lock = threading.Lock()
         self._values = declare_parameters(self, PARAMS, self._apply, log=LOGGED)
         self.ctl = SpeedController(self._values, on_event=self._on_event)
         t0 = time.perf_counter()
@@ -90,7 +101,8 @@ class FstpidController(Node):
         self._lat = np.full(LATENCY_WINDOW, np.nan)
         self.pub_cmd = self.create_publisher(Float64, 'voltage_command', PUB_QOS)
         self.pub_state = self.create_publisher(Float64MultiArray, '~/state', PUB_QOS)
-        self.create_subscription(JointState, 'speed', self._on_speed, LOOP_QOS)
+        if not self.composed:
+            self.create_subscription(JointState, 'speed', self._on_speed, LOOP_QOS)
         self.create_subscription(Float64, 'speed_reference', self._on_reference, LOOP_QOS)
         self._track_sub = None
         self._sync_tracking()
@@ -108,8 +120,9 @@ class FstpidController(Node):
         # Validated as a whole by PARAMS (the on-set callback); applied here, in one go.
         if self.ctl is None:
             return
-        self.ctl.configure(values)
-        self._decimation = int(values['state_decimation'])
+        with self._lock:
+            self.ctl.configure(values)
+            self._decimation = int(values['state_decimation'])
         self._sync_tracking()
 
     def _sync_tracking(self) -> None:
@@ -139,25 +152,43 @@ class FstpidController(Node):
 
     # -- loop ----------------------------------------------------------------------------
     def _on_reference(self, msg: Float64) -> None:
-        if self.ctl.on_reference(msg.data):
-            self._publish_state()
+        with self._lock:
+            if self.ctl.on_reference(msg.data):
+                self._publish_state()
 
     def _on_foreign_command(self, msg: Float64) -> None:
-        self.ctl.on_foreign_command(msg.data)
+        with self._lock:
+            self.ctl.on_foreign_command(msg.data)
 
     def _on_speed(self, msg: JointState) -> None:
         t0 = time.perf_counter_ns()
         stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
         y = float(msg.velocity[0]) if len(msg.velocity) > 0 else math.nan
-        ctl = self.ctl
-        u = ctl.on_sample(stamp, y, self._now())
-        if u is not None:
-            self.pub_cmd.publish(Float64(data=u))
-        self.latency_us = (time.perf_counter_ns() - t0) * 1e-3
-        n = ctl.samples
-        self._lat[n % LATENCY_WINDOW] = self.latency_us
-        if n % self._decimation == 0:
-            self._publish_state()
+        self._answer(t0, stamp, y)
+
+    def answer(self, stamp: float, speed: float) -> float | None:
+        """One sample handed over directly (composed loop): the command [V] to apply, or None
+        in mode off. The command is published on ``voltage_command`` as well."""
+        return self._answer(time.perf_counter_ns(), stamp, speed)
+
+    def _answer(self, t0: int, stamp: float, y: float) -> float | None:
+        with self._lock:
+            ctl = self.ctl
+            u = ctl.on_sample(stamp, y, self._now())
+            if u is not None:
+                self.pub_cmd.publish(Float64(data=u))
+            self.latency_us = (time.perf_counter_ns() - t0) * 1e-3
+            n = ctl.samples
+            self._lat[n % LATENCY_WINDOW] = self.latency_us
+            if n % self._decimation == 0:
+                self._publish_state()
+        return u
+
+    def _command(self, u: float) -> None:
+        """Publish a command the node makes of itself (watchdog, hold) and hand it over."""
+        self.pub_cmd.publish(Float64(data=u))
+        if self._sink is not None:
+            self._sink(u)
 
     def _now(self) -> float:
         """Watchdog time [s]: the ROS clock under use_sim_time, else monotonic wall time."""
@@ -166,12 +197,13 @@ class FstpidController(Node):
         return time.monotonic()
 
     def _watchdog(self) -> None:
-        if not self.ctl.overdue(self._now()):
-            return
-        u = self.ctl.on_timeout()
+        with self._lock:
+            if not self.ctl.overdue(self._now()):
+                return
+            u = self.ctl.on_timeout()
+            self._publish_state()
         if u is not None:
-            self.pub_cmd.publish(Float64(data=u))
-        self._publish_state()
+            self._command(u)
 
     def _on_plants(self, conflict: bool, line: str) -> None:
         # A second publisher of speed: its samples cannot be told from the plant's, so the
@@ -182,17 +214,21 @@ class FstpidController(Node):
                 log.error(line + ': stale, 0 V until it is gone')
             else:
                 log.info(line + ': stale, 0 V')
-            u = self.ctl.hold(line)
+            with self._lock:
+                u = self.ctl.hold(line)
             if u is not None:
-                self.pub_cmd.publish(Float64(data=u))
+                self._command(u)
         else:
             log.info(line + ': leaving the stale state on the next sample')
-            self.ctl.release()
-        self._publish_state()
+            with self._lock:
+                self.ctl.release()
+        with self._lock:
+            self._publish_state()
 
     def _on_reset(self, request, response):
         keep = bool(self._values['reset_keeps_integral'])
-        self.ctl.reset(keep_integral=keep)
+        with self._lock:
+            self.ctl.reset(keep_integral=keep)
         response.success = True
         response.message = ('law state reset: ' + ('integral kept' if keep else 'integral 0')
                             + ', no history, last output 0 V')

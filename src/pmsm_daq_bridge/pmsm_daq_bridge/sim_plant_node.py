@@ -81,6 +81,7 @@ from pmsm_common.deadline import DeadlineAccount
 from pmsm_common.drive import DRIVE
 from pmsm_common.exclusive import commanders_param
 from pmsm_common.params import Param, ParamSet
+from pmsm_common.realtime import RtRequest, apply_realtime, describe, rt_check, rt_params
 from pmsm_common.ros_runtime import (
     LOOP_QOS,
     PUB_QOS,
@@ -89,6 +90,7 @@ from pmsm_common.ros_runtime import (
     executor_param,
     run_node,
 )
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
@@ -114,6 +116,8 @@ MAX_LOAD = 1.0e3    # N m: far beyond any load of this drive; keeps the plant st
 # sleeping to absolute deadlines, which contends with the executor thread for the GIL.
 DEFAULT_EXECUTOR = 'events'
 DEFAULT_WALL_LOOP = 'timer'
+ACK_EVERY = 50      # external lockstep loop: wait for the readers' acks every this many samples
+ACK_TIMEOUT = Duration(seconds=1.0)
 _CONV = DRIVE.converters
 
 
@@ -126,7 +130,7 @@ def _limits_check(v) -> str | None:
         return f"u_min ({v['u_min']}) must be < u_max ({v['u_max']})"
     if v['io_jitter'] > v['io_delay']:
         return f"io_jitter ({v['io_jitter']:g} s) must not exceed io_delay ({v['io_delay']:g} s)"
-    return None
+    return rt_check(v)
 
 
 PARAMS = ParamSet([
@@ -177,6 +181,7 @@ PARAMS = ParamSet([
     Param('status_period', 1.0, '~/status every this many seconds [s]', 0.01, 3600.0,
           read_only=True),
     commanders_param(),
+    *rt_params(),
 ], check=_limits_check)
 """The node's parameters (defaults: the drive profile, ``pmsm_common.drive.DRIVE``)."""
 
@@ -196,17 +201,33 @@ class SimPlantNode(Node):
     Parameters
     ----------
     node_name : str
+    external_loop : bool
+        The loop is driven from outside (a composed process, ``pmsm_bringup.composed_loop``):
+        no timer or thread of its own; the driver calls :meth:`run_loop` from its loop
+        thread.
+    command_owner : callable, optional
+        ``command_owner() -> bool``: while True the commands come through :meth:`take_command`
+        only, and ``voltage_command`` messages are not applied (the composed controller's own
+        publications coming back, or anyone else's).
     **kwargs
         Forwarded to :class:`rclpy.node.Node` (``context``, ``parameter_overrides``,
         ``namespace``...).
     """
 
-    def __init__(self, node_name: str = 'sim_plant', **kwargs) -> None:
+    def __init__(self, node_name: str = 'sim_plant', external_loop: bool = False,
+                 command_owner=None, **kwargs) -> None:
         super().__init__(node_name, **kwargs)
+        self.external_loop = bool(external_loop)
+        self._command_owner = command_owner
+        self._answered = -1         # external loop: samples_published when last answered
+        self._kick = threading.Event()
+        self.rt_request = RtRequest()
+        self.rt_report = None
         self._lock = threading.RLock()
         self._ready = False
         self.params = declare_parameters(self, PARAMS, self._apply)
         p = self.params
+        self.rt_request = RtRequest.from_values(p)
         self.clock_mode = p['clock']
         self.rate_hz = p['rate_hz']
         self.period_ns = int(round(1e9 / self.rate_hz))
@@ -286,11 +307,14 @@ class SimPlantNode(Node):
         if self.clock_mode == 'lockstep':
             self._t0_wall = time.monotonic()
             self.guard.reset(0.0)
-            self._hold_timer = self.create_timer(0.005, self._lockstep_poll)
+            if not self.external_loop:
+                self._hold_timer = self.create_timer(0.005, self._lockstep_poll)
         else:
             self._t0_wall = time.monotonic()
             self.guard.reset(self._t0_wall)
-            if p['wall_loop'] == 'timer':
+            if self.external_loop:
+                pass
+            elif p['wall_loop'] == 'timer':
                 # the timer's phase is the nominal schedule (rcl keeps it when a call is late)
                 self._timer_origin_ns = time.monotonic_ns()
                 self._wall_timer = self.create_timer(self.ts, self._wall_tick)
@@ -343,22 +367,42 @@ class SimPlantNode(Node):
     def _guard_now(self) -> float:
         return self.k * self.ts if self.clock_mode == 'lockstep' else time.monotonic()
 
-    def _on_command(self, msg: Float64) -> None:
+    def _owned(self) -> bool:
+        return self._command_owner is not None and bool(self._command_owner())
+
+    def _submit(self, u: float) -> None:
+        res = self.guard.submit(u, self._guard_now())
+        if res == REJECTED:
+            self.get_logger().warn(
+                f'non-finite voltage_command rejected ({self.guard.counters.rejected} so '
+                f'far); holding {self.guard.last:g} V', throttle_duration_sec=1.0)
+        elif res == CLAMPED:
+            self.get_logger().warn(
+                f'voltage_command {u:g} V outside [{self.guard.u_min:g}, '
+                f'{self.guard.u_max:g}] clamped ({self.guard.counters.clamped} so far)',
+                throttle_duration_sec=1.0)
+
+    def take_command(self, u: float) -> None:
+        """A command [V] handed over directly (the composed loop's controller), checked and
+        clamped like a ``voltage_command`` message; it answers the pending lockstep sample."""
         with self._lock:
-            res = self.guard.submit(msg.data, self._guard_now())
-            if res == REJECTED:
-                self.get_logger().warn(
-                    f'non-finite voltage_command rejected ({self.guard.counters.rejected} so '
-                    f'far); holding {self.guard.last:g} V', throttle_duration_sec=1.0)
-            elif res == CLAMPED:
-                self.get_logger().warn(
-                    f'voltage_command {msg.data:g} V outside [{self.guard.u_min:g}, '
-                    f'{self.guard.u_max:g}] clamped ({self.guard.counters.clamped} so far)',
-                    throttle_duration_sec=1.0)
+            self._submit(u)
             if self.clock_mode == 'lockstep' and self.awaiting and not self._stop.is_set():
                 self.awaiting = False
                 self._advance()
                 self._emit_sample()
+
+    def _on_command(self, msg: Float64) -> None:
+        if self._owned():
+            return
+        with self._lock:
+            self._submit(msg.data)
+            if self.clock_mode == 'lockstep' and self.awaiting and not self._stop.is_set():
+                self.awaiting = False
+                self._advance()
+                self._emit_sample()
+        if self.external_loop:
+            self._kick.set()
 
     def _on_load(self, msg: Float64) -> None:
         v = float(msg.data)
@@ -388,6 +432,7 @@ class SimPlantNode(Node):
                 self._wall_resync = True
             elif not self.paused:
                 self._emit_sample()
+        self._kick.set()
         response.success = True
         response.message = 'plant at rest, sample time 0, 0 V applied'
         self.get_logger().info('reset: plant at rest, t=0, 0 V')
@@ -473,7 +518,12 @@ class SimPlantNode(Node):
                         'applied_voltage': self.applied, 'io_delay_s': self.plant.io.delay,
                         'io_jitter_s': self.plant.io.jitter,
                         'foreign_commanders': self.watch.check.status(),
-                        'commander_conflicts': self.watch.check.conflicts}
+                        'commander_conflicts': self.watch.check.conflicts,
+                        'loop': ('composed' if self.external_loop else
+                                 (self.params['wall_loop'] if self.clock_mode == 'wall'
+                                  else 'lockstep'))}
+            if self.rt_report is not None:
+                counters.update(self.rt_report.as_dict())
             if self.io is not None:
                 io = self.io.summary()
                 counters.update({k: v for k, v in io.items()
@@ -556,8 +606,11 @@ class SimPlantNode(Node):
         # matched first must not release sample 0 before the controller's reader is matched:
         # that volatile sample would never reach it), and a command publisher matched here.
         matched = self.pub_speed.get_subscription_count()
-        return (matched > 0 and matched >= self.count_subscribers(self.pub_speed.topic_name)
-                and self.sub_cmd.get_publisher_count() > 0)
+        every = matched >= self.count_subscribers(self.pub_speed.topic_name)
+        if self.external_loop and self._owned():
+            # the commands come from the composed controller, not over DDS
+            return every
+        return matched > 0 and every and self.sub_cmd.get_publisher_count() > 0
 
     def _timer_phase(self, t_ns: int) -> int:
         """The wall timer's last call time [ns, monotonic] at or before ``t_ns`` (its phase)."""
@@ -565,8 +618,10 @@ class SimPlantNode(Node):
         k = (t_ns - self._timer_origin_ns + acc.early_ns) // self.period_ns
         return self._timer_origin_ns + k * self.period_ns
 
-    def _wall_tick(self, nominal_ns: int | None = None) -> None:
-        """One wall-clock period; ``nominal_ns``: its deadline (thread), else the timer's."""
+    def _wall_tick(self, nominal_ns: int | None = None, answer=None) -> None:
+        """One wall-clock period; ``nominal_ns``: its deadline (thread), else the timer's;
+        ``answer(stamp, speed) -> u or None``: the composed controller, called on the sample
+        (its command applies from the next deadline on)."""
         start = time.monotonic_ns()
         with self._lock:
             if self.paused or self._stop.is_set():
@@ -579,14 +634,78 @@ class SimPlantNode(Node):
             elif self.k > 0 or self.samples_published > 0:
                 self._advance()
             t1 = time.monotonic_ns()
-            if self._emit_sample(time.time_ns()):
+            stamp_ns = time.time_ns()
+            if self._emit_sample(stamp_ns):
+                if answer is not None:
+                    u = answer(*self._last_sample())
+                    if u is not None:
+                        self._submit(u)
                 end = time.monotonic_ns()
                 acc.record(start, end)
                 # "write": the model step under the command; "read": the sample, published
                 self.io.record(end - t1, t1 - start, end - start)
 
-    def _wall_thread(self) -> None:
+    def _last_sample(self) -> tuple[float, float]:
+        """(stamp [s], speed [rad/s]) of the sample just published, the stamp read from the
+        message as a subscriber reads it (``sec + 1e-9 nanosec``: the same dt to the bit)."""
+        st = self._msg.header.stamp
+        return st.sec + 1e-9 * st.nanosec, self._msg.velocity[0]
+
+    def apply_rt(self) -> None:
+        """Apply the ``rt.*`` settings to the calling (loop) thread; refusals are logged."""
+        req = self.rt_request
+        self.rt_report = apply_realtime(req)
+        log = self.get_logger()
+        for line in self.rt_report.refusals:
+            log.warn(line)
+        if not req.default:
+            log.info(describe(req, self.rt_report))
+
+    def run_loop(self, answer=None) -> None:
+        """The loop of an external driver, in its own thread until :meth:`stop`: wall clock,
+        the periods on absolute deadlines; lockstep, each sample answered by ``answer`` at
+        once (see :meth:`_wall_tick`; a None answer: the plant waits for ``voltage_command``
+        as usual)."""
+        self._thread = threading.current_thread()   # stop() joins it
+        if self.clock_mode == 'wall':
+            self._wall_thread(answer)
+        else:
+            self._lockstep_thread(answer)
+
+    def _lockstep_thread(self, answer) -> None:
+        self.apply_rt()
+        acked = 0
+        while not self._stop.is_set() and self.context.ok():
+            stepped = False
+            try:
+                with self._lock:
+                    pending = (self.awaiting and not self.paused and not self._stop.is_set()
+                               and self._answered != self.samples_published)
+                    if pending and answer is not None:
+                        self._answered = self.samples_published
+                        u = answer(*self._last_sample())
+                        if u is not None:
+                            self.take_command(u)
+                            stepped = True
+                if not stepped:
+                    self._lockstep_poll()
+            except Exception as e:  # noqa: BLE001 - keep the loop alive; report and go on
+                if not self.context.ok():
+                    break
+                self.get_logger().error(f'sample failed: {e!r}', throttle_duration_sec=1.0)
+            if stepped:
+                # back-pressure: a flat-out loop must not outrun its reliable readers (the
+                # recorder) by more than a fraction of the writers' history
+                if self.samples_published - acked >= ACK_EVERY:
+                    acked = self.samples_published
+                    self.pub_speed.wait_for_all_acked(ACK_TIMEOUT)
+                continue
+            self._kick.wait(0.005)
+            self._kick.clear()
+
+    def _wall_thread(self, answer=None) -> None:
         set_timer_slack_ns(1)
+        self.apply_rt()
         period = self.period_ns
         deadline = time.monotonic_ns()
         while not self._stop.is_set():
@@ -605,7 +724,7 @@ class SimPlantNode(Node):
                 deadline = time.monotonic_ns()
                 continue
             try:
-                self._wall_tick(deadline)
+                self._wall_tick(deadline, answer)
             except Exception as e:  # noqa: BLE001 - keep the loop alive; report and go on
                 if not self.context.ok():
                     break

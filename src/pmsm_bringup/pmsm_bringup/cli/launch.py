@@ -3,6 +3,7 @@
 ::
 
     pmsm launch [--clock lockstep|wall] [--hardware] [--record DIR] [--view]
+                [--compose none|loop]
                 [--config graph.yaml] [--log-dir DIR] [--set NODE.PARAM=VALUE ...]
                 [--duration S]
 
@@ -13,6 +14,10 @@ prints ``graph ready``, and then watches the processes: a node that dies stops t
 with a message naming it and exit code 1; Ctrl-C, SIGTERM or SIGHUP stop it with exit code 0.
 Either way every process gets SIGINT, then SIGTERM and SIGKILL after grace periods, and is
 reaped. The graph itself is a :class:`pmsm_bringup.graph.GraphSession`.
+
+``--compose loop`` (or ``graph.compose: loop``) runs the plant and the controller as two nodes
+of one process (``pmsm_loop``, :mod:`pmsm_bringup.composed_loop`), same names, parameters,
+services and topics.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ from pathlib import Path
 
 from ..graph import (
     CLOCKS,
+    COMPOSE,
     GraphError,
     GraphSession,
     NodeDied,
@@ -52,6 +58,9 @@ def add_launch_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--view', action='store_true',
                    help='also run the live view: a Foxglove WebSocket server on '
                         'ws://127.0.0.1:8765 (view.host, view.port)')
+    p.add_argument('--compose', choices=COMPOSE, default=None,
+                   help='loop: the plant and the controller in one process, one loop thread '
+                        '(default: graph.compose of the graph config)')
     p.add_argument('--config', type=Path, metavar='YAML', help='graph.yaml to use')
     p.add_argument('--log-dir', type=Path, metavar='DIR',
                    help='node logs (default log/launch-<UTC time>-<pid>)')
@@ -74,7 +83,8 @@ def run_launch(args: argparse.Namespace) -> int:
     try:
         sess = GraphSession(log_dir, args.config, clock=args.clock, hardware=args.hardware,
                             record=args.record, overrides=parse_sets(args.set), say=say,
-                            ready_timeout=args.ready_timeout, view=args.view)
+                            ready_timeout=args.ready_timeout, view=args.view,
+                            compose=args.compose)
     except GraphError as exc:
         print(f'pmsm launch: {exc}', file=sys.stderr)
         return 2

@@ -7,6 +7,7 @@ Everything a command needs is importable from here without rclpy.
 
 from .config import (
     CLOCKS,
+    COMPOSE,
     NAMESPACE,
     GraphConfig,
     GraphError,
@@ -30,6 +31,7 @@ from .supervisor import (
 
 __all__ = [
     'CLOCKS',
+    'COMPOSE',
     'NAMESPACE',
     'GraphConfig',
     'GraphError',

@@ -27,11 +27,15 @@ from pathlib import Path
 
 import yaml
 
-__all__ = ['GraphConfig', 'GraphError', 'NodeLaunch', 'NAMESPACE', 'CLOCKS', 'config_dir',
+__all__ = ['GraphConfig', 'GraphError', 'NodeLaunch', 'NAMESPACE', 'CLOCKS', 'COMPOSE',
+           'config_dir',
            'graph_nodes', 'load_graph_config', 'write_params_file']
 
 NAMESPACE = '/pmsm'
 CLOCKS = ('lockstep', 'wall')
+COMPOSE = ('none', 'loop')
+"""``graph.compose``: ``none`` (every node its own process) or ``loop`` (the plant and the
+controller as two nodes of one process, ``graph.composed.loop``; pmsm_bringup.composed_loop)."""
 
 
 class GraphError(RuntimeError):
@@ -76,6 +80,10 @@ class GraphConfig:
         SIGINT-to-SIGTERM grace period.
     source : Path
         The file read; ``config`` entries are relative to its folder.
+    compose : str
+        One of :data:`COMPOSE` (the default of ``pmsm launch --compose``).
+    composed : dict
+        composition name -> {name, package, executable, nodes: [node names]}.
     """
 
     namespace: str
@@ -88,6 +96,8 @@ class GraphConfig:
     ready_timeout: float
     grace: float
     source: Path
+    compose: str = 'none'
+    composed: dict | None = None
 
     @property
     def recorder_name(self) -> str:
@@ -122,6 +132,20 @@ def load_graph_config(path: Path | str | None = None) -> GraphConfig:
     for name, entry in nodes.items():
         if not isinstance(entry, dict) or 'executable' not in entry:
             raise GraphError(f'graph config {path}: graph.nodes.{name} needs "executable"')
+    compose = str(g.get('compose', 'none'))
+    if compose not in COMPOSE:
+        raise GraphError(f'graph config {path}: graph.compose {compose!r} is not one of '
+                         f'{", ".join(COMPOSE)}')
+    composed = dict(g.get('composed') or {})
+    for name, entry in composed.items():
+        if (not isinstance(entry, dict) or 'executable' not in entry
+                or not isinstance(entry.get('nodes'), list) or not entry['nodes']):
+            raise GraphError(f'graph config {path}: graph.composed.{name} needs "executable" '
+                             'and a list "nodes"')
+        unknown = [n for n in entry['nodes'] if n not in nodes]
+        if unknown:
+            raise GraphError(f'graph config {path}: graph.composed.{name} names unknown '
+                             f'node(s) {unknown}')
     return GraphConfig(
         namespace=str(g.get('namespace', NAMESPACE)),
         nodes=dict(nodes),
@@ -133,6 +157,8 @@ def load_graph_config(path: Path | str | None = None) -> GraphConfig:
         ready_timeout=float(g.get('ready_timeout', 30.0)),
         grace=float(g.get('grace', 5.0)),
         source=path,
+        compose=compose,
+        composed=composed,
     )
 
 
@@ -161,6 +187,9 @@ class NodeLaunch:
     params_files : tuple of Path
         In order, later ones win (see the module docstring).
     nice : int, optional
+    nodes : tuple of (name, role)
+        A composed process: the nodes it holds (their own names: no ``__node:=`` rename);
+        empty for a process of one node (``name``, ``role``).
     """
 
     name: str
@@ -169,11 +198,18 @@ class NodeLaunch:
     role: str
     params_files: tuple[Path, ...]
     nice: int | None = None
+    nodes: tuple[tuple[str, str], ...] = ()
+
+    @property
+    def members(self) -> tuple[tuple[str, str], ...]:
+        """(node name, role) of every node of the process."""
+        return self.nodes or ((self.name, self.role),)
 
 
 def graph_nodes(cfg: GraphConfig, work_dir: Path, clock: str = 'lockstep',
                 hardware: bool = False, record: Path | None = None,
-                overrides: dict | None = None, view: bool = False) -> list[NodeLaunch]:
+                overrides: dict | None = None, view: bool = False,
+                compose: str | None = None) -> list[NodeLaunch]:
     """The nodes of one graph run with their layered parameter files (module docstring).
 
     Parameters
@@ -192,9 +228,15 @@ def graph_nodes(cfg: GraphConfig, work_dir: Path, clock: str = 'lockstep',
         node name -> extra parameters (they win over everything else).
     view : bool
         Also start the live view (the Foxglove WebSocket server of ``graph.view``).
+    compose : {'none', 'loop'}, optional
+        Run the nodes of ``graph.composed.<compose>`` as one process (their parameter files
+        together, each keyed by its node's name); default ``graph.compose``.
     """
     if clock not in CLOCKS:
         raise GraphError(f'unknown clock {clock!r} (lockstep or wall)')
+    compose = cfg.compose if compose is None else compose
+    if compose not in COMPOSE:
+        raise GraphError(f'unknown composition {compose!r} ({", ".join(COMPOSE)})')
     overrides = overrides or {}
     work_dir = Path(work_dir)
     common = write_params_file(work_dir / 'common.yaml', cfg.common)
@@ -234,4 +276,38 @@ def graph_nodes(cfg: GraphConfig, work_dir: Path, clock: str = 'lockstep',
                               package=str(e.get('package', '')), role=str(e.get('role', '')),
                               params_files=tuple(files),
                               nice=None if nice is None else int(nice)))
+    if compose != 'none':
+        out = _compose(cfg, out, compose, hardware)
     return out
+
+
+def _compose(cfg: GraphConfig, out: list[NodeLaunch], compose: str,
+             hardware: bool) -> list[NodeLaunch]:
+    """Replace the nodes of ``graph.composed.<compose>`` by one process holding them."""
+    entry = (cfg.composed or {}).get(compose)
+    if entry is None:
+        raise GraphError(f'graph config {cfg.source} has no graph.composed.{compose} entry')
+    names = [str(n) for n in entry['nodes']]
+    by_name = {n.name: n for n in out}
+    missing = [n for n in names if n not in by_name]
+    if missing:
+        where = 'on hardware' if hardware else 'in simulation'
+        raise GraphError(f'--compose {compose}: node(s) {missing} do not run {where} '
+                         f'(graph.composed.{compose}.nodes: {names})')
+    parts = [by_name[n] for n in names]
+    files: list[Path] = []
+    for n in parts:
+        for f in n.params_files:
+            if f not in files:
+                files.append(f)
+    exe = entry['executable']
+    nice = entry.get('nice')
+    one = NodeLaunch(name=str(entry.get('name', f'pmsm_{compose}')),
+                     executable=tuple(exe) if isinstance(exe, list) else str(exe),
+                     package=str(entry.get('package', '')), role='composed',
+                     params_files=tuple(files), nice=None if nice is None else int(nice),
+                     nodes=tuple((n.name, n.role) for n in parts))
+    at = min(out.index(n) for n in parts)
+    rest = [n for n in out if n.name not in names]
+    rest.insert(at, one)
+    return rest

@@ -42,17 +42,21 @@ class GraphSession:
     def __init__(self, log_dir: Path, config: Path | None = None, clock: str = 'lockstep',
                  hardware: bool = False, record: Path | None = None,
                  overrides: dict | None = None, say=None, ready_timeout: float | None = None,
-                 nodes: list[str] | None = None, view: bool = False) -> None:
+                 nodes: list[str] | None = None, view: bool = False,
+                 compose: str | None = None) -> None:
         self.cfg = load_graph_config(config)
         self.clock = 'wall' if hardware else clock
         self.log_dir = Path(log_dir)
         self.specs = node_specs(self.cfg, self.log_dir, clock=clock, hardware=hardware,
-                                record=record, overrides=overrides, view=view)
+                                record=record, overrides=overrides, view=view,
+                                compose=compose)
         if nodes is not None:
-            unknown = set(nodes) - {s.name for s in self.specs}
+            known = {m for s in self.specs for m, _ in s.members} | {s.name for s in self.specs}
+            unknown = set(nodes) - known
             if unknown:
                 raise GraphError(f'unknown node(s) {sorted(unknown)} in {self.cfg.source}')
-            self.specs = [s for s in self.specs if s.name in nodes]
+            self.specs = [s for s in self.specs
+                          if s.name in nodes or any(m in nodes for m, _ in s.members)]
         self.say = say or (lambda s: None)
         self.ready_timeout = ready_timeout or self.cfg.ready_timeout
         self.sup = Supervisor(self.log_dir, self.cfg.namespace, grace=self.cfg.grace)
@@ -60,13 +64,15 @@ class GraphSession:
 
     @property
     def node_names(self) -> list[str]:
-        return [s.name for s in self.specs]
+        """The ROS nodes of the graph (a composed process contributes each of its nodes)."""
+        return [m for s in self.specs for m, _ in s.members]
 
     def node(self, role: str) -> str:
         """Name of the (first) node of ``role`` (``plant``, ``controller``, ``tuner``, ...)."""
         for s in self.specs:
-            if s.role == role:
-                return s.name
+            for m, r in s.members:
+                if r == role:
+                    return m
         raise GraphError(f'the graph has no {role} node ({", ".join(self.node_names)})')
 
     def services(self) -> list[str]:

@@ -88,6 +88,9 @@ class NodeSpec:
     nice : int, optional
         Scheduling niceness of the process (-20..19; a negative one needs CAP_SYS_NICE and
         is dropped silently without it).
+    nodes : tuple of (name, role)
+        A composed process: its nodes, which keep their own names (no ``__node:=``); empty
+        for a process of one node.
     """
 
     name: str
@@ -96,6 +99,12 @@ class NodeSpec:
     parameters: dict = field(default_factory=dict)
     role: str = ''
     nice: int | None = None
+    nodes: tuple[tuple[str, str], ...] = ()
+
+    @property
+    def members(self) -> tuple[tuple[str, str], ...]:
+        """(node name, role) of every node of the process."""
+        return self.nodes or ((self.name, self.role),)
 
 
 def _yaml_value(v) -> str:
@@ -110,8 +119,9 @@ def _yaml_value(v) -> str:
 
 def ros_argv(spec: NodeSpec, namespace: str = NAMESPACE) -> list[str]:
     """Full argv of a node process (see the module docstring)."""
-    argv = [*spec.command, '--ros-args', '-r', f'__ns:={namespace}', '-r',
-            f'__node:={spec.name}']
+    argv = [*spec.command, '--ros-args', '-r', f'__ns:={namespace}']
+    if not spec.nodes:
+        argv += ['-r', f'__node:={spec.name}']
     for f in spec.params_files:
         argv += ['--params-file', str(f)]
     for k, v in spec.parameters.items():
@@ -132,7 +142,8 @@ def resolve_executable(name: str) -> str:
 
 def node_specs(cfg: GraphConfig, work_dir: Path, clock: str = 'lockstep',
                hardware: bool = False, record: Path | None = None,
-               overrides: dict | None = None, view: bool = False) -> list[NodeSpec]:
+               overrides: dict | None = None, view: bool = False,
+               compose: str | None = None) -> list[NodeSpec]:
     """The node processes of one graph run: :func:`pmsm_bringup.graph.config.graph_nodes`
     (the nodes and their layered parameter files) with each executable resolved.
 
@@ -140,11 +151,11 @@ def node_specs(cfg: GraphConfig, work_dir: Path, clock: str = 'lockstep',
     """
     out = []
     for n in graph_nodes(cfg, work_dir, clock=clock, hardware=hardware, record=record,
-                         overrides=overrides, view=view):
+                         overrides=overrides, view=view, compose=compose):
         command = n.executable if isinstance(n.executable, tuple) else \
             (resolve_executable(n.executable),)
         out.append(NodeSpec(name=n.name, command=command, params_files=n.params_files,
-                            role=n.role, nice=n.nice))
+                            role=n.role, nice=n.nice, nodes=n.nodes))
     return out
 
 

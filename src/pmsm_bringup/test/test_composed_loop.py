@@ -1,0 +1,124 @@
+"""The composed loop (plant and controller nodes in one process, one loop thread) in-process,
+on a private context: lockstep equivalence with the separate nodes, and the graph config."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pmsm_bringup.composed_loop import ComposedLoop
+from pmsm_bringup.graph import graph_nodes, load_graph_config, ros_argv
+from pmsm_bringup.graph.supervisor import NodeSpec
+from pmsm_common.drive import DRIVE
+from pmsm_common.ros_runtime import LOOP_QOS
+from pmsm_controller.fstpid_controller_node import FstpidController
+from pmsm_daq_bridge.sim_plant_node import SimPlantNode
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+N = 600                      # samples compared
+# the probe keeps every sample (a composed lockstep loop runs several times faster than this
+# test's executor takes messages)
+KEEP = QoSProfile(depth=2 * N, reliability=ReliabilityPolicy.RELIABLE)
+REF = 20.0                   # rad/s: a step from rest
+# the same settings for both loops: lockstep, paused until the reference is in, stopping
+# by itself at sample N, noise on (so the generator's draws are compared too)
+PLANT = {'clock': 'lockstep', 'paused': True, 'pause_at': N * DRIVE.ts, 'noise_std': 1e-3,
+         'seed': 7}
+CONTROLLER = {'stale_timeout': 60.0, 'mode': 'fstpid'}
+
+
+def _over(d: dict) -> list[Parameter]:
+    return [Parameter(k, value=v) for k, v in d.items()]
+
+
+class Trace:
+    def __init__(self, node, ns: str) -> None:
+        self.speed: list[tuple[int, float]] = []
+        self.cmd: list[float] = []
+        node.create_subscription(
+            JointState, f'{ns}/speed',
+            lambda m: self.speed.append((m.header.stamp.sec * 10**9 + m.header.stamp.nanosec,
+                                         m.velocity[0])), KEEP)
+        node.create_subscription(Float64, f'{ns}/voltage_command',
+                                 lambda m: self.cmd.append(m.data), KEEP)
+
+
+def test_lockstep_composed_equals_separate(ros):
+    probe = ros.node('probe')
+    ref_a = probe.create_publisher(Float64, '/a/speed_reference', LOOP_QOS)
+    ref_b = probe.create_publisher(Float64, '/b/speed_reference', LOOP_QOS)
+    ta, tb = Trace(probe, '/a'), Trace(probe, '/b')
+    # separate: two nodes talking over DDS, as in two processes
+    plant_a = ros.add(SimPlantNode(context=ros.context, namespace='/a',
+                                   parameter_overrides=_over(PLANT)))
+    ctl_a = ros.add(FstpidController(context=ros.context, namespace='/a',
+                                     parameter_overrides=_over(CONTROLLER)))
+    # composed: the loop thread calls the controller directly
+    loop = ComposedLoop(context=ros.context, namespace='/b', plant_overrides=_over(PLANT),
+                        controller_overrides=_over(CONTROLLER))
+    for n in loop.nodes:
+        ros.add(n)
+    loop.start()
+    try:
+        def reference_in() -> bool:
+            if ctl_a.ctl.reference == REF and loop.controller.ctl.reference == REF:
+                return True
+            ref_a.publish(Float64(data=REF))
+            ref_b.publish(Float64(data=REF))
+            return False
+
+        assert ros.spin_until(reference_in, 20.0)
+        for p in (plant_a, loop.plant):
+            p.set_parameters([Parameter('paused', value=False)])
+        assert ros.spin_until(lambda: plant_a.paused and loop.plant.paused
+                              and len(ta.speed) >= N and len(tb.speed) >= N, 60.0), \
+            (len(ta.speed), len(tb.speed))
+        ros.spin_for(0.2)
+    finally:
+        loop.plant.stop()
+    a, b = np.array(ta.speed[:N]), np.array(tb.speed[:N])
+    np.testing.assert_array_equal(a[:, 0], np.arange(N) * int(round(1e9 / DRIVE.rate_hz)))
+    np.testing.assert_array_equal(b[:, 0], a[:, 0])
+    np.testing.assert_array_equal(b[:, 1], a[:, 1])       # bit for bit
+    assert a[-1, 1] == pytest.approx(REF, rel=0.2)         # it did move to the reference
+    np.testing.assert_array_equal(np.array(tb.cmd[:N - 1]), np.array(ta.cmd[:N - 1]))
+    assert loop.plant.hold_timeouts == 0 and plant_a.hold_timeouts == 0
+    assert loop.plant.guard.counters.accepted + loop.plant.guard.counters.clamped >= N - 1
+
+
+def test_graph_config_composes_plant_and_controller(tmp_path):
+    cfg = load_graph_config()
+    assert cfg.compose == 'none'
+    plain = graph_nodes(cfg, tmp_path / 'a', clock='lockstep')
+    nodes = graph_nodes(cfg, tmp_path / 'b', clock='lockstep', compose='loop')
+    names = [n.name for n in nodes]
+    assert 'sim_plant' not in names and 'fstpid_controller' not in names
+    one = next(n for n in nodes if n.nodes)
+    assert one.executable == 'pmsm_loop'
+    assert one.members == (('sim_plant', 'plant'), ('fstpid_controller', 'controller'))
+    # both nodes' files (each keyed by its node), lockstep overrides of both, common once
+    by = {n.name: n for n in plain}
+    files = [f.name for f in one.params_files]
+    want = [f.name for f in by['sim_plant'].params_files] + [
+        f.name for f in by['fstpid_controller'].params_files if f.name != 'common.yaml']
+    assert files == want
+    assert {'sim_plant.overrides.yaml', 'fstpid_controller.overrides.yaml'} <= set(files)
+    argv = ros_argv(NodeSpec(name=one.name, command=('pmsm_loop',),
+                             params_files=one.params_files, nodes=one.nodes))
+    assert not any(a.startswith('__node:=') for a in argv)
+    assert '__ns:=/pmsm' in argv
+    # the other nodes are untouched
+    assert [n for n in names if n != one.name] == [n.name for n in plain if n.name not in
+                                                   ('sim_plant', 'fstpid_controller')]
+    with pytest.raises(Exception, match='do not run on hardware'):
+        graph_nodes(cfg, tmp_path / 'c', hardware=True, compose='loop')
+
+
+def test_rt_settings_are_validated_at_start(ros):
+    from pmsm_common.params import ParamError
+
+    with pytest.raises(ParamError, match='1..99'):
+        SimPlantNode(context=ros.context, namespace='/c',
+                     parameter_overrides=_over({'rt.policy': 'fifo'}))
