@@ -22,6 +22,23 @@ finite. ``J1`` itself is reported as ``1 / D`` (``inf`` where ``D <= 0``) for co
 The alternatives are the normalized integral criteria ``IAE / |A|`` [s], ``ISE / A^2`` [s]
 and ``ITAE / |A|`` [s^2].
 
+Scenarios (:mod:`pmsm_acs_tuner.scenarios`): each scenario's tracking window is scored as
+above (its step from ``y0`` to ``r``, its window's length as the horizon), and a scenario with
+a disturbance window (a load step after the last reference step) adds, for ``j1``::
+
+    c5 max(0, D_p - D_pd) + c6 max(0, t_rec - t_recd) + c_tie IAE_d / |A|
+
+with the peak deviation ``D_p = 100 max |r - y| / |r|`` [%] and the recovery time ``t_rec``
+(back inside the band ``band |r|`` for good) after the load step, ``IAE_d`` the window's IAE
+(for the integral criteria: the window's criterion, normalized the same way). A recovery
+later than ``(1 - hold)`` of the disturbance window scores worst. The scenario costs combine
+by :meth:`pmsm_acs_tuner.scenarios.ScenarioSet.combine_costs`.
+
+Robustness (:attr:`CostSpec.min_gain_margin_db`, :attr:`CostSpec.min_phase_margin_deg`): the
+tuner scores ``worst`` a candidate whose small-signal loop at the loop's rate and I/O delay has
+less gain or phase margin than required (:func:`pmsm_acs_tuner.margins.grid_margins`);
+defaults 6 dB and 45 degrees, 0 switches a requirement off.
+
 Whatever the criterion, a candidate whose response never reaches 90 % of the step, is not
 finite, or has not settled in the 2 % band with a margin, ``t_s > (1 - hold) T_h`` for the
 horizon ``T_h``, scores ``worst``. A closed loop that is unstable under the 0..5 V clamp
@@ -37,7 +54,8 @@ import numpy as np
 
 from .metrics import StepMetrics
 
-__all__ = ['COST_KINDS', 'CostSpec', 'cost', 'j1_paper']
+__all__ = ['COST_KINDS', 'CostSpec', 'cost', 'j1_paper', 'window_metrics',
+           'scenario_cost']
 
 COST_KINDS = ('j1', 'iae', 'ise', 'itae')
 
@@ -67,6 +85,18 @@ class CostSpec:
         Cost of an unstable or unsettled candidate.
     hold : float in [0, 1)
         Fraction of the horizon the response must end inside the band to count as settled.
+    c5 : float >= 0 [1/%]
+        Weight of the peak deviation after a load step (scenarios).
+    d_pd : float >= 0 [% of the reference]
+        Desired peak deviation after a load step.
+    c6 : float >= 0 [1/s]
+        Weight of the recovery time after a load step.
+    t_recd : float >= 0 [s]
+        Desired recovery time.
+    min_gain_margin_db : float >= 0 [dB]
+        Required gain margin of the small-signal loop (0: none).
+    min_phase_margin_deg : float >= 0 [deg]
+        Required phase margin (0: none).
     """
 
     kind: str = 'j1'
@@ -81,6 +111,12 @@ class CostSpec:
     c_tie: float = 1.0
     worst: float = 1.0e6
     hold: float = 0.1
+    c5: float = 0.1
+    d_pd: float = 1.0
+    c6: float = 10.0
+    t_recd: float = 0.03
+    min_gain_margin_db: float = 6.0
+    min_phase_margin_deg: float = 45.0
 
     def __post_init__(self) -> None:
         if self.kind not in COST_KINDS:
@@ -154,3 +190,100 @@ def j1_paper(m: StepMetrics, spec: CostSpec, horizon: float | None = None) -> np
     with np.errstate(divide='ignore', invalid='ignore'):
         out = np.where(d > 0, 1.0 / np.where(d > 0, d, 1.0), np.inf)
     return np.where(ok, out, 0.0)
+
+
+def _settle_time(d: np.ndarray, ts: float) -> np.ndarray:
+    # d = |e| - band level per sample (B, N): the instant after which d < 0 for good,
+    # interpolated (as metrics.step_metrics); 0 if never outside, inf if outside at the end.
+    n = d.shape[1]
+    outside = d >= 0.0
+    any_out = outside.any(axis=1)
+    last = n - 1 - np.argmax(outside[:, ::-1], axis=1)
+    out = np.zeros(d.shape[0])
+    rows = np.nonzero(any_out)[0]
+    lk = last[rows]
+    ok = lk < n - 1
+    out[rows[~ok]] = np.inf
+    rr, kk = rows[ok], lk[ok]
+    d0 = d[rr, kk]
+    d1 = d[rr, kk + 1]
+    out[rr] = (kk + d0 / (d0 - d1)) * ts
+    return out
+
+
+def _sequential(a: np.ndarray) -> np.ndarray:
+    # Row sums accumulated sample after sample (the closed-loop kernel's order, bit for bit).
+    return np.cumsum(a, axis=1)[:, -1] if a.shape[1] else np.zeros(a.shape[0])
+
+
+def window_metrics(y, scenario, ts: float, band: float = 0.02) -> dict:
+    """Metrics of traces ``y (B, N)`` of ``scenario`` (:mod:`pmsm_acs_tuner.scenarios`).
+
+    Returns
+    -------
+    dict
+        ``'step'``: :class:`StepMetrics` of the tracking window (the closed-loop kernel's
+        definitions, integrals summed in its order); with a disturbance window also
+        ``'peak_deviation_percent'`` [% of |r|], ``'recovery_time'`` [s from the load step],
+        ``'disturbance_iae'`` [rad], ``'disturbance_ise'``, ``'disturbance_itae'`` (arrays
+        ``(B,)``), and ``'tracking_horizon'``, ``'disturbance_horizon'`` [s] (time of each
+        window's last sample from its start).
+    """
+    from .metrics import step_metrics
+
+    y = np.atleast_2d(np.asarray(y, dtype=float))
+    km, kd, n = scenario.window_samples(ts)
+    r, y0 = scenario.r_final, scenario.y0
+    yt = y[:, km:kd]
+    with np.errstate(invalid='ignore'):
+        m = step_metrics(yt, r, ts, y0=y0, band=band)
+    finite = np.all(np.isfinite(yt), axis=1)
+    ae = np.abs(r - np.where(np.isfinite(yt), yt, 0.0))
+    tk = np.arange(yt.shape[1]) * ts
+    ints = {'iae': _sequential(ae) * ts, 'ise': _sequential(ae * ae) * ts,
+            'itae': _sequential(tk * ae) * ts}
+    for a in ints.values():
+        a[~finite] = np.inf
+    m = StepMetrics(**{**m.as_arrays(), **ints})
+    out = {'step': m, 'tracking_horizon': (kd - km - 1) * ts}
+    if kd < n:
+        yd = y[:, kd:]
+        fin = np.all(np.isfinite(yd), axis=1)
+        ad = np.abs(r - np.where(np.isfinite(yd), yd, 0.0))
+        scale = abs(r)
+        td = np.arange(yd.shape[1]) * ts
+        out['peak_deviation_percent'] = np.where(fin, 100.0 * ad.max(axis=1) / scale, np.inf)
+        out['recovery_time'] = np.where(fin, _settle_time(ad - band * scale, ts), np.inf)
+        for name, v in (('disturbance_iae', _sequential(ad) * ts),
+                        ('disturbance_ise', _sequential(ad * ad) * ts),
+                        ('disturbance_itae', _sequential(td * ad) * ts)):
+            out[name] = np.where(fin, v, np.inf)
+        out['disturbance_horizon'] = (n - kd - 1) * ts
+    return out
+
+
+def scenario_cost(wm: dict, scenario, spec: CostSpec) -> np.ndarray:
+    """Cost ``(B,)`` of one scenario from its :func:`window_metrics` (module docstring);
+    ``spec.worst`` where the tracking window does not settle or the load step is not
+    recovered from in time."""
+    amp = scenario.r_final - scenario.y0
+    c = cost(wm['step'], amp, spec, wm['tracking_horizon'])
+    if 'recovery_time' not in wm:
+        return c
+    a = abs(amp)
+    rec = wm['recovery_time']
+    ok = np.isfinite(rec) & (rec <= (1.0 - spec.hold) * wm['disturbance_horizon'])
+    with np.errstate(invalid='ignore', over='ignore'):
+        if spec.kind == 'j1':
+            extra = (spec.c5 * np.maximum(0.0, wm['peak_deviation_percent'] - spec.d_pd)
+                     + spec.c6 * np.maximum(0.0, rec - spec.t_recd)
+                     + spec.c_tie * wm['disturbance_iae'] / a)
+        elif spec.kind == 'iae':
+            extra = wm['disturbance_iae'] / a
+        elif spec.kind == 'ise':
+            extra = wm['disturbance_ise'] / (a * a)
+        else:
+            extra = wm['disturbance_itae'] / a
+        j = c + extra
+    ok &= np.isfinite(j) & (c < spec.worst)
+    return np.where(ok, np.minimum(j, spec.worst), spec.worst)

@@ -50,9 +50,10 @@ from pmsm_controller import controllers
 from . import margins as _margins
 from .acs import AcsParams, Encoding, acs_minimize
 from .closed_loop import ClosedLoop, LoopSpec
-from .cost import CostSpec, cost, j1_paper
+from .cost import CostSpec, cost, j1_paper, scenario_cost, window_metrics
 from .margins import ultimate_gain
 from .metrics import StepMetrics
+from .scenarios import ScenarioSet
 
 __all__ = ['DEFAULT_POINTS', 'TARGETS', 'BOUND_FACTORS', 'TuneError', 'TuneResult', 'Tuner',
            'default_encoding', 'up_125', 'search_bounds', 'bounded_encoding',
@@ -173,7 +174,13 @@ class TuneResult:
     margins : dict
         Discrete margins of the returned gains on the unsaturated loop at the loop's period
         and I/O delay (:meth:`Tuner.margins`): ``gain_margin_db``, ``phase_margin_deg``,
-        ``modulus_margin``, ``max_pole_magnitude``, ``stable``, ...
+        ``modulus_margin``, ``max_pole_magnitude``, ``stable``, ...; ``meets_requirement``:
+        at least the required gain and phase margins (``cost.min_*``).
+    scenarios : dict
+        With a scenario set: :meth:`Tuner.scenario_report` of the returned gains.
+    held_out : dict
+        With held-out scenarios: their :meth:`Tuner.scenario_report`, and ``cost_ratio``:
+        the tuned (scenario-set) cost over the held-out cost.
     """
 
     gains: dict
@@ -187,12 +194,18 @@ class TuneResult:
     history: list = field(default_factory=list)
     settings: dict = field(default_factory=dict)
     margins: dict = field(default_factory=dict)
+    scenarios: dict = field(default_factory=dict)
+    held_out: dict = field(default_factory=dict)
 
     def to_dict(self, history: bool = True) -> dict:
         d = {'gains': self.gains, 'cost': self.cost, 'metrics': self.metrics, 'j1': self.j1,
              'margins': self.margins, 'evaluations': self.evaluations,
              'iterations': self.iterations, 'seconds': self.seconds,
              'stopped_early': self.stopped_early, 'settings': self.settings}
+        if self.scenarios:
+            d['scenarios'] = self.scenarios
+        if self.held_out:
+            d['held_out'] = self.held_out
         if history:
             d['history'] = [[h['iteration'], h['best_cost'], h['iteration_median'],
                              h['evaluations']] for h in self.history]
@@ -222,6 +235,12 @@ class Tuner:
         Threads of the closed-loop evaluation (:meth:`ClosedLoop.simulate`; 1: one core).
     tables : FuzzyTables, optional
         Fuzzy rule base of the law (default: pmsm_controller's default rules).
+    scenarios : ScenarioSet, optional
+        Score each candidate on these scenarios (:mod:`pmsm_acs_tuner.scenarios`; the loop's
+        law settings, period and delay, each scenario's profiles, duration and model) instead
+        of the single step of ``loop``; costs combined as the set says.
+    held_out : ScenarioSet, optional
+        Scenarios scored after the tune only (:meth:`tune`: ``held_out`` in the result).
 
     Raises
     ------
@@ -233,7 +252,8 @@ class Tuner:
                  cost_spec: CostSpec | None = None, encoding: Encoding | None = None,
                  acs: AcsParams | None = None, target: str = controllers.DEFAULT,
                  threads: int = 1,
-                 tables=None) -> None:
+                 tables=None, scenarios: ScenarioSet | None = None,
+                 held_out: ScenarioSet | None = None) -> None:
         loop = LoopSpec() if loop is None else loop
         cost_spec = CostSpec() if cost_spec is None else cost_spec
         acs = AcsParams() if acs is None else acs
@@ -257,6 +277,71 @@ class Tuner:
         self.threads = int(threads)
         self.evaluations = 0
         self._m1: tuple[float, float, float] | None = None
+        self.scenarios = scenarios
+        self.held_out = held_out
+        self._loops: dict[str, ClosedLoop] = {}
+
+    def _scenario_loop(self, sc) -> ClosedLoop:
+        # The closed loop of one scenario: the tuner's law settings, period and delay, the
+        # scenario's model, duration and input profiles (cached by scenario).
+        key = repr(sc)
+        cl = self._loops.get(key)
+        if cl is None:
+            num, den = sc.perturbed_model(self.loop.num, self.loop.den)
+            spec = LoopSpec(**{**asdict(self.spec), 'horizon': sc.duration,
+                               'load_time': -1.0, 'load_torque': 0.0})
+            cl = ClosedLoop(num, den, spec, tables=self.loop.tables)
+            cl.r, cl.dist = sc.profile(spec.ts, spec.volts_per_newton_metre)
+            self._loops[key] = cl
+        return cl
+
+    def evaluate_scenarios(self, gains, scenarios: ScenarioSet | None = None
+                           ) -> tuple[np.ndarray, list[tuple[np.ndarray, dict]]]:
+        """Combined cost ``(B,)`` of gains ``(B, G)`` on a scenario set (default the tuner's)
+        and per scenario ``(cost (B,), window metrics)`` (:func:`pmsm_acs_tuner.cost.
+        window_metrics`); refused gains score worst as in :meth:`evaluate`."""
+        sset = self.scenarios if scenarios is None else scenarios
+        if sset is None:
+            raise ValueError('no scenario set')
+        g, ok = self._checked(gains)
+        safe = g.copy()
+        safe[~ok] = 1.0
+        per = []
+        for sc in sset.scenarios:
+            cl = self._scenario_loop(sc)
+            res = cl.simulate(safe, record=True, threads=self.threads)
+            wm = window_metrics(res.y, sc, cl.spec.ts, cl.spec.band)
+            c = scenario_cost(wm, sc, self.cost_spec)
+            c[~ok] = self.cost_spec.worst
+            per.append((c, wm))
+        combined = sset.combine_costs(np.stack([c for c, _ in per]), self.cost_spec.worst)
+        return combined, per
+
+    def scenario_report(self, gains, scenarios: ScenarioSet | None = None) -> dict:
+        """JSON-ready results of one gain set ``(G,)`` on a scenario set: the combined cost
+        and per scenario its cost, step metrics of the tracking window and the disturbance
+        metrics."""
+        sset = self.scenarios if scenarios is None else scenarios
+        c, per = self.evaluate_scenarios(np.atleast_2d(gains), sset)
+        rows = {}
+        for sc, (cs, wm) in zip(sset.scenarios, per, strict=True):
+            row = {'cost': float(cs[0]), **wm['step'].row(0)}
+            for k in ('peak_deviation_percent', 'recovery_time', 'disturbance_iae'):
+                if k in wm:
+                    row[k] = float(wm[k][0])
+            row['weight'] = sc.weight
+            rows[sc.name] = row
+        return json_safe({'set': sset.name, 'combine': sset.combine, 'cost': float(c[0]),
+                          'scenarios': rows})
+
+    def _checked(self, gains) -> tuple[np.ndarray, np.ndarray]:
+        g = np.atleast_2d(np.asarray(gains, dtype=float))
+        if g.ndim != 2 or g.shape[1] != len(self.gain_names):
+            raise ValueError(f'gains must have shape (B, {len(self.gain_names)})')
+        ok = np.all(np.isfinite(g), axis=1) & np.all(g >= 0, axis=1)
+        positive = [controllers.GAINS[n].positive for n in self.gain_names]
+        ok &= np.all(g[:, positive] > 0, axis=1)
+        return g, ok
 
     @property
     def gain_names(self) -> tuple[str, ...]:
@@ -275,12 +360,11 @@ class Tuner:
         band after ``(1 - cost.hold)`` of the horizon stops there (it scores worst whatever
         follows) and gets infinite metrics; the cost of every candidate is unchanged.
         """
-        g = np.atleast_2d(np.asarray(gains, dtype=float))
-        if g.ndim != 2 or g.shape[1] != len(self.gain_names):
-            raise ValueError(f'gains must have shape (B, {len(self.gain_names)})')
-        ok = np.all(np.isfinite(g), axis=1) & np.all(g >= 0, axis=1)
-        positive = [controllers.GAINS[n].positive for n in self.gain_names]
-        ok &= np.all(g[:, positive] > 0, axis=1)
+        if self.scenarios is not None:
+            c, per = self.evaluate_scenarios(gains)
+            self.evaluations += c.shape[0]
+            return c, per[0][1]['step']
+        g, ok = self._checked(gains)
         safe = g.copy()
         safe[~ok] = 1.0
         res = self.loop.simulate(safe, exit_hold=self.cost_spec.hold if early_exit else None,
@@ -301,8 +385,38 @@ class Tuner:
         c = self.evaluate(g, early_exit=True)[0]
         with np.errstate(all='ignore'):
             unstable = ~(self.spectral_radius(g) < 1.0)
+        unstable |= ~self.margins_ok(g)
         c[unstable] = np.maximum(c[unstable], self.cost_spec.worst)
         return c
+
+    def margins_ok(self, gains) -> np.ndarray:
+        """Whether gains ``(B, G)`` meet the required gain and phase margins
+        (``cost.min_gain_margin_db``, ``cost.min_phase_margin_deg``) on the small-signal loop
+        at the loop's period and I/O delay (:func:`pmsm_acs_tuner.margins.grid_margins` of
+        :meth:`linear_gains`); all True when neither is required."""
+        g = np.atleast_2d(np.asarray(gains, dtype=float))
+        gm_min = self.cost_spec.min_gain_margin_db
+        pm_min = self.cost_spec.min_phase_margin_deg
+        out = np.ones(g.shape[0], dtype=bool)
+        if gm_min <= 0.0 and pm_min <= 0.0:
+            return out
+        fin = np.all(np.isfinite(g), axis=1)
+        out &= fin
+        if fin.any():
+            kp, ki, kd = self._linear_batch(g[fin])
+            with np.errstate(all='ignore'):
+                gm, pm = _margins.grid_margins(self.loop.plant, kp, ki, kd,
+                                               self.spec.d_filter_tau)
+            out[fin] = (gm >= gm_min) & (pm >= pm_min)
+        return out
+
+    def _linear_batch(self, g: np.ndarray):
+        cols = dict(zip(self.gain_names, g.T, strict=True))
+        kp, ki, kd = cols['kp'], cols['ki'], cols['kd']
+        if controllers.get(self.target).fuzzy:
+            m1 = self._setpoint_multipliers()
+            kp, ki, kd = kp * m1[0], ki * m1[1], kd * m1[2]
+        return kp, ki, kd
 
     def spectral_radius(self, gains) -> np.ndarray:
         """Largest closed-loop pole magnitude ``(B,)`` of the small-signal loops of gains
@@ -312,11 +426,7 @@ class Tuner:
         ok = np.all(np.isfinite(g), axis=1)
         out = np.full(g.shape[0], np.nan)
         if ok.any():
-            cols = dict(zip(self.gain_names, g[ok].T, strict=True))
-            kp, ki, kd = cols['kp'], cols['ki'], cols['kd']
-            if controllers.get(self.target).fuzzy:
-                m1 = self._setpoint_multipliers()
-                kp, ki, kd = kp * m1[0], ki * m1[1], kd * m1[2]
+            kp, ki, kd = self._linear_batch(g[ok])
             out[ok] = _margins.spectral_radius(self.loop.plant, kp, ki, kd,
                                                self.spec.d_filter_tau)
         return out
@@ -389,7 +499,9 @@ class Tuner:
             'encoding': asdict(self.encoding),
             'search_max': dict(zip(self.gain_names, self.encoding.max_value.tolist(),
                                    strict=True)),
-            'acs': asdict(self.acs)})
+            'acs': asdict(self.acs),
+            'scenarios': None if self.scenarios is None else self.scenarios.to_dict(),
+            'held_out': None if self.held_out is None else self.held_out.name})
 
     def tune(self, progress: Callable[[dict], None] | None = None,
              should_stop: Callable[[], bool] | None = None) -> TuneResult:
@@ -405,9 +517,22 @@ class Tuner:
         r = acs_minimize(self.cost_fn, self.encoding, self.acs, progress=progress,
                          should_stop=should_stop)
         margins = self.check_stable(r.x, settled=r.cost < self.cost_spec.worst)
+        margins['meets_requirement'] = bool(
+            (margins['gain_margin_db'] is None
+             or margins['gain_margin_db'] >= self.cost_spec.min_gain_margin_db)
+            and (margins['phase_margin_deg'] is None
+                 or margins['phase_margin_deg'] >= self.cost_spec.min_phase_margin_deg))
         c, m = self.evaluate(r.x[None, :])
         self.evaluations -= 1
-        return TuneResult(
+        extra = {}
+        if self.scenarios is not None:
+            extra['scenarios'] = self.scenario_report(r.x)
+        if self.held_out is not None:
+            ho = self.scenario_report(r.x, self.held_out)
+            with np.errstate(all='ignore'):
+                ho['cost_ratio'] = json_safe(float(c[0]) / ho['cost']) if ho['cost'] else None
+            extra['held_out'] = ho
+        return TuneResult(**extra,
             gains=dict(zip(self.gain_names, map(float, r.x), strict=True)),
             cost=float(c[0]), metrics=json_safe(m.row(0)),
             j1=json_safe(float(j1_paper(m, self.cost_spec, self.horizon)[0])),

@@ -1,0 +1,133 @@
+"""Scenario cost of the tuner: scenarios, their combination, the margin requirement."""
+
+import numpy as np
+import pytest
+from pmsm_acs_tuner.closed_loop import LoopSpec
+from pmsm_acs_tuner.cost import CostSpec
+from pmsm_acs_tuner.scenarios import (
+    Scenario,
+    ScenarioSet,
+    from_experiment,
+    held_out_scenarios,
+    load_scenarios,
+    paper_scenarios,
+    resolve_scenarios,
+)
+from pmsm_acs_tuner.tuner import Tuner
+from pmsm_common.drive import DRIVE
+from pmsm_common.paper_tests import TESTS, make_experiment
+
+NUM = [x * DRIVE.speed_per_volt for x in DRIVE.model.num]
+DEN = list(DRIVE.model.den)
+GAINS = np.array([[0.15, 4.0, 0.0009], [0.05, 1.0, 0.0], [0.3, 8.0, 0.002],
+                  [0.02, 0.5, 0.0001], [0.9, 9.0, 0.0]])
+NO_MARGINS = CostSpec(min_gain_margin_db=0.0, min_phase_margin_deg=0.0)
+
+
+@pytest.mark.parametrize('torque', [0.0, 1.0])
+@pytest.mark.parametrize('combine', ['sum', 'worst'])
+def test_one_scenario_set_cost_equals_single_run_cost(torque, combine):
+    spec = LoopSpec(horizon=0.4, load_time=0.0 if torque else -1.0, load_torque=torque)
+    single = Tuner(NUM, DEN, loop=spec, cost_spec=NO_MARGINS)
+    sc = Scenario('step', ((0.0, spec.reference),), ((0.0, torque),), spec.horizon)
+    multi = Tuner(NUM, DEN, loop=spec, cost_spec=NO_MARGINS,
+                  scenarios=ScenarioSet((sc,), combine))
+    c1, m1 = single.evaluate(GAINS)
+    c2, m2 = multi.evaluate(GAINS)
+    assert (c1 < NO_MARGINS.worst).any() and (c1 == NO_MARGINS.worst).any()
+    np.testing.assert_array_equal(c2, c1)
+    for k, v in m1.as_arrays().items():
+        np.testing.assert_array_equal(getattr(m2, k), v)
+    np.testing.assert_array_equal(multi.cost_fn(GAINS), single.cost_fn(GAINS))
+
+
+def test_paper_set_is_the_experiments_tests():
+    s = paper_scenarios(duration=3.0, t_step=1.5)
+    for sc, t in zip(s.scenarios, TESTS, strict=True):
+        exp = make_experiment(t)
+        assert sc.r_final == exp.reference and sc.y0 == exp.y0 and sc.t_measure == exp.t_step
+        r, d = sc.profile(1e-3)
+        tt = np.arange(r.size) * 1e-3
+        np.testing.assert_array_equal(r, exp.reference_at(tt))
+        load = np.array([[seg[2] for seg in exp.segments if seg[0] <= x + 1e-12][-1]
+                         for x in tt[::100]])
+        np.testing.assert_allclose(-d[::100] / DRIVE.load_gain, load, rtol=1e-15)
+
+
+def test_weighted_sum_and_worst_case_combine():
+    tu = Tuner(NUM, DEN, cost_spec=NO_MARGINS, scenarios=paper_scenarios())
+    c, per = tu.evaluate_scenarios(GAINS)
+    cs = np.stack([p[0] for p in per])
+    fine = (cs < NO_MARGINS.worst).all(axis=0)
+    assert fine.any()
+    np.testing.assert_allclose(c[fine], cs[:, fine].mean(axis=0), rtol=1e-12)
+    assert np.all(c[~fine] == NO_MARGINS.worst)
+    w = Tuner(NUM, DEN, cost_spec=NO_MARGINS, scenarios=paper_scenarios(combine='worst'))
+    cw, _ = w.evaluate_scenarios(GAINS)
+    np.testing.assert_array_equal(cw[fine], cs[:, fine].max(axis=0))
+
+
+def test_disturbance_terms_count():
+    sc = held_out_scenarios().scenarios[2]
+    assert sc.t_disturbance is not None
+    tu = Tuner(NUM, DEN, cost_spec=NO_MARGINS, scenarios=ScenarioSet((sc,)))
+    c, per = tu.evaluate_scenarios(GAINS[:1])
+    wm = per[0][1]
+    assert wm['peak_deviation_percent'][0] > 0 and wm['recovery_time'][0] > 0
+    off = Tuner(NUM, DEN, scenarios=ScenarioSet((sc,)),
+                cost_spec=CostSpec(c5=0.0, c6=0.0, min_gain_margin_db=0.0,
+                                   min_phase_margin_deg=0.0))
+    assert off.evaluate_scenarios(GAINS[:1])[0][0] < c[0]
+
+
+def test_margin_violating_candidate_is_rejected():
+    spec = CostSpec(min_gain_margin_db=6.0, min_phase_margin_deg=45.0)
+    tu = Tuner(NUM, DEN, cost_spec=spec, scenarios=paper_scenarios())
+    free = Tuner(NUM, DEN, cost_spec=NO_MARGINS, scenarios=paper_scenarios())
+    c_free = free.cost_fn(GAINS)
+    c = tu.cost_fn(GAINS)
+    pm = np.array([tu.margins(g)['phase_margin_deg'] for g in GAINS])
+    gm = np.array([tu.margins(g)['gain_margin_db'] for g in GAINS])
+    bad = (pm < 44.0) | (gm < 5.9)
+    good = (pm > 46.0) & (gm > 6.1)
+    # a settled candidate with too little margin: scored worst only because of it
+    assert (bad & (c_free < spec.worst)).any()
+    assert np.all(c[bad] == spec.worst)
+    np.testing.assert_array_equal(c[good], c_free[good])
+
+
+def test_scenario_file(tmp_path):
+    f = tmp_path / 's.yaml'
+    f.write_text('combine: worst\nscenarios:\n  - paper: 2\n    t_step: 0.5\n    duration: 1.0\n'
+                 '  - name: mine\n    duration: 0.5\n    reference: [[0.0, 40.0]]\n'
+                 '    load: [[0.0, 0.0], [0.25, 0.5]]\n    model: {k: 0.9}\n    weight: 2\n')
+    s = load_scenarios(f)
+    assert s.combine == 'worst' and [x.name for x in s.scenarios] == ['test2', 'mine']
+    assert s.scenarios[0] == from_experiment(make_experiment(2, duration=1.0, t_step=0.5))
+    assert s.scenarios[1].k == 0.9 and s.scenarios[1].weight == 2.0
+    assert resolve_scenarios(str(f)) == s
+    assert resolve_scenarios('paper') == paper_scenarios()
+    assert resolve_scenarios('none') is None
+
+
+@pytest.mark.parametrize('text, msg', [
+    ('scenarios: 3\n', 'needs a "scenarios:" list'),
+    ('scenarios:\n  - name: a\n', 'needs a reference'),
+    ('scenarios:\n  - name: a\n    reference: [[0.1, 3.0]]\n', 'first pair must be at t = 0'),
+    ('scenarios:\n  - name: a\n    reference: [[0, 3.0]]\n    weight: -1\n', 'weight'),
+    ('scenarios:\n  - paper: 4\n', 'unknown test'),
+    ('scenarios:\n  - name: a\n    reference: [[0, 3.0]]\n    color: red\n', 'unknown key'),
+    ('combine: best\nscenarios:\n  - paper: 1\n', 'combine must be one of'),
+    (':\n  - [', 'cannot read'),
+])
+def test_bad_scenario_file_is_one_line_error(tmp_path, text, msg):
+    f = tmp_path / 'bad.yaml'
+    f.write_text(text)
+    with pytest.raises(ValueError, match=msg) as exc:
+        load_scenarios(f)
+    assert '\n' not in str(exc.value)
+
+
+def test_bad_scenario_name():
+    with pytest.raises(ValueError, match='neither a set'):
+        resolve_scenarios('no_such_file.yaml')
