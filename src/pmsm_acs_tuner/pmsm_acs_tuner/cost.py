@@ -35,9 +35,12 @@ later than ``(1 - hold)`` of the disturbance window scores worst. The scenario c
 by :meth:`pmsm_acs_tuner.scenarios.ScenarioSet.combine_costs`.
 
 Robustness (:attr:`CostSpec.min_gain_margin_db`, :attr:`CostSpec.min_phase_margin_deg`): the
-tuner scores ``worst`` a candidate whose small-signal loop at the loop's rate and I/O delay has
-less gain or phase margin than required (:func:`pmsm_acs_tuner.margins.grid_margins`);
-defaults 6 dB and 45 degrees, 0 switches a requirement off.
+tuner rejects a candidate whose small-signal loop at the loop's rate and I/O delay has less
+gain or phase margin than required (:func:`pmsm_acs_tuner.margins.grid_margins`): it scores
+``worst (1 + shortfall)``, at least ``worst`` whatever its response, the relative shortfall
+steering the search towards the margins while no candidate meets them
+(:meth:`pmsm_acs_tuner.tuner.Tuner.margin_shortfall`); defaults 6 dB and 45 degrees (what a
+servo loop is commonly required to keep), 0 switches a requirement off.
 
 Whatever the criterion, a candidate whose response never reaches 90 % of the step, is not
 finite, or has not settled in the 2 % band with a margin, ``t_s > (1 - hold) T_h`` for the

@@ -385,30 +385,44 @@ class Tuner:
         c = self.evaluate(g, early_exit=True)[0]
         with np.errstate(all='ignore'):
             unstable = ~(self.spectral_radius(g) < 1.0)
-        unstable |= ~self.margins_ok(g)
         c[unstable] = np.maximum(c[unstable], self.cost_spec.worst)
+        short = self.margin_shortfall(g)
+        low = short > 0.0
+        # Rejected: worst, raised by the shortfall so that the search still moves towards
+        # the margins while no candidate meets them.
+        c[low] = self.cost_spec.worst * (1.0 + short[low])
         return c
 
-    def margins_ok(self, gains) -> np.ndarray:
-        """Whether gains ``(B, G)`` meet the required gain and phase margins
-        (``cost.min_gain_margin_db``, ``cost.min_phase_margin_deg``) on the small-signal loop
-        at the loop's period and I/O delay (:func:`pmsm_acs_tuner.margins.grid_margins` of
-        :meth:`linear_gains`); all True when neither is required."""
+    def margin_shortfall(self, gains) -> np.ndarray:
+        """Relative shortfall ``(B,)`` of the gain and phase margins of gains ``(B, G)``
+        against ``cost.min_gain_margin_db`` and ``cost.min_phase_margin_deg``:
+        ``max(0, 1 - GM / GM_min) + max(0, 1 - PM / PM_min)`` (capped at 10; 0: both met),
+        on the small-signal loop at the loop's period and I/O delay
+        (:func:`pmsm_acs_tuner.margins.grid_margins` of :meth:`linear_gains`)."""
         g = np.atleast_2d(np.asarray(gains, dtype=float))
         gm_min = self.cost_spec.min_gain_margin_db
         pm_min = self.cost_spec.min_phase_margin_deg
-        out = np.ones(g.shape[0], dtype=bool)
+        out = np.zeros(g.shape[0])
         if gm_min <= 0.0 and pm_min <= 0.0:
             return out
         fin = np.all(np.isfinite(g), axis=1)
-        out &= fin
+        out[~fin] = 10.0
         if fin.any():
             kp, ki, kd = self._linear_batch(g[fin])
             with np.errstate(all='ignore'):
                 gm, pm = _margins.grid_margins(self.loop.plant, kp, ki, kd,
                                                self.spec.d_filter_tau)
-            out[fin] = (gm >= gm_min) & (pm >= pm_min)
+                s = np.zeros(gm.shape)
+                if gm_min > 0.0:
+                    s += np.maximum(0.0, 1.0 - gm / gm_min)
+                if pm_min > 0.0:
+                    s += np.maximum(0.0, 1.0 - pm / pm_min)
+            out[fin] = np.minimum(np.where(np.isfinite(s), s, 10.0), 10.0)
         return out
+
+    def margins_ok(self, gains) -> np.ndarray:
+        """Whether gains ``(B, G)`` meet the required margins (:meth:`margin_shortfall` 0)."""
+        return self.margin_shortfall(gains) == 0.0
 
     def _linear_batch(self, g: np.ndarray):
         cols = dict(zip(self.gain_names, g.T, strict=True))
@@ -561,6 +575,8 @@ def parameter_defaults() -> dict:
         for f in _group_fields(cls):
             d[f'{prefix}.{f.name}'] = f.default
     d.update({'encoding.digits': 5, 'encoding.points': [0], 'encoding.scales': [0.0]})
+    d.update({'scenarios.set': 'paper', 'scenarios.combine': 'sum',
+              'scenarios.held_out': 'default'})
     return d
 
 
@@ -616,7 +632,31 @@ def specs_from_parameters(values: dict) -> dict:
                          f'for target {target!r}')
     built['encoding'] = Encoding(points=tuple(points), scales=tuple(scales), digits=digits)
     built['bounded'] = [float(x) for x in vals['encoding.scales']] == [0.0]
+    built['scenarios'], built['held_out'] = _scenario_sets(vals)
     return built
+
+
+def _scenario_sets(vals: dict):
+    # scenarios.set: 'paper', 'paper_full', a YAML path, or '' / 'none' (the single step of
+    # loop.*); scenarios.held_out: 'default' (held_out_scenarios), 'none', or a YAML path.
+    from .scenarios import COMBINE, held_out_scenarios, resolve_scenarios
+
+    for k in ('scenarios.set', 'scenarios.combine', 'scenarios.held_out'):
+        if not isinstance(vals[k], str):
+            raise ValueError(f'{k} must be a string, got {vals[k]!r}')
+    combine = vals['scenarios.combine']
+    if combine not in COMBINE:
+        raise ValueError(f'scenarios.combine must be one of {COMBINE}, got {combine!r}')
+    spv = DRIVE.speed_per_volt
+    sset = resolve_scenarios(vals['scenarios.set'], spv, combine)
+    ho = vals['scenarios.held_out']
+    if ho == 'none' or sset is None:
+        held = None
+    elif ho == 'default':
+        held = held_out_scenarios(spv)
+    else:
+        held = resolve_scenarios(ho, spv)
+    return sset, held
 
 
 def tuner_from_parameters(values: dict, tables=None, threads: int = 1) -> Tuner:
@@ -635,7 +675,8 @@ def tuner_from_parameters(values: dict, tables=None, threads: int = 1) -> Tuner:
     specs = specs_from_parameters(values)
     tuner = Tuner(num, den, loop=specs['loop'], cost_spec=specs['cost'],
                   encoding=specs['encoding'], acs=specs['acs'], target=vals['target'],
-                  threads=threads, tables=tables)
+                  threads=threads, tables=tables, scenarios=specs['scenarios'],
+                  held_out=specs['held_out'])
     if specs['bounded']:
         tuner.encoding = bounded_encoding(tuner.encoding, tuner.gain_names, tuner.loop.plant)
     return tuner

@@ -92,7 +92,7 @@ def test_margin_violating_candidate_is_rejected():
     good = (pm > 46.0) & (gm > 6.1)
     # a settled candidate with too little margin: scored worst only because of it
     assert (bad & (c_free < spec.worst)).any()
-    assert np.all(c[bad] == spec.worst)
+    assert np.all(c[bad] >= spec.worst) and np.all(tu.margin_shortfall(GAINS)[bad] > 0)
     np.testing.assert_array_equal(c[good], c_free[good])
 
 

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from pmsm_acs_tuner.acs import AcsParams
 from pmsm_acs_tuner.closed_loop import LoopSpec
+from pmsm_acs_tuner.cost import CostSpec
 from pmsm_acs_tuner.tuner import (
     BOUND_FACTORS,
     TuneError,
@@ -92,7 +93,9 @@ def test_fast_daq_keeps_its_box_and_its_gains():
 
 @pytest.mark.parametrize('seed', [1, 3, 4])
 def test_the_1khz_box_at_100hz_gives_unstable_gains_and_they_are_refused(seed):
-    tu = _usb_tuner(seed=seed, encoding=default_encoding('pid'))
+    # no margin requirement: it would steer the search to stable gains
+    tu = _usb_tuner(seed=seed, encoding=default_encoding('pid'),
+                    cost_spec=CostSpec(min_gain_margin_db=0.0, min_phase_margin_deg=0.0))
     with pytest.raises(TuneError, match='unstable at 100 Hz with 2 ms I/O delay') as exc:
         tu.tune()
     assert '\n' not in str(exc.value)
