@@ -1,6 +1,8 @@
 """``pmsm tune``: ACS-tune the controller gains for a model, offline (no ROS).
 
     pmsm tune [--num B,... --den A,...] [--seed N] [--json] [--params-file YAML] [--set K=V]...
+              [--scenarios FILE|paper|paper_full|none] [--combine sum|worst]
+              [--held-out FILE|default|none]
     pmsm tune --evaluate KP,KI,KD [--paper-units]
 
 The model is ``num/den`` in topic units (speed [rad/s] per command volt; default the drive
@@ -9,6 +11,13 @@ profile's nominal model, the paper's Table 1, times ``speed_per_volt``:
 from the tuner's parameter YAML (``--params-file``, e.g. ``config/acs_tuner.yaml``), then
 ``--set name=value`` (the node's parameter names: ``acs.ants=40``, ``cost.kind=itae``...),
 then the explicit options. The run is the very tune the ``acs_tuner`` node performs.
+
+Scenarios (:mod:`pmsm_acs_tuner.scenarios`): by default each candidate is scored on the
+paper's Tests 1-3 (``--scenarios paper``, weighted sum; ``--combine worst`` for the worst
+case), with the required gain and phase margins (``cost.min_gain_margin_db`` 6 dB,
+``cost.min_phase_margin_deg`` 45 deg); the held-out scenarios are scored after the tune and
+are in the JSON as ``"held_out"`` (per scenario, and ``cost_ratio`` tuned/held-out), the tuned
+set as ``"scenarios"``. ``--scenarios none`` tunes on the single step of ``loop.*``.
 
 A tune (not ``--evaluate``) is recorded as the last tune in ``<ROS home>/pmsm/last_tune.json``
 (:mod:`pmsm_acs_tuner.last_tune`), the gains ``pmsm experiment`` uses when given none.
@@ -73,6 +82,14 @@ def add_tune_arguments(p: argparse.ArgumentParser) -> None:
                    help='score these gains instead of tuning')
     p.add_argument('--paper-units', action='store_true',
                    help='--evaluate gains are in V per speed-volt (the paper)')
+    p.add_argument('--scenarios', metavar='FILE|paper',
+                   help='score candidates on a scenario set: paper (Tests 1-3, the default), '
+                        'paper_full (their 3 s timing), a YAML file, or none (one step, '
+                        'loop.*)')
+    p.add_argument('--combine', choices=['sum', 'worst'],
+                   help='combine scenario costs by weighted sum (default) or worst case')
+    p.add_argument('--held-out', metavar='FILE|default|none',
+                   help='scenarios scored after the tune (default: the held-out set)')
     p.add_argument('--json', action='store_true', help='print one JSON object')
 
 
@@ -132,7 +149,8 @@ def _collect(args) -> dict:
         vals['model.den'] = list(DRIVE.model.den)
     for opt, name in (('target', 'target'), ('seed', 'acs.seed'), ('ants', 'acs.ants'),
                       ('iterations', 'acs.iterations'), ('horizon', 'loop.horizon'),
-                      ('cost', 'cost.kind')):
+                      ('cost', 'cost.kind'), ('scenarios', 'scenarios.set'),
+                      ('combine', 'scenarios.combine'), ('held_out', 'scenarios.held_out')):
         v = getattr(args, opt)
         if v is not None:
             vals[name] = v
@@ -245,7 +263,18 @@ def run_tune(args) -> int:
     print(f'cost ({tuner.cost_spec.kind}): {res.cost:.6g}   J1 (eq. 4): '
           f'{"undefined (denominator <= 0)" if out["j1"] is None else format(out["j1"], ".6g")}')
     print(f'metrics: {_fmt_metrics(out["metrics"])}')
-    print(f'margins {_fmt_margins(res.margins)}')
+    print(f'margins {_fmt_margins(res.margins)}'
+          f'{"" if res.margins.get("meets_requirement", True) else " (BELOW the required)"}')
+    for title, rep in (('scenarios', out.get('scenarios')), ('held out', out.get('held_out'))):
+        if rep:
+            print(f'{title} ({rep["set"]}, {rep["combine"]}): cost {rep["cost"]:.6g}'
+                  + (f', tuned/held-out cost ratio {rep["cost_ratio"]:.4g}'
+                     if rep.get('cost_ratio') is not None else ''))
+            for name, m in rep['scenarios'].items():
+                print(f'  {name}: cost {m["cost"]:.4g}, {_fmt_metrics(m)}'
+                      + (f', peak deviation {m["peak_deviation_percent"]:.3g} %, recovery '
+                         f'{m["recovery_time"] * 1e3:.4g} ms'
+                         if m.get('recovery_time') is not None else ''))
     print(f'{res.evaluations} evaluations in {res.iterations} iterations, '
           f'{res.seconds:.3f} s{" (stopped early)" if res.stopped_early else ""}')
     return 0
