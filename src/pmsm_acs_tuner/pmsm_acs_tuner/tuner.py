@@ -429,7 +429,10 @@ class Tuner:
         kp, ki, kd = cols['kp'], cols['ki'], cols['kd']
         if controllers.get(self.target).fuzzy:
             m1 = self._setpoint_multipliers()
-            kp, ki, kd = kp * m1[0], ki * m1[1], kd * m1[2]
+            # the law's output scaling of the multipliers about 1 (pmsm_controller.law)
+            sc = [cols.get(f'{o}1_scale', 1.0) for o in ('kp', 'ki', 'kd')]
+            m = [1.0 + s * (m0 - 1.0) for s, m0 in zip(sc, m1, strict=True)]
+            kp, ki, kd = kp * m[0], ki * m[1], kd * m[2]
         return kp, ki, kd
 
     def spectral_radius(self, gains) -> np.ndarray:
@@ -472,13 +475,9 @@ class Tuner:
         """The PID gains of the small-signal loop at the setpoint for one gain set ``(G,)``:
         Kp, Ki, Kd themselves; for a fuzzy target times its multipliers at ``E = DE = 0``
         (``u = Kp Kp1(E, DE) e + ...`` linearized about ``e = 0``)."""
-        g = dict(zip(self.gain_names, map(float, np.asarray(gains, dtype=float).ravel()),
-                     strict=True))
-        kp, ki, kd = g['kp'], g['ki'], g['kd']
-        if controllers.get(self.target).fuzzy:
-            m1 = self._setpoint_multipliers()
-            kp, ki, kd = kp * m1[0], ki * m1[1], kd * m1[2]
-        return kp, ki, kd
+        g = np.asarray(gains, dtype=float).reshape(1, -1)
+        kp, ki, kd = self._linear_batch(g)
+        return float(kp[0]), float(ki[0]), float(kd[0])
 
     def margins(self, gains) -> dict:
         """Discrete margins and poles of one gain set ``(G,)`` on the unsaturated loop at the

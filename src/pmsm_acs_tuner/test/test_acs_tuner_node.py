@@ -297,8 +297,10 @@ def test_tunes_the_loop_the_real_controller_runs(ros, tuner_factory):
         **{f'loop.{k}': v for k, v in law.items() if k != 'rate_hz'},
         'loop.ts': 1.0 / 500.0}).tune()
     assert out['gains'] == offline.gains and out['cost'] == offline.cost
-    for k in ('kp', 'ki', 'kd', 'ke', 'kde'):
-        assert ctrl.get_parameter(k).value == out['gains'][k]
+    # every tuned gain, the fuzzy output scaling included, is what the controller now has
+    assert {'kp1_scale', 'ki1_scale', 'kd1_scale'} <= set(out['gains'])
+    for k, v in out['gains'].items():
+        assert ctrl.get_parameter(k).value == v
 
 
 def test_the_tuner_reads_every_law_setting_of_the_controller():

@@ -131,3 +131,38 @@ def test_bad_scenario_file_is_one_line_error(tmp_path, text, msg):
 def test_bad_scenario_name():
     with pytest.raises(ValueError, match='neither a set'):
         resolve_scenarios('no_such_file.yaml')
+
+
+def test_fuzzy_output_scaling_reaches_the_law():
+    from pmsm_controller.speed_controller import SpeedController
+
+    tu = Tuner(NUM, DEN, target='fstpid', cost_spec=NO_MARGINS, scenarios=paper_scenarios())
+    assert tu.gain_names[-3:] == ('kp1_scale', 'ki1_scale', 'kd1_scale')
+    base = [0.05, 2.0, 2e-4, 0.03, 1e-3]
+    g = np.array([base + [1.0, 1.0, 1.0], base + [0.3, 1.0, 1.0], base + [1.0, 0.3, 1.0],
+                  base + [1.0, 1.0, 0.3]])
+    y = tu._scenario_loop(tu.scenarios.scenarios[1]).simulate(g, record=True).y
+    for i in (1, 2, 3):          # each scaling changes the response
+        assert np.max(np.abs(y[i] - y[0])) > 1e-3
+    c, _ = tu.evaluate_scenarios(g)
+    assert len(set(c.tolist())) == 4
+    # the controller node's law takes the same parameters: its multipliers are 1 + s (m - 1)
+    out = []
+    for s in (1.0, 0.4):
+        ctl = SpeedController({'mode': 'fstpid', 'kp': 0.05, 'ki': 2.0, 'kd': 2e-4,
+                               'ke': 0.03, 'kde': 1e-3, 'kp1_scale': s, 'ki1_scale': s,
+                               'kd1_scale': s})
+        ctl.on_reference(40.0)
+        ctl.on_sample(0.0, 0.0, 0.0)
+        ctl.on_sample(1e-3, 5.0, 1e-3)
+        t = ctl.last_terms
+        out.append(np.array([t.kp1, t.ki1, t.kd1]))
+    np.testing.assert_allclose(out[1], 1.0 + 0.4 * (out[0] - 1.0), rtol=1e-12)
+    assert np.any(np.abs(out[0] - 1.0) > 1e-3)
+
+
+@pytest.mark.parametrize('bad', [0.0, 1.5, -0.1])
+def test_fuzzy_output_scaling_is_validated(bad):
+    from pmsm_controller.speed_controller import check_settings
+
+    assert 'kp1_scale' in check_settings({'kp1_scale': bad})

@@ -9,7 +9,7 @@ no numpy: importing it costs nothing.
 ::
 
     from pmsm_controller import controllers
-    controllers.get('fstpid').gains        # ('kp', 'ki', 'kd', 'ke', 'kde'), ACS order
+    controllers.get('fstpid').gains        # ('kp', 'ki', 'kd', 'ke', 'kde', 'kp1_scale', ...)
     controllers.GAINS['kd'].point           # -3: the default encoding reads 0.000ddddd
     controllers.names()                     # ('pid', 'fstpid'): the types a tuner can tune
     controllers.MODE_NAMES                  # ('off', 'pid', 'fstpid'): the node's modes
@@ -107,13 +107,19 @@ GAINS: dict[str, Gain] = {g.name: g for g in (
     # |de/dt| = 1000 rad/s^2 -> DE = 1
     Gain('kde', 1.0e-3, 1e-12, 1e6, 's^2/rad', 'fuzzy error-rate normalizing gain Kde', -2,
          positive=True),
+    # output scaling of the fuzzy multipliers about 1 (pmsm_controller.law): 1 = the rules
+    # file's universes, towards 0 = the plain PID
+    *(Gain(f'{o}1_scale', 1.0, 1e-6, 1.0, '-', f'output scaling of the fuzzy {o.upper()[:1]}'
+           f'{o[1:]}1 about 1 (its universe mapped x -> 1 + s (x - 1); 1: the rules file)', 0,
+           positive=True) for o in ('kp', 'ki', 'kd')),
 )}
 """Every gain of the law, in the order the node declares them."""
 
 TYPES: dict[str, ControllerType] = {t.name: t for t in (
     ControllerType('pid', MODE_PID, ('kp', 'ki', 'kd'), 'PID',
                    'discrete PID: filtered derivative, anti-windup, setpoint weights'),
-    ControllerType('fstpid', MODE_FSTPID, ('kp', 'ki', 'kd', 'ke', 'kde'), 'FSTOPID',
+    ControllerType('fstpid', MODE_FSTPID, ('kp', 'ki', 'kd', 'ke', 'kde', 'kp1_scale',
+                                           'ki1_scale', 'kd1_scale'), 'FSTOPID',
                    'fuzzy self-tuned PID (eq. 7): the PID gains times fuzzy multipliers',
                    fuzzy=True),
 )}

@@ -65,6 +65,13 @@ multipliers of (e_k, de_k) (see pmsm_controller.fuzzy)::
     Kp2 = Kp Kp1(E, DE),  Ki2 = Ki Ki1(E, DE),  Kd2 = Kd Kd1(E, DE),
     E = clip(Ke e_k, -1, 1),  DE = clip(Kde de_k, -1, 1)
 
+Output scaling of the fuzzy multipliers (``kp1_scale``, ``ki1_scale``, ``kd1_scale``: s in
+(0, 1]): each multiplier's output sets, universe included, are mapped affinely about 1,
+``x -> 1 + s (x - 1)`` (the default universe [0, 2] of Kp1 becomes [1 - s, 1 + s]). The
+centroid follows the same map exactly, so the law computes ``K_o1 = 1 + s (K_o1' - 1)`` from the
+rules file's multiplier ``K_o1'``; s = 1 is the rules file itself (computed as it is), smaller
+s moves FSTOPID towards the plain PID, and a multiplier that is 1 at E = DE = 0 stays 1 there.
+
 Terms, output and clamp (I is the integral TERM in volts, accumulated from past samples)::
 
     P_k = Kp2 ep_k,   D_k = Kd2 df_k,   v_k = P_k + I_k + D_k
@@ -126,8 +133,8 @@ __all__ = [
 
 # -- params columns ------------------------------------------------------------------------
 (P_KP, P_KI, P_KD, P_UMIN, P_UMAX, P_TF, P_TT, P_IMIN, P_IMAX, P_KE, P_KDE, P_B, P_C,
- P_IDB) = range(14)
-NP = 14
+ P_IDB, P_SKP, P_SKI, P_SKD) = range(17)
+NP = 17
 # -- integer options -----------------------------------------------------------------------
 O_MODE, O_DERIV, O_AW = range(3)
 NO = 3
@@ -160,6 +167,9 @@ DEFAULTS = {
     'setpoint_weight': 1.0,        # b of the proportional term (0: P on the measurement)
     'd_setpoint_weight': 0.0,      # c of the derivative term (0: D on the measurement)
     'i_deadband': 0.0,             # rad/s, no integration while |e| <= this (0: none)
+    'kp1_scale': GAINS['kp1_scale'].default,   # output scaling of the fuzzy Kp1 (1: as is)
+    'ki1_scale': GAINS['ki1_scale'].default,
+    'kd1_scale': GAINS['kd1_scale'].default,
 }
 
 
@@ -203,7 +213,9 @@ def pack_params(kp, ki, kd, *, u_min: float = DEFAULTS['u_min'],
                 ke=DEFAULTS['ke'], kde=DEFAULTS['kde'],
                 setpoint_weight=DEFAULTS['setpoint_weight'],
                 d_setpoint_weight=DEFAULTS['d_setpoint_weight'],
-                i_deadband=DEFAULTS['i_deadband'], batch: int | None = None) -> np.ndarray:
+                i_deadband=DEFAULTS['i_deadband'], kp1_scale=DEFAULTS['kp1_scale'],
+                ki1_scale=DEFAULTS['ki1_scale'], kd1_scale=DEFAULTS['kd1_scale'],
+                batch: int | None = None) -> np.ndarray:
     """Pack gains and settings into the kernel parameter array.
 
     Every argument is a scalar or a (B,) array (broadcast together).
@@ -236,6 +248,9 @@ def pack_params(kp, ki, kd, *, u_min: float = DEFAULTS['u_min'],
         measurement; 1 is the error). Ignored with ``derivative_on='error'``.
     i_deadband : float >= 0 [rad/s]
         No integration while ``|e| <= i_deadband`` (0: none).
+    kp1_scale, ki1_scale, kd1_scale : float in (0, 1]
+        Output scaling of the fuzzy multipliers about 1 (module docstring; 1: the rules
+        file's universes).
     batch : int, optional
         Batch size (default: from the array arguments).
 
@@ -256,7 +271,8 @@ def pack_params(kp, ki, kd, *, u_min: float = DEFAULTS['u_min'],
     named = {'kp': kp, 'ki': ki, 'kd': kd, 'u_min': u_min, 'u_max': u_max,
              'd_filter_tau': d_filter_tau, 'tracking_tau': tracking_tau, 'i_min': i_min,
              'i_max': i_max, 'ke': ke, 'kde': kde, 'setpoint_weight': setpoint_weight,
-             'd_setpoint_weight': d_setpoint_weight, 'i_deadband': i_deadband}
+             'd_setpoint_weight': d_setpoint_weight, 'i_deadband': i_deadband,
+             'kp1_scale': kp1_scale, 'ki1_scale': ki1_scale, 'kd1_scale': kd1_scale}
     if batch is None:
         batch = max([np.size(v) for v in named.values()])
     c = {k: _col(k, v, batch, allow_inf=k in ('i_min', 'i_max')) for k, v in named.items()}
@@ -269,6 +285,10 @@ def pack_params(kp, ki, kd, *, u_min: float = DEFAULTS['u_min'],
     for k in ('setpoint_weight', 'd_setpoint_weight'):
         if np.any((c[k] < 0.0) | (c[k] > 1.0)):
             raise ValueError(f'{k}: must be in [0, 1], got {c[k][(c[k] < 0) | (c[k] > 1)][0]}')
+    for k in ('kp1_scale', 'ki1_scale', 'kd1_scale'):
+        if np.any((c[k] <= 0.0) | (c[k] > 1.0)):
+            raise ValueError(f'{k}: must be in (0, 1], got '
+                             f'{c[k][(c[k] <= 0) | (c[k] > 1)][0]}')
     if np.any(c['u_min'] >= c['u_max']):
         raise ValueError('u_min must be < u_max')
     if np.any(c['i_min'] > c['i_max']):
@@ -286,6 +306,7 @@ def pack_params(kp, ki, kd, *, u_min: float = DEFAULTS['u_min'],
     p[:, P_KE], p[:, P_KDE] = c['ke'], c['kde']
     p[:, P_B], p[:, P_C] = c['setpoint_weight'], c['d_setpoint_weight']
     p[:, P_IDB] = c['i_deadband']
+    p[:, P_SKP], p[:, P_SKI], p[:, P_SKD] = c['kp1_scale'], c['ki1_scale'], c['kd1_scale']
     return p
 
 
@@ -520,6 +541,13 @@ def law_core(p, o, in_mf, out_mf, rules, r, y, dt, a, g, s, t, h, xs, res, part,
             m1 = res[0]
             m2 = res[1]
             m3 = res[2]
+            # output scaling about 1 (s = 1: the multiplier as computed, bit for bit)
+            if p[P_SKP] != 1.0:
+                m1 = 1.0 + p[P_SKP] * (m1 - 1.0)
+            if p[P_SKI] != 1.0:
+                m2 = 1.0 + p[P_SKI] * (m2 - 1.0)
+            if p[P_SKD] != 1.0:
+                m3 = 1.0 + p[P_SKD] * (m3 - 1.0)
     kp2 = kp * m1
     ki2 = ki * m2
     kd2 = kd * m3
@@ -771,6 +799,9 @@ def _active_numpy(p, opts, tables, s, t, ix, r, y, e, dt, sig, c, mode, u_last):
     fz = (mode[ix] == MODE_FSTPID) & np.isfinite(en) & np.isfinite(dn)
     if fz.any():
         m[fz] = fuzzy_multipliers_numpy(en[fz], dn[fz], tables)
+        for j, col in enumerate((P_SKP, P_SKI, P_SKD)):
+            sc = pa[:, col]
+            m[:, j] = np.where(fz & (sc != 1.0), 1.0 + sc * (m[:, j] - 1.0), m[:, j])
     kp, ki, kd, b = pa[:, P_KP], pa[:, P_KI], pa[:, P_KD], pa[:, P_B]
     kp2, ki2, kd2 = kp * m[:, 0], ki * m[:, 1], kd * m[:, 2]
     P = kp2 * np.where(b == 1.0, ea, b * ra - ya)

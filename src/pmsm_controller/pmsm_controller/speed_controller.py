@@ -126,7 +126,8 @@ SETTINGS: tuple[Param, ...] = (
 """The controller's settings: name, default, range, text (the node declares them)."""
 
 ADDED_SETTINGS = frozenset({'setpoint_weight', 'd_setpoint_weight', 'i_deadband', 'i_min',
-                            'i_max', 'reset_keeps_integral'})
+                            'i_max', 'reset_keeps_integral', 'kp1_scale', 'ki1_scale',
+                            'kd1_scale'})
 """Settings newer than the first recorded runs: a run recorded without them replays with
 their defaults, which are the earlier behaviour (``i_min``, ``i_max``: the span of the
 recorded ``u_min``, ``u_max``)."""
