@@ -19,10 +19,11 @@ from std_msgs.msg import String  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
 NUM, DEN = DRIVE.model_rad()      # Table 1 [rad/s per V]
+
 FAST = {'loop.horizon': 0.3, 'acs.ants': 8, 'acs.iterations': 4}
 
 
-GAINS = ('kp', 'ki', 'kd', 'ke', 'kde')
+GAINS = ('kp', 'ki', 'kd', 'ke', 'kde', 'kp1_scale', 'ki1_scale', 'kd1_scale')
 LAW = {'u_min': DRIVE.u_min, 'u_max': DRIVE.u_max, 'd_filter_tau': 0.002,
        'derivative_on': 'measurement', 'anti_windup': 'back_calculation', 'tracking_tau': 0.02,
        'rate_hz': DRIVE.rate_hz, 'setpoint_weight': 1.0, 'd_setpoint_weight': 0.0,
@@ -41,6 +42,7 @@ class FakeController(Node):
         self.calls: list[list[str]] = []
         self.add_on_set_parameters_callback(self._on_set)
         for n, v in (('kp', 0.01), ('ki', 0.1), ('kd', 0.0), ('ke', 0.0159), ('kde', 0.001),
+                     ('kp1_scale', 1.0), ('ki1_scale', 1.0), ('kd1_scale', 1.0),
                      *(law or {}).items()):
             self.declare_parameter(n, v)
         self.calls.clear()
@@ -126,8 +128,9 @@ def test_fstpid_target_sets_fuzzy_gains_too(ros, tuner_factory, tmp_path, monkey
     tuner_factory(**{'model.num': NUM, 'model.den': DEN, 'target': 'fstpid', **FAST})
     ok, out = _tune(ros, ros.node('tester'))
     assert ok, out
-    assert ctrl.calls == [['kd', 'kde', 'ke', 'ki', 'kp']]
-    assert ctrl.gains(('ke', 'kde')) == {k: out['gains'][k] for k in ('ke', 'kde')}
+    assert ctrl.calls == [sorted(GAINS)]
+    fuzzy = ('ke', 'kde', 'kp1_scale', 'ki1_scale', 'kd1_scale')
+    assert ctrl.gains(fuzzy) == {k: out['gains'][k] for k in fuzzy}
     # the applied gains are recorded as the last tune (pmsm experiment's default)
     rec = json.loads((tmp_path / 'ros_home' / 'pmsm' / 'last_tune.json').read_text())
     assert rec['gains'] == out['gains'] and rec['target'] == 'fstpid'
@@ -354,7 +357,8 @@ def test_unstable_gains_are_refused_and_not_applied(ros, tuner_factory):
     ctrl = ros.add(FakeController(ros.context))
     # the 1 kHz box (scales 1) on the 100 Hz loop with 2 ms of delay: ACS ends on unstable gains
     tuner_factory(**{'model.num': NUM, 'model.den': DEN, **USB_LOOP,
-                     'encoding.scales': [1.0, 1.0, 1.0], 'acs.seed': 1})
+                     'encoding.scales': [1.0, 1.0, 1.0], 'acs.seed': 1,
+                     'cost.min_gain_margin_db': 0.0, 'cost.min_phase_margin_deg': 0.0})
     before = ctrl.gains()
     ok, out = _tune(ros, ros.node('tester'))
     assert not ok and not out['applied']

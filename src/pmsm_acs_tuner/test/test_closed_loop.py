@@ -63,7 +63,8 @@ def test_jitted_loop_equals_the_law_stepped_sample_by_sample(spec):
 def test_fstpid_mode_equals_the_law_too():
     spec = LoopSpec(horizon=0.2, mode='fstpid')
     cl = ClosedLoop(NUM, DEN, spec)
-    g = np.hstack([GAINS, np.full((3, 1), spec.ke), np.full((3, 1), spec.kde)])
+    g = np.hstack([GAINS, np.full((3, 1), spec.ke), np.full((3, 1), spec.kde),
+                   np.ones((3, 3))])     # fuzzy output scaling 1: the rules as they are
     res = cl.simulate(g, record=True)
     y_ref, _ = _reference_loop(GAINS, spec)
     np.testing.assert_allclose(res.y, y_ref, rtol=0, atol=1e-9)
@@ -141,7 +142,9 @@ def test_ultimate_gain_matches_python_control_gain_margin():
 def test_the_loop_runs_the_law_bit_for_bit():
     """Each command of the jitted loop is exactly what the law (run_trace, the node's
     step_one per sample) answers to the speed the loop saw: same law, same bits."""
-    fz = np.hstack([GAINS, np.full((3, 1), 0.02), np.full((3, 1), 2e-3)])
+    # with the fuzzy output scaling (kp1_scale, ki1_scale, kd1_scale) away from 1
+    fz = np.hstack([GAINS, np.full((3, 1), 0.02), np.full((3, 1), 2e-3),
+                    np.tile([0.6, 0.8, 0.5], (3, 1))])
     for spec, g in ((LoopSpec(horizon=0.3), GAINS),
                     (LoopSpec(horizon=0.2, mode='fstpid', derivative_on='error'), fz),
                     # the law's newer settings reach the loop the same way
