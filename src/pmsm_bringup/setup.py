@@ -29,7 +29,7 @@ setup(
     entry_points={
         'console_scripts': [
             'pmsm = pmsm_bringup.cli:main',
-            'pmsm_loop = pmsm_bringup.composed_loop:main',
+            'pmsm_loop = pmsm_bringup.composed_loop_node:main',
         ],
     },
 )

@@ -40,6 +40,15 @@
     cost.c_tie: 1.0                        # weight of the normalized IAE tie-break [1/s]
     cost.worst: 1000000.0                  # cost of an unstable or unsettled candidate
     cost.hold: 0.1                         # fraction of the horizon the response must end inside the band
+    cost.c5: 0.1                           # weight of the peak deviation after a load step [1/%]
+    cost.d_pd: 1.0                         # desired peak deviation after a load step [% of the reference]
+    cost.c6: 10.0                          # weight of the recovery time after a load step [1/s]
+    cost.t_recd: 0.03                      # desired recovery time after a load step [s]
+    cost.min_gain_margin_db: 6.0           # required gain margin at the loop rate and delay [dB] (0: none)
+    cost.min_phase_margin_deg: 45.0        # required phase margin [deg] (0: none)
+    scenarios.set: paper                   # paper (Tests 1-3) | paper_full | a YAML file | none (loop.*)
+    scenarios.combine: sum                 # sum (weighted mean) | worst (largest weighted cost)
+    scenarios.held_out: default            # scored after the tune: default | none | a YAML file
     acs.ants: 20                           # colony size
     acs.iterations: 50                     # maximum iterations
     acs.q0: 0.5                            # exploitation probability

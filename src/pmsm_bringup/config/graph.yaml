@@ -39,7 +39,7 @@ graph:
       role: tuner
   # none: every node its own process; loop: the plant and the controller as two nodes of one
   # process (graph.composed.loop), one loop thread driving the period and calling the
-  # controller's law directly (pmsm_bringup.composed_loop, doc/realtime.md); the topics,
+  # controller's law directly (pmsm_bringup.composed_loop_node, doc/realtime.md); the topics,
   # node names, parameters and services stay the same. `pmsm launch --compose` overrides it.
   compose: none
   composed:

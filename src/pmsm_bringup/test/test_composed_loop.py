@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from pmsm_bringup.composed_loop import ComposedLoop
+from pmsm_bringup.composed_loop_node import ComposedLoop
 from pmsm_bringup.graph import graph_nodes, load_graph_config, ros_argv
 from pmsm_bringup.graph.supervisor import NodeSpec
 from pmsm_common.drive import DRIVE

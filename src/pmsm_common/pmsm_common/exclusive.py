@@ -18,7 +18,8 @@ real processes in test/test_commander_graph.py), which is what :func:`describe` 
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+import os
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 from pmsm_common.params import Param
@@ -65,6 +66,12 @@ class Endpoint:
         return self.gid[2:4].hex() if len(self.gid) >= 8 else '?'
 
     @property
+    def participant(self) -> bytes:
+        """The GUID prefix (12 bytes) of the endpoint's participant: one per process and
+        context."""
+        return self.gid[:12] if len(self.gid) >= 12 else self.gid
+
+    @property
     def unknown(self) -> bool:
         """The node of this endpoint is not known (yet)."""
         return UNKNOWN_NODE in self.node
@@ -72,6 +79,26 @@ class Endpoint:
     @property
     def pid(self) -> int | None:
         return int.from_bytes(self.gid[4:6], 'little') if len(self.gid) >= 8 else None
+
+
+def pid16_alive(pid16: int) -> bool:
+    """Whether a live process of this machine (not a zombie: a killed process its parent has
+    not reaped yet) has a pid whose low 16 bits are ``pid16``."""
+    try:
+        pids = [int(d) for d in os.listdir('/proc') if d.isdigit()]
+    except OSError:
+        return True
+    for pid in pids:
+        if pid & 0xFFFF != pid16:
+            continue
+        try:
+            with open(f'/proc/{pid}/stat', 'rb') as f:
+                state = f.read().rsplit(b')', 1)[1].split()[0]
+        except (OSError, IndexError):
+            continue
+        if state not in (b'Z', b'X'):
+            return True
+    return False
 
 
 def describe(ep: Endpoint) -> str:
@@ -95,9 +122,12 @@ class ExclusiveTopic:
     namespace : str
     """
 
-    def __init__(self, topic: str, allowed: Iterable[str], own: str, namespace: str = '/'
-                 ) -> None:
+    def __init__(self, topic: str, allowed: Iterable[str], own: str, namespace: str = '/',
+                 host_id: str | None = None,
+                 alive: Callable[[int], bool] = pid16_alive) -> None:
         self.topic = topic
+        self.host_id = host_id    # this machine's, when known (else every host is "other")
+        self._alive = alive
         self.allowed = frozenset(qualify(a, namespace) for a in allowed if a)
         self.own = own
         self.foreign: tuple[Endpoint, ...] = ()
@@ -121,8 +151,9 @@ class ExclusiveTopic:
         no ROS node at all) counts as foreign until it is known."""
         if not self.enabled:
             return None
-        foreign = tuple(sorted({p for p in publishers
-                                if p.node not in self.allowed and p.node != self.own},
+        eps = list(publishers)
+        foreign = tuple(sorted({p for p in eps if p.node not in self.allowed
+                                and p.node != self.own} | self._twins(eps),
                                key=lambda e: (e.node, e.gid)))
         was, was_named = self.foreign, self.named
         self.foreign = foreign
@@ -130,6 +161,12 @@ class ExclusiveTopic:
         self.named = bool(named)
         if named and not was_named:
             self.conflicts += 1
+            twins = [e for e in named if e.node in self.allowed]
+            if twins:
+                return (f'conflict on {self.topic}: foreign publisher '
+                        f'{", ".join(describe(e) for e in named)} (more than one process '
+                        f'publishes as {twins[0].node}: a second graph with the same names on '
+                        'this domain)')
             return (f'conflict on {self.topic}: foreign publisher '
                     f'{", ".join(describe(e) for e in named)}; allowed: '
                     f'{", ".join(sorted(self.allowed))}')
@@ -146,6 +183,24 @@ class ExclusiveTopic:
         if was and not foreign:
             return f'the new publisher on {self.topic} is an allowed node'
         return None
+
+    def _twins(self, eps: list[Endpoint]) -> set[Endpoint]:
+        # An allowed name behind more than one participant: a second graph with the same node
+        # names on this domain (two benches opted in to one network). Every one of them is
+        # foreign: this side cannot tell which is its own. A participant of this machine whose
+        # process is gone is a killed node's leftover, announced until its lease runs out:
+        # not counted.
+        out: set[Endpoint] = set()
+        for name in self.allowed:
+            mine = [e for e in eps if e.node == name]
+            parts = {}
+            for e in mine:
+                parts.setdefault(e.participant, e)
+            live = [e for e in parts.values()
+                    if e.host_id != self.host_id or e.pid is None or self._alive(e.pid)]
+            if len(live) > 1:
+                out.update(e for e in mine if e.participant in {x.participant for x in live})
+        return out
 
     def status(self) -> str:
         """For ``~/status``: ``'none'`` or the foreign publishers."""

@@ -291,8 +291,18 @@ class PublisherWatch:
     def conflict(self) -> bool:
         return self.check.conflict
 
+    def _own_host(self) -> None:
+        # this machine's host id, from the GID of this node's own /rosout publisher
+        me = self._node.get_fully_qualified_name()
+        for i in self._node.get_publishers_info_by_topic('/rosout'):
+            if qualify(i.node_name, i.node_namespace) == me:
+                self.check.host_id = Endpoint(me, bytes(i.endpoint_gid)).host_id
+                return
+
     def poll(self) -> None:
         try:
+            if self.check.host_id is None:
+                self._own_host()
             infos = self._node.get_publishers_info_by_topic(self.topic)
         except Exception:  # noqa: BLE001 - a graph read at shutdown is best effort
             return

@@ -74,7 +74,7 @@ LOGGED = tuple(p.name for p in SETTINGS)
 class FstpidController(Node):
     """The controller node; ``**kwargs`` go to :class:`rclpy.node.Node`.
 
-    ``composed=True`` (a composed process, ``pmsm_bringup.composed_loop``): no ``speed``
+    ``composed=True`` (a composed process, ``pmsm_bringup.composed_loop_node``): no ``speed``
     subscription; the loop thread hands each sample to :meth:`answer` and applies the command
     it returns. Every command the node publishes (answers, the watchdog's and a hold's 0 V) is
     also given to ``command_sink(u)``. Callbacks and :meth:`answer` are serialized by a lock.

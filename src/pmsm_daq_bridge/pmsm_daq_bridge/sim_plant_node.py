@@ -202,7 +202,7 @@ class SimPlantNode(Node):
     ----------
     node_name : str
     external_loop : bool
-        The loop is driven from outside (a composed process, ``pmsm_bringup.composed_loop``):
+        The loop is driven from outside (a composed process, ``pmsm_bringup.composed_loop_node``):
         no timer or thread of its own; the driver calls :meth:`run_loop` from its loop
         thread.
     command_owner : callable, optional

@@ -16,7 +16,7 @@ Either way every process gets SIGINT, then SIGTERM and SIGKILL after grace perio
 reaped. The graph itself is a :class:`pmsm_bringup.graph.GraphSession`.
 
 ``--compose loop`` (or ``graph.compose: loop``) runs the plant and the controller as two nodes
-of one process (``pmsm_loop``, :mod:`pmsm_bringup.composed_loop`), same names, parameters,
+of one process (``pmsm_loop``, :mod:`pmsm_bringup.composed_loop_node`), same names, parameters,
 services and topics.
 """
 

@@ -35,7 +35,7 @@ NAMESPACE = '/pmsm'
 CLOCKS = ('lockstep', 'wall')
 COMPOSE = ('none', 'loop')
 """``graph.compose``: ``none`` (every node its own process) or ``loop`` (the plant and the
-controller as two nodes of one process, ``graph.composed.loop``; pmsm_bringup.composed_loop)."""
+controller as two nodes of one process, ``graph.composed.loop``; pmsm_bringup.composed_loop_node)."""
 
 
 class GraphError(RuntimeError):
