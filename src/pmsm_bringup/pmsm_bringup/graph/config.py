@@ -35,7 +35,8 @@ NAMESPACE = '/pmsm'
 CLOCKS = ('lockstep', 'wall')
 COMPOSE = ('none', 'loop')
 """``graph.compose``: ``none`` (every node its own process) or ``loop`` (the plant and the
-controller as two nodes of one process, ``graph.composed.loop``; pmsm_bringup.composed_loop_node)."""
+controller as two nodes of one process, ``graph.composed.loop``;
+pmsm_bringup.composed_loop_node)."""
 
 
 class GraphError(RuntimeError):
