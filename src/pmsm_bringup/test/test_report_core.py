@@ -354,3 +354,27 @@ def test_report_compares_the_run_with_the_same_job_at_another_profile(tmp_path):
     meta['compare'] = 'compare/gone'
     (run / 'run.json').write_text(json.dumps(meta))
     assert 'is missing' in report.write_report(run, timeopt=False).read_text()
+
+
+def test_report_puts_both_tunes_scenario_costs_and_held_out_side_by_side(tmp_path):
+    run = _fake_run(tmp_path, pid_settles_faster=False)
+
+    def sets(c):
+        return {'scenarios': {'set': 'paper', 'combine': 'sum', 'cost': c, 'scenarios': {
+                    'test1': {'cost': c, 'settling_time': 0.05, 'overshoot_percent': 8.0}}},
+                'held_out': {'set': 'held_out', 'combine': 'sum', 'cost': 2 * c, 'scenarios': {
+                    'load_step': {'cost': 2 * c, 'settling_time': None,
+                                  'overshoot_percent': 0.0}}},
+                'margins': {'gain_margin_db': 15.3, 'phase_margin_deg': 45.5,
+                            'modulus_margin': 0.6, 'max_pole_magnitude': 0.97}}
+
+    tp = json.loads((run / 'tune_pid.json').read_text())
+    (run / 'tune_pid.json').write_text(json.dumps({**tp, **sets(1.5)}))
+    (run / 'tune_fstpid.json').write_text(json.dumps({**tp, **sets(0.75),
+                                                      'gains': {**GAINS, 'ke': 0.05}}))
+    text = report.write_report(run, timeopt=False).read_text()
+    assert 'scenario set **paper**' in text
+    assert '| tuned | test1 | 1.5 / 50.0 / 8 | 0.75 / 50.0 / 8 |' in text
+    assert '| held-out | load_step | 3 / not settled / 0 | 1.5 / not settled / 0 |' in text
+    assert '| held-out | **all** | **3** | **1.5** |' in text
+    assert text.count('| 15.3 dB | 45.5 deg |') == 2

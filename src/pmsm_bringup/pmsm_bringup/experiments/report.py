@@ -511,6 +511,7 @@ def write_report(run: Path | str, speed_per_volt: float = DRIVE.speed_per_volt,
             w(' FSTOPID tune: ' + ', '.join(f'{k} = {_fmt(v)}' for k, v in g2.items())
               + f' (cost {_fmt(tf_.get("cost"))}).')
         w('')
+        _scenario_tables(w, tp, tunes['ACS-FSTOPID (Kp, Ki, Kd, Ke, Kde)'])
     else:
         w('_No tuning result in this run (tune_pid.json missing)._\n')
 
@@ -656,6 +657,44 @@ def write_report(run: Path | str, speed_per_volt: float = DRIVE.speed_per_volt,
     path = run / 'report.md'
     path.write_text('\n'.join(L) + '\n')
     return path
+
+
+def _scenario_tables(w, tp: dict, tf: dict | None) -> None:
+    """Both tunes on the same scenario cost: each scenario's cost, settling and overshoot in
+    the tuned set and in the held-out set (never seen by the search), and the margins."""
+    both = [(LABELS['pid'], tp), (LABELS['fstpid_acs'], tf)]
+    both = [(n, t) for n, t in both if t and t.get('scenarios')]
+    if not both:
+        return
+    sets = both[0][1]['scenarios']
+    w(f'Both tunes score a candidate on the scenario set **{sets.get("set")}** '
+      f'(combined by {sets.get("combine")}; doc/tuner.md), with the margin requirement; the '
+      'held-out scenarios are scored after the tune only. Per scenario: cost / settling [ms] / '
+      'overshoot [%]:\n')
+    w('| set | scenario | ' + ' | '.join(n for n, _ in both) + ' |\n| --- | --- |'
+      + ' --- |' * len(both))
+    for key, label in (('scenarios', 'tuned'), ('held_out', 'held-out')):
+        names = list(dict.fromkeys(k for _, t in both
+                                   for k in ((t.get(key) or {}).get('scenarios') or {})))
+        for sc in names:
+            cells = []
+            for _, t in both:
+                m = ((t.get(key) or {}).get('scenarios') or {}).get(sc)
+                cells.append('-' if m is None else
+                             f'{_fmt(m.get("cost"))} / {_ms(m.get("settling_time"))} / '
+                             f'{_fmt(m.get("overshoot_percent"))}')
+            w(f'| {label} | {sc} | ' + ' | '.join(cells) + ' |')
+        totals = [_fmt((t.get(key) or {}).get('cost')) for _, t in both]
+        w(f'| {label} | **all** | ' + ' | '.join(f'**{x}**' for x in totals) + ' |')
+    w('')
+    w('| tune | gain margin | phase margin | modulus margin | max pole \\|z\\| |\n'
+      '| --- | --- | --- | --- | --- |')
+    for n, t in both:
+        m = t.get('margins') or {}
+        w(f'| {n} | {_fmt(m.get("gain_margin_db"))} dB | {_fmt(m.get("phase_margin_deg"))} deg '
+          f'| {_fmt(m.get("modulus_margin"))} | {_fmt(m.get("max_pole_magnitude"))} |')
+    w('\nA held-out cost well above the tuned one is overfitting. The ACS keeps no archive of '
+      'non-dominated candidates, so there is no Pareto front here.\n')
 
 
 def run_summary(run: Path, spv: float, timeopt: bool = True) -> dict:
