@@ -177,7 +177,9 @@ def speed(tuner: Tuner) -> dict:
     t20 = best_time(lambda: loop.simulate(g20, threads=1), repeat=20)
     # FSTOPID candidates (same gains, the default fuzzy normalizing gains).
     fz = Tuner(NUM, DEN, target='fstpid')
-    gf = np.hstack([g1000, np.full((1000, 1), fz.spec.ke), np.full((1000, 1), fz.spec.kde)])
+    extra = {'ke': fz.spec.ke, 'kde': fz.spec.kde}        # the scaling gains at 1: the rules
+    gf = np.hstack([g1000, *(np.full((1000, 1), extra.get(n, 1.0))
+                             for n in fz.gain_names[3:])])
     fz.loop.simulate(gf[:20])
     tf1000 = best_time(lambda: fz.loop.simulate(gf, threads=1))
     tf1000_2 = best_time(lambda: fz.loop.simulate(gf, threads=2))

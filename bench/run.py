@@ -80,19 +80,31 @@ def main(argv: list[str]) -> int:
     if unknown:
         print(f'bench: unknown group(s) {unknown}; have {groups()}', file=sys.stderr)
         return 2
-    new, group_of = {}, {}
+    failed = []
+    data = None
     for g in chosen:
         print(f'bench: {g} ...', file=sys.stderr, flush=True)
         t0 = time.perf_counter()
-        figs = load(g).run()
-        for k, f in figs.items():
-            if set(f) - {'value', 'unit', 'note'} or 'value' not in f:
-                raise ValueError(f'bench {g}: figure {k} must be {{value, unit, note}}')
-            group_of[k] = g
-        new.update(figs)
+        try:
+            figs = load(g).run()
+            for k, f in figs.items():
+                if set(f) - {'value', 'unit', 'note'} or 'value' not in f:
+                    raise ValueError(f'bench {g}: figure {k} must be {{value, unit, note}}')
+        except Exception as exc:  # noqa: BLE001 - one group's failure keeps the others' figures
+            import traceback
+
+            traceback.print_exc()
+            print(f'bench: {g} FAILED: {type(exc).__name__}: {exc}', file=sys.stderr)
+            failed.append(g)
+            continue
+        # written group by group: a later group's failure loses nothing measured before it
+        data = merge(figs, {k: g for k in figs})
         print(f'bench: {g} done in {time.perf_counter() - t0:.1f} s', file=sys.stderr)
-    data = merge(new, group_of)
-    print(table(data['figures']))
+    if data is not None:
+        print(table(data['figures']))
+    if failed:
+        print(f'bench: failed group(s): {", ".join(failed)}', file=sys.stderr)
+        return 1
     return 0
 
 
