@@ -39,7 +39,7 @@ def _gains(rng, tuner: Tuner, b: int) -> np.ndarray:
     return rng.random((b, 3)) * tuner.encoding.max_value[None, :]
 
 
-def quality(tuner: Tuner) -> dict:
+def quality(tuner: Tuner, suffix: str = '', what: str = '') -> dict:
     import scipy.optimize as so
 
     box = [(0.0, float(v)) for v in tuner.encoding.max_value]
@@ -64,14 +64,15 @@ def quality(tuner: Tuner) -> dict:
     costs = (f'ACS {np.round(acs, 5).tolist()}, DE {np.round(de, 5).tolist()}, random '
              f'{np.round(rnd, 5).tolist()}')
     return {
-        'acs_over_de_cost_ratio': fig(
-            a / d, 'ratio', f'median J1 cost over seeds {list(SEEDS)}, ACS 20x50 = 1000 evals '
-            f'vs differential_evolution ({int(np.median(evals_de))} evals); goal <= 1.02; '
-            + costs),
-        'acs_over_random_cost_ratio': fig(
-            a / r_, 'ratio', 'median J1 cost, ACS 1000 evals vs 1000 uniform random '
+        f'acs_over_de_cost_ratio{suffix}': fig(
+            a / d, 'ratio', f'median J1 cost over seeds {list(SEEDS)}{what}, ACS 20x50 = 1000 '
+            f'evals vs differential_evolution ({int(np.median(evals_de))} evals); goal <= '
+            '1.02; ' + costs),
+        f'acs_over_random_cost_ratio{suffix}': fig(
+            a / r_, 'ratio', f'median J1 cost{what}, ACS 1000 evals vs 1000 uniform random '
             'candidates in the same box'),
-        'acs_cost_median': fig(a, 'cost', 'median best J1 cost of ACS 20x50 over seeds'),
+        f'acs_cost_median{suffix}': fig(a, 'cost', f'median best J1 cost of ACS 20x50 over '
+                                                   f'seeds{what}'),
     }
 
 
@@ -282,7 +283,11 @@ def run() -> dict:
     out = {}
     out.update(speed(tuner))
     out.update(tune_time(tuner))
-    out.update(quality(tuner))
+    out.update(quality(tuner, what=' (default cost: 6 dB / 45 deg margins required)'))
+    from pmsm_acs_tuner.cost import CostSpec
+
+    free = Tuner(NUM, DEN, cost_spec=CostSpec(min_gain_margin_db=0.0, min_phase_margin_deg=0.0))
+    out.update(quality(free, '_no_margins', ' (no margin requirement)'))
     return out
 
 
