@@ -169,7 +169,7 @@ PARAMS = ParamSet([
     Param('hold_timeout', 1.0, 'lockstep: wall time to wait for the answer before applying '
           'the last command [s]', 1e-3, 60.0),
     Param('wait_for_peers', True, 'lockstep: hold sample 0 until a speed subscriber and a '
-          'command publisher match'),
+          'command publisher match (and every command publisher is a known commander)'),
     Param('paused', False, 'stop before publishing the next sample'),
     Param('pause_at', -1.0, 'set paused when the next sample time reaches this [s]; -1 = off '
           '(one-shot)', -1.0, 1e9),
@@ -610,7 +610,15 @@ class SimPlantNode(Node):
         if self.external_loop and self._owned():
             # the commands come from the composed controller, not over DDS
             return every
-        return matched > 0 and every and self.sub_cmd.get_publisher_count() > 0
+        if not (matched > 0 and every and self.sub_cmd.get_publisher_count() > 0):
+            return False
+        # and the command publishers all known and allowed (a commander discovered before its
+        # node's name is held at 0 V for a moment: that moment must come before sample 0, or
+        # a lockstep run would depend on discovery's timing)
+        if self.watch.check.enabled:
+            self.watch.poll()
+            return not self.watch.conflict
+        return True
 
     def _timer_phase(self, t_ns: int) -> int:
         """The wall timer's last call time [ns, monotonic] at or before ``t_ns`` (its phase)."""
