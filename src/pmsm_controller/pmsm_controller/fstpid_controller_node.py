@@ -216,14 +216,16 @@ class FstpidController(Node):
                 log.info(line + ': stale, 0 V')
             with self._lock:
                 u = self.ctl.hold(line)
-            if u is not None:
+            # on the wall clock the 0 V goes out now; in lockstep (sim time) every sample is
+            # answered with 0 V while held, and an unsolicited command would be taken for the
+            # answer to a pending sample
+            if u is not None and not self._sim_time:
                 self._command(u)
         else:
             log.info(line + ': leaving the stale state on the next sample')
             with self._lock:
                 self.ctl.release()
-        with self._lock:
-            self._publish_state()
+        # no ~/state row here: rows belong to samples (a lockstep trace keys them by stamp)
 
     def _on_reset(self, request, response):
         keep = bool(self._values['reset_keeps_integral'])
