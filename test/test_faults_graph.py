@@ -312,7 +312,9 @@ def test_identification_killed_halfway_keeps_gains_plant_to_zero(procs, probe, t
     assert probe.spin_until(lambda: params.get(['mode'])['mode'] == 'off', 10.0)
     probe.spin_for(1.5)                         # into the chirp
     n = len(w.commands)
-    probe.spin_for(0.2)
+    # a window of 1 s (not 0.2 s): this probe takes ~3000 messages/s in Python and, on a
+    # loaded machine, falls behind by more than 0.2 s (seen once in a clean-clone run)
+    probe.spin_for(1.0)
     assert len(w.commands) > n + 50 and any(v != 0.0 for _, v in w.commands[n:]), \
         ('identification is not driving the plant', ident.output()[-1500:])
     t_kill, t_kill_wall = time.monotonic(), time.time()
