@@ -46,31 +46,10 @@ class GraphHost(Host):
         env = {k: v for k, v in os.environ.items() if k not in (DOMAIN_ENV, RANGE_ENV)}
         self.line = private_graph(network=network, env=env)
         self.env = {DOMAIN_ENV: env[DOMAIN_ENV], RANGE_ENV: env[RANGE_ENV]}
-
-    def start(self, tag, argv):
-        import subprocess
-
-        from two_hosts_driver import _pdeathsig
-
-        log = self.work / f'{self.ns}_{tag}.log'
-        env = dict(os.environ, FASTDDS_BUILTIN_TRANSPORTS='UDPv4', PYTHONUNBUFFERED='1',
-                   **self.env)
-        env.pop('ROS_STATIC_PEERS', None)
-        fh = open(log, 'wb')  # noqa: SIM115 - the child keeps its copy
-        p = subprocess.Popen(['ip', 'netns', 'exec', self.ns, *argv], stdout=fh,
-                             stderr=subprocess.STDOUT, env=env, preexec_fn=_pdeathsig)
-        fh.close()
-        self.procs.append((tag, p, log))
-        return p
-
-    def probe(self, role: str) -> Path:
-        path = self.work / f'{self.ns}_probe_{role}.jsonl'
-        self.start(f'probe_{role}', [sys.executable, str(Path(__file__).with_name(
-            'two_hosts_driver.py')), 'probe', role, str(path)])
-        return path
+        self.prefix = f'{ns}_'
 
     def log(self, tag: str) -> str:
-        return (self.work / f'{self.ns}_{tag}.log').read_text(errors='replace')
+        return (self.work / f'{self.prefix}{tag}.log').read_text(errors='replace')
 
 
 def run_mode(mode: str, work: Path) -> dict:

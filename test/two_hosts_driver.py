@@ -148,15 +148,18 @@ def remove_hosts() -> None:
 class Host:
     """Processes started inside one network namespace."""
 
+    prefix = ''                # of the log and probe files (several hosts in one folder)
+
     def __init__(self, ns: str, work: Path) -> None:
         self.ns = ns
         self.work = work
         self.procs: list[tuple[str, subprocess.Popen, Path]] = []
+        self.env = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'}   # the graph's environment
 
     def start(self, tag: str, argv: list[str]) -> subprocess.Popen:
-        log = self.work / f'{tag}.log'
-        env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='SUBNET',
-                   FASTDDS_BUILTIN_TRANSPORTS='UDPv4', PYTHONUNBUFFERED='1')
+        log = self.work / f'{self.prefix}{tag}.log'
+        env = dict(os.environ, FASTDDS_BUILTIN_TRANSPORTS='UDPv4', PYTHONUNBUFFERED='1',
+                   **self.env)
         env.pop('ROS_STATIC_PEERS', None)
         fh = open(log, 'wb')  # noqa: SIM115 - the child keeps its copy
         p = subprocess.Popen(['ip', 'netns', 'exec', self.ns, *argv], stdout=fh,
@@ -174,7 +177,7 @@ class Host:
         return self.start(exe, args)
 
     def probe(self, role: str) -> Path:
-        path = self.work / f'probe_{role}.jsonl'
+        path = self.work / f'{self.prefix}probe_{role}.jsonl'
         self.start(f'probe_{role}', [sys.executable, __file__, 'probe', role, str(path)])
         return path
 

@@ -4,25 +4,7 @@ The tests themselves (:class:`Experiment`, :func:`make_experiment` and the const
 defined in :mod:`pmsm_common.paper_tests`, which the tuner's scenarios use too; they are
 re-exported here.
 
-Each test lasts ``T = 3 s``; references are in rad/s of shaft speed, ``speed_per_volt``
-(default the drive profile's, ``10 pi``) rad/s per volt of the drive's speed signal, so the
-paper's "2 V" is ``r0 = 2 speed_per_volt = 20 pi rad/s`` (600 rpm).
-
-=====  =====================================  ====================================
-test   reference [speed-V]                     load torque T_L [N m]
-=====  =====================================  ====================================
-1      0 -> 2.0 at t = 0                       T_n for the whole test
-2      2.0, then 2.5 at t = 1.5 s              T_n, then T_n - dT at t = 1.5 s (falls)
-3      2.0, then 1.5 at t = 1.5 s              T_n, then T_n + dT at t = 1.5 s (rises)
-=====  =====================================  ====================================
-
-Load steps chosen: the "normal load" ``T_n = 1.0 N m`` is the motor's rated standstill torque
-``M_0`` (Table 3: ``K_t = M_0 / I_0 = 1 N m / 1.65 A``), and ``dT = 0.5 N m`` (50 % of it).
-Referred to the drive input through the plant's load gain (``g_L = 0.707 V/N m``, see
-``pmsm_daq_bridge.plant``), ``T_n`` costs 0.71 V of command, and the steady commands of the
-three operating points, ``(r / G0 + g_L T_L)`` with ``G0 = 0.9726``, are 2.76 V, 2.92 V and
-2.60 V: well inside the DAC's 0..5 V, so the load steps disturb the loop without saturating it
-in steady state, and the transients have room to use the full range.
+(The references, the load steps and why they were chosen are in that module's docstring.)
 
 Metrics (:func:`experiment_metrics`) are measured after the last reference step ``t_s``
 (0 for Test 1, 1.5 s for Tests 2 and 3), on the samples ``t >= t_s``, for the step from the
