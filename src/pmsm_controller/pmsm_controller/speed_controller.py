@@ -353,6 +353,8 @@ class SpeedController:
         if self.held is not None:
             if now is not None:
                 self._last_valid = now
+            # the held sample is the one now answered (~/state rows carry its stamp)
+            self.last_stamp, self.last_speed = stamp, speed
             return 0.0 if self._active else None
         s = self._s
         if not math.isfinite(speed):
