@@ -25,13 +25,15 @@ from __future__ import annotations
 
 import ctypes
 import errno
+import gc
 import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 from pmsm_common.params import Param
 
-__all__ = ['POLICIES', 'RtRequest', 'RtReport', 'apply_realtime', 'rt_params', 'mlockall',
+__all__ = ['POLICIES', 'RtRequest', 'RtReport', 'apply_realtime', 'freeze_heap', 'rt_params',
+           'mlockall',
            'current_policy', 'describe', 'rt_check']
 
 POLICIES = ('other', 'fifo', 'rr')
@@ -123,6 +125,21 @@ class RtReport:
                 'rt_memory_locked': self.memory_locked,
                 'rt_cpus': ','.join(str(c) for c in self.cpus),
                 'rt_refused': '; '.join(self.refusals)}
+
+
+def freeze_heap() -> int:
+    """Collect once, then move every object alive to the collector's permanent generation
+    (:func:`gc.freeze`); returns how many objects were frozen.
+
+    A node process holds a large heap after start-up (rclpy, numpy, numba, the fuzzy tables);
+    a full (generation 2) collection walks all of it with the GIL held, 48-63 ms in the
+    composed loop's process here, i.e. dozens of missed 1 ms periods. After the freeze, full
+    collections walk only what was allocated since. Called once, when the node is built and
+    before its loop runs (pmsm_common.ros_runtime.run_node).
+    """
+    gc.collect()
+    gc.freeze()
+    return gc.get_freeze_count()
 
 
 def _errtext(exc: OSError) -> str:

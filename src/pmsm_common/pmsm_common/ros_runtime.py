@@ -43,6 +43,7 @@ from rclpy.signals import SignalHandlerOptions
 from pmsm_common import dds
 from pmsm_common.exclusive import Endpoint, ExclusiveTopic, qualify
 from pmsm_common.params import Param, ParamError, ParamSet
+from pmsm_common.realtime import freeze_heap
 
 __all__ = ['LOOP_QOS', 'PUB_QOS', 'EXECUTORS', 'LOOP_EXECUTORS', 'MULTI_THREADS', 'DDS_PROFILE',
            'use_dds_profile', 'make_executor', 'executor_param', 'spin', 'run_node',
@@ -152,6 +153,7 @@ def run_node(factory, prog: str, args=None, startup_errors: tuple = (), *, serve
     try:
         node = factory()
         executor = make_executor(node.get_parameter('executor').value, context=node.context)
+        freeze_heap()       # start-up's heap out of the full collections (pmsm_common.realtime)
         if serve is not None:
             serve(node, executor, _STOP)
         else:

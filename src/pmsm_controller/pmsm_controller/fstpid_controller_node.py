@@ -30,6 +30,7 @@ no history, last output 0 V).
 
 from __future__ import annotations
 
+import array
 import math
 import sys
 import threading
@@ -58,6 +59,7 @@ STATE_FIELDS = ('t', 'reference', 'speed', 'error', 'p', 'i', 'd', 'kp_eff', 'ki
                 'status', 'dt', 'latency_us', 'bad_speed', 'bad_reference', 'dt_guarded',
                 'latency_us_p50', 'latency_us_p99', 'measured_rate_hz')
 LATENCY_WINDOW = 1000   # samples over which latency_us_p50 / _p99 are taken
+LATENCY_REFRESH = 100   # samples between two computations of latency_us_p50 / _p99
 WATCHDOG_PERIOD = 0.005   # s, how often the stale watchdog looks
 
 PARAMS = ParamSet([
@@ -101,6 +103,13 @@ class FstpidController(Node):
         self._lat = np.full(LATENCY_WINDOW, np.nan)
         self.pub_cmd = self.create_publisher(Float64, 'voltage_command', PUB_QOS)
         self.pub_state = self.create_publisher(Float64MultiArray, '~/state', PUB_QOS)
+        # one message, its layout set once: a row is ~30 floats copied in (the loop's thread
+        # publishes it; building a message per row cost more than the law)
+        self._state_msg = Float64MultiArray()
+        self._state_msg.layout.dim = [MultiArrayDimension(
+            label=','.join(STATE_FIELDS), size=len(STATE_FIELDS), stride=len(STATE_FIELDS))]
+        self._lat_stats = (math.nan, math.nan)
+        self._lat_at = -LATENCY_REFRESH
         if not self.composed:
             self.create_subscription(JointState, 'speed', self._on_speed, LOOP_QOS)
         self.create_subscription(Float64, 'speed_reference', self._on_reference, LOOP_QOS)
@@ -237,11 +246,16 @@ class FstpidController(Node):
         return response
 
     def _latency_stats(self) -> tuple[float, float]:
-        lat = self._lat[np.isfinite(self._lat)]
-        if lat.size == 0:
-            return math.nan, math.nan
-        p50, p99 = np.percentile(lat, (50.0, 99.0))
-        return float(p50), float(p99)
+        """(p50, p99) of the latencies of the last LATENCY_WINDOW samples, computed again
+        every LATENCY_REFRESH samples (a percentile per row cost as much as the law)."""
+        n = self.ctl.samples
+        if n - self._lat_at >= LATENCY_REFRESH or n < self._lat_at:
+            self._lat_at = n
+            lat = self._lat[np.isfinite(self._lat)]
+            if lat.size:
+                p50, p99 = np.percentile(lat, (50.0, 99.0))
+                self._lat_stats = (float(p50), float(p99))
+        return self._lat_stats
 
     def _publish_state(self) -> None:
         c = self.ctl
@@ -251,10 +265,8 @@ class FstpidController(Node):
                float(c.mode_code), t.kp1, t.ki1, t.kd1, t.derror, t.status, c.last_dt,
                self.latency_us, float(c.bad_speed), float(c.bad_reference),
                float(c.dt_guarded), *self._latency_stats(), c.measured_rate_hz]
-        msg = Float64MultiArray()
-        msg.layout.dim = [MultiArrayDimension(label=','.join(STATE_FIELDS),
-                                              size=len(STATE_FIELDS), stride=len(STATE_FIELDS))]
-        msg.data = [float(x) for x in row]
+        msg = self._state_msg
+        msg.data = array.array('d', row)
         self.pub_state.publish(msg)
 
 
