@@ -1,12 +1,24 @@
-"""Soak benchmark: the loop graph in wall-clock mode at 1 kHz with the recorder on.
+"""Soak benchmark: the loop graph in wall-clock mode at 1 kHz with the recorder on, the
+separate loop and the composed loop one after the other in the same run.
 
-Processes (inside the bench namespace, each its own process, as ``pmsm launch`` starts them):
-``sim_plant`` (clock wall, 1 kHz, EventsExecutor, config/sim_plant.yaml), ``fstpid_controller``
-(mode pid, its defaults) and ``recorder`` (config/recorder.yaml, bag in a temporary
-directory); this process publishes a square speed reference (40 <-> 80 rad/s every 2 s) and a
-load step every 5 s, and samples CPU and RSS of the three processes from /proc.
+Loops (``PMSM_SOAK_LOOPS``, comma-separated, default ``separate,composed,composed_fifo``):
 
-Duration: ``PMSM_SOAK_S`` seconds (default 600) of running loop.
+* ``separate``: ``sim_plant`` (clock wall, 1 kHz, EventsExecutor, config/sim_plant.yaml) and
+  ``fstpid_controller`` (mode pid, its defaults), each its own process, as ``pmsm launch``
+  starts them: every answer is a DDS round trip between two processes;
+* ``composed``: ``pmsm_loop`` (the two nodes in one process, its loop thread driving the
+  period, as ``pmsm launch --compose loop`` starts it), with the default real-time settings
+  (``rt.policy: other``);
+* ``composed_fifo``: the same with ``rt.policy: fifo``, ``rt.priority: 70`` and
+  ``rt.lock_memory: true`` (applied only where the system allows them; the note says what the
+  loop thread got).
+
+Each with ``recorder`` (config/recorder.yaml, bag in a temporary directory); this process
+publishes a square speed reference (40 <-> 80 rad/s every 2 s) and a load step every 5 s, and
+samples CPU and RSS of the processes from /proc. Figures carry the loop as suffix
+(``soak_periods_on_time_percent_separate``, ``soak_latency_us_p99_composed``, ...).
+
+Duration: ``PMSM_SOAK_S`` seconds (default 600) of running loop, each loop.
 
 Start and end are made exact with the plant's ``paused`` parameter: the plant starts paused,
 is released once the recorder and the controller are matched on ``speed``, and is paused
@@ -37,8 +49,8 @@ the speed stamp is the plant's system time at the sample deadline, the same cloc
   shutdown line.
 * ``soak_rss_growth_mb``: sum over the three processes of RSS(end) - RSS(after the first
   10 % of the run), in MiB.
-* ``soak_cpu_percent_<node>``: CPU time (user + system) / run time, % of one core; the note
-  holds the per-interval series (10 intervals) to show any drift.
+* ``soak_cpu_percent_<process>``: CPU time (user + system) / run time, % of one core; the
+  note holds the per-interval series (10 intervals) to show any drift.
 """
 
 from __future__ import annotations
@@ -159,7 +171,41 @@ def _pair(stamps: np.ndarray, slog: np.ndarray, clog: np.ndarray, exact: bool
     return lat, latc, 'attributed (messages lost)'
 
 
-def soak(duration: float, work: Path) -> dict:
+LOOPS = ('separate', 'composed', 'composed_fifo')
+FIFO = {'rt.policy': 'fifo', 'rt.priority': 70, 'rt.lock_memory': True}
+
+
+def _loop_procs(loop: str, work: Path, bag: Path) -> tuple[dict, dict]:
+    """(process name -> Popen, process name -> log) of one loop with its recorder; the plant
+    starts paused, the controller in mode pid."""
+    plant = {'clock': 'wall', 'paused': True}
+    names = ('sim_plant', 'fstpid_controller') if loop == 'separate' else ('pmsm_loop',)
+    logs = {n: work / f'{loop}_{n}.log' for n in ('recorder', *names)}
+    procs = {'recorder': _start(['recorder', *_ros('recorder', '-p', f'output:={bag}')],
+                                logs['recorder'])}
+    if loop == 'separate':
+        procs['sim_plant'] = _start(['sim_plant', *_ros('sim_plant', '-p', 'clock:=wall',
+                                                        '-p', 'paused:=true')],
+                                    logs['sim_plant'])
+        procs['fstpid_controller'] = _start(['fstpid_controller', *_ros(
+            'fstpid_controller', '-p', 'mode:=pid')], logs['fstpid_controller'])
+        return procs, logs
+    import yaml
+
+    if loop == 'composed_fifo':
+        plant.update(FIFO)
+    over = work / f'{loop}.overrides.yaml'
+    over.write_text(yaml.safe_dump({
+        '/**/sim_plant': {'ros__parameters': plant},
+        '/**/fstpid_controller': {'ros__parameters': {'mode': 'pid'}}}))
+    procs['pmsm_loop'] = _start(['pmsm_loop', '--ros-args', '-r', f'__ns:={NS}',
+                                 '--params-file', str(CONFIG / 'sim_plant.yaml'),
+                                 '--params-file', str(CONFIG / 'fstpid_controller.yaml'),
+                                 '--params-file', str(over)], logs['pmsm_loop'])
+    return procs, logs
+
+
+def soak(duration: float, work: Path, loop: str = 'separate') -> dict:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import Float64
@@ -167,17 +213,13 @@ def soak(duration: float, work: Path) -> dict:
     sys.path.insert(0, str(ROOT / 'test'))
     from stress_kit import QOS, ParamClient
 
-    bag = work / 'soak_bag'
-    logs = {n: work / f'{n}.log' for n in ('sim_plant', 'fstpid_controller', 'recorder')}
-    procs = {
-        'recorder': _start(['recorder', *_ros('recorder', '-p', f'output:={bag}')],
-                           logs['recorder']),
-        'sim_plant': _start(['sim_plant', *_ros('sim_plant', '-p', 'clock:=wall',
-                                                '-p', 'paused:=true')], logs['sim_plant']),
-        'fstpid_controller': _start(['fstpid_controller', *_ros('fstpid_controller',
-                                                                 '-p', 'mode:=pid')],
-                                    logs['fstpid_controller']),
-    }
+    bag = work / f'{loop}_bag'
+    procs, logs = _loop_procs(loop, work, bag)
+    plant_log = logs['sim_plant' if loop == 'separate' else 'pmsm_loop']
+    ctl_log = logs['fstpid_controller' if loop == 'separate' else 'pmsm_loop']
+    # separate: the recorder and the controller read speed; composed: the recorder (the
+    # controller is called by the loop thread)
+    speed_readers = 2 if loop == 'separate' else 1
     rclpy.init()
     node = rclpy.create_node('soak_driver', namespace=NS)
     ex = SingleThreadedExecutor()
@@ -194,10 +236,10 @@ def soak(duration: float, work: Path) -> dict:
     try:
         ref = node.create_publisher(Float64, 'speed_reference', QOS)
         load = node.create_publisher(Float64, 'load_torque', QOS)
-        if not spin_until(lambda: node.count_subscribers(f'{NS}/speed') >= 2
+        if not spin_until(lambda: node.count_subscribers(f'{NS}/speed') >= speed_readers
                           and ref.get_subscription_count() >= 2
                           and 'recording to' in logs['recorder'].read_text(errors='replace')
-                          and 'ready' in logs['fstpid_controller'].read_text(errors='replace'),
+                          and 'ready' in ctl_log.read_text(errors='replace'),
                           60.0):
             raise RuntimeError('graph not ready: ' + ' | '.join(
                 f'{n}: {p.read_text(errors="replace")[-300:]}' for n, p in logs.items()))
@@ -248,9 +290,9 @@ def soak(duration: float, work: Path) -> dict:
         node.destroy_node()
         rclpy.try_shutdown()
         rc_rec = _stop(procs['recorder'], 60.0)
-        for n in ('fstpid_controller', 'sim_plant'):
+        for n in reversed([n for n in procs if n != 'recorder']):
             _stop(procs[n])
-    text = logs['sim_plant'].read_text(errors='replace')
+    text = plant_log.read_text(errors='replace')
     m = re.search(r'samples=(\d+) accepted=(\d+) clamped=(\d+) rejected=(\d+) stale=(\d+) '
                   r'holds=(\d+) overruns=(\d+) periods=(\d+) on_time=(\d+) late=(\d+) '
                   r'skipped=(\d+)', text)
@@ -266,7 +308,7 @@ def soak(duration: float, work: Path) -> dict:
     cpu = {nm: 100.0 * (end[nm][0] - cpu0[nm][0]) / t_run for nm in procs}
     growth = sum(end[nm][1] - rss_early[nm] for nm in procs) if rss_early else math.nan
     on_time, nominal, final = _periods_on_time(stamps, lat_us, status)
-    return dict(t_run=t_run, published=published, received=received, overruns=overruns,
+    return dict(loop=loop, t_run=t_run, published=published, received=received, overruns=overruns,
                 paired=paired, on_time=on_time, nominal=nominal, final=final,
                 n_speed=int(stamps.size), n_cmd=int(clog.size), lost_speed=lost_speed,
                 lost_cmd=lost_cmd, lat_us=lat_us, lat_ctl_us=lat_ctl_us, cpu=cpu,
@@ -276,22 +318,46 @@ def soak(duration: float, work: Path) -> dict:
 
 def run() -> dict:
     duration = float(os.environ.get('PMSM_SOAK_S', '600'))
-    with tempfile.TemporaryDirectory(prefix='pmsm_soak_') as tmp:
-        r = soak(duration, Path(tmp))
+    loops = [x.strip() for x in os.environ.get('PMSM_SOAK_LOOPS', ','.join(LOOPS)).split(',')
+             if x.strip()]
+    unknown = sorted(set(loops) - set(LOOPS))
+    if unknown:
+        raise ValueError(f'PMSM_SOAK_LOOPS: unknown loop(s) {unknown}; have {list(LOOPS)}')
+    out: dict = {}
+    for loop in loops:
+        with tempfile.TemporaryDirectory(prefix='pmsm_soak_') as tmp:
+            r = soak(duration, Path(tmp), loop)
+        out.update({f'{k}_{loop}': v for k, v in _figures(r).items()})
+    return out
+
+
+def _rt(final: dict) -> str:
+    """What the loop thread got (composed loop; '' for a plant of its own)."""
+    if 'rt_policy' not in final:
+        return ''
+    refused = final.get('rt_refused') or 'nothing'
+    return (f'; loop thread: policy {final.get("rt_policy")}, priority '
+            f'{final.get("rt_priority")}, memory locked {final.get("rt_memory_locked")}, '
+            f'refused {refused}')
+
+
+def _figures(r: dict) -> dict:
+    """The figures of one soak (names without the loop suffix)."""
     lat_all, latc_all = r['lat_us'], r['lat_ctl_us']
     within = 100.0 * float(np.mean(lat_all < 1000.0)) if lat_all.size else math.nan
     lat, latc = lat_all[np.isfinite(lat_all)], latc_all[np.isfinite(latc_all)]
     unanswered = int(lat_all.size - lat.size)
     load = os.getloadavg()
-    where = (f'{r["t_run"]:.0f} s at 1 kHz wall clock, recorder on, 2-core machine shared '
-             f'with other work (load average {load[0]:.1f}); {r["n_speed"]} samples in the bag'
-             f', pairing {r["paired"]}, {unanswered} without an answer in the bag')
+    where = (f'{r["loop"]} loop, {r["t_run"]:.0f} s at 1 kHz wall clock, recorder on, '
+             f'2-core machine shared with other work (load average {load[0]:.1f}); '
+             f'{r["n_speed"]} samples in the bag, pairing {r["paired"]}, {unanswered} without '
+             f'an answer in the bag{_rt(r["final"])}')
     series = '; '.join(f'{n} ' + '/'.join(f'{v:.0f}' for v in s)
                        for n, s in r['series'].items())
     lost = int(max(r['lost_speed'], 0) + max(r['lost_cmd'], 0))
     f = r['final']
     plant = ', '.join(f'{k} {f.get(k, "?")}' for k in ('periods', 'on_time', 'late', 'overruns',
-                                                       'skipped', 'extra'))
+                                                       'skipped', 'missed', 'extra'))
     return {
         'soak_periods_on_time_percent': {
             'value': round(100.0 * r['on_time'] / r['nominal'], 3) if r['nominal'] else math.nan,
@@ -299,6 +365,15 @@ def run() -> dict:
             'note': f'periods answered within their 1 ms window over the nominal count '
                     f'({r["on_time"]} of {r["nominal"]}; a skipped period is a miss); '
                     f'the plant: {plant}; {where}'},
+        'soak_plant_on_time_percent': {
+            'value': (round(100.0 * int(f['on_time']) / int(f['periods']), 3)
+                      if f.get('periods') else math.nan), 'unit': '%',
+            'note': "the plant's own deadline account (~/status): periods whose work ended "
+                    'within their window over the nominal count; '
+                    + ('the work includes the answer, handed back in the loop thread'
+                       if r['loop'] != 'separate' else
+                       'the work is the model step and the sample (the answer arrives over '
+                       'DDS: see soak_periods_on_time_percent)') + f'; {where}'},
         'soak_cycles_within_1ms_percent': {
             'value': round(within, 3), 'unit': '%',
             'note': f'command log time - speed stamp < 1 ms; {where}; plant overruns '
@@ -326,8 +401,8 @@ def run() -> dict:
         **{f'soak_cpu_percent_{n}': {
             'value': round(v, 1), 'unit': '% core',
             'note': f'mean over the run; per tenth of the run: {series}'
-                    if n == 'sim_plant' else 'mean over the run (series: see '
-                                             'soak_cpu_percent_sim_plant)'}
+                    if n == 'recorder' else 'mean over the run (series: see '
+                                            f'soak_cpu_percent_recorder_{r["loop"]})'}
            for n, v in r['cpu'].items()},
     }
 

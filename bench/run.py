@@ -39,6 +39,13 @@ def merge(figures: dict, group_of: dict) -> dict:
     with open(HERE / '.results.lock', 'w') as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         data = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+        # a group measured again owns exactly the figures it gave now: one it no longer
+        # gives (renamed, dropped) goes, instead of standing beside the new ones as if current
+        redone = set(group_of.values())
+        for k, g in list(data.get('groups', {}).items()):
+            if g in redone and k not in figures:
+                data['groups'].pop(k)
+                data.get('figures', {}).pop(k, None)
         data.setdefault('figures', {}).update(figures)
         data.setdefault('groups', {}).update(group_of)
         data['figures'] = dict(sorted(data['figures'].items()))
