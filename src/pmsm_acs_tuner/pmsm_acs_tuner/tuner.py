@@ -55,11 +55,15 @@ from .margins import ultimate_gain
 from .metrics import StepMetrics
 from .scenarios import ScenarioSet
 
-__all__ = ['DEFAULT_POINTS', 'TARGETS', 'BOUND_FACTORS', 'TuneError', 'TuneResult', 'Tuner',
+__all__ = ['DEFAULT_POINTS', 'TARGETS', 'BOUND_FACTORS', 'PARETO_POINTS', 'TuneError',
+           'TuneResult', 'Tuner',
            'default_encoding', 'up_125', 'search_bounds', 'bounded_encoding',
            'linear_spectral_radius', 'paper_encoding', 'ultimate_gain', 'json_safe',
            'parameter_defaults', 'flatten_parameters', 'specs_from_parameters',
            'tuner_from_parameters']
+
+PARETO_POINTS = 40
+"""Most points of a Pareto front in a tune result (:meth:`Tuner.pareto_front`)."""
 
 BOUND_FACTORS = {'kp': 2.0, 'ki': 2.0, 'kd': 0.15}
 """Search bounds as multiples of the sampled plant's ultimate gains, before rounding up to a
@@ -181,6 +185,9 @@ class TuneResult:
     held_out : dict
         With held-out scenarios: their :meth:`Tuner.scenario_report`, and ``cost_ratio``:
         the tuned (scenario-set) cost over the held-out cost.
+    pareto : dict
+        With a scenario set: :meth:`Tuner.pareto_front` of every candidate the colony
+        evaluated (its archive), with the returned gains' point.
     """
 
     gains: dict
@@ -196,6 +203,7 @@ class TuneResult:
     margins: dict = field(default_factory=dict)
     scenarios: dict = field(default_factory=dict)
     held_out: dict = field(default_factory=dict)
+    pareto: dict = field(default_factory=dict)
 
     def to_dict(self, history: bool = True) -> dict:
         d = {'gains': self.gains, 'cost': self.cost, 'metrics': self.metrics, 'j1': self.j1,
@@ -206,6 +214,8 @@ class TuneResult:
             d['scenarios'] = self.scenarios
         if self.held_out:
             d['held_out'] = self.held_out
+        if self.pareto:
+            d['pareto'] = self.pareto
         if history:
             d['history'] = [[h['iteration'], h['best_cost'], h['iteration_median'],
                              h['evaluations']] for h in self.history]
@@ -333,6 +343,67 @@ class Tuner:
             rows[sc.name] = row
         return json_safe({'set': sset.name, 'combine': sset.combine, 'cost': float(c[0]),
                           'scenarios': rows})
+
+    def pareto_front(self, gains, costs, chosen=None, max_points: int = PARETO_POINTS) -> dict:
+        """The non-dominated candidates among ``gains (B, G)`` (an ACS archive) with their
+        ``costs (B,)``, on two objectives over the tuner's scenario set (both minimized):
+
+        * ``settling_time_max`` [s]: the longest tracking-window settling time (2 % band) of
+          the scenarios (the paper's claim compares settling times);
+        * ``iae_sum`` [rad]: the error integral of every window of every scenario (tracking,
+          and the load step's window where there is one), summed.
+
+        Only candidates that passed (cost below ``cost.worst``: stable, settled, margins met)
+        enter; duplicates count once. Returns ``{'objectives', 'candidates' (distinct
+        passing candidates), 'front': [{gains, cost, settling_time_max, iae_sum}, ...] by
+        increasing settling time (at most ``max_points``, evenly spaced along it), 'chosen':
+        the same for ``chosen (G,)``}``; ``{}`` without a scenario set.
+        """
+        if self.scenarios is None:
+            return {}
+        g = np.atleast_2d(np.asarray(gains, dtype=float))
+        c = np.asarray(costs, dtype=float).reshape(-1)
+        keep = np.isfinite(c) & (c < self.cost_spec.worst)
+        g, c = g[keep], c[keep]
+        if g.shape[0]:
+            g, first = np.unique(g, axis=0, return_index=True)
+            c = c[first]
+        names = self.gain_names
+
+        def objectives(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            _c, per = self.evaluate_scenarios(x)
+            ts = np.max(np.stack([wm['step'].settling_time for _, wm in per]), axis=0)
+            iae = np.sum(np.stack([wm['step'].iae + wm.get('disturbance_iae', 0.0)
+                                   for _, wm in per]), axis=0)
+            return ts, iae
+
+        def point(x, cost_, t, d) -> dict:
+            return {'gains': dict(zip(names, map(float, x), strict=True)),
+                    'cost': float(cost_), 'settling_time_max': float(t), 'iae_sum': float(d)}
+
+        front: list[dict] = []
+        if g.shape[0]:
+            ts, dist = objectives(g)
+            fin = np.isfinite(ts) & np.isfinite(dist)
+            idx = np.nonzero(fin)[0]
+            idx = idx[np.lexsort((dist[idx], ts[idx]))]
+            best = np.inf
+            nd = []
+            for i in idx:                       # by settling time; keep what lowers the IAE
+                if dist[i] < best:
+                    best = dist[i]
+                    nd.append(i)
+            if len(nd) > max_points:
+                nd = [nd[j] for j in np.unique(np.linspace(0, len(nd) - 1, max_points)
+                                               .round().astype(int))]
+            front = [point(g[i], c[i], ts[i], dist[i]) for i in nd]
+        out = {'objectives': ['settling_time_max', 'iae_sum'],
+               'candidates': int(g.shape[0]), 'front': front}
+        if chosen is not None:
+            x = np.asarray(chosen, dtype=float)[None, :]
+            ts, dist = objectives(x)
+            out['chosen'] = point(x[0], self.evaluate_scenarios(x)[0][0], ts[0], dist[0])
+        return json_safe(out)
 
     def _checked(self, gains) -> tuple[np.ndarray, np.ndarray]:
         g = np.atleast_2d(np.asarray(gains, dtype=float))
@@ -517,8 +588,11 @@ class Tuner:
             'held_out': None if self.held_out is None else self.held_out.name})
 
     def tune(self, progress: Callable[[dict], None] | None = None,
-             should_stop: Callable[[], bool] | None = None) -> TuneResult:
-        """Run ACS; ``progress`` gets each iteration's history entry.
+             should_stop: Callable[[], bool] | None = None,
+             pareto: bool = True) -> TuneResult:
+        """Run ACS; ``progress`` gets each iteration's history entry. With ``pareto`` and a
+        scenario set, every candidate evaluated is archived and the result carries
+        :meth:`pareto_front` of the archive.
 
         Raises
         ------
@@ -527,8 +601,15 @@ class Tuner:
         """
         t0 = time.perf_counter()
         before = self.evaluations
-        r = acs_minimize(self.cost_fn, self.encoding, self.acs, progress=progress,
-                         should_stop=should_stop)
+        archive: list[tuple[np.ndarray, np.ndarray]] = []
+
+        def archived(g):
+            c = self.cost_fn(g)
+            archive.append((np.array(g, dtype=float, copy=True), c.copy()))
+            return c
+
+        r = acs_minimize(archived if pareto else self.cost_fn, self.encoding, self.acs,
+                         progress=progress, should_stop=should_stop)
         margins = self.check_stable(r.x, settled=r.cost < self.cost_spec.worst)
         margins['meets_requirement'] = bool(
             (margins['gain_margin_db'] is None
@@ -545,6 +626,9 @@ class Tuner:
             with np.errstate(all='ignore'):
                 ho['cost_ratio'] = json_safe(float(c[0]) / ho['cost']) if ho['cost'] else None
             extra['held_out'] = ho
+        if pareto and archive and self.scenarios is not None:
+            extra['pareto'] = self.pareto_front(np.concatenate([a for a, _ in archive]),
+                                                np.concatenate([c for _, c in archive]), r.x)
         return TuneResult(**extra,
             gains=dict(zip(self.gain_names, map(float, r.x), strict=True)),
             cost=float(c[0]), metrics=json_safe(m.row(0)),

@@ -166,3 +166,54 @@ def test_fuzzy_output_scaling_is_validated(bad):
     from pmsm_controller.speed_controller import check_settings
 
     assert 'kp1_scale' in check_settings({'kp1_scale': bad})
+
+
+def _objectives(tuner, g):
+    _c, per = tuner.evaluate_scenarios(np.atleast_2d(g))
+    ts = max(float(wm['step'].settling_time[0]) for _, wm in per)
+    iae = sum(float(wm['step'].iae[0]) + float(wm.get('disturbance_iae', [0.0])[0])
+              for _, wm in per)
+    return ts, iae
+
+
+def test_pareto_front_of_an_archive():
+    t = Tuner(NUM, DEN, cost_spec=NO_MARGINS, scenarios=paper_scenarios(duration=0.6,
+                                                                        t_step=0.3))
+    costs = t.evaluate(GAINS)[0]
+    assert (costs == NO_MARGINS.worst).any() and (costs < NO_MARGINS.worst).sum() >= 2
+    # duplicates count once; failing candidates never enter
+    archive = np.vstack([GAINS, GAINS[:2]])
+    p = t.pareto_front(archive, np.concatenate([costs, costs[:2]]), chosen=GAINS[0])
+    passing = GAINS[costs < NO_MARGINS.worst]
+    assert p['candidates'] == len(passing)
+    assert p['objectives'] == ['settling_time_max', 'iae_sum']
+    pts = {tuple(g): _objectives(t, g) for g in passing}
+    front = [(q['settling_time_max'], q['iae_sum']) for q in p['front']]
+    assert front == sorted(front)
+    for q in p['front']:
+        g = tuple(q['gains'][k] for k in t.gain_names)
+        ts, iae = pts[g]
+        assert q['settling_time_max'] == pytest.approx(ts) and q['iae_sum'] == pytest.approx(iae)
+        # nothing in the archive dominates a front point ...
+        assert not any(a <= ts and b <= iae and (a, b) != (ts, iae) for a, b in pts.values())
+    # ... and every passing candidate off the front is dominated by a front point
+    for g, (ts, iae) in pts.items():
+        if (ts, iae) not in front:
+            assert any(a <= ts and b <= iae for a, b in front)
+    assert p['chosen']['cost'] == pytest.approx(costs[0])
+
+
+def test_tune_carries_the_front_of_its_archive():
+    from pmsm_acs_tuner.acs import AcsParams
+
+    sset = paper_scenarios(duration=0.6, t_step=0.3)
+    t = Tuner(NUM, DEN, acs=AcsParams(ants=20, iterations=20, seed=3), scenarios=sset)
+    r = t.tune()
+    p = r.to_dict()['pareto']
+    assert p['front'] and p['candidates'] >= len(p['front'])
+    assert all(q['cost'] < t.cost_spec.worst for q in p['front'])
+    assert p['chosen']['cost'] == pytest.approx(r.cost)
+    assert p['chosen']['gains'] == r.gains
+    assert 'pareto' not in t.tune(pareto=False).to_dict()
+    plain = Tuner(NUM, DEN, acs=AcsParams(ants=8, iterations=6, seed=3))
+    assert 'pareto' not in plain.tune().to_dict()
