@@ -204,6 +204,41 @@ def test_report_marks_and_checks_the_claim(tmp_path, fuzzy_wins):
     assert (run / 'figures' / 'time_optimal.png').exists() == fuzzy_wins
     verdict = 'the claim **holds**' if fuzzy_wins else 'the claim **does not hold**'
     assert verdict in text
+    # which wins, and by how much (the fake runs: first-order responses, tau 20 vs 30 ms)
+    assert (': FSTOPID by ' if fuzzy_wins else ': ACS-PID by ') in text
+    assert ('At least as good as the ACS-PID in settling time and IAE: test(s) '
+            + ('1, 2, 3' if fuzzy_wins else 'none')) in text
+
+
+def test_report_shows_the_fronts_and_the_held_out_verdict(tmp_path):
+    run = _fake_run(tmp_path, pid_settles_faster=False)
+
+    def tune(gains, st, iae):
+        front = [{'gains': gains, 'cost': 1.0, 'settling_time_max': st, 'iae_sum': iae},
+                 {'gains': gains, 'cost': 1.2, 'settling_time_max': st * 1.5,
+                  'iae_sum': iae * 0.8}]
+        held = {'step_3v': {'cost': 1.0, 'settling_time': st, 'iae': iae,
+                            'overshoot_percent': 1.0},
+                'load_step': {'cost': 1.0, 'settling_time': None, 'iae': iae,
+                              'overshoot_percent': 0.0}}
+        return {'gains': gains, 'cost': 1.0, 'evaluations': 1000, 'seconds': 0.5,
+                'margins': {'gain_margin_db': 12.0, 'phase_margin_deg': 60.0},
+                'scenarios': {'set': 'paper', 'combine': 'sum', 'cost': 1.0,
+                              'scenarios': {'test1': held['step_3v']}},
+                'held_out': {'set': 'held_out', 'cost': 2.0, 'scenarios': held},
+                'pareto': {'objectives': ['settling_time_max', 'iae_sum'], 'candidates': 50,
+                           'front': front, 'chosen': front[0]}}
+
+    (run / 'tune_pid.json').write_text(json.dumps(tune(GAINS, 0.05, 1.0)))
+    (run / 'tune_fstpid.json').write_text(json.dumps(
+        tune({**GAINS, 'ke': 0.05, 'kde': 0.002}, 0.04, 1.2)))
+    text = report.write_report(run).read_text()
+    assert (run / 'figures' / 'acs_pareto.png').stat().st_size > 1000
+    assert '| ACS-PID | 50 | 2 | 50.0 / 1 |' in text
+    assert 'On the held-out scenarios' in text
+    assert '| step_3v | 40 / 50 ms: FSTOPID by 10 ms (20 %) | 1.2 / 1 rad: ACS-PID by 0.2 rad' \
+        in text
+    assert 'at least as good in both: none of 2 held-out scenarios' in text
 
 
 def test_report_reads_the_recorded_rate_filter_and_gains(tmp_path):

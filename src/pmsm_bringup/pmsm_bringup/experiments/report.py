@@ -355,6 +355,39 @@ def _plot_convergence(figs: Path, tunes: dict) -> str | None:
     return 'acs_convergence.png'
 
 
+def _plot_pareto(figs: Path, both: list) -> str | None:
+    """Settling time against IAE of the non-dominated candidates of each tune's archive
+    (``pareto`` of the tune JSON), the returned gains marked."""
+    fronts = [(n, t['pareto']) for n, t in both if (t.get('pareto') or {}).get('front')]
+    if not fronts:
+        return None
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 3.8))
+    for n, p in fronts:
+        ts = [q['settling_time_max'] * 1e3 for q in p['front']]
+        iae = [q['iae_sum'] for q in p['front']]
+        line, = ax.plot(ts, iae, marker='o', ms=4, lw=1.0, drawstyle='steps-post',
+                        label=f'{n}: front of {p.get("candidates", "?")} passing candidates')
+        ch = p.get('chosen')
+        if ch:
+            ax.plot([ch['settling_time_max'] * 1e3], [ch['iae_sum']], marker='*', ms=12,
+                    color=line.get_color(), ls='none', label=f'{n}: returned gains')
+    ax.set_xlabel('longest settling time of the scenarios [ms]')
+    ax.set_ylabel('IAE summed over the scenarios [rad]')
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    ax.set_title('Non-dominated candidates of the ACS archives (same scenario cost)',
+                 fontsize=9)
+    fig.tight_layout()
+    fig.savefig(figs / 'acs_pareto.png', dpi=110)
+    plt.close(fig)
+    return 'acs_pareto.png'
+
+
 def _plot_timeopt(figs: Path, bounds: dict, exps: dict, spv: float) -> str | None:
     import matplotlib
 
@@ -511,7 +544,7 @@ def write_report(run: Path | str, speed_per_volt: float = DRIVE.speed_per_volt,
             w(' FSTOPID tune: ' + ', '.join(f'{k} = {_fmt(v)}' for k, v in g2.items())
               + f' (cost {_fmt(tf_.get("cost"))}).')
         w('')
-        _scenario_tables(w, tp, tunes['ACS-FSTOPID (Kp, Ki, Kd, Ke, Kde)'])
+        _scenario_tables(w, figs, tp, tunes['ACS-FSTOPID (Kp, Ki, Kd, Ke, Kde)'])
     else:
         w('_No tuning result in this run (tune_pid.json missing)._\n')
 
@@ -622,28 +655,39 @@ def write_report(run: Path | str, speed_per_volt: float = DRIVE.speed_per_volt,
     w('Claim: FSTOPID settles faster and removes the steady-state error faster than the '
       'optimal PID, in all three tests.\n')
     if claim_rows:
-        w('| test | variant | settles faster | removes the error faster | lower IAE |\n'
-          '| --- | --- | --- | --- | --- |')
+        w('Per test and metric: the FSTOPID variant\'s value / the ACS-PID\'s, then which is '
+          'smaller (better) and by how much (the difference, and in % of the larger value).\n')
+        keys = (('settling_time', 'settling time', 1e3, 'ms'),
+                ('error_removal_time', 'error removal', 1e3, 'ms'),
+                ('iae', 'IAE', 1.0, 'rad'))
+        w('| test | variant | ' + ' | '.join(k[1] for k in keys) + ' |\n'
+          '| --- | --- |' + ' --- |' * len(keys))
         verdicts = []
         for n, rows in claim_rows:
             for v in ('fstpid', 'fstpid_acs'):
                 if v not in rows:
                     continue
-                cmp = [_faster(rows[v].get(k), rows['pid'].get(k))
-                       for k in ('settling_time', 'error_removal_time', 'iae')]
+                cmp = [_faster(rows[v].get(k), rows['pid'].get(k)) for k, *_ in keys]
                 verdicts.append((n, v, cmp))
-                w(f'| {n} | {LABELS[v]} | {_fmt(cmp[0])} | {_fmt(cmp[1])} | {_fmt(cmp[2])} |')
+                cells = [_versus(rows[v].get(k), rows['pid'].get(k), sc, u, LABELS[v])
+                         for k, _, sc, u in keys]
+                w(f'| {n} | {LABELS[v]} | ' + ' | '.join(cells) + ' |')
         w('')
         for v in ('fstpid', 'fstpid_acs'):
-            vs = [c for n, vv, c in verdicts if vv == v]
+            vs = [(n, c) for n, vv, c in verdicts if vv == v]
             if not vs:
                 continue
-            holds = all(c[0] and c[1] for c in vs)
-            fails = [n for n, vv, c in verdicts if vv == v and not (c[0] and c[1])]
+            holds = all(c[0] and c[1] for _, c in vs)
+            fails = [n for n, c in vs if not (c[0] and c[1])]
             w(f'- {LABELS[v]}: the claim **{"holds" if holds else "does not hold"}** in this '
               f'run' + ('' if holds else f' (fails in test(s) {", ".join(map(str, fails))})')
               + '.')
+            # at least as good: ties count for FSTOPID
+            good = [n for n, c in vs if c[0] is not False and c[2] is not False]
+            w(f'  At least as good as the ACS-PID in settling time and IAE: test(s) '
+              f'{", ".join(map(str, good)) or "none"} of {", ".join(str(n) for n, _ in vs)}.')
         w('')
+        _held_out_claim(w, tunes)
     else:
         w('_Needs the PID and FSTOPID runs of at least one test._\n')
     gap = _load(run / 'sim_gap.json')
@@ -659,7 +703,7 @@ def write_report(run: Path | str, speed_per_volt: float = DRIVE.speed_per_volt,
     return path
 
 
-def _scenario_tables(w, tp: dict, tf: dict | None) -> None:
+def _scenario_tables(w, figs: Path, tp: dict, tf: dict | None) -> None:
     """Both tunes on the same scenario cost: each scenario's cost, settling and overshoot in
     the tuned set and in the held-out set (never seen by the search), and the margins."""
     both = [(LABELS['pid'], tp), (LABELS['fstpid_acs'], tf)]
@@ -693,8 +737,30 @@ def _scenario_tables(w, tp: dict, tf: dict | None) -> None:
         m = t.get('margins') or {}
         w(f'| {n} | {_fmt(m.get("gain_margin_db"))} dB | {_fmt(m.get("phase_margin_deg"))} deg '
           f'| {_fmt(m.get("modulus_margin"))} | {_fmt(m.get("max_pole_magnitude"))} |')
-    w('\nA held-out cost well above the tuned one is overfitting. The ACS keeps no archive of '
-      'non-dominated candidates, so there is no Pareto front here.\n')
+    w('\nA held-out cost well above the tuned one is overfitting.\n')
+    png = _plot_pareto(figs, both)
+    if png:
+        w('Every candidate a colony evaluated is archived; among those that passed (stable, '
+          'settled, margins met) the non-dominated ones in longest settling time and summed '
+          'IAE over the scenarios form the front below. The returned gains minimize the '
+          'scenario cost, which also weighs rise time, overshoot and the load steps\' '
+          'recovery, so they need not lie on this two-objective front.\n')
+        w(f'![Pareto fronts](figures/{png})\n')
+        w('| tune | passing candidates | front points | returned: settling [ms] / IAE [rad] | '
+          'front: fastest settling [ms] / its IAE | front: lowest IAE / its settling [ms] |\n'
+          '| --- | --- | --- | --- | --- | --- |')
+        for n, t in both:
+            p = t.get('pareto') or {}
+            fr = p.get('front') or []
+            if not fr:
+                continue
+            ch = p.get('chosen') or {}
+            lo = min(fr, key=lambda q: q['iae_sum'])
+            w(f'| {n} | {p.get("candidates")} | {len(fr)} | '
+              f'{_ms(ch.get("settling_time_max"))} / {_fmt(ch.get("iae_sum"))} | '
+              f'{_ms(fr[0]["settling_time_max"])} / {_fmt(fr[0]["iae_sum"])} | '
+              f'{_fmt(lo["iae_sum"])} / {_ms(lo["settling_time_max"])} |')
+        w('')
 
 
 def run_summary(run: Path, spv: float, timeopt: bool = True) -> dict:
@@ -826,6 +892,49 @@ def _bags_section(w, bags: list) -> None:
     for d, m, n in bags:
         w(f'| {_link(d, d.as_posix())} | {_link(m)} | {"?" if n is None else n} |')
     w('')
+
+
+def _versus(a, b, scale: float, unit: str, label: str, other: str = 'ACS-PID') -> str:
+    """``a / b unit: winner by d (x %)`` (None = not settled)."""
+    fa = 'not settled' if a is None else f'{a * scale:.4g}'
+    fb = 'not settled' if b is None else f'{b * scale:.4g}'
+    head = f'{fa} / {fb} {unit}'
+    if a is None or b is None:
+        if a is None and b is None:
+            return head + ': neither'
+        return head + f': {other if a is None else label.split(" (")[0]}'
+    if a == b:
+        return head + ': tie'
+    win = label.split(' (')[0] if a < b else other
+    d = abs(a - b)
+    return head + f': {win} by {d * scale:.3g} {unit} ({100.0 * d / max(a, b):.0f} %)'
+
+
+def _held_out_claim(w, tunes: dict) -> None:
+    """Settling time and IAE of both tunes on each held-out scenario (simulated on the
+    identified model after the tune; the search never saw them)."""
+    tp = tunes.get('ACS-PID (Kp, Ki, Kd)') or {}
+    tf = tunes.get('ACS-FSTOPID (Kp, Ki, Kd, Ke, Kde)') or {}
+    hp = (tp.get('held_out') or {}).get('scenarios') or {}
+    hf = (tf.get('held_out') or {}).get('scenarios') or {}
+    names = [n for n in hp if n in hf]
+    if not names:
+        return
+    label = LABELS['fstpid_acs']
+    w('On the held-out scenarios (simulated on the identified model with each tune\'s gains '
+      'after the tune; FSTOPID value / ACS-PID value):\n')
+    w('| scenario | settling time | IAE |\n| --- | --- | --- |')
+    good = []
+    for n in names:
+        a, b = hf[n], hp[n]
+        cells = [_versus(a.get(k), b.get(k), sc, u, label)
+                 for k, sc, u in (('settling_time', 1e3, 'ms'), ('iae', 1.0, 'rad'))]
+        if _faster(a.get('settling_time'), b.get('settling_time')) is not False and \
+                _faster(a.get('iae'), b.get('iae')) is not False:
+            good.append(n)
+        w(f'| {n} | ' + ' | '.join(cells) + ' |')
+    w(f'\n{label} at least as good in both: {", ".join(good) or "none"} of '
+      f'{len(names)} held-out scenarios.\n')
 
 
 def _faster(a, b):
