@@ -278,9 +278,50 @@ def tune_time(tuner: Tuner) -> dict:
     }
 
 
+def scenario_tune() -> dict:
+    """The tune on the paper's Tests 1-3 as scenarios (the ``~/tune`` default): its time, the
+    ACS against differential evolution on that cost, and the held-out cost ratios."""
+    from pmsm_acs_tuner.scenarios import held_out_scenarios, paper_scenarios
+
+    out = {}
+    res = {}
+    for target, reps in (('pid', 5), ('fstpid', 3)):
+        t = Tuner(NUM, DEN, target=target, scenarios=paper_scenarios(),
+                  held_out=held_out_scenarios())
+        t.tune()
+        times = []
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            r = t.tune()
+            times.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        t.tune(pareto=False)
+        bare = time.perf_counter() - t0
+        res[target] = (t, r)
+        sfx = '' if target == 'pid' else '_fstpid'
+        out[f'acs_tune_s_paper_scenarios{sfx}'] = fig(
+            float(np.median(times)), 's',
+            f'target {target}, the default colony (20 ants x 50 iterations, {r.evaluations} '
+            f'evaluations) on the paper set (Tests 1-3, 1 s each at 1 kHz) with the margin '
+            f'requirement, the held-out set scored and the Pareto front of the archive, ONE '
+            f'thread, median of {reps}' + ('; goal <= 2 s' if target == 'pid' else '')
+            + f'; without the archive {bare:.2f} s; {load_note()}')
+        ho = r.held_out
+        out[f'acs_held_out_cost_ratio_{target}'] = fig(
+            ho.get('cost_ratio') if ho.get('cost_ratio') is not None else math.nan, 'ratio',
+            f'target {target}: cost on the tuned paper set ({r.cost:.4g}) over the cost on the '
+            f'held-out set ({ho.get("cost", math.nan):.4g}, never seen by the search: '
+            + ', '.join(ho.get('scenarios', {})) + '); below 1: the held-out scenarios cost '
+            'more')
+    out.update(quality(res['pid'][0], '_scenarios',
+                       ' (paper scenarios Tests 1-3, 6 dB / 45 deg margins required)'))
+    return out
+
+
 def run() -> dict:
     tuner = Tuner(NUM, DEN)
     out = {}
+    out.update(scenario_tune())
     out.update(speed(tuner))
     out.update(tune_time(tuner))
     out.update(quality(tuner, what=' (default cost: 6 dB / 45 deg margins required)'))
