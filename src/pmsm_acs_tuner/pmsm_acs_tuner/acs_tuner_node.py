@@ -152,7 +152,8 @@ _HELP = {
     'cost.min_gain_margin_db': 'required gain margin at the loop rate and delay [dB] (0: none)',
     'cost.min_phase_margin_deg': 'required phase margin [deg] (0: none)',
     'scenarios.set': "scenarios a candidate is scored on: paper (Tests 1-3) | paper_full | a "
-                     "YAML file | none (the single step of loop.*)",
+                     "YAML file | none (the single step of loop.*); NAME+uncertainty adds "
+                     "each scenario on the plant with 20 % less and more gain",
     'scenarios.combine': 'sum (weighted mean) | worst (largest weighted cost)',
     'scenarios.held_out': 'scored after the tune: default | none | a YAML file',
     'acs.ants': 'colony size',

@@ -387,12 +387,24 @@ def load_scenarios(path, speed_per_volt: float = DRIVE.speed_per_volt) -> Scenar
         raise ValueError(f'{path}: {exc}') from None
 
 
+UNCERTAINTY = '+uncertainty'
+"""Suffix of a scenario set name: the set, plus each scenario on the plant with its gain
+20 % off either way (``paper+uncertainty``)."""
+
+
 def resolve_scenarios(spec: str, speed_per_volt: float = DRIVE.speed_per_volt,
                       combine: str | None = None) -> ScenarioSet | None:
     """A set by name (``'paper'``, ``'paper_full'``), a YAML path, or ``''`` / ``'none'``
-    (None: the single-step loop of the tuner's ``loop.*``). ``combine`` overrides the set's."""
+    (None: the single-step loop of the tuner's ``loop.*``). ``combine`` overrides the set's.
+    ``+uncertainty`` after any of them adds each scenario on the plant with 20 % less and 20 %
+    more gain (:func:`uncertainty_scenarios`)."""
     if spec in ('', 'none'):
         return None
+    if spec.endswith(UNCERTAINTY):
+        base = resolve_scenarios(spec[:-len(UNCERTAINTY)], speed_per_volt, combine)
+        if base is None:
+            raise ValueError(f'scenarios: {spec!r}: no set to add the uncertainty to')
+        return uncertainty_scenarios(base)
     if spec == 'paper':
         s = paper_scenarios(speed_per_volt)
     elif spec == 'paper_full':

@@ -197,7 +197,7 @@ def test_pareto_front_of_an_archive():
         # nothing in the archive dominates a front point ...
         assert not any(a <= ts and b <= iae and (a, b) != (ts, iae) for a, b in pts.values())
     # ... and every passing candidate off the front is dominated by a front point
-    for g, (ts, iae) in pts.items():
+    for ts, iae in pts.values():
         if (ts, iae) not in front:
             assert any(a <= ts and b <= iae for a, b in front)
     assert p['chosen']['cost'] == pytest.approx(costs[0])
@@ -217,3 +217,16 @@ def test_tune_carries_the_front_of_its_archive():
     assert 'pareto' not in t.tune(pareto=False).to_dict()
     plain = Tuner(NUM, DEN, acs=AcsParams(ants=8, iterations=6, seed=3))
     assert 'pareto' not in plain.tune().to_dict()
+
+
+def test_uncertainty_suffix_adds_the_perturbed_plants():
+    base = resolve_scenarios('paper')
+    s = resolve_scenarios('paper+uncertainty', combine='worst')
+    assert len(s) == 3 * len(base) and s.combine == 'worst'
+    ks = sorted({sc.k for sc in s.scenarios})
+    assert ks == pytest.approx([0.8, 1.0, 1.2])
+    t = Tuner(NUM, DEN, cost_spec=NO_MARGINS, scenarios=s)
+    c, per = t.evaluate_scenarios(GAINS[:1])
+    assert len(per) == 9 and np.isfinite(c).all()
+    with pytest.raises(ValueError, match='no set'):
+        resolve_scenarios('none+uncertainty')

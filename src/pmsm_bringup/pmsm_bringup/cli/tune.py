@@ -85,7 +85,8 @@ def add_tune_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--scenarios', metavar='FILE|paper',
                    help='score candidates on a scenario set: paper (Tests 1-3, the default), '
                         'paper_full (their 3 s timing), a YAML file, or none (one step, '
-                        'loop.*)')
+                        'loop.*); NAME+uncertainty adds each scenario on the plant with 20 %% '
+                        'less and more gain')
     p.add_argument('--combine', choices=['sum', 'worst'],
                    help='combine scenario costs by weighted sum (default) or worst case')
     p.add_argument('--held-out', metavar='FILE|default|none',
