@@ -44,17 +44,17 @@ MCL_FUTURE = 2
 DOC = 'doc/realtime.md'
 
 
-def rt_params() -> list[Param]:
-    """The loop thread's real-time parameters (read-only: applied once, at start)."""
+def rt_params(thread: str = 'loop thread') -> list[Param]:
+    """The real-time parameters of a node's ``thread`` (read-only: applied once, at start)."""
     return [
-        Param('rt.policy', 'other', 'loop thread scheduling: other (SCHED_OTHER) | fifo '
+        Param('rt.policy', 'other', f'{thread} scheduling: other (SCHED_OTHER) | fifo '
               '(SCHED_FIFO) | rr (SCHED_RR); refused without CAP_SYS_NICE or an rtprio limit',
               read_only=True, choices=POLICIES),
-        Param('rt.priority', 0, 'loop thread priority for fifo/rr (1..99; 0 with other)', 0, 99,
+        Param('rt.priority', 0, f'{thread} priority for fifo/rr (1..99; 0 with other)', 0, 99,
               read_only=True),
         Param('rt.lock_memory', False, 'mlockall(MCL_CURRENT | MCL_FUTURE) at start (needs a '
               'memlock limit above the process size)', read_only=True),
-        Param('rt.cpu_affinity', [-1], 'CPUs the loop thread may run on; [-1] = any',
+        Param('rt.cpu_affinity', [-1], f'CPUs the {thread} may run on; [-1] = any',
               read_only=True),
     ]
 

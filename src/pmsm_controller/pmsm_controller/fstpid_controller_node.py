@@ -39,6 +39,7 @@ import time
 import numpy as np
 from pmsm_common.exclusive import plants_param
 from pmsm_common.params import Param, ParamSet
+from pmsm_common.realtime import RtRequest, describe, rt_check, rt_params
 from pmsm_common.ros_runtime import (
     LOOP_QOS,
     PUB_QOS,
@@ -47,6 +48,7 @@ from pmsm_common.ros_runtime import (
     executor_param,
     run_node,
 )
+from pmsm_common.watchdog import Watchdog
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
@@ -62,12 +64,18 @@ LATENCY_WINDOW = 1000   # samples over which latency_us_p50 / _p99 are taken
 LATENCY_REFRESH = 100   # samples between two computations of latency_us_p50 / _p99
 WATCHDOG_PERIOD = 0.005   # s, how often the stale watchdog looks
 
+
+def _check(values) -> str | None:
+    return check_settings(values) or rt_check(values)
+
+
 PARAMS = ParamSet([
     *SETTINGS,
     Param('state_decimation', 10, 'publish ~/state every N speed samples', lo=1, hi=100000),
     executor_param(),
     plants_param(),
-], check=check_settings)
+    *rt_params('stale watchdog thread'),
+], check=_check)
 """The node's parameters (config/fstpid_controller.yaml holds their defaults)."""
 LOGGED = tuple(p.name for p in SETTINGS)
 """Every change of these (the law's settings: gains, mode, limits, filters) is logged."""
@@ -116,9 +124,20 @@ class FstpidController(Node):
         self._track_sub = None
         self._sync_tracking()
         self.create_service(Trigger, '~/reset', self._on_reset)
-        # checked every 5 ms: 0 V at most 5 ms (plus scheduling) after stale_timeout
-        self.create_timer(WATCHDOG_PERIOD, self._watchdog)
         self.watch = PublisherWatch(self, 'speed', self._values['plants'], self._on_plants)
+        # checked every 5 ms: 0 V at most 5 ms (plus scheduling) after stale_timeout. On the
+        # wall clock on a thread of its own (pmsm_common.watchdog: not behind the executor's
+        # queue) with the rt.* settings; under simulated time on a timer of that clock, in
+        # the executor with the samples, so a lockstep run stays deterministic.
+        self._rt = RtRequest.from_values(self._values)
+        self._watchdog_thread = None
+        if self._sim_time:
+            self.create_timer(WATCHDOG_PERIOD, self._watchdog)
+        else:
+            self._watchdog_thread = Watchdog(
+                WATCHDOG_PERIOD, self._watchdog, 'stale_watchdog',
+                rt=None if self._rt.default else self._rt, on_error=self._watchdog_failed,
+                on_ready=self._watchdog_ready).start()
         v = self._values
         self.get_logger().info(
             f'fstpid_controller ready: mode={v["mode"]} kp={v["kp"]} ki={v["ki"]} '
@@ -205,7 +224,26 @@ class FstpidController(Node):
             return self.get_clock().now().nanoseconds * 1e-9
         return time.monotonic()
 
+    def _watchdog_ready(self, report) -> None:
+        log = self.get_logger()
+        for line in report.refusals:
+            log.warn(line)
+        log.info(describe(self._rt, report).replace('real-time settings',
+                                                    'stale watchdog thread'))
+
+    def _watchdog_failed(self, exc: BaseException) -> None:
+        if self.context.ok():
+            self.get_logger().error(f'stale watchdog: {exc!r}', throttle_duration_sec=1.0)
+
+    def destroy_node(self) -> None:
+        wd = getattr(self, '_watchdog_thread', None)
+        if wd is not None:
+            wd.stop()           # no watchdog check runs on a destroyed node
+        super().destroy_node()
+
     def _watchdog(self) -> None:
+        if not self.context.ok():
+            return
         with self._lock:
             if not self.ctl.overdue(self._now()):
                 return

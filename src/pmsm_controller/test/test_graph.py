@@ -18,7 +18,10 @@ FROM_PROFILE = ('rate_hz', 'u_min', 'u_max', 'i_min', 'i_max')
 
 
 def test_config_file_matches_the_declared_parameters():
-    doc = yaml.safe_load(CONFIG.read_text())['/**/fstpid_controller']['ros__parameters']
+    tree = yaml.safe_load(CONFIG.read_text())['/**/fstpid_controller']['ros__parameters']
+    doc = {}
+    for k, v in tree.items():          # nested groups (rt:) as their dotted names
+        doc.update({f'{k}.{kk}': vv for kk, vv in v.items()} if isinstance(v, dict) else {k: v})
     defaults = PARAMS.defaults()
     assert list(doc) == [k for k in defaults if k not in FROM_PROFILE]
     for k, v in doc.items():
