@@ -21,3 +21,10 @@
     # the only nodes that may publish voltage_command (doc/safety.md): the controller and the
     # identification's experiment; any other publisher -> 0 V until it is gone ([''] = no check)
     commanders: [fstpid_controller, identification_loop]
+    # the loop thread's real-time settings, applied at start; refused ones are logged and
+    # reported on ~/status (doc/realtime.md)
+    rt:
+      policy: other           # other | fifo | rr
+      priority: 0             # 1..99 with fifo / rr
+      lock_memory: false      # mlockall (needs a memlock limit)
+      cpu_affinity: [-1]      # CPUs of the loop thread; [-1] = any

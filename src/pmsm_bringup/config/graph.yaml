@@ -48,6 +48,11 @@ graph:
       package: pmsm_bringup
       executable: pmsm_loop
       nodes: [sim_plant, fstpid_controller]
+      # on the drive (pmsm launch --hardware --compose loop): the bridge's loop thread calls
+      # the controller's law right after each read
+      hardware:
+        arguments: [--plant, daq_bridge]
+        nodes: [daq_bridge, fstpid_controller]
   # started only on request (`pmsm launch --record DIR`, one per experiment in `pmsm experiment`)
   recorder:
     name: recorder

@@ -70,6 +70,7 @@ def _nodes(context, hardware: bool):
     # one (the recorder's) does, and is left to `pmsm launch`, which drops it without
     # (a composed process, graph.compose: loop, keeps its nodes' own names: no name remap)
     nodes = [Node(package=n.package, executable=n.executable,
+                  arguments=list(n.arguments) or None,
                   name=None if n.nodes else n.name,
                   namespace=cfg.namespace,
                   parameters=first + [str(f) for f in n.params_files],

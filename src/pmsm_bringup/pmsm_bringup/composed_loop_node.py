@@ -1,5 +1,10 @@
 """Executable ``pmsm_loop``: the plant and the controller composed in one process.
 
+``pmsm_loop`` composes ``sim_plant``; ``pmsm_loop --plant daq_bridge`` composes the DAQ bridge
+of the real drive (its own loop thread, on its absolute deadlines, calls the controller's law
+right after each read and writes the command at the next period; ``graph.composed.loop.
+hardware``, ``pmsm launch --hardware --compose loop``).
+
 The two nodes are the usual ones, with their usual names, parameters (``config/sim_plant.yaml``,
 ``config/fstpid_controller.yaml``), services and topics: :class:`~pmsm_daq_bridge.
 sim_plant_node.SimPlantNode` (``/pmsm/sim_plant``) and :class:`~pmsm_controller.
@@ -37,7 +42,10 @@ from pmsm_common.ros_runtime import run_node, spin
 from pmsm_controller.fstpid_controller_node import FstpidController
 from pmsm_daq_bridge.sim_plant_node import SimPlantNode
 
-__all__ = ['ComposedLoop', 'main']
+__all__ = ['PLANTS', 'ComposedLoop', 'main']
+
+PLANTS = ('sim_plant', 'daq_bridge')
+"""The plant-side nodes a composed loop can hold (``--plant``)."""
 
 
 class ComposedLoop:
@@ -46,19 +54,32 @@ class ComposedLoop:
     Parameters
     ----------
     plant_name, controller_name : str
-        Node names (defaults: the graph's).
+        Node names (defaults: the graph's; the plant's defaults to ``plant``).
+    plant : {'sim_plant', 'daq_bridge'}
+        The plant side: the simulated drive, or the bridge to the real one.
     **kwargs
         Forwarded to both nodes (``context``, ``namespace``, ``parameter_overrides``...);
         ``plant_overrides`` / ``controller_overrides``: per-node ``parameter_overrides``.
     """
 
-    def __init__(self, plant_name: str = 'sim_plant',
+    def __init__(self, plant_name: str | None = None,
                  controller_name: str = 'fstpid_controller', plant_overrides=None,
-                 controller_overrides=None, **kwargs) -> None:
+                 controller_overrides=None, plant: str = 'sim_plant', **kwargs) -> None:
+        if plant not in PLANTS:
+            raise ValueError(f'--plant {plant!r}: one of {", ".join(PLANTS)}')
         self.controller: FstpidController | None = None
-        self.plant = SimPlantNode(plant_name, external_loop=True,
-                                  command_owner=self._controller_active,
-                                  parameter_overrides=plant_overrides or [], **kwargs)
+        self.kind = plant
+        if plant == 'daq_bridge':
+            from pmsm_daq_bridge.daq_bridge_node import DaqBridgeNode
+
+            # its own loop thread (started by start()) calls the law after each read
+            self.plant = DaqBridgeNode(plant_name or plant, start=False, answer=self._answer,
+                                       command_owner=self._controller_active,
+                                       parameter_overrides=plant_overrides or [], **kwargs)
+        else:
+            self.plant = SimPlantNode(plant_name or plant, external_loop=True,
+                                      command_owner=self._controller_active,
+                                      parameter_overrides=plant_overrides or [], **kwargs)
         try:
             self.controller = FstpidController(controller_name, composed=True,
                                                command_sink=self.plant.take_command,
@@ -77,8 +98,16 @@ class ComposedLoop:
         c = self.controller
         return c is not None and c.ctl is not None and c.ctl.active
 
+    def _answer(self, stamp: float, speed: float) -> float | None:
+        c = self.controller
+        return None if c is None else c.answer(stamp, speed)
+
     def start(self) -> None:
         """Start the loop thread."""
+        if self.kind == 'daq_bridge':
+            self.plant.start_loop()
+            self.thread = self.plant._thread
+            return
         self.thread = threading.Thread(target=self.plant.run_loop,
                                        args=(self.controller.answer,),
                                        name='pmsm_loop', daemon=True)
@@ -95,13 +124,42 @@ class ComposedLoop:
         self.plant.destroy_node()
 
 
+def _plant_arg(argv: list[str]) -> tuple[str, list[str]]:
+    """(``--plant`` value, default sim_plant; the arguments without it) of the arguments
+    before ``--ros-args``."""
+    plant, out, i = 'sim_plant', [], 0
+    end = argv.index('--ros-args') if '--ros-args' in argv else len(argv)
+    while i < len(argv):
+        a = argv[i]
+        if i < end and a == '--plant' and i + 1 < end:
+            plant = argv[i + 1]
+            i += 2
+            continue
+        if i < end and a.startswith('--plant='):
+            plant = a.split('=', 1)[1]
+            i += 1
+            continue
+        out.append(a)
+        i += 1
+    return plant, out
+
+
 def main(args: list[str] | None = None) -> int:
-    """``pmsm_loop --ros-args -r __ns:=/pmsm --params-file ...`` (no ``__node:=``: it would
-    rename both nodes)."""
+    """``pmsm_loop [--plant sim_plant|daq_bridge] --ros-args -r __ns:=/pmsm --params-file ...``
+    (no ``__node:=``: it would rename both nodes)."""
+    plant, args = _plant_arg(list(sys.argv if args is None else args))
+    if plant not in PLANTS:
+        print(f'pmsm_loop: --plant {plant!r}: one of {", ".join(PLANTS)}', file=sys.stderr)
+        return 2
     holder: dict = {}
+    startup_errors: tuple = ()
+    if plant == 'daq_bridge':
+        from pmsm_daq_bridge.backends import BackendUnavailable
+
+        startup_errors = (BackendUnavailable,)
 
     def factory():
-        loop = ComposedLoop()
+        loop = ComposedLoop(plant=plant)
         holder['loop'] = loop
         return loop.plant
 
@@ -117,7 +175,7 @@ def main(args: list[str] | None = None) -> int:
         loop.controller.destroy_node()
         return 0
 
-    return run_node(factory, 'pmsm_loop', args, serve=serve, finish=finish)
+    return run_node(factory, 'pmsm_loop', args, startup_errors, serve=serve, finish=finish)
 
 
 if __name__ == '__main__':

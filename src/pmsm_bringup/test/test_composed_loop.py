@@ -3,6 +3,8 @@ on a private context: lockstep equivalence with the separate nodes, and the grap
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 from pmsm_bringup.composed_loop_node import ComposedLoop
@@ -112,8 +114,73 @@ def test_graph_config_composes_plant_and_controller(tmp_path):
     # the other nodes are untouched
     assert [n for n in names if n != one.name] == [n.name for n in plain if n.name not in
                                                    ('sim_plant', 'fstpid_controller')]
-    with pytest.raises(Exception, match='do not run on hardware'):
-        graph_nodes(cfg, tmp_path / 'c', hardware=True, compose='loop')
+    # on the drive: the bridge and the controller, pmsm_loop --plant daq_bridge
+    hw = graph_nodes(cfg, tmp_path / 'c', hardware=True, compose='loop')
+    one = next(n for n in hw if n.nodes)
+    assert one.executable == 'pmsm_loop' and one.arguments == ('--plant', 'daq_bridge')
+    assert one.members == (('daq_bridge', 'plant'), ('fstpid_controller', 'controller'))
+    assert not {'daq_bridge', 'fstpid_controller', 'sim_plant'} & {n.name for n in hw}
+
+
+def test_plant_argument():
+    from pmsm_bringup.composed_loop_node import _plant_arg, main
+
+    assert _plant_arg(['pmsm_loop', '--ros-args', '-r', '__ns:=/x']) == (
+        'sim_plant', ['pmsm_loop', '--ros-args', '-r', '__ns:=/x'])
+    assert _plant_arg(['pmsm_loop', '--plant', 'daq_bridge', '--ros-args', '-p', 'a:=1']) == (
+        'daq_bridge', ['pmsm_loop', '--ros-args', '-p', 'a:=1'])
+    assert _plant_arg(['pmsm_loop', '--plant=daq_bridge'])[0] == 'daq_bridge'
+    # after --ros-args it is not ours
+    assert _plant_arg(['pmsm_loop', '--ros-args', '--plant', 'x'])[0] == 'sim_plant'
+    assert main(['pmsm_loop', '--plant', 'nope']) == 2
+
+
+def test_composed_daq_bridge_answers_in_its_loop(ros):
+    """The bridge (fake device) and the controller in one process: the controller's command
+    for each sample reaches the device at the next period, without a DDS round trip; a
+    foreign voltage_command is not applied while the controller commands; mode off hands
+    the device back to the topic and its watchdog."""
+    probe = ros.node('probe_hw')
+    ref = probe.create_publisher(Float64, '/h/speed_reference', LOOP_QOS)
+    cmd = probe.create_publisher(Float64, '/h/voltage_command', LOOP_QOS)
+    loop = ComposedLoop(plant='daq_bridge', context=ros.context, namespace='/h',
+                        plant_overrides=_over({'backend': 'fake', 'rate_hz': 200.0,
+                                               'command_timeout': 0.2}),
+                        controller_overrides=_over({'mode': 'pid', 'rate_hz': 200.0,
+                                                    'kp': 0.02, 'ki': 0.5, 'kd': 0.0}))
+    for n in loop.nodes:
+        ros.add(n)
+    bridge, ctl = loop.plant, loop.controller
+    fake = bridge.backend
+    loop.start()
+    try:
+        def reference_in() -> bool:
+            if ctl.ctl.reference == REF:
+                return True
+            ref.publish(Float64(data=REF))
+            return False
+
+        assert ros.spin_until(reference_in, 20.0)
+        assert ros.spin_until(lambda: ctl.ctl.samples >= 100, 20.0)
+        # every write after the first period is the controller's last answer: the law ran in
+        # the bridge's loop (the probe publishes nothing yet)
+        assert bridge.guard.counters.accepted + bridge.guard.counters.clamped >= 99
+        assert max(fake.writes) > 0.0
+        # a foreign command is not applied while the controller commands
+        for _ in range(20):
+            cmd.publish(Float64(data=4.321))
+            ros.spin_for(0.01)
+        assert 4.321 not in fake.writes
+        # mode off: the topic commands the device; silence -> the watchdog's 0 V
+        assert ctl.set_parameters([Parameter('mode', value='off')])[0].successful
+        assert ros.spin_until(lambda: (cmd.publish(Float64(data=1.25)) or 1.25 in fake.writes),
+                              10.0)
+        assert ros.spin_until(lambda: bridge.guard.stale and fake.writes[-1] == 0.0, 10.0)
+        s = bridge.deadlines.stats(time.monotonic_ns())
+        assert s.periods > 0 and s.on_time > 0
+    finally:
+        bridge.stop()           # the loop thread ends, 0 V written (the fixture ends the nodes)
+    assert fake.writes[-1] == 0.0
 
 
 def test_rt_settings_are_validated_at_start(ros):

@@ -43,6 +43,14 @@ the write of the first command received after it), the AI samples averaged per p
 (min/p50/max) and the averaging's own delay ``ai_average_delay_s``. When misses begin, one
 warning line says so (again only after 10 s without a miss; ``miss_episodes`` counts them).
 A loop more than a period late skips to the next deadline of the schedule (no burst).
+
+The loop thread takes the ``rt.*`` settings (pmsm_common.realtime: SCHED_FIFO priority,
+locked memory, CPUs; a refusal is logged and ``~/status`` says what the thread got). Composed
+with the controller in one process (``pmsm_loop --plant daq_bridge``,
+pmsm_bringup.composed_loop_node), the loop hands each sample to the controller's law right
+after the read (``answer``) and writes its command at the next period, as it writes the
+latest ``voltage_command`` otherwise; while the controller commands (``command_owner``), the
+topic's messages are not applied.
 """
 
 from __future__ import annotations
@@ -55,6 +63,7 @@ from pmsm_common.deadline import DeadlineAccount
 from pmsm_common.drive import DRIVE
 from pmsm_common.exclusive import commanders_param
 from pmsm_common.params import Param, ParamSet
+from pmsm_common.realtime import RtRequest, apply_realtime, describe, rt_check, rt_params
 from pmsm_common.ros_runtime import (
     LOOP_QOS,
     PUB_QOS,
@@ -108,7 +117,7 @@ def _check(v) -> str | None:
         return (f"ai_oversample {n} at {v['rate_hz']:g} Hz needs an AI clock of {clock:g} "
                 f"S/s, beyond ai_max_rate_hz {v['ai_max_rate_hz']:g} S/s: at most "
                 f"{int(v['ai_max_rate_hz'] // v['rate_hz'])} samples per period")
-    return None
+    return rt_check(v)
 
 
 PARAMS = ParamSet([
@@ -162,6 +171,7 @@ PARAMS = ParamSet([
     Param('fake.ripple_hz', 0.0, 'fake backend: its frequency [Hz]', 0.0, 1e5, read_only=True),
     Param('fake.seed', 0, 'fake backend: noise seed', 0, 2**31 - 1, read_only=True),
     commanders_param(),
+    *rt_params(),
 ], check=_check)
 """The node's parameters (ranges and scaling: the drive profile, ``pmsm_common.drive``)."""
 
@@ -177,6 +187,13 @@ class DaqBridgeNode(Node):
         (tests).
     start : bool
         Start the sampling loop thread (tests may drive :meth:`tick` themselves).
+    answer : callable, optional
+        ``answer(stamp [s], speed [rad/s]) -> u or None``: the composed controller, called in
+        the loop right after each sample is published; its command is written at the next
+        period (None: wait for ``voltage_command`` as usual).
+    command_owner : callable, optional
+        ``command_owner() -> bool``: while True the commands come through
+        :meth:`take_command` only, and ``voltage_command`` messages are not applied.
     **kwargs
         Forwarded to :class:`rclpy.node.Node`.
 
@@ -187,12 +204,16 @@ class DaqBridgeNode(Node):
     """
 
     def __init__(self, node_name: str = 'daq_bridge', backend=None, start: bool = True,
-                 **kwargs) -> None:
+                 answer=None, command_owner=None, **kwargs) -> None:
         super().__init__(node_name, **kwargs)
         self._ready = False
+        self._answer = answer
+        self._command_owner = command_owner
+        self.rt_report = None
         self._lock = threading.RLock()
         self.params = declare_parameters(self, PARAMS, self._apply)
         p = self.params
+        self.rt_request = RtRequest.from_values(p)
         self.rate_hz = p['rate_hz']
         self.period_ns = int(round(1e9 / self.rate_hz))
         self.speed_per_volt = p['speed_per_volt']
@@ -277,9 +298,13 @@ class DaqBridgeNode(Node):
                 '(allow_beyond_device_limit); expect late and skipped periods')
         self.create_timer(p['status_period'], lambda: self._status())
         if start:
-            self._thread = threading.Thread(target=self._loop, name='daq_bridge_loop',
-                                            daemon=True)
-            self._thread.start()
+            self.start_loop()
+
+    def start_loop(self) -> None:
+        """Start the sampling loop thread."""
+        self._thread = threading.Thread(target=self._loop, name='daq_bridge_loop',
+                                        daemon=True)
+        self._thread.start()
 
     # ----------------------------------------------------------------- parameters
     def _apply(self, values: dict, changed: list[str]) -> None:
@@ -312,7 +337,10 @@ class DaqBridgeNode(Node):
                         **self.io.summary(),
                         'ai_oversample': self.ai_oversample,
                         'ai_clock_hz': ai_clock_rate(self.ai_oversample, self.rate_hz),
-                        'ai_average_delay_s': self.ai_average_delay}
+                        'ai_average_delay_s': self.ai_average_delay,
+                        'loop': 'composed' if self._answer is not None else 'thread'}
+            if self.rt_report is not None:
+                counters.update(self.rt_report.as_dict())
             if self.deadlines.running:
                 counters['schedule_origin_unix_ns'] = (
                     self.deadlines.t0 + time.time_ns() - time.monotonic_ns())
@@ -352,9 +380,22 @@ class DaqBridgeNode(Node):
                                            else ': commands accepted again'))
         self._status()
 
+    def _owned(self) -> bool:
+        return self._command_owner is not None and bool(self._command_owner())
+
+    def take_command(self, u: float) -> None:
+        """A command [V] handed over directly (the composed loop's controller), checked and
+        clamped like a ``voltage_command`` message; written at the next period."""
+        self._submit(u)
+
     def _on_command(self, msg: Float64) -> None:
+        if self._owned():
+            return
+        self._submit(msg.data)
+
+    def _submit(self, u: float) -> None:
         with self._lock:
-            res = self.guard.submit(msg.data, time.monotonic())
+            res = self.guard.submit(u, time.monotonic())
             if res != REJECTED:
                 self._command_since_read = True
         if res == REJECTED:
@@ -363,7 +404,7 @@ class DaqBridgeNode(Node):
                 f'holding {self.guard.last:g} V', throttle_duration_sec=1.0)
         elif res == CLAMPED:
             self.get_logger().warn(
-                f'voltage_command {msg.data:g} V outside [{self.guard.u_min:g}, '
+                f'voltage_command {u:g} V outside [{self.guard.u_min:g}, '
                 f'{self.guard.u_max:g}] clamped ({self.guard.counters.clamped} so far)',
                 throttle_duration_sec=1.0)
 
@@ -420,6 +461,11 @@ class DaqBridgeNode(Node):
         self.pub_speed.publish(m)
         self.pub_applied.publish(Float64(data=float(self.applied)))
         self.samples_published += 1
+        if self._answer is not None:
+            st = m.header.stamp        # as a subscriber reads it
+            u = self._answer(st.sec + 1e-9 * st.nanosec, m.velocity[0])
+            if u is not None:
+                self.take_command(u)
         return True
 
     def _device_error(self, e: Exception, now: float) -> None:
@@ -443,6 +489,12 @@ class DaqBridgeNode(Node):
 
     def _loop(self) -> None:
         set_timer_slack_ns(1)
+        req = self.rt_request
+        self.rt_report = apply_realtime(req)
+        for line in self.rt_report.refusals:
+            self.get_logger().warn(line)
+        if not req.default:
+            self.get_logger().info(describe(req, self.rt_report))
         period = self.period_ns
         deadline = time.monotonic_ns()
         with self._lock:

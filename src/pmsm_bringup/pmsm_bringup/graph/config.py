@@ -139,14 +139,23 @@ def load_graph_config(path: Path | str | None = None) -> GraphConfig:
                          f'{", ".join(COMPOSE)}')
     composed = dict(g.get('composed') or {})
     for name, entry in composed.items():
-        if (not isinstance(entry, dict) or 'executable' not in entry
-                or not isinstance(entry.get('nodes'), list) or not entry['nodes']):
-            raise GraphError(f'graph config {path}: graph.composed.{name} needs "executable" '
-                             'and a list "nodes"')
-        unknown = [n for n in entry['nodes'] if n not in nodes]
-        if unknown:
-            raise GraphError(f'graph config {path}: graph.composed.{name} names unknown '
-                             f'node(s) {unknown}')
+        hw = entry.get('hardware') if isinstance(entry, dict) else None
+        for where, e in ((name, entry), (f'{name}.hardware', {**(entry or {}), **hw})
+                         if isinstance(hw, dict) else (None, None)):
+            if where is None:
+                continue
+            if (not isinstance(e, dict) or 'executable' not in e
+                    or not isinstance(e.get('nodes'), list) or not e['nodes']
+                    or not isinstance(e.get('arguments', []), list)):
+                raise GraphError(f'graph config {path}: graph.composed.{where} needs '
+                                 '"executable" and a list "nodes" (and "arguments" a list)')
+            unknown = [n for n in e['nodes'] if n not in nodes]
+            if unknown:
+                raise GraphError(f'graph config {path}: graph.composed.{where} names unknown '
+                                 f'node(s) {unknown}')
+        if hw is not None and not isinstance(hw, dict):
+            raise GraphError(f'graph config {path}: graph.composed.{name}.hardware must be a '
+                             'mapping')
     return GraphConfig(
         namespace=str(g.get('namespace', NAMESPACE)),
         nodes=dict(nodes),
@@ -191,6 +200,8 @@ class NodeLaunch:
     nodes : tuple of (name, role)
         A composed process: the nodes it holds (their own names: no ``__node:=`` rename);
         empty for a process of one node (``name``, ``role``).
+    arguments : tuple of str
+        Command-line arguments before the ROS arguments (``pmsm_loop --plant daq_bridge``).
     """
 
     name: str
@@ -200,6 +211,7 @@ class NodeLaunch:
     params_files: tuple[Path, ...]
     nice: int | None = None
     nodes: tuple[tuple[str, str], ...] = ()
+    arguments: tuple[str, ...] = ()
 
     @property
     def members(self) -> tuple[tuple[str, str], ...]:
@@ -288,6 +300,9 @@ def _compose(cfg: GraphConfig, out: list[NodeLaunch], compose: str,
     entry = (cfg.composed or {}).get(compose)
     if entry is None:
         raise GraphError(f'graph config {cfg.source} has no graph.composed.{compose} entry')
+    if hardware and isinstance(entry.get('hardware'), dict):
+        # the same composition on the drive (graph.composed.<compose>.hardware)
+        entry = {**entry, **entry['hardware']}
     names = [str(n) for n in entry['nodes']]
     by_name = {n.name: n for n in out}
     missing = [n for n in names if n not in by_name]
@@ -307,7 +322,8 @@ def _compose(cfg: GraphConfig, out: list[NodeLaunch], compose: str,
                      executable=tuple(exe) if isinstance(exe, list) else str(exe),
                      package=str(entry.get('package', '')), role='composed',
                      params_files=tuple(files), nice=None if nice is None else int(nice),
-                     nodes=tuple((n.name, n.role) for n in parts))
+                     nodes=tuple((n.name, n.role) for n in parts),
+                     arguments=tuple(str(a) for a in entry.get('arguments') or ()))
     at = min(out.index(n) for n in parts)
     rest = [n for n in out if n.name not in names]
     rest.insert(at, one)

@@ -154,6 +154,7 @@ def node_specs(cfg: GraphConfig, work_dir: Path, clock: str = 'lockstep',
                          overrides=overrides, view=view, compose=compose):
         command = n.executable if isinstance(n.executable, tuple) else \
             (resolve_executable(n.executable),)
+        command = (*command, *n.arguments)
         out.append(NodeSpec(name=n.name, command=command, params_files=n.params_files,
                             role=n.role, nice=n.nice, nodes=n.nodes))
     return out
