@@ -11,6 +11,7 @@ import sys
 import uuid
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -100,6 +101,22 @@ def test_experiment_json_and_bag(procs, tmp_path):
     from pmsm_bringup import cli
 
     assert cli.main(['replay-check', str(folder / 'bag')]) == 0
+    # and with the plant and the controller composed in one process (--compose loop): the
+    # same samples, commands and metrics, bag for bag
+    p = procs.start(['pmsm', 'experiment', '--test', '2', '--controller', 'pid',
+                     '--gains', '0.05,1.0,0.0', '--out', str(out), '--name', 'composed',
+                     '--compose', 'loop', '--json'])
+    assert p.popen.wait(240) == 0, p.output()
+    assert 'pmsm_loop' in p.output()
+    res2 = json.loads(next(ln for ln in p.output().splitlines() if ln.startswith('{')))
+    assert res2['metrics'] == m
+    from pmsm_bags.recorded_run import load_run
+
+    a, b = load_run(str(folder / 'bag')), load_run(str(out / 'composed' / 'bag'))
+    assert a.t.size == 3000 and a.lockstep
+    np.testing.assert_array_equal(b.t, a.t)
+    np.testing.assert_array_equal(b.speed, a.speed)
+    np.testing.assert_array_equal(b.cmd, a.cmd)
 
 
 def test_node_dying_mid_run_stops_everything(procs, tmp_path):
@@ -121,3 +138,4 @@ def test_node_dying_mid_run_stops_everything(procs, tmp_path):
     with BagReader(out / 'test1_pid' / 'bag') as r:
         assert r.topics['/pmsm/speed'].count >= 0
     assert marked(token) == []
+

@@ -3,18 +3,19 @@
 ::
 
     pmsm experiment --test N --controller TYPE [--gains KP,KI,KD | --gains-file F]
-                    [--ke KE --kde KDE] [--clock lockstep|wall] --out DIR [--json]
+                    [--ke KE --kde KDE] [--clock lockstep|wall] [--compose none|loop]
+                    --out DIR [--json]
 
 Without ``--gains`` or ``--gains-file`` the gains are those of the last tune
 (``<ROS home>/pmsm/last_tune.json``, written by ``~/tune`` and ``pmsm tune``), else the
 controller config's; stderr says which.
 
-The graph (sim_plant and fstpid_controller, each its own process; lockstep by default) is
-started and the test is run and recorded by :func:`pmsm_bringup.experiments.runner.run_one`:
-``DIR/<name>/`` gets ``bag/``, ``trace.npz`` and ``result.json``; with ``--json`` the result
-object is printed on stdout (``metrics`` holds rise_time, overshoot_percent, settling_time,
-steady_state_error, iae in s, %, s, rad/s, rad; a settling time of null means not settled
-within the test).
+The graph (sim_plant and fstpid_controller, each its own process, or with ``--compose loop``
+both in one ``pmsm_loop`` process; lockstep by default) is started and the test is run and
+recorded by :func:`pmsm_bringup.experiments.runner.run_one`: ``DIR/<name>/`` gets ``bag/``,
+``trace.npz`` and ``result.json``; with ``--json`` the result object is printed on stdout
+(``metrics`` holds rise_time, overshoot_percent, settling_time, steady_state_error, iae in s,
+%, s, rad/s, rad; a settling time of null means not settled within the test).
 
 Exit codes: 0 done, 1 the run failed (a node died, a timeout, a refused parameter: the
 partial bag is finalized and every process stopped), 2 bad input.
@@ -34,7 +35,14 @@ from pmsm_controller import controllers
 
 from ..experiments import METRIC_KEYS, TESTS, make_experiment
 from ..experiments.phases import default_gains, load_gains_file
-from ..graph import CLOCKS, GraphError, NodeDied, TerminationRequested, raise_on_termination
+from ..graph import (
+    CLOCKS,
+    COMPOSE,
+    GraphError,
+    NodeDied,
+    TerminationRequested,
+    raise_on_termination,
+)
 from .args import add_network_argument, add_profile_argument, comma_list, parse_sets
 
 __all__ = ['add_experiment_arguments', 'run_experiment']
@@ -55,6 +63,9 @@ def add_experiment_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--ke', type=float, help='fuzzy error normalizing gain Ke [s/rad]')
     p.add_argument('--kde', type=float, help='fuzzy error-rate normalizing gain Kde [s^2/rad]')
     p.add_argument('--clock', choices=CLOCKS, default='lockstep')
+    p.add_argument('--compose', choices=COMPOSE, default=None,
+                   help='loop: the plant and the controller as two nodes of one process '
+                        '(default: graph.compose of the graph config)')
     p.add_argument('--out', type=Path, required=True, metavar='DIR', help='output folder')
     p.add_argument('--name', help='sub-folder of this run (default test<N>_<controller>)')
     p.add_argument('--json', action='store_true', help='print the result as one JSON object')
@@ -103,7 +114,8 @@ def run_experiment(args: argparse.Namespace) -> int:
     try:
         sess = GraphSession(args.out / name / 'logs', args.config, clock=args.clock,
                             overrides=overrides, say=say,
-                            nodes=['sim_plant', 'fstpid_controller'])
+                            nodes=['sim_plant', 'fstpid_controller'],
+                            compose=getattr(args, 'compose', None))
     except GraphError as exc:
         return _fail(str(exc))
     spv = float(sess.cfg.common.get('speed_per_volt', DRIVE.speed_per_volt))
