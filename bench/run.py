@@ -1,10 +1,13 @@
 """Benchmark harness: ``make bench`` (all groups) or ``make bench BENCH_ARGS='plant controller'``.
 
 Each group is a module ``bench/bench_<group>.py`` with ``run() -> dict`` returning
-``{NAME: {'value': number, 'unit': text, 'note': text}}``. Figures are measured side by side
-with their baselines in the same run. Results are merged into ``bench/results.json``
-(``{"figures": {...}, "machine": {...}}``) under a file lock, so groups can be refreshed one at
-a time, and the whole table is printed.
+``{NAME: {'value': number, 'unit': text, 'note': text}}``, and optionally ``complete() ->
+bool`` (False when its environment narrowed the run: the group's other figures are kept; a
+complete run replaces all of the group's figures, dropping those it no longer gives).
+Figures are measured side by side with their baselines in the same run. Results are merged
+into ``bench/results.json`` (``{"figures": {...}, "machine": {...}}``) under a file lock, so
+groups can be refreshed one at a time, the whole table is printed, and the README's table is
+rewritten from the file (bench/readme_table.py).
 """
 
 from __future__ import annotations
@@ -35,13 +38,13 @@ def load(group: str):
     return mod
 
 
-def merge(figures: dict, group_of: dict) -> dict:
+def merge(figures: dict, group_of: dict, complete: bool = True) -> dict:
     with open(HERE / '.results.lock', 'w') as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         data = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
         # a group measured again owns exactly the figures it gave now: one it no longer
         # gives (renamed, dropped) goes, instead of standing beside the new ones as if current
-        redone = set(group_of.values())
+        redone = set(group_of.values()) if complete else set()
         for k, g in list(data.get('groups', {}).items()):
             if g in redone and k not in figures:
                 data['groups'].pop(k)
@@ -93,7 +96,11 @@ def main(argv: list[str]) -> int:
         print(f'bench: {g} ...', file=sys.stderr, flush=True)
         t0 = time.perf_counter()
         try:
-            figs = load(g).run()
+            mod = load(g)
+            figs = mod.run()
+            # a run narrowed by its environment (fewer loops, no baseline) keeps the figures
+            # it did not measure again; a full run replaces the group's figures
+            complete = bool(getattr(mod, 'complete', lambda: True)())
             for k, f in figs.items():
                 if set(f) - {'value', 'unit', 'note'} or 'value' not in f:
                     raise ValueError(f'bench {g}: figure {k} must be {{value, unit, note}}')
@@ -105,10 +112,13 @@ def main(argv: list[str]) -> int:
             failed.append(g)
             continue
         # written group by group: a later group's failure loses nothing measured before it
-        data = merge(figs, {k: g for k in figs})
+        data = merge(figs, {k: g for k in figs}, complete)
         print(f'bench: {g} done in {time.perf_counter() - t0:.1f} s', file=sys.stderr)
     if data is not None:
         print(table(data['figures']))
+        import readme_table
+
+        readme_table.update()       # the README's table is results.json (bench/readme_table.py)
     if failed:
         print(f'bench: failed group(s): {", ".join(failed)}', file=sys.stderr)
         return 1
