@@ -19,9 +19,16 @@ next one through its parameters, waits until the survivor says the loop is back,
 another spare. Meanwhile a lockstep experiment (``pmsm experiment --test 1``, namespace
 ``/pmsm``) runs back to back in the same ROS domain: the test suite's kind of load.
 
-Side by side, ``PMSM_FAULT_BASELINE_KILLS`` kills of each peer (default 60) with the Fast DDS
-profile of the workspace replaced by an empty one: user traffic over shared memory again, as
-rmw_fastrtps sets it up by default.
+The survivors' watchdogs run with the real-time settings (``rt.policy: fifo``,
+``rt.priority: 70``): the controller's stale watchdog on its own thread
+(pmsm_common.watchdog), the plant's command watchdog in its loop thread (``wall_loop:
+thread``). Side by side in the same run, as baselines:
+
+* ``PMSM_FAULT_BASELINE_KILLS`` kills of each peer (default 60) with the default settings
+  (SCHED_OTHER, the plant's timer loop): what a user gets without real-time permissions;
+* ``PMSM_FAULT_SHM_KILLS`` kills of each (default 30) with the default settings and the Fast
+  DDS profile of the workspace replaced by an empty one: user traffic over shared memory
+  again, as rmw_fastrtps sets it up by default.
 """
 
 from __future__ import annotations
@@ -166,16 +173,24 @@ class Driver:
         self.rclpy.try_shutdown()
 
 
-def _series(victim: str, kills: int, env: dict, work: Path, drv: Driver) -> dict:
-    """Kill ``victim`` ('plant' | 'controller') ``kills`` times; reactions [ms]."""
+RT = ['rt.policy:=fifo', 'rt.priority:=70']
+
+
+def _series(victim: str, kills: int, env: dict, work: Path, drv: Driver,
+            rt: bool = True) -> dict:
+    """Kill ``victim`` ('plant' | 'controller') ``kills`` times; reactions [ms]. ``rt``: the
+    nodes with the real-time settings (RT; the plant on its loop thread)."""
     work.mkdir(parents=True, exist_ok=True)
     k = 0
+    extra = RT if rt else []
 
     def plant(paused: bool) -> Proc:
         nonlocal k
         k += 1
         drv.prepare(f'sim_plant_{k}')
-        return Proc('sim_plant', f'sim_plant_{k}', ['clock:=wall', f'paused:={str(paused)}'],
+        return Proc('sim_plant', f'sim_plant_{k}', ['clock:=wall', f'paused:={str(paused)}',
+                                                    *(['wall_loop:=thread'] if rt else []),
+                                                    *extra],
                     work / f'plant_{k}.log', env)
 
     def controller(mode: str) -> Proc:
@@ -183,7 +198,8 @@ def _series(victim: str, kills: int, env: dict, work: Path, drv: Driver) -> dict
         k += 1
         drv.prepare(f'fstpid_controller_{k}')
         return Proc('fstpid_controller', f'fstpid_controller_{k}',
-                    [f"mode:='{mode}'", 'state_decimation:=100'], work / f'ctl_{k}.log', env)
+                    [f"mode:='{mode}'", 'state_decimation:=100', *extra],
+                    work / f'ctl_{k}.log', env)
 
     if victim == 'plant':
         survivor = controller('pid')
@@ -256,9 +272,16 @@ def _figs(prefix: str, r: dict, what: str, where: str) -> dict:
     return out
 
 
+def complete() -> bool:
+    """Every series has kills (none of the PMSM_FAULT_*KILLS set to 0)."""
+    return all(os.environ.get(v, '1') != '0' for v in
+               ('PMSM_FAULT_KILLS', 'PMSM_FAULT_BASELINE_KILLS', 'PMSM_FAULT_SHM_KILLS'))
+
+
 def run() -> dict:
     kills = int(os.environ.get('PMSM_FAULT_KILLS', '200'))
     base_kills = int(os.environ.get('PMSM_FAULT_BASELINE_KILLS', '60'))
+    shm_kills = int(os.environ.get('PMSM_FAULT_SHM_KILLS', '30'))
     figs = {}
     with tempfile.TemporaryDirectory(prefix='pmsm_faults_') as tmp:
         tmp = Path(tmp)
@@ -273,9 +296,14 @@ def run() -> dict:
             res = {
                 'plant': _series('plant', kills, env, tmp / 'plant', drv),
                 'controller': _series('controller', kills, env, tmp / 'ctl', drv),
-                'plant_shm': _series('plant', base_kills, env_shm, tmp / 'plant_shm', drv),
-                'controller_shm': _series('controller', base_kills, env_shm, tmp / 'ctl_shm',
-                                          drv),
+                'plant_default': _series('plant', base_kills, env, tmp / 'plant_default',
+                                         drv, rt=False),
+                'controller_default': _series('controller', base_kills, env,
+                                              tmp / 'ctl_default', drv, rt=False),
+                'plant_shm': _series('plant', shm_kills, env_shm, tmp / 'plant_shm', drv,
+                                     rt=False),
+                'controller_shm': _series('controller', shm_kills, env_shm, tmp / 'ctl_shm',
+                                          drv, rt=False),
             }
         finally:
             drv.close()
@@ -285,12 +313,20 @@ def run() -> dict:
     where = (f'1 kHz wall clock, timeout 0.1 s, {load.runs} lockstep experiments (Test 1, '
              f'recorder on) alongside in {minutes:.0f} min ({load.failed} failed), 2-core '
              f'machine shared with other work (load average {la[0]:.1f})')
-    profile = 'user traffic over UDP (pmsm_common/dds profile)'
-    shm = 'baseline: shared-memory transport (rmw_fastrtps default)'
+    profile = ('user traffic over UDP (pmsm_common/dds profile), the watchdogs at SCHED_FIFO '
+               '70 (the plant on its loop thread)')
+    default = ('baseline: the default settings (SCHED_OTHER, the plant on its timer), user '
+               'traffic over UDP')
+    shm = ('baseline: the default settings and the shared-memory transport (rmw_fastrtps '
+           'default)')
     figs.update(_figs('kill_reaction_ms_plant_killed', res['plant'],
                       f"plant killed, the controller's 0 V; {profile}", where))
     figs.update(_figs('kill_reaction_ms_controller_killed', res['controller'],
                       f"controller killed, the plant's 0 V; {profile}", where))
+    figs.update(_figs('kill_reaction_ms_plant_killed_default', res['plant_default'],
+                      f"plant killed, the controller's 0 V; {default}", where))
+    figs.update(_figs('kill_reaction_ms_controller_killed_default', res['controller_default'],
+                      f"controller killed, the plant's 0 V; {default}", where))
     figs.update(_figs('kill_reaction_ms_plant_killed_shm', res['plant_shm'],
                       f"plant killed, the controller's 0 V; {shm}", where))
     figs.update(_figs('kill_reaction_ms_controller_killed_shm', res['controller_shm'],

@@ -316,6 +316,12 @@ def soak(duration: float, work: Path, loop: str = 'separate') -> dict:
                 rss_early=rss_early, bag_mb=sum(f.stat().st_size for f in bag.glob('*')) / 2**20)
 
 
+def complete() -> bool:
+    """Every loop measured (PMSM_SOAK_LOOPS unset or naming them all)."""
+    loops = os.environ.get('PMSM_SOAK_LOOPS')
+    return loops is None or set(x.strip() for x in loops.split(',')) >= set(LOOPS)
+
+
 def run() -> dict:
     duration = float(os.environ.get('PMSM_SOAK_S', '600'))
     loops = [x.strip() for x in os.environ.get('PMSM_SOAK_LOOPS', ','.join(LOOPS)).split(',')
