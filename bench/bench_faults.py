@@ -163,10 +163,13 @@ class Driver:
     def set(self, node: str, values: dict) -> bool:
         c = self._clients.pop(node, None) or self._client(self.node, f'{NS}/{node}',
                                                           self.spin_until)
-        res = c.set(values, timeout=20.0)
+        try:
+            res = c.set(values, timeout=20.0)
+        except AssertionError:          # no answer within 20 s: the caller ends the series
+            res = []
         for cli in (c.set_cli, c.atomic_cli, c.get_cli):
             self.node.destroy_client(cli)
-        return all(r.successful for r in res)
+        return bool(res) and all(r.successful for r in res)
 
     def close(self) -> None:
         self.node.destroy_node()
@@ -261,8 +264,9 @@ def _figs(prefix: str, r: dict, what: str, where: str) -> dict:
             f'as {WAIT_S:g} s); worst {", ".join(f"{v:.0f}" for v in np.sort(a)[-5:][::-1])} '
             f'ms; {where}')
     if r.get('stuck') is not None:
-        note += (f'; the loop did not come back within 30 s after kill {r["stuck"] + 1}: '
-                 'series ended there')
+        note += (f'; the loop did not come back within 30 s after kill {r["stuck"] + 1} (or '
+                 'the next spare did not answer its parameter service within 20 s): series '
+                 'ended there')
     out = {}
     for q, name in ((50, 'p50'), (99, 'p99'), (100, 'p100')):
         out[f'{prefix}_{name}'] = {'value': round(float(np.percentile(a, q)), 1), 'unit': 'ms',

@@ -150,7 +150,9 @@ def load_graph_config(path: Path | str | None = None) -> GraphConfig:
                 raise GraphError(f'graph config {path}: graph.composed.{where} needs '
                                  '"executable" and a list "nodes" (and "arguments" a list)')
             unknown = [n for n in e['nodes'] if n not in nodes]
-            if unknown:
+            # a config without the drive's nodes still runs in simulation: the hardware
+            # variant's nodes are checked when it is composed (_compose)
+            if unknown and where == name:
                 raise GraphError(f'graph config {path}: graph.composed.{where} names unknown '
                                  f'node(s) {unknown}')
         if hw is not None and not isinstance(hw, dict):
