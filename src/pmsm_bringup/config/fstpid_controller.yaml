@@ -30,8 +30,7 @@
     # any other publisher -> stale, 0 V until it is gone ([''] = no check)
     plants: [sim_plant, daq_bridge]
     # real-time settings of the stale watchdog's thread (read-only, applied at start; a
-    # refused one is logged, doc/realtime.md): a fifo priority keeps its 0 V on time on a
-    # loaded machine
+    # refused one is logged; doc/realtime.md says what a fifo priority bounds and what not)
     rt:
       policy: other        # other | fifo | rr
       priority: 0          # 1..99 with fifo / rr
