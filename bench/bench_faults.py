@@ -240,6 +240,7 @@ def _series(victim: str, kills: int, env: dict, work: Path, drv: Driver,
             if not (drv.set(spare.node, release) and drv.spin_until(
                     lambda n=n_back: len(survivor.stamps(back)) > n, 30.0)):
                 stuck = i       # the loop did not come back within 30 s: end of the series
+                spares.insert(0, spare)     # stopped below with the others
                 break
             active.log.unlink()
             active = spare

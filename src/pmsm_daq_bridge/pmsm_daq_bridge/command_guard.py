@@ -80,7 +80,11 @@ class CommandGuard:
         if self.blocked is None:
             return
         self.blocked = None
+        was_stale = self.stale
         self.reset(t)
+        # a block that began or ended in the watchdog's 0 V stays stale until a command comes:
+        # its return is then 'resumed', as after any stale period
+        self.stale = was_stale
 
     def reset(self, t: float | None) -> None:
         """Forget the last command: output the safe voltage until a new command arrives; the
@@ -117,6 +121,8 @@ class CommandGuard:
         """
         ref = self.last_time if self.last_time is not None else self.since
         stale = ref is not None and (t - ref) > self.command_timeout
+        if self.stale and self.last_time is None:
+            stale = True        # stale, and no command since an unblock: still waiting
         event = None
         if stale and not self.stale:
             self.counters.stale_events += 1

@@ -66,3 +66,17 @@ def test_block_holds_safe_and_needs_a_new_command():
     assert g.output(0.07) == (2.0, None)
     g.unblock(0.08)                      # not blocked: nothing changes
     assert g.output(0.09) == (2.0, None)
+
+
+def test_a_block_during_the_watchdogs_0v_ends_with_resumed():
+    g = CommandGuard(0.0, 5.0, 0.1)
+    g.reset(0.0)
+    g.submit(2.0, 0.0)
+    assert g.output(0.05) == (2.0, None)
+    assert g.output(0.2) == (0.0, 'stale')
+    g.block('foreign publisher')
+    assert g.output(0.3) == (0.0, None)
+    g.unblock(0.4)
+    assert g.output(0.45) == (0.0, None) and g.stale      # no command yet: still waiting
+    g.submit(1.5, 0.46)
+    assert g.output(0.47) == (1.5, 'resumed')
