@@ -32,9 +32,8 @@ from dataclasses import dataclass, field
 
 from pmsm_common.params import Param
 
-__all__ = ['POLICIES', 'RtRequest', 'RtReport', 'apply_realtime', 'freeze_heap', 'rt_params',
-           'mlockall',
-           'current_policy', 'describe', 'rt_check']
+__all__ = ['POLICIES', 'RtRequest', 'RtReport', 'apply_realtime', 'apply_logged', 'freeze_heap',
+           'rt_params', 'mlockall', 'current_policy', 'describe', 'log_realtime', 'rt_check']
 
 POLICIES = ('other', 'fifo', 'rr')
 _SCHED = {'other': os.SCHED_OTHER, 'fifo': os.SCHED_FIFO, 'rr': os.SCHED_RR}
@@ -210,12 +209,29 @@ def apply_realtime(req: RtRequest, *,
                     refusals=tuple(refusals))
 
 
-def describe(req: RtRequest, report: RtReport) -> str:
-    """One line: what was asked and what the thread runs with."""
+def describe(req: RtRequest, report: RtReport, what: str = 'real-time settings') -> str:
+    """One line: what was asked and what the thread (``what``) runs with."""
     asked = f'{req.policy}' + (f'/{req.priority}' if req.policy != 'other' else '')
-    return (f'real-time settings: asked {asked}, lock_memory={req.lock_memory}, '
+    return (f'{what}: asked {asked}, lock_memory={req.lock_memory}, '
             f'cpus={list(req.cpu_affinity) or "any"}; running {report.policy}/{report.priority}'
             f', memory locked={report.memory_locked}, cpus={list(report.cpus)}')
+
+
+def log_realtime(logger, req: RtRequest, report: RtReport,
+                 what: str = 'real-time settings') -> None:
+    """Each refusal of ``report`` as a warning on ``logger`` (an rclpy logger or anything with
+    ``warn`` and ``info``), and, when anything was asked, what the thread got as one line."""
+    for line in report.refusals:
+        logger.warn(line)
+    if not req.default:
+        logger.info(describe(req, report, what))
+
+
+def apply_logged(req: RtRequest, logger, what: str = 'real-time settings') -> RtReport:
+    """:func:`apply_realtime` to the calling thread, then :func:`log_realtime`."""
+    report = apply_realtime(req)
+    log_realtime(logger, req, report, what)
+    return report
 
 
 

@@ -39,7 +39,7 @@ import time
 import numpy as np
 from pmsm_common.exclusive import plants_param
 from pmsm_common.params import Param, ParamSet
-from pmsm_common.realtime import RtRequest, describe, rt_check, rt_params
+from pmsm_common.realtime import RtRequest, log_realtime, rt_check, rt_params
 from pmsm_common.ros_runtime import (
     LOOP_QOS,
     PUB_QOS,
@@ -225,11 +225,7 @@ class FstpidController(Node):
         return time.monotonic()
 
     def _watchdog_ready(self, report) -> None:
-        log = self.get_logger()
-        for line in report.refusals:
-            log.warn(line)
-        log.info(describe(self._rt, report).replace('real-time settings',
-                                                    'stale watchdog thread'))
+        log_realtime(self.get_logger(), self._rt, report, 'stale watchdog thread')
 
     def _watchdog_failed(self, exc: BaseException) -> None:
         if self.context.ok():

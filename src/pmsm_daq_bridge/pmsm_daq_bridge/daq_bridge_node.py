@@ -63,7 +63,7 @@ from pmsm_common.deadline import DeadlineAccount
 from pmsm_common.drive import DRIVE
 from pmsm_common.exclusive import commanders_param
 from pmsm_common.params import Param, ParamSet
-from pmsm_common.realtime import RtRequest, apply_realtime, describe, rt_check, rt_params
+from pmsm_common.realtime import RtRequest, apply_logged, rt_check, rt_params
 from pmsm_common.ros_runtime import (
     LOOP_QOS,
     PUB_QOS,
@@ -489,12 +489,7 @@ class DaqBridgeNode(Node):
 
     def _loop(self) -> None:
         set_timer_slack_ns(1)
-        req = self.rt_request
-        self.rt_report = apply_realtime(req)
-        for line in self.rt_report.refusals:
-            self.get_logger().warn(line)
-        if not req.default:
-            self.get_logger().info(describe(req, self.rt_report))
+        self.rt_report = apply_logged(self.rt_request, self.get_logger())
         period = self.period_ns
         deadline = time.monotonic_ns()
         with self._lock:

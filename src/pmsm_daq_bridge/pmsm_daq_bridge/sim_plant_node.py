@@ -81,7 +81,7 @@ from pmsm_common.deadline import DeadlineAccount
 from pmsm_common.drive import DRIVE
 from pmsm_common.exclusive import commanders_param
 from pmsm_common.params import Param, ParamSet
-from pmsm_common.realtime import RtRequest, apply_realtime, describe, rt_check, rt_params
+from pmsm_common.realtime import RtRequest, apply_logged, rt_check, rt_params
 from pmsm_common.ros_runtime import (
     LOOP_QOS,
     PUB_QOS,
@@ -661,13 +661,7 @@ class SimPlantNode(Node):
 
     def apply_rt(self) -> None:
         """Apply the ``rt.*`` settings to the calling (loop) thread; refusals are logged."""
-        req = self.rt_request
-        self.rt_report = apply_realtime(req)
-        log = self.get_logger()
-        for line in self.rt_report.refusals:
-            log.warn(line)
-        if not req.default:
-            log.info(describe(req, self.rt_report))
+        self.rt_report = apply_logged(self.rt_request, self.get_logger())
 
     def run_loop(self, answer=None) -> None:
         """The loop of an external driver, in its own thread until :meth:`stop`: wall clock,
