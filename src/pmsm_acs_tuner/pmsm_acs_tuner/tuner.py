@@ -370,12 +370,12 @@ class Tuner:
             c = c[first]
         names = self.gain_names
 
-        def objectives(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            _c, per = self.evaluate_scenarios(x)
+        def objectives(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            c, per = self.evaluate_scenarios(x)
             ts = np.max(np.stack([wm['step'].settling_time for _, wm in per]), axis=0)
             iae = np.sum(np.stack([wm['step'].iae + wm.get('disturbance_iae', 0.0)
                                    for _, wm in per]), axis=0)
-            return ts, iae
+            return c, ts, iae
 
         def point(x, cost_, t, d) -> dict:
             return {'gains': dict(zip(names, map(float, x), strict=True)),
@@ -383,7 +383,7 @@ class Tuner:
 
         front: list[dict] = []
         if g.shape[0]:
-            ts, dist = objectives(g)
+            _c, ts, dist = objectives(g)
             fin = np.isfinite(ts) & np.isfinite(dist)
             idx = np.nonzero(fin)[0]
             idx = idx[np.lexsort((dist[idx], ts[idx]))]
@@ -401,8 +401,8 @@ class Tuner:
                'candidates': int(g.shape[0]), 'front': front}
         if chosen is not None:
             x = np.asarray(chosen, dtype=float)[None, :]
-            ts, dist = objectives(x)
-            out['chosen'] = point(x[0], self.evaluate_scenarios(x)[0][0], ts[0], dist[0])
+            c_x, ts, dist = objectives(x)
+            out['chosen'] = point(x[0], c_x[0], ts[0], dist[0])
         return json_safe(out)
 
     def _checked(self, gains) -> tuple[np.ndarray, np.ndarray]:
