@@ -109,6 +109,20 @@ class GraphConfig:
         return str(self.view.get('name', 'view'))
 
 
+def _check_composition(path, where: str, e, nodes) -> None:
+    """A ``graph.composed.<where>`` entry: its keys, and (with ``nodes``) that it names known
+    nodes only."""
+    if (not isinstance(e, dict) or 'executable' not in e
+            or not isinstance(e.get('nodes'), list) or not e['nodes']
+            or not isinstance(e.get('arguments', []), list)):
+        raise GraphError(f'graph config {path}: graph.composed.{where} needs "executable" and a '
+                         'list "nodes" (and "arguments" a list)')
+    unknown = [n for n in e['nodes'] if nodes is not None and n not in nodes]
+    if unknown:
+        raise GraphError(f'graph config {path}: graph.composed.{where} names unknown '
+                         f'node(s) {unknown}')
+
+
 def load_graph_config(path: Path | str | None = None) -> GraphConfig:
     """Read ``graph.yaml`` (default: ``config/graph.yaml`` of pmsm_bringup).
 
@@ -139,25 +153,15 @@ def load_graph_config(path: Path | str | None = None) -> GraphConfig:
                          f'{", ".join(COMPOSE)}')
     composed = dict(g.get('composed') or {})
     for name, entry in composed.items():
-        hw = entry.get('hardware') if isinstance(entry, dict) else None
-        for where, e in ((name, entry), (f'{name}.hardware', {**(entry or {}), **hw})
-                         if isinstance(hw, dict) else (None, None)):
-            if where is None:
-                continue
-            if (not isinstance(e, dict) or 'executable' not in e
-                    or not isinstance(e.get('nodes'), list) or not e['nodes']
-                    or not isinstance(e.get('arguments', []), list)):
-                raise GraphError(f'graph config {path}: graph.composed.{where} needs '
-                                 '"executable" and a list "nodes" (and "arguments" a list)')
-            unknown = [n for n in e['nodes'] if n not in nodes]
+        _check_composition(path, name, entry, nodes)
+        hw = entry.get('hardware')
+        if hw is not None:
+            if not isinstance(hw, dict):
+                raise GraphError(f'graph config {path}: graph.composed.{name}.hardware must be '
+                                 'a mapping')
             # a config without the drive's nodes still runs in simulation: the hardware
             # variant's nodes are checked when it is composed (_compose)
-            if unknown and where == name:
-                raise GraphError(f'graph config {path}: graph.composed.{where} names unknown '
-                                 f'node(s) {unknown}')
-        if hw is not None and not isinstance(hw, dict):
-            raise GraphError(f'graph config {path}: graph.composed.{name}.hardware must be a '
-                             'mapping')
+            _check_composition(path, f'{name}.hardware', {**entry, **hw}, None)
     return GraphConfig(
         namespace=str(g.get('namespace', NAMESPACE)),
         nodes=dict(nodes),
