@@ -234,7 +234,7 @@ def scenario(name: str, work: Path) -> dict:
         # as `pmsm launch` in lockstep: the wall-time stale watchdog must not fire on a
         # loaded machine while the plant waits for answers
         ctl = b.node('fstpid_controller', 'mode:=pid', 'state_decimation:=1',
-                     'stale_timeout:=60.0')
+                     'stale_timeout:=60.0', 'lockstep:=true')
         pa, pb = a.probe('plant'), b.probe('controller')
 
         def alive() -> None:

@@ -25,6 +25,9 @@
     i_deadband: 0.0        # rad/s, no integration while |error| <= this (0: none)
     reset_keeps_integral: false   # ~/reset keeps the integral term
     state_decimation: 10   # publish ~/state every N samples (and on every new reference)
+    # read-only: the plant waits for each answer (graph.yaml sets it with a lockstep plant);
+    # a hold's 0 V then answers the samples, no command of its own goes out
+    lockstep: false
     executor: events       # read-only: events | single
     # the only nodes that may publish speed (doc/safety.md): the simulated or the real drive;
     # any other publisher -> stale, 0 V until it is gone ([''] = no check)

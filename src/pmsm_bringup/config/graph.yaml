@@ -85,9 +85,13 @@ graph:
       clock: lockstep
     # The controller's stale watchdog runs on wall time; in lockstep a paused plant (between
     # the phases of an experiment) is not a fault, so the watchdog must not fire while the
-    # plant waits. The plant's own hold_timeout still guards a lost answer.
+    # plant waits. The plant's own hold_timeout still guards a lost answer. lockstep: a
+    # hold's 0 V answers the samples, none is published on its own (at start-up, before the
+    # plant's node name is known, it was taken for the answer to sample 0: every later
+    # answer one sample late).
     fstpid_controller:
       stale_timeout: 60.0
+      lockstep: true
   # relative to the namespace; all must exist before the graph counts as ready
   services:
     - sim_plant/reset

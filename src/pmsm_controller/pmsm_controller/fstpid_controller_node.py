@@ -10,7 +10,9 @@ Everything done with a sample (dt from the stamps and its guard, NaN hold and co
 stale watchdog's 0 V and the bumpless return, tracking while off, the overflow guard, reset)
 is :class:`~pmsm_controller.speed_controller.SpeedController`'s, the same code the replay
 check runs on recorded runs. Under ``use_sim_time`` (a lockstep plant) the watchdog measures
-simulated time, so a paused plant never makes the controller stale.
+simulated time, so a paused plant never makes the controller stale. With a lockstep plant
+(``lockstep`` true, or ``use_sim_time``) a hold publishes no 0 V of its own: the plant takes
+every command for the answer to its pending sample, so the hold's 0 V answers the samples.
 
 Parameters: :data:`PARAMS` (the controller's settings of
 :data:`pmsm_controller.speed_controller.SETTINGS`, ``state_decimation`` and ``executor``),
@@ -72,6 +74,10 @@ def _check(values) -> str | None:
 PARAMS = ParamSet([
     *SETTINGS,
     Param('state_decimation', 10, 'publish ~/state every N speed samples', lo=1, hi=100000),
+    Param('lockstep', False, 'the plant waits for the answer to each sample (a lockstep '
+          'plant): a hold (a publisher of speed not allowed or not known yet) answers the '
+          'samples with 0 V and publishes no command of its own (it would be taken for a '
+          'pending answer)', read_only=True),
     executor_param(),
     plants_param(),
     *rt_params('stale watchdog thread'),
@@ -106,6 +112,9 @@ class FstpidController(Node):
         # under use_sim_time (a lockstep plant): a paused or waiting plant stops /clock, so it
         # never makes the controller stale, and no unsolicited 0 V answers a pending sample.
         self._sim_time = bool(self.get_parameter('use_sim_time').value)
+        # a lockstep plant takes every command for the answer to its pending sample (under
+        # use_sim_time the plant is lockstep too)
+        self._lockstep = self._sim_time or bool(self._values['lockstep'])
         self._decimation = int(self._values['state_decimation'])
         self.latency_us = math.nan
         self._lat = np.full(LATENCY_WINDOW, np.nan)
@@ -252,20 +261,26 @@ class FstpidController(Node):
         # A second publisher of speed: its samples cannot be told from the plant's, so the
         # controller is stale (0 V) until it is gone.
         log = self.get_logger()
+        # on the wall clock the 0 V goes out now; with a lockstep plant every sample is
+        # answered with 0 V while held, and an unsolicited command would be taken for the
+        # answer to a pending sample (a hold at start-up, before the plant's node name is
+        # known, made every later answer one sample late)
+        what = 'samples answered with 0 V' if self._lockstep else 'stale, 0 V'
         if conflict:
             if self.watch.check.named:
-                log.error(line + ': stale, 0 V until it is gone')
+                log.error(f'{line}: {what} until it is gone')
             else:
-                log.info(line + ': stale, 0 V')
+                log.info(f'{line}: {what}')
             with self._lock:
-                u = self.ctl.hold(line)
-            # on the wall clock the 0 V goes out now; in lockstep (sim time) every sample is
-            # answered with 0 V while held, and an unsolicited command would be taken for the
-            # answer to a pending sample
-            if u is not None and not self._sim_time:
+                u = self.ctl.hold(line, publish=not self._lockstep)
+            if u is not None and not self._lockstep:
                 self._command(u)
         else:
-            log.info(line + ': leaving the stale state on the next sample')
+            with self._lock:
+                stale = self.ctl.stale
+                self.ctl.release()
+            log.info(line + (': leaving the stale state on the next sample' if stale
+                             else ': no sample was held'))
             with self._lock:
                 self.ctl.release()
         # no ~/state row here: rows belong to samples (a lockstep trace keys them by stamp)

@@ -353,6 +353,10 @@ class SpeedController:
         if self.held is not None:
             if now is not None:
                 self._last_valid = now
+            if not self.stale:
+                # a hold whose 0 V was not published (a lockstep plant): it takes effect with
+                # this answer
+                self._go_stale(f'{self.held}: 0 V, stale')
             # the held sample is the one now answered (~/state rows carry its stamp)
             self.last_stamp, self.last_speed = stamp, speed
             return 0.0 if self._active else None
@@ -441,11 +445,16 @@ class SpeedController:
         self._go_stale(f'no valid speed sample for {self._stale_timeout} s: 0 V, stale')
         return 0.0 if self._active else None
 
-    def hold(self, reason: str) -> float | None:
+    def hold(self, reason: str, publish: bool = True) -> float | None:
         """The speed samples are not to be trusted (``reason``: e.g. a second publisher of
         ``speed``): stale, 0 V, derivative filters cleared, samples answered with 0 V until
-        :meth:`release`. Returns 0.0 (the command to publish) or None in mode off."""
-        if self.held is None and not self.stale:
+        :meth:`release`. Returns 0.0 (the command to publish) or None in mode off.
+
+        ``publish`` False: the 0 V is not published (a lockstep plant would take it for the
+        answer to its pending sample); the stale state then begins with the first sample
+        answered while held, and a hold released before any sample leaves the law as it
+        was (a lockstep run does not depend on when discovery named the plant)."""
+        if self.held is None and not self.stale and publish:
             self._go_stale(f'{reason}: 0 V, stale')
         self.held = str(reason)
         return 0.0 if self._active else None
@@ -456,7 +465,8 @@ class SpeedController:
         if self.held is None:
             return
         self.held = None
-        self._prev_stamp = None
+        if self.stale:
+            self._prev_stamp = None
 
     def _go_stale(self, text: str) -> None:
         self.stale = True
@@ -473,3 +483,8 @@ class SpeedController:
         keep = self._values['reset_keeps_integral'] if keep_integral is None else keep_integral
         law.reset_state(self._state, keep_integral=bool(keep), out=self._state)
         self._prev_stamp = None
+        if self.held is None:
+            # at rest: the next sample starts the law from the reset state, not a return from
+            # stale (a hold at start-up, before the plant's name was known, made the first
+            # answer of the run after the reset the bumpless 0 V)
+            self.stale = False

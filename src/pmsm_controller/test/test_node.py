@@ -243,6 +243,26 @@ def test_stale_watchdog_follows_sim_time_under_use_sim_time(ros):
     assert ros.spin_until(lambda: rig.states[-1]['stale'] == 1.0, 1.0)
 
 
+@pytest.mark.parametrize('lockstep', [False, True])
+def test_a_hold_publishes_its_0v_only_without_a_lockstep_plant(ros, lockstep):
+    """A second publisher of speed: held, 0 V. On the wall clock the 0 V goes out at once; a
+    lockstep plant would take it for the answer to its pending sample (every later answer one
+    sample late), so there the hold answers the next sample with 0 V instead."""
+    rig = Rig(ros, kp=0.1, ki=20.0, plants=['plant_stub'], lockstep=lockstep)
+    rig.ref(20.0)
+    for _ in range(5):
+        assert rig.send(5.0) > 0.0
+    n = len(rig.cmds)
+    rogue = ros.node('rogue_plant', namespace='pmsm')
+    rogue.create_publisher(JointState, 'speed', QOS)
+    assert ros.spin_until(lambda: rig.ctl.ctl.held is not None, 3.0)
+    ros.spin_for(0.3)
+    assert rig.cmds[n:] == ([] if lockstep else [0.0])
+    assert rig.ctl.ctl.stale != lockstep       # lockstep: stale from the first held answer
+    assert rig.send(5.0) == 0.0                      # held: the sample is answered with 0 V
+    assert len(rig.cmds) == n + (1 if lockstep else 2)
+
+
 def test_reset_service(ros):
     rig = Rig(ros, kp=0.0, ki=50.0)
     rig.ref(20.0)

@@ -162,6 +162,54 @@ def test_reset_with_and_without_the_integral():
     assert ctl._state[0, law.S_I] == kept
 
 
+def test_a_reset_ends_the_stale_state_unless_held():
+    """After a reset the first sample is the law's from rest, as on a fresh controller, not a
+    bumpless return from the stale 0 V (a hold at start-up would otherwise shape the first
+    answer of the next recorded run); a hold still in force keeps answering 0 V."""
+    fresh, _ = make(kp=0.1, ki=20.0)
+    fresh.on_reference(20.0)
+    want = fresh.on_sample(0.0, 5.0)
+    assert want == pytest.approx(0.1 * 15.0)                 # P; I from the next sample on
+    for go_stale in ('timeout', 'hold'):
+        ctl, events = make(kp=0.1, ki=20.0, stale_timeout=0.2)
+        ctl.on_reference(20.0)
+        feed(ctl, [5.0] * 3, now=0.0)
+        if go_stale == 'timeout':
+            ctl.on_timeout()
+        else:
+            ctl.hold('second plant')
+            ctl.reset()
+            assert ctl.stale and ctl.on_sample(1.0, 5.0) == 0.0     # still held
+            ctl.release()
+        assert ctl.stale
+        ctl.reset()
+        assert not ctl.stale
+        assert ctl.on_sample(2.0, 5.0) == want and events[-1] != 'resumed'
+
+
+def test_an_unpublished_hold_takes_effect_with_the_first_held_answer():
+    """A lockstep plant's hold (publish=False): released before any sample it leaves the law
+    exactly as it was; with a held sample the stale state and its bumpless return follow."""
+    def run(hold_samples):
+        ctl, events = make(kp=0.1, ki=20.0)
+        ctl.on_reference(20.0)
+        u = feed(ctl, [5.0] * 5)
+        assert ctl.hold('second plant', publish=False) == 0.0 and not ctl.stale
+        u += [ctl.on_sample(0.005 + 1e-3 * k, 5.0) for k in range(hold_samples)]
+        ctl.release()
+        u += feed(ctl, [5.0] * 5, t0=0.005 + 1e-3 * hold_samples)
+        return u, ctl, events
+
+    plain, _ = make(kp=0.1, ki=20.0)
+    plain.on_reference(20.0)
+    want = feed(plain, [5.0] * 10)
+    u, ctl, events = run(0)
+    assert u == want and 'stale' not in events and not ctl.stale
+    u, ctl, events = run(2)
+    assert u[5:7] == [0.0, 0.0] and events[:2] == ['stale', 'resumed']
+    assert 0.0 <= u[7] <= 20.0 * 15.0 * 1e-3 + 1e-12          # one increment from 0 V
+
+
 def test_missing_settings_allow_the_added_ones():
     have = {p.name: p.default for p in SETTINGS if p.name not in ADDED_SETTINGS}
     assert missing_settings(have) == []

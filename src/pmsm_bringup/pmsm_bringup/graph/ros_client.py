@@ -10,10 +10,16 @@ protocol::
 
     plant paused -> set controller mode and gains -> reset plant and controller
     -> (the caller starts its recorder here)
-    -> publish load and reference, wait for the controller's ~/state to show the reference
+    -> publish load and reference, wait for the plant's ~/applied_load to show the load and
+       the controller's ~/state to show the reference
     -> pause_at = t_step (or the end) -> resume -> wait until the plant pauses itself
-    -> publish the new load and reference, wait for ~/state -> pause_at = end -> resume
+    -> publish the new load and reference, wait for both again -> pause_at = end -> resume
     -> wait until paused.
+
+Each input is waited for on the node that takes it: the load and the resume reach the plant
+on different endpoints (a topic, the parameter service), so without the echo a late load
+could apply some samples after the resume (a plant without ``~/applied_load``, the drive,
+takes no load torque).
 """
 
 from __future__ import annotations
@@ -276,8 +282,14 @@ class ExperimentDriver:
         self.timeout = timeout
         self.state_fields: list[str] = []
         self.last_state: dict | None = None
+        self.applied_load: float | None = None
         self.c.node.create_subscription(Float64MultiArray, f'{controller}/state',
                                         self._on_state, LOOP_QOS)
+        self._load_echo = self.c.node.create_subscription(
+            Float64, f'{plant}/applied_load', self._on_load, LOOP_QOS)
+
+    def _on_load(self, msg: Float64) -> None:
+        self.applied_load = float(msg.data)
 
     def _on_state(self, msg: Float64MultiArray) -> None:
         if msg.layout.dim:
@@ -307,10 +319,21 @@ class ExperimentDriver:
                 raise GraphError(f'{node}/reset failed: {msg}')
 
     def send_inputs(self, reference: float, load: float | None) -> None:
-        """Publish load torque and reference; wait until ~/state shows the reference."""
+        """Publish load torque and reference; wait until the plant's ~/applied_load shows
+        the load (a plant that has that topic) and ~/state shows the reference."""
         if load is not None:
             self.c.wait_subscribers('load_torque', 1, 10.0)
+            echo = self.c.node.count_publishers(self.c.full(f'{self.plant}/applied_load')) > 0
+            if echo:
+                self.c.spin_until(lambda: self._load_echo.get_publisher_count() > 0, 10.0,
+                                  f'{self.plant}/applied_load to be matched')
+                self.applied_load = None
             self.c.publish('load_torque', load)
+            if echo:
+                self.c.spin_until(
+                    lambda: self.applied_load is not None and math.isclose(
+                        self.applied_load, load, rel_tol=1e-12, abs_tol=1e-12), 10.0,
+                    f'{self.plant}/applied_load to show {load:g} N m')
         self.c.wait_subscribers('speed_reference', 1, 10.0)
         self.last_state = None
         self.c.publish('speed_reference', reference)
@@ -321,9 +344,6 @@ class ExperimentDriver:
                                                   rel_tol=1e-12, abs_tol=1e-12)
 
         self.c.spin_until(shown, 10.0, f'{self.controller}/state to show the reference')
-        # the plant's subscription gets its sample over the same reliable transport; a short
-        # spin lets the load torque arrive before the plant resumes.
-        self.c.spin(0.05)
 
     def prepare(self, controller_params: dict) -> None:
         """Pause the plant, set the controller's parameters, reset plant and controller.
