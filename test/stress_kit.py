@@ -117,12 +117,17 @@ def speed_msg(v: float, t: float) -> JointState:
 
 @dataclass
 class Watch:
-    """Everything a probe saw on the loop topics, with receive times [s, monotonic]."""
+    """Everything a probe saw on the loop topics, with receive times [s, monotonic]; the
+    ``*_src`` lists by publish time instead (the DDS source timestamp: the publisher's wall
+    clock [s], free of the probe's delivery and scheduling delay)."""
 
     applied: list[tuple[float, float]] = field(default_factory=list)
+    applied_src: list[tuple[float, float]] = field(default_factory=list)  # publish times
     commands: list[tuple[float, float]] = field(default_factory=list)
+    commands_src: list[tuple[float, float]] = field(default_factory=list)  # publish times
     speeds: list[tuple[float, float, float]] = field(default_factory=list)  # (t_rx, stamp, v)
     states: list[tuple[float, dict]] = field(default_factory=list)
+    states_src: list[tuple[float, dict]] = field(default_factory=list)      # publish times
 
     def applied_outside(self, lo: float = U_MIN, hi: float = U_MAX, start: int = 0
                         ) -> list[float]:
@@ -141,14 +146,23 @@ def attach_probe(node, ns: str = '/pmsm', plant: str = 'sim_plant',
     w = watch or Watch()
     now = time.monotonic
 
-    def on_state(m: Float64MultiArray) -> None:
+    def on_state(m: Float64MultiArray, info) -> None:
         names = m.layout.dim[0].label.split(',') if m.layout.dim else []
-        w.states.append((now(), dict(zip(names, m.data, strict=False))))
+        row = dict(zip(names, m.data, strict=False))
+        w.states.append((now(), row))
+        w.states_src.append((info['source_timestamp'] * 1e-9, row))
 
-    node.create_subscription(Float64, f'{ns}/{plant}/applied_voltage',
-                             lambda m: w.applied.append((now(), m.data)), QOS)
-    node.create_subscription(Float64, f'{ns}/voltage_command',
-                             lambda m: w.commands.append((now(), m.data)), QOS)
+    def on_command(m: Float64, info) -> None:
+        w.commands.append((now(), m.data))
+        w.commands_src.append((info['source_timestamp'] * 1e-9, m.data))
+
+    def on_applied(m: Float64, info) -> None:
+        w.applied.append((now(), m.data))
+        w.applied_src.append((info['source_timestamp'] * 1e-9, m.data))
+
+    # (callbacks with the message info: not with rclpy's EventsExecutor, which fails on them)
+    node.create_subscription(Float64, f'{ns}/{plant}/applied_voltage', on_applied, QOS)
+    node.create_subscription(Float64, f'{ns}/voltage_command', on_command, QOS)
     node.create_subscription(
         JointState, f'{ns}/speed',
         lambda m: w.speeds.append((now(), m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec,

@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
+from pmsm_common.drive import DRIVE
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_faults_graph import (  # noqa: E402
@@ -91,9 +92,9 @@ def _stop(probe, rogue) -> tuple[float, float]:  # noqa: F811
     return float(first[1]), float(last[1])
 
 
-def _mono(t_wall: float) -> float:
-    """A log line's wall stamp on the monotonic clock the probe records with."""
-    return t_wall - (time.time() - time.monotonic())
+def _wall(t_mono: float) -> float:
+    """A monotonic time of this machine on the wall clock (log stamps, source timestamps)."""
+    return t_mono + (time.time() - time.monotonic())
 
 
 def test_rogue_commander_gets_zero_volts_until_it_leaves(procs, probe, tmp_path):  # noqa: F811
@@ -117,13 +118,15 @@ def test_rogue_commander_gets_zero_volts_until_it_leaves(procs, probe, tmp_path)
     assert m and int(m[1]) == rogue.popen.pid % 65536, (m and m[0], rogue.popen.pid)
     t_gone = _log(probe, plant, 'conflict on /pmsm/voltage_command gone', t_wall, 10.0)
     assert t_gone is not None, plant.output()[-2000:]
-    # 0 V applied from the plant's conflict line until the rogue left (the plant's schedule
-    # and the probe's delivery differ by its loop period and scheduling: SLACK)
-    t0 = max(_mono(t_conflict), t_first) + SLACK
-    during = [v for t, v in w.applied if t0 < t < t_last]
-    bad = [(round(t - t0, 3), v) for t, v in w.applied if t0 < t < t_last and v != 0.0]
-    assert len(during) > 100 and not bad, (bad[:5], bad[-5:], round(t_last - t0, 3),
-                                           round(_mono(t_gone) - t0, 3), round(t_first - t0, 3))
+    # 0 V applied from the plant's conflict line (logged after the block) until the rogue
+    # left, by the applied voltages' publish times (the plant's wall clock, as its log's): a
+    # probe's receive times add its delivery delay, tens of ms on a loaded machine
+    t0 = max(t_conflict, _wall(t_first)) + 2 * DRIVE.ts
+    t1 = _wall(t_last)
+    during = [v for t, v in w.applied_src if t0 < t < t1]
+    bad = [(round(t - t0, 4), v) for t, v in w.applied_src if t0 < t < t1 and v != 0.0]
+    assert len(during) > 100 and not bad, (bad[:5], bad[-5:], round(t1 - t0, 3),
+                                           round(t_gone - t0, 3), round(_wall(t_first) - t0, 3))
     # the rogue's value applied, if ever, for less than one command timeout
     seen = [t for t, v in w.applied if v == ROGUE_V]
     assert not seen or seen[-1] - seen[0] < COMMAND_TIMEOUT + SLACK, (seen[0], seen[-1])
@@ -145,12 +148,14 @@ def test_rogue_speed_publisher_makes_the_controller_stale(procs, probe, tmp_path
     assert t_conflict is not None, ctl.output()[-2000:]
     probe.spin_for(1.0)
     t_first, t_last = _stop(probe, rogue)
-    # a rogue speed of 0 would make the PID push: the controller says 0 V instead, stale
-    t0 = max(_mono(t_conflict), t_first) + SLACK
-    during = [v for t, v in w.commands if t0 < t < t_last]
+    # a rogue speed of 0 would make the PID push: the controller says 0 V instead, stale (by
+    # publish time, from its conflict line, logged before the hold: one period of slack)
+    t0 = max(t_conflict, _wall(t_first)) + 2 * DRIVE.ts
+    t1 = _wall(t_last)
+    during = [v for t, v in w.commands_src if t0 < t < t1]
     assert len(during) > 100 and all(v == 0.0 for v in during), sorted(set(during))[:10]
-    fresh = [(round(t - t0, 3), s.get('stale')) for t, s in w.states
-             if t0 < t < t_last and s.get('stale') != 1.0]
-    assert not fresh, (fresh[:5], round(t_last - t0, 3))
+    fresh = [(round(t - t0, 4), s.get('stale')) for t, s in w.states_src
+             if t0 < t < t1 and s.get('stale') != 1.0]
+    assert not fresh, (fresh[:5], round(t1 - t0, 3))
     assert _log(probe, ctl, 'conflict on /pmsm/speed gone', t_wall, 10.0) is not None
     assert probe.spin_until(lambda: near(w, 20.0), 15.0), 'the loop did not resume'
