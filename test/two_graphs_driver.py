@@ -67,11 +67,15 @@ def run_mode(mode: str, work: Path) -> dict:
         def running(rows) -> bool:
             return sum(1 for r in rows if r[0] == 'applied' and r[2] > 0.0) > 2 * RATE
 
-        out['running'] = {h.ns: wait_rows(probes[h.ns][0], running, 60.0) for h in hosts}
-        if mode == 'network':
+        if mode == 'private':
+            out['running'] = {h.ns: wait_rows(probes[h.ns][0], running, 60.0) for h in hosts}
+        else:
+            # the graphs find each other at start-up, and both plants hold 0 V from then on:
+            # a wait for running loops would only time out (twice 60 s)
             def both_conflict(_rows) -> bool:
                 return all('conflict on /pmsm/voltage_command' in h.log('sim_plant')
                            for h in hosts)
+
             out['conflicts'] = wait_rows(probes['pmsm_a'][0], both_conflict, DISCOVERY_S)
         time.sleep(RUN_S)                 # what each loop does meanwhile is the experiment
         out['t_end'] = time.monotonic()
