@@ -116,7 +116,9 @@ MAX_LOAD = 1.0e3    # N m: far beyond any load of this drive; keeps the plant st
 # sleeping to absolute deadlines, which contends with the executor thread for the GIL.
 DEFAULT_EXECUTOR = 'events'
 DEFAULT_WALL_LOOP = 'timer'
-ACK_EVERY = 50      # external lockstep loop: wait for the readers' acks every this many samples
+ACK_EVERY = 100     # external lockstep loop: wait for the readers' acks every this many samples
+                    # (the readers stay within 2 ACK_EVERY of the 1000-sample writer history;
+                    # acks come with the profile's 50 ms heartbeats, pmsm_common.dds)
 ACK_TIMEOUT = Duration(seconds=1.0)
 _CONV = DRIVE.converters
 

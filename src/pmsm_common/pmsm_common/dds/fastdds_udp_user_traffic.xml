@@ -16,6 +16,13 @@
   participant's default unicast locators below are what it keeps.) Discovery is UDPv4 already.
   The empty udpv4 locator means any address: Fast DDS expands it to every interface and picks
   the participant's usual user-traffic port, so two hosts still talk.
+
+  Reliable writers send a HEARTBEAT every 50 ms while samples are not yet acknowledged
+  (Fast DDS's default: 3 s). A reader acknowledges, and asks for a lost sample, only in answer
+  to a heartbeat, and a writer with a history of 1000 samples (the loop topics, PUB_QOS)
+  piggybacks one only when that history is full: with 3 s a lost UDP datagram was repaired
+  up to 3 s late, and wait_for_all_acked (the composed lockstep loop's back-pressure on the
+  recorder) ran into its timeout every time, 50 samples per second.
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
@@ -28,5 +35,13 @@
         </defaultUnicastLocatorList>
       </rtps>
     </participant>
+    <data_writer profile_name="pmsm_writer" is_default_profile="true">
+      <times>
+        <heartbeatPeriod>
+          <sec>0</sec>
+          <nanosec>50000000</nanosec>
+        </heartbeatPeriod>
+      </times>
+    </data_writer>
   </profiles>
 </dds>
