@@ -34,6 +34,26 @@ def wait_gone(token: str, timeout: float) -> list[int]:
     return left
 
 
+def describe(pids: list[int]) -> list[str]:
+    """For an assertion message: each process's command line, state, parent, kernel wait
+    channel and pending / blocked / caught signals (which one waits on what)."""
+    out = []
+    for pid in pids:
+        d = Path(f'/proc/{pid}')
+        try:
+            cmd = (d / 'cmdline').read_bytes().replace(b'\0', b' ').decode(errors='replace')
+            st = dict(ln.split(':', 1) for ln in (d / 'status').read_text().splitlines()
+                      if ':' in ln)
+            wchan = (d / 'wchan').read_text()
+        except OSError as e:
+            out.append(f'{pid}: gone ({e.strerror})')
+            continue
+        keys = ('State', 'PPid', 'Threads', 'SigPnd', 'ShdPnd', 'SigBlk', 'SigIgn', 'SigCgt')
+        out.append(f'{pid}: {cmd[:200]} | wchan {wchan} | '
+                   + ' '.join(f'{k}={st.get(k, "?").strip()}' for k in keys))
+    return out
+
+
 def child_pids(output: str) -> dict[str, int]:
     """``name -> pid`` from the launcher's ``started N processes: a[1], b[2]`` line."""
     m = re.search(r'started \d+ processes: (.*)', output)

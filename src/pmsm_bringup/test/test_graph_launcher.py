@@ -16,7 +16,7 @@ pytestmark = pytest.mark.graph
 
 STANDIN = Path(__file__).with_name('standin_node.py')
 sys.path.insert(0, str(Path(__file__).parent))
-from graphkit import child_pids, marked, wait_gone  # noqa: E402
+from graphkit import child_pids, describe, marked, wait_gone  # noqa: E402
 
 
 def write_graph(tmp: Path, nodes: dict, grace: float = 3.0, timeout: float = 20.0,
@@ -70,9 +70,11 @@ def test_launcher_killed_children_follow(procs, tmp_path):
     p, token = start(procs, tmp_path, {'alpha': [], 'beta': []})
     assert p.wait_for(r'graph ready', 40), p.output()
     assert len(marked(token)) == 3  # the launcher and two nodes
+    pids = child_pids(p.output())
     os.kill(p.popen.pid, signal.SIGKILL)  # the launcher alone, not its group
     p.popen.wait(5)
-    assert wait_gone(token, 10) == []
+    left = wait_gone(token, 10)
+    assert left == [], (pids, describe(left))
 
 
 def test_stubborn_node_is_killed_after_grace(procs, tmp_path):
