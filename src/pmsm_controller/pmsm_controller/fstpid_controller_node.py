@@ -281,8 +281,6 @@ class FstpidController(Node):
                 self.ctl.release()
             log.info(line + (': leaving the stale state on the next sample' if stale
                              else ': no sample was held'))
-            with self._lock:
-                self.ctl.release()
         # no ~/state row here: rows belong to samples (a lockstep trace keys them by stamp)
 
     def _on_reset(self, request, response):
