@@ -55,7 +55,9 @@ Clocks (parameter ``clock``, fixed at start):
   command and advances. With the long default (1 s) no answer of a running controller is ever
   overtaken on a loaded machine, so two runs of the same inputs give the same samples. Sample
   0 waits until a ``speed`` subscriber and a ``voltage_command`` publisher are matched (when
-  ``wait_for_peers``), so the first answer is not lost to discovery.
+  ``wait_for_peers``), so the first answer is not lost to discovery. A ``voltage_command``
+  publisher whose node is not named yet stops sample time instead of putting 0 V on the
+  samples discovery's timing picks (see ``_answer``; doc/safety.md).
 
 Safety: a load_torque that is non-finite or beyond +-MAX_LOAD (1000 N m) is rejected (the
 last one stays in effect); a NaN/inf command is rejected and the last valid one held; a
@@ -266,7 +268,9 @@ class SimPlantNode(Node):
         self.applied = 0.0          # [V] held over the current period
         self.u_eff = 0.0
         self.awaiting = False       # lockstep: sample published, answer pending
-        self.fresh_command = False  # lockstep: a command arrived for the pending sample
+        self._deferred: list[float] = []    # lockstep: commands kept while a commander is
+        self.defer_deadline = 0.0           # not named yet, and until when (see _answer)
+        self._defer_expired = False         # ... that wait timed out in this conflict
         self.hold_deadline = 0.0
         self.samples_published = 0
         self.hold_timeouts = 0
@@ -388,23 +392,51 @@ class SimPlantNode(Node):
         """A command [V] handed over directly (the composed loop's controller), checked and
         clamped like a ``voltage_command`` message; it answers the pending lockstep sample."""
         with self._lock:
-            self._submit(u)
-            if self.clock_mode == 'lockstep' and self.awaiting and not self._stop.is_set():
-                self.awaiting = False
-                self._advance()
-                self._emit_sample()
+            self._answer(u)
 
     def _on_command(self, msg: Float64) -> None:
         if self._owned():
             return
         with self._lock:
-            self._submit(msg.data)
-            if self.clock_mode == 'lockstep' and self.awaiting and not self._stop.is_set():
+            self._answer(msg.data)
+        if self.external_loop:
+            self._kick.set()
+
+    def _answer(self, u: float) -> None:
+        """Take a command (under the lock); in lockstep it answers the pending sample.
+
+        Lockstep, while the only foreign ``voltage_command`` publishers are ones whose node is
+        not known yet (discovery names a node a moment after its endpoint), commands are kept
+        in order and sample time stands still: once the newcomer is named they are taken as
+        if they had just arrived, through the block if it is a foreign node. Otherwise the 0 V
+        of that moment would land on whichever samples discovery's timing picked (a commander
+        found late, during an identification chirp, took 30 samples of it out of the record).
+        After ``hold_timeout`` they are taken through the block, and so is every command
+        until that conflict ends (a publisher that is no ROS node is never named)."""
+        if self.clock_mode == 'lockstep' and (self._deferred or self._unnamed_block()):
+            if not self._deferred:
+                self.defer_deadline = time.monotonic() + self.hold_timeout
+            self._deferred.append(float(u))
+            return
+        self._submit(u)
+        if self.clock_mode == 'lockstep' and self.awaiting and not self._stop.is_set():
+            self.awaiting = False
+            self._advance()
+            self._emit_sample()
+
+    def _unnamed_block(self) -> bool:
+        return (self.guard.blocked is not None and not self.watch.check.named
+                and not self._defer_expired)
+
+    def _take_deferred(self) -> None:
+        """The kept commands, in order, as if they had just arrived (under the lock)."""
+        cmds, self._deferred = self._deferred, []
+        for u in cmds:
+            self._submit(u)
+            if self.awaiting and not self._stop.is_set():
                 self.awaiting = False
                 self._advance()
                 self._emit_sample()
-        if self.external_loop:
-            self._kick.set()
 
     def _on_load(self, msg: Float64) -> None:
         v = float(msg.data)
@@ -426,6 +458,7 @@ class SimPlantNode(Node):
             self.applied = 0.0
             self.u_eff = 0.0
             self.awaiting = False
+            self._deferred = []
             if self.delay_line is not None:
                 self.delay_line.reset(0.0)
             self.guard.reset(self._guard_now())
@@ -494,6 +527,11 @@ class SimPlantNode(Node):
                 self.guard.block(line)
             else:
                 self.guard.unblock(self._guard_now())
+                self._defer_expired = False
+            if self._deferred and not self._unnamed_block():
+                self._take_deferred()
+        if self.external_loop:
+            self._kick.set()
         if conflict and self.watch.check.named:
             self.get_logger().error(line + ': applying 0 V until it is gone')
         else:
@@ -592,6 +630,16 @@ class SimPlantNode(Node):
                                 'voltage_command publisher')
                         return
                     self._emit_sample()
+                return
+            if self._deferred:
+                if time.monotonic() > self.defer_deadline:
+                    self.get_logger().warn(
+                        f'lockstep: a voltage_command publisher still has no node name after '
+                        f'{self.hold_timeout:g} s; taking the {len(self._deferred)} kept '
+                        'command(s) and the next ones through the block (0 V)',
+                        throttle_duration_sec=1.0)
+                    self._defer_expired = True
+                    self._take_deferred()
                 return
             if time.monotonic() > self.hold_deadline:
                 self.hold_timeouts += 1

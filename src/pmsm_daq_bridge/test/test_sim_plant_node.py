@@ -344,3 +344,51 @@ def test_io_jitter_beyond_the_delay_is_refused(ros):
 
     with pytest.raises(ParamError, match='io_jitter'):
         make(ros, io_delay=0.001, io_jitter=0.002)
+
+
+def _unnamed_commander(plant) -> None:
+    """As the commanders watch sees a voltage_command publisher whose node is not known yet
+    (the watch's next poll of the real graph ends it: the newcomer is an allowed node)."""
+    from pmsm_common.exclusive import UNKNOWN_NODE, Endpoint
+
+    line = plant.watch.check.update([Endpoint(f'/{UNKNOWN_NODE}', bytes(range(16)))])
+    assert plant.watch.conflict and not plant.watch.check.named
+    plant._on_commanders(True, line)
+
+
+def test_lockstep_stands_still_while_a_commander_is_not_named(ros, probe_factory):
+    # A commander found late (its node named a moment after its endpoint) must not put 0 V on
+    # the samples discovery's timing picked: the lockstep plant keeps the answers and goes on
+    # once the newcomer is named, so the run is the one without it.
+    plant = make(ros, clock='lockstep', commanders=['probe'], pause_at=0.6)
+    probe = probe_factory('sim_plant', answer=lambda m: 1.0)
+    assert ros.spin_until(lambda: len(probe.samples) >= 100, 15.0)
+    plant.watch.timer.cancel()      # the newcomer is named when the watch polls again
+    _unnamed_commander(plant)
+    n0 = len(probe.samples)
+    ros.spin_for(0.1)
+    assert len(probe.samples) - n0 <= 2 and plant._deferred
+    plant.watch.timer.reset()
+    assert ros.spin_until(lambda: plant.get_parameter('paused').value, 15.0)
+    ros.spin_for(0.1)
+    assert plant.guard.blocked is None and plant.guard.counters.blocked_events == 1
+    speeds = np.array([m.velocity[0] for m in probe.samples])
+    assert speeds.size == 600
+    np.testing.assert_array_equal(speeds, _lockstep_reference(600, 1.0))
+    assert 0.0 not in probe.applied[1:600]
+
+
+def test_lockstep_commander_named_foreign_or_never_named_gets_0v(ros, probe_factory):
+    plant = make(ros, clock='lockstep', commanders=['probe'], hold_timeout=1.0)
+    probe = probe_factory('sim_plant', answer=lambda m: 1.0)
+    assert ros.spin_until(lambda: len(probe.samples) >= 100, 15.0)
+    plant.watch.timer.cancel()      # the newcomer is never named
+    _unnamed_commander(plant)
+    n0 = len(probe.samples)
+    ros.spin_for(0.1)
+    assert len(probe.samples) - n0 <= 2 and plant._deferred
+    # after hold_timeout the kept answer goes through the block: 0 V, and on
+    assert ros.spin_until(lambda: len(probe.samples) >= n0 + 50, 5.0)
+    assert plant.guard.blocked is not None
+    assert ros.spin_until(lambda: len(probe.applied) >= n0 + 40, 5.0)
+    assert probe.applied[n0 + 5:n0 + 40] == [0.0] * 35

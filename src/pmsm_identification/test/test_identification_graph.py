@@ -38,14 +38,18 @@ def test_identify_on_lockstep_sim_plant(procs, ros, tmp_path):
     assert res is not None, ident.output()
     assert res.success, res.message + ident.output()
     out = json.loads(res.message)
-    assert out['best'] == 'p2', res.message
+    # every process's log in a failure: a lockstep record that differs from the deterministic
+    # one says why in them (a hold, a block, a late command)
+    logs = '\n'.join(f'--- {n}\n{p.output()}' for n, p in
+                     (('sim_plant', plant), ('controller', ctrl), ('identification', ident)))
+    assert out['best'] == 'p2', logs
     spv = DRIVE.speed_per_volt
     # the plant quantizes command and speed (12 bit); the Table 1 model comes back
-    assert out['num'][0] / spv == pytest.approx(DRIVE.model.num[0], rel=5e-3)
-    assert out['den'][1] == pytest.approx(DRIVE.model.den[1], rel=5e-3)
-    assert out['den'][2] == pytest.approx(DRIVE.model.den[2], rel=5e-3)
+    assert out['num'][0] / spv == pytest.approx(DRIVE.model.num[0], rel=5e-3), logs
+    assert out['den'][1] == pytest.approx(DRIVE.model.den[1], rel=5e-3), logs
+    assert out['den'][2] == pytest.approx(DRIVE.model.den[2], rel=5e-3), logs
     assert out['ts'] == pytest.approx(DRIVE.ts, rel=1e-6)
-    assert min(out['mean_fit_percent'][k] for k in ('p2', 'p2z1', 'p3')) > 95.0
+    assert min(out['mean_fit_percent'][k] for k in ('p2', 'p2z1', 'p3')) > 95.0, logs
     assert model.is_file()
     assert any('acs_tuner not present' in n for n in out['notes'])
     # the real controller was set off and is back in pid
