@@ -54,8 +54,10 @@ Clocks (parameter ``clock``, fixed at start):
   period at once; after ``hold_timeout`` [s] of wall time without an answer it applies the last
   command and advances. With the long default (1 s) no answer of a running controller is ever
   overtaken on a loaded machine, so two runs of the same inputs give the same samples. Sample
-  0 waits until a ``speed`` subscriber and a ``voltage_command`` publisher are matched (when
-  ``wait_for_peers``), so the first answer is not lost to discovery. A ``voltage_command``
+  0 waits until a ``speed`` subscriber and a ``voltage_command`` publisher are matched, every
+  speed subscriber of the graph is matched and every process publishing ``voltage_command``
+  has its speed subscriber in the graph (when ``wait_for_peers``), so the first sample reaches
+  the controller and the first answer is not lost to discovery. A ``voltage_command``
   publisher whose node is not named yet stops sample time instead of putting 0 V on the
   samples discovery's timing picks (see ``_answer``; doc/safety.md).
 
@@ -173,7 +175,8 @@ PARAMS = ParamSet([
     Param('hold_timeout', 1.0, 'lockstep: wall time to wait for the answer before applying '
           'the last command [s]', 1e-3, 60.0),
     Param('wait_for_peers', True, 'lockstep: hold sample 0 until a speed subscriber and a '
-          'command publisher match (and every command publisher is a known commander)'),
+          'command publisher match (and every command publisher is a known commander whose '
+          'process subscribes to speed)'),
     Param('paused', False, 'stop before publishing the next sample'),
     Param('pause_at', -1.0, 'set paused when the next sample time reaches this [s]; -1 = off '
           '(one-shot)', -1.0, 1e9),
@@ -662,6 +665,12 @@ class SimPlantNode(Node):
             return every
         if not (matched > 0 and every and self.sub_cmd.get_publisher_count() > 0):
             return False
+        # and every process that publishes voltage_command has its speed reader in the graph
+        # (discovery delivers a process's publishers and subscriptions separately, seconds
+        # apart on a loaded machine: a recorder matched and the controller's publisher known
+        # let sample 0 go before the controller's reader was, and the sample never reached it)
+        if not self._commanders_listen():
+            return False
         # and the command publishers all known and allowed (a commander discovered before its
         # node's name is held at 0 V for a moment: that moment must come before sample 0, or
         # a lockstep run would depend on discovery's timing)
@@ -669,6 +678,17 @@ class SimPlantNode(Node):
             self.watch.poll()
             return not self.watch.conflict
         return True
+
+    def _commanders_listen(self) -> bool:
+        """Every participant (process) with a ``voltage_command`` publisher has a ``speed``
+        subscription in the graph (endpoints of one participant share their GID's first 12
+        bytes)."""
+        def participants(infos) -> set[bytes]:
+            return {bytes(i.endpoint_gid)[:12] for i in infos}
+
+        pubs = participants(self.get_publishers_info_by_topic(self.sub_cmd.topic_name))
+        subs = participants(self.get_subscriptions_info_by_topic(self.pub_speed.topic_name))
+        return pubs <= subs
 
     def _timer_phase(self, t_ns: int) -> int:
         """The wall timer's last call time [ns, monotonic] at or before ``t_ns`` (its phase)."""
