@@ -8,10 +8,15 @@ kills each (default 200), at 1 kHz on the wall clock, in namespace ``/fault``:
 * **controller killed**: the plant's reaction is its ``no valid voltage_command`` line (logged
   in the period it applies 0 V), ``command_timeout`` 0.1 s.
 
-Reaction = the survivor's log stamp (system time) - the system time just before ``kill``.
-The peer's last message left at most one period before the kill, so a watchdog that holds
-reacts within its timeout plus its own check granularity and the scheduling delay; the goal
-is every reaction within the timeout + 20 ms.
+Reaction = the survivor's log stamp (system time) - the kill's time: the system time just
+before ``kill``, or for a killed plant the stamp (system time) of its last speed sample when
+that is later. The bench process itself can be starved of the CPU between reading the clock
+and kill(2) (at a load average of 11, up to 39 ms here: a plant sample stamped that long after
+the clock was read), and that delay is not the survivor's. The peer's last message left at
+most one period before the kill, so a watchdog that holds reacts within its timeout plus its
+own check granularity and the scheduling delay; the goal is every reaction within the
+timeout + 20 ms. The controller's ``stale watchdog: checked ...`` line splits a reaction into
+the watchdog thread's delay after the deadline and the last sample's way in.
 
 Kills are fast because the next peers are already running: spare plants wait paused (or
 spare controllers in mode ``off``), matched on the graph; after a kill the bench releases the
@@ -33,6 +38,7 @@ thread``). Side by side in the same run, as baselines:
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import shutil
@@ -130,6 +136,7 @@ class Driver:
     def __init__(self) -> None:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
+        from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64
 
         sys.path.insert(0, str(ROOT / 'test'))
@@ -143,10 +150,16 @@ class Driver:
         self._client = ParamClient
         self._clients: dict = {}
         self.commands = 0
+        self.last_stamp = -math.inf     # [s, system time] the newest speed sample's stamp
         self.node.create_subscription(Float64, 'voltage_command', self._count, QOS)
+        self.node.create_subscription(JointState, 'speed', self._speed, QOS)
 
     def _count(self, _msg) -> None:
         self.commands += 1
+
+    def _speed(self, msg) -> None:
+        st = msg.header.stamp
+        self.last_stamp = max(self.last_stamp, st.sec + 1e-9 * st.nanosec)
 
     def spin_until(self, pred, timeout: float) -> bool:
         end = time.monotonic() + timeout
@@ -232,7 +245,11 @@ def _series(victim: str, kills: int, env: dict, work: Path, drv: Driver,
             t_kill = time.time()
             active.kill()
             if drv.spin_until(lambda n=n_down: len(survivor.stamps(down)) > n, WAIT_S):
-                reactions.append((survivor.stamps(down)[n_down] - t_kill) * 1e3)
+                # the victim was alive when it stamped its last sample: a kill that this
+                # process, starved of the CPU between reading the clock and kill(2), sent
+                # later than t_kill is not counted as the survivor's reaction time
+                ref = max(t_kill, drv.last_stamp) if victim == 'plant' else t_kill
+                reactions.append((survivor.stamps(down)[n_down] - ref) * 1e3)
             else:
                 failures.append(i)
                 reactions.append(float('inf'))

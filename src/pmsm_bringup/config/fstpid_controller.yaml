@@ -32,10 +32,13 @@
     # the only nodes that may publish speed (doc/safety.md): the simulated or the real drive;
     # any other publisher -> stale, 0 V until it is gone ([''] = no check)
     plants: [sim_plant, daq_bridge]
-    # real-time settings of the stale watchdog's thread (read-only, applied at start; a
-    # refused one is logged; doc/realtime.md says what a fifo priority bounds and what not)
+    # real-time settings (read-only, applied at start; a refused one is logged;
+    # doc/realtime.md says what a fifo priority bounds and what not)
     rt:
       policy: other        # other | fifo | rr
       priority: 0          # 1..99 with fifo / rr
       lock_memory: false   # mlockall at start
-      cpu_affinity: [-1]   # CPUs the thread may run on; [-1] = any
+      cpu_affinity: [-1]   # CPUs the threads may run on; [-1] = any
+      # process: every thread (the middleware's and the executor's carry the samples in);
+      # watchdog: the stale watchdog's thread only
+      threads: process

@@ -33,7 +33,8 @@ from dataclasses import dataclass, field
 from pmsm_common.params import Param
 
 __all__ = ['POLICIES', 'RtRequest', 'RtReport', 'apply_realtime', 'apply_logged', 'freeze_heap',
-           'rt_params', 'mlockall', 'current_policy', 'describe', 'log_realtime', 'rt_check']
+           'rt_params', 'mlockall', 'current_policy', 'describe', 'log_realtime', 'rt_check',
+           'apply_to_threads', 'process_threads']
 
 POLICIES = ('other', 'fifo', 'rr')
 _SCHED = {'other': os.SCHED_OTHER, 'fifo': os.SCHED_FIFO, 'rr': os.SCHED_RR}
@@ -207,6 +208,40 @@ def apply_realtime(req: RtRequest, *,
         cpus = ()
     return RtReport(policy=policy, priority=prio, memory_locked=locked, cpus=cpus,
                     refusals=tuple(refusals))
+
+
+def process_threads() -> list[int]:
+    """The thread ids of this process now (``/proc/self/task``)."""
+    return sorted(int(t) for t in os.listdir('/proc/self/task') if t.isdigit())
+
+
+def apply_to_threads(req: RtRequest, tids: list[int] | None = None, *,
+                     setscheduler: Callable = os.sched_setscheduler,
+                     setaffinity: Callable = os.sched_setaffinity) -> tuple[int, list[str]]:
+    """The policy, priority and CPUs of ``req`` on threads ``tids`` (default: every thread
+    of this process now: the middleware's receive threads, the executor's; threads created
+    later by one of them inherit the policy). Memory is the caller's (:func:`apply_realtime`).
+
+    Returns (threads that took every setting, one line per refused setting). A thread that
+    ended meanwhile is skipped."""
+    if tids is None:
+        tids = process_threads()
+    done, refusals = 0, []
+    for tid in tids:
+        ok = True
+        try:
+            if req.policy != 'other':
+                setscheduler(tid, _SCHED[req.policy], os.sched_param(req.priority))
+            if req.cpu_affinity:
+                setaffinity(tid, set(req.cpu_affinity))
+        except ProcessLookupError:
+            continue
+        except OSError as exc:
+            ok = False
+            refusals.append(f'rt settings of thread {tid} refused ({_errtext(exc)}; see '
+                            f'{DOC})')
+        done += ok
+    return done, refusals
 
 
 def describe(req: RtRequest, report: RtReport, what: str = 'real-time settings') -> str:

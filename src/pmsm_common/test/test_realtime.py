@@ -12,8 +12,10 @@ from pmsm_common.realtime import (
     RtReport,
     RtRequest,
     apply_realtime,
+    apply_to_threads,
     current_policy,
     describe,
+    process_threads,
     rt_check,
     rt_params,
 )
@@ -115,3 +117,25 @@ def test_fifo_in_a_thread_real_or_refused():
     else:
         assert rep.policy == 'other' and 'refused' in rep.refusals[0]
     assert current_policy()[0] == 'other'
+
+
+def test_apply_to_threads_sets_each_thread_and_reports_refusals():
+    calls = []
+
+    def sched(tid, pol, param):
+        if tid == 3:
+            raise OSError(errno.EPERM, os.strerror(errno.EPERM))
+        if tid == 4:
+            raise ProcessLookupError(errno.ESRCH, 'gone')
+        calls.append((tid, pol, param.sched_priority))
+
+    n, refusals = apply_to_threads(RtRequest('fifo', 40, cpu_affinity=(0,)), [1, 2, 3, 4],
+                                   setscheduler=sched,
+                                   setaffinity=lambda tid, cpus: calls.append((tid, cpus)))
+    assert n == 2 and len(refusals) == 1 and 'thread 3' in refusals[0] and 'EPERM' in refusals[0]
+    assert calls == [(1, os.SCHED_FIFO, 40), (1, {0}), (2, os.SCHED_FIFO, 40), (2, {0})]
+    # nothing asked: nothing set
+    assert apply_to_threads(RtRequest(), [1], setscheduler=sched,
+                            setaffinity=lambda *a: calls.append(a)) == (1, [])
+    assert len(calls) == 4
+    assert os.getpid() in process_threads() and threading.get_native_id() in process_threads()

@@ -41,7 +41,13 @@ import time
 import numpy as np
 from pmsm_common.exclusive import plants_param
 from pmsm_common.params import Param, ParamSet
-from pmsm_common.realtime import RtRequest, log_realtime, rt_check, rt_params
+from pmsm_common.realtime import (
+    RtRequest,
+    apply_to_threads,
+    log_realtime,
+    rt_check,
+    rt_params,
+)
 from pmsm_common.ros_runtime import (
     LOOP_QOS,
     PUB_QOS,
@@ -81,6 +87,11 @@ PARAMS = ParamSet([
     executor_param(),
     plants_param(),
     *rt_params('stale watchdog thread'),
+    Param('rt.threads', 'process', "which threads take rt.policy, rt.priority and "
+          "rt.cpu_affinity: 'process' every thread of the process at start (the middleware's "
+          "receive threads and the executor carry each sample to the law and the watchdog's "
+          "clock), 'watchdog' the stale watchdog's only", read_only=True,
+          choices=('process', 'watchdog')),
 ], check=_check)
 """The node's parameters (config/fstpid_controller.yaml holds their defaults)."""
 LOGGED = tuple(p.name for p in SETTINGS)
@@ -117,6 +128,7 @@ class FstpidController(Node):
         self._lockstep = self._sim_time or bool(self._values['lockstep'])
         self._decimation = int(self._values['state_decimation'])
         self.latency_us = math.nan
+        self._rx = (math.nan, math.nan)     # the last sample: (stamp, system time received)
         self._lat = np.full(LATENCY_WINDOW, np.nan)
         self.pub_cmd = self.create_publisher(Float64, 'voltage_command', PUB_QOS)
         self.pub_state = self.create_publisher(Float64MultiArray, '~/state', PUB_QOS)
@@ -147,6 +159,8 @@ class FstpidController(Node):
                 WATCHDOG_PERIOD, self._watchdog, 'stale_watchdog',
                 rt=None if self._rt.default else self._rt, on_error=self._watchdog_failed,
                 on_ready=self._watchdog_ready).start()
+            if self._values['rt.threads'] == 'process' and not self.composed:
+                self._rt_process()
         v = self._values
         self.get_logger().info(
             f'fstpid_controller ready: mode={v["mode"]} kp={v["kp"]} ki={v["ki"]} '
@@ -211,6 +225,7 @@ class FstpidController(Node):
     def _answer(self, t0: int, stamp: float, y: float) -> float | None:
         with self._lock:
             ctl = self.ctl
+            self._rx = (stamp, time.time())
             u = ctl.on_sample(stamp, y, self._now())
             if u is not None:
                 self.pub_cmd.publish(Float64(data=u))
@@ -233,6 +248,21 @@ class FstpidController(Node):
             return self.get_clock().now().nanoseconds * 1e-9
         return time.monotonic()
 
+    def _rt_process(self) -> None:
+        """The rt settings on every thread of the process (``rt.threads: process``): with the
+        watchdog's alone, the last sample before a plant died reached the law up to 45 ms
+        late on a loaded machine (the middleware's receive thread and the executor at
+        SCHED_OTHER), and the 0 V came that much after the timeout (doc/realtime.md)."""
+        rt = self._rt
+        if rt.policy == 'other' and not rt.cpu_affinity:
+            return
+        n, refusals = apply_to_threads(rt)
+        log = self.get_logger()
+        for line in refusals:
+            log.warn(line)
+        log.info(f'rt.threads process: {rt.policy}/{rt.priority}, cpus='
+                 f'{list(rt.cpu_affinity) or "any"} on {n} threads of the process')
+
     def _watchdog_ready(self, report) -> None:
         log_realtime(self.get_logger(), self._rt, report, 'stale watchdog thread')
 
@@ -250,12 +280,22 @@ class FstpidController(Node):
         if not self.context.ok():
             return
         with self._lock:
-            if not self.ctl.overdue(self._now()):
+            now = self._now()
+            if not self.ctl.overdue(now):
                 return
+            late = self.ctl.overdue_by(now)
+            stamp, rx = self._rx
             u = self.ctl.on_timeout()
             self._publish_state()
         if u is not None:
             self._command(u)
+        # where the time of a late reaction went: the check after the deadline (this thread
+        # waited for the CPU or the GIL), or the last sample's way in (the executor waited)
+        lag = rx - stamp
+        way = (f'; the last sample reached the controller {lag * 1e3:.1f} ms after its stamp'
+               if abs(lag) < 60.0 else '')
+        self.get_logger().info(f'stale watchdog: checked {late * 1e3:.1f} ms after the '
+                               f'deadline{way}')
 
     def _on_plants(self, conflict: bool, line: str) -> None:
         # A second publisher of speed: its samples cannot be told from the plant's, so the

@@ -438,6 +438,13 @@ class SpeedController:
         return (not self.stale and self._last_valid is not None
                 and now - self._last_valid > self._stale_timeout)
 
+    def overdue_by(self, now: float) -> float:
+        """How long past its deadline ``now`` is [s]: ``now`` - the last valid sample -
+        ``stale_timeout`` (NaN before the first one)."""
+        if self._last_valid is None:
+            return math.nan
+        return now - self._last_valid - self._stale_timeout
+
     def on_timeout(self) -> float | None:
         """No valid sample for too long: stale, output 0 V, derivative filters cleared.
 

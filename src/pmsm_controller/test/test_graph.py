@@ -114,3 +114,27 @@ def test_stop_signal_while_samples_flow_is_clean(procs, ros, sig):
     assert p.popen.wait(20) == 0, p.output()
     out = p.output()
     assert 'Traceback' not in out and 'FATAL' not in out, out[-2000:]
+
+
+@pytest.mark.parametrize('threads', ['process', 'watchdog'])
+def test_rt_threads_take_the_policy(procs, threads):
+    # rt.threads process: every thread of the controller (the middleware's receive threads and
+    # the executor carry the samples in) runs at the policy; watchdog: the watchdog's alone.
+    # Root here may set SCHED_FIFO; where it may not, the refusal is the test's subject.
+    import os
+
+    p = procs.start(['fstpid_controller', '--ros-args', '-p', 'rt.policy:=fifo', '-p',
+                     'rt.priority:=5', '-p', f'rt.threads:={threads}'])
+    assert p.wait_for('fstpid_controller ready', 60), p.output()
+    if 'refused' in p.output():
+        pytest.skip('SCHED_FIFO refused here: ' + p.output()[-300:])
+    pid = p.popen.pid
+    tids = [int(t) for t in os.listdir(f'/proc/{pid}/task')]
+    fifo = [t for t in tids if os.sched_getscheduler(t) == os.SCHED_FIFO]
+    if threads == 'process':
+        assert p.wait_for(r'rt.threads process: fifo/5', 10), p.output()
+        assert len(tids) > 3 and fifo == tids, (tids, fifo)
+    else:
+        assert p.wait_for(r'stale watchdog thread: asked fifo/5', 10), p.output()
+        assert 'rt.threads process' not in p.output()
+        assert len(fifo) == 1, (tids, fifo)
