@@ -413,7 +413,7 @@ class SimPlantNode(Node):
         in order and sample time stands still: once the newcomer is named they are taken as
         if they had just arrived, through the block if it is a foreign node. Otherwise the 0 V
         of that moment would land on whichever samples discovery's timing picked (a commander
-        found late, during an identification chirp, took 30 samples of it out of the record).
+        found late, while an identification's chirp runs, would put 0 V on part of its record).
         After ``hold_timeout`` they are taken through the block, and so is every command
         until that conflict ends (a publisher that is no ROS node is never named)."""
         if self.clock_mode == 'lockstep' and (self._deferred or self._unnamed_block()):
