@@ -98,13 +98,14 @@ ROWS: tuple[tuple[str, str | None, str], ...] = (
     ('physical_test1_settling_ms_pid', 'physical_test1_settling_ms_pid_identified_model',
      'physical plant / the same gains on the identified model; Tests 2, 3 alike'),
     # faults
-    ('kill_reaction_ms_p50', None, "a peer SIGKILLed, 400 times: the survivor's 0 V after "
-                                   'the kill, the watchdogs at SCHED_FIFO'),
+    ('kill_reaction_ms_p50', None, "a peer SIGKILLed (the kills in each note): the "
+                                   "survivor's 0 V after the kill, SCHED_FIFO settings"),
     ('kill_reaction_ms_p99', None, ''),
     ('kill_reaction_ms_p100', 'kill_reaction_ms_plant_killed_shm_p100',
      'goal <= 120 ms (timeout + 20 ms); baseline: shared-memory transport'),
     ('kill_reaction_ms_plant_killed_p100', 'kill_reaction_ms_plant_killed_default_p100',
-     "plant killed, the controller's 0 V: watchdog thread at SCHED_FIFO / default settings"),
+     "plant killed, the controller's 0 V: every controller thread at SCHED_FIFO (rt.threads "
+     'process) / default settings'),
     ('kill_reaction_ms_controller_killed_p100', 'kill_reaction_ms_controller_killed_default_p100',
      "controller killed, the plant's 0 V: loop thread at SCHED_FIFO / default settings (timer)"),
     # the USB-6008's rate
