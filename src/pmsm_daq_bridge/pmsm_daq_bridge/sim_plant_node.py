@@ -83,7 +83,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus
 from pmsm_common.deadline import DeadlineAccount
 from pmsm_common.drive import DRIVE
-from pmsm_common.exclusive import commanders_param
+from pmsm_common.exclusive import Endpoint, commanders_param
 from pmsm_common.params import Param, ParamSet
 from pmsm_common.realtime import RtRequest, apply_logged, rt_check, rt_params
 from pmsm_common.ros_runtime import (
@@ -421,6 +421,10 @@ class SimPlantNode(Node):
                 self.defer_deadline = time.monotonic() + self.hold_timeout
             self._deferred.append(float(u))
             return
+        self._take(u)
+
+    def _take(self, u: float) -> None:
+        """Submit a command (under the lock); in lockstep it answers the pending sample."""
         self._submit(u)
         if self.clock_mode == 'lockstep' and self.awaiting and not self._stop.is_set():
             self.awaiting = False
@@ -435,11 +439,7 @@ class SimPlantNode(Node):
         """The kept commands, in order, as if they had just arrived (under the lock)."""
         cmds, self._deferred = self._deferred, []
         for u in cmds:
-            self._submit(u)
-            if self.awaiting and not self._stop.is_set():
-                self.awaiting = False
-                self._advance()
-                self._emit_sample()
+            self._take(u)
 
     def _on_load(self, msg: Float64) -> None:
         v = float(msg.data)
@@ -659,7 +659,8 @@ class SimPlantNode(Node):
         # matched first must not release sample 0 before the controller's reader is matched:
         # that volatile sample would never reach it), and a command publisher matched here.
         matched = self.pub_speed.get_subscription_count()
-        every = matched >= self.count_subscribers(self.pub_speed.topic_name)
+        readers = self.get_subscriptions_info_by_topic(self.pub_speed.topic_name)
+        every = matched >= len(readers)
         if self.external_loop and self._owned():
             # the commands come from the composed controller, not over DDS
             return every
@@ -669,7 +670,7 @@ class SimPlantNode(Node):
         # (discovery delivers a process's publishers and subscriptions separately, seconds
         # apart on a loaded machine: a recorder matched and the controller's publisher known
         # let sample 0 go before the controller's reader was, and the sample never reached it)
-        if not self._commanders_listen():
+        if not self._commanders_listen(readers):
             return False
         # and the command publishers all known and allowed (a commander discovered before its
         # node's name is held at 0 V for a moment: that moment must come before sample 0, or
@@ -679,16 +680,14 @@ class SimPlantNode(Node):
             return not self.watch.conflict
         return True
 
-    def _commanders_listen(self) -> bool:
-        """Every participant (process) with a ``voltage_command`` publisher has a ``speed``
-        subscription in the graph (endpoints of one participant share their GID's first 12
-        bytes)."""
+    def _commanders_listen(self, readers) -> bool:
+        """Every participant (process) with a ``voltage_command`` publisher has one of the
+        ``speed`` subscriptions ``readers`` (the graph's endpoint infos)."""
         def participants(infos) -> set[bytes]:
-            return {bytes(i.endpoint_gid)[:12] for i in infos}
+            return {Endpoint('', bytes(i.endpoint_gid)).participant for i in infos}
 
         pubs = participants(self.get_publishers_info_by_topic(self.sub_cmd.topic_name))
-        subs = participants(self.get_subscriptions_info_by_topic(self.pub_speed.topic_name))
-        return pubs <= subs
+        return pubs <= participants(readers)
 
     def _timer_phase(self, t_ns: int) -> int:
         """The wall timer's last call time [ns, monotonic] at or before ``t_ns`` (its phase)."""
