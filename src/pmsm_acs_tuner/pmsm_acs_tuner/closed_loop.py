@@ -132,10 +132,11 @@ class LoopSpec:
     load_torque : float [N m]
         Load torque after the step.
     volts_per_newton_metre : float >= 0 [V/(N m)]
-        Load torque referred to the drive input. Default ``DRIVE.load_gain`` (0.7073 on the
-        default profile), the gain the sim_plant derives for the nominal model: ``1 / (B G0)``
-        with the viscous damping of motor and gear ``B = B_m + B_g / N^2 = 0.04627 N m s/rad``
-        (paper Table 3) and the static gain ``G0 = 30.56 rad/s per V``.
+        Load torque referred to the drive input. Default ``DRIVE.load_gain``, the gain the
+        sim_plant derives for the nominal model: ``1 / (B G0)`` with the viscous damping of
+        motor and gear ``B = B_m + B_g / N^2 = 0.04627 N m s/rad`` (paper Table 3) and the
+        model's static gain ``G0`` [rad/s per V] (the values for the default profile:
+        doc/plant.md).
     band : float in (0, 1)
         Settling band relative to the step.
     """

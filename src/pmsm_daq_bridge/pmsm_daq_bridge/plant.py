@@ -3,7 +3,7 @@
 Model (paper, eq. 3 and Table 1; by default the drive profile's nominal model,
 ``pmsm_common.drive.DRIVE.model``), command volts to speed-volts::
 
-    W(s) / V(s) = k / (a s^2 + b s + c),   k = 2.144e4, a = 1, b = 92, c = 22044
+    W(s) / V(s) = k / (a s^2 + b s + c)      (k, a, b, c: the profile's ``model``)
 
 or any proper ``num/den``, discretized with a zero-order hold at the loop period ``ts`` through
 ``pmsm_identification.lti`` (``x[n+1] = Ad x[n] + Bd u_eff[n]``, ``y[n] = Cd x[n] + Dd

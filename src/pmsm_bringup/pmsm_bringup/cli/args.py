@@ -3,7 +3,7 @@
 Lists: one argument, comma-separated, for every list option of every command (one argparse
 type, :func:`comma_list`)::
 
-    --num 673557.5 --den 1,92,22044     --gains 0.127,6.6,0.00063     --tests 1,2,3
+    --num 2.5e5 --den 1,40,900     --gains 0.1,5,0.001     --tests 1,2,3
 
 (a list that starts with a negative number needs ``=``: ``--num=-1,2``). Malformed lists are
 argparse errors (exit code 2).
@@ -51,7 +51,7 @@ def add_profile_argument(parser: argparse.ArgumentParser) -> None:
 def comma_list(item: Callable[[str], Any] = float, *, length: int | None = None,
                minimum: float | None = None, choices: Collection | None = None,
                what: str = 'numbers') -> Callable[[str], list]:
-    """An argparse ``type`` for a comma-separated list (``'1,92,22044'`` -> ``[1.0, 92.0, ...]``).
+    """An argparse ``type`` for a comma-separated list (``'1,40,900'`` -> ``[1.0, 40.0, 900.0]``).
 
     Parameters
     ----------

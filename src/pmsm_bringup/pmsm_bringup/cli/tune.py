@@ -6,8 +6,8 @@
     pmsm tune --evaluate KP,KI,KD [--paper-units]
 
 The model is ``num/den`` in topic units (speed [rad/s] per command volt; default the drive
-profile's nominal model, the paper's Table 1, times ``speed_per_volt``:
-``673,558 / (s^2 + 92 s + 22044)``). Settings come
+profile's nominal model, the paper's Table 1, times ``speed_per_volt``; ``--help`` prints
+it). Settings come
 from the tuner's parameter YAML (``--params-file``, e.g. ``config/acs_tuner.yaml``), then
 ``--set name=value`` (the node's parameter names: ``acs.ants=40``, ``cost.kind=itae``...),
 then the explicit options. The run is the very tune the ``acs_tuner`` node performs.
@@ -61,7 +61,8 @@ def add_tune_arguments(p: argparse.ArgumentParser) -> None:
                    help='model numerator, descending powers of s [rad/s per V] '
                         "(default: the drive profile's model x speed_per_volt)")
     p.add_argument('--den', type=comma_list(float), metavar='A,...',
-                   help='model denominator, descending powers of s, e.g. 1,92,22044')
+                   help='model denominator, descending powers of s (default: the drive '
+                        "profile's, " + ','.join(f'{c:g}' for c in DRIVE.model.den) + ')')
     p.add_argument('--speed-per-volt', type=float, default=DRIVE.speed_per_volt,
                    help="rad/s per speed volt (default the drive profile's, 10 pi)")
     p.add_argument('--params-file', type=Path, metavar='YAML',
