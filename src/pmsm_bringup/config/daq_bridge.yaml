@@ -28,3 +28,6 @@
       priority: 0             # 1..99 with fifo / rr
       lock_memory: false      # mlockall (needs a memlock limit)
       cpu_affinity: [-1]      # CPUs of the loop thread; [-1] = any
+      # process: every thread (the middleware's and the executor's take the commands in);
+      # loop: the loop thread only
+      threads: process

@@ -27,6 +27,7 @@ import ctypes
 import errno
 import gc
 import os
+import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
@@ -34,7 +35,7 @@ from pmsm_common.params import Param
 
 __all__ = ['POLICIES', 'RtRequest', 'RtReport', 'apply_realtime', 'apply_logged', 'freeze_heap',
            'rt_params', 'mlockall', 'current_policy', 'describe', 'log_realtime', 'rt_check',
-           'apply_to_threads', 'process_threads']
+           'apply_to_threads', 'process_threads', 'rt_threads_param', 'apply_process_logged']
 
 POLICIES = ('other', 'fifo', 'rr')
 _SCHED = {'other': os.SCHED_OTHER, 'fifo': os.SCHED_FIFO, 'rr': os.SCHED_RR}
@@ -238,10 +239,39 @@ def apply_to_threads(req: RtRequest, tids: list[int] | None = None, *,
             continue
         except OSError as exc:
             ok = False
-            refusals.append(f'rt settings of thread {tid} refused ({_errtext(exc)}; see '
-                            f'{DOC})')
+            refusals.append(f'thread {tid}: rt settings refused ({_errtext(exc)}; see {DOC})')
         done += ok
     return done, refusals
+
+
+def rt_threads_param(own: str, thread: str) -> Param:
+    """``rt.threads``: ``process`` (the default) puts the rt policy, priority and CPUs on
+    every thread of the process at start; ``own`` (``'loop'``, ``'watchdog'``) on the node's
+    ``thread`` only."""
+    return Param('rt.threads', 'process', "which threads take rt.policy, rt.priority and "
+                 "rt.cpu_affinity: 'process' every thread of the process at start (the "
+                 "middleware's receive threads and the executor carry each message in; at "
+                 f"SCHED_OTHER they wait behind every other process), '{own}' the {thread} "
+                 'only', read_only=True, choices=('process', own))
+
+
+def apply_process_logged(req: RtRequest, logger) -> int | None:
+    """:func:`apply_to_threads` on every thread of this process, logged on ``logger``: one
+    warning per kind of refusal (with how many threads it hit), one info line of what was
+    applied. Returns how many threads took every setting (None: nothing asked)."""
+    if req.policy == 'other' and not req.cpu_affinity:
+        return None
+    tids = process_threads()
+    n, refusals = apply_to_threads(req, tids)
+    kinds: dict[str, int] = {}
+    for line in refusals:
+        kind = re.sub(r'^thread \d+: ', '', line)
+        kinds[kind] = kinds.get(kind, 0) + 1
+    for kind, count in kinds.items():
+        logger.warn(f'{kind} on {count} of {len(tids)} threads')
+    logger.info(f'rt.threads process: {req.policy}/{req.priority}, cpus='
+                f'{list(req.cpu_affinity) or "any"} on {n} threads of the process')
+    return n
 
 
 def describe(req: RtRequest, report: RtReport, what: str = 'real-time settings') -> str:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import errno
 import os
+import re
 import threading
 
 import pytest
@@ -11,6 +12,7 @@ from pmsm_common.params import ParamSet
 from pmsm_common.realtime import (
     RtReport,
     RtRequest,
+    apply_process_logged,
     apply_realtime,
     apply_to_threads,
     current_policy,
@@ -139,3 +141,38 @@ def test_apply_to_threads_sets_each_thread_and_reports_refusals():
                             setaffinity=lambda *a: calls.append(a)) == (1, [])
     assert len(calls) == 4
     assert os.getpid() in process_threads() and threading.get_native_id() in process_threads()
+
+
+def test_apply_process_logged_says_each_kind_of_refusal_once():
+    class Log:
+        def __init__(self):
+            self.warns, self.infos = [], []
+
+        def warn(self, s):
+            self.warns.append(s)
+
+        def info(self, s):
+            self.infos.append(s)
+
+    stop = threading.Event()
+    extra = [threading.Thread(target=stop.wait) for _ in range(3)]
+    for t in extra:
+        t.start()
+    try:
+        log = Log()
+        # a CPU this machine does not have: every thread refuses it, with the same reason
+        n = apply_process_logged(RtRequest(cpu_affinity=(4095,)), log)
+        assert n == 0 and len(log.warns) == 1, log.warns
+        assert 'EINVAL' in log.warns[0] and 'thread ' not in log.warns[0].split('(')[0]
+        m = re.search(r'on (\d+) of (\d+) threads', log.warns[0])
+        assert m and m[1] == m[2] and int(m[1]) >= 4, log.warns
+        assert log.infos == ['rt.threads process: other/0, cpus=[4095] on 0 threads of the '
+                             'process']
+        # nothing asked: nothing applied, nothing said
+        log = Log()
+        assert apply_process_logged(RtRequest(), log) is None
+        assert log.warns == log.infos == []
+    finally:
+        stop.set()
+        for t in extra:
+            t.join()

@@ -43,10 +43,11 @@ from pmsm_common.exclusive import plants_param
 from pmsm_common.params import Param, ParamSet
 from pmsm_common.realtime import (
     RtRequest,
-    apply_to_threads,
+    apply_process_logged,
     log_realtime,
     rt_check,
     rt_params,
+    rt_threads_param,
 )
 from pmsm_common.ros_runtime import (
     LOOP_QOS,
@@ -87,11 +88,7 @@ PARAMS = ParamSet([
     executor_param(),
     plants_param(),
     *rt_params('stale watchdog thread'),
-    Param('rt.threads', 'process', "which threads take rt.policy, rt.priority and "
-          "rt.cpu_affinity: 'process' every thread of the process at start (the middleware's "
-          "receive threads and the executor carry each sample to the law and the watchdog's "
-          "clock), 'watchdog' the stale watchdog's only", read_only=True,
-          choices=('process', 'watchdog')),
+    rt_threads_param('watchdog', 'stale watchdog thread'),
 ], check=_check)
 """The node's parameters (config/fstpid_controller.yaml holds their defaults)."""
 LOGGED = tuple(p.name for p in SETTINGS)
@@ -253,15 +250,7 @@ class FstpidController(Node):
         watchdog's alone, the last sample before a plant died reached the law up to 45 ms
         late on a loaded machine (the middleware's receive thread and the executor at
         SCHED_OTHER), and the 0 V came that much after the timeout (doc/realtime.md)."""
-        rt = self._rt
-        if rt.policy == 'other' and not rt.cpu_affinity:
-            return
-        n, refusals = apply_to_threads(rt)
-        log = self.get_logger()
-        for line in refusals:
-            log.warn(line)
-        log.info(f'rt.threads process: {rt.policy}/{rt.priority}, cpus='
-                 f'{list(rt.cpu_affinity) or "any"} on {n} threads of the process')
+        apply_process_logged(self._rt, self.get_logger())
 
     def _watchdog_ready(self, report) -> None:
         log_realtime(self.get_logger(), self._rt, report, 'stale watchdog thread')

@@ -63,7 +63,14 @@ from pmsm_common.deadline import DeadlineAccount
 from pmsm_common.drive import DRIVE
 from pmsm_common.exclusive import commanders_param
 from pmsm_common.params import Param, ParamSet
-from pmsm_common.realtime import RtRequest, apply_logged, rt_check, rt_params
+from pmsm_common.realtime import (
+    RtRequest,
+    apply_logged,
+    apply_process_logged,
+    rt_check,
+    rt_params,
+    rt_threads_param,
+)
 from pmsm_common.ros_runtime import (
     LOOP_QOS,
     PUB_QOS,
@@ -172,6 +179,7 @@ PARAMS = ParamSet([
     Param('fake.seed', 0, 'fake backend: noise seed', 0, 2**31 - 1, read_only=True),
     commanders_param(),
     *rt_params(),
+    rt_threads_param('loop', 'loop thread'),
 ], check=_check)
 """The node's parameters (ranges and scaling: the drive profile, ``pmsm_common.drive``)."""
 
@@ -210,6 +218,7 @@ class DaqBridgeNode(Node):
         self._answer = answer
         self._command_owner = command_owner
         self.rt_report = None
+        self.rt_threads: int | None = None   # threads set by rt.threads process
         self._lock = threading.RLock()
         self.params = declare_parameters(self, PARAMS, self._apply)
         p = self.params
@@ -296,6 +305,11 @@ class DaqBridgeNode(Node):
                 f"rate_hz {self.rate_hz:g} Hz is beyond the device limit {p['max_rate_hz']:g} "
                 f"Hz ({_device(p['max_rate_hz'])}): running anyway "
                 '(allow_beyond_device_limit); expect late and skipped periods')
+        # rt.threads process: the executor and the middleware's threads that take the commands
+        # in (and the command watchdog's clock with them) at the loop's rt settings; threads
+        # started later from this one inherit them (doc/realtime.md)
+        self.rt_threads = (apply_process_logged(self.rt_request, self.get_logger())
+                           if p['rt.threads'] == 'process' else None)
         self.create_timer(p['status_period'], lambda: self._status())
         if start:
             self.start_loop()
@@ -341,6 +355,8 @@ class DaqBridgeNode(Node):
                         'loop': 'composed' if self._answer is not None else 'thread'}
             if self.rt_report is not None:
                 counters.update(self.rt_report.as_dict())
+            if self.rt_threads is not None:
+                counters['rt_threads'] = self.rt_threads
             if self.deadlines.running:
                 counters['schedule_origin_unix_ns'] = (
                     self.deadlines.t0 + time.time_ns() - time.monotonic_ns())

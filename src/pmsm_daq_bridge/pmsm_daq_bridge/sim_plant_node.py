@@ -85,7 +85,14 @@ from pmsm_common.deadline import DeadlineAccount
 from pmsm_common.drive import DRIVE
 from pmsm_common.exclusive import Endpoint, commanders_param
 from pmsm_common.params import Param, ParamSet
-from pmsm_common.realtime import RtRequest, apply_logged, rt_check, rt_params
+from pmsm_common.realtime import (
+    RtRequest,
+    apply_logged,
+    apply_process_logged,
+    rt_check,
+    rt_params,
+    rt_threads_param,
+)
 from pmsm_common.ros_runtime import (
     LOOP_QOS,
     PUB_QOS,
@@ -189,6 +196,7 @@ PARAMS = ParamSet([
           read_only=True),
     commanders_param(),
     *rt_params(),
+    rt_threads_param('loop', 'loop thread'),
 ], check=_limits_check)
 """The node's parameters (defaults: the drive profile, ``pmsm_common.drive.DRIVE``)."""
 
@@ -230,6 +238,7 @@ class SimPlantNode(Node):
         self._kick = threading.Event()
         self.rt_request = RtRequest()
         self.rt_report = None
+        self.rt_threads: int | None = None   # threads set by rt.threads process
         self._lock = threading.RLock()
         self._ready = False
         self.params = declare_parameters(self, PARAMS, self._apply)
@@ -331,6 +340,11 @@ class SimPlantNode(Node):
                 self._thread = threading.Thread(target=self._wall_thread, name='sim_plant_loop',
                                                 daemon=True)
                 self._thread.start()
+        # rt.threads process: the executor and the middleware's threads that take the commands
+        # in (and the command watchdog's clock with them) at the loop's rt settings; threads
+        # started later from this one inherit them (doc/realtime.md)
+        self.rt_threads = (apply_process_logged(self.rt_request, self.get_logger())
+                           if p['rt.threads'] == 'process' else None)
         self._status_timer = self.create_timer(p['status_period'], self._publish_status)
         self._publish_status()
 
@@ -567,6 +581,8 @@ class SimPlantNode(Node):
                                   else 'lockstep'))}
             if self.rt_report is not None:
                 counters.update(self.rt_report.as_dict())
+            if self.rt_threads is not None:
+                counters['rt_threads'] = self.rt_threads
             if self.io is not None:
                 io = self.io.summary()
                 counters.update({k: v for k, v in io.items()

@@ -299,3 +299,34 @@ def test_a_read_stalling_three_periods_is_counted_and_logged_once(ros, probe_fac
     assert v['miss_episodes'] == 1.0
     err = capfd.readouterr().err
     assert err.count('deadline misses began') == 1, err
+
+
+@pytest.mark.parametrize('exe, threads', [
+    (['sim_plant', '-p', 'clock:=wall', '-p', 'wall_loop:=thread'], 'process'),
+    (['sim_plant', '-p', 'clock:=wall', '-p', 'wall_loop:=thread'], 'loop'),
+    (['daq_bridge', '-p', 'backend:=fake'], 'process'),
+    (['pmsm_loop', '-p', 'clock:=wall'], 'process'),
+], ids=['sim_plant-process', 'sim_plant-loop', 'daq_bridge-process', 'pmsm_loop-process'])
+def test_rt_threads_take_the_policy(procs, exe, threads):
+    # rt.threads process: every thread of the plant's process (the middleware's receive
+    # threads and the executor take the commands in, and the command watchdog's clock with
+    # them; in pmsm_loop the controller's too) at the loop's policy; loop: the loop thread
+    # alone. Root here may set SCHED_FIFO; where it may not, the refusal is the test's subject.
+    import os
+
+    args = [exe[0], '--ros-args', '-r', '__ns:=/rtthreads', *exe[1:], '-p', 'rt.policy:=fifo',
+            '-p', 'rt.priority:=5', '-p', f'rt.threads:={threads}']
+    p = procs.start(args, name=f'{exe[0]}_{threads}')
+    assert p.wait_for(r'loop thread: asked fifo/5|real-time settings: asked fifo/5', 60), \
+        p.output()
+    if 'refused' in p.output():
+        pytest.skip('SCHED_FIFO refused here: ' + p.output()[-300:])
+    tids = [int(t) for t in os.listdir(f'/proc/{p.popen.pid}/task')]
+    fifo = [t for t in tids if os.sched_getscheduler(t) == os.SCHED_FIFO]
+    if threads == 'process':
+        assert 'rt.threads process: fifo/5' in p.output(), p.output()
+        assert len(tids) > 3 and fifo == tids, (tids, fifo)
+    else:
+        assert 'rt.threads process' not in p.output()
+        assert len(fifo) == 1, (tids, fifo)
+    assert p.stop() == 0, p.output()
