@@ -24,10 +24,11 @@ next one through its parameters, waits until the survivor says the loop is back,
 another spare. Meanwhile a lockstep experiment (``pmsm experiment --test 1``, namespace
 ``/pmsm``) runs back to back in the same ROS domain: the test suite's kind of load.
 
-The survivors' watchdogs run with the real-time settings (``rt.policy: fifo``,
-``rt.priority: 70``): the controller's stale watchdog on its own thread
-(pmsm_common.watchdog), the plant's command watchdog in its loop thread (``wall_loop:
-thread``). Side by side in the same run, as baselines:
+The peers run with the real-time settings (``rt.policy: fifo``, ``rt.priority: 70``) on
+every thread of their process (``rt.threads: process``, the default: the middleware's
+receive threads and the executor that bring the messages in): the controller's stale
+watchdog on its own thread (pmsm_common.watchdog), the plant's command watchdog in its loop
+thread (``wall_loop: thread``). Side by side in the same run, as baselines:
 
 * ``PMSM_FAULT_BASELINE_KILLS`` kills of each peer (default 60) with the default settings
   (SCHED_OTHER, the plant's timer loop): what a user gets without real-time permissions;
@@ -176,10 +177,16 @@ class Driver:
     def set(self, node: str, values: dict) -> bool:
         c = self._clients.pop(node, None) or self._client(self.node, f'{NS}/{node}',
                                                           self.spin_until)
-        try:
-            res = c.set(values, timeout=20.0)
-        except AssertionError:          # no answer within 20 s: the caller ends the series
-            res = []
+        # A spare that has just said it is ready may not have matched this client's reply
+        # reader yet: its answer is then dropped ("failed to send response (timeout)") though
+        # the value was set. Setting the same values again is harmless: ask again, up to 20 s
+        # (no answer by then: the caller ends the series).
+        res, end = [], time.monotonic() + 20.0
+        while not res and time.monotonic() < end:
+            try:
+                res = c.set(values, timeout=2.0)
+            except AssertionError:
+                res = []
         for cli in (c.set_cli, c.atomic_cli, c.get_cli):
             self.node.destroy_client(cli)
         return bool(res) and all(r.successful for r in res)
@@ -335,8 +342,8 @@ def run() -> dict:
     where = (f'1 kHz wall clock, timeout 0.1 s, {load.runs} lockstep experiments (Test 1, '
              f'recorder on) alongside in {minutes:.0f} min ({load.failed} failed), 2-core '
              f'machine shared with other work (load average {la[0]:.1f})')
-    profile = ('user traffic over UDP (pmsm_common/dds profile), the watchdogs at SCHED_FIFO '
-               '70 (the plant on its loop thread)')
+    profile = ('user traffic over UDP (pmsm_common/dds profile), every thread of both peers at '
+               'SCHED_FIFO 70 (rt.threads process; the plant on its loop thread)')
     default = ('baseline: the default settings (SCHED_OTHER, the plant on its timer), user '
                'traffic over UDP')
     shm = ('baseline: the default settings and the shared-memory transport (rmw_fastrtps '

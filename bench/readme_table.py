@@ -107,7 +107,8 @@ ROWS: tuple[tuple[str, str | None, str], ...] = (
      "plant killed, the controller's 0 V: every controller thread at SCHED_FIFO (rt.threads "
      'process) / default settings'),
     ('kill_reaction_ms_controller_killed_p100', 'kill_reaction_ms_controller_killed_default_p100',
-     "controller killed, the plant's 0 V: loop thread at SCHED_FIFO / default settings (timer)"),
+     "controller killed, the plant's 0 V: every plant thread at SCHED_FIFO (rt.threads "
+     'process; the watchdog in the loop thread) / default settings (timer)'),
     # the USB-6008's rate
     ('usb6008_test1_settling_ms_pid', 'fast_daq_test1_settling_ms_pid',
      'ACS-PID, Test 1, at 100 Hz with 2 ms I/O delay / at 1 kHz (lockstep)'),
