@@ -11,7 +11,9 @@ Loops (``PMSM_SOAK_LOOPS``, comma-separated, default ``separate,composed,compose
   (``rt.policy: other``);
 * ``composed_fifo``: the same with ``rt.policy: fifo``, ``rt.priority: 70`` and
   ``rt.lock_memory: true`` (applied only where the system allows them; the note says what the
-  loop thread got).
+  loop thread got), and the recorder's threads at ``rt.policy: fifo``, ``rt.priority: 60``
+  (below the loop: its receive times are the figures' clock, so at SCHED_OTHER behind the
+  loop's threads they would count its wait as the loop's).
 
 Each with ``recorder`` (config/recorder.yaml, bag in a temporary directory); this process
 publishes a square speed reference (40 <-> 80 rad/s every 2 s) and a load step every 5 s, and
@@ -173,6 +175,7 @@ def _pair(stamps: np.ndarray, slog: np.ndarray, clog: np.ndarray, exact: bool
 
 LOOPS = ('separate', 'composed', 'composed_fifo')
 FIFO = {'rt.policy': 'fifo', 'rt.priority': 70, 'rt.lock_memory': True}
+RECORDER_FIFO = ('-p', 'rt.policy:=fifo', '-p', 'rt.priority:=60')
 
 
 def _loop_procs(loop: str, work: Path, bag: Path) -> tuple[dict, dict]:
@@ -181,8 +184,9 @@ def _loop_procs(loop: str, work: Path, bag: Path) -> tuple[dict, dict]:
     plant = {'clock': 'wall', 'paused': True}
     names = ('sim_plant', 'fstpid_controller') if loop == 'separate' else ('pmsm_loop',)
     logs = {n: work / f'{loop}_{n}.log' for n in ('recorder', *names)}
-    procs = {'recorder': _start(['recorder', *_ros('recorder', '-p', f'output:={bag}')],
-                                logs['recorder'])}
+    rec_rt = RECORDER_FIFO if loop == 'composed_fifo' else ()
+    procs = {'recorder': _start(['recorder', *_ros('recorder', '-p', f'output:={bag}',
+                                                   *rec_rt)], logs['recorder'])}
     if loop == 'separate':
         procs['sim_plant'] = _start(['sim_plant', *_ros('sim_plant', '-p', 'clock:=wall',
                                                         '-p', 'paused:=true')],
@@ -308,8 +312,12 @@ def soak(duration: float, work: Path, loop: str = 'separate') -> dict:
     cpu = {nm: 100.0 * (end[nm][0] - cpu0[nm][0]) / t_run for nm in procs}
     growth = sum(end[nm][1] - rss_early[nm] for nm in procs) if rss_early else math.nan
     on_time, nominal, final = _periods_on_time(stamps, lat_us, status)
-    return dict(loop=loop, t_run=t_run, published=published, received=received, overruns=overruns,
-                paired=paired, on_time=on_time, nominal=nominal, final=final,
+    rec_text = logs['recorder'].read_text(errors='replace')
+    m = re.search(r'rt\.threads process: (\S+) ', rec_text)
+    rec_rt = ('' if m is None else f'; recorder: every thread {m[1]}'
+              + (' (refused in part: see its log)' if 'refused' in rec_text else ''))
+    return dict(loop=loop, rec_rt=rec_rt, t_run=t_run, published=published, received=received,
+                overruns=overruns, paired=paired, on_time=on_time, nominal=nominal, final=final,
                 n_speed=int(stamps.size), n_cmd=int(clog.size), lost_speed=lost_speed,
                 lost_cmd=lost_cmd, lat_us=lat_us, lat_ctl_us=lat_ctl_us, cpu=cpu,
                 series=series, growth=growth, rss_end={nm: end[nm][1] for nm in procs},
@@ -357,7 +365,7 @@ def _figures(r: dict) -> dict:
     where = (f'{r["loop"]} loop, {r["t_run"]:.0f} s at 1 kHz wall clock, recorder on, '
              f'2-core machine shared with other work (load average {load[0]:.1f}); '
              f'{r["n_speed"]} samples in the bag, pairing {r["paired"]}, {unanswered} without '
-             f'an answer in the bag{_rt(r["final"])}')
+             f'an answer in the bag{_rt(r["final"])}{r["rec_rt"]}')
     series = '; '.join(f'{n} ' + '/'.join(f'{v:.0f}' for v in s)
                        for n, s in r['series'].items())
     lost = int(max(r['lost_speed'], 0) + max(r['lost_cmd'], 0))

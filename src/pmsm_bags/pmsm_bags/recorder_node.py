@@ -27,6 +27,13 @@ subscription's matched event, and the middleware's message-lost events are count
 EventsExecutor (which can deadlock in QoS event handlers in this rclpy) it comes from the
 graph, polled every ``discovery_period``.
 
+Real-time: ``rt.policy``, ``rt.priority`` and ``rt.cpu_affinity`` go on every thread of the
+process at start (the middleware's receive threads, the executor that time-stamps, the
+writer), ``rt.lock_memory`` locks the process's memory (doc/realtime.md). The log time is
+taken when a message comes in: behind a SCHED_FIFO loop a recorder at SCHED_OTHER stamps late
+what reached it on time. Give it a priority below the loop's, so it never takes the loop's
+CPU.
+
 Faults: a write error (unwritable path, full disk) is logged as one line, the node stops and
 the process exits with code 1; nothing else in the graph is touched. SIGINT/SIGTERM close
 the bag (summary, indexes, metadata.yaml) and exit 0.
@@ -38,6 +45,13 @@ import time
 from pathlib import Path
 
 from pmsm_common.params import Param, ParamSet
+from pmsm_common.realtime import (
+    RtRequest,
+    apply_logged,
+    apply_process_logged,
+    rt_check,
+    rt_params,
+)
 from pmsm_common.ros_runtime import declare_parameters, executor_param, run_node
 from rcl_interfaces.msg import ParameterEvent
 from rcl_interfaces.srv import GetParameters, ListParameters
@@ -65,7 +79,10 @@ PARAMS = ParamSet([
           'once into /parameter_events when it appears', read_only=True),
     executor_param('events', why='events: fast, publish time = receive time; single: '
                    'publish times recorded, about 3x the CPU'),
-])
+    # every thread of the process: the receive time is taken on the way in, so a recorder
+    # at SCHED_OTHER behind a SCHED_FIFO loop stamps late what reached it on time
+    *rt_params("recorder's threads"),
+], check=rt_check)
 """The node's parameters."""
 
 
@@ -116,6 +133,12 @@ class RecorderNode(Node):
         self.create_timer(0.2, self._check_writer)
         self.get_logger().info(f'recording to {self.output} ({len(self.topics)} topics '
                                f'configured)')
+        # last, when the writer thread and the middleware's threads exist: the policy on
+        # every thread of the process (threads started later inherit it), memory here
+        req = RtRequest.from_values(p)
+        if not req.default:
+            apply_logged(req, self.get_logger(), 'recorder')
+            apply_process_logged(req, self.get_logger())
 
     # -- discovery -------------------------------------------------------------------------
 

@@ -152,3 +152,29 @@ def test_plant_status_is_recorded_latched_and_periodic(ros, procs, tmp_path):
     assert msgs[-1].name == '/pmsm/sim_plant' and msgs[-1].message == 'running'
     assert int(values['periods']) > 0 and float(values['period_s']) == 0.01
     assert {'on_time', 'late', 'overruns', 'skipped', 'missed'} <= set(values)
+
+
+def test_rt_policy_on_every_thread_of_the_recorder(procs, tmp_path):
+    # the receive time is the bag's log time: with rt.policy every thread that carries a
+    # message in (the middleware's, the executor's) and the writer take it. Root here may set
+    # SCHED_FIFO; where it may not, the refusal is the test's subject.
+    import os
+
+    rec = _start(procs, tmp_path / 'bag', '-p', 'rt.policy:=fifo', '-p', 'rt.priority:=4')
+    assert rec.wait_for(r'rt.threads process|refused', 30), rec.output()
+    if 'refused' in rec.output():
+        assert 'SCHED_OTHER' in rec.output() and 'Traceback' not in rec.output()
+        pytest.skip('SCHED_FIFO refused here: ' + rec.output()[-300:])
+    assert 'recorder: asked fifo/4' in rec.output(), rec.output()
+    tids = [int(t) for t in os.listdir(f'/proc/{rec.popen.pid}/task')]
+    fifo = [t for t in tids if os.sched_getscheduler(t) == os.SCHED_FIFO]
+    assert len(tids) > 3 and fifo == tids, (tids, fifo)
+    assert rec.stop() == 0, rec.output()
+
+
+def test_bad_rt_settings_refused_at_start(procs, tmp_path):
+    rec = _start(procs, tmp_path / 'bag', '-p', 'rt.policy:=other', '-p', 'rt.priority:=5')
+    assert rec.popen.wait(30) == 2, rec.output()
+    assert 'rt.priority 5: must be 0 with rt.policy other' in rec.output(), rec.output()
+    assert 'Traceback' not in rec.output()
+    assert not (tmp_path / 'bag').exists()

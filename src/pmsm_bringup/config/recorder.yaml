@@ -29,3 +29,11 @@
     executor: events
     # node whose full parameter set is written once into /parameter_events when it appears
     controller: /pmsm/fstpid_controller
+    # real-time settings of every thread of the process, applied at start (doc/realtime.md);
+    # with a SCHED_FIFO loop give the recorder a priority below the loop's, or its receive
+    # times (the bag's log times) wait behind the loop
+    rt:
+      policy: other                     # other | fifo | rr
+      priority: 0                       # 1..99 with fifo / rr
+      lock_memory: false                # mlockall (needs a memlock limit)
+      cpu_affinity: [-1]                # CPUs; [-1] = any
