@@ -16,7 +16,8 @@ the clock was read), and that delay is not the survivor's. The peer's last messa
 most one period before the kill, so a watchdog that holds reacts within its timeout plus its
 own check granularity and the scheduling delay; the goal is every reaction within the
 timeout + 20 ms. The controller's ``stale watchdog: checked ...`` line splits a reaction into
-the watchdog thread's delay after the deadline and the last sample's way in.
+the watchdog thread's delay after the deadline and the last sample's way in; the note quotes
+it for each reaction over the goal (up to five).
 
 Kills are fast because the next peers are already running: spare plants wait paused (or
 spare controllers in mode ``off``), matched on the graph; after a kill the bench releases the
@@ -64,6 +65,7 @@ EMPTY_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"><profiles/></dds>
 """
 STAMP = r'\[(?:INFO|WARN|ERROR)\] \[(\d+\.\d+)\] \[[^\]]+\]: '
+CHECKED = re.compile(STAMP + r'stale watchdog: (checked [^\n]*)')
 
 
 class Proc:
@@ -240,6 +242,7 @@ def _series(victim: str, kills: int, env: dict, work: Path, drv: Driver,
     # spares start while earlier kills run: process start-up under load takes seconds
     spares = [new_spare() for _ in range(min(SPARES, kills))]
     reactions, failures, stuck = [], [], None
+    splits: list[str] = []      # plant killed: the controller's split of each reaction
     try:
         for i in range(kills):
             # the loop runs (commands flow) and the next spare is up before the kill
@@ -249,6 +252,7 @@ def _series(victim: str, kills: int, env: dict, work: Path, drv: Driver,
             spare = spares.pop(0)
             assert drv.spin_until(lambda sp=spare: ready in sp.text(), 60.0), spare.text()[-500:]
             n_down = len(survivor.stamps(down))
+            n_chk = len(CHECKED.findall(survivor.text()))
             t_kill = time.time()
             active.kill()
             if drv.spin_until(lambda n=n_down: len(survivor.stamps(down)) > n, WAIT_S):
@@ -260,6 +264,12 @@ def _series(victim: str, kills: int, env: dict, work: Path, drv: Driver,
             else:
                 failures.append(i)
                 reactions.append(float('inf'))
+            if victim == 'plant':
+                # logged right after the 0 V: where the time went (its check after the
+                # deadline, the last sample's way in)
+                drv.spin_until(lambda n=n_chk: len(CHECKED.findall(survivor.text())) > n, 2.0)
+                chk = CHECKED.findall(survivor.text())
+                splits.append(chk[n_chk][1] if len(chk) > n_chk else '')
             n_back = len(survivor.stamps(back))
             if not (drv.set(spare.node, release) and drv.spin_until(
                     lambda n=n_back: len(survivor.stamps(back)) > n, 30.0)):
@@ -273,7 +283,8 @@ def _series(victim: str, kills: int, env: dict, work: Path, drv: Driver,
     finally:
         for p in (*spares, active, survivor):
             p.stop()
-    return {'reactions': np.asarray(reactions), 'failures': failures, 'stuck': stuck}
+    return {'reactions': np.asarray(reactions), 'failures': failures, 'stuck': stuck,
+            'splits': splits}
 
 
 def _figs(prefix: str, r: dict, what: str, where: str) -> dict:
@@ -288,6 +299,11 @@ def _figs(prefix: str, r: dict, what: str, where: str) -> dict:
             f'over 1 s, {len(r["failures"])} without a reaction within {WAIT_S:g} s (counted '
             f'as {WAIT_S:g} s); worst {", ".join(f"{v:.0f}" for v in np.sort(a)[-5:][::-1])} '
             f'ms; {where}')
+    # the controller-killed series has no splits (the plant's watchdog has one stage)
+    split = [f'{v:.0f} ms: {t}' for v, t in zip(a, r.get('splits') or [''] * a.size,
+                                                 strict=True) if v > goal and t]
+    if split:
+        note += '; the controller said of those over the goal: ' + '; '.join(split[:5])
     if r.get('stuck') is not None:
         note += (f'; the loop did not come back within 30 s after kill {r["stuck"] + 1} (or '
                  'the next spare did not answer its parameter service within 20 s): series '
