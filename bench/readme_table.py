@@ -74,7 +74,7 @@ ROWS: tuple[tuple[str, str | None, str], ...] = (
      '10 min at 1 kHz, recorder on: periods answered within their 1 ms window over the '
      'nominal count, composed / separate loop; goal >= 99.9 (composed)'),
     ('soak_periods_on_time_percent_composed_fifo', None,
-     'the composed loop with SCHED_FIFO 70 and locked memory'),
+     'the composed loop with SCHED_FIFO 70 and locked memory, the recorder at SCHED_FIFO 60'),
     ('soak_plant_on_time_percent_composed', 'soak_plant_on_time_percent_composed_fifo',
      "the plant's own deadline count (the answer inside the period's work), composed / with "
      'SCHED_FIFO'),
@@ -83,6 +83,8 @@ ROWS: tuple[tuple[str, str | None, str], ...] = (
      '(composed)'),
     ('soak_latency_us_p99_composed_fifo', None, 'the composed loop with SCHED_FIFO'),
     ('soak_lost_messages_composed', 'soak_lost_messages_separate', 'goal 0'),
+    ('soak_lost_messages_composed_fifo', None, 'the composed loop and the recorder with '
+     'SCHED_FIFO'),
     ('soak_rss_growth_mb_composed', 'soak_rss_growth_mb_separate', 'goal: no growth'),
     # physical plant
     ('physical_plant_period_us', 'physical_plant_period_us_lti',
