@@ -7,8 +7,9 @@ import signal
 import sys
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 from std_srvs.srv import Trigger
 
 
@@ -20,35 +21,41 @@ def main() -> None:
         die_after = float(argv[i + 1])
         del argv[i:i + 2]
     stubborn = '--ignore-sigint' in argv
+    stop: list[int] = []
     if stubborn:
         argv.remove('--ignore-sigint')
     if stubborn:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        rclpy.init(args=sys.argv, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        rclpy.init(args=sys.argv, signal_handler_options=SignalHandlerOptions.NO)
     else:
-        rclpy.init(args=sys.argv)
+        # as the project's nodes do (pmsm_common.ros_runtime): the signal only asks the loop
+        # below to stop. rclpy's own handler shuts the context down and chains to Python's
+        # KeyboardInterrupt, which may land after any try that would catch it (seen: exit -2).
+        # An inherited SIG_IGN is kept, as Python keeps it: the launcher must restore SIGINT.
+        rclpy.init(args=sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            if signal.getsignal(sig) is not signal.SIG_IGN:
+                signal.signal(sig, lambda signum, frame: stop.append(signum))
     node = Node('standin')
     for s in argv:
         node.create_service(Trigger, f'~/{s}',
                             lambda req, res: setattr(res, 'success', True) or res)
     if die_after is not None:
         node.create_timer(die_after, lambda: sys.exit(3))
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
     print(f'standin {node.get_fully_qualified_name()} up', flush=True)
     try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
+        while not stop and rclpy.ok():
+            executor.spin_once(timeout_sec=0.05)
+    except ExternalShutdownException:
         pass
     finally:
+        executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
 
 
 if __name__ == '__main__':
-    # rclpy's SIGINT handler both shuts the context down (spin ends) and chains to Python's
-    # (a KeyboardInterrupt): the latter may land after the try above, in its finally, and an
-    # uncaught KeyboardInterrupt ends Python by SIGINT (exit -2) instead of 0.
-    try:
-        main()
-    except KeyboardInterrupt:
-        pass
+    main()
