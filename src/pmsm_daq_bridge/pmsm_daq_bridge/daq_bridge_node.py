@@ -348,7 +348,6 @@ class DaqBridgeNode(Node):
                         'reconnects': self.reconnects, 'applied_voltage': self.applied,
                         'foreign_commanders': self.watch.check.status(),
                         'commander_conflicts': self.watch.check.conflicts,
-                        **self.io.summary(),
                         'ai_oversample': self.ai_oversample,
                         'ai_clock_hz': ai_clock_rate(self.ai_oversample, self.rate_hz),
                         'ai_average_delay_s': self.ai_average_delay,
@@ -372,6 +371,10 @@ class DaqBridgeNode(Node):
             self._missed_reported = missed
             began = self.miss_onset.update(missed, time.monotonic())
             counters['miss_episodes'] = self.miss_onset.episodes
+            # the window's copy under the lock, its statistics after it (the loop thread
+            # waits on this lock each period)
+            io_window = self.io.take()
+        counters.update(io_window.summary())
         if began:
             self.get_logger().warn(
                 f'deadline misses began: {missed} of {stats.periods} periods missed '

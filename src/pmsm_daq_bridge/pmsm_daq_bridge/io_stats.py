@@ -8,7 +8,9 @@ without the controller's side before the command arrived being separable).
 :meth:`IoWindow.summary` gives, over the periods since the previous summary (the status
 window; at most ``capacity`` of them, the latest), the last, mean, 50th and 99th percentiles
 and the maximum of each time in microseconds, and the least, median and most AI samples per
-period, then starts a new window; ``io_us_max_all`` is the largest I/O time since start.
+period, then starts a new window; ``io_us_max_all`` is the largest I/O time since start. A
+node takes the window's copy (:meth:`IoWindow.take`) under the lock its loop thread shares
+and computes the statistics (:meth:`IoSnapshot.summary`) after it.
 (``sim_plant`` records the same: its "write" is the model step under the command, its "read"
 the sample and its publication.)
 
@@ -24,10 +26,24 @@ import math
 
 import numpy as np
 
-__all__ = ['IoWindow', 'MissOnset']
+__all__ = ['IoSnapshot', 'IoWindow', 'MissOnset']
 
 _KEYS = ('read', 'write', 'io', 'sample_to_write')
 _STATS = ('last', 'mean', 'p50', 'p99', 'max')
+
+
+def _percentiles(x: np.ndarray, q: tuple[float, ...]) -> list[float]:
+    """``np.percentile(x, q)`` (its default, linear method) of a 1-D array without NaN, from
+    one sort: 10-20 us for a window of 1000 periods against 100-150 us for np.percentile
+    (which a node's status computes with the GIL held, beside a 1 kHz loop thread)."""
+    v = np.sort(x, kind='stable').astype(float)
+    out = []
+    for qq in q:
+        h = (v.size - 1) * qq / 100.0
+        lo = int(h)
+        hi = min(lo + 1, v.size - 1)
+        out.append(float(v[lo] + (h - lo) * (v[hi] - v[lo])))
+    return out
 
 
 class IoWindow:
@@ -64,45 +80,68 @@ class IoWindow:
         self._n += 1
         self.total += 1
 
+    def take(self, reset: bool = True) -> IoSnapshot:
+        """The window's periods, copied in time order (the oldest first), then a new window
+        when ``reset``. Cheap (one copy of at most ``capacity`` rows): a node takes it under
+        the lock its loop thread shares and computes :meth:`IoSnapshot.summary` after it."""
+        m = min(self._n, self.capacity)
+        if self._n > self.capacity:
+            # the ring has wrapped: the oldest period is the one after the latest
+            i = self._n % self.capacity
+            t = np.concatenate((self._t[i:], self._t[:i]))
+            ai = np.concatenate((self._ai[i:], self._ai[:i]))
+        else:
+            t, ai = self._t[:m].copy(), self._ai[:m].copy()
+        snap = IoSnapshot(t, ai, self._n, self.io_max_all_ns if self.total else None)
+        if reset:
+            self._n = 0
+        return snap
+
     def summary(self, reset: bool = True) -> dict[str, float | int]:
+        """:meth:`take` and its :meth:`IoSnapshot.summary` in one call."""
+        return self.take(reset).summary()
+
+
+class IoSnapshot:
+    """The periods of one status window (from :meth:`IoWindow.take`), in time order."""
+
+    def __init__(self, t_ns: np.ndarray, ai: np.ndarray, periods: int,
+                 io_max_all_ns: int | None) -> None:
+        self.t_ns = t_ns              # (m, 4): read, write, io, sample_to_write [ns]
+        self.ai = ai
+        self.periods = periods        # periods recorded in the window (may exceed m)
+        self.io_max_all_ns = io_max_all_ns
+
+    def summary(self) -> dict[str, float | int]:
         """``read_us_last, read_us_mean, read_us_p50, read_us_p99, read_us_max``, the same for
         ``write_us``, ``io_us`` and ``sample_to_write_us``, ``ai_samples_min, ai_samples_p50,
         ai_samples_max`` and ``io_window_periods`` over the window (NaN with no period in it),
-        and ``io_us_max_all``; then a new window when ``reset``."""
-        m = min(self._n, self.capacity)
+        and ``io_us_max_all``."""
         out: dict[str, float | int] = {}
+        m = self.t_ns.shape[0]
+        cols = [self.t_ns[:, j] * 1e-3 for j in range(len(_KEYS))]
         if m:
-            last = (self._n - 1) % self.capacity
-            # the ring's periods in time order (the oldest first once it has wrapped)
-            order = np.roll(np.arange(m), -(last + 1)) if self._n > self.capacity else None
-            for j, key in enumerate(_KEYS):
-                t = self._t[:m, j] * 1e-3
-                if order is not None:
-                    t = t[order]
-                t = t[~np.isnan(t)]
-                if t.size:
-                    p50, p99 = np.percentile(t, [50.0, 99.0])
-                    out[f'{key}_us_last'] = float(t[-1])
-                    out[f'{key}_us_mean'] = float(t.mean())
-                    out[f'{key}_us_p50'] = float(p50)
-                    out[f'{key}_us_p99'] = float(p99)
-                    out[f'{key}_us_max'] = float(t.max())
-                else:
-                    for q in _STATS:
-                        out[f'{key}_us_{q}'] = math.nan
-            ai = self._ai[:m]
-            out['ai_samples_min'] = int(ai.min())
-            out['ai_samples_p50'] = float(np.median(ai))
-            out['ai_samples_max'] = int(ai.max())
+            cols[3] = cols[3][~np.isnan(cols[3])]
+        for key, t in zip(_KEYS, cols, strict=True):
+            if t.size:
+                p50, p99 = _percentiles(t, (50.0, 99.0))
+                out[f'{key}_us_last'] = float(t[-1])
+                out[f'{key}_us_mean'] = float(t.mean())
+                out[f'{key}_us_p50'] = float(p50)
+                out[f'{key}_us_p99'] = float(p99)
+                out[f'{key}_us_max'] = float(t.max())
+            else:
+                for stat in _STATS:
+                    out[f'{key}_us_{stat}'] = math.nan
+        if m:
+            out['ai_samples_min'] = int(self.ai.min())
+            out['ai_samples_p50'] = _percentiles(self.ai, (50.0,))[0]
+            out['ai_samples_max'] = int(self.ai.max())
         else:
-            for key in _KEYS:
-                for q in _STATS:
-                    out[f'{key}_us_{q}'] = math.nan
             out['ai_samples_min'] = out['ai_samples_p50'] = out['ai_samples_max'] = math.nan
-        out['io_window_periods'] = self._n
-        out['io_us_max_all'] = self.io_max_all_ns * 1e-3 if self.total else math.nan
-        if reset:
-            self._n = 0
+        out['io_window_periods'] = self.periods
+        out['io_us_max_all'] = (self.io_max_all_ns * 1e-3 if self.io_max_all_ns is not None
+                                else math.nan)
         return out
 
 

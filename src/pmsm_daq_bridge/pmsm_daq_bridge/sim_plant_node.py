@@ -583,10 +583,9 @@ class SimPlantNode(Node):
                 counters.update(self.rt_report.as_dict())
             if self.rt_threads is not None:
                 counters['rt_threads'] = self.rt_threads
-            if self.io is not None:
-                io = self.io.summary()
-                counters.update({k: v for k, v in io.items()
-                                 if not k.startswith(('sample_to_write', 'ai_samples'))})
+            # the window's copy under the lock, its statistics after it (the loop thread
+            # waits on this lock each period)
+            io_window = self.io.take() if self.io is not None else None
             if self.deadlines is not None and self.deadlines.running:
                 counters['schedule_origin_unix_ns'] = (
                     self.deadlines.t0 + time.time_ns() - time.monotonic_ns())
@@ -597,6 +596,9 @@ class SimPlantNode(Node):
             began = self.miss_onset.update(missed, time.monotonic())
             if self.deadlines is not None:
                 counters['miss_episodes'] = self.miss_onset.episodes
+        if io_window is not None:
+            counters.update({k: v for k, v in io_window.summary().items()
+                             if not k.startswith(('sample_to_write', 'ai_samples'))})
         if began:
             self.get_logger().warn(
                 f'deadline misses began: {missed} of {stats.periods} periods missed '
