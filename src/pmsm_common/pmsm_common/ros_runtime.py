@@ -260,7 +260,11 @@ def declare_parameters(node: Node, pset: ParamSet, apply=None, log=()) -> dict:
 
 
 WATCH_PERIOD = 0.05
-"""How often a :class:`PublisherWatch` reads the graph [s] (steady clock)."""
+"""How often a :class:`PublisherWatch` looks at the graph [s] (steady clock)."""
+
+WATCH_FULL_EVERY = 20
+"""A :class:`PublisherWatch` with nothing foreign in sight reads the publishers' endpoints at
+least every this many periods (1 s), else only when their count changes."""
 
 
 class PublisherWatch:
@@ -275,6 +279,14 @@ class PublisherWatch:
     A publisher's messages reach this node only once discovery has matched it, and the graph
     lists it from the same discovery: the watch sees a newcomer at most ``period`` after its
     first message can arrive.
+
+    Each period it counts the publishers (``count_publishers``, about 12 us); it reads their
+    endpoints (``get_publishers_info_by_topic``: 0.2 ms here with three publishers, 0.7 ms
+    under load, with the GIL held, beside a 1 kHz loop thread) when the count changed, while
+    anything foreign or not yet named is in sight (each period, as long as it lasts), and at
+    least every :data:`WATCH_FULL_EVERY` periods. So a newcomer is seen within ``period``; a
+    foreign publisher that replaces an allowed one between two periods (the count unchanged)
+    within ``WATCH_FULL_EVERY * period``.
     """
 
     def __init__(self, node: Node, topic: str, allowed, on_change,
@@ -284,6 +296,9 @@ class PublisherWatch:
         self.check = ExclusiveTopic(self.topic, [a for a in allowed if a],
                                     node.get_fully_qualified_name(), node.get_namespace())
         self._on_change = on_change
+        self._count: int | None = None
+        self._quiet = 0            # polls since the endpoints were last read
+        self.reads = 0             # endpoint reads (for tests and status)
         self.timer = None
         if self.check.enabled:
             self.timer = node.create_timer(period, self.poll,
@@ -305,9 +320,16 @@ class PublisherWatch:
         try:
             if self.check.host_id is None:
                 self._own_host()
+            count = self._node.count_publishers(self.topic)
+            self._quiet += 1
+            if (count == self._count and not self.check.foreign
+                    and self._quiet < WATCH_FULL_EVERY):
+                return
             infos = self._node.get_publishers_info_by_topic(self.topic)
         except Exception:  # noqa: BLE001 - a graph read at shutdown is best effort
             return
+        self._count, self._quiet = len(infos), 0
+        self.reads += 1
         line = self.check.update(
             Endpoint(qualify(i.node_name, i.node_namespace), bytes(i.endpoint_gid))
             for i in infos)
