@@ -11,6 +11,8 @@
   executor / spin / shutdown helper and the parameter declaration helper (rclpy).
 * :mod:`pmsm_common.deadline`: deadline accounting of a periodic loop against its nominal
   schedule (on time, late, overrun, skipped periods); rclpy-free.
+* :mod:`pmsm_common.quantile`: percentiles of a loop's timing window from one sort (what
+  ``np.percentile`` gives, at a tenth of its cost); rclpy-free.
 * :mod:`pmsm_common.dds`: the Fast DDS profile of every pmsm process (user traffic over UDP,
   not shared memory) and ``use_profile()``; rclpy-free.
 """

@@ -41,6 +41,7 @@ import time
 import numpy as np
 from pmsm_common.exclusive import plants_param
 from pmsm_common.params import Param, ParamSet
+from pmsm_common.quantile import percentiles
 from pmsm_common.realtime import (
     RtRequest,
     apply_process_logged,
@@ -323,13 +324,16 @@ class FstpidController(Node):
 
     def _latency_stats(self) -> tuple[float, float]:
         """(p50, p99) of the latencies of the last LATENCY_WINDOW samples, computed again
-        every LATENCY_REFRESH samples (a percentile per row cost as much as the law)."""
+        every LATENCY_REFRESH samples (a percentile per row cost as much as the law); in the
+        composed loop this runs in the loop thread: with np.percentile that sample's answer
+        took about 0.57 ms against 0.17 ms, and it was 77 of the 122 missed periods of a
+        120 s composed_fifo run."""
         n = self.ctl.samples
         if n - self._lat_at >= LATENCY_REFRESH or n < self._lat_at:
             self._lat_at = n
             lat = self._lat[np.isfinite(self._lat)]
             if lat.size:
-                p50, p99 = np.percentile(lat, (50.0, 99.0))
+                p50, p99 = percentiles(lat, (50.0, 99.0))
                 self._lat_stats = (float(p50), float(p99))
         return self._lat_stats
 

@@ -25,25 +25,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from pmsm_common.quantile import percentiles
 
 __all__ = ['IoSnapshot', 'IoWindow', 'MissOnset']
 
 _KEYS = ('read', 'write', 'io', 'sample_to_write')
 _STATS = ('last', 'mean', 'p50', 'p99', 'max')
-
-
-def _percentiles(x: np.ndarray, q: tuple[float, ...]) -> list[float]:
-    """``np.percentile(x, q)`` (its default, linear method) of a 1-D array without NaN, from
-    one sort: 10-20 us for a window of 1000 periods against 100-150 us for np.percentile
-    (which a node's status computes with the GIL held, beside a 1 kHz loop thread)."""
-    v = np.sort(x, kind='stable').astype(float)
-    out = []
-    for qq in q:
-        h = (v.size - 1) * qq / 100.0
-        lo = int(h)
-        hi = min(lo + 1, v.size - 1)
-        out.append(float(v[lo] + (h - lo) * (v[hi] - v[lo])))
-    return out
 
 
 class IoWindow:
@@ -124,7 +111,7 @@ class IoSnapshot:
             cols[3] = cols[3][~np.isnan(cols[3])]
         for key, t in zip(_KEYS, cols, strict=True):
             if t.size:
-                p50, p99 = _percentiles(t, (50.0, 99.0))
+                p50, p99 = percentiles(t, (50.0, 99.0))
                 out[f'{key}_us_last'] = float(t[-1])
                 out[f'{key}_us_mean'] = float(t.mean())
                 out[f'{key}_us_p50'] = float(p50)
@@ -135,7 +122,7 @@ class IoSnapshot:
                     out[f'{key}_us_{stat}'] = math.nan
         if m:
             out['ai_samples_min'] = int(self.ai.min())
-            out['ai_samples_p50'] = _percentiles(self.ai, (50.0,))[0]
+            out['ai_samples_p50'] = percentiles(self.ai, (50.0,))[0]
             out['ai_samples_max'] = int(self.ai.max())
         else:
             out['ai_samples_min'] = out['ai_samples_p50'] = out['ai_samples_max'] = math.nan

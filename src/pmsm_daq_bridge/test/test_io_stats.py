@@ -67,18 +67,6 @@ def test_miss_onset_refuses_a_negative_quiet_time():
         MissOnset(quiet_s=-1.0)
 
 
-def test_percentiles_are_numpys_linear_percentiles():
-    from pmsm_daq_bridge.io_stats import _percentiles
-
-    rng = np.random.default_rng(3)
-    for n in (1, 2, 3, 10, 999, 1000, 4097):
-        x = rng.exponential(300.0, n)
-        got = _percentiles(x, (0.0, 50.0, 99.0, 100.0))
-        np.testing.assert_allclose(got, np.percentile(x, [0.0, 50.0, 99.0, 100.0]),
-                                   rtol=1e-12, atol=1e-9)
-    assert _percentiles(np.array([7, 3], dtype=np.int64), (50.0,)) == [5.0]
-
-
 def test_take_then_summary_equals_summary_and_resets():
     w, v = IoWindow(capacity=8), IoWindow(capacity=8)
     for i in range(13):     # wraps the ring

@@ -6,10 +6,11 @@ from __future__ import annotations
 import threading
 
 import pytest
-from pmsm_daq_bridge import io_stats
 from pmsm_daq_bridge.daq_bridge_node import DaqBridgeNode
 from pmsm_daq_bridge.sim_plant_node import SimPlantNode
 from rclpy.parameter import Parameter
+
+from pmsm_daq_bridge import io_stats
 
 
 @pytest.mark.parametrize('kind', ['sim_plant', 'daq_bridge'])
