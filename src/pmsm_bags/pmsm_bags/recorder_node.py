@@ -41,6 +41,7 @@ the bag (summary, indexes, metadata.yaml) and exit 0.
 
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
@@ -75,6 +76,9 @@ PARAMS = ParamSet([
     Param('discovery_period', 0.5, 'graph poll for new topics and for the controller [s]',
           read_only=True),
     Param('queue_depth', 1000, 'subscription queue depth', read_only=True),
+    Param('gil_switch_interval', 0.0002, "Python's GIL switch interval in this process [s]: "
+          'the longest a message callback waits while the writer thread closes a chunk',
+          1e-5, 0.1, read_only=True),
     Param('controller', '/pmsm/fstpid_controller', 'node whose full parameter set is written '
           'once into /parameter_events when it appears', read_only=True),
     executor_param('events', why='events: fast, publish time = receive time; single: '
@@ -123,6 +127,13 @@ class RecorderNode(Node):
             self.writer = None
             self._stop(str(exc))
             return
+        # The writer thread closes a chunk every flush_interval: mcap's message indexes are
+        # written entry by entry in Python, about 3 ms with the GIL held at 1 kHz. At the
+        # default switch interval (5 ms) the message callbacks waited that long and stamped
+        # late what had come in on time (97 % of the late commands of a 120 s soak were
+        # within 3 ms of a chunk's close); at 0.2 ms they wait at most about that.
+        sys.setswitchinterval(float(p['gil_switch_interval']))
+        self._warm_up()
         for t in self.topics:
             if t in KNOWN_TYPES:
                 # subscribed at once (reliable), so the first messages of a publisher that
@@ -139,6 +150,15 @@ class RecorderNode(Node):
         if not req.default:
             apply_logged(req, self.get_logger(), 'recorder')
             apply_process_logged(req, self.get_logger())
+
+    @staticmethod
+    def _warm_up() -> None:
+        """Pay the first-use cost of the controller's parameter snapshot at start, not while a
+        run's messages come in: rclpy's typesupport of ParameterEvent (about 40 ms here) and
+        the rosbags deserializer :func:`~pmsm_bags.bag.trim_cdr` builds for it (about
+        170 ms), both with the GIL held. Paid in the callback, that stalled every message
+        callback for about 0.2 s once the controller appeared (the soak's run starts then)."""
+        trim_cdr('rcl_interfaces/msg/ParameterEvent', serialize_message(ParameterEvent()))
 
     # -- discovery -------------------------------------------------------------------------
 

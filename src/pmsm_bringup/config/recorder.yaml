@@ -24,6 +24,9 @@
     discovery_period: 0.5
     # subscription queue depth
     queue_depth: 1000
+    # Python's GIL switch interval in this process [s]: the longest a message callback (its
+    # receive time is the log time) waits while the writer thread closes a chunk
+    gil_switch_interval: 0.0002
     # events: EventsExecutor (fast; publish time = receive time); single: SingleThreadedExecutor
     # (the publishers' source timestamps recorded as publish time, about 3x the CPU)
     executor: events
