@@ -23,9 +23,12 @@ samples CPU and RSS of the processes from /proc. Figures carry the loop as suffi
 Duration: ``PMSM_SOAK_S`` seconds (default 600) of running loop, each loop.
 
 Start and end are made exact with the plant's ``paused`` parameter: the plant starts paused,
-is released once the recorder and the controller are matched on ``speed``, and is paused
-again before the recorder stops; so every sample the plant published during the run was
-published to a matched recorder.
+is released once its own ``speed`` writer is matched with every reader (``speed_subscribers``
+of its ``~/status``: this process's graph can list the recorder's reader up to about 0.4 s
+before the plant's participant has matched it, and the samples of that time reached nobody),
+the recorder's readers are matched with the loop's writers and the recorder has taken its
+snapshot of the controller's parameters; it is paused again before the recorder stops. So
+every sample the plant published during the run was published to a matched recorder.
 
 Figures (from the bag; log times are the recorder's receive times, ``time.time_ns()``, and
 the speed stamp is the plant's system time at the sample deadline, the same clock):
@@ -237,14 +240,30 @@ def soak(duration: float, work: Path, loop: str = 'separate') -> dict:
             ex.spin_once(timeout_sec=0.05)
         return bool(pred())
 
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from pmsm_daq_bridge.ros_status import STATUS_QOS, status_values
+
+    plant_status: dict = {}
+
+    def matched() -> bool:
+        # the plant's own writer matched with every speed reader (the graph of this process
+        # can list a reader before the plant's participant has matched it: samples published
+        # then reach nobody), the recorder's readers matched with the loop's writers, and the
+        # recorder's snapshot of the controller's parameters taken (no first-use work left
+        # for the run)
+        rec = logs['recorder'].read_text(errors='replace')
+        return (int(plant_status.get('speed_subscribers', 0)) >= speed_readers
+                and ref.get_subscription_count() >= 2
+                and all(f'publisher(s) on {NS}/{t}' in rec for t in ('speed', 'voltage_command'))
+                and 'recorded the' in rec
+                and 'ready' in ctl_log.read_text(errors='replace'))
+
     try:
         ref = node.create_publisher(Float64, 'speed_reference', QOS)
         load = node.create_publisher(Float64, 'load_torque', QOS)
-        if not spin_until(lambda: node.count_subscribers(f'{NS}/speed') >= speed_readers
-                          and ref.get_subscription_count() >= 2
-                          and 'recording to' in logs['recorder'].read_text(errors='replace')
-                          and 'ready' in ctl_log.read_text(errors='replace'),
-                          60.0):
+        node.create_subscription(DiagnosticStatus, f'{NS}/sim_plant/status',
+                                 lambda m: plant_status.update(status_values(m)), STATUS_QOS)
+        if not spin_until(matched, 60.0):
             raise RuntimeError('graph not ready: ' + ' | '.join(
                 f'{n}: {p.read_text(errors="replace")[-300:]}' for n, p in logs.items()))
         plant = ParamClient(node, f'{NS}/sim_plant', spin_until)

@@ -92,7 +92,14 @@ from pmsm_daq_bridge.backends import (
 )
 from pmsm_daq_bridge.command_guard import CLAMPED, REJECTED, CommandGuard
 from pmsm_daq_bridge.io_stats import IoWindow, MissOnset
-from pmsm_daq_bridge.ros_status import ERROR, OK, STATUS_QOS, WARN, status_message
+from pmsm_daq_bridge.ros_status import (
+    ERROR,
+    OK,
+    STATUS_QOS,
+    WARN,
+    speed_subscribers,
+    status_message,
+)
 from pmsm_daq_bridge.sim_plant_node import set_timer_slack_ns
 
 BACKENDS = ('nidaqmx', 'fake')
@@ -375,6 +382,7 @@ class DaqBridgeNode(Node):
             # waits on this lock each period)
             io_window = self.io.take()
         counters.update(io_window.summary())
+        counters['speed_subscribers'] = speed_subscribers(self.pub_speed)
         if began:
             self.get_logger().warn(
                 f'deadline misses began: {missed} of {stats.periods} periods missed '

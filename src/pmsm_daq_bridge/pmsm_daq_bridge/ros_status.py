@@ -13,7 +13,9 @@ state changes::
     values       key/value text: the deadline accounting of the wall-clock loop
                  (pmsm_common.deadline: periods, on_time, missed, late, overruns, skipped,
                  extra, on_time_percent, lateness_max_s, work_max_s, period_s; absent in
-                 lockstep), then the node's own counters (samples, commands accepted, ...)
+                 lockstep), then the node's own counters (samples, commands accepted, ...,
+                 speed_subscribers: the subscriptions this node's speed publisher is matched
+                 with now, which a run's driver can wait for before it releases the loop)
 
 Numbers are written with ``repr`` precision (``float(value)`` reads them back exactly).
 """
@@ -26,7 +28,8 @@ from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from pmsm_common.deadline import DeadlineStats
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-__all__ = ['STATUS_QOS', 'OK', 'WARN', 'ERROR', 'status_message', 'status_values']
+__all__ = ['STATUS_QOS', 'OK', 'WARN', 'ERROR', 'speed_subscribers', 'status_message',
+           'status_values']
 
 STATUS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -39,6 +42,14 @@ def _text(v) -> str:
     if isinstance(v, float):
         return repr(v)
     return str(v)
+
+
+def speed_subscribers(publisher) -> int:
+    """Subscriptions ``publisher`` is matched with now (0 once it is destroyed at shutdown)."""
+    try:
+        return int(publisher.get_subscription_count())
+    except Exception:  # noqa: BLE001 - a status at shutdown is best effort
+        return 0
 
 
 def status_message(name: str, message: str, level: bytes, stats: DeadlineStats | None,

@@ -115,7 +115,13 @@ from pmsm_daq_bridge.io_delay import CommandDelay
 from pmsm_daq_bridge.io_stats import IoWindow, MissOnset
 from pmsm_daq_bridge.physical import PhysicalPlant, load_physical_drive
 from pmsm_daq_bridge.plant import Plant, derived_load_gain
-from pmsm_daq_bridge.ros_status import OK, STATUS_QOS, WARN, status_message
+from pmsm_daq_bridge.ros_status import (
+    OK,
+    STATUS_QOS,
+    WARN,
+    speed_subscribers,
+    status_message,
+)
 
 CLOCKS = ('wall', 'lockstep')
 MODELS = ('lti', 'physical')
@@ -599,6 +605,7 @@ class SimPlantNode(Node):
         if io_window is not None:
             counters.update({k: v for k, v in io_window.summary().items()
                              if not k.startswith(('sample_to_write', 'ai_samples'))})
+        counters['speed_subscribers'] = speed_subscribers(self.pub_speed)
         if began:
             self.get_logger().warn(
                 f'deadline misses began: {missed} of {stats.periods} periods missed '

@@ -167,6 +167,7 @@ def test_deadline_accounting_counts_an_overloaded_loop(ros, probe_factory):
     # four stalls and the windows after the fourth one (read 100 stalls; by read 104 the
     # three windows after it are accounted): a stop right at a stall would cut its count short
     assert ros.spin_until(lambda: backend.reads >= 4 * backend.every + 4, 30.0)
+    assert _numbers(status[-1])['speed_subscribers'] == 1     # the probe
     bridge.stop()
     assert ros.spin_until(lambda: status and status[-1].message == 'stopped', 5.0)
     v = _numbers(status[-1])

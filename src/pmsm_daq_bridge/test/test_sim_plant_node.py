@@ -255,6 +255,7 @@ def test_wall_deadline_accounting_counts_an_overloaded_loop(ros, probe_factory, 
     assert probe.set_params(ros, paused=True)[0].successful
     assert ros.spin_until(lambda: status and status[-1].message == 'paused', 5.0)
     paused = numbers(status[-1])
+    assert paused['speed_subscribers'] == 1         # the probe
     ros.spin_until(lambda: False, 0.2)              # paused: nothing is owed
     plant.stop()
     assert ros.spin_until(lambda: status[-1].message == 'stopped', 5.0)
