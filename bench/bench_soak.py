@@ -332,8 +332,8 @@ def soak(duration: float, work: Path, loop: str = 'separate') -> dict:
     growth = sum(end[nm][1] - rss_early[nm] for nm in procs) if rss_early else math.nan
     on_time, nominal, final = _periods_on_time(stamps, lat_us, status)
     rec_text = logs['recorder'].read_text(errors='replace')
-    m = re.search(r'rt\.threads process: ([^,\s]+)', rec_text)
-    rec_rt = ('' if m is None else f'; recorder: every thread {m[1]}'
+    rec_m = re.search(r'rt\.threads process: ([^,\s]+)', rec_text)
+    rec_rt = ('' if rec_m is None else f'; recorder: every thread {rec_m[1]}'
               + (' (refused in part: see its log)' if 'refused' in rec_text else ''))
     return dict(loop=loop, rec_rt=rec_rt, t_run=t_run, published=published, received=received,
                 overruns=overruns, paired=paired, on_time=on_time, nominal=nominal, final=final,

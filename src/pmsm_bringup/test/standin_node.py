@@ -22,18 +22,17 @@ def main() -> None:
         del argv[i:i + 2]
     stubborn = '--ignore-sigint' in argv
     stop: list[int] = []
+    # as the project's nodes do (pmsm_common.ros_runtime): rclpy installs no handler, the
+    # signal only asks the loop below to stop. rclpy's own handler shuts the context down and
+    # chains to Python's KeyboardInterrupt, which may land after any try that would catch it
+    # (seen: exit -2).
+    rclpy.init(args=sys.argv, signal_handler_options=SignalHandlerOptions.NO)
     if stubborn:
         argv.remove('--ignore-sigint')
-    if stubborn:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        rclpy.init(args=sys.argv, signal_handler_options=SignalHandlerOptions.NO)
     else:
-        # as the project's nodes do (pmsm_common.ros_runtime): the signal only asks the loop
-        # below to stop. rclpy's own handler shuts the context down and chains to Python's
-        # KeyboardInterrupt, which may land after any try that would catch it (seen: exit -2).
-        # An inherited SIG_IGN is kept, as Python keeps it: the launcher must restore SIGINT.
-        rclpy.init(args=sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+        # an inherited SIG_IGN is kept, as Python keeps it: the launcher must restore SIGINT
         for sig in (signal.SIGINT, signal.SIGTERM):
             if signal.getsignal(sig) is not signal.SIG_IGN:
                 signal.signal(sig, lambda signum, frame: stop.append(signum))

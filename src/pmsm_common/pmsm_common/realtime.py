@@ -35,7 +35,8 @@ from pmsm_common.params import Param
 
 __all__ = ['POLICIES', 'RtRequest', 'RtReport', 'apply_realtime', 'apply_logged', 'freeze_heap',
            'rt_params', 'mlockall', 'current_policy', 'describe', 'log_realtime', 'rt_check',
-           'apply_to_threads', 'process_threads', 'rt_threads_param', 'apply_process_logged']
+           'apply_to_threads', 'process_threads', 'rt_threads_param', 'apply_process_logged',
+           'apply_threads_logged', 'rt_status']
 
 POLICIES = ('other', 'fifo', 'rr')
 _SCHED = {'other': os.SCHED_OTHER, 'fifo': os.SCHED_FIFO, 'rr': os.SCHED_RR}
@@ -272,6 +273,25 @@ def apply_process_logged(req: RtRequest, logger) -> int | None:
     logger.info(f'rt.threads process: {req.policy}/{req.priority}, cpus='
                 f'{list(req.cpu_affinity) or "any"} on {n} threads of the process')
     return n
+
+
+def apply_threads_logged(req: RtRequest, logger, threads: str) -> int | None:
+    """The ``rt.threads`` parameter of a plant-side node at start: with ``process``,
+    :func:`apply_process_logged` (the executor and the middleware's threads that take the
+    commands in, and the command watchdog's clock with them, at the loop's settings; threads
+    started later from one of them inherit them, doc/realtime.md); with ``loop``, nothing
+    here (the loop thread applies its own). Returns the threads set (None: none)."""
+    return apply_process_logged(req, logger) if threads == 'process' else None
+
+
+def rt_status(report: RtReport | None, threads: int | None) -> dict:
+    """The ``rt_*`` keys of a node's ``~/status``: :meth:`RtReport.as_dict` of its loop
+    thread (none before it has run) and ``rt_threads`` (the threads ``rt.threads process``
+    set, when it did)."""
+    out = report.as_dict() if report is not None else {}
+    if threads is not None:
+        out['rt_threads'] = threads
+    return out
 
 
 def describe(req: RtRequest, report: RtReport, what: str = 'real-time settings') -> str:

@@ -66,9 +66,10 @@ from pmsm_common.params import Param, ParamSet
 from pmsm_common.realtime import (
     RtRequest,
     apply_logged,
-    apply_process_logged,
+    apply_threads_logged,
     rt_check,
     rt_params,
+    rt_status,
     rt_threads_param,
 )
 from pmsm_common.ros_runtime import (
@@ -312,11 +313,8 @@ class DaqBridgeNode(Node):
                 f"rate_hz {self.rate_hz:g} Hz is beyond the device limit {p['max_rate_hz']:g} "
                 f"Hz ({_device(p['max_rate_hz'])}): running anyway "
                 '(allow_beyond_device_limit); expect late and skipped periods')
-        # rt.threads process: the executor and the middleware's threads that take the commands
-        # in (and the command watchdog's clock with them) at the loop's rt settings; threads
-        # started later from this one inherit them (doc/realtime.md)
-        self.rt_threads = (apply_process_logged(self.rt_request, self.get_logger())
-                           if p['rt.threads'] == 'process' else None)
+        self.rt_threads = apply_threads_logged(self.rt_request, self.get_logger(),
+                                               p['rt.threads'])
         self.create_timer(p['status_period'], lambda: self._status())
         if start:
             self.start_loop()
@@ -359,10 +357,7 @@ class DaqBridgeNode(Node):
                         'ai_clock_hz': ai_clock_rate(self.ai_oversample, self.rate_hz),
                         'ai_average_delay_s': self.ai_average_delay,
                         'loop': 'composed' if self._answer is not None else 'thread'}
-            if self.rt_report is not None:
-                counters.update(self.rt_report.as_dict())
-            if self.rt_threads is not None:
-                counters['rt_threads'] = self.rt_threads
+            counters.update(rt_status(self.rt_report, self.rt_threads))
             if self.deadlines.running:
                 counters['schedule_origin_unix_ns'] = (
                     self.deadlines.t0 + time.time_ns() - time.monotonic_ns())

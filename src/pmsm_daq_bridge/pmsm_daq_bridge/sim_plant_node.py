@@ -88,9 +88,10 @@ from pmsm_common.params import Param, ParamSet
 from pmsm_common.realtime import (
     RtRequest,
     apply_logged,
-    apply_process_logged,
+    apply_threads_logged,
     rt_check,
     rt_params,
+    rt_status,
     rt_threads_param,
 )
 from pmsm_common.ros_runtime import (
@@ -346,11 +347,8 @@ class SimPlantNode(Node):
                 self._thread = threading.Thread(target=self._wall_thread, name='sim_plant_loop',
                                                 daemon=True)
                 self._thread.start()
-        # rt.threads process: the executor and the middleware's threads that take the commands
-        # in (and the command watchdog's clock with them) at the loop's rt settings; threads
-        # started later from this one inherit them (doc/realtime.md)
-        self.rt_threads = (apply_process_logged(self.rt_request, self.get_logger())
-                           if p['rt.threads'] == 'process' else None)
+        self.rt_threads = apply_threads_logged(self.rt_request, self.get_logger(),
+                                               p['rt.threads'])
         self._status_timer = self.create_timer(p['status_period'], self._publish_status)
         self._publish_status()
 
@@ -585,10 +583,7 @@ class SimPlantNode(Node):
                         'loop': ('composed' if self.external_loop else
                                  (self.params['wall_loop'] if self.clock_mode == 'wall'
                                   else 'lockstep'))}
-            if self.rt_report is not None:
-                counters.update(self.rt_report.as_dict())
-            if self.rt_threads is not None:
-                counters['rt_threads'] = self.rt_threads
+            counters.update(rt_status(self.rt_report, self.rt_threads))
             # the window's copy under the lock, its statistics after it (the loop thread
             # waits on this lock each period)
             io_window = self.io.take() if self.io is not None else None
