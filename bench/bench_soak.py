@@ -326,8 +326,15 @@ def soak(duration: float, work: Path, loop: str = 'separate') -> dict:
     stamps, slog, clog, status = _read_bag(bag)
     lost_speed = published - stamps.size
     lost_cmd = received - clog.size
-    lat_us, lat_ctl_us, paired = _pair(stamps, slog, clog, exact=lost_speed == 0
-                                       and lost_cmd <= 0 and clog.size >= stamps.size)
+    # a command in the bag before the first sample's deadline answers no sample (0 V the
+    # controller sent before the run): paired by index it would shift every pair by one
+    # (answers "before" their samples)
+    early = int(np.searchsorted(clog, stamps[0])) if stamps.size else 0
+    answers = clog[early:]
+    lat_us, lat_ctl_us, paired = _pair(stamps, slog, answers, exact=lost_speed == 0
+                                       and lost_cmd <= 0 and answers.size >= stamps.size)
+    if early:
+        paired += f' ({early} command(s) before the first sample left out)'
     cpu = {nm: 100.0 * (end[nm][0] - cpu0[nm][0]) / t_run for nm in procs}
     growth = sum(end[nm][1] - rss_early[nm] for nm in procs) if rss_early else math.nan
     on_time, nominal, final = _periods_on_time(stamps, lat_us, status)
