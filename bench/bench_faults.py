@@ -101,7 +101,12 @@ class Proc:
                 self.popen.wait(15)
             except subprocess.TimeoutExpired:
                 os.killpg(self.popen.pid, signal.SIGKILL)
-                self.popen.wait(5)
+                try:
+                    self.popen.wait(5)
+                except subprocess.TimeoutExpired:
+                    # not reaped yet (a starved machine): it is killed; the series' figures
+                    # must not be lost for it
+                    print(f'{self.node}: not gone 5 s after SIGKILL', file=sys.stderr)
 
 
 class Load:
@@ -247,8 +252,15 @@ def _series(victim: str, kills: int, env: dict, work: Path, drv: Driver,
         for i in range(kills):
             # the loop runs (commands flow) and the next spare is up before the kill
             n_cmd = drv.commands
-            assert drv.spin_until(lambda n=n_cmd: drv.commands > n + 300, 60.0), \
-                (survivor.text()[-500:], active.text()[-500:])
+            if not drv.spin_until(lambda n=n_cmd: drv.commands > n + 300, 60.0):
+                # the loop's commands stopped reaching this process: the series ends here
+                # with the kills measured so far (kept, not lost with an exception); the note
+                # then says "after kill i" (the last one made)
+                stuck = i - 1
+                print(f'{victim} series: no commands seen for 60 s before kill {i + 1}; '
+                      f'survivor: {survivor.text()[-300:]!r}; active: '
+                      f'{active.text()[-300:]!r}', file=sys.stderr)
+                break
             spare = spares.pop(0)
             assert drv.spin_until(lambda sp=spare: ready in sp.text(), 60.0), spare.text()[-500:]
             n_down = len(survivor.stamps(down))
@@ -306,8 +318,8 @@ def _figs(prefix: str, r: dict, what: str, where: str) -> dict:
         note += '; the controller said of those over the goal: ' + '; '.join(split[:5])
     if r.get('stuck') is not None:
         note += (f'; the loop did not come back within 30 s after kill {r["stuck"] + 1} (or '
-                 'the next spare did not answer its parameter service within 20 s): series '
-                 'ended there')
+                 'the next spare did not answer its parameter service within 20 s, or the '
+                 "loop's commands stopped reaching the bench for 60 s): series ended there")
     out = {}
     for q, name in ((50, 'p50'), (99, 'p99'), (100, 'p100')):
         out[f'{prefix}_{name}'] = {'value': round(float(np.percentile(a, q)), 1), 'unit': 'ms',
