@@ -298,7 +298,7 @@ class PublisherWatch:
         self._on_change = on_change
         self._count: int | None = None
         self._quiet = 0            # polls since the endpoints were last read
-        self.reads = 0             # endpoint reads (for tests and status)
+        self.reads = 0             # endpoint reads (for tests)
         self.timer = None
         if self.check.enabled:
             self.timer = node.create_timer(period, self.poll,
