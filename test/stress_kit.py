@@ -83,10 +83,14 @@ class ParamClient:
         self.get_cli = helper.create_client(GetParameters, f'{target}/get_parameters')
 
     def _call(self, cli, req, timeout: float):
+        from pmsm_common.ros_runtime import ResentCall
+
         assert self.spin_until(cli.service_is_ready, timeout), f'{cli.srv_name} not ready'
-        fut = cli.call_async(req)
-        assert self.spin_until(fut.done, timeout), f'{cli.srv_name}: no answer'
-        return fut.result()
+        call = ResentCall(cli, req)       # parameter services: a dropped answer is asked again
+        if not self.spin_until(call.done, timeout):
+            call.cancel()
+            raise AssertionError(f'{cli.srv_name}: no answer')
+        return call.result()
 
     def set(self, values: dict, timeout: float = 5.0) -> list:
         """One SetParameters call; the list of SetParametersResult (one per name)."""

@@ -309,7 +309,8 @@ def test_identification_killed_halfway_keeps_gains_plant_to_zero(procs, probe, t
     assert probe.spin_until(cli.service_is_ready, 20.0)
     cli.call_async(Trigger.Request())
     params = probe.params('fstpid_controller')
-    assert probe.spin_until(lambda: params.get(['mode'])['mode'] == 'off', 10.0)
+    assert probe.spin_until(lambda: params.get(['mode'])['mode'] == 'off', 10.0), \
+        ('the controller was not switched off', ident.output()[-1500:])
     probe.spin_for(1.5)                         # into the chirp
     n = len(w.commands)
     # a window of 1 s (not 0.2 s): this probe takes ~3000 messages/s in Python and, on a

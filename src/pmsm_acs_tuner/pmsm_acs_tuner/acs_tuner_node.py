@@ -66,7 +66,7 @@ from dataclasses import asdict
 
 from pmsm_common.drive import DRIVE
 from pmsm_common.params import Param, ParamSet
-from pmsm_common.ros_runtime import declare_parameters, executor_param, run_node
+from pmsm_common.ros_runtime import ResentCall, declare_parameters, executor_param, run_node
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, ListParameters, SetParametersAtomically
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
@@ -241,6 +241,10 @@ class AcsTunerNode(Node):
         self._client_name = ''
         self._get_client = None
         self._get_client_name = ''
+        # the controller's clients made at start, so they are discovered before the first
+        # ~/tune (a client made in the call can lose its first answer on a loaded machine)
+        self._reader_client()
+        self._controller_client()
         self.create_service(Trigger, '~/tune', self._on_tune, callback_group=self._svc_group)
         self.get_logger().info(
             f'ready: call ~/tune to tune the controller on the current model (drive profile '
@@ -267,13 +271,11 @@ class AcsTunerNode(Node):
         if not client.wait_for_service(timeout_sec=timeout):
             raise LookupError(f'controller {name!r} unreachable (no {what} service in '
                               f'{timeout} s)')
-        done = threading.Event()
-        fut = client.call_async(req)
-        fut.add_done_callback(lambda _f: done.set())
-        if not done.wait(timeout):
-            client.remove_pending_request(fut)
+        call = ResentCall(client, req)    # parameter services: a dropped answer is asked again
+        if not call.wait(timeout):
+            call.cancel()
             raise LookupError(f'controller {name!r} did not answer {what} in {timeout} s')
-        res = fut.result()
+        res = call.result()
         if res is None:
             raise LookupError(f'controller {name!r}: no result from {what}')
         return res
@@ -294,14 +296,8 @@ class AcsTunerNode(Node):
             The settings cannot be read (unreachable, no answer, missing or mistyped).
         """
         name = self.params['controller_node']
-        if self._get_client is None or name != self._get_client_name:
-            if self._get_client is not None:
-                self.destroy_client(self._get_client)
-            self._get_client = self.create_client(
-                GetParameters, f'{name}/get_parameters', callback_group=self._client_group)
-            self._get_client_name = name
         names = list(LAW_SETTINGS)
-        res = self._wait(self._get_client, GetParameters.Request(names=names),
+        res = self._wait(self._reader_client(), GetParameters.Request(names=names),
                          'get_parameters')
         if len(res.values) != len(names):
             # rclpy answers nothing at all when one name is not declared: say which.
@@ -359,6 +355,16 @@ class AcsTunerNode(Node):
             f'iteration {entry["iteration"]}/{total}: best cost {entry["best_cost"]:.6g} '
             f'({entry["evaluations"]} evaluations)', throttle_duration_sec=1.0)
 
+    def _reader_client(self):
+        name = self.params['controller_node']
+        if self._get_client is None or name != self._get_client_name:
+            if self._get_client is not None:
+                self.destroy_client(self._get_client)
+            self._get_client = self.create_client(
+                GetParameters, f'{name}/get_parameters', callback_group=self._client_group)
+            self._get_client_name = name
+        return self._get_client
+
     def _controller_client(self):
         name = self.params['controller_node']
         if self._client is None or name != self._client_name:
@@ -381,13 +387,11 @@ class AcsTunerNode(Node):
             Parameter(name=k, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
                                                    double_value=float(v)))
             for k, v in gains.items()]
-        done = threading.Event()
-        fut = client.call_async(req)
-        fut.add_done_callback(lambda _f: done.set())
-        if not done.wait(timeout):
-            client.remove_pending_request(fut)
+        call = ResentCall(client, req)    # the same gains again while unanswered
+        if not call.wait(timeout):
+            call.cancel()
             return False, f'controller {name!r} did not answer in {timeout} s'
-        res = fut.result()
+        res = call.result()
         if res is None or not res.result.successful:
             why = res.result.reason if res is not None else 'no result'
             return False, f'controller {name!r} refused the gains: {why}'

@@ -53,7 +53,7 @@ from pmsm_common.realtime import (
     rt_check,
     rt_params,
 )
-from pmsm_common.ros_runtime import declare_parameters, executor_param, run_node
+from pmsm_common.ros_runtime import ResentCall, declare_parameters, executor_param, run_node
 from rcl_interfaces.msg import ParameterEvent
 from rcl_interfaces.srv import GetParameters, ListParameters
 from rclpy.event_handler import SubscriptionEventCallbacks
@@ -121,6 +121,8 @@ class RecorderNode(Node):
         self.lost: dict[str, int] = {}       # topic -> messages reported lost by the middleware
         self._snapshot_state = 'wait'
         self._list_cli = self._get_cli = None
+        self._snapshot_call = None
+        self._snapshot_names: list[str] = []
         try:
             self.writer = ThreadedBagWriter(self.output, float(p['flush_interval']))
         except (BagError, ValueError) as exc:
@@ -180,7 +182,7 @@ class RecorderNode(Node):
                     if n != self.matched.get(name, 0):
                         self.matched[name] = n
                         self.get_logger().info(f'{n} publisher(s) on {name}')
-        if self._snapshot_state == 'wait' and self.controller:
+        if self._snapshot_state != 'done' and self.controller:
             self._maybe_snapshot()
 
     def _subscribe(self, name: str, type_name: str, known: bool = False) -> None:
@@ -242,34 +244,50 @@ class RecorderNode(Node):
     # -- controller parameter snapshot -----------------------------------------------------
 
     def _maybe_snapshot(self) -> None:
+        """Poll the snapshot (each discovery period, and when an answer comes): list the
+        controller's parameters, then get them. Each request is resent while unanswered (a
+        client made when the controller appears can lose its first answer)."""
         ns, _, name = self.controller.rpartition('/')
-        if (name, ns or '/') not in self.get_node_names_and_namespaces():
+        present = (name, ns or '/') in self.get_node_names_and_namespaces()
+        if self._snapshot_call is None:
+            if not present:
+                return
+            if self._list_cli is None:
+                self._list_cli = self.create_client(ListParameters,
+                                                    f'{self.controller}/list_parameters')
+                self._get_cli = self.create_client(GetParameters,
+                                                   f'{self.controller}/get_parameters')
+            if not (self._list_cli.service_is_ready() and self._get_cli.service_is_ready()):
+                return
+            self._snapshot_state = 'list'
+            self._snapshot_call = ResentCall(self._list_cli, ListParameters.Request(),
+                                             on_answer=self._maybe_snapshot)
             return
-        if self._list_cli is None:
-            self._list_cli = self.create_client(ListParameters,
-                                                f'{self.controller}/list_parameters')
-            self._get_cli = self.create_client(GetParameters,
-                                               f'{self.controller}/get_parameters')
-        if not (self._list_cli.service_is_ready() and self._get_cli.service_is_ready()):
+        call = self._snapshot_call
+        if not call.done():
+            if not present:               # gone in the middle: start again when it is back
+                call.cancel()
+                self._snapshot_call, self._snapshot_state = None, 'wait'
             return
-        self._snapshot_state = 'busy'
-        self._list_cli.call_async(ListParameters.Request()).add_done_callback(self._on_list)
-
-    def _on_list(self, fut) -> None:
+        self._snapshot_call = None
         try:
-            names = list(fut.result().result.names)
-        except Exception:  # noqa: BLE001 - the controller went away; retry on the next poll
+            res = call.result()
+            if self._snapshot_state == 'list':
+                names = list(res.result.names)
+            else:
+                values = list(res.values)
+        except Exception:  # noqa: BLE001 - the controller went away; again on the next poll
             self._snapshot_state = 'wait'
             return
-        req = GetParameters.Request(names=names)
-        self._get_cli.call_async(req).add_done_callback(lambda f: self._on_get(f, names))
-
-    def _on_get(self, fut, names: list[str]) -> None:
-        try:
-            values = list(fut.result().values)
-        except Exception:  # noqa: BLE001
-            self._snapshot_state = 'wait'
+        if self._snapshot_state == 'list':
+            self._snapshot_names = names
+            self._snapshot_state = 'get'
+            self._snapshot_call = ResentCall(self._get_cli, GetParameters.Request(names=names),
+                                             on_answer=self._maybe_snapshot)
             return
+        self._write_snapshot(self._snapshot_names, values)
+
+    def _write_snapshot(self, names: list[str], values: list) -> None:
         from rcl_interfaces.msg import Parameter
 
         ev = ParameterEvent(node=self.controller)

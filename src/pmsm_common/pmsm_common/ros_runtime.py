@@ -21,6 +21,7 @@ from __future__ import annotations
 import signal
 import sys
 import threading
+import time
 
 import rclpy
 from rcl_interfaces.msg import (
@@ -47,7 +48,8 @@ from pmsm_common.realtime import freeze_heap
 
 __all__ = ['LOOP_QOS', 'PUB_QOS', 'EXECUTORS', 'LOOP_EXECUTORS', 'MULTI_THREADS', 'DDS_PROFILE',
            'use_dds_profile', 'make_executor', 'executor_param', 'spin', 'run_node',
-           'descriptor', 'declare_parameters', 'PublisherWatch', 'WATCH_PERIOD']
+           'descriptor', 'declare_parameters', 'PublisherWatch', 'WATCH_PERIOD',
+           'ResentCall', 'RESEND_AFTER']
 
 EXECUTORS = ('events', 'single', 'multi')
 """Executors :func:`make_executor` builds: ``events`` (rclpy EventsExecutor: the cheapest at the
@@ -335,3 +337,94 @@ class PublisherWatch:
             for i in infos)
         if line is not None:
             self._on_change(self.check.conflict, line)
+
+
+RESEND_AFTER = 1.0
+"""A :class:`ResentCall` sends its request again after this long without an answer [s]."""
+
+
+class ResentCall:
+    """One call of an idempotent service (the parameter services) that is sent again while
+    it stays unanswered.
+
+    A server answers on a reply writer that must first have matched the client's reply
+    reader. When a client is new, the client side can see the server (``service_is_ready``)
+    before the server has discovered the client: rmw_fastrtps then waits 100 ms for the match
+    and drops the answer ("client will not receive response"; rclpy warns "failed to send
+    response (timeout)"). The request was served, only its answer is gone: on a loaded machine
+    a first call can so wait out its whole timeout. This call sends the same request again
+    every ``resend_after`` s until one of its answers comes (the first one that does is the
+    result) or the caller gives up (:meth:`cancel`). Only for requests whose repetition is
+    harmless: reading parameters, setting them to given values.
+
+    The caller waits its own way: polls :meth:`done` (each poll also resends when due) from a
+    spinning loop, a timer or a coroutine, or :meth:`wait` from a thread while an executor
+    spins. ``on_answer()``, if given, is called (in the thread that takes the answer) when an
+    answer comes.
+    """
+
+    def __init__(self, client, request, resend_after: float = RESEND_AFTER,
+                 clock=time.monotonic, on_answer=None) -> None:
+        self.client, self.request = client, request
+        self.resend_after = float(resend_after)
+        self._clock = clock
+        self._on_answer = on_answer
+        self._answered = threading.Event()
+        self._futures: list = []
+        self._send()
+
+    @property
+    def sent(self) -> int:
+        """Requests sent so far."""
+        return len(self._futures)
+
+    def _send(self) -> None:
+        fut = self.client.call_async(self.request)
+        fut.add_done_callback(self._answer)
+        self._futures.append(fut)
+        self._last = self._clock()
+
+    def _answer(self, _fut) -> None:
+        self._answered.set()
+        if self._on_answer is not None:
+            self._on_answer()
+
+    def _first(self):
+        return next((f for f in self._futures if f.done()), None)
+
+    def done(self) -> bool:
+        """Whether an answer came; else resend when due."""
+        if self._first() is not None:
+            return True
+        if self._clock() - self._last >= self.resend_after:
+            self._send()
+        return False
+
+    def wait(self, timeout: float) -> bool:
+        """Block the calling thread (not the one that spins the client's node) up to
+        ``timeout`` s for an answer, resending when due."""
+        deadline = self._clock() + timeout
+        while not self.done():
+            left = deadline - self._clock()
+            if left <= 0:
+                return False
+            self._answered.wait(min(left, max(self._last + self.resend_after - self._clock(),
+                                              0.001)))
+        return True
+
+    def result(self):
+        """The first answer (None before one came); its exception raised if it failed."""
+        first = self._first()
+        if first is None:
+            return None
+        self._drop(keep=first)
+        return first.result()
+
+    def cancel(self) -> None:
+        """Give up: no pending request of this call stays with the client."""
+        self._drop(keep=None)
+
+    def _drop(self, keep) -> None:
+        for f in self._futures:
+            if f is not keep and not f.done():
+                self.client.remove_pending_request(f)

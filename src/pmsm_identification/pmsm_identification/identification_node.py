@@ -67,6 +67,8 @@ from pmsm_common.drive import DRIVE
 from pmsm_common.params import Param, ParamSet
 from pmsm_common.ros_runtime import (
     LOOP_QOS,
+    RESEND_AFTER,
+    ResentCall,
     declare_parameters,
     executor_param,
     run_node,
@@ -272,6 +274,8 @@ class IdentificationNode(Node):
         self._loop_group = MutuallyExclusiveCallbackGroup()
         self._srv_group = ReentrantCallbackGroup()
         self._aux_group = ReentrantCallbackGroup()
+        self._peer_clients: dict = {}
+        self._make_clients()
         self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix='ident_fit')
         # The loop (speed in, voltage_command out) lives on this node, or with
         # ``loop_node=True`` on a child node ``<name>_loop`` that ``main`` serves from its own
@@ -379,31 +383,50 @@ class IdentificationNode(Node):
         finally:
             self.destroy_timer(timer)
 
-    async def _call(self, client, request, timeout: float):
-        """Call a service; None when it is absent or does not answer within ``timeout``."""
+    async def _call(self, client, request, timeout: float, resend: bool = False):
+        """Call a service; None when it is absent or does not answer within ``timeout``.
+
+        ``resend``: a parameter service, whose request is sent again while unanswered
+        (:class:`pmsm_common.ros_runtime.ResentCall`: a new client's first answer can be
+        dropped by the middleware).
+        """
         deadline = time.monotonic() + timeout
         while not client.service_is_ready():
             if time.monotonic() >= deadline:
                 return None
             await self._sleep(0.05)
-        fut = client.call_async(request)
-        while not fut.done():
+        call = ResentCall(client, request, RESEND_AFTER if resend else math.inf)
+        while not call.done():
             if time.monotonic() >= deadline + timeout:
-                client.remove_pending_request(fut)
+                call.cancel()
                 return None
             await self._sleep(0.01)
-        return fut.result()
+        return call.result()
 
     def _client(self, srv_type, node: str, service: str):
+        """The client of ``node``'s ``service``, made once and kept: a client made just
+        before its call must first be discovered by the server (the identify call would
+        pay that wait, and a loaded machine can lose the first answer)."""
         name = f'{node.rstrip("/")}/{service}'
-        return self.create_client(srv_type, name, callback_group=self._aux_group)
+        key = (srv_type, name)
+        if key not in self._peer_clients:
+            self._peer_clients[key] = self.create_client(srv_type, name,
+                                                    callback_group=self._aux_group)
+        return self._peer_clients[key]
+
+    def _make_clients(self) -> None:
+        """The clients of the configured controller, tuner and plant, made at start."""
+        for node in (self._p('controller_node'), self._p('tuner_node')):
+            if node:
+                self._client(GetParameters, node, 'get_parameters')
+                self._client(SetParameters, node, 'set_parameters')
+                self._client(SetParametersAtomically, node, 'set_parameters_atomically')
+        if self._p('plant_node'):
+            self._client(Trigger, str(self._p('plant_node')), 'reset')
 
     async def _get_param(self, node: str, name: str, timeout: float):
         cli = self._client(GetParameters, node, 'get_parameters')
-        try:
-            res = await self._call(cli, GetParameters.Request(names=[name]), timeout)
-        finally:
-            self.destroy_client(cli)
+        res = await self._call(cli, GetParameters.Request(names=[name]), timeout, resend=True)
         if res is None or not res.values:
             return None
         v = res.values[0]
@@ -438,10 +461,7 @@ class IdentificationNode(Node):
         srv = SetParametersAtomically if atomic else SetParameters
         service = 'set_parameters_atomically' if atomic else 'set_parameters'
         cli = self._client(srv, node, service)
-        try:
-            res = await self._call(cli, srv.Request(parameters=msgs), timeout)
-        finally:
-            self.destroy_client(cli)
+        res = await self._call(cli, srv.Request(parameters=msgs), timeout, resend=True)
         if res is None:
             return None, f'{node} not present'
         results = [res.result] if atomic else list(res.results)
@@ -586,10 +606,7 @@ class IdentificationNode(Node):
                 return False, f'cannot set {ctrl} mode off: {why}'
         if p('reset_plant'):
             cli = self._client(Trigger, str(p('plant_node')), 'reset')
-            try:
-                res = await self._call(cli, Trigger.Request(), timeout)
-            finally:
-                self.destroy_client(cli)
+            res = await self._call(cli, Trigger.Request(), timeout)
             notes.append('plant reset' if res is not None and res.success
                          else 'plant reset unavailable')
         failure = None

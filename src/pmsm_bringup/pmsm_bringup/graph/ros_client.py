@@ -30,7 +30,7 @@ import time
 from collections.abc import Callable
 
 import rclpy
-from pmsm_common.ros_runtime import LOOP_QOS
+from pmsm_common.ros_runtime import LOOP_QOS, RESEND_AFTER, ResentCall
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType
 from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
@@ -164,19 +164,24 @@ class GraphClient:
             self._clients[key] = self.node.create_client(srv_type, self.full(name))
         return self._clients[key]
 
-    def call(self, srv_type, name: str, request, timeout: float = 10.0):
-        """Call a service; raises :class:`GraphError` when it is absent or does not answer."""
+    def call(self, srv_type, name: str, request, timeout: float = 10.0,
+             resend: bool = False):
+        """Call a service; raises :class:`GraphError` when it is absent or does not answer.
+
+        ``resend``: an idempotent request (the parameter services), sent again while
+        unanswered (:class:`pmsm_common.ros_runtime.ResentCall`)."""
         cli = self._client(srv_type, name)
         self.spin_until(cli.service_is_ready, min(timeout, 10.0), f'service {self.full(name)}')
-        fut = cli.call_async(request)
+        call = ResentCall(cli, request, RESEND_AFTER if resend else math.inf)
         try:
-            self.spin_until(fut.done, timeout, f'the answer of {self.full(name)}')
+            self.spin_until(call.done, timeout, f'the answer of {self.full(name)}')
         except GraphError:
-            cli.remove_pending_request(fut)
+            call.cancel()
             raise
-        if fut.exception() is not None:
-            raise GraphError(f'{self.full(name)} failed: {fut.exception()}')
-        return fut.result()
+        try:
+            return call.result()
+        except Exception as exc:  # noqa: BLE001 - the future's failure, said as a graph error
+            raise GraphError(f'{self.full(name)} failed: {exc}') from None
 
     def trigger(self, name: str, timeout: float = 10.0) -> tuple[bool, str]:
         """Call a std_srvs/Trigger service: ``(success, message)``."""
@@ -187,12 +192,12 @@ class GraphClient:
     def get_parameters(self, node: str, names: list[str], timeout: float = 5.0) -> dict:
         """Current values (None where undeclared)."""
         req = GetParameters.Request(names=list(names))
-        r = self.call(GetParameters, f'{node}/get_parameters', req, timeout)
+        r = self.call(GetParameters, f'{node}/get_parameters', req, timeout, resend=True)
         return {n: parameter_value(v) for n, v in zip(names, r.values, strict=False)}
 
     def _types(self, node: str, names: list[str], timeout: float) -> dict:
         req = GetParameters.Request(names=list(names))
-        r = self.call(GetParameters, f'{node}/get_parameters', req, timeout)
+        r = self.call(GetParameters, f'{node}/get_parameters', req, timeout, resend=True)
         return {n: v.type for n, v in zip(names, r.values, strict=False)}
 
     def _msgs(self, node: str, values: dict, timeout: float) -> list[ParameterMsg]:
@@ -210,11 +215,12 @@ class GraphClient:
         msgs = self._msgs(node, values, timeout)
         if atomically:
             r = self.call(SetParametersAtomically, f'{node}/set_parameters_atomically',
-                          SetParametersAtomically.Request(parameters=msgs), timeout)
+                          SetParametersAtomically.Request(parameters=msgs), timeout,
+                          resend=True)
             results = [r.result]
         else:
             r = self.call(SetParameters, f'{node}/set_parameters',
-                          SetParameters.Request(parameters=msgs), timeout)
+                          SetParameters.Request(parameters=msgs), timeout, resend=True)
             results = list(r.results)
         for res in results:
             if not res.successful:
