@@ -168,8 +168,16 @@ def test_rt_policy_on_every_thread_of_the_recorder(procs, tmp_path):
     assert 'recorder: asked fifo/4' in rec.output(), rec.output()
     tids = [int(t) for t in os.listdir(f'/proc/{rec.popen.pid}/task')]
     fifo = [t for t in tids if os.sched_getscheduler(t) == os.SCHED_FIFO]
-    assert len(tids) > 3 and fifo == tids, (tids, fifo)
+    # all but Fast DDS's asynchronous writer (it busy-retries a lock: pmsm_common.realtime)
+    asyn = [t for t in tids if _comm(rec.popen.pid, t).startswith('dds.asyn')]
+    assert len(asyn) == 1 and 'left as they were: dds.asyn' in rec.output(), rec.output()
+    assert len(tids) > 3 and fifo == [t for t in tids if t not in asyn], (tids, fifo)
     assert rec.stop() == 0, rec.output()
+
+
+def _comm(pid: int, tid: int) -> str:
+    with open(f'/proc/{pid}/task/{tid}/comm') as f:
+        return f.read().strip()
 
 
 def test_bad_rt_settings_refused_at_start(procs, tmp_path):

@@ -36,7 +36,8 @@ from pmsm_common.params import Param
 __all__ = ['POLICIES', 'RtRequest', 'RtReport', 'apply_realtime', 'apply_logged', 'freeze_heap',
            'rt_params', 'mlockall', 'current_policy', 'describe', 'log_realtime', 'rt_check',
            'apply_to_threads', 'process_threads', 'rt_threads_param', 'apply_process_logged',
-           'apply_threads_logged', 'rt_status']
+           'apply_threads_logged', 'rt_status', 'SPARED_THREADS', 'thread_name',
+           'spared_threads']
 
 POLICIES = ('other', 'fifo', 'rr')
 _SCHED = {'other': os.SCHED_OTHER, 'fifo': os.SCHED_FIFO, 'rr': os.SCHED_RR}
@@ -212,16 +213,47 @@ def apply_realtime(req: RtRequest, *,
                     refusals=tuple(refusals))
 
 
-def process_threads() -> list[int]:
-    """The thread ids of this process now (``/proc/self/task``)."""
-    return sorted(int(t) for t in os.listdir('/proc/self/task') if t.isdigit())
+SPARED_THREADS = ('dds.asyn',)
+"""Name prefixes of the threads ``rt.threads process`` leaves as they are (SCHED_OTHER).
+
+``dds.asyn.*`` is Fast DDS's asynchronous writer thread (the samples of asynchronous
+writers, the reliable writers' repairs of lost samples). When a writer's lock is busy it
+gives up and retries at once, without waiting (FlowControllerImpl's run loop: ``try_lock``,
+``break``, round again). At SCHED_OTHER the lock's holder runs meanwhile; at SCHED_FIFO the
+thread spins and keeps its CPU from every thread of the same or a lower priority, the lock's
+holder among them. On 2 cores two such processes spin for good: seen in the fault study
+after about 70 peers had been killed and replaced (two ``dds.asyn.0.0`` threads at
+SCHED_FIFO 70 with 1330 and 1600 s of CPU, the machine starved). Nothing of the loop waits
+on that thread."""
+
+
+def thread_name(tid: int) -> str:
+    """The kernel's name of thread ``tid`` of this process ('' when it has ended)."""
+    try:
+        with open(f'/proc/self/task/{tid}/comm') as f:
+            return f.read().strip()
+    except OSError:
+        return ''
+
+
+def process_threads(spare: tuple[str, ...] = SPARED_THREADS) -> list[int]:
+    """The thread ids of this process now (``/proc/self/task``), without those whose name
+    starts with one of ``spare`` (:data:`SPARED_THREADS`)."""
+    tids = sorted(int(t) for t in os.listdir('/proc/self/task') if t.isdigit())
+    return [t for t in tids if not thread_name(t).startswith(spare)] if spare else tids
+
+
+def spared_threads(spare: tuple[str, ...] = SPARED_THREADS) -> list[str]:
+    """The names of this process's threads that :func:`process_threads` leaves out."""
+    return sorted(n for n in map(thread_name, process_threads(())) if n.startswith(spare))
 
 
 def apply_to_threads(req: RtRequest, tids: list[int] | None = None, *,
                      setscheduler: Callable = os.sched_setscheduler,
                      setaffinity: Callable = os.sched_setaffinity) -> tuple[int, list[str]]:
     """The policy, priority and CPUs of ``req`` on threads ``tids`` (default: every thread
-    of this process now: the middleware's receive threads, the executor's; threads created
+    of this process now but the :data:`SPARED_THREADS`: the middleware's receive threads,
+    the executor's; threads created
     later by one of them inherit the policy). Memory is the caller's (:func:`apply_realtime`).
 
     Returns (threads that took every setting, one line per refused setting). A thread that
@@ -247,22 +279,25 @@ def apply_to_threads(req: RtRequest, tids: list[int] | None = None, *,
 
 def rt_threads_param(own: str, thread: str) -> Param:
     """``rt.threads``: ``process`` (the default) puts the rt policy, priority and CPUs on
-    every thread of the process at start; ``own`` (``'loop'``, ``'watchdog'``) on the node's
-    ``thread`` only."""
+    every thread of the process at start but the :data:`SPARED_THREADS`; ``own``
+    (``'loop'``, ``'watchdog'``) on the node's ``thread`` only."""
     return Param('rt.threads', 'process', "which threads take rt.policy, rt.priority and "
                  "rt.cpu_affinity: 'process' every thread of the process at start (the "
                  "middleware's receive threads and the executor carry each message in; at "
-                 f"SCHED_OTHER they wait behind every other process), '{own}' the {thread} "
-                 'only', read_only=True, choices=('process', own))
+                 "SCHED_OTHER they wait behind every other process) but Fast DDS's "
+                 f"asynchronous writer ({DOC}), '{own}' the {thread} only",
+                 read_only=True, choices=('process', own))
 
 
 def apply_process_logged(req: RtRequest, logger) -> int | None:
-    """:func:`apply_to_threads` on every thread of this process, logged on ``logger``: one
+    """:func:`apply_to_threads` on every thread of this process but the
+    :data:`SPARED_THREADS`, logged on ``logger``: one
     warning per kind of refusal (with how many threads it hit), one info line of what was
     applied. Returns how many threads took every setting (None: nothing asked)."""
     if req.policy == 'other' and not req.cpu_affinity:
         return None
     tids = process_threads()
+    spared = spared_threads()
     n, refusals = apply_to_threads(req, tids)
     kinds: dict[str, int] = {}
     for line in refusals:
@@ -270,8 +305,10 @@ def apply_process_logged(req: RtRequest, logger) -> int | None:
         kinds[kind] = kinds.get(kind, 0) + 1
     for kind, count in kinds.items():
         logger.warn(f'{kind} on {count} of {len(tids)} threads')
+    left = (f'; left as they were: {", ".join(spared)} (the middleware\'s asynchronous '
+            f'writer, which busy-retries a lock: {DOC})') if spared else ''
     logger.info(f'rt.threads process: {req.policy}/{req.priority}, cpus='
-                f'{list(req.cpu_affinity) or "any"} on {n} threads of the process')
+                f'{list(req.cpu_affinity) or "any"} on {n} threads of the process{left}')
     return n
 
 

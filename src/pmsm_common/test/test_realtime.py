@@ -20,6 +20,8 @@ from pmsm_common.realtime import (
     process_threads,
     rt_check,
     rt_params,
+    spared_threads,
+    thread_name,
 )
 
 
@@ -141,6 +143,43 @@ def test_apply_to_threads_sets_each_thread_and_reports_refusals():
                             setaffinity=lambda *a: calls.append(a)) == (1, [])
     assert len(calls) == 4
     assert os.getpid() in process_threads() and threading.get_native_id() in process_threads()
+
+
+def test_the_middlewares_asynchronous_writer_thread_is_left_out():
+    # a thread named as Fast DDS names its asynchronous writer (dds.asyn.<n>.<m>; a ROS
+    # context of another test in this process can have a real one)
+    ready, stop = threading.Event(), threading.Event()
+    tid = {}
+
+    def run():
+        tid['id'] = threading.get_native_id()
+        with open(f'/proc/self/task/{tid["id"]}/comm', 'w') as f:
+            f.write('dds.asyn.9.9')
+        ready.set()
+        stop.wait(10.0)
+
+    t = threading.Thread(target=run)
+    t.start()
+    try:
+        assert ready.wait(5.0)
+        assert thread_name(tid['id']) == 'dds.asyn.9.9'
+        assert tid['id'] not in process_threads()
+        assert tid['id'] in process_threads(())
+        assert threading.get_native_id() in process_threads()
+        assert 'dds.asyn.9.9' in spared_threads()
+
+        class Log:
+            warns: list = []
+            infos: list = []
+            warn, info = warns.append, infos.append
+
+        apply_process_logged(RtRequest(cpu_affinity=(4095,)), Log)
+        assert 'left as they were: ' in Log.infos[0] and 'dds.asyn.9.9' in Log.infos[0]
+        assert f'on {len(process_threads())} of' in Log.warns[0], Log.warns
+    finally:
+        stop.set()
+        t.join()
+    assert thread_name(tid['id']) == ''
 
 
 def test_apply_process_logged_says_each_kind_of_refusal_once():

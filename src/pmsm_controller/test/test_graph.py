@@ -133,8 +133,17 @@ def test_rt_threads_take_the_policy(procs, threads):
     fifo = [t for t in tids if os.sched_getscheduler(t) == os.SCHED_FIFO]
     if threads == 'process':
         assert p.wait_for(r'rt.threads process: fifo/5', 10), p.output()
-        assert len(tids) > 3 and fifo == tids, (tids, fifo)
+        # all but Fast DDS's asynchronous writer (it busy-retries a lock: realtime.py)
+        asyn = [t for t in tids if _comm(pid, t).startswith('dds.asyn')]
+        assert len(asyn) == 1 and 'left as they were: dds.asyn' in p.output(), p.output()
+        assert len(tids) > 3 and fifo == [t for t in tids if t not in asyn], (tids, fifo)
+        assert os.sched_getscheduler(asyn[0]) == os.SCHED_OTHER
     else:
         assert p.wait_for(r'stale watchdog thread: asked fifo/5', 10), p.output()
         assert 'rt.threads process' not in p.output()
         assert len(fifo) == 1, (tids, fifo)
+
+
+def _comm(pid: int, tid: int) -> str:
+    with open(f'/proc/{pid}/task/{tid}/comm') as f:
+        return f.read().strip()
