@@ -42,6 +42,7 @@ the bag (summary, indexes, metadata.yaml) and exit 0.
 from __future__ import annotations
 
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -151,7 +152,7 @@ class RecorderNode(Node):
         req = RtRequest.from_values(p)
         if not req.default:
             apply_logged(req, self.get_logger(), 'recorder')
-            apply_process_logged(req, self.get_logger())
+            apply_process_logged(req, self.get_logger(), exclude=(threading.get_native_id(),))
 
     @staticmethod
     def _warm_up() -> None:

@@ -289,14 +289,15 @@ def rt_threads_param(own: str, thread: str) -> Param:
                  read_only=True, choices=('process', own))
 
 
-def apply_process_logged(req: RtRequest, logger) -> int | None:
+def apply_process_logged(req: RtRequest, logger, exclude: tuple[int, ...] = ()) -> int | None:
     """:func:`apply_to_threads` on every thread of this process but the
-    :data:`SPARED_THREADS`, logged on ``logger``: one
-    warning per kind of refusal (with how many threads it hit), one info line of what was
-    applied. Returns how many threads took every setting (None: nothing asked)."""
+    :data:`SPARED_THREADS` and the thread ids ``exclude`` (a thread that applied the request
+    itself, its refusals already said), logged on ``logger``: one warning per kind of refusal
+    (with how many threads it hit), one info line of what was applied. Returns how many
+    threads took every setting (None: nothing asked)."""
     if req.policy == 'other' and not req.cpu_affinity:
         return None
-    tids = process_threads()
+    tids = [t for t in process_threads() if t not in exclude]
     spared = spared_threads()
     n, refusals = apply_to_threads(req, tids)
     kinds: dict[str, int] = {}
