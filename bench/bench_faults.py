@@ -114,6 +114,7 @@ class Load:
 
     def __init__(self, work: Path) -> None:
         self.work, self.runs, self.failed, self._stop = work, 0, 0, threading.Event()
+        self.codes: list[int] = []       # the failed runs' exit codes
         self._p: subprocess.Popen | None = None
         self._t = threading.Thread(target=self._run, daemon=True)
         self._t.start()
@@ -126,10 +127,12 @@ class Load:
                 [str(VENV_BIN / 'pmsm'), 'experiment', '--test', '1', '--controller', 'pid',
                  '--gains', '0.127,6.6,0.00063', '--out', str(self.work), '--name', 'run'],
                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-            if self._p.wait() == 0:
+            rc = self._p.wait()
+            if rc == 0:
                 self.runs += 1
-            else:
+            elif not self._stop.is_set():   # the run stop() interrupts is not a failure
                 self.failed += 1
+                self.codes.append(rc)
 
     def stop(self) -> None:
         self._stop.set()
@@ -368,7 +371,8 @@ def run() -> dict:
         minutes = (time.monotonic() - t0) / 60.0
     la = os.getloadavg()
     where = (f'1 kHz wall clock, timeout 0.1 s, {load.runs} lockstep experiments (Test 1, '
-             f'recorder on) alongside in {minutes:.0f} min ({load.failed} failed), 2-core '
+             f'recorder on) alongside in {minutes:.0f} min ({load.failed} failed'
+             f'{", exit " + ", ".join(map(str, load.codes)) if load.codes else ""}), 2-core '
              f'machine shared with other work (load average {la[0]:.1f})')
     profile = ('user traffic over UDP (pmsm_common/dds profile), every thread of both peers at '
                'SCHED_FIFO 70 (rt.threads process; the plant on its loop thread)')
