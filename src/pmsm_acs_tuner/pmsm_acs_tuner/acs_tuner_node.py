@@ -237,14 +237,11 @@ class AcsTunerNode(Node):
         self._progress_pub = self.create_publisher(String, '~/progress', QoSProfile(depth=10))
         self._svc_group = ReentrantCallbackGroup()
         self._client_group = MutuallyExclusiveCallbackGroup()
-        self._client = None
-        self._client_name = ''
-        self._get_client = None
-        self._get_client_name = ''
+        self._peer: dict = {}    # service type -> (client, the controller's name)
         # the controller's clients made at start, so they are discovered before the first
         # ~/tune (a client made in the call can lose its first answer on a loaded machine)
-        self._reader_client()
-        self._controller_client()
+        self._controller_service(GetParameters)
+        self._controller_service(SetParametersAtomically)
         self.create_service(Trigger, '~/tune', self._on_tune, callback_group=self._svc_group)
         self.get_logger().info(
             f'ready: call ~/tune to tune the controller on the current model (drive profile '
@@ -297,17 +294,12 @@ class AcsTunerNode(Node):
         """
         name = self.params['controller_node']
         names = list(LAW_SETTINGS)
-        res = self._wait(self._reader_client(), GetParameters.Request(names=names),
-                         'get_parameters')
+        res = self._wait(self._controller_service(GetParameters)[0],
+                         GetParameters.Request(names=names), 'get_parameters')
         if len(res.values) != len(names):
             # rclpy answers nothing at all when one name is not declared: say which.
-            lc = self.create_client(ListParameters, f'{name}/list_parameters',
-                                    callback_group=self._client_group)
-            try:
-                have = set(self._wait(lc, ListParameters.Request(), 'list_parameters')
-                           .result.names)
-            finally:
-                self.destroy_client(lc)
+            have = set(self._wait(self._controller_service(ListParameters)[0],
+                                  ListParameters.Request(), 'list_parameters').result.names)
             missing = [n for n in names if n not in have] or names
             raise LookupError(f'controller {name!r} has no parameter(s) '
                               f'{", ".join(missing)}: cannot tell which loop runs')
@@ -355,31 +347,29 @@ class AcsTunerNode(Node):
             f'iteration {entry["iteration"]}/{total}: best cost {entry["best_cost"]:.6g} '
             f'({entry["evaluations"]} evaluations)', throttle_duration_sec=1.0)
 
-    def _reader_client(self):
-        name = self.params['controller_node']
-        if self._get_client is None or name != self._get_client_name:
-            if self._get_client is not None:
-                self.destroy_client(self._get_client)
-            self._get_client = self.create_client(
-                GetParameters, f'{name}/get_parameters', callback_group=self._client_group)
-            self._get_client_name = name
-        return self._get_client
+    _SERVICES = {GetParameters: 'get_parameters', ListParameters: 'list_parameters',
+                 SetParametersAtomically: 'set_parameters_atomically'}
 
-    def _controller_client(self):
+    def _controller_service(self, srv_type):
+        """(client, controller name) of the controller's parameter service ``srv_type``, made
+        once and again when ``controller_node`` changes."""
         name = self.params['controller_node']
-        if self._client is None or name != self._client_name:
-            if self._client is not None:
-                self.destroy_client(self._client)
-            self._client = self.create_client(
-                SetParametersAtomically, f'{name}/set_parameters_atomically',
-                callback_group=self._client_group)
-            self._client_name = name
-        return self._client
+        held = self._peer.get(srv_type)
+        if held is None or held[1] != name:
+            if held is not None:
+                self.destroy_client(held[0])
+            held = (self.create_client(srv_type, f'{name}/{self._SERVICES[srv_type]}',
+                                       callback_group=self._client_group), name)
+            self._peer[srv_type] = held
+        return held
+
+    def _applied_to(self) -> str:
+        """The controller the gains were last sent to."""
+        return self._peer[SetParametersAtomically][1]
 
     def _apply(self, gains: dict) -> tuple[bool, str]:
-        client = self._controller_client()
+        client, name = self._controller_service(SetParametersAtomically)
         timeout = float(self.params['controller_timeout'])
-        name = self._client_name
         if not client.wait_for_service(timeout_sec=timeout):
             return False, f'controller {name!r} unreachable (no parameter service in {timeout} s)'
         req = SetParametersAtomically.Request()
@@ -454,7 +444,7 @@ class AcsTunerNode(Node):
             applied, reason = self._apply(result.gains)
             out = result.to_dict(history=False)
             out.pop('settings', None)
-            out.update({'applied': applied, 'controller': self._client_name,
+            out.update({'applied': applied, 'controller': self._applied_to(),
                         'reason': reason, 'loop': asdict(tuner.spec), 'loop_source': source})
             response.success = applied
             response.message = json.dumps(json_safe(out))
@@ -466,7 +456,7 @@ class AcsTunerNode(Node):
                      f'{mg["max_pole_magnitude"]:.4f}')
             if applied:
                 self.get_logger().info(f'tuned: {gains}, cost {result.cost:.6g} in '
-                                       f'{result.seconds:.2f} s; set on {self._client_name}; '
+                                       f'{result.seconds:.2f} s; set on {self._applied_to()}; '
                                        f'{where}')
                 self._record(tuner, result)
             else:
