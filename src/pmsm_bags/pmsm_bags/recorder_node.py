@@ -123,7 +123,6 @@ class RecorderNode(Node):
         self._snapshot_state = 'wait'
         self._list_cli = self._get_cli = None
         self._snapshot_call = None
-        self._snapshot_names: list[str] = []
         try:
             self.writer = ThreadedBagWriter(self.output, float(p['flush_interval']))
         except (BagError, ValueError) as exc:
@@ -281,12 +280,11 @@ class RecorderNode(Node):
             self._snapshot_state = 'wait'
             return
         if self._snapshot_state == 'list':
-            self._snapshot_names = names
             self._snapshot_state = 'get'
             self._snapshot_call = ResentCall(self._get_cli, GetParameters.Request(names=names),
                                              on_answer=self._maybe_snapshot)
             return
-        self._write_snapshot(self._snapshot_names, values)
+        self._write_snapshot(list(call.request.names), values)
 
     def _write_snapshot(self, names: list[str], values: list) -> None:
         from rcl_interfaces.msg import Parameter
