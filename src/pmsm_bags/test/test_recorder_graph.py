@@ -160,6 +160,8 @@ def test_rt_policy_on_every_thread_of_the_recorder(procs, tmp_path):
     # SCHED_FIFO; where it may not, the refusal is the test's subject.
     import os
 
+    from pmsm_common.realtime import thread_name
+
     rec = _start(procs, tmp_path / 'bag', '-p', 'rt.policy:=fifo', '-p', 'rt.priority:=4')
     assert rec.wait_for(r'rt.threads process|refused', 30), rec.output()
     if 'refused' in rec.output():
@@ -169,15 +171,10 @@ def test_rt_policy_on_every_thread_of_the_recorder(procs, tmp_path):
     tids = [int(t) for t in os.listdir(f'/proc/{rec.popen.pid}/task')]
     fifo = [t for t in tids if os.sched_getscheduler(t) == os.SCHED_FIFO]
     # all but Fast DDS's asynchronous writer (it busy-retries a lock: pmsm_common.realtime)
-    asyn = [t for t in tids if _comm(rec.popen.pid, t).startswith('dds.asyn')]
+    asyn = [t for t in tids if thread_name(t, rec.popen.pid).startswith('dds.asyn')]
     assert len(asyn) == 1 and 'left as they were: dds.asyn' in rec.output(), rec.output()
     assert len(tids) > 3 and fifo == [t for t in tids if t not in asyn], (tids, fifo)
     assert rec.stop() == 0, rec.output()
-
-
-def _comm(pid: int, tid: int) -> str:
-    with open(f'/proc/{pid}/task/{tid}/comm') as f:
-        return f.read().strip()
 
 
 def test_bad_rt_settings_refused_at_start(procs, tmp_path):

@@ -227,25 +227,38 @@ SCHED_FIFO 70 with 1330 and 1600 s of CPU, the machine starved). Nothing of the 
 on that thread."""
 
 
-def thread_name(tid: int) -> str:
-    """The kernel's name of thread ``tid`` of this process ('' when it has ended)."""
+def thread_name(tid: int, pid: int | str = 'self') -> str:
+    """The kernel's name of thread ``tid`` of process ``pid`` ('' when it has ended)."""
     try:
-        with open(f'/proc/self/task/{tid}/comm') as f:
+        with open(f'/proc/{pid}/task/{tid}/comm') as f:
             return f.read().strip()
     except OSError:
         return ''
 
 
+def _split_threads(spare: tuple[str, ...]) -> tuple[list[int], list[str]]:
+    """This process's thread ids now, but those whose name starts with one of ``spare``;
+    and the names of those (each thread's name read once)."""
+    tids = sorted(int(t) for t in os.listdir('/proc/self/task') if t.isdigit())
+    kept, spared = [], []
+    for tid in tids:
+        name = thread_name(tid)
+        if name.startswith(spare):
+            spared.append(name)
+        else:
+            kept.append(tid)
+    return kept, sorted(spared)
+
+
 def process_threads(spare: tuple[str, ...] = SPARED_THREADS) -> list[int]:
     """The thread ids of this process now (``/proc/self/task``), without those whose name
     starts with one of ``spare`` (:data:`SPARED_THREADS`)."""
-    tids = sorted(int(t) for t in os.listdir('/proc/self/task') if t.isdigit())
-    return [t for t in tids if not thread_name(t).startswith(spare)] if spare else tids
+    return _split_threads(spare)[0]
 
 
 def spared_threads(spare: tuple[str, ...] = SPARED_THREADS) -> list[str]:
     """The names of this process's threads that :func:`process_threads` leaves out."""
-    return sorted(n for n in map(thread_name, process_threads(())) if n.startswith(spare))
+    return _split_threads(spare)[1]
 
 
 def apply_to_threads(req: RtRequest, tids: list[int] | None = None, *,
@@ -297,8 +310,8 @@ def apply_process_logged(req: RtRequest, logger, exclude: tuple[int, ...] = ()) 
     threads took every setting (None: nothing asked)."""
     if req.policy == 'other' and not req.cpu_affinity:
         return None
-    tids = [t for t in process_threads() if t not in exclude]
-    spared = spared_threads()
+    kept, spared = _split_threads(SPARED_THREADS)
+    tids = [t for t in kept if t not in exclude]
     n, refusals = apply_to_threads(req, tids)
     kinds: dict[str, int] = {}
     for line in refusals:

@@ -123,6 +123,8 @@ def test_rt_threads_take_the_policy(procs, threads):
     # Root here may set SCHED_FIFO; where it may not, the refusal is the test's subject.
     import os
 
+    from pmsm_common.realtime import thread_name
+
     p = procs.start(['fstpid_controller', '--ros-args', '-p', 'rt.policy:=fifo', '-p',
                      'rt.priority:=5', '-p', f'rt.threads:={threads}'])
     assert p.wait_for('fstpid_controller ready', 60), p.output()
@@ -134,7 +136,7 @@ def test_rt_threads_take_the_policy(procs, threads):
     if threads == 'process':
         assert p.wait_for(r'rt.threads process: fifo/5', 10), p.output()
         # all but Fast DDS's asynchronous writer (it busy-retries a lock: realtime.py)
-        asyn = [t for t in tids if _comm(pid, t).startswith('dds.asyn')]
+        asyn = [t for t in tids if thread_name(t, pid).startswith('dds.asyn')]
         assert len(asyn) == 1 and 'left as they were: dds.asyn' in p.output(), p.output()
         assert len(tids) > 3 and fifo == [t for t in tids if t not in asyn], (tids, fifo)
         assert os.sched_getscheduler(asyn[0]) == os.SCHED_OTHER
@@ -142,8 +144,3 @@ def test_rt_threads_take_the_policy(procs, threads):
         assert p.wait_for(r'stale watchdog thread: asked fifo/5', 10), p.output()
         assert 'rt.threads process' not in p.output()
         assert len(fifo) == 1, (tids, fifo)
-
-
-def _comm(pid: int, tid: int) -> str:
-    with open(f'/proc/{pid}/task/{tid}/comm') as f:
-        return f.read().strip()

@@ -315,6 +315,8 @@ def test_rt_threads_take_the_policy(procs, exe, threads):
     # alone. Root here may set SCHED_FIFO; where it may not, the refusal is the test's subject.
     import os
 
+    from pmsm_common.realtime import thread_name
+
     args = [exe[0], '--ros-args', '-r', '__ns:=/rtthreads', *exe[1:], '-p', 'rt.policy:=fifo',
             '-p', 'rt.priority:=5', '-p', f'rt.threads:={threads}']
     p = procs.start(args, name=f'{exe[0]}_{threads}')
@@ -327,7 +329,7 @@ def test_rt_threads_take_the_policy(procs, exe, threads):
     if threads == 'process':
         assert 'rt.threads process: fifo/5' in p.output(), p.output()
         # all but Fast DDS's asynchronous writer (it busy-retries a lock: realtime.py)
-        asyn = [t for t in tids if _comm(p.popen.pid, t).startswith('dds.asyn')]
+        asyn = [t for t in tids if thread_name(t, p.popen.pid).startswith('dds.asyn')]
         assert len(asyn) == 1 and 'left as they were: dds.asyn' in p.output(), p.output()
         assert len(tids) > 3 and fifo == [t for t in tids if t not in asyn], (tids, fifo)
         assert os.sched_getscheduler(asyn[0]) == os.SCHED_OTHER
@@ -335,8 +337,3 @@ def test_rt_threads_take_the_policy(procs, exe, threads):
         assert 'rt.threads process' not in p.output()
         assert len(fifo) == 1, (tids, fifo)
     assert p.stop() == 0, p.output()
-
-
-def _comm(pid: int, tid: int) -> str:
-    with open(f'/proc/{pid}/task/{tid}/comm') as f:
-        return f.read().strip()
