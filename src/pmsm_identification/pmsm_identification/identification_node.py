@@ -415,14 +415,17 @@ class IdentificationNode(Node):
         return self._peer_clients[key]
 
     def _make_clients(self) -> None:
-        """The clients of the configured controller, tuner and plant, made at start."""
-        for node in (self._p('controller_node'), self._p('tuner_node')):
-            if node:
-                self._client(GetParameters, node, 'get_parameters')
-                self._client(SetParameters, node, 'set_parameters')
-                self._client(SetParametersAtomically, node, 'set_parameters_atomically')
-        if self._p('plant_node'):
-            self._client(Trigger, str(self._p('plant_node')), 'reset')
+        """The clients :meth:`_identify` calls, made at start: the controller's mode (get,
+        set), the tuner's model (set atomically), the plant's reset."""
+        ctrl, tuner, plant = (str(self._p(k)) for k in
+                              ('controller_node', 'tuner_node', 'plant_node'))
+        if ctrl:
+            self._client(GetParameters, ctrl, 'get_parameters')
+            self._client(SetParameters, ctrl, 'set_parameters')
+        if tuner:
+            self._client(SetParametersAtomically, tuner, 'set_parameters_atomically')
+        if plant:
+            self._client(Trigger, plant, 'reset')
 
     async def _get_param(self, node: str, name: str, timeout: float):
         cli = self._client(GetParameters, node, 'get_parameters')
