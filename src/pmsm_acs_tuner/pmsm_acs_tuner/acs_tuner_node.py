@@ -111,6 +111,19 @@ LAW_SETTINGS = {
 
 
 _HELP = {
+    'model.delay': "the model's own input delay [s] as identified (command topic to speed "
+                   'topic, the I/O delay included); < 0: none, loop.io_delay applies',
+    'model.ts': 'sample period [s] of the identified model and its measured frequency '
+                'response (0: none)',
+    'model.frf.w': 'measured frequency response: frequencies [rad/s] ([0.0]: none)',
+    'model.frf.re': 'measured frequency response: real part [rad/s per V]',
+    'model.frf.im': 'measured frequency response: imaginary part [rad/s per V]',
+    'model.frf.coherence': 'measured frequency response: coherence',
+    'model.band': 'band [w_lo, w_hi] [rad/s] where the model is trusted',
+    'model.error_bound': "the model's multiplicative error bound at each model.frf.w",
+    'cost.min_modulus_margin': 'required modulus margin min |1 + L| (0.5: sensitivity peak '
+                               '<= 6 dB; 0: none)',
+    'cost.crossover_room': 'with a measurement: gain crossover below the band top / this',
     'loop.ts': 'controller period Ts [s] (default the drive profile\'s)',
     'loop.io_delay': 'I/O delay from the speed sample to the command at the drive [s] '
                      '(default the drive profile\'s timing.io_delay_s)',

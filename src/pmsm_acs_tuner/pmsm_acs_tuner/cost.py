@@ -34,9 +34,12 @@ with the peak deviation ``D_p = 100 max |r - y| / |r|`` [%] and the recovery tim
 later than ``(1 - hold)`` of the disturbance window scores worst. The scenario costs combine
 by :meth:`pmsm_acs_tuner.scenarios.ScenarioSet.combine_costs`.
 
-Robustness (:attr:`CostSpec.min_gain_margin_db`, :attr:`CostSpec.min_phase_margin_deg`): the
-tuner rejects a candidate whose small-signal loop at the loop's rate and I/O delay has less
-gain or phase margin than required (:func:`pmsm_acs_tuner.margins.grid_margins`): it scores
+Robustness (:attr:`CostSpec.min_gain_margin_db`, :attr:`CostSpec.min_phase_margin_deg`,
+:attr:`CostSpec.min_modulus_margin`): the tuner rejects a candidate whose small-signal loop at
+the loop's rate and I/O delay has less gain, phase or modulus margin than required (with a
+measured frequency response also on the measured loop, with its crossover inside the trusted
+band and robust stability against the model's error bound: :mod:`pmsm_acs_tuner.robust`;
+on the model :func:`pmsm_acs_tuner.margins.grid_margins`): it scores
 ``worst (1 + shortfall)``, at least ``worst`` whatever its response, the relative shortfall
 steering the search towards the margins while no candidate meets them
 (:meth:`pmsm_acs_tuner.tuner.Tuner.margin_shortfall`); defaults 6 dB and 45 degrees (what a
@@ -100,6 +103,12 @@ class CostSpec:
         Required gain margin of the small-signal loop (0: none).
     min_phase_margin_deg : float >= 0 [deg]
         Required phase margin (0: none).
+    min_modulus_margin : float >= 0
+        Required modulus margin ``min |1 + L|`` (0.5: a sensitivity peak of at most 6 dB;
+        0: none), on the model and, with a measurement, on the measured loop.
+    crossover_room : float >= 1
+        With a measurement: the gain crossover must lie below the top of the trusted band
+        divided by this (:mod:`pmsm_acs_tuner.robust`).
     """
 
     kind: str = 'j1'
@@ -120,6 +129,8 @@ class CostSpec:
     t_recd: float = 0.03
     min_gain_margin_db: float = 6.0
     min_phase_margin_deg: float = 45.0
+    min_modulus_margin: float = 0.5
+    crossover_room: float = 1.0
 
     def __post_init__(self) -> None:
         if self.kind not in COST_KINDS:
@@ -136,6 +147,8 @@ class CostSpec:
             raise ValueError(f'cost.hold must be < 1, got {self.hold!r}')
         if self.worst <= 0:
             raise ValueError(f'cost.worst must be > 0, got {self.worst!r}')
+        if self.crossover_room < 1:
+            raise ValueError(f'cost.crossover_room must be >= 1, got {self.crossover_room!r}')
         if self.kind == 'j1' and self.c1 + self.c2 + self.c3 + self.c4 + self.c_tie == 0:
             raise ValueError('cost: at least one of c1..c4, c_tie must be > 0')
 

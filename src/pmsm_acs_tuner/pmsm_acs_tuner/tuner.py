@@ -53,6 +53,8 @@ from .closed_loop import ClosedLoop, LoopSpec
 from .cost import CostSpec, cost, j1_paper, scenario_cost, window_metrics
 from .margins import ultimate_gain
 from .metrics import StepMetrics
+from .robust import Measurement, RobustSpec, measurement_from_parameters, model_figures
+from .robust import check as robust_check
 from .scenarios import ScenarioSet
 
 __all__ = ['DEFAULT_POINTS', 'TARGETS', 'BOUND_FACTORS', 'PARETO_POINTS', 'TuneError',
@@ -251,11 +253,17 @@ class Tuner:
         of the single step of ``loop``; costs combined as the set says.
     held_out : ScenarioSet, optional
         Scenarios scored after the tune only (:meth:`tune`: ``held_out`` in the result).
+    measurement : Measurement, optional
+        The drive's measured frequency response, trusted band and the model's error bound
+        (:mod:`pmsm_acs_tuner.robust`): candidates must meet the margins on it too, keep their
+        crossover in the band and pass the robust-stability test. Its period must be the
+        loop's.
 
     Raises
     ------
     ValueError
-        A bad model, target or an encoding with the wrong number of gains.
+        A bad model, target or an encoding with the wrong number of gains, or a measurement
+        at another period than the loop's.
     """
 
     def __init__(self, num, den, loop: LoopSpec | None = None,
@@ -263,7 +271,8 @@ class Tuner:
                  acs: AcsParams | None = None, target: str = controllers.DEFAULT,
                  threads: int = 1,
                  tables=None, scenarios: ScenarioSet | None = None,
-                 held_out: ScenarioSet | None = None) -> None:
+                 held_out: ScenarioSet | None = None,
+                 measurement: Measurement | None = None) -> None:
         loop = LoopSpec() if loop is None else loop
         cost_spec = CostSpec() if cost_spec is None else cost_spec
         acs = AcsParams() if acs is None else acs
@@ -290,6 +299,11 @@ class Tuner:
         self.scenarios = scenarios
         self.held_out = held_out
         self._loops: dict[str, ClosedLoop] = {}
+        if measurement is not None and abs(measurement.ts / loop.ts - 1.0) > 1e-6:
+            raise ValueError(f'the measured frequency response is at {1 / measurement.ts:g} Hz '
+                             f'and the loop runs at {1 / loop.ts:g} Hz: identify at the '
+                             "loop's rate")
+        self.measurement = measurement
 
     def _scenario_loop(self, sc) -> ClosedLoop:
         # The closed loop of one scenario: the tuner's law settings, period and delay, the
@@ -473,23 +487,61 @@ class Tuner:
         g = np.atleast_2d(np.asarray(gains, dtype=float))
         gm_min = self.cost_spec.min_gain_margin_db
         pm_min = self.cost_spec.min_phase_margin_deg
+        mm_min = self.cost_spec.min_modulus_margin
         out = np.zeros(g.shape[0])
-        if gm_min <= 0.0 and pm_min <= 0.0:
+        if gm_min <= 0.0 and pm_min <= 0.0 and mm_min <= 0.0 and self.measurement is None:
             return out
         fin = np.all(np.isfinite(g), axis=1)
         out[~fin] = 10.0
         if fin.any():
             kp, ki, kd = self._linear_batch(g[fin])
+            tf = self.spec.d_filter_tau
             with np.errstate(all='ignore'):
-                gm, pm = _margins.grid_margins(self.loop.plant, kp, ki, kd,
-                                               self.spec.d_filter_tau)
+                gm, pm = _margins.grid_margins(self.loop.plant, kp, ki, kd, tf)
                 s = np.zeros(gm.shape)
                 if gm_min > 0.0:
                     s += np.maximum(0.0, 1.0 - gm / gm_min)
                 if pm_min > 0.0:
                     s += np.maximum(0.0, 1.0 - pm / pm_min)
+                if mm_min > 0.0:
+                    mm = model_figures(self.loop.plant, kp, ki, kd, tf)['modulus_margin']
+                    s += np.maximum(0.0, 1.0 - mm / mm_min)
+                if self.measurement is not None:
+                    s += robust_check(self.measurement, self.loop.plant, kp, ki, kd, tf,
+                                      self._robust_spec())['shortfall']
             out[fin] = np.minimum(np.where(np.isfinite(s), s, 10.0), 10.0)
         return out
+
+    def _robust_spec(self) -> RobustSpec:
+        c = self.cost_spec
+        return RobustSpec(min_gain_margin_db=c.min_gain_margin_db,
+                          min_phase_margin_deg=c.min_phase_margin_deg,
+                          min_modulus_margin=c.min_modulus_margin,
+                          crossover_room=c.crossover_room)
+
+    def measured_margins(self, gains) -> dict:
+        """The figures of one gain set ``(G,)`` against the measurement
+        (:func:`pmsm_acs_tuner.robust.check` of :meth:`linear_gains`): measured gain, phase and
+        modulus margin over the trusted band, the model loop's crossover, the robust peak
+        ``max |T Delta|``, the band and ``meets_requirement``; ``{}`` without a measurement."""
+        if self.measurement is None:
+            return {}
+        kp, ki, kd = self.linear_gains(gains)
+        r = robust_check(self.measurement, self.loop.plant, kp, ki, kd,
+                         self.spec.d_filter_tau, self._robust_spec())
+        out = {k: float(v[0]) for k, v in r.items() if k != 'shortfall'}
+        out['band_rad_s'] = list(self.measurement.band)
+        out['shortfall'] = float(r['shortfall'][0])
+        out['meets_requirement'] = bool(r['shortfall'][0] == 0.0)
+        return json_safe(out)
+
+    def at_search_edge(self, gains) -> list[str]:
+        """The gains of ``(G,)`` within 0.1 % of the top of their search range (the range
+        may need to grow, or the answer is suspect)."""
+        g = np.ravel(np.asarray(gains, dtype=float))
+        top = self.encoding.max_value
+        return [n for n, v, m in zip(self.gain_names, g, top, strict=True)
+                if m > 0 and v >= 0.999 * m]
 
     def margins_ok(self, gains) -> np.ndarray:
         """Whether gains ``(B, G)`` meet the required margins (:meth:`margin_shortfall` 0)."""
@@ -615,7 +667,15 @@ class Tuner:
             (margins['gain_margin_db'] is None
              or margins['gain_margin_db'] >= self.cost_spec.min_gain_margin_db)
             and (margins['phase_margin_deg'] is None
-                 or margins['phase_margin_deg'] >= self.cost_spec.min_phase_margin_deg))
+                 or margins['phase_margin_deg'] >= self.cost_spec.min_phase_margin_deg)
+            and (margins['modulus_margin'] is None
+                 or margins['modulus_margin'] >= self.cost_spec.min_modulus_margin))
+        measured = self.measured_margins(r.x)
+        if measured:
+            margins['measured'] = measured
+        edge = self.at_search_edge(r.x)
+        if edge:
+            margins['at_search_edge'] = edge
         c, m = self.evaluate(r.x[None, :])
         self.evaluations -= 1
         extra = {}
@@ -651,9 +711,14 @@ def parameter_defaults() -> dict:
 
     ``encoding.points = [0]`` and ``encoding.scales = [0.0]`` stand for the target's default
     encoding (scales: the box of :func:`bounded_encoding` on the loop's sampled plant); an
-    empty or all-zero ``model.den`` for "no model".
+    empty or all-zero ``model.den`` for "no model"; ``model.delay < 0`` for "the model holds
+    no delay of its own" (the loop's ``loop.io_delay`` applies); ``model.frf.w = [0.0]`` for
+    "no measured frequency response" (:data:`pmsm_acs_tuner.robust.MEASUREMENT_PARAMETERS`).
     """
-    d = {'model.num': [0.0], 'model.den': [0.0], 'target': controllers.DEFAULT}
+    d = {'model.num': [0.0], 'model.den': [0.0], 'model.delay': -1.0, 'model.ts': 0.0,
+         'model.frf.w': [0.0], 'model.frf.re': [0.0], 'model.frf.im': [0.0],
+         'model.frf.coherence': [0.0], 'model.band': [0.0], 'model.error_bound': [0.0],
+         'target': controllers.DEFAULT}
     for prefix, cls in _GROUPS:
         for f in _group_fields(cls):
             d[f'{prefix}.{f.name}'] = f.default
@@ -745,6 +810,12 @@ def _scenario_sets(vals: dict):
 def tuner_from_parameters(values: dict, tables=None, threads: int = 1) -> Tuner:
     """A :class:`Tuner` from flat parameter values (the node's, or a parameter YAML's).
 
+    The identified model's own input delay (``model.delay`` >= 0 [s]: what the
+    identification measured from the command topic to the speed topic, the I/O delay
+    included) replaces ``loop.io_delay``; its measured frequency response (``model.frf.*``,
+    ``model.band``, ``model.error_bound``, ``model.ts``) makes the tuner check every candidate
+    against it (:mod:`pmsm_acs_tuner.robust`).
+
     Raises
     ------
     ValueError
@@ -756,10 +827,17 @@ def tuner_from_parameters(values: dict, tables=None, threads: int = 1) -> Tuner:
     if not any(den) or not any(num):
         raise ValueError('no model: set model.num and model.den')
     specs = specs_from_parameters(values)
-    tuner = Tuner(num, den, loop=specs['loop'], cost_spec=specs['cost'],
+    loop = specs['loop']
+    delay = float(vals['model.delay'])
+    if not math.isfinite(delay):
+        raise ValueError(f'model.delay must be finite [s], got {delay!r}')
+    if delay >= 0.0:
+        loop = LoopSpec(**{**asdict(loop), 'io_delay': delay})
+    meas = measurement_from_parameters(vals)
+    tuner = Tuner(num, den, loop=loop, cost_spec=specs['cost'],
                   encoding=specs['encoding'], acs=specs['acs'], target=vals['target'],
                   threads=threads, tables=tables, scenarios=specs['scenarios'],
-                  held_out=specs['held_out'])
+                  held_out=specs['held_out'], measurement=meas)
     if specs['bounded']:
         tuner.encoding = bounded_encoding(tuner.encoding, tuner.gain_names, tuner.loop.plant)
     return tuner

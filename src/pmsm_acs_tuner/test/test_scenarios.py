@@ -21,7 +21,7 @@ NUM = [x * DRIVE.speed_per_volt for x in DRIVE.model.num]
 DEN = list(DRIVE.model.den)
 GAINS = np.array([[0.15, 4.0, 0.0009], [0.05, 1.0, 0.0], [0.3, 8.0, 0.002],
                   [0.02, 0.5, 0.0001], [0.9, 9.0, 0.0]])
-NO_MARGINS = CostSpec(min_gain_margin_db=0.0, min_phase_margin_deg=0.0)
+NO_MARGINS = CostSpec(min_gain_margin_db=0.0, min_phase_margin_deg=0.0, min_modulus_margin=0.0)
 
 
 @pytest.mark.parametrize('torque', [0.0, 1.0])
@@ -76,12 +76,12 @@ def test_disturbance_terms_count():
     assert wm['peak_deviation_percent'][0] > 0 and wm['recovery_time'][0] > 0
     off = Tuner(NUM, DEN, scenarios=ScenarioSet((sc,)),
                 cost_spec=CostSpec(c5=0.0, c6=0.0, min_gain_margin_db=0.0,
-                                   min_phase_margin_deg=0.0))
+                                   min_phase_margin_deg=0.0, min_modulus_margin=0.0))
     assert off.evaluate_scenarios(GAINS[:1])[0][0] < c[0]
 
 
 def test_margin_violating_candidate_is_rejected():
-    spec = CostSpec(min_gain_margin_db=6.0, min_phase_margin_deg=45.0)
+    spec = CostSpec(min_gain_margin_db=6.0, min_phase_margin_deg=45.0, min_modulus_margin=0.0)
     tu = Tuner(NUM, DEN, cost_spec=spec, scenarios=paper_scenarios())
     free = Tuner(NUM, DEN, cost_spec=NO_MARGINS, scenarios=paper_scenarios())
     c_free = free.cost_fn(GAINS)
@@ -92,6 +92,18 @@ def test_margin_violating_candidate_is_rejected():
     good = (pm > 46.0) & (gm > 6.1)
     # a settled candidate with too little margin: scored worst only because of it
     assert (bad & (c_free < spec.worst)).any()
+    assert np.all(c[bad] >= spec.worst) and np.all(tu.margin_shortfall(GAINS)[bad] > 0)
+    np.testing.assert_array_equal(c[good], c_free[good])
+
+
+def test_modulus_margin_violating_candidate_is_rejected():
+    spec = CostSpec(min_gain_margin_db=0.0, min_phase_margin_deg=0.0, min_modulus_margin=0.5)
+    tu = Tuner(NUM, DEN, cost_spec=spec, scenarios=paper_scenarios())
+    free = Tuner(NUM, DEN, cost_spec=NO_MARGINS, scenarios=paper_scenarios())
+    c_free, c = free.cost_fn(GAINS), tu.cost_fn(GAINS)
+    mm = np.array([tu.margins(g)['modulus_margin'] for g in GAINS])
+    bad, good = mm < 0.49, mm > 0.51
+    assert (bad & (c_free < spec.worst)).any() and good.any()
     assert np.all(c[bad] >= spec.worst) and np.all(tu.margin_shortfall(GAINS)[bad] > 0)
     np.testing.assert_array_equal(c[good], c_free[good])
 

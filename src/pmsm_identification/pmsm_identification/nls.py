@@ -61,9 +61,9 @@ import scipy.signal
 
 __all__ = ['Structure', 'FittedModel', 'parse_structure', 'DEFAULT_STRUCTURES',
            'DEFAULT_MAX_DELAY', 'check_data', 'fit_structure', 'fit_candidates', 'fit_all',
-           'simulate_tf', 'zoh_tf', 'arx_fit']
+           'simulate_tf', 'zoh_tf', 'arx_fit', 'split_samples', 'frequency_response']
 
-_NAME_RX = re.compile(r'^p(\d)(?:z(\d))?(?:d(\d+))?$')
+_NAME_RX = re.compile(r'^p(\d)(?:z(\d))?(?:d(\d+(?:\.\d+)?))?$')
 
 
 @dataclass(frozen=True)
@@ -74,19 +74,24 @@ class Structure:
     ----------
     n_poles : int in 1..4
     n_zeros : int in 0..n_poles-1
-    delay : int >= 0 [samples]
+    delay : float >= 0 [samples]
+        Whole or fractional (a fraction ``f`` of a period: the held command switches ``f ts``
+        into the period, integrated exactly; module docstring).
+    fit_delay : bool
+        The delay is a fitted parameter (``delay`` its start), not a fixed value.
     """
 
     n_poles: int
     n_zeros: int = 0
-    delay: int = 0
+    delay: float = 0
+    fit_delay: bool = False
 
     def __post_init__(self) -> None:
         if not 1 <= self.n_poles <= 4:
             raise ValueError(f'n_poles must be in 1..4, got {self.n_poles}')
         if not 0 <= self.n_zeros < self.n_poles:
             raise ValueError(f'n_zeros must be in 0..{self.n_poles - 1}, got {self.n_zeros}')
-        if self.delay < 0:
+        if not (math.isfinite(self.delay) and self.delay >= 0):
             raise ValueError(f'delay must be >= 0 samples, got {self.delay}')
 
     @property
@@ -95,8 +100,13 @@ class Structure:
         if self.n_zeros:
             s += f'z{self.n_zeros}'
         if self.delay:
-            s += f'd{self.delay}'
+            s += f'd{_delay_text(self.delay)}'
         return s
+
+    @property
+    def whole_delay(self) -> bool:
+        """The delay is a whole number of samples."""
+        return float(self.delay).is_integer()
 
     @property
     def n_theta(self) -> int:
@@ -105,20 +115,43 @@ class Structure:
 
     @property
     def n_params(self) -> int:
-        """Parameter count used by the parsimony rule (a delay counts as one)."""
-        return self.n_theta + (1 if self.delay else 0)
+        """Parameter count used by the parsimony rule (a delay, whole or fitted, counts as
+        one)."""
+        return self.n_theta + (1 if self.delay or self.fit_delay else 0)
 
-    def with_delay(self, delay: int) -> Structure:
-        return Structure(self.n_poles, self.n_zeros, int(delay))
+    def with_delay(self, delay: float, fit: bool = False) -> Structure:
+        d = float(delay)
+        return Structure(self.n_poles, self.n_zeros, int(d) if d.is_integer() else d, fit)
+
+
+def _delay_text(d: float) -> str:
+    """A delay in samples as the structure names write it: ``2``, ``1.37``."""
+    d = float(d)
+    return str(int(d)) if d.is_integer() else f'{d:.2f}'.rstrip('0').rstrip('.')
+
+
+def split_samples(delay: float) -> tuple[int, float]:
+    """``delay = m + f`` [samples], ``m`` whole, ``0 <= f < 1`` (a fraction within 1e-9 of a
+    whole sample is taken as whole)."""
+    d = float(delay)
+    m = math.floor(d)
+    f = d - m
+    if f <= 1e-9:
+        f = 0.0
+    elif 1.0 - f <= 1e-9:
+        m, f = m + 1, 0.0
+    return int(m), float(f)
 
 
 def parse_structure(name: str) -> Structure:
-    """``'p2'``, ``'p2z1'``, ``'p3d2'``... -> :class:`Structure` (``ValueError`` if malformed)."""
+    """``'p2'``, ``'p2z1'``, ``'p3d2'``, ``'p2d1.5'``... -> :class:`Structure` (``ValueError``
+    if malformed)."""
     m = _NAME_RX.match(name.strip())
     if not m:
         raise ValueError(f'unknown model structure {name!r} (expected like p1, p2, p2z1, p3, '
-                         'p2d1)')
-    return Structure(int(m.group(1)), int(m.group(2) or 0), int(m.group(3) or 0))
+                         'p2d1, p2d1.5)')
+    d = float(m.group(3) or 0)
+    return Structure(int(m.group(1)), int(m.group(2) or 0), int(d) if d.is_integer() else d)
 
 
 DEFAULT_STRUCTURES = ('p1', 'p2', 'p2z1', 'p3')
@@ -263,13 +296,34 @@ def _charpoly(a: np.ndarray) -> np.ndarray:
     return out
 
 
-def _zoh_batch(num: np.ndarray, den: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:
+def _markov_poly(a_poly: np.ndarray, c: np.ndarray, ad: np.ndarray, x: np.ndarray
+                 ) -> np.ndarray:
+    """``sum_k (sum_j a_j h_{k-j}) z^-k`` for ``k = 1..n`` with the Markov parameters
+    ``h_k = c Ad^(k-1) x`` (batched): the numerator of ``c (zI - Ad)^-1 x`` over ``det``."""
+    b, n1 = a_poly.shape
+    n = n1 - 1
+    h = np.empty((b, n))
+    for k in range(n):
+        h[:, k] = np.einsum('bi,bi->b', c, x)
+        x = np.einsum('bij,bj->bi', ad, x)
+    out = np.zeros((b, n1))
+    for k in range(1, n1):
+        out[:, k] = np.einsum('bj,bj->b', a_poly[:, :k], h[:, k - 1::-1])
+    return out
+
+
+def _zoh_batch(num: np.ndarray, den: np.ndarray, ts: float, frac: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
     """ZOH discretization of a batch: ``num (B, <= n + 1)``, monic ``den (B, n + 1)`` ->
-    ``(Bd, Ad)``, each ``(B, n + 1)`` in powers of ``z^-1``, ``Ad[:, 0] = 1``.
+    ``(Bd, Ad)`` in powers of ``z^-1``, ``Ad[:, 0] = 1``; ``Bd`` is ``(B, n + 1)``, or
+    ``(B, n + 2)`` with a fractional input delay ``frac (B,)`` in ``[0, 1)`` samples.
 
     Controllable canonical form, one ``expm([[A, B], [0, 0]] ts)`` per model (batched);
     ``Ad(z) = det(zI - Ad)`` and ``Bd(z) = Dd Ad(z) + sum_k (sum_j a_j h_{k-j}) z^-k`` from the
-    Markov parameters ``h_k = C Ad^(k-1) Bd``.
+    Markov parameters ``h_k = C Ad^(k-1) Bd``. With the fraction ``f`` the held input switches
+    ``f ts`` into the period: ``x+ = Ad x + B2 u_k + B1 u_{k-1}`` with
+    ``B1 = e^{A (1-f) ts} int_0^{f ts} e^{A s} ds B`` and ``B2 = Bd - B1``, so
+    ``Bd(z) = B2(z) + z^-1 B1(z)`` (strictly proper models only).
     """
     b, n1 = den.shape
     n = n1 - 1
@@ -277,31 +331,44 @@ def _zoh_batch(num: np.ndarray, den: np.ndarray, ts: float) -> tuple[np.ndarray,
     numf[:, n1 - num.shape[1]:] = num
     d = numf[:, 0]
     c = numf[:, 1:] - d[:, None] * den[:, 1:]
-    m = np.zeros((b, n1, n1))
-    m[:, 0, :n] = -den[:, 1:] * ts
-    if n > 1:
-        m[:, 1:n, :n - 1] = np.eye(n - 1) * ts
-    m[:, 0, n] = ts
-    e = _expm_batch(m)
+
+    def aug(scale):
+        m = np.zeros((b, n1, n1))
+        m[:, 0, :n] = -den[:, 1:] * scale[:, None]
+        if n > 1:
+            m[:, 1:n, :n - 1] = np.eye(n - 1)[None] * scale[:, None, None]
+        m[:, 0, n] = scale
+        return _expm_batch(m)
+
+    e = aug(np.full(b, float(ts)))
     ad = e[:, :n, :n]
-    x = e[:, :n, n]
+    bd = e[:, :n, n]
     a_poly = _charpoly(ad)
-    h = np.empty((b, n))
-    for k in range(n):
-        h[:, k] = np.einsum('bi,bi->b', c, x)
-        x = np.einsum('bij,bj->bi', ad, x)
-    b_poly = d[:, None] * a_poly
-    for k in range(1, n1):
-        b_poly[:, k] += np.einsum('bj,bj->b', a_poly[:, :k], h[:, k - 1::-1])
-    return b_poly, a_poly
+    if frac is None or not np.any(frac > 0.0):
+        b_poly = d[:, None] * a_poly + _markov_poly(a_poly, c, ad, bd)
+        if frac is not None:
+            b_poly = np.concatenate([b_poly, np.zeros((b, 1))], axis=1)
+        return b_poly, a_poly
+    if np.any(d != 0.0):
+        raise ValueError('a fractional input delay needs a strictly proper model')
+    f = np.clip(np.asarray(frac, dtype=float), 0.0, 1.0)
+    head = aug(f * ts)                     # over f ts: its Bd
+    rest = aug((1.0 - f) * ts)             # over (1 - f) ts: its Ad
+    b1 = np.einsum('bij,bj->bi', rest[:, :n, :n], head[:, :n, n])
+    b2 = bd - b1
+    out = np.zeros((b, n1 + 1))
+    out[:, :n1] = _markov_poly(a_poly, c, ad, b2)
+    out[:, 1:] += _markov_poly(a_poly, c, ad, b1)
+    return out, a_poly
 
 
-def zoh_tf(num, den, ts: float) -> tuple[np.ndarray, np.ndarray]:
+def zoh_tf(num, den, ts: float, frac: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """ZOH-discretized transfer function ``(Bd, Ad)`` in powers of ``z^-1`` (``Ad[0] = 1``).
 
     Realizes ``num/den`` in controllable canonical form, takes ``expm([[A, B], [0, 0]] ts)``
     and returns ``Ad(z) = det(zI - Ad)`` and ``Bd(z)`` from the Markov parameters
-    (:func:`_zoh_batch`).
+    (:func:`_zoh_batch`); with a fractional input delay ``frac`` in ``(0, 1)`` samples
+    ``Bd`` has one coefficient more (the input of the period before).
     """
     num = np.atleast_1d(np.asarray(num, float))
     den = np.atleast_1d(np.asarray(den, float))
@@ -309,8 +376,20 @@ def zoh_tf(num, den, ts: float) -> tuple[np.ndarray, np.ndarray]:
     den = den / den[0]
     if num.size > den.size:
         raise ValueError(f'improper model: {num.size - 1} zeros, {den.size - 1} poles')
-    b, a = _zoh_batch(num[None, :], den[None, :], ts)
+    fr = np.array([float(frac)]) if frac else None
+    b, a = _zoh_batch(num[None, :], den[None, :], ts, fr)
     return b[0], a[0]
+
+
+def frequency_response(num, den, ts: float, w, delay: float = 0.0) -> np.ndarray:
+    """``P(e^{j w ts})`` of ``num/den`` ZOH-sampled at ``ts`` with an input delay of ``delay``
+    samples (whole and fractional parts), at frequencies ``w`` [rad/s]: what the measured
+    frequency response of :mod:`pmsm_identification.frequency` estimates."""
+    from .frequency import discrete_response
+
+    m, f = split_samples(delay)
+    bd, ad = zoh_tf(num, den, ts, f)
+    return discrete_response(bd, ad, w, ts, m)
 
 
 def _delayed(du: np.ndarray, delay: int) -> np.ndarray:
@@ -323,8 +402,9 @@ def _delayed(du: np.ndarray, delay: int) -> np.ndarray:
     return out
 
 
-def simulate_tf(num, den, ts: float, u: np.ndarray, delay: int = 0) -> np.ndarray:
-    """Output of ``num/den`` (ZOH at ``ts`` [s], ``delay`` samples) to ``u``, at rest at ``u[0]``.
+def simulate_tf(num, den, ts: float, u: np.ndarray, delay: float = 0) -> np.ndarray:
+    """Output of ``num/den`` (ZOH at ``ts`` [s], ``delay`` samples, whole or fractional) to
+    ``u``, at rest at ``u[0]``.
 
     Parameters
     ----------
@@ -333,15 +413,16 @@ def simulate_tf(num, den, ts: float, u: np.ndarray, delay: int = 0) -> np.ndarra
     ts : float > 0 [s]
     u : ndarray, shape (N,)
         Input samples.
-    delay : int >= 0 [samples]
+    delay : float >= 0 [samples]
 
     Returns
     -------
     y : ndarray, shape (N,)
     """
     u = np.asarray(u, dtype=float)
-    bd, ad = zoh_tf(num, den, ts)
-    return _sim(bd, ad, float(num[-1] / den[-1]), u, delay)
+    m, f = split_samples(delay)
+    bd, ad = zoh_tf(num, den, ts, f)
+    return _sim(bd, ad, float(num[-1] / den[-1]), u, m)
 
 
 def _sim(bd, ad, gain, u, delay):
@@ -350,15 +431,30 @@ def _sim(bd, ad, gain, u, delay):
 
 
 def _responses(thetas: np.ndarray, st: Structure, tau: float, ts: float, u0: float,
-               du: np.ndarray) -> np.ndarray:
-    """Responses ``(B, N)`` of a batch of parameter vectors to the (already delayed)
-    deviation input ``du`` from rest at ``u0``; a non-finite response is 1e150 throughout."""
-    num, den = _tf_batch(thetas, st, tau, ts)
-    bd, ad = _zoh_batch(num, den, ts)
+               du: np.ndarray, du_raw: np.ndarray | None = None) -> np.ndarray:
+    """Responses ``(B, N)`` of a batch of parameter vectors to the deviation input from rest
+    at ``u0``: ``du`` already delayed by a whole ``st.delay``; with a fractional or fitted
+    delay (``st.fit_delay``: the last entry of each theta, in samples) ``du_raw``
+    undelayed. A non-finite response is 1e150 throughout."""
+    thetas = np.atleast_2d(thetas)
+    nb = thetas.shape[0]
+    num, den = _tf_batch(thetas[:, :st.n_theta], st, tau, ts)
     gain = num[:, -1] / den[:, -1]
-    out = np.empty((thetas.shape[0], du.size))
-    for i in range(thetas.shape[0]):
-        out[i] = gain[i] * u0 + scipy.signal.lfilter(bd[i], ad[i], du)
+    out = np.empty((nb, du.size))
+    if st.fit_delay or not st.whole_delay:
+        d = thetas[:, -1] if st.fit_delay else np.full(nb, float(st.delay))
+        d = np.clip(np.nan_to_num(d, nan=0.0), 0.0, float(du.size))
+        whole = np.floor(d)
+        frac = d - whole
+        bd, ad = _zoh_batch(num, den, ts, frac)
+        raw = du if du_raw is None else du_raw
+        for i in range(nb):
+            out[i] = gain[i] * u0 + scipy.signal.lfilter(bd[i], ad[i],
+                                                          _delayed(raw, int(whole[i])))
+    else:
+        bd, ad = _zoh_batch(num, den, ts)
+        for i in range(nb):
+            out[i] = gain[i] * u0 + scipy.signal.lfilter(bd[i], ad[i], du)
     bad = ~np.all(np.isfinite(out), axis=1)
     out[bad] = 1e150
     return out
@@ -471,8 +567,20 @@ class FittedModel:
         return self.structure.name
 
     @property
-    def delay(self) -> int:
+    def delay(self) -> float:
+        """Input delay [samples of ``ts``], whole or fractional."""
         return self.structure.delay
+
+    @property
+    def delay_s(self) -> float:
+        """Input delay [s]."""
+        return float(self.structure.delay) * self.ts
+
+    def response(self, w, ts: float | None = None) -> np.ndarray:
+        """Frequency response of the sampled model with its delay at ``w`` [rad/s]
+        (:func:`frequency_response`; ZOH at ``ts``, default the fit's period)."""
+        return frequency_response(self.num, self.den, self.ts if ts is None else ts, w,
+                                  self.delay)
 
     @property
     def gain(self) -> float:
@@ -513,7 +621,7 @@ def _starts(st: Structure, u, y, ts, prior: list[FittedModel], arx_start: bool =
     pole_sets = []
     try:
         if arx_start:
-            a, _ = arx_fit(u, y, npl, st.delay)
+            a, _ = arx_fit(u, y, npl, split_samples(st.delay)[0])
             pole_sets.append(_poles_from_arx(a, ts))
     except np.linalg.LinAlgError:
         pass
@@ -558,11 +666,16 @@ def fit_structure(structure: Structure | str, u, y, ts: float,
     arx_start : bool
         Start from the ARX fit of the structure too (else only from ``prior`` and ``warm``).
     warm : FittedModel, optional
-        A fit of the same structure (at any delay) to start from as it is.
+        A fit of the same structure (at any delay) to start from as it is (with
+        ``structure.fit_delay``, from its poles, zeros and gain at ``structure.delay``).
     tol : float > 0
         Relative tolerance on the cost and the step (``ftol``, ``xtol``).
     max_starts : int, optional
         Run the optimizer only from this many starts, those of the lowest initial cost.
+
+    With ``structure.fit_delay`` the input delay [samples] is fitted too (one more
+    parameter, started at ``structure.delay``, kept in ``0..N``); the result's structure
+    carries the fitted value.
 
     Returns
     -------
@@ -574,6 +687,7 @@ def fit_structure(structure: Structure | str, u, y, ts: float,
         Bad data (see :func:`check_data`) or no start converged to a finite cost.
     """
     st = parse_structure(structure) if isinstance(structure, str) else structure
+    fd = bool(st.fit_delay)
     u = np.asarray(u, float)
     y = np.asarray(y, float)
     if not (math.isfinite(ts) and ts > 0):
@@ -585,30 +699,41 @@ def fit_structure(structure: Structure | str, u, y, ts: float,
     if warm is not None:
         if (warm.structure.n_poles, warm.structure.n_zeros) != (st.n_poles, st.n_zeros):
             raise ValueError(f'warm start {warm.name} is not of structure {st.name}')
-        starts.append((warm.theta.copy(), warm.tau))
+        starts.append((warm.theta[:st.n_theta].copy(), warm.tau))
+    if fd:
+        starts = [(np.concatenate([th, [float(st.delay)]]), tau) for th, tau in starts]
     u0 = float(u[0])
-    du = _delayed(u - u0, st.delay)
+    du_raw = u - u0
+    du = du_raw if fd or not st.whole_delay else _delayed(du_raw, int(st.delay))
     sims = [0]
+
+    def responses(th):
+        return _responses(th, st, tau_now[0], ts, u0, du, du_raw)
+
+    tau_now = [1.0]
     if max_starts is not None and len(starts) > max_starts:
-        cost0 = [float(np.sum((_responses(th[None, :], st, tau, ts, u0, du)[0] - y) ** 2))
-                 for th, tau in starts]
+        cost0 = []
+        for th, tau in starts:
+            tau_now[0] = tau
+            cost0.append(float(np.sum((responses(th[None, :])[0] - y) ** 2)))
         sims[0] += len(starts)
         starts = [starts[k] for k in np.argsort(cost0, kind='stable')[:max_starts]]
     for theta0, tau in starts:
         cache: dict = {}
+        tau_now[0] = tau
 
-        def resid(th, tau=tau, cache=cache):
-            r = _responses(th[None, :], st, tau, ts, u0, du)[0] - y
+        def resid(th, cache=cache):
+            r = responses(th[None, :])[0] - y
             sims[0] += 1
             cache['x'], cache['r'] = th.copy(), r
             return r
 
-        def jac(th, tau=tau, cache=cache):
+        def jac(th, cache=cache):
             # forward differences, every perturbed model in one batch (scipy's '2-point' step)
             r0 = cache['r'] if np.array_equal(cache.get('x'), th) else resid(th)
             h = _FD_REL * np.where(th >= 0, 1.0, -1.0) * np.maximum(1.0, np.abs(th))
             h = (th + h) - th
-            rp = _responses(th[None, :] + np.diag(h), st, tau, ts, u0, du) - y
+            rp = responses(th[None, :] + np.diag(h)) - y
             sims[0] += th.size
             return ((rp - r0) / h[:, None]).T
 
@@ -625,7 +750,12 @@ def fit_structure(structure: Structure | str, u, y, ts: float,
         raise ValueError(f'structure {st.name}: no starting point converged')
     res, tau = best
     theta = res.x
-    num, den = _tf_from_theta(theta, st, tau, ts)
+    if fd:
+        theta[-1] = min(max(float(theta[-1]), 0.0), float(y.size))
+        d_fit = float(theta[-1])
+        st = Structure(st.n_poles, st.n_zeros, int(d_fit) if d_fit.is_integer() else d_fit,
+                       True)
+    num, den = _tf_from_theta(theta[:st.n_theta], st, tau, ts)
     yhat = y + res.fun
     # Standard errors: cov(theta) from the Jacobian, mapped to coefficients (delta method).
     jac = np.asarray(res.jac, float)
@@ -634,7 +764,7 @@ def fit_structure(structure: Structure | str, u, y, ts: float,
     cov_th = sigma2 * np.linalg.pinv(jac.T @ jac)
 
     def coefs(th):
-        n, d = _tf_from_theta(th, st, tau, ts)
+        n, d = _tf_from_theta(th[:st.n_theta], st, tau, ts)
         return np.concatenate([n[-(st.n_zeros + 1):], d[1:]])
 
     c0 = coefs(theta)
@@ -656,8 +786,8 @@ def fit_structure(structure: Structure | str, u, y, ts: float,
 
 
 def fit_candidates(u, y, ts: float, structures=DEFAULT_STRUCTURES,
-                   max_delay: int = DEFAULT_MAX_DELAY, min_samples: int = 200
-                   ) -> list[list[FittedModel]]:
+                   max_delay: int = DEFAULT_MAX_DELAY, min_samples: int = 200,
+                   fractional: bool = True) -> list[list[FittedModel]]:
     """Fit every structure at every input delay ``0..max_delay`` [samples].
 
     A structure named with a delay (``p2d1``) is fitted at that delay only. Structures are
@@ -671,7 +801,12 @@ def fit_candidates(u, y, ts: float, structures=DEFAULT_STRUCTURES,
        ``d - 1``; up to ``max_delay`` or until the cost has risen at two delays in a row
        (the search assumes the cost rises on both sides of the best delay);
     3. if a delay ``d > 0`` has the lowest cost, its fit continued to the full tolerance
-       (1e-10).
+       (1e-10);
+    4. with ``fractional`` (and ``max_delay > 0``), the delay fitted as a continuous
+       parameter in ``0..max_delay`` from the best whole delay (and from half a sample on
+       either side): software-timed I/O and a drive's filters give delays that are no whole
+       number of periods (2 ms at 100 Hz is 0.2 samples). Its name carries the value
+       (``p2d1.37``); a value that rounds to a whole delay already fitted is not added.
 
     So delay 0 and a better delay are fitted as fully as a structure without the search; the
     other delays are ranked.
@@ -715,8 +850,36 @@ def fit_candidates(u, y, ts: float, structures=DEFAULT_STRUCTURES,
             again = fit_structure(st.with_delay(d), u, y, ts, arx_start=False, warm=cands[d])
             again.nfev += cands[d].nfev
             cands[d] = again
+        if fractional and max_delay > 0:
+            frac = _fit_fractional(st, u, y, ts, cands[d], max_delay)
+            if frac is not None and frac.name not in {c.name for c in cands}:
+                cands.append(frac)
         fitted[i] = cands
     return [fitted[i] for i in range(len(sts))]
+
+
+def _fit_fractional(st: Structure, u, y, ts: float, best: FittedModel, max_delay: int
+                    ) -> FittedModel | None:
+    """The structure with its delay fitted (continuous, in ``0..max_delay`` samples) from the
+    best whole-delay fit ``best``, started at its delay and half a sample either side; the
+    lowest cost (None if no start converged)."""
+    out = None
+    nfev = 0
+    d0 = float(best.delay)
+    for start in (d0, d0 + 0.5, d0 - 0.5):
+        if not 0.0 <= start <= max_delay:
+            continue
+        try:
+            m = fit_structure(st.with_delay(start, fit=True), u, y, ts, arx_start=False,
+                              warm=best)
+        except ValueError:
+            continue
+        nfev += m.nfev
+        if m.delay <= max_delay and (out is None or m.cost < out.cost):
+            out = m
+    if out is not None:
+        out.nfev = nfev
+    return out
 
 
 def fit_all(u, y, ts: float, structures=DEFAULT_STRUCTURES,
