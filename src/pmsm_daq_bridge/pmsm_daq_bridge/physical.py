@@ -710,6 +710,11 @@ class PhysicalPlant:
         y = adc_scalar(y, self.profile)
         return min(max(y * self.speed_per_volt, -self.max_speed), self.max_speed)
 
+    def effort_scalar(self, x) -> float:
+        """The motor's torque ``1.5 p psi i_q`` [N m] of one plant with state ``x``: what the
+        drive reports as its active current, the ``effort`` of the speed samples."""
+        return float(self.drive.kt_dq * x[IQ])
+
     def advance_scalar(self, x, u_in) -> list[float]:
         """One loop period of one plant: ``x`` (nx floats), ``u_in = (applied, load)``."""
         buf = self._buf

@@ -2,7 +2,9 @@
 
 Topics (relative names)::
 
-    speed                 out  sensor_msgs/JointState  velocity[0] [rad/s], stamp = sample time
+    speed                 out  sensor_msgs/JointState  velocity[0] [rad/s], stamp = sample time;
+                                                   effort[0] the motor's torque [N m] (model
+                                                   physical; empty with model lti)
     voltage_command       in   std_msgs/Float64        drive command [V]
     load_torque           in   std_msgs/Float64        load [N m]
     ~/applied_voltage     out  std_msgs/Float64        voltage after clamp and watchdog [V]
@@ -321,6 +323,8 @@ class SimPlantNode(Node):
         self._msg.name = ['motor']
         self._msg.position = [0.0]
         self._msg.velocity = [0.0]
+        # the motor's torque [N m] where the model has one (model physical): effort[0]
+        self._effort = getattr(self.plant, 'effort_scalar', None)
         self._msg_applied = Float64()
         self._ready = True
         g = self.plant
@@ -632,6 +636,8 @@ class SimPlantNode(Node):
         m.header.stamp.sec = stamp_ns // 1_000_000_000
         m.header.stamp.nanosec = stamp_ns % 1_000_000_000
         m.velocity = [speed]
+        if self._effort is not None:
+            m.effort = [self._effort(self.x)]
         if lockstep:
             self.awaiting = True
             self.hold_deadline = time.monotonic() + self.hold_timeout

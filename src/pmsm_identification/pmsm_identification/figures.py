@@ -2,7 +2,10 @@
 
 * ``identification_data.png``: the chirp input [V] and the measured speed [rad/s] (Fig. 5);
 * ``validation_<model>.png``: measured and simulated speed per validation signal (Figs. 7, 9);
-* ``sae_<model>.png``: the running sum of ``|y - yhat|`` per validation signal (Figs. 8, 10).
+* ``sae_<model>.png``: the running sum of ``|y - yhat|`` per validation signal (Figs. 8, 10);
+* ``frequency_response.png``: the measured frequency response (gain, phase, coherence) with
+  every candidate structure overlaid, the band where the chosen model is trusted shaded and
+  the crossover region the choice weighed marked (:func:`bode_figure`).
 
 Uses matplotlib's object API with the Agg canvas (no pyplot, no display, thread safe).
 """
@@ -18,7 +21,52 @@ from matplotlib.figure import Figure
 
 from .validation import IdentificationResult
 
-__all__ = ['write_figures']
+__all__ = ['write_figures', 'bode_figure']
+
+
+def bode_figure(frf, curves: list[tuple[str, np.ndarray]], path, band=None, region=None,
+                title: str = 'Measured frequency response and the candidate models',
+                bound=None) -> Path:
+    """A Bode plot of the measured response ``frf`` (a
+    :class:`pmsm_identification.frequency.FrequencyResponse`) with ``curves`` (label, response
+    on ``frf.w``) overlaid, the ``band`` [rad/s] shaded, the ``region`` (mask of the grid)
+    marked on the phase, the coherence below and, with ``bound``, the model's error bound."""
+    f = frf.w / (2.0 * np.pi)
+    rows = 3 if bound is None else 4
+    fig = Figure(figsize=(8, 2.1 * rows + 0.6))
+    axes = fig.subplots(rows, 1, sharex=True)
+    ax_m, ax_p, ax_c = axes[:3]
+    ax_m.semilogx(f, frf.magnitude_db, 'k.', ms=3, label='measured (H1)')
+    ax_p.semilogx(f, frf.phase_deg, 'k.', ms=3)
+    for label, h in curves:
+        ax_m.semilogx(f, 20.0 * np.log10(np.abs(h)), lw=0.9, label=label)
+        ph = np.degrees(np.unwrap(np.angle(h)))
+        # on the measured phase's branch at the first point
+        ph += 360.0 * np.round((frf.phase_deg[0] - ph[0]) / 360.0)
+        ax_p.semilogx(f, ph, lw=0.9)
+    if region is not None and np.any(region):
+        ax_p.semilogx(f[region], frf.phase_deg[region], 'o', mfc='none', mec='tab:red', ms=5,
+                      label='crossover region')
+        ax_p.legend(loc='lower left', fontsize=7)
+    ax_c.semilogx(f, frf.coherence, 'k-', lw=0.9)
+    ax_c.set_ylim(0.0, 1.05)
+    ax_c.set_ylabel('coherence')
+    if bound is not None:
+        ax_b = axes[3]
+        ax_b.semilogx(f, np.minimum(np.asarray(bound, float), 10.0), 'k-', lw=0.9)
+        ax_b.set_ylabel('error bound')
+        ax_b.set_yscale('log')
+    for ax in axes:
+        if band is not None:
+            ax.axvspan(band[0] / (2 * np.pi), band[1] / (2 * np.pi), color='tab:green',
+                       alpha=0.08, lw=0)
+        ax.grid(True, which='both', lw=0.3)
+    ax_m.set_ylabel('gain [dB]')
+    ax_p.set_ylabel('phase [deg]')
+    axes[-1].set_xlabel('frequency [Hz]')
+    ax_m.legend(loc='lower left', fontsize=7)
+    ax_m.set_title(title, fontsize=10)
+    return _save(fig, Path(path))
 
 
 def _save(fig: Figure, path: Path) -> Path:
@@ -64,6 +112,14 @@ def write_figures(result: IdentificationResult, chirp: tuple[np.ndarray, np.ndar
     ax2.set_xlabel('time [s]')
     ax2.legend(loc='upper right')
     paths.append(_save(fig, out / 'identification_data.png'))
+    if result.frf is not None:
+        frf = result.frf
+        curves = [(f'{m.name}' + (' (chosen)' if m.name == result.best else ''),
+                   m.response(frf.w)) for m in result.models]
+        trust = result.trust or {}
+        paths.append(bode_figure(frf, curves, out / 'frequency_response.png',
+                                 band=trust.get('band'), region=result.region,
+                                 bound=trust.get('error_bound')))
     for name in models or [m.name for m in result.models]:
         sc = result.scores.get(name, {})
         if not sc:

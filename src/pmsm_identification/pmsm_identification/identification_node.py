@@ -5,6 +5,9 @@ Interfaces (relative names)::
     speed            in   sensor_msgs/JointState  velocity[0] [rad/s], stamp = sample time
     voltage_command  out  std_msgs/Float64        [V], only while an experiment runs
     ~/identify       srv  std_srvs/Trigger        run the whole identification
+    ~/result         out  std_msgs/String         JSON: the last result (every candidate, the
+                                                  measured frequency response, trusted band,
+                                                  error bound), transient local
 
 ``~/identify`` does, in order:
 
@@ -80,12 +83,13 @@ from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomic
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
+from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 
-from pmsm_identification import excitation, modelio, nls, validation
+from pmsm_identification import excitation, frequency, limits, modelio, nls, validation
 
 SIGNALS = ('step', 'square', 'sine')
 
@@ -111,17 +115,31 @@ def _v(name: str, default: float, text: str, lo: float = -10.0, hi: float = 10.0
     return Param(name, default, text, lo, hi)
 
 
-def make_inputs(values, ts: float, lo: float = -math.inf, hi: float = math.inf
-                ) -> dict[str, np.ndarray]:
-    """The chirp and the validation inputs of the parameter ``values`` at period ``ts`` [s],
-    inside ``[lo, hi]`` [V] (``ValueError`` from :mod:`pmsm_identification.excitation`
-    otherwise, or when a signal does not fit the rate)."""
+def chirp_input(values, ts: float, lo: float = -math.inf, hi: float = math.inf,
+                amplitude: float | None = None) -> np.ndarray:
+    """The chirp of eq. (1) of the parameter ``values`` at period ``ts`` [s] (``amplitude``
+    [V] in place of ``chirp.amplitude``), followed by ``chirp.tail`` seconds at its first
+    value, inside ``[lo, hi]`` [V]."""
     p = values.__getitem__
     spec = excitation.ChirpSpec(f0=p('chirp.f0'), f1=p('chirp.f1'),
-                                duration=p('chirp.duration'), amplitude=p('chirp.amplitude'),
+                                duration=p('chirp.duration'),
+                                amplitude=p('chirp.amplitude') if amplitude is None
+                                else float(amplitude),
                                 offset=p('chirp.offset'), phi0=p('chirp.phi0'))
+    u = excitation.chirp(spec, ts, lo, hi)
+    tail = int(round(float(p('chirp.tail')) / ts))
+    return np.concatenate([u, np.full(tail, u[0])]) if tail > 0 else u
+
+
+def make_inputs(values, ts: float, lo: float = -math.inf, hi: float = math.inf
+                ) -> dict[str, np.ndarray]:
+    """The chirp (with its tail) and the validation inputs of the parameter ``values`` at
+    period ``ts`` [s], inside ``[lo, hi]`` [V] (``ValueError`` from
+    :mod:`pmsm_identification.excitation` otherwise, or when a signal does not fit the
+    rate)."""
+    p = values.__getitem__
     dur = p('validation.duration')
-    out = {'chirp': excitation.chirp(spec, ts, lo, hi)}
+    out = {'chirp': chirp_input(values, ts, lo, hi)}
     makers = {
         'step': lambda: excitation.step(dur, ts, p('step.initial'), p('step.final'),
                                         p('step.t_step'), lo, hi),
@@ -179,21 +197,46 @@ PARAMS = ParamSet([
           'chirp end frequency [Hz], at most 0.4 rate_hz (default min(60, 0.25 rate_hz))',
           1e-3, 1e4),
     Param('chirp.duration', 8.0, 'chirp duration [s]', 0.01, 3600.0),
-    _v('chirp.amplitude', 2.0, 'chirp amplitude [V]', 0.0),
+    _v('chirp.amplitude', 0.5, 'chirp amplitude [V] (small: the drive must stay off its '
+       'current limit; see chirp.adapt)', 0.0),
     _v('chirp.offset', 2.5, 'chirp offset [V]'),
     _v('chirp.phi0', 0.0, 'chirp initial phase [rad]'),
+    Param('chirp.tail', 0.3, 'hold of the chirp\'s first value after it [s], part of the '
+          'record: the drive comes back to rest, so the frequency response has no leakage',
+          0.0, 3600.0),
+    Param('chirp.adapt', True, 'when the drive sat at its torque limit in more than '
+          'chirp.max_limited_percent of the chirp, repeat it at half the amplitude (down to '
+          'chirp.min_amplitude); false: refuse at once'),
+    Param('chirp.max_limited_percent', 1.0, 'most of the chirp the drive may spend at its '
+          'torque limit [%] (needs the torque: effort of the speed samples)', 0.0, 100.0),
+    _v('chirp.min_amplitude', 0.1, 'smallest amplitude chirp.adapt goes down to [V]', 0.0),
+    Param('torque_limit', 0.0, "the drive's torque limit [N m] (its current limit times the "
+          "torque constant); 0: the largest |effort| of the record, counted where it stays "
+          'flat (pmsm_identification.limits)', 0.0, 1e4),
+    Param('frf.points', 120, 'frequencies of the measured frequency response (log grid)',
+          8, 2000),
+    Param('frf.bandwidth', 0.08, 'relative half-width of its frequency averaging', 0.005,
+          0.45),
+    Param('frf.min_coherence', 0.9, 'least coherence of a trusted point', 0.0, 1.0),
+    Param('frf.max_error', 0.3, "largest model error |P_model / H - 1| in the trusted band",
+          0.0, 10.0),
+    Param('frf.phase_tol', 5.0, 'RMS phase error [deg] around the crossover within which a '
+          'candidate agrees with the measurement', 0.0, 180.0),
+    Param('frf.gain_tol', 1.5, 'RMS gain error [dB] likewise', 0.0, 100.0),
+    Param('fractional_delay', True, 'also fit each structure\'s input delay as a continuous '
+          'value (0..max_delay samples)'),
     Param('validation.signals', list(SIGNALS), 'validation experiments, subset of step, '
           'square, sine', check=_signals_check),
     Param('validation.duration', 2.0, 'duration of each validation experiment [s]', 0.01,
           3600.0),
-    _v('step.initial', 0.0, 'step: level before the step [V]'),
-    _v('step.final', 2.0, 'step: level after the step [V]'),
+    _v('step.initial', 2.0, 'step: level before the step [V]'),
+    _v('step.final', 2.5, 'step: level after the step [V]'),
     Param('step.t_step', 0.05, 'step: time of the step [s]', 0.0, 3600.0),
-    _v('square.low', 1.0, 'square: low level [V]'),
-    _v('square.high', 3.0, 'square: high level [V]'),
+    _v('square.low', 2.25, 'square: low level [V]'),
+    _v('square.high', 2.75, 'square: high level [V]'),
     Param('square.frequency', 2.0, 'square: frequency [Hz]', 1e-3, 1e4),
     _v('sine.offset', 2.5, 'sine: offset [V]'),
-    _v('sine.amplitude', 1.5, 'sine: amplitude [V]', 0.0),
+    _v('sine.amplitude', 0.375, 'sine: amplitude [V]', 0.0),
     Param('sine.frequency', 5.0, 'sine: frequency [Hz]', 1e-3, 1e4),
     Param('settle_time', 1.0, 'hold of the first input value before each experiment [s]',
           0.0, 3600.0),
@@ -248,6 +291,7 @@ class _Run:
         self.idx = 0
         self.y: np.ndarray | None = None
         self.stamps: np.ndarray | None = None
+        self.effort: np.ndarray | None = None     # the drive's torque [N m] (NaN: none)
         self.abort: str | None = None
         self.skip = 0             # settle samples left unanswered on purpose
         self.base_ns: int | None = None
@@ -293,6 +337,11 @@ class IdentificationNode(Node):
         self.sub_speed = self.loop.create_subscription(
             JointState, 'speed', self._on_speed, LOOP_QOS,
             callback_group=self._loop_group if self.loop is self else None)
+        # the whole result (every candidate, the measured frequency response, the trusted
+        # band, the error bound, the torque-limit check) as JSON, kept for late readers and
+        # recorded with the run (pmsm demo's identification bag)
+        self.pub_result = self.create_publisher(
+            String, '~/result', QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.srv = self.create_service(Trigger, '~/identify', self._on_identify,
                                        callback_group=self._srv_group)
         self.model: dict | None = None     # the model in force (last successful run)
@@ -353,6 +402,8 @@ class IdentificationNode(Node):
                 u = float(run.seq[i])
                 run.y[i] = w
                 run.stamps[i] = stamp
+                if len(msg.effort):
+                    run.effort[i] = float(msg.effort[0])
                 run.idx = i + 1
                 if run.idx >= run.seq.size:
                     run.state = 'hold'
@@ -457,6 +508,8 @@ class IdentificationNode(Node):
             pv = ParameterValue()
             if isinstance(v, str):
                 pv.type, pv.string_value = ParameterType.PARAMETER_STRING, v
+            elif isinstance(v, (int, float)) and not isinstance(v, bool):
+                pv.type, pv.double_value = ParameterType.PARAMETER_DOUBLE, float(v)
             else:
                 pv.type = ParameterType.PARAMETER_DOUBLE_ARRAY
                 pv.double_array_value = [float(x) for x in v]
@@ -514,20 +567,77 @@ class IdentificationNode(Node):
                 return st
             await self._sleep(0.02)
 
-    async def _play(self, seq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    async def _play(self, seq: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Play ``seq``; returns the speed, the stamps and the drive's torque (NaN where the
+        samples carry none)."""
         run = self._run
         with self._lock:
             run.seq = seq
             run.idx = 0
             run.y = np.full(seq.size, np.nan)
             run.stamps = np.full(seq.size, np.nan)
+            run.effort = np.full(seq.size, np.nan)
             run.state = 'run'
         while True:
             self._check_abort()
             with self._lock:
                 if run.state == 'hold':
-                    return run.y.copy(), run.stamps.copy()
+                    return run.y.copy(), run.stamps.copy(), run.effort.copy()
             await self._sleep(0.02)
+
+    def _limit_share(self, effort: np.ndarray):
+        return limits.limited_share(effort, float(self._p('torque_limit')))
+
+    async def _chirp(self, u0: float, ts: float, settle_time: float, notes: list[str]
+                     ) -> tuple[np.ndarray, np.ndarray, dict]:
+        """The chirp experiment, the drive settled at ``u0`` already; while the drive sits at
+        its torque limit in more than ``chirp.max_limited_percent`` of it, again (settled
+        anew) at half the amplitude (``chirp.adapt``, down to ``chirp.min_amplitude``).
+        Returns ``(u, y, limits)``; :class:`Abort` with the figures when the limit cannot be
+        avoided."""
+        p = self._p
+        amp = float(p('chirp.amplitude'))
+        worst = float(p('chirp.max_limited_percent'))
+        tried = []
+        while True:
+            try:
+                u = chirp_input(self.params, ts, *self._dac, amplitude=amp)
+            except ValueError as e:
+                raise Abort(str(e)) from None
+            if tried:
+                await self._settle(u0, settle_time)
+            y, _, eff = await self._play(u)
+            share = self._limit_share(eff)
+            if share is None:
+                notes.append("the drive's torque is not measured (no effort in the speed "
+                             'samples): the chirp was not checked for the current limit')
+                return u, y, {'chirp_amplitude': amp, 'torque_measured': False}
+            tried.append((amp, share))
+            info = {'chirp_amplitude': amp, 'torque_measured': True,
+                    'chirp': share.as_dict(),
+                    'tried': [{'amplitude': a, **s.as_dict()} for a, s in tried]}
+            if share.percent <= worst:
+                if len(tried) > 1:
+                    notes.append('chirp amplitude lowered: ' + '; '.join(
+                        f'{a:g} V: {s.percent:.1f} % at the torque limit' for a, s in tried))
+                return u, y, info
+            self.get_logger().warning(f'chirp at {amp:g} V: {share.text("its samples")} '
+                                      f'(more than {worst:g} %)')
+            nxt = 0.5 * amp
+            if not p('chirp.adapt') or nxt < float(p('chirp.min_amplitude')) - 1e-12:
+                seen = '; '.join(f'{a:g} V: {s.percent:.1f} %' for a, s in tried)
+                if share.percent > 50.0:
+                    why = (f'the drive cannot hold the operating point: {share.text("the chirp")} '
+                           f'around {float(p("chirp.offset")):g} V even at {amp:g} V of '
+                           f'amplitude (tried {seen}): it needs more torque than its limit '
+                           'there under this load; lower chirp.offset or the load')
+                else:
+                    why = (f'{share.text("the chirp")} at {amp:g} V (tried {seen}; at most '
+                           f'{worst:g} % allowed): a model fitted to it would be that of a '
+                           'saturated drive; lower chirp.amplitude'
+                           + ('' if p('chirp.adapt') else ' or set chirp.adapt'))
+                raise Abort(why)
+            amp = nxt
 
     async def _experiments(self, firsts: dict[str, float], notes: list[str]
                            ) -> tuple[dict, float]:
@@ -539,6 +649,7 @@ class IdentificationNode(Node):
         inputs = None
         with self._lock:
             self._run = _Run()          # fresh state: no abort, stamps, skip from before
+        self.last_limits = {}
         for i, (name, u0) in enumerate(firsts.items()):
             stamps = await self._settle(u0, settle_time, skip=1 if i == 0 else 0)
             if ts is None:
@@ -554,7 +665,15 @@ class IdentificationNode(Node):
                     inputs = self._build_inputs(ts)
                 except ValueError as e:
                     raise Abort(str(e)) from None
-            y, _ = await self._play(inputs[name])
+            if name == 'chirp':
+                u, y, self.last_limits = await self._chirp(u0, ts, settle_time, notes)
+                records[name] = (u, y)
+                self.get_logger().info(f'experiment {name}: {y.size} samples at Ts={ts:.6g} s')
+                continue
+            y, _, eff = await self._play(inputs[name])
+            share = self._limit_share(eff)
+            if share is not None and share.percent > float(self._p('chirp.max_limited_percent')):
+                notes.append(f'validation {name}: {share.text("its samples")}')
             records[name] = (inputs[name], y)
             self.get_logger().info(f'experiment {name}: {y.size} samples at Ts={ts:.6g} s')
         return records, ts
@@ -641,13 +760,13 @@ class IdentificationNode(Node):
             return False, f'identification failed: {e}'
         best = next(m for m in summ['models'] if m['name'] == summ['best'])
         tuner = str(p('tuner_node'))
-        ok, why = await self._set_params(tuner, {'model.num': best['num'],
-                                                 'model.den': best['den']}, timeout,
+        ok, why = await self._set_params(tuner, modelio.tuner_parameters(summ), timeout,
                                          atomic=True, if_in_graph=True)
         notes.append(f'tuner {tuner}: model set' if ok else
                      f'tuner {why}' if ok is None else f'tuner {tuner} refused: {why}')
         self.model = modelio.load_model(files['model'])
         self.last_summary = summ
+        self.pub_result.publish(String(data=json.dumps(summ)))
         out = {
             'best': summ['best'],
             'num': best['num'],
@@ -655,7 +774,12 @@ class IdentificationNode(Node):
             'delay_samples': best['delay_samples'],
             'units': best['units'],
             'ts': summ['ts'],
+            'delay_s': best['delay_s'],
             'mean_fit_percent': {m['name']: m['mean_fit_percent'] for m in summ['models']},
+            'frequency_check': {m['name']: m.get('frequency_check') for m in summ['models']},
+            'trusted_band_rad_s': summ['measurement']['band'],
+            'implied_delay_s': summ['measurement']['implied_delay_s'],
+            'limits': summ.get('limits'),
             'model_path': str(files['model']),
             'figures': len(files.get('figures', [])),
             'notes': notes,
@@ -669,10 +793,25 @@ class IdentificationNode(Node):
         nls.check_data(u, y, min_samples=int(p('min_samples')),
                        min_input_span=float(p('min_input_span')), what='chirp record')
         val = {k: v for k, v in records.items() if k != 'chirp'}
+        frf = frequency.estimate_frf(u, y, ts, (float(p('chirp.f0')), float(p('chirp.f1'))),
+                                     points=int(p('frf.points')),
+                                     bandwidth=float(p('frf.bandwidth')))
         res = validation.identify(u, y, ts, val, structures=list(p('structures')),
                                   max_delay=int(p('max_delay')), tol=float(p('parsimony_tol')),
-                                  min_samples=int(p('min_samples')))
-        summ = modelio.summary(res, float(p('speed_per_volt')))
+                                  min_samples=int(p('min_samples')), frf=frf,
+                                  phase_tol=float(p('frf.phase_tol')),
+                                  gain_tol=float(p('frf.gain_tol')),
+                                  min_coherence=float(p('frf.min_coherence')),
+                                  max_error=float(p('frf.max_error')),
+                                  fractional=bool(p('fractional_delay')))
+        summ = modelio.summary(res, float(p('speed_per_volt')),
+                               limits=getattr(self, 'last_limits', None) or None)
+        if summ['measurement']['band'] is None:
+            raise ValueError(
+                f'the chosen model {summ["best"]} agrees with the measured frequency response '
+                f'nowhere (coherence >= {p("frf.min_coherence"):g} and error <= '
+                f'{p("frf.max_error"):g} from the lowest frequency on): not trusted, nothing '
+                'kept')
         path, fdir = self.output_paths()
         files = {'model': modelio.save_model(path, summ)}
         if p('figures'):

@@ -12,7 +12,8 @@ The model YAML (``save_model``)::
       name: p2
       num: [...]           # rad/s per V, descending powers of s
       den: [1.0, ...]      # monic
-      delay_samples: 0     # input delay [samples of ts]: u acts delay_samples periods late
+      delay_samples: 0     # input delay [samples of ts], whole or fractional
+      delay_s: 0.0         # the same in seconds
       ts: 0.001            # s, sample period of the data it was fitted on
       units: rad/s per V
       paper: {num: [...], den: [...], units: V/V}
@@ -20,6 +21,16 @@ The model YAML (``save_model``)::
     best: p2
     explanation: ...
     models: [...]          # every candidate, as in ``summary``
+    measurement:           # the measured frequency response and what it says of the model
+      frf: {w, re, im, coherence, n_avg, ts, method, band}     # pmsm_identification.frequency
+      band: [w_lo, w_hi]   # rad/s, where the chosen model is trusted (None: nowhere)
+      error_bound: [...]   # per frf.w, the model's multiplicative error bound
+      implied_delay_s: ... # the delay the measurement implies for the delay-free model
+      region: [...]        # bool per frf.w: the crossover region the choice weighed
+    limits: {...}          # the drive at its torque limit during the chirp (when measured)
+
+:func:`tuner_parameters` gives the tuner's ``model.*`` parameters of a summary (the model,
+its delay and the measurement) and :func:`measurement` the frequency response back.
 """
 
 from __future__ import annotations
@@ -38,7 +49,8 @@ from .lti import validate_tf
 from .validation import IdentificationResult
 
 __all__ = ['MODEL_FILE', 'FIGURE_DIR', 'summary', 'save_model', 'load_model',
-           'default_output_dir', 'output_paths']
+           'default_output_dir', 'output_paths', 'tuner_parameters', 'measurement',
+           'load_summary']
 
 MODEL_FILE = 'pmsm_model.yaml'
 FIGURE_DIR = 'identification_figures'
@@ -49,7 +61,7 @@ def _fl(a) -> list[float]:
 
 
 def summary(result: IdentificationResult, speed_per_volt: float = DRIVE.speed_per_volt,
-            units: str = 'rad/s per V') -> dict:
+            units: str = 'rad/s per V', limits: dict | None = None) -> dict:
     """JSON-able summary of every candidate and the choice.
 
     Parameters
@@ -57,6 +69,8 @@ def summary(result: IdentificationResult, speed_per_volt: float = DRIVE.speed_pe
     result : IdentificationResult
         Fitted on command [V] -> speed [rad/s].
     speed_per_volt : float > 0 [rad/s per V]
+    limits : dict, optional
+        The torque-limit check of the experiments (the identification node's), kept as is.
     """
     if not (math.isfinite(speed_per_volt) and speed_per_volt > 0):
         raise ValueError(f'speed_per_volt must be positive, got {speed_per_volt!r}')
@@ -68,6 +82,7 @@ def summary(result: IdentificationResult, speed_per_volt: float = DRIVE.speed_pe
             'poles_count': m.structure.n_poles,
             'zeros_count': m.structure.n_zeros,
             'delay_samples': m.delay,
+            'delay_s': float(m.delay_s),
             'num': _fl(m.num),
             'den': _fl(m.den),
             'num_std': _fl(m.num_std),
@@ -86,13 +101,69 @@ def summary(result: IdentificationResult, speed_per_volt: float = DRIVE.speed_pe
             'sae': {k: float(v.sae) for k, v in sc.items()},
             'mean_fit_percent': float(result.mean_fit(m.name)) if sc else None,
         })
-    return {
+        if m.name in result.checks:
+            models[-1]['frequency_check'] = result.checks[m.name].as_dict()
+    out = {
         'best': result.best,
         'explanation': result.explanation,
         'ts': float(result.ts),
         'speed_per_volt': float(speed_per_volt),
         'models': models,
     }
+    if result.frf is not None:
+        t = result.trust
+        out['measurement'] = {
+            'frf': result.frf.to_dict(),
+            'band': t.get('band'),
+            'coherence_band': t.get('coherence_band'),
+            'error_bound': _fl(np.minimum(t['error_bound'], 1e6)),
+            'relative_error': _fl(np.minimum(t['relative_error'], 1e6)),
+            'implied_delay_s': float(t['implied_delay_s']),
+            'region': [bool(v) for v in result.region],
+        }
+    if limits:
+        out['limits'] = limits
+    return out
+
+
+def tuner_parameters(summ: dict) -> dict:
+    """The tuner's ``model.*`` parameters for a summary: the chosen model [rad/s per V], its
+    delay [s], period and, when measured and trusted somewhere, the frequency response, the
+    trusted band and the error bound (``pmsm_acs_tuner.robust``)."""
+    best = next(m for m in summ['models'] if m['name'] == summ['best'])
+    out = {'model.num': _fl(best['num']), 'model.den': _fl(best['den']),
+           'model.delay': float(best.get('delay_s', best.get('delay_samples', 0) * summ['ts'])),
+           'model.ts': float(summ['ts'])}
+    meas = summ.get('measurement')
+    if meas and meas.get('band'):
+        f = meas['frf']
+        out.update({'model.frf.w': _fl(f['w']), 'model.frf.re': _fl(f['re']),
+                    'model.frf.im': _fl(f['im']), 'model.frf.coherence': _fl(f['coherence']),
+                    'model.band': _fl(meas['band']),
+                    'model.error_bound': _fl(meas['error_bound'])})
+    else:
+        out.update({k: [0.0] for k in ('model.frf.w', 'model.frf.re', 'model.frf.im',
+                                       'model.frf.coherence', 'model.band',
+                                       'model.error_bound')})
+    return out
+
+
+def measurement(summ: dict):
+    """The :class:`pmsm_identification.frequency.FrequencyResponse` of a summary or model
+    file (None when it has none)."""
+    from .frequency import FrequencyResponse
+
+    meas = summ.get('measurement') if isinstance(summ, dict) else None
+    if not meas or 'frf' not in meas:
+        return None
+    return FrequencyResponse.from_dict(meas['frf'])
+
+
+def load_summary(path: str | os.PathLike) -> dict:
+    """The whole model YAML (the summary ``save_model`` wrote); ``ValueError`` as
+    :func:`load_model`."""
+    load_model(path)
+    return yaml.safe_load(Path(path).read_text(encoding='utf-8'))
 
 
 def save_model(path: str | os.PathLike, summ: dict) -> Path:
@@ -105,6 +176,7 @@ def save_model(path: str | os.PathLike, summ: dict) -> Path:
             'num': best['num'],
             'den': best['den'],
             'delay_samples': best['delay_samples'],
+            'delay_s': best.get('delay_s', best['delay_samples'] * summ['ts']),
             'ts': summ['ts'],
             'units': best['units'],
             'paper': {'num': best['paper']['num'], 'den': best['paper']['den'],
@@ -127,8 +199,9 @@ def save_model(path: str | os.PathLike, summ: dict) -> Path:
 def load_model(path: str | os.PathLike) -> dict:
     """Read the ``model`` section of a model YAML: ``{name, num, den, delay_samples, ts, ...}``.
 
-    ``num``, ``den`` become lists of float, ``delay_samples`` an int >= 0 (0 when absent),
-    ``ts`` [s] a positive float when present: the delay is ``delay_samples * ts`` seconds.
+    ``num``, ``den`` become lists of float, ``delay_samples`` a number >= 0 (0 when absent;
+    an int when whole), ``ts`` [s] a positive float when present: the delay is
+    ``delay_samples * ts`` seconds.
 
     Raises
     ------
@@ -165,8 +238,9 @@ def load_model(path: str | os.PathLike) -> dict:
     d = m.get('delay_samples', 0)
     if isinstance(d, float) and d.is_integer():
         d = int(d)
-    if isinstance(d, bool) or not isinstance(d, int) or d < 0:
-        raise ValueError(f'model file {path}: model.delay_samples must be an integer >= 0, '
+    if isinstance(d, bool) or not isinstance(d, (int, float)) or not (
+            math.isfinite(d) and d >= 0):
+        raise ValueError(f'model file {path}: model.delay_samples must be a number >= 0, '
                          f'got {d!r}')
     m['delay_samples'] = d
     if 'ts' in m:

@@ -1,5 +1,5 @@
 """Minimal in-test stand-ins: a lockstep plant (Table 1 model through pmsm_identification.lti),
-a controller with a ``mode`` parameter and a tuner with ``model.num`` / ``model.den``."""
+a controller with a ``mode`` parameter and a tuner with the ``model.*`` parameters."""
 
 from __future__ import annotations
 
@@ -23,12 +23,15 @@ class FakePlant(Node):
 
     If no answer comes within ``hold`` [s] it applies the last command and goes on. Counts
     commands per sample (``extra`` counts second answers to one sample). ``delay`` [samples]:
-    the command answering sample k acts from sample k + delay on (an I/O delay).
+    the command answering sample k acts from sample k + delay on (an I/O delay). ``effort``:
+    a function of the command in force giving the torque [N m] the samples carry (None: no
+    effort, as the LTI sim_plant).
     """
 
     def __init__(self, num=None, den=None, ts=1e-3, noise=0.0, hold=1.0, seed=0, delay=0,
-                 **kw):
+                 effort=None, **kw):
         super().__init__('fake_plant', **kw)
+        self.effort = effort
         self.queue = collections.deque([0.0] * delay)
         if num is None:
             num, den = synthetic.table1_tf()
@@ -57,6 +60,8 @@ class FakePlant(Node):
         msg.header.stamp.sec = int(t)
         msg.header.stamp.nanosec = int(round((t - int(t)) * 1e9))
         msg.velocity = [y]
+        if self.effort is not None:
+            msg.effort = [float(self.effort(self.u))]
         self.speeds.append(y)
         self.answered = False
         self._last = self.get_clock().now()
@@ -103,7 +108,14 @@ class FakeController(Node):
 
 
 class FakeTuner(Node):
+    """The tuner's model parameters: the model, its delay and period, the measurement."""
+
     def __init__(self, **kw):
         super().__init__('acs_tuner', **kw)
         self.declare_parameter('model.num', [1.0])
         self.declare_parameter('model.den', [1.0, 1.0])
+        self.declare_parameter('model.delay', -1.0)
+        self.declare_parameter('model.ts', 0.0)
+        for k in ('model.frf.w', 'model.frf.re', 'model.frf.im', 'model.frf.coherence',
+                  'model.band', 'model.error_bound'):
+            self.declare_parameter(k, [0.0])

@@ -6,6 +6,7 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 from pmsm_common.drive import DRIVE
 from rclpy.parameter import Parameter
@@ -82,7 +83,7 @@ def test_identify_lockstep_full_run(ros, tmp_path):
 
 
 def test_busy_and_overspeed_abort_keep_previous_model(ros, tmp_path):
-    n = _make(ros, tmp_path, {'max_speed': 120.0})
+    n = _make(ros, tmp_path, {'max_speed': 120.0, 'chirp.amplitude': 2.0})
     prev = {'model': {'name': 'p2', 'num': [1.0], 'den': [1.0, 2.0, 3.0]}}
     (tmp_path / 'model.yaml').write_text(json.dumps(prev))
     before = (tmp_path / 'model.yaml').read_text()
@@ -168,7 +169,7 @@ def test_period_estimate():
 
 
 def test_second_run_after_abort_succeeds(ros, tmp_path):
-    n = _make(ros, tmp_path, {'max_speed': 120.0, 'structures': ['p2'],
+    n = _make(ros, tmp_path, {'max_speed': 120.0, 'chirp.amplitude': 2.0, 'structures': ['p2'],
                               'validation.signals': ['step']})
     r1 = _identify(ros, n)
     assert not r1.success and 'max_speed' in r1.message
@@ -181,7 +182,7 @@ def test_second_run_after_abort_succeeds(ros, tmp_path):
 def test_loop_on_its_own_node(ros, tmp_path):
     """``loop_node=True`` (what ``main`` runs): speed and voltage_command on the child node
     ``identification_loop``; the same safety and one answer per sample."""
-    n = _make(ros, tmp_path, {'max_speed': 120.0, 'structures': ['p2'],
+    n = _make(ros, tmp_path, {'max_speed': 120.0, 'chirp.amplitude': 2.0, 'structures': ['p2'],
                               'validation.signals': ['step']}, loop_node=True)
     assert n['loop'].get_name() == 'identification_loop'
     assert n['loop'].get_namespace() == '/pmsm'
@@ -262,3 +263,44 @@ def test_identify_at_100_hz_with_one_sample_delay(ros, tmp_path):
     m = modelio.load_model(tmp_path / 'model.yaml')
     assert m['delay_samples'] == 1 and m['ts'] == pytest.approx(0.01)
     assert max(n['plant'].commands) <= 5.0 and n['plant'].extra == 0
+
+
+def _torque(limit=4.0, gain=10.0):
+    """A drive whose torque follows the command's swing about 2.5 V and saturates at
+    ``limit`` [N m]: at limit for |u - 2.5| >= limit / gain."""
+    return lambda u: float(np.clip(gain * (u - 2.5), -limit, limit))
+
+
+def test_chirp_amplitude_lowered_until_the_drive_is_off_its_torque_limit(ros, tmp_path):
+    n = _make(ros, tmp_path, {'chirp.amplitude': 1.0, 'torque_limit': 4.0,
+                              'validation.signals': ['step'], 'structures': ['p2']},
+              effort=_torque())
+    res = _identify(ros, n)
+    assert res.success, res.message
+    out = json.loads(res.message)
+    lim = out['limits']
+    assert lim['torque_measured'] and lim['chirp_amplitude'] == 0.25
+    assert [t['amplitude'] for t in lim['tried']] == [1.0, 0.5, 0.25]
+    assert lim['tried'][0]['percent'] > 50 and lim['tried'][-1]['percent'] <= 1.0
+    assert any('chirp amplitude lowered' in x for x in out['notes'])
+
+
+def test_a_drive_held_at_its_torque_limit_refuses_with_the_figures(ros, tmp_path):
+    n = _make(ros, tmp_path, {'chirp.amplitude': 1.0, 'chirp.adapt': False,
+                              'torque_limit': 4.0, 'validation.signals': ['step'],
+                              'structures': ['p2']}, effort=_torque())
+    res = _identify(ros, n)
+    assert not res.success and 'aborted at 0 V' in res.message
+    assert 'at its torque limit (4 N m, configured)' in res.message and '1 V' in res.message
+    assert not (tmp_path / 'model.yaml').exists()
+    assert list(n['tuner'].get_parameter('model.num').value) == [1.0]
+
+
+def test_a_drive_that_cannot_hold_the_operating_point_says_so(ros, tmp_path):
+    n = _make(ros, tmp_path, {'chirp.amplitude': 0.2, 'torque_limit': 4.0,
+                              'validation.signals': ['step'], 'structures': ['p2']},
+              effort=lambda u: 4.0)
+    res = _identify(ros, n)
+    assert not res.success and 'cannot hold the operating point' in res.message
+    assert 'tried 0.2 V: 100.0 %; 0.1 V: 100.0 %' in res.message
+    assert not (tmp_path / 'model.yaml').exists()

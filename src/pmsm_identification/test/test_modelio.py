@@ -74,10 +74,11 @@ def test_ts_and_delay_round_trip(tmp_path):
     num, den = synthetic.table1_tf()
     u = excitation.chirp(excitation.ChirpSpec.for_rate(1 / ts, duration=6.0), ts)
     y = synthetic.measure(num, den, u, ts, delay=2, rng=np.random.default_rng(4))
-    res = validation.identify(u, y, ts, structures=['p2'])
+    res = validation.identify(u, y, ts, structures=['p2'], fractional=False)
     summ = modelio.summary(res, DRIVE.speed_per_volt)
     m = load_model(modelio.save_model(tmp_path / 'm.yaml', summ))
     assert m['name'] == 'p2d2' and m['delay_samples'] == 2 and isinstance(m['delay_samples'], int)
+    assert m['delay_s'] == pytest.approx(2 * ts)
     assert m['ts'] == ts and isinstance(m['ts'], float)
     best = next(c for c in summ['models'] if c['name'] == summ['best'])
     assert m['num'] == best['num'] and m['den'] == best['den']
@@ -86,11 +87,44 @@ def test_ts_and_delay_round_trip(tmp_path):
 def test_delay_and_ts_defaults_and_refusals(tmp_path):
     m = load_model(_write(tmp_path, {'model': {'num': [1.0], 'den': [1.0, 2.0]}}))
     assert m['delay_samples'] == 0 and 'ts' not in m
-    for key, value, match in (('delay_samples', -1, 'delay_samples must be an integer'),
-                              ('delay_samples', 1.5, 'delay_samples must be an integer'),
-                              ('delay_samples', True, 'delay_samples must be an integer'),
+    m = load_model(_write(tmp_path, {'model': dict(GOOD['model'], delay_samples=1.5)}))
+    assert m['delay_samples'] == 1.5
+    for key, value, match in (('delay_samples', -1, 'delay_samples must be a number'),
+                              ('delay_samples', float('nan'), 'delay_samples must be a number'),
+                              ('delay_samples', True, 'delay_samples must be a number'),
+                              ('delay_samples', 'two', 'delay_samples must be a number'),
                               ('ts', 0.0, 'model.ts must be a positive period'),
                               ('ts', 'fast', 'model.ts must be a positive period')):
         doc = {'model': dict(GOOD['model'], **{key: value})}
         with pytest.raises(ValueError, match=match):
             load_model(_write(tmp_path, doc))
+
+
+def test_measurement_round_trip_and_tuner_parameters(tmp_path):
+    import numpy as np
+    from pmsm_common.drive import DRIVE
+
+    from pmsm_identification import excitation, frequency, synthetic, validation
+
+    ts = DRIVE.ts
+    num, den = synthetic.table1_tf()
+    spec = excitation.ChirpSpec.for_rate(1 / ts, duration=3.0, amplitude=0.5)
+    u = excitation.chirp(spec, ts)
+    u = np.concatenate([u, np.full(300, u[0])])
+    y = synthetic.measure(num, den, u, ts, delay=1, rng=np.random.default_rng(4))
+    frf = frequency.estimate_frf(u, y, ts, (spec.f0, spec.f1))
+    res = validation.identify(u, y, ts, structures=['p2'], frf=frf)
+    summ = modelio.summary(res, DRIVE.speed_per_volt, limits={'torque_measured': False})
+    path = modelio.save_model(tmp_path / 'm.yaml', summ)
+    back = modelio.load_summary(path)
+    f2 = modelio.measurement(back)
+    np.testing.assert_allclose(f2.h, frf.h, rtol=1e-12)
+    assert back['limits'] == {'torque_measured': False}
+    tp = modelio.tuner_parameters(back)
+    assert tp['model.delay'] == pytest.approx(res.model().delay_s)
+    assert tp['model.ts'] == ts and len(tp['model.frf.w']) == frf.w.size
+    assert tp['model.band'] == back['measurement']['band']
+    assert len(tp['model.error_bound']) == frf.w.size
+    # nothing trusted: no measurement for the tuner
+    back['measurement']['band'] = None
+    assert modelio.tuner_parameters(back)['model.frf.w'] == [0.0]

@@ -113,9 +113,10 @@ def tune_loop(idres: dict, spv: float) -> dict:
             'loop.volts_per_newton_metre': identified_load_gain(idres, spv)}
 
 
-def _record(sess: GraphSession, bag: Path):
-    """Start a recorder on ``bag`` (the experiment topics); returns its spec."""
-    return start_recorder(sess, bag, list(LOOP_TOPICS[:2]), record=EXPERIMENT_TOPICS)
+def _record(sess: GraphSession, bag: Path, extra: tuple[str, ...] = ()):
+    """Start a recorder on ``bag`` (the experiment topics and ``extra``); returns its spec."""
+    return start_recorder(sess, bag, list(LOOP_TOPICS[:2]),
+                          record=[*EXPERIMENT_TOPICS, *extra])
 
 
 def tune(c, tuner: str, progress, params: dict, what: str) -> dict:
@@ -159,7 +160,7 @@ def identify_recorded(sess: GraphSession, bag: Path, timeout: float = 300.0, say
     if not ok:
         raise GraphError(f'{plant}/reset failed: {msg}')
     c.set_parameters(ctrl, {'mode': 'off'})
-    rec = _record(sess, bag)
+    rec = _record(sess, bag, (f'{ident}/result',))
     if say:
         say(f'identify: recording to {bag}')
     try:
