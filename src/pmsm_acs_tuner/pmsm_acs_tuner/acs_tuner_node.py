@@ -68,7 +68,12 @@ from pmsm_common.drive import DRIVE
 from pmsm_common.params import Param, ParamSet
 from pmsm_common.ros_runtime import ResentCall, declare_parameters, executor_param, run_node
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-from rcl_interfaces.srv import GetParameters, ListParameters, SetParametersAtomically
+from rcl_interfaces.srv import (
+    GetParameters,
+    ListParameters,
+    SetParameters,
+    SetParametersAtomically,
+)
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
@@ -78,6 +83,8 @@ from std_srvs.srv import Trigger
 
 from pmsm_controller import controllers
 
+from .commission import verify_gains
+from .step_runner import StepRunner
 from .tuner import (
     TARGETS,
     TuneError,
@@ -87,6 +94,7 @@ from .tuner import (
     specs_from_parameters,
     tuner_from_parameters,
 )
+from .verify import VerifySpec
 
 __all__ = ['AcsTunerNode', 'PARAMS', 'main']
 
@@ -222,6 +230,28 @@ PARAMS = ParamSet([
             allow_inf=name in ('loop.i_min', 'loop.i_max'))      # -inf / inf: no clamp
       for name, default in _DEFAULTS.items()
       if name not in ('model.num', 'model.den', 'target')),
+    Param('verify.enabled', True, 'after a tune, a small closed-loop step on the plant with '
+          'the new gains before they stay (pmsm_acs_tuner.verify); false: apply at once'),
+    Param('verify.step_fraction', 0.1, 'step of the verification, fraction of the speed range '
+          'g (u_max - u_min)', 0.001, 0.5),
+    Param('verify.reference', -1.0, 'operating point of the step [rad/s]; < 0: the tune\'s '
+          'loop.reference', -1.0, 1e5),
+    Param('verify.settle', 0.3, 'least hold of the operating point before the step [s]',
+          0.001, 60.0),
+    Param('verify.window', 0.0, 'each step window [s]; 0: 5 x the predicted settling (at '
+          'least 0.3 s)', 0.0, 60.0),
+    Param('verify.band', 0.25, 'allowed distance from the predicted response, fraction of '
+          'the step (plus 4 sigma of noise)', 0.01, 10.0),
+    Param('verify.max_saturated', 0.05, 'largest share of commands at a limit', 0.0, 1.0),
+    Param('verify.decay', 0.5, 'the error envelope of a window\'s last third must be below '
+          'this times its first third\'s', 0.01, 1.0),
+    Param('verify.backoff', [0.5, 0.25], 'fractions of the change towards the new gains tried '
+          'after a failure, in order ([] none)'),
+    Param('verify.plant_node', 'sim_plant', 'a plant with a `paused` parameter is resumed for '
+          'the step and paused again ("" never)'),
+    Param('verify.max_speed', DRIVE.max_speed, 'a speed beyond this aborts the step [rad/s]',
+          0.0, 1e5),
+    Param('verify.timeout', 60.0, 'longest wall time of one step [s]', 1.0, 3600.0),
     executor_param('multi', choices=('multi',),
                    why="the tune waits in its callback for the controller's answers"),
 ], check=_tuner_check)
@@ -251,6 +281,8 @@ class AcsTunerNode(Node):
         self._svc_group = ReentrantCallbackGroup()
         self._client_group = MutuallyExclusiveCallbackGroup()
         self._peer: dict = {}    # service type -> (client, the controller's name)
+        self._plant_clients: dict = {}
+        self._runner: StepRunner | None = None
         # the controller's clients made at start, so they are discovered before the first
         # ~/tune (a client made in the call can lose its first answer on a loaded machine)
         self._controller_service(GetParameters)
@@ -381,14 +413,16 @@ class AcsTunerNode(Node):
         return self._peer[SetParametersAtomically][1]
 
     def _apply(self, gains: dict) -> tuple[bool, str]:
+        """Set ``gains`` (floats; ``mode`` a string) on the controller in one atomic call."""
         client, name = self._controller_service(SetParametersAtomically)
         timeout = float(self.params['controller_timeout'])
         if not client.wait_for_service(timeout_sec=timeout):
             return False, f'controller {name!r} unreachable (no parameter service in {timeout} s)'
         req = SetParametersAtomically.Request()
         req.parameters = [
-            Parameter(name=k, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
-                                                   double_value=float(v)))
+            Parameter(name=k, value=ParameterValue(type=ParameterType.PARAMETER_STRING,
+                                                   string_value=v) if isinstance(v, str) else
+                      ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(v)))
             for k, v in gains.items()]
         call = ResentCall(client, req)    # the same gains again while unanswered
         if not call.wait(timeout):
@@ -400,12 +434,13 @@ class AcsTunerNode(Node):
             return False, f'controller {name!r} refused the gains: {why}'
         return True, ''
 
-    def _record(self, tuner, result) -> None:
-        """Keep the applied gains as the last tune (``pmsm experiment`` defaults to them)."""
+    def _record(self, tuner, result, gains: dict | None = None) -> None:
+        """Keep the applied gains (``gains``, default the tune's) as the last tune
+        (``pmsm experiment`` defaults to them)."""
         from .last_tune import record_last_tune
 
         try:
-            record_last_tune(result.gains, result.cost, tuner.target,
+            record_last_tune(gains or result.gains, result.cost, tuner.target,
                              f'acs_tuner node {self.get_fully_qualified_name()}',
                              {'num': list(tuner.loop.num), 'den': list(tuner.loop.den)},
                              margins=result.margins)
@@ -454,11 +489,26 @@ class AcsTunerNode(Node):
                     'loop_source': source}))
                 self.get_logger().error(f'tune {exc}')
                 return response
-            applied, reason = self._apply(result.gains)
+            ver = None
+            final = dict(result.gains)
+            if self.params['verify.enabled']:
+                ver = self._verify(tuner, result)
+                applied = ver['verdict'] != 'rolled_back'
+                final = ver['gains'] if applied else final
+                reason = '' if applied else ver['reason']
+            else:
+                applied, reason = self._apply(result.gains)
             out = result.to_dict(history=False)
             out.pop('settings', None)
             out.update({'applied': applied, 'controller': self._applied_to(),
                         'reason': reason, 'loop': asdict(tuner.spec), 'loop_source': source})
+            if ver is not None:
+                out['verification'] = ver
+                out['applied_gains'] = ver['gains']
+                if applied and final != result.gains:
+                    vec = [final[n] for n in tuner.gain_names]
+                    out['applied_margins'] = {**tuner.margins(vec),
+                                              'measured': tuner.measured_margins(vec)}
             response.success = applied
             response.message = json.dumps(json_safe(out))
             gains = ', '.join(f'{k}={v:.6g}' for k, v in result.gains.items())
@@ -468,10 +518,11 @@ class AcsTunerNode(Node):
                      f'{_fmt_deg(mg["phase_margin_deg"])}, max |pole| '
                      f'{mg["max_pole_magnitude"]:.4f}')
             if applied:
+                said = '' if ver is None else f'; {ver["verdict"]} on the plant'
                 self.get_logger().info(f'tuned: {gains}, cost {result.cost:.6g} in '
                                        f'{result.seconds:.2f} s; set on {self._applied_to()}; '
-                                       f'{where}')
-                self._record(tuner, result)
+                                       f'{where}{said}')
+                self._record(tuner, result, final)
             else:
                 self.get_logger().error(f'tuned {gains} but not applied: {reason}')
             return response
@@ -484,9 +535,108 @@ class AcsTunerNode(Node):
             self._busy.release()
 
 
+    # -- verification on the plant --------------------------------------------------------
+    def _controller_values(self, names: list[str]) -> dict:
+        """The controller's parameters ``names`` as Python values (LookupError if they
+        cannot be read)."""
+        res = self._wait(self._controller_service(GetParameters)[0],
+                         GetParameters.Request(names=names), 'get_parameters')
+        if len(res.values) != len(names):
+            raise LookupError(f'controller {self.params["controller_node"]!r} has not all of '
+                              f'{", ".join(names)}')
+        return {n: parameter_value_to_python(v) for n, v in zip(names, res.values, strict=True)}
+
+    def _plant_service(self, srv_type, service: str):
+        name = self.params['verify.plant_node']
+        key = (srv_type, name)
+        held = self._plant_clients.get(key)
+        if held is None:
+            held = self.create_client(srv_type, f'{name}/{service}',
+                                      callback_group=self._client_group)
+            self._plant_clients[key] = held
+        return held
+
+    def _plant_paused(self, value: bool | None = None) -> bool | None:
+        """The plant's ``paused`` (None: no such plant or parameter); with ``value``, set it
+        first and return what it was."""
+        name = self.params['verify.plant_node']
+        if not name:
+            return None
+        ns = self.get_namespace().rstrip('/')
+        full = name if name.startswith('/') else f'{ns}/{name}'
+        if not any(f'{n_ns.rstrip("/")}/{n}' == full
+                   for n, n_ns in self.get_node_names_and_namespaces()):
+            return None
+        get = self._plant_service(GetParameters, 'get_parameters')
+        if not get.wait_for_service(timeout_sec=2.0):
+            return None
+        call = ResentCall(get, GetParameters.Request(names=['paused']))
+        if not call.wait(5.0) or call.result() is None or not call.result().values:
+            call.cancel()
+            return None
+        v = call.result().values[0]
+        if v.type != ParameterType.PARAMETER_BOOL:
+            return None
+        was = bool(v.bool_value)
+        if value is not None and value != was:
+            setc = self._plant_service(SetParameters, 'set_parameters')
+            req = SetParameters.Request(parameters=[Parameter(
+                name='paused', value=ParameterValue(type=ParameterType.PARAMETER_BOOL,
+                                                    bool_value=bool(value)))])
+            call = ResentCall(setc, req)
+            if not call.wait(5.0):
+                call.cancel()
+        return was
+
+    def _verify(self, tuner, result) -> dict:
+        """The tuned gains verified on the plant (:func:`pmsm_acs_tuner.commission.
+        verify_gains`), a paused simulated plant resumed for it."""
+        p = self.params
+        names = list(result.gains)
+        try:
+            prev = self._controller_values([*names, 'mode'])
+            spec = VerifySpec(step_fraction=p['verify.step_fraction'], settle=p['verify.settle'],
+                              window=p['verify.window'], band=p['verify.band'],
+                              max_saturated=p['verify.max_saturated'], decay=p['verify.decay'],
+                              backoff=tuple(p['verify.backoff']))
+        except (LookupError, ValueError) as exc:
+            return {'verdict': 'rolled_back', 'gains': {}, 'attempts': [],
+                    'reason': f'not verified: {exc}'}
+        if self._runner is None:
+            self._runner = StepRunner(self, p['verify.max_speed'])
+        self._runner.max_speed = float(p['verify.max_speed'])
+        was_paused = self._plant_paused(False)
+        ctx = self.context
+        stop = lambda: not ctx.ok() or self._closing.is_set()  # noqa: E731
+        io = _RosPlant(self, float(p['verify.timeout']), stop)
+        try:
+            ver = verify_gains(tuner, result.gains, prev, io, spec, p['verify.reference'], stop)
+        finally:
+            if was_paused:
+                self._plant_paused(True)
+        ver['previous'] = prev
+        self.get_logger().info(f'verification: {ver["verdict"]}: {ver["reason"]}')
+        return ver
+
     def destroy_node(self) -> None:
         self._closing.set()          # a running tune stops after its current iteration
         super().destroy_node()
+
+
+class _RosPlant:
+    """The plant and the controller as :func:`pmsm_acs_tuner.commission.verify_gains` sees
+    them: the node's atomic parameter call and its step runner."""
+
+    def __init__(self, node: AcsTunerNode, timeout: float, should_stop) -> None:
+        self.node = node
+        self.timeout = timeout
+        self.should_stop = should_stop
+
+    def apply(self, values: dict) -> tuple[bool, str]:
+        return self.node._apply(values)
+
+    def run(self, plan, abort_limit: float):
+        return self.node._runner.run(plan, abort_limit, self.timeout, self.should_stop)
 
 
 def main(args=None) -> None:

@@ -535,6 +535,24 @@ class Tuner:
         out['meets_requirement'] = bool(r['shortfall'][0] == 0.0)
         return json_safe(out)
 
+    def predict(self, gains, reference) -> tuple[np.ndarray, np.ndarray]:
+        """Speed [rad/s] and command [V] the model predicts for one gain set ``(G,)`` and a
+        piecewise-constant ``reference`` [rad/s] per sample, from rest, no load (the law, its
+        limits, the period and the delay of the tune): what a verification on the plant is
+        judged against (:mod:`pmsm_acs_tuner.verify`)."""
+        from .scenarios import Scenario
+
+        r = np.asarray(reference, dtype=float)
+        ts = self.spec.ts
+        edges = np.flatnonzero(np.diff(r) != 0.0) + 1
+        pairs = [(0.0, float(r[0]))] + [(float(k * ts), float(r[k])) for k in edges]
+        sc = Scenario(name='prediction', reference=tuple(pairs), duration=r.size * ts)
+        cl = self._scenario_loop(sc)
+        g = np.atleast_2d(np.asarray(gains, dtype=float))
+        res = cl.simulate(g, record=True, threads=self.threads)
+        n = min(r.size, res.y.shape[1])
+        return res.y[0, :n], res.u[0, :n]
+
     def at_search_edge(self, gains) -> list[str]:
         """The gains of ``(G,)`` within 0.1 % of the top of their search range (the range
         may need to grow, or the answer is suspect)."""

@@ -6,9 +6,32 @@
     # identified model (set by the identification node); [0.0] = no model yet
     model.num: [0.0]
     model.den: [0.0]
+    model.delay: -1.0                    # its input delay [s] (< 0: none; loop.io_delay applies)
+    model.ts: 0.0                        # its sample period [s] (0: none)
+    # its measured frequency response, trusted band [rad/s] and error bound ([0.0]: none)
+    model.frf.w: [0.0]
+    model.frf.re: [0.0]
+    model.frf.im: [0.0]
+    model.frf.coherence: [0.0]
+    model.band: [0.0]
+    model.error_bound: [0.0]
     controller_node: fstpid_controller   # its kp, ki, kd (ke, kde) are set atomically
     controller_timeout: 5.0              # s to wait for its parameter service
     loop.from_controller: true           # score on the controller's law settings (false: loop.*)
+    # verification on the plant after a tune (pmsm_acs_tuner.verify): a small step with the
+    # new gains, judged against the model's prediction; back off, or roll back
+    verify.enabled: true
+    verify.step_fraction: 0.1            # of the speed range g (u_max - u_min)
+    verify.reference: -1.0               # operating point [rad/s]; < 0: loop.reference
+    verify.settle: 0.3                   # s, least hold before the step
+    verify.window: 0.0                   # s per window; 0: 5 x the predicted settling
+    verify.band: 0.25                    # distance allowed from the prediction, of the step
+    verify.max_saturated: 0.05           # share of commands at a limit
+    verify.decay: 0.5                    # error envelope, last third / first third
+    verify.backoff: [0.5, 0.25]          # fractions of the change tried after a failure
+    verify.plant_node: sim_plant         # a paused simulated plant is resumed for the step
+    verify.max_speed: 314.1592653589793  # rad/s: beyond it the step stops
+    verify.timeout: 60.0                 # s of wall time per step
     target: pid                          # a controller type: pid (kp, ki, kd); fstpid (also ke, kde)
     loop.horizon: 1.0                      # simulated step horizon [s]
     loop.reference: 62.83185307179586      # reference step [rad/s] (20 pi = 2 V of speed signal)
@@ -46,6 +69,8 @@
     cost.t_recd: 0.03                      # desired recovery time after a load step [s]
     cost.min_gain_margin_db: 6.0           # required gain margin at the loop rate and delay [dB] (0: none)
     cost.min_phase_margin_deg: 45.0        # required phase margin [deg] (0: none)
+    cost.min_modulus_margin: 0.5           # required modulus margin min |1 + L| (0: none)
+    cost.crossover_room: 1.0               # with a measurement: crossover below band top / this
     scenarios.set: paper                   # paper (Tests 1-3) | paper_full | a YAML file | none (loop.*)
     scenarios.combine: sum                 # sum (weighted mean) | worst (largest weighted cost)
     scenarios.held_out: default            # scored after the tune: default | none | a YAML file

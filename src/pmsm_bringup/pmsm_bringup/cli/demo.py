@@ -191,7 +191,12 @@ def run_demo(args: argparse.Namespace) -> int:
         ctrl = sess.node('controller')
         plant = sess.node('plant')
         tuner = sess.node('tuner')
-        defaults = c.get_parameters(ctrl, ['ke', 'kde'])
+        # FSTOPID's own gains at the controller's defaults (every one but Kp, Ki, Kd), read
+        # before any tune sets them: the 'fstpid' variant sets each explicitly
+        from pmsm_controller import controllers
+
+        defaults = c.get_parameters(ctrl, [g for g in controllers.get('fstpid').gains
+                                           if g not in ('kp', 'ki', 'kd')])
         # A lockstep loop runs flat out: keep the plant paused unless a phase needs it, so
         # that the tuner gets the CPU.
         c.set_parameters(plant, {'paused': True})
@@ -214,7 +219,9 @@ def run_demo(args: argparse.Namespace) -> int:
         tune_pid = tune(c, tuner, progress, {**TUNER['pid'], **loop}, 'tune (pid)')
         (run / 'tune_pid.json').write_text(json.dumps(tune_pid, indent=2) + '\n')
         phase('tune pid', t0)
-        gains = {k: float(tune_pid['gains'][k]) for k in ('kp', 'ki', 'kd')}
+        # the gains the tune left applied: verified on the plant, or backed off
+        gains = {k: float(v) for k, v in (tune_pid.get('applied_gains') or
+                                          tune_pid['gains']).items()}
         say('tune: ' + ', '.join(f'{k}={v:.5g}' for k, v in gains.items()))
         gains_f = None
         if not args.no_fuzzy_tune:
@@ -223,8 +230,8 @@ def run_demo(args: argparse.Namespace) -> int:
             tune_f = tune(c, tuner, progress, {**TUNER['fstpid'], **loop}, 'tune (fstpid)')
             (run / 'tune_fstpid.json').write_text(json.dumps(tune_f, indent=2) + '\n')
             phase('tune fstpid', t0)
-            gains_f = {k: float(v) for k, v in tune_f['gains'].items()
-                       if k in ('kp', 'ki', 'kd', 'ke', 'kde')}
+            gains_f = {k: float(v) for k, v in (tune_f.get('applied_gains') or
+                                                tune_f['gains']).items()}
             say('tune: ' + ', '.join(f'{k}={v:.5g}' for k, v in gains_f.items()))
 
         # -- experiments ------------------------------------------------------------------

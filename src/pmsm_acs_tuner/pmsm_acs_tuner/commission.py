@@ -1,0 +1,184 @@
+"""Commissioning of tuned gains: verify them on the plant, back off, or roll back.
+
+:func:`verify_gains` is the procedure of :mod:`pmsm_acs_tuner.verify` against a plant reached
+through a :class:`PlantIO` (the ``acs_tuner`` node gives one over ROS; tests give fakes):
+
+1. the step about the operating point ``r0`` (the given reference, else the tune's
+   ``loop.reference``) with windows long enough for the predicted response to settle;
+2. for the new gains, then each back-off ``prev + a (new - prev)``: set the gains and the
+   controller's mode (the tune's target) atomically, run the step, predict the same step on
+   the model, judge both windows (each against the prediction delayed by the number of
+   samples, up to a tenth of the window or 20 ms, that fits it best: the reference reaches the
+   controller some samples after it is published); the first that passes stays;
+3. none passed: the previous gains and mode are set back (``rolled_back``); otherwise the
+   previous mode is set back with the gains that passed (``verified``, ``backed_off``).
+
+The answer: ``{'verdict', 'reason', 'gains' (in force afterwards), 'attempts': [{'a',
+'gains', 'passed', 'up', 'down' (judge_step figures), 'aborted', 'trace' (measured and
+predicted, decimated)}], 'plan', 'spec', 'noise_sigma'}``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol
+
+import numpy as np
+
+from .verify import StepPlan, VerifySpec, backed_off, judge_step, noise_sigma, plan_step
+
+__all__ = ['PlantIO', 'verify_gains', 'settling_samples']
+
+TRACE_POINTS = 1500
+"""Most points of a trace kept in the answer."""
+
+
+class PlantIO(Protocol):
+    """How the commissioning reaches the plant and the controller."""
+
+    def apply(self, values: dict) -> tuple[bool, str]:
+        """Set controller parameters atomically; ``(ok, why)``."""
+
+    def run(self, plan: StepPlan, abort_limit: float):
+        """Run the plan; a :class:`pmsm_acs_tuner.step_runner.StepRecord`."""
+
+
+def settling_samples(y, r, step: float, band: float = 0.02) -> int | None:
+    """Samples until ``y`` stays within ``band |step|`` of ``r`` for good (None: never)."""
+    e = np.abs(np.asarray(y, dtype=float) - r)
+    out = np.flatnonzero(e > band * abs(step))
+    if not out.size:
+        return 0
+    k = int(out[-1]) + 1
+    return None if k >= e.size else k
+
+
+def _vector(tuner, gains: dict) -> np.ndarray:
+    return np.array([float(gains[n]) for n in tuner.gain_names])
+
+
+def _plan(tuner, gains: dict, r0: float, spec: VerifySpec) -> StepPlan:
+    """The step with holds long enough for the prediction: the approach from rest to ``r0``
+    settled before the step (1.5 x its settling, at least ``spec.settle``) and each window
+    at least 5 x the step's predicted settling (``spec.window`` if given)."""
+    ts = tuner.spec.ts
+    g0 = float(tuner.loop.num[-1] / tuner.loop.den[-1])
+    u_min, u_max = tuner.spec.u_min, tuner.spec.u_max
+    probe = plan_step(r0, g0, u_min, u_max, ts,
+                      VerifySpec(**{**spec.as_dict(), 'settle': 2.0, 'window': 2.0}))
+    y, _ = tuner.predict(_vector(tuner, gains), probe.reference())
+    s = probe.settle_samples
+    k_app = settling_samples(y[:s], r0, r0 if r0 else probe.step)
+    k_step = settling_samples(y[s:s + probe.window_samples], probe.r1, probe.step)
+    settle = max(spec.settle, 1.5 * ts * (k_app if k_app is not None else s))
+    window = spec.window if spec.window > 0 else max(
+        0.3, 5.0 * ts * (k_step if k_step is not None else probe.window_samples), 30 * ts)
+    return plan_step(r0, g0, u_min, u_max, ts,
+                     VerifySpec(**{**spec.as_dict(), 'settle': settle, 'window': window}))
+
+
+def best_shift(y, y_pred, start: int, length: int, max_shift: int) -> int:
+    """The delay ``d`` in ``0..max_shift`` samples by which the measured window
+    ``y[start:start + length]`` best follows the prediction (``y_pred[start - d:...]``, least
+    squares): the reference reaches the controller some samples after it was published (a
+    lockstep plant runs on meanwhile; on the rig, the host's latency)."""
+    best, out = math.inf, 0
+    seg = np.asarray(y[start:start + length], dtype=float)
+    for d in range(0, max_shift + 1):
+        if start - d < 0:
+            break
+        p = np.asarray(y_pred[start - d:start - d + seg.size], dtype=float)
+        if p.size < seg.size:
+            break
+        c = float(np.sum((seg - p) ** 2))
+        if c < best - 1e-12:
+            best, out = c, d
+    return out
+
+
+def _decimated(a, every: int) -> list:
+    return [float(v) for v in np.asarray(a, dtype=float)[::every]]
+
+
+def verify_gains(tuner, new: dict, prev: dict, io: PlantIO, spec: VerifySpec | None = None,
+                 reference: float | None = None, should_stop=None) -> dict:
+    """Verify ``new`` gains on the plant (module docstring); ``prev`` holds the controller's
+    gains and ``mode`` before the tune."""
+    spec = VerifySpec() if spec is None else spec
+    r0 = float(tuner.spec.reference if reference is None or reference < 0 else reference)
+    out = {'spec': spec.as_dict(), 'attempts': []}
+    try:
+        plan = _plan(tuner, new, r0, spec)
+    except ValueError as exc:
+        # no room for a step, or a reference the drive cannot reach: nothing was run
+        ok, why = io.apply({**{k: prev[k] for k in new if k in prev},
+                            'mode': prev.get('mode', 'off')})
+        return {**out, 'verdict': 'rolled_back', 'gains': {k: prev.get(k) for k in new},
+                'reason': f'not verified: {exc}' + ('' if ok else f'; and {why}')}
+    out['plan'] = {'r0': plan.r0, 'r1': plan.r1, 'settle_samples': plan.settle_samples,
+                   'window_samples': plan.window_samples, 'ts': tuner.spec.ts}
+    s, w = plan.settle_samples, plan.window_samples
+    u_min, u_max = tuner.spec.u_min, tuner.spec.u_max
+    prev_gains = {k: float(prev[k]) for k in new if k in prev}
+    tries = [(1.0, dict(new))] + [(a, backed_off(new, prev_gains, a)) for a in spec.backoff]
+    every = max(1, (s + 2 * w) // TRACE_POINTS)
+    passed = None
+    for a, g in tries:
+        if should_stop is not None and should_stop():
+            break
+        ok, why = io.apply({**g, 'mode': tuner.target})
+        if not ok:
+            out['attempts'].append({'a': a, 'gains': g, 'passed': False,
+                                    'aborted': f'gains not set: {why}'})
+            break
+        rec = io.run(plan, spec.abort_factor * abs(plan.step))
+        y_pred, u_pred = tuner.predict(_vector(tuner, g), plan.reference())
+        y = rec.y[:rec.samples]
+        u = np.asarray(rec.u, dtype=float)
+        sigma = noise_sigma(y[s // 2:s])
+        att = {'a': a, 'gains': g, 'aborted': rec.aborted, 'noise_sigma': sigma}
+        if rec.aborted is None and rec.samples >= s + 2 * w:
+            m = max(2, min(w // 10, int(round(0.02 / tuner.spec.ts))))
+            d_up = best_shift(y, y_pred, s, w, m)
+            d_dn = best_shift(y, y_pred, s + w, w, m)
+            up = judge_step(y[s:s + w], u[s:s + w], y_pred[s - d_up:s + w - d_up], plan.r1,
+                            plan.step, u_min, u_max, sigma, spec)
+            down = judge_step(y[s + w:], u[s + w:], y_pred[s + w - d_dn:s + 2 * w - d_dn],
+                              plan.r0, -plan.step, u_min, u_max, sigma, spec)
+            up['shift_samples'], down['shift_samples'] = d_up, d_dn
+            att.update(up=up, down=down, passed=bool(up['passed'] and down['passed']))
+        else:
+            att['passed'] = False
+        att['trace'] = {'every': every, 'y': _decimated(y, every),
+                        'y_pred': _decimated(y_pred[:y.size], every),
+                        'r': _decimated(rec.r[:rec.samples], every),
+                        'u': _decimated(u, every), 'u_pred': _decimated(u_pred[:y.size], every)}
+        out['attempts'].append(att)
+        if att['passed']:
+            passed = att
+            break
+    if passed is None:
+        ok, why = io.apply({**prev_gains, 'mode': prev.get('mode', 'off')})
+        reasons = []
+        for att in out['attempts']:
+            r = att.get('aborted') or '; '.join(
+                (att.get('up', {}).get('reasons') or []) + (att.get('down', {}).get('reasons')
+                                                            or [])) or 'not judged'
+            reasons.append(f'a={att["a"]:g}: {r}')
+        return {**out, 'verdict': 'rolled_back', 'gains': prev_gains,
+                'reason': 'no gain set passed the step on the plant, the previous gains are '
+                          'back: ' + ' | '.join(reasons) + ('' if ok else f'; and {why}')}
+    ok, why = io.apply({'mode': prev.get('mode', tuner.target)})
+    verdict = 'verified' if passed['a'] == 1.0 else 'backed_off'
+    first = out['attempts'][0]
+    why_first = first.get('aborted') or '; '.join(
+        (first.get('up', {}).get('reasons') or []) + (first.get('down', {}).get('reasons')
+                                                      or []))
+    reason = ('the step on the plant stayed within the predicted band and settled'
+              if verdict == 'verified' else
+              f'the tuned gains failed on the plant ({why_first}); backed off to '
+              f'{passed["a"]:g} of the change, which passed')
+    if not ok:
+        reason += f'; the controller mode was not restored: {why}'
+    return {**out, 'verdict': verdict, 'gains': passed['gains'], 'reason': reason,
+            'noise_sigma': passed.get('noise_sigma', math.nan)}

@@ -1,0 +1,186 @@
+"""The ROS side of a verification step (:mod:`pmsm_acs_tuner.verify`): the references of a
+:class:`~pmsm_acs_tuner.verify.StepPlan` on ``speed_reference``, the ``speed`` samples and the
+``voltage_command`` answers recorded, a divergence stopped at once.
+
+The subscriptions and the publisher live only while a plan runs (a 1 kHz ``speed`` reader in
+the tuner's process otherwise costs CPU and keeps a lockstep plant's writer waiting on one
+reader more; a standing ``speed_reference`` writer would be one more source of the reference
+for the recorder and the experiments to tell apart). The reference changes are published
+from the speed callback of the sample that ends a hold, so they reach the controller for the
+next sample or the one after (the verification's comparison allows one sample of shift).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import numpy as np
+from pmsm_common.ros_runtime import LOOP_QOS
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+from .verify import StepPlan
+
+__all__ = ['StepRunner', 'StepRecord']
+
+
+class StepRecord:
+    """What a run recorded: per sample the speed ``y`` [rad/s], its stamp ``t`` [s], the
+    reference in force ``r`` [rad/s], the torque ``effort`` [N m] (NaN: none); the commands
+    ``u`` [V] in the order they came; ``aborted`` (None or the reason)."""
+
+    def __init__(self, n: int) -> None:
+        self.y = np.full(n, np.nan)
+        self.t = np.full(n, np.nan)
+        self.r = np.full(n, np.nan)
+        self.effort = np.full(n, np.nan)
+        self.u: list[float] = []
+        self.samples = 0
+        self.aborted: str | None = None
+
+    def as_dict(self, every: int = 1) -> dict:
+        k = slice(None, self.samples, max(1, every))
+        t0 = self.t[0] if self.samples else 0.0
+        return {'t': [round(float(v - t0), 6) for v in self.t[k]],
+                'y': [float(v) for v in self.y[k]], 'r': [float(v) for v in self.r[k]],
+                'u': [float(v) for v in self.u[:self.samples:max(1, every)]],
+                'samples': self.samples, 'aborted': self.aborted}
+
+
+class StepRunner:
+    """Runs a plan through ``node``'s topics (relative names, the node's namespace).
+
+    Parameters
+    ----------
+    node : rclpy Node
+    max_speed : float > 0 [rad/s]
+        A sample beyond it aborts the run.
+    sample_timeout : float > 0 [s]
+        No sample for this long aborts the run.
+    """
+
+    def __init__(self, node, max_speed: float, sample_timeout: float = 2.0) -> None:
+        self.node = node
+        self.max_speed = float(max_speed)
+        self.sample_timeout = float(sample_timeout)
+        self._group = MutuallyExclusiveCallbackGroup()
+        self._lock = threading.Lock()
+        self._done = threading.Event()
+        self._rec: StepRecord | None = None
+        self._plan: StepPlan | None = None
+        self._limit = math.inf
+        self._msg = Float64()
+        self._last = time.monotonic()
+
+    # -- callbacks ---------------------------------------------------------------------
+    def _on_speed(self, msg: JointState) -> None:
+        with self._lock:
+            rec, plan = self._rec, self._plan
+            if rec is None or self._done.is_set():
+                return
+            self._last = time.monotonic()
+            k = rec.samples
+            if k >= rec.y.size:
+                self._done.set()
+                return
+            y = float(msg.velocity[0]) if len(msg.velocity) else math.nan
+            rec.y[k] = y
+            rec.t[k] = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+            if len(msg.effort):
+                rec.effort[k] = float(msg.effort[0])
+            s, w = plan.settle_samples, plan.window_samples
+            r = plan.r0 if (k < s or k >= s + w) else plan.r1
+            rec.r[k] = r
+            rec.samples = k + 1
+            if not math.isfinite(y) or abs(y) > self.max_speed:
+                rec.aborted = (f'speed {y:.4g} rad/s beyond max_speed {self.max_speed:.4g}'
+                               if math.isfinite(y) else 'a non-finite speed sample')
+            elif k >= s and abs(y - r) > self._limit:
+                rec.aborted = (f'diverging: |speed - reference| = {abs(y - r):.3g} rad/s, '
+                               f'beyond {self._limit:.3g} rad/s, {k - s} samples after the step')
+            if rec.aborted:
+                self._done.set()
+                return
+            # the next reference, published after the last sample of a hold
+            if k + 1 == s:
+                self._publish(plan.r1)
+            elif k + 1 == s + w:
+                self._publish(plan.r0)
+            if rec.samples >= rec.y.size:
+                self._done.set()
+
+    def _on_command(self, msg: Float64) -> None:
+        with self._lock:
+            rec = self._rec
+            if rec is not None and not self._done.is_set() and len(rec.u) < rec.y.size:
+                rec.u.append(float(msg.data))
+
+    def _publish(self, r: float) -> None:
+        self._msg.data = float(r)
+        self._pub.publish(self._msg)
+
+    # -- a run -------------------------------------------------------------------------
+    def _wait(self, cond, timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if cond():
+                return True
+            time.sleep(0.01)
+        return cond()
+
+    def run(self, plan: StepPlan, abort_limit: float, timeout: float = 60.0,
+            should_stop=None) -> StepRecord:
+        """Run ``plan``; a step error beyond ``abort_limit`` [rad/s] aborts at once. The
+        reference is left at ``plan.r0``."""
+        n = plan.settle_samples + 2 * plan.window_samples
+        node = self.node
+        self._pub = node.create_publisher(Float64, 'speed_reference', LOOP_QOS)
+        sub_y = node.create_subscription(JointState, 'speed', self._on_speed, LOOP_QOS,
+                                         callback_group=self._group)
+        sub_u = node.create_subscription(Float64, 'voltage_command', self._on_command,
+                                         LOOP_QOS, callback_group=self._group)
+        rec = StepRecord(n)
+        try:
+            matched = self._wait(lambda: self._pub.get_subscription_count() > 0
+                                 and sub_y.get_publisher_count() > 0, 10.0)
+            if not matched:
+                rec.aborted = ('no controller subscribes to speed_reference, or no plant '
+                               'publishes speed')
+                return rec
+            self._publish(plan.r0)
+            # the matched reference reaches the controller before the first recorded sample
+            time.sleep(0.05)
+            self._done.clear()
+            with self._lock:
+                self._limit = float(abort_limit)
+                self._plan = plan
+                self._rec = rec
+                self._last = time.monotonic()
+            deadline = time.monotonic() + timeout
+            while not self._done.wait(0.05):
+                now = time.monotonic()
+                if now - self._last > self.sample_timeout:
+                    rec.aborted = f'no speed sample for {self.sample_timeout:g} s'
+                    break
+                if now > deadline:
+                    rec.aborted = f'the step took longer than {timeout:g} s'
+                    break
+                if should_stop is not None and should_stop():
+                    rec.aborted = 'stopped'
+                    break
+        finally:
+            with self._lock:
+                self._rec = None
+                self._plan = None
+            node.destroy_subscription(sub_y)
+            node.destroy_subscription(sub_u)
+            # r0 has been in force since the last hold began (or the run stopped early:
+            # once more, then the writer goes, so no reader counts it as a source)
+            if rec.aborted:
+                self._publish(plan.r0)
+                time.sleep(0.05)
+            node.destroy_publisher(self._pub)
+        return rec
