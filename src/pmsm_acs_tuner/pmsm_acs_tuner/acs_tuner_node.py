@@ -84,7 +84,7 @@ from std_srvs.srv import Trigger
 from pmsm_controller import controllers
 
 from .commission import verify_gains
-from .step_runner import StepRunner
+from .ros_step_runner import StepRunner
 from .tuner import (
     TARGETS,
     TuneError,
@@ -246,7 +246,11 @@ PARAMS = ParamSet([
     Param('verify.decay', 0.5, 'the error envelope of a window\'s last third must be below '
           'this times its first third\'s', 0.01, 1.0),
     Param('verify.backoff', [0.5, 0.25], 'fractions of the change towards the new gains tried '
-          'after a failure, in order ([] none)'),
+          'after a failure, in order ([0.0]: none)'),
+    Param('verify.reidentify', False, 'a verification the tuned gains do not pass as they are '
+          'is learnt from: the model refitted from its closed-loop record, retuned, verified '
+          'again (verify.rounds times)'),
+    Param('verify.rounds', 2, 'rounds of verify.reidentify', 1, 10),
     Param('verify.plant_node', 'sim_plant', 'a plant with a `paused` parameter is resumed for '
           'the step and paused again ("" never)'),
     Param('verify.max_speed', DRIVE.max_speed, 'a speed beyond this aborts the step [rad/s]',
@@ -283,6 +287,9 @@ class AcsTunerNode(Node):
         self._peer: dict = {}    # service type -> (client, the controller's name)
         self._plant_clients: dict = {}
         self._runner: StepRunner | None = None
+        self._tuner = None
+        self._overrides: dict = {}
+        self._tables = None
         # the controller's clients made at start, so they are discovered before the first
         # ~/tune (a client made in the call can lose its first answer on a loaded machine)
         self._controller_service(GetParameters)
@@ -465,6 +472,7 @@ class AcsTunerNode(Node):
                     response.message = json.dumps({'reason': why, 'applied': False})
                     self.get_logger().error(f'tune refused: {why}')
                     return response
+            self._overrides, self._tables = overrides, tables
             try:
                 tuner = self.make_tuner(overrides, tables)
             except ValueError as exc:
@@ -588,6 +596,23 @@ class AcsTunerNode(Node):
                 call.cancel()
         return was
 
+    def _retuner(self, overrides: dict, tables, should_stop):
+        """The retune of verify.reidentify: the node's tuner on a refitted model (the
+        measurement's error bound moved to that model), as ``model -> (tuner, gains)``."""
+        def retune(model: dict):
+            t2 = self.make_tuner({**overrides, 'model.num': model['num'],
+                                  'model.den': model['den'], 'model.delay': model['delay_s']},
+                                 tables)
+            if t2.measurement is not None and self._tuner is not None:
+                m = t2.measurement
+                th = m.w * t2.spec.ts
+                t2.measurement = m.for_model(self._tuner.loop.plant.response(th),
+                                             t2.loop.plant.response(th))
+            self.get_logger().info(f'verify: retuning on the refitted model num={model["num"]} '
+                                   f'den={model["den"]} delay={model["delay_s"]:.4g} s')
+            return t2, t2.tune(should_stop=should_stop, pareto=False).gains
+        return retune
+
     def _verify(self, tuner, result) -> dict:
         """The tuned gains verified on the plant (:func:`pmsm_acs_tuner.commission.
         verify_gains`), a paused simulated plant resumed for it."""
@@ -598,7 +623,7 @@ class AcsTunerNode(Node):
             spec = VerifySpec(step_fraction=p['verify.step_fraction'], settle=p['verify.settle'],
                               window=p['verify.window'], band=p['verify.band'],
                               max_saturated=p['verify.max_saturated'], decay=p['verify.decay'],
-                              backoff=tuple(p['verify.backoff']))
+                              backoff=tuple(a for a in p['verify.backoff'] if a != 0.0))
         except (LookupError, ValueError) as exc:
             return {'verdict': 'rolled_back', 'gains': {}, 'attempts': [],
                     'reason': f'not verified: {exc}'}
@@ -609,8 +634,12 @@ class AcsTunerNode(Node):
         ctx = self.context
         stop = lambda: not ctx.ok() or self._closing.is_set()  # noqa: E731
         io = _RosPlant(self, float(p['verify.timeout']), stop)
+        retune = (self._retuner(self._overrides, self._tables, stop)
+                  if p['verify.reidentify'] else None)
+        self._tuner = tuner
         try:
-            ver = verify_gains(tuner, result.gains, prev, io, spec, p['verify.reference'], stop)
+            ver = verify_gains(tuner, result.gains, prev, io, spec, p['verify.reference'], stop,
+                               reidentify=retune, rounds=int(p['verify.rounds']))
         finally:
             if was_paused:
                 self._plant_paused(True)

@@ -13,6 +13,14 @@ through a :class:`PlantIO` (the ``acs_tuner`` node gives one over ROS; tests giv
 3. none passed: the previous gains and mode are set back (``rolled_back``); otherwise the
    previous mode is set back with the gains that passed (``verified``, ``backed_off``).
 
+With ``reidentify`` (a callable ``model -> (tuner, gains)`` that retunes on a model), a
+verification that did not pass the new gains as they are (backed off or rolled back) is
+learnt from: the model is refitted from its longest closed-loop record
+(:func:`pmsm_acs_tuner.reidentify.refit`), retuned on, and the new gains verified again, for
+up to ``rounds`` rounds, until the tuned gains pass as they are (``relearned`` in the
+answer: each round's refit and gains); after the last round the verification of the last
+gains stands (and its back-off or roll-back).
+
 The answer: ``{'verdict', 'reason', 'gains' (in force afterwards), 'attempts': [{'a',
 'gains', 'passed', 'up', 'down' (judge_step figures), 'aborted', 'trace' (measured and
 predicted, decimated)}], 'plan', 'spec', 'noise_sigma'}``.
@@ -40,7 +48,7 @@ class PlantIO(Protocol):
         """Set controller parameters atomically; ``(ok, why)``."""
 
     def run(self, plan: StepPlan, abort_limit: float):
-        """Run the plan; a :class:`pmsm_acs_tuner.step_runner.StepRecord`."""
+        """Run the plan; a :class:`pmsm_acs_tuner.verify.StepRecord`."""
 
 
 def settling_samples(y, r, step: float, band: float = 0.02) -> int | None:
@@ -96,15 +104,65 @@ def best_shift(y, y_pred, start: int, length: int, max_shift: int) -> int:
     return out
 
 
+def _relearn(tuner, att: dict | None, plan: dict | None) -> dict:
+    """The model refitted from a failed attempt's closed-loop record (``{'refit': ...,
+    'model': {num, den, delay_s}}``), or why not (``{'refit': 'reason'}``)."""
+    from .reidentify import refit
+
+    if att is None or plan is None:
+        return {'refit': 'no record to learn from'}
+    r, y = att['record']
+    s = int(plan['settle_samples'])
+    if y.size < s + 20:
+        return {'refit': f'too short a record ({y.size} samples, the step at {s})'}
+    try:
+        fit = refit(tuner, att['gains'], r, y, s)
+    except ValueError as exc:
+        return {'refit': str(exc)}
+    out = {'refit': {k: fit[k] for k in ('num', 'den', 'delay_s', 'fit_percent', 'factors')}}
+    if fit['fit_percent'] >= 80.0:
+        out['model'] = {'num': fit['num'], 'den': fit['den'], 'delay_s': fit['delay_s']}
+    else:
+        out['refit']['why'] = 'fit below 80 %: not used'
+    return out
+
+
 def _decimated(a, every: int) -> list:
     return [float(v) for v in np.asarray(a, dtype=float)[::every]]
 
 
 def verify_gains(tuner, new: dict, prev: dict, io: PlantIO, spec: VerifySpec | None = None,
-                 reference: float | None = None, should_stop=None) -> dict:
+                 reference: float | None = None, should_stop=None, reidentify=None,
+                 rounds: int = 2, _keep_records: bool = False) -> dict:
     """Verify ``new`` gains on the plant (module docstring); ``prev`` holds the controller's
     gains and ``mode`` before the tune."""
     spec = VerifySpec() if spec is None else spec
+    learned = []
+    if reidentify is not None:
+        for _ in range(int(rounds)):
+            res = verify_gains(tuner, new, prev, io, spec, reference, should_stop,
+                               _keep_records=True)
+            done = res['verdict'] == 'verified' or (should_stop is not None and should_stop())
+            atts = [a for a in res['attempts'] if 'record' in a]
+            att = max(atts, key=lambda a: a['record'][1].size) if atts else None
+            step = None if done else _relearn(tuner, att, res.get('plan'))
+            for a in res['attempts']:
+                a.pop('record', None)
+            if done:
+                res['relearned'] = learned
+                return res
+            learned.append({'before': {'gains': new, 'verdict': res['verdict'],
+                                       'why': res['reason']}, **step})
+            if 'model' not in step:
+                res['relearned'] = learned
+                return res
+            try:
+                tuner, new = reidentify(step['model'])
+            except ValueError as exc:          # the retune refused: keep what the round left
+                learned[-1]['retune'] = f'refused: {exc}'
+                res['relearned'] = learned
+                return res
+            learned[-1]['gains'] = new
     r0 = float(tuner.spec.reference if reference is None or reference < 0 else reference)
     out = {'spec': spec.as_dict(), 'attempts': []}
     try:
@@ -149,6 +207,7 @@ def verify_gains(tuner, new: dict, prev: dict, io: PlantIO, spec: VerifySpec | N
             att.update(up=up, down=down, passed=bool(up['passed'] and down['passed']))
         else:
             att['passed'] = False
+        att['record'] = (plan.reference()[:y.size], y)
         att['trace'] = {'every': every, 'y': _decimated(y, every),
                         'y_pred': _decimated(y_pred[:y.size], every),
                         'r': _decimated(rec.r[:rec.samples], every),
@@ -157,6 +216,11 @@ def verify_gains(tuner, new: dict, prev: dict, io: PlantIO, spec: VerifySpec | N
         if att['passed']:
             passed = att
             break
+    if not _keep_records:
+        for att in out['attempts']:
+            att.pop('record', None)
+    if learned:
+        out['relearned'] = learned
     if passed is None:
         ok, why = io.apply({**prev_gains, 'mode': prev.get('mode', 'off')})
         reasons = []

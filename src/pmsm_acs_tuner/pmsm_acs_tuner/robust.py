@@ -82,6 +82,16 @@ class Measurement:
             raise ValueError(f'measurement: needs its period model.ts > 0 [s] with every '
                              f'frequency below pi / ts, got ts = {self.ts!r}')
 
+    def for_model(self, h_old, h_new) -> Measurement:
+        """The measurement with the error bound of another model: its own error against the
+        measurement plus the statistical part of the bound (``bound - |P_old / H - 1|``)
+        carried over."""
+        with np.errstate(divide='ignore', invalid='ignore'):
+            stat = np.maximum(0.0, self.bound - np.abs(np.asarray(h_old) / self.h - 1.0))
+            b = np.abs(np.asarray(h_new) / self.h - 1.0) + stat
+        return Measurement(self.w, self.h, self.band, np.where(np.isfinite(b), b, 1e6),
+                           self.coherence, self.ts)
+
     @property
     def in_band(self) -> np.ndarray:
         return (self.w >= self.band[0] * (1 - 1e-12)) & (self.w <= self.band[1] * (1 + 1e-12))

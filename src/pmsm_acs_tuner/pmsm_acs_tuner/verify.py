@@ -37,8 +37,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-__all__ = ['VerifySpec', 'StepPlan', 'plan_step', 'judge_step', 'noise_sigma', 'backed_off',
-           'VERDICTS']
+__all__ = ['VerifySpec', 'StepPlan', 'StepRecord', 'plan_step', 'judge_step', 'noise_sigma',
+           'backed_off', 'VERDICTS']
 
 VERDICTS = ('verified', 'backed_off', 'rolled_back')
 
@@ -119,6 +119,29 @@ class StepPlan:
         return np.concatenate([np.full(self.settle_samples, self.r0),
                                np.full(self.window_samples, self.r1),
                                np.full(self.window_samples, self.r0)])
+
+
+class StepRecord:
+    """What a run recorded: per sample the speed ``y`` [rad/s], its stamp ``t`` [s], the
+    reference in force ``r`` [rad/s], the torque ``effort`` [N m] (NaN: none); the commands
+    ``u`` [V] in the order they came; ``aborted`` (None or the reason)."""
+
+    def __init__(self, n: int) -> None:
+        self.y = np.full(n, np.nan)
+        self.t = np.full(n, np.nan)
+        self.r = np.full(n, np.nan)
+        self.effort = np.full(n, np.nan)
+        self.u: list[float] = []
+        self.samples = 0
+        self.aborted: str | None = None
+
+    def as_dict(self, every: int = 1) -> dict:
+        k = slice(None, self.samples, max(1, every))
+        t0 = self.t[0] if self.samples else 0.0
+        return {'t': [round(float(v - t0), 6) for v in self.t[k]],
+                'y': [float(v) for v in self.y[k]], 'r': [float(v) for v in self.r[k]],
+                'u': [float(v) for v in self.u[:self.samples:max(1, every)]],
+                'samples': self.samples, 'aborted': self.aborted}
 
 
 def plan_step(r0: float, static_gain: float, u_min: float, u_max: float, ts: float,

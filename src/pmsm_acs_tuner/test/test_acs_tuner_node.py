@@ -72,6 +72,9 @@ def tuner_factory(ros):
     started = []
 
     def make(**params):
+        # the tune alone: the verification on a plant has tests of its own
+        # (test_verify_node.py)
+        params = {'verify.enabled': False, **params}
         node = AcsTunerNode(context=ros.context, parameter_overrides=_overrides(params))
         ex = MultiThreadedExecutor(num_threads=3, context=ros.context)
         ex.add_node(node)

@@ -5,9 +5,15 @@ plants simulated by the tuner's own closed loop on another model."""
 import numpy as np
 import pytest
 from pmsm_acs_tuner.commission import best_shift, verify_gains
-from pmsm_acs_tuner.step_runner import StepRecord
 from pmsm_acs_tuner.tuner import Tuner
-from pmsm_acs_tuner.verify import VerifySpec, backed_off, judge_step, noise_sigma, plan_step
+from pmsm_acs_tuner.verify import (
+    StepRecord,
+    VerifySpec,
+    backed_off,
+    judge_step,
+    noise_sigma,
+    plan_step,
+)
 from pmsm_common.drive import DRIVE
 
 SPV = DRIVE.speed_per_volt
@@ -141,3 +147,32 @@ def _late_loop(delay):
     from pmsm_acs_tuner.closed_loop import LoopSpec
 
     return LoopSpec(io_delay=delay)
+
+
+def test_the_loop_learns_the_plant_from_a_failed_step_and_retunes():
+    """A plant 20 % stronger, with less damping and 4 ms of delay the model lacks: the first
+    step fails; the refit from that closed-loop record finds the gain and the delay, the
+    retune on it passes on the plant."""
+    from pmsm_acs_tuner.acs import AcsParams
+
+    true = Tuner([NUM[0] * 1.2], [1.0, 80.0, 20000.0], loop=_late_loop(0.004))
+    plant = FakePlant(true, noise=0.05)
+    tu = _tuner()
+    seen = []
+
+    def retune(model):
+        seen.append(model)
+        from pmsm_acs_tuner.closed_loop import LoopSpec
+
+        t2 = Tuner(model['num'], model['den'], loop=LoopSpec(io_delay=model['delay_s']),
+                   acs=AcsParams(ants=12, iterations=12, seed=0))
+        return t2, t2.tune(pareto=False).gains
+
+    ver = verify_gains(tu, GOOD, PREV, plant, reidentify=retune, rounds=1)
+    assert seen, ver['reason']
+    fit = ver['relearned'][0]['refit']
+    assert fit['delay_s'] == pytest.approx(0.004, abs=0.0005)
+    assert fit['factors']['k'] == pytest.approx(1.2, rel=0.05)
+    assert ver['verdict'] in ('verified', 'backed_off'), ver['reason']
+    assert ver['gains'] == ver['relearned'][0]['gains'] or ver['verdict'] == 'backed_off'
+    assert all('record' not in a for a in ver['attempts'])

@@ -29,6 +29,8 @@
     verify.max_saturated: 0.05           # share of commands at a limit
     verify.decay: 0.5                    # error envelope, last third / first third
     verify.backoff: [0.5, 0.25]          # fractions of the change tried after a failure
+    verify.reidentify: false             # learn from a failed step: refit, retune, verify
+    verify.rounds: 2                     # rounds of verify.reidentify
     verify.plant_node: sim_plant         # a paused simulated plant is resumed for the step
     verify.max_speed: 314.1592653589793  # rad/s: beyond it the step stops
     verify.timeout: 60.0                 # s of wall time per step

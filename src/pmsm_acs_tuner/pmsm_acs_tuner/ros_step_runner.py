@@ -16,38 +16,14 @@ import math
 import threading
 import time
 
-import numpy as np
 from pmsm_common.ros_runtime import LOOP_QOS
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
-from .verify import StepPlan
+from .verify import StepPlan, StepRecord
 
-__all__ = ['StepRunner', 'StepRecord']
-
-
-class StepRecord:
-    """What a run recorded: per sample the speed ``y`` [rad/s], its stamp ``t`` [s], the
-    reference in force ``r`` [rad/s], the torque ``effort`` [N m] (NaN: none); the commands
-    ``u`` [V] in the order they came; ``aborted`` (None or the reason)."""
-
-    def __init__(self, n: int) -> None:
-        self.y = np.full(n, np.nan)
-        self.t = np.full(n, np.nan)
-        self.r = np.full(n, np.nan)
-        self.effort = np.full(n, np.nan)
-        self.u: list[float] = []
-        self.samples = 0
-        self.aborted: str | None = None
-
-    def as_dict(self, every: int = 1) -> dict:
-        k = slice(None, self.samples, max(1, every))
-        t0 = self.t[0] if self.samples else 0.0
-        return {'t': [round(float(v - t0), 6) for v in self.t[k]],
-                'y': [float(v) for v in self.y[k]], 'r': [float(v) for v in self.r[k]],
-                'u': [float(v) for v in self.u[:self.samples:max(1, every)]],
-                'samples': self.samples, 'aborted': self.aborted}
+__all__ = ['StepRunner']
 
 
 class StepRunner:

@@ -1,0 +1,172 @@
+"""The acs_tuner node verifies tuned gains on the plant before they stay: a real controller
+node, a lockstep plant node whose drive is (or is not) the tuner's model, in-process."""
+
+from __future__ import annotations
+
+import collections
+import json
+import threading
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+from pmsm_acs_tuner.acs_tuner_node import AcsTunerNode  # noqa: E402
+from pmsm_common.drive import DRIVE  # noqa: E402
+from rclpy.executors import MultiThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import Float64  # noqa: E402
+from std_srvs.srv import Trigger  # noqa: E402
+
+from pmsm_identification import lti  # noqa: E402
+
+NUM, DEN = DRIVE.model_rad()      # Table 1 [rad/s per V]
+QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+TUNE = {'model.num': NUM, 'model.den': DEN, 'acs.ants': 10, 'acs.iterations': 8,
+        'acs.seed': 0, 'scenarios.set': 'none', 'loop.horizon': 0.4,
+        'verify.plant_node': ''}
+
+
+class LockstepPlant(Node):
+    """Publishes sample k, applies the command answering it (``delay`` samples late), then
+    publishes k + 1: the drive ``num/den`` at rest at 0 V. A sample nobody answers within
+    0.2 s (the controller in mode off) is held with the last command, as sim_plant's
+    hold_timeout does."""
+
+    def __init__(self, context, num=NUM, den=DEN, delay=0):
+        super().__init__('plant', context=context)
+        self.model = lti.discretize(num, den, DRIVE.ts)
+        self.x = self.model.initial_state(1)
+        self.queue = collections.deque([0.0] * delay)
+        self.k = 0
+        self.pub = self.create_publisher(JointState, 'speed', QoSProfile(depth=1000))
+        self.create_subscription(Float64, 'voltage_command', self._on_cmd, QOS)
+        self.lock = threading.Lock()
+        self.create_timer(0.05, self._kick)
+        self.waiting = False
+        self.sent = 0.0
+        self.u = 0.0
+
+    def _publish(self):
+        import time
+
+        self.sent = time.monotonic()
+        msg = JointState()
+        t = self.k * DRIVE.ts
+        msg.header.stamp.sec = int(t)
+        msg.header.stamp.nanosec = int(round((t - int(t)) * 1e9))
+        msg.velocity = [float((self.x @ self.model.cd)[0])]
+        self.waiting = True
+        self.pub.publish(msg)
+
+    def _kick(self):
+        import time
+
+        with self.lock:
+            if not self.waiting and self.pub.get_subscription_count() > 0:
+                self._publish()
+            elif self.waiting and time.monotonic() - self.sent > 0.2:
+                self._advance(self.u)
+
+    def _advance(self, u):
+        self.u = u
+        self.queue.append(u)
+        _, self.x = self.model.step(self.x, np.array([self.queue.popleft()]))
+        self.k += 1
+        self._publish()
+
+    def _on_cmd(self, msg):
+        with self.lock:
+            if self.waiting:
+                self._advance(float(np.clip(msg.data, DRIVE.u_min, DRIVE.u_max)))
+
+
+@pytest.fixture
+def graph(ros):
+    """The real controller (mode off, slow configured gains), a lockstep plant, the tuner on
+    its own multi-threaded executor."""
+    from pmsm_controller.fstpid_controller_node import FstpidController
+
+    made = []
+
+    def make(delay=0, **params):
+        ctrl = FstpidController(context=ros.context, parameter_overrides=[
+            Parameter('mode', value='off'), Parameter('kp', value=0.006),
+            Parameter('ki', value=1.0), Parameter('kd', value=1.8e-4),
+            Parameter('lockstep', value=True),
+            # this plant takes any command as the answer to its sample: no stale 0 V on a
+            # loaded machine (sim_plant tells the controller's commands apart)
+            Parameter('stale_timeout', value=5.0)])
+        plant = LockstepPlant(ros.context, delay=delay)
+        tuner = AcsTunerNode(context=ros.context, parameter_overrides=[
+            Parameter(k, value=v) for k, v in {**TUNE, **params}.items()])
+        ex = MultiThreadedExecutor(num_threads=4, context=ros.context)
+        for n in (ctrl, plant, tuner):
+            ex.add_node(n)
+        stop = threading.Event()
+
+        def spin():
+            while not stop.is_set() and ros.context.ok():
+                ex.spin_once(timeout_sec=0.05)
+
+        th = threading.Thread(target=spin, daemon=True)
+        th.start()
+        made.append((ex, stop, th, (ctrl, plant, tuner)))
+        return ctrl, plant, tuner
+
+    yield make
+    for ex, stop, th, nodes in made:
+        stop.set()
+        th.join(5.0)
+        ex.shutdown(timeout_sec=1.0)
+        for n in nodes:
+            n.destroy_node()
+
+
+def _tune(ros):
+    me = ros.node('tester')
+    cli = me.create_client(Trigger, '/acs_tuner/tune')
+    res = ros.call(cli, Trigger.Request(), timeout=120.0)
+    assert res is not None, 'no answer from ~/tune'
+    return res.success, json.loads(res.message)
+
+
+def test_gains_that_hold_on_the_drive_are_verified_and_stay(ros, graph, tmp_path,
+                                                            monkeypatch):
+    monkeypatch.setenv('ROS_HOME', str(tmp_path))
+    ctrl, plant, _ = graph()
+    ok, out = _tune(ros)
+    ver = out['verification']
+    assert ok and ver['verdict'] == 'verified', ver['reason']
+    got = {k: ctrl.get_parameter(k).value for k in ('kp', 'ki', 'kd')}
+    assert got == out['gains'] == out['applied_gains']
+    assert ctrl.get_parameter('mode').value == 'off'        # the mode it had
+    att = ver['attempts'][0]
+    assert att['up']['passed'] and att['down']['passed']
+    assert len(att['trace']['y']) == len(att['trace']['y_pred']) > 100
+    assert ver['plan']['r1'] > ver['plan']['r0'] == pytest.approx(2 * DRIVE.speed_per_volt)
+    rec = json.loads((tmp_path / 'pmsm' / 'last_tune.json').read_text())
+    assert rec['gains'] == out['gains']
+
+
+def test_a_drive_the_model_does_not_describe_keeps_the_previous_gains(ros, graph, tmp_path,
+                                                                      monkeypatch):
+    """The drive has 12 ms of delay the model lacks: the tuned gains diverge on it; with no
+    back-off allowed the previous gains come back and the answer says why."""
+    monkeypatch.setenv('ROS_HOME', str(tmp_path))
+    ctrl, plant, _ = graph(delay=12, **{'verify.backoff': [0.0]})
+    ok, out = _tune(ros)
+    ver = out['verification']
+    assert not ok and not out['applied']
+    assert ver['verdict'] == 'rolled_back', ver['reason']
+    assert 'previous gains are back' in out['reason']
+    assert any(w in out['reason'] for w in ('diverging', 'outside the band', 'oscillation',
+                                            'limit cycle', 'saturating'))
+    got = {k: ctrl.get_parameter(k).value for k in ('kp', 'ki', 'kd')}
+    assert got == {'kp': 0.006, 'ki': 1.0, 'kd': 1.8e-4}
+    assert ctrl.get_parameter('mode').value == 'off'
+    assert not (tmp_path / 'pmsm' / 'last_tune.json').exists()
