@@ -2,7 +2,8 @@
 :class:`~pmsm_acs_tuner.verify.StepPlan` on ``speed_reference``, the ``speed`` samples and the
 ``voltage_command`` answers recorded, a divergence stopped at once.
 
-The subscriptions and the publisher live only while a plan runs (a 1 kHz ``speed`` reader in
+The subscriptions and the publisher live only while a plan runs, on a node of their own (a
+1 kHz ``speed`` reader in
 the tuner's process otherwise costs CPU and keeps a lockstep plant's writer waiting on one
 reader more; a standing ``speed_reference`` writer would be one more source of the reference
 for the recorder and the experiments to tell apart). The reference changes are published
@@ -17,7 +18,8 @@ import threading
 import time
 
 from pmsm_common.ros_runtime import LOOP_QOS
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.executors import ExternalShutdownException, ShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
@@ -42,7 +44,6 @@ class StepRunner:
         self.node = node
         self.max_speed = float(max_speed)
         self.sample_timeout = float(sample_timeout)
-        self._group = MutuallyExclusiveCallbackGroup()
         self._lock = threading.Lock()
         self._done = threading.Event()
         self._rec: StepRecord | None = None
@@ -110,14 +111,35 @@ class StepRunner:
     def run(self, plan: StepPlan, abort_limit: float, timeout: float = 60.0,
             should_stop=None) -> StepRecord:
         """Run ``plan``; a step error beyond ``abort_limit`` [rad/s] aborts at once. The
-        reference is left at ``plan.r0``."""
+        reference is left at ``plan.r0``.
+
+        The topics live on a child node ``<node>_verify`` made for the run and spun by an
+        executor of its own in a thread of its own; after the run that thread is joined
+        first, then the node destroyed, so no executor holds its entities while they go
+        (destroying a subscription under a spinning executor raises in that executor)."""
         n = plan.settle_samples + 2 * plan.window_samples
-        node = self.node
+        parent = self.node
+        name = f'{parent.get_name()}_verify'
+        node = Node(name, context=parent.context, namespace=parent.get_namespace(),
+                    cli_args=['--ros-args', '-r', f'__node:={name}'],
+                    start_parameter_services=False)
         self._pub = node.create_publisher(Float64, 'speed_reference', LOOP_QOS)
-        sub_y = node.create_subscription(JointState, 'speed', self._on_speed, LOOP_QOS,
-                                         callback_group=self._group)
-        sub_u = node.create_subscription(Float64, 'voltage_command', self._on_command,
-                                         LOOP_QOS, callback_group=self._group)
+        sub_y = node.create_subscription(JointState, 'speed', self._on_speed, LOOP_QOS)
+        node.create_subscription(Float64, 'voltage_command', self._on_command, LOOP_QOS)
+        ex = SingleThreadedExecutor(context=parent.context)
+        ex.add_node(node)
+        spinning = threading.Event()
+        spinning.set()
+
+        def spin() -> None:
+            try:
+                while spinning.is_set() and parent.context.ok():
+                    ex.spin_once(timeout_sec=0.05)
+            except (ExternalShutdownException, ShutdownException):
+                pass
+
+        th = threading.Thread(target=spin, name='verify_step', daemon=True)
+        th.start()
         rec = StepRecord(n)
         try:
             matched = self._wait(lambda: self._pub.get_subscription_count() > 0
@@ -151,12 +173,13 @@ class StepRunner:
             with self._lock:
                 self._rec = None
                 self._plan = None
-            node.destroy_subscription(sub_y)
-            node.destroy_subscription(sub_u)
             # r0 has been in force since the last hold began (or the run stopped early:
-            # once more, then the writer goes, so no reader counts it as a source)
+            # once more before the writer goes)
             if rec.aborted:
                 self._publish(plan.r0)
                 time.sleep(0.05)
-            node.destroy_publisher(self._pub)
+            spinning.clear()
+            th.join(timeout=5.0)
+            ex.shutdown(timeout_sec=1.0)
+            node.destroy_node()
         return rec
