@@ -625,18 +625,8 @@ class IdentificationNode(Node):
                                       f'(more than {worst:g} %)')
             nxt = 0.5 * amp
             if not p('chirp.adapt') or nxt < float(p('chirp.min_amplitude')) - 1e-12:
-                seen = '; '.join(f'{a:g} V: {s.percent:.1f} %' for a, s in tried)
-                if share.percent > 50.0:
-                    why = (f'the drive cannot hold the operating point: {share.text("the chirp")} '
-                           f'around {float(p("chirp.offset")):g} V even at {amp:g} V of '
-                           f'amplitude (tried {seen}): it needs more torque than its limit '
-                           'there under this load; lower chirp.offset or the load')
-                else:
-                    why = (f'{share.text("the chirp")} at {amp:g} V (tried {seen}; at most '
-                           f'{worst:g} % allowed): a model fitted to it would be that of a '
-                           'saturated drive; lower chirp.amplitude'
-                           + ('' if p('chirp.adapt') else ' or set chirp.adapt'))
-                raise Abort(why)
+                raise Abort(limits.refusal(share, tried, float(p('chirp.offset')), worst,
+                                           bool(p('chirp.adapt'))))
             amp = nxt
 
     async def _experiments(self, firsts: dict[str, float], notes: list[str]

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ['LimitShare', 'limited_share']
+__all__ = ['LimitShare', 'limited_share', 'refusal']
 
 
 @dataclass(frozen=True)
@@ -97,3 +97,21 @@ def limited_share(effort, limit: float = 0.0, tol: float = 0.01, flat: int = 3
         used, configured = peak, False
     return LimitShare(percent=100.0 * float(np.count_nonzero(at)) / e.size, limit=used,
                       configured=configured, samples=int(e.size), peak=peak)
+
+
+def refusal(share: LimitShare, tried: list[tuple[float, LimitShare]], offset: float,
+            most: float, adapt: bool) -> str:
+    """Why an identification refuses a chirp the drive spent too long at its limit in:
+    ``share`` of the last try at ``tried[-1][0]`` V (``tried``: every amplitude with its
+    share), around ``offset`` [V], at most ``most`` [%] allowed. More than half the chirp at
+    the limit: the drive cannot hold the operating point at all."""
+    amp = tried[-1][0] if tried else math.nan
+    seen = '; '.join(f'{a:g} V: {s.percent:.1f} %' for a, s in tried)
+    if share.percent > 50.0:
+        return (f'the drive cannot hold the operating point: {share.text("the chirp")} '
+                f'around {offset:g} V even at {amp:g} V of amplitude (tried {seen}): it needs '
+                'more torque than its limit there under this load; lower chirp.offset or the '
+                'load')
+    return (f'{share.text("the chirp")} at {amp:g} V (tried {seen}; at most {most:g} % '
+            'allowed): a model fitted to it would be that of a saturated drive; lower '
+            'chirp.amplitude' + ('' if adapt else ' or set chirp.adapt'))

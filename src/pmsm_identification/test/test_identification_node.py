@@ -273,6 +273,7 @@ def _torque(limit=4.0, gain=10.0):
 
 def test_chirp_amplitude_lowered_until_the_drive_is_off_its_torque_limit(ros, tmp_path):
     n = _make(ros, tmp_path, {'chirp.amplitude': 1.0, 'torque_limit': 4.0,
+                              'chirp.duration': 1.5, 'validation.duration': 0.3,
                               'validation.signals': ['step'], 'structures': ['p2']},
               effort=_torque())
     res = _identify(ros, n)
@@ -287,8 +288,9 @@ def test_chirp_amplitude_lowered_until_the_drive_is_off_its_torque_limit(ros, tm
 
 def test_a_drive_held_at_its_torque_limit_refuses_with_the_figures(ros, tmp_path):
     n = _make(ros, tmp_path, {'chirp.amplitude': 1.0, 'chirp.adapt': False,
-                              'torque_limit': 4.0, 'validation.signals': ['step'],
-                              'structures': ['p2']}, effort=_torque())
+                              'chirp.duration': 1.5, 'torque_limit': 4.0,
+                              'validation.signals': ['step'], 'structures': ['p2']},
+              effort=_torque())
     res = _identify(ros, n)
     assert not res.success and 'aborted at 0 V' in res.message
     assert 'at its torque limit (4 N m, configured)' in res.message and '1 V' in res.message
@@ -298,8 +300,8 @@ def test_a_drive_held_at_its_torque_limit_refuses_with_the_figures(ros, tmp_path
 
 def test_a_drive_that_cannot_hold_the_operating_point_says_so(ros, tmp_path):
     n = _make(ros, tmp_path, {'chirp.amplitude': 0.2, 'torque_limit': 4.0,
-                              'validation.signals': ['step'], 'structures': ['p2']},
-              effort=lambda u: 4.0)
+                              'chirp.duration': 1.5, 'validation.signals': ['step'],
+                              'structures': ['p2']}, effort=lambda u: 4.0)
     res = _identify(ros, n)
     assert not res.success and 'cannot hold the operating point' in res.message
     assert 'tried 0.2 V: 100.0 %; 0.1 V: 100.0 %' in res.message

@@ -198,10 +198,11 @@ def identify_drive(drive: SimDrive, settings: dict | None = None, max_delay: int
         share = limits.limited_share(eff, float(vals['torque_limit']))
         if share is None or share.percent <= vals['chirp.max_limited_percent']:
             break
-        tried.append((amp, share.percent))
+        tried.append((amp, share))
         if not vals['chirp.adapt'] or 0.5 * amp < vals['chirp.min_amplitude'] - 1e-12:
-            raise ValueError(f'{share.text("the chirp")} at {amp:g} V (tried '
-                             + '; '.join(f'{a:g} V: {p:.1f} %' for a, p in tried) + ')')
+            raise ValueError(limits.refusal(share, tried, vals['chirp.offset'],
+                                            vals['chirp.max_limited_percent'],
+                                            vals['chirp.adapt']))
         amp *= 0.5
     records = {'chirp': (u, y)}
     for name in vals['validation.signals']:
@@ -212,7 +213,7 @@ def identify_drive(drive: SimDrive, settings: dict | None = None, max_delay: int
     val = {k: v for k, v in records.items() if k != 'chirp'}
     res = validation.identify(u, y, ts, val, max_delay=max_delay, frf=frf)
     lim = {'chirp_amplitude': amp, 'torque_measured': share is not None,
-           'tried': [{'amplitude': a, 'percent': p} for a, p in tried]}
+           'tried': [{'amplitude': a, **t.as_dict()} for a, t in tried]}
     if share is not None:
         lim['chirp'] = share.as_dict()
     summ = modelio.summary(res, DRIVE.speed_per_volt, limits=lim)
