@@ -282,7 +282,8 @@ def test_run_folders_never_overwritten(tmp_path):
 
 
 def test_measured_rate_from_stamps_and_the_mismatch_line():
-    from pmsm_bringup.experiments.report import _recorded_table, measured_rate_hz
+    from pmsm_bringup.experiments.report import measured_rate_hz
+    from pmsm_bringup.experiments.report.markdown import recorded_table
 
     rng = np.random.default_rng(0)
     t = np.cumsum(0.01 + rng.uniform(-1e-3, 1e-3, 500))
@@ -296,7 +297,7 @@ def test_measured_rate_from_stamps_and_the_mismatch_line():
     lines = []
     rec = {'test1_pid': {'mode': 'pid', 'rate_hz': 1000.0},
            'test2_pid': {'mode': 'pid', 'rate_hz': 100.0}}
-    _recorded_table(lines.append, rec, {'test1_pid': (None, Tr(t)), 'test2_pid': (None, Tr(t))})
+    recorded_table(lines.append, rec, {'test1_pid': (None, Tr(t)), 'test2_pid': (None, Tr(t))})
     text = '\n'.join(lines)
     assert 'measured rate [Hz]' in text
     assert 'Rate mismatch:** test1_pid ran at 98' in text and 'test2_pid ran' not in text
@@ -413,3 +414,86 @@ def test_report_puts_both_tunes_scenario_costs_and_held_out_side_by_side(tmp_pat
     assert '| held-out | load_step | 3 / not settled / 0 | 1.5 / not settled / 0 |' in text
     assert '| held-out | **all** | **3** | **1.5** |' in text
     assert text.count('| 15.3 dB | 45.5 deg |') == 2
+
+
+# -- variants from the controller registry, the modules' imports ---------------------------
+def test_variants_and_labels_from_the_registry():
+    from pmsm_bringup.experiments import variants
+
+    assert list(variants.VARIANTS) == ['pid', 'fstpid', 'fstpid_acs']
+    assert variants.LABELS == {'pid': 'ACS-PID', 'fstpid': 'FSTOPID (default Ke, Kde)',
+                               'fstpid_acs': 'FSTOPID (ACS-tuned Ke, Kde)'}
+    assert [variants.tune_label(t) for t in variants.tune_types()] == [
+        'ACS-PID (Kp, Ki, Kd)', 'ACS-FSTOPID (Kp, Ki, Kd, Ke, Kde)']
+    assert variants.tuned_variant('fstpid').name == 'fstpid_acs'
+    assert variants.VARIANTS['fstpid'].tune == 'pid'
+
+
+_NEW_TYPE = r'''
+import sys
+from pmsm_controller import controllers as c
+c.GAINS['lam'] = c.Gain('lam', 1.0, 0.0, 10.0, '-', 'sliding gain', 0, symbol='Lam')
+c.TYPES['smc'] = c.ControllerType('smc', 7, ('kp', 'ki', 'lam'), 'SMC', 'sliding mode')
+from pmsm_bringup.experiments.report import write_report
+print(write_report(sys.argv[1], timeopt=False).read_text())
+'''
+
+
+def test_a_new_controller_type_reaches_the_report(tmp_path):
+    """A type registered in pmsm_controller.controllers (and its run in the folder) shows in
+    the report's tables and its tune in the tuning section, with no edit of the report."""
+    import shutil
+
+    run = _fake_run(tmp_path, pid_settles_faster=False)
+    for v in ('smc', 'smc_acs'):
+        shutil.copytree(run / 'experiments' / 'test1_fstpid', run / 'experiments' / f'test1_{v}')
+    (run / 'tune_smc.json').write_text(json.dumps({
+        'gains': {'kp': 0.01, 'ki': 0.5, 'lam': 2.0}, 'cost': 1.0,
+        'history': [{'iteration': 0, 'best_cost': 2.0}]}))
+    p = subprocess.run([sys.executable, '-c', _NEW_TYPE, str(run)], capture_output=True,
+                       text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    text = p.stdout
+    test1 = text[text.index('### Test 1'):text.index('### Test 2')]
+    for label in ('ACS-PID', 'FSTOPID (default Ke, Kde)', 'SMC (default Lam)',
+                  'SMC (ACS-tuned Lam)'):
+        assert f'| {label} |' in test1
+    assert 'SMC tune: kp = 0.01, ki = 0.5, lam = 2 (cost 1).' in text
+    assert '| 1 | SMC (default Lam) |' in text          # the claim's table compares it too
+
+
+def test_the_report_modules_import_no_circle():
+    """experiments/ (the report package included) imports without a cycle: sim_gap takes
+    nothing from the report, the report nothing from sim_gap."""
+    import ast
+
+    root = Path(experiments.__file__).parent
+    files = {'.'.join(f.relative_to(root).with_suffix('').parts).removesuffix('__init__')
+             .rstrip('.'): f for f in root.rglob('*.py')}
+    graph = {}
+    for mod, f in files.items():
+        pkg = mod if f.name == '__init__.py' else mod.rpartition('.')[0]
+        deps = set()
+        for node in ast.walk(ast.parse(f.read_text())):
+            if not (isinstance(node, ast.ImportFrom) and node.level):
+                continue
+            parts = pkg.split('.') if pkg else []
+            base = '.'.join(parts[:len(parts) - node.level + 1] + [node.module or ''])
+            base = base.strip('.')
+            for alias in node.names:
+                sub = f'{base}.{alias.name}'.strip('.')
+                deps.add(sub if sub in files else base)
+        graph[mod] = deps - {mod}
+    assert 'sim_gap' in graph and 'report.markdown' in graph
+    assert not any(d.startswith('report') for d in graph['sim_gap'])
+    assert not any(d.startswith('sim_gap') for m, ds in graph.items() if m.startswith('report')
+                   for d in ds)
+
+    def reach(m, seen):
+        for d in graph.get(m, ()):
+            if d not in seen:
+                seen.add(d)
+                reach(d, seen)
+        return seen
+
+    assert [m for m in graph if m in reach(m, set())] == []

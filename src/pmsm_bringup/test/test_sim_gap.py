@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from pmsm_bringup.experiments import make_experiment, read_trace
-from pmsm_bringup.experiments.sim_gap import compute_gap, markdown, simulate_experiment
+from pmsm_bringup.experiments.report.markdown import sim_gap_markdown
+from pmsm_bringup.experiments.sim_gap import compute_gap, simulate_experiment
 from pmsm_daq_bridge.plant import Plant
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -56,5 +57,7 @@ def test_gap_file_and_report_section(tmp_path):
     assert row['identified']['settling_time'] == pytest.approx(
         b['metrics']['settling_time'], abs=2e-3)
     assert gap['identified_fit_percent'] == ident['mean_fit_percent'][ident['best']]
-    text = markdown(gap)
+    lines = []
+    sim_gap_markdown(lines.append, gap)
+    text = '\n'.join(lines)
     assert '## 6. Sim-to-model gap' in text and '| 1 | pid |' in text

@@ -3,7 +3,8 @@
 Every other module takes the controller types from here: the law (its mode codes), the
 controller node and the replay (the ``mode`` parameter and its choices), the tuner (its
 ``target``, the gains it tunes and their default ACS encoding), the CLI (``--controller``,
-``--target``) and the parameter files (validated against :data:`MODE_NAMES`). No rclpy,
+``--target``), the parameter files (validated against :data:`MODE_NAMES`) and the report's
+variants and labels (``pmsm_bringup.experiments.variants``). No rclpy,
 no numpy: importing it costs nothing.
 
 ::
@@ -58,6 +59,9 @@ class Gain:
         0 reads ``0.ddddd``, 1 ``d.dddd``, -3 ``0.000ddddd``.
     positive : bool
         Must be > 0 (a normalizing gain), not only >= 0.
+    symbol : str
+        How the report's labels write it (``Kp``); '' for a refinement the labels leave
+        unnamed (the fuzzy output scalings).
     """
 
     name: str
@@ -68,6 +72,7 @@ class Gain:
     description: str
     point: int
     positive: bool = False
+    symbol: str = ''
 
 
 @dataclass(frozen=True)
@@ -83,7 +88,8 @@ class ControllerType:
     gains : tuple of str
         The gains the tuner tunes for this type, in encoding order (names in :data:`GAINS`).
     label : str
-        Short name for reports.
+        Short name for reports (the report's labels of its runs and tune are made from it:
+        ``pmsm_bringup.experiments.variants``).
     description : str
     fuzzy : bool
         Uses the fuzzy tables (the tuner's loop compiles the fuzzy branch only for these).
@@ -98,15 +104,15 @@ class ControllerType:
 
 
 GAINS: dict[str, Gain] = {g.name: g for g in (
-    Gain('kp', 0.05, 0.0, GAIN_MAX, 'V s/rad', 'proportional gain Kp', 0),
-    Gain('ki', 1.0, 0.0, GAIN_MAX, 'V/rad', 'integral gain Ki', 1),
-    Gain('kd', 0.0, 0.0, GAIN_MAX, 'V s^2/rad', 'derivative gain Kd', -3),
+    Gain('kp', 0.05, 0.0, GAIN_MAX, 'V s/rad', 'proportional gain Kp', 0, symbol='Kp'),
+    Gain('ki', 1.0, 0.0, GAIN_MAX, 'V/rad', 'integral gain Ki', 1, symbol='Ki'),
+    Gain('kd', 0.0, 0.0, GAIN_MAX, 'V s^2/rad', 'derivative gain Kd', -3, symbol='Kd'),
     # |e| = 2 V of speed signal (20 pi rad/s with 10 pi rad/s per V) -> E = 1
     Gain('ke', 1.0 / (2.0 * DRIVE.speed_per_volt), 1e-9, 1e6, 's/rad',
-         'fuzzy error normalizing gain Ke', -1, positive=True),
+         'fuzzy error normalizing gain Ke', -1, positive=True, symbol='Ke'),
     # |de/dt| = 1000 rad/s^2 -> DE = 1
     Gain('kde', 1.0e-3, 1e-12, 1e6, 's^2/rad', 'fuzzy error-rate normalizing gain Kde', -2,
-         positive=True),
+         positive=True, symbol='Kde'),
     # output scaling of the fuzzy multipliers about 1 (pmsm_controller.law): 1 = the rules
     # file's universes, towards 0 = the plain PID
     *(Gain(f'{o}1_scale', 1.0, 1e-6, 1.0, '-', f'output scaling of the fuzzy {o.upper()[:1]}'

@@ -9,7 +9,8 @@ gain, which is the plant ``sim_plant`` would be with that model. Sample ``k``: m
 ``y[k]``, the law answers ``u[k]`` for the reference in force at ``k Ts``, the plant advances
 one period under ``u[k]`` and the load in force (the lockstep contract).
 
-:func:`compute_gap` writes ``sim_gap.json``; :func:`markdown` is the report's section.
+:func:`compute_gap` writes ``sim_gap.json``; the report's section 6 shows it
+(:func:`pmsm_bringup.experiments.report.markdown.sim_gap_markdown`).
 """
 
 from __future__ import annotations
@@ -21,11 +22,9 @@ import numpy as np
 from pmsm_common.drive import DRIVE
 
 from .paper_tests import METRIC_KEYS, Experiment, experiment_metrics, make_experiment
+from .variants import VARIANTS
 
-__all__ = ['simulate_experiment', 'compute_gap', 'markdown', 'VARIANTS']
-
-VARIANTS = ('pid', 'fstpid', 'fstpid_acs')
-LAW_KEYS = ('kp', 'ki', 'kd', 'ke', 'kde')
+__all__ = ['simulate_experiment', 'compute_gap']
 
 
 def simulate_experiment(exp: Experiment, plant, controller: dict,
@@ -84,10 +83,9 @@ def _identified_plant(ident: dict, spv: float, ts: float):
 def _margins(ident: dict, results: dict, spv: float, ts: float, physical_drive) -> dict:
     """Margins of the PID loop (the ACS gains) on the identified model and on the physical
     plant's own small-signal model (:func:`pmsm_daq_bridge.physical.small_signal_tf`)."""
+    from pmsm_acs_tuner.margins import pid_loop_analysis
     from pmsm_controller.law import DEFAULTS
     from pmsm_daq_bridge.physical import load_physical_drive, small_signal_tf
-
-    from .report import loop_analysis
 
     tf = DEFAULTS['d_filter_tau']   # the law's default, as simulate_experiment runs it
 
@@ -99,7 +97,7 @@ def _margins(ident: dict, results: dict, spv: float, ts: float, physical_drive) 
     out = {'gains': {k: g[k] for k in ('kp', 'ki', 'kd')}}
     for where, (num, den) in (('identified', (ident['num'], ident['den'])),
                               ('physical_small_signal', ([v * spv for v in num_p], den_p))):
-        a = loop_analysis(num, den, g['kp'], g['ki'], g['kd'], ts, tf)
+        a = pid_loop_analysis(num, den, g['kp'], g['ki'], g['kd'], ts, tf)
         out[where] = {k: a[k] for k in ('gain_margin_db', 'phase_margin_deg',
                                         'gain_crossover_rad_s', 'max_pole_magnitude',
                                         'stable')}
@@ -158,51 +156,3 @@ def compute_gap(run: Path | str, spv: float = DRIVE.speed_per_volt, ts: float = 
                         **{f'{k}_{q}': v[i] for k, v in traces.items()
                            for i, q in enumerate(('t', 'speed', 'u'))})
     return gap
-
-
-def _ms(v) -> str:
-    return 'not settled' if v is None else f'{1e3 * v:.1f}'
-
-
-def markdown(gap: dict) -> str:
-    """The report section for ``sim_gap.json``."""
-    L = ['## 6. Sim-to-model gap: the physical plant against its identified model\n',
-         'The plant of this run is the physical drive model (PMSM in dq coordinates, the '
-         "drive's current and speed loops, friction, the load on the shaft, the analog speed "
-         'output and the 12-bit ADC: doc/plant.md), not a transfer function. The model '
-         'identified from its chirp, the gains tuned on that model, and the same gains run '
-         'on the physical plant and (offline, the same law) on the identified model.\n']
-    idn = gap.get('identified') or {}
-    fit = gap.get('identified_fit_percent')
-    L.append(f'- Identified model: **{idn.get("best")}**, num {idn.get("num")}, den '
-             f'{idn.get("den")}; validation fit on the physical plant '
-             f'**{"?" if fit is None else f"{fit:.1f}"} %**.')
-    others = gap.get('fit_percent_by_structure') or {}
-    if others:
-        L.append('- Fit by structure: ' + ', '.join(f'{k} {v:.1f} %'
-                                                    for k, v in others.items()) + '.')
-    mg = gap.get('margins') or {}
-    if mg.get('identified') and mg.get('physical_small_signal'):
-        def one(m):
-            pm, gm = m['phase_margin_deg'], m['gain_margin_db']
-            return (f'phase margin {"?" if pm is None else f"{pm:.1f}"} deg, gain margin '
-                    f'{"?" if gm is None else f"{gm:.1f}"} dB, closed-loop |z|max '
-                    f'{m["max_pole_magnitude"]:.4f} ({"stable" if m["stable"] else "unstable"})')
-        L.append(f'- The ACS-PID loop at 1 kHz on the identified model: '
-                 f'{one(mg["identified"])}; on the physical plant\'s own small-signal model '
-                 f'(pmsm_daq_bridge.physical.small_signal_tf, off the current limit): '
-                 f'{one(mg["physical_small_signal"])}.')
-    L.append('')
-    L.append('| test | controller | settling on the physical plant [ms] | on the identified '
-             'model [ms] | overshoot physical / model [%] | IAE physical / model |\n'
-             '| --- | --- | --- | --- | --- | --- |')
-    for n, rows in gap.get('tests', {}).items():
-        for v in VARIANTS:
-            if v not in rows:
-                continue
-            p, m = rows[v]['physical'], rows[v]['identified']
-            L.append(f'| {n} | {v} | {_ms(p["settling_time"])} | {_ms(m["settling_time"])} | '
-                     f'{p["overshoot_percent"]:.2f} / {m["overshoot_percent"]:.2f} | '
-                     f'{p["iae"]:.4g} / {m["iae"]:.4g} |')
-    L.append('')
-    return '\n'.join(L) + '\n'

@@ -1,0 +1,586 @@
+"""The report's Markdown: :func:`write_report` and one function per section.
+
+Each section function takes the line sink ``w`` (``list.append``) and the
+:class:`~.analysis.RunData` of the run, computes through :mod:`.analysis`, draws through
+:mod:`.figures` and writes its lines; a new section is one more function and one more line in
+:data:`SECTIONS`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from pathlib import Path
+from urllib.parse import quote
+
+import numpy as np
+from pmsm_common.drive import DRIVE
+
+from pmsm_controller import controllers
+
+from ..paper_tests import METRIC_KEYS, make_experiment
+from ..variants import BASE, LABELS, VARIANTS, others, tune_label, tune_types, tuned_variant
+from . import figures
+from .analysis import (
+    TABLE1,
+    TABLE2,
+    RunData,
+    continuous_poles,
+    load_json,
+    loop_analysis,
+    measured_rate_hz,
+    paper_units,
+    read_run,
+    run_summary,
+    time_optimal_bounds,
+    variant_metrics,
+)
+
+__all__ = ['SECTIONS', 'UNITS', 'write_report', 'header_section', 'identification_section',
+           'tuning_section', 'margins_section', 'tests_section', 'claim_section',
+           'sim_gap_section', 'compare_section', 'bags_section', 'recorded_table',
+           'sim_gap_markdown']
+
+UNITS = {'rise_time': 's', 'overshoot_percent': '%', 'settling_time': 's',
+         'steady_state_error': 'rad/s', 'iae': 'rad', 'error_removal_time': 's'}
+
+
+# -- formatting ------------------------------------------------------------------------------
+def _fmt(v, digits: int = 4) -> str:
+    if v is None:
+        return 'n/a'
+    if isinstance(v, bool):
+        return 'yes' if v else 'no'
+    if isinstance(v, (int, float)):
+        if not math.isfinite(v):
+            return 'n/a'
+        if abs(v) < 1e-9:
+            return '0'
+        return f'{v:.{digits}g}'
+    return str(v)
+
+
+def _ms(v) -> str:
+    return 'not settled' if v is None else f'{v * 1e3:.1f}'
+
+
+def _link(path: Path, text: str | None = None) -> str:
+    return f'[{text or path.name}]({quote(path.as_posix())})'
+
+
+def _versus(a, b, scale: float, unit: str, label: str, other: str = LABELS[BASE]) -> str:
+    """``a / b unit: winner by d (x %)`` (None = not settled)."""
+    fa = 'not settled' if a is None else f'{a * scale:.4g}'
+    fb = 'not settled' if b is None else f'{b * scale:.4g}'
+    head = f'{fa} / {fb} {unit}'
+    if a is None or b is None:
+        if a is None and b is None:
+            return head + ': neither'
+        return head + f': {other if a is None else label.split(" (")[0]}'
+    if a == b:
+        return head + ': tie'
+    win = label.split(' (')[0] if a < b else other
+    d = abs(a - b)
+    return head + f': {win} by {d * scale:.3g} {unit} ({100.0 * d / max(a, b):.0f} %)'
+
+
+def _faster(a, b):
+    """True if ``a`` is smaller than ``b`` (None = never settled, worst); None if both are."""
+    if a is None and b is None:
+        return None
+    if a is None:
+        return False
+    if b is None:
+        return True
+    return bool(a < b)
+
+
+# -- sections --------------------------------------------------------------------------------
+def header_section(w, r: RunData) -> None:
+    """The title, the drive profile, clock and plant, the phases' times, the run's errors."""
+    meta = r.meta
+    w(f'# Run report: {r.run.name}\n')
+    if not meta:
+        return
+    prof = meta.get('profile') or {}
+    if prof:
+        w(f'Drive profile: **{prof.get("name", "?")}** ({_fmt(prof.get("rate_hz"))} Hz, '
+          f'{prof.get("device", "?")}, I/O delay {_fmt(prof.get("io_delay_ms"))} ms '
+          f'+- {_fmt(prof.get("io_jitter_ms"))} ms).\n')
+    w(f'Clock: **{meta.get("clock", "?")}**; plant: **{meta.get("plant", "lti")}**; '
+      f'started {meta.get("started", "?")}; '
+      f'total {_fmt(meta.get("seconds"))} s. Command: `{meta.get("command", "")}`.\n')
+    phases = meta.get('phases') or {}
+    if phases:
+        w('| phase | seconds |\n| --- | --- |')
+        for k, v in phases.items():
+            w(f'| {k} | {_fmt(v, 3)} |')
+        w('')
+    if meta.get('errors'):
+        w('**Errors during the run:**\n')
+        for e in meta['errors']:
+            w(f'- {e}')
+        w('')
+
+
+def identification_section(w, r: RunData) -> None:
+    """Section 1: the chosen model against Table 1, the fits, the chirp's bag, the figures."""
+    w('## 1. Identified model (vs Table 1)\n')
+    ident = r.ident
+    if not ident:
+        w('_No identification result in this run (identify.json missing)._\n')
+        return
+    model_num, model_den = ident.get('num'), ident.get('den')
+    w(f'Chosen structure: **{ident.get("best")}**. {ident.get("explanation", "")}\n')
+    pu = paper_units({'num': model_num, 'den': model_den}, r.spv)
+    if pu and TABLE1:
+        w('| coefficient | identified | Table 1 | difference |\n| --- | --- | --- | --- |')
+        for k in ('a', 'b', 'c', 'k'):
+            d = (pu[k] - TABLE1[k]) / TABLE1[k] * 100
+            w(f'| {k} | {pu[k]:.5g} | {TABLE1[k]:.5g} | {d:+.2f} % |')
+        w('')
+    else:
+        w(f'Model (rad/s per V): num = {model_num}, den = {model_den} (not second order, '
+          'no coefficient-by-coefficient comparison with Table 1).\n')
+    fits = ident.get('mean_fit_percent') or {}
+    if fits:
+        w('Mean validation fit (step, square, sine), per candidate: '
+          + ', '.join(f'{k} {_fmt(v)} %' for k, v in fits.items()) + '\n')
+    chirp = [b for b in r.bags if b[0].parts[:1] == ('identification',)]
+    if chirp:
+        w('The chirp experiment is recorded in ' + ', '.join(
+            f'`{d}` ({_link(m)})' for d, m, _ in chirp) + '.\n')
+    fdir = r.run / 'identification' / 'figures'
+    for png in sorted(fdir.glob('*.png')) if fdir.is_dir() else []:
+        w(f'![{png.stem}]({png.relative_to(r.run)})\n')
+
+
+def tuning_section(w, r: RunData) -> None:
+    """Section 2: the convergence, the base tune's gains against Table 2, the other tunes,
+    the scenario tables."""
+    w('## 2. ACS tuning and the gains (vs Table 2)\n')
+    conv = figures.plot_convergence(r.figs, {tune_label(t): v for t, v in r.tunes.items()})
+    if conv:
+        w(f'![ACS convergence](figures/{conv})\n')
+    tp = r.tunes[BASE]
+    gains = (tp or {}).get('gains')
+    if not gains:
+        w(f'_No tuning result in this run (tune_{BASE}.json missing)._\n')
+        return
+    spv = r.spv
+    w('Gains in the controller\'s units (V per rad/s of error) and in the paper\'s (V per '
+      f'V of speed signal, times speed_per_volt = {spv:.5g}):\n')
+    w('| gain | ACS here | paper units | Table 2 |\n| --- | --- | --- | --- |')
+    for k in ('kp', 'ki', 'kd'):
+        w(f'| {k} | {gains[k]:.5g} | {gains[k] * spv:.5g} | {TABLE2[k]:g} |')
+    w('')
+    w(f'ACS cost {_fmt(tp.get("cost"))}, {tp.get("evaluations", "?")} evaluations in '
+      f'{_fmt(tp.get("seconds"))} s.')
+    for t in tune_types()[1:]:
+        other = r.tunes[t]
+        if other and other.get('gains'):
+            w(f' {controllers.get(t).label} tune: '
+              + ', '.join(f'{k} = {_fmt(v)}' for k, v in other['gains'].items())
+              + f' (cost {_fmt(other.get("cost"))}).')
+    w('')
+    _scenario_tables(w, r)
+
+
+def _scenario_tables(w, r: RunData) -> None:
+    """Every tune on the same scenario cost: each scenario's cost, settling and overshoot in
+    the tuned set and in the held-out set (never seen by the search), and the margins."""
+    both = [(tuned_variant(t).label, r.tunes[t]) for t in tune_types()]
+    both = [(n, t) for n, t in both if t and t.get('scenarios')]
+    if not both:
+        return
+    sets = both[0][1]['scenarios']
+    w(f'Both tunes score a candidate on the scenario set **{sets.get("set")}** '
+      f'(combined by {sets.get("combine")}; doc/tuner.md), with the margin requirement; the '
+      'held-out scenarios are scored after the tune only. Per scenario: cost / settling [ms] / '
+      'overshoot [%]:\n')
+    w('| set | scenario | ' + ' | '.join(n for n, _ in both) + ' |\n| --- | --- |'
+      + ' --- |' * len(both))
+    for key, label in (('scenarios', 'tuned'), ('held_out', 'held-out')):
+        names = list(dict.fromkeys(k for _, t in both
+                                   for k in ((t.get(key) or {}).get('scenarios') or {})))
+        for sc in names:
+            cells = []
+            for _, t in both:
+                m = ((t.get(key) or {}).get('scenarios') or {}).get(sc)
+                cells.append('-' if m is None else
+                             f'{_fmt(m.get("cost"))} / {_ms(m.get("settling_time"))} / '
+                             f'{_fmt(m.get("overshoot_percent"))}')
+            w(f'| {label} | {sc} | ' + ' | '.join(cells) + ' |')
+        totals = [_fmt((t.get(key) or {}).get('cost')) for _, t in both]
+        w(f'| {label} | **all** | ' + ' | '.join(f'**{x}**' for x in totals) + ' |')
+    w('')
+    w('| tune | gain margin | phase margin | modulus margin | max pole \\|z\\| |\n'
+      '| --- | --- | --- | --- | --- |')
+    for n, t in both:
+        m = t.get('margins') or {}
+        w(f'| {n} | {_fmt(m.get("gain_margin_db"))} dB | {_fmt(m.get("phase_margin_deg"))} deg '
+          f'| {_fmt(m.get("modulus_margin"))} | {_fmt(m.get("max_pole_magnitude"))} |')
+    w('\nA held-out cost well above the tuned one is overfitting.\n')
+    png = figures.plot_pareto(r.figs, both)
+    if png:
+        w('Every candidate a colony evaluated is archived; among those that passed (stable, '
+          'settled, margins met) the non-dominated ones in longest settling time and summed '
+          'IAE over the scenarios form the front below. The returned gains minimize the '
+          'scenario cost, which also weighs rise time, overshoot and the load steps\' '
+          'recovery, so they need not lie on this two-objective front.\n')
+        w(f'![Pareto fronts](figures/{png})\n')
+        w('| tune | passing candidates | front points | returned: settling [ms] / IAE [rad] | '
+          'front: fastest settling [ms] / its IAE | front: lowest IAE / its settling [ms] |\n'
+          '| --- | --- | --- | --- | --- | --- |')
+        for n, t in both:
+            p = t.get('pareto') or {}
+            fr = p.get('front') or []
+            if not fr:
+                continue
+            ch = p.get('chosen') or {}
+            lo = min(fr, key=lambda q: q['iae_sum'])
+            w(f'| {n} | {p.get("candidates")} | {len(fr)} | '
+              f'{_ms(ch.get("settling_time_max"))} / {_fmt(ch.get("iae_sum"))} | '
+              f'{_ms(fr[0]["settling_time_max"])} / {_fmt(fr[0]["iae_sum"])} | '
+              f'{_fmt(lo["iae_sum"])} / {_ms(lo["settling_time_max"])} |')
+        w('')
+
+
+def margins_section(w, r: RunData) -> None:
+    """Section 3: margins and poles of the PID loop as recorded, and of Table 2's gains."""
+    w('## 3. Gain and phase margins of the tuned PID loop\n')
+    ctl, ident = r.ctl, r.ident or {}
+    model_num, model_den = ident.get('num'), ident.get('den')
+    if not (ctl and model_num):
+        w('_Needs both the model and the controller\'s parameters recorded in the bag of an '
+          f'{LABELS[BASE]} experiment (`experiments/test<N>_{BASE}/bag`)._\n')
+        return
+    ts, io_delay, u_limits, spv = r.ts, r.io_delay, r.u_limits, r.spv
+    gains = (r.tunes[BASE] or {}).get('gains')
+    tf = float(ctl['d_filter_tau'])
+    la = loop_analysis(model_num, model_den, float(ctl['kp']), float(ctl['ki']),
+                       float(ctl['kd']), ts, tf, io_delay)
+    w(f'The controller as recorded in `experiments/{r.settings[0]}/bag` (its parameter '
+      f'events): mode {ctl.get("mode", "?")}, kp = {_fmt(ctl["kp"])}, '
+      f'ki = {_fmt(ctl["ki"])}, kd = {_fmt(ctl["kd"])}, rate_hz = {_fmt(ctl["rate_hz"])}, '
+      f'd_filter_tau = {_fmt(tf)} s, output {_fmt(u_limits[0])}..{_fmt(u_limits[1])} V.'
+      + ('' if not gains or all(gains[k] == ctl[k] for k in ('kp', 'ki', 'kd')) else
+         ' These gains differ from the tuner\'s answer above.') + '\n')
+    w(f'Discrete loop at {1 / ts:g} Hz with {io_delay * 1e3:g} ms I/O delay (ZOH plant '
+      'from the identified model, the command reaching the drive that long after its '
+      'speed sample; the controller\'s own discrete PID with its derivative filter of '
+      f'{tf * 1e3:g} ms, no saturation):\n')
+    w('| gain margin | phase margin | modulus margin | gain crossover | phase crossover | '
+      'closed loop |\n| --- | --- | --- | --- | --- | --- |')
+    w(f'| {_fmt(la["gain_margin_db"])} dB ({_fmt(la["gain_margin"])}x) | '
+      f'{_fmt(la["phase_margin_deg"])} deg | {_fmt(la["modulus_margin"])} | '
+      f'{_fmt(la["gain_crossover_rad_s"])} rad/s | '
+      f'{_fmt(la["phase_crossover_rad_s"])} rad/s | max pole |z| = '
+      f'{la["max_pole_magnitude"]:.4f} ({"stable" if la["stable"] else "UNSTABLE"}) |\n')
+    pg = {k: v / spv for k, v in TABLE2.items()}
+    lp = loop_analysis(model_num, model_den, pg['kp'], pg['ki'], pg['kd'], ts, tf, io_delay)
+    cp = continuous_poles(model_num, model_den, pg['kp'], pg['ki'], pg['kd'])
+    w(f'The paper\'s Table 2 gains (60, 20, 3 in its units) on the same loop: max '
+      f'closed-loop pole |z| = {lp["max_pole_magnitude"]:.3f} '
+      f'({"stable" if lp["stable"] else "unstable"}) at {1 / ts:g} Hz, while the ideal '
+      f'continuous PID would be {"stable" if np.all(cp.real < 0) else "unstable"} '
+      f'(max Re s = {cp.real.max():.3g}). `pmsm margins --paper` prints this.\n')
+
+
+def tests_section(w, r: RunData) -> None:
+    """Section 4: the recorded parameters, then per test the figures, the metrics of every
+    variant and the distance from the time-optimal bound."""
+    w('## 4. Tests 1-3: responses and controller outputs\n')
+    recorded_table(w, r.recorded, r.exps, r.bags)
+    plots = figures.plot_tests(r)
+    ident = r.ident or {}
+    model_num, model_den = ident.get('num'), ident.get('den')
+    bounds = (time_optimal_bounds(model_num, model_den, r.spv, r.ts, r.u_limits)
+              if (r.timeopt and model_num and r.ctl) else {})
+    for n in (1, 2, 3):
+        exp = make_experiment(n, r.spv)
+        w(f'### Test {n}: {exp.description}\n')
+        if n in plots:
+            w(f'![speed, test {n}](figures/{plots[n]["speed"]})\n')
+            w(f'![controller output, test {n}](figures/{plots[n]["u"]})\n')
+            if 'gains' in plots[n]:
+                w('Effective gains (eq. 7: Kp Kp1, Ki Ki1, Kd Kd1) after the step, from the '
+                  "controller's `~/state` (every 10th sample):\n")
+                w(f'![effective gains, test {n}](figures/{plots[n]["gains"]})\n')
+        rows = variant_metrics(r, n)
+        if not rows:
+            w('_No experiment recorded._\n')
+            continue
+        keys = [*METRIC_KEYS, 'error_removal_time']
+        best = {}
+        for k in keys:
+            vals = {v: m.get(k) for v, m in rows.items() if m.get(k) is not None}
+            if vals:
+                best[k] = min(vals, key=lambda v, vals=vals: vals[v])
+        w('| controller | ' + ' | '.join(f'{k} [{UNITS[k]}]' for k in keys) + ' |')
+        w('| --- ' * (len(keys) + 1) + '|')
+        for v, m in rows.items():
+            cells = []
+            for k in keys:
+                s = _fmt(m.get(k)) if m.get(k) is not None else 'not settled'
+                cells.append(f'**{s}**' if best.get(k) == v else s)
+            w(f'| {LABELS[v]} | ' + ' | '.join(cells) + ' |')
+        w('\nBold: the best value of the column (smallest). A settling time of "not settled" '
+          'means the 2 % band was not held until the end of the test.\n')
+        b = bounds.get(n)
+        if b and math.isfinite(b['settling_time']):
+            parts = []
+            for v, m in rows.items():
+                st = m.get('settling_time')
+                dist = 'not settled' if st is None else \
+                    f'{(st - b["settling_time"]) * 1e3:+.1f} ms'
+                parts.append(f'{LABELS[v]} {dist}')
+            w(f'Time-optimal settling bound under {_fmt(r.u_limits[0])}..'
+              f'{_fmt(r.u_limits[1])} V at {1 / r.ts:g} Hz (LP on the identified model, load '
+              f'referred to the input with g_L = {b["load_gain"]:.4g} V/N m): '
+              f'**{b["settling_time"] * 1e3:.0f} ms**; distance of each controller: '
+              + '; '.join(parts) + '.\n')
+    to = figures.plot_timeopt(r, bounds)
+    if to:
+        w(f'![time-optimal bound](figures/{to})\n')
+
+
+def claim_section(w, r: RunData) -> None:
+    """Section 5: per test and metric, each other variant against the base one (in the tests
+    that ran the base variant and another on the base tune's gains), the verdict on the
+    paper's claim and the held-out scenarios."""
+    w('## 5. The paper\'s claim, measured\n')
+    w('Claim: FSTOPID settles faster and removes the steady-state error faster than the '
+      'optimal PID, in all three tests.\n')
+    claim_rows = [(n, rows) for n, rows in ((n, variant_metrics(r, n)) for n in (1, 2, 3))
+                  if BASE in rows and any(v.name in rows and v.tune == BASE for v in others())]
+    if not claim_rows:
+        w('_Needs the PID and FSTOPID runs of at least one test._\n')
+        return
+    w('Per test and metric: the FSTOPID variant\'s value / the ACS-PID\'s, then which is '
+      'smaller (better) and by how much (the difference, and in % of the larger value).\n')
+    keys = (('settling_time', 'settling time', 1e3, 'ms'),
+            ('error_removal_time', 'error removal', 1e3, 'ms'),
+            ('iae', 'IAE', 1.0, 'rad'))
+    w('| test | variant | ' + ' | '.join(k[1] for k in keys) + ' |\n'
+      '| --- | --- |' + ' --- |' * len(keys))
+    verdicts = []
+    for n, rows in claim_rows:
+        for v in (o.name for o in others()):
+            if v not in rows:
+                continue
+            cmp = [_faster(rows[v].get(k), rows[BASE].get(k)) for k, *_ in keys]
+            verdicts.append((n, v, cmp))
+            cells = [_versus(rows[v].get(k), rows[BASE].get(k), sc, u, LABELS[v])
+                     for k, _, sc, u in keys]
+            w(f'| {n} | {LABELS[v]} | ' + ' | '.join(cells) + ' |')
+    w('')
+    for v in (o.name for o in others()):
+        vs = [(n, c) for n, vv, c in verdicts if vv == v]
+        if not vs:
+            continue
+        holds = all(c[0] and c[1] for _, c in vs)
+        fails = [n for n, c in vs if not (c[0] and c[1])]
+        w(f'- {LABELS[v]}: the claim **{"holds" if holds else "does not hold"}** in this '
+          f'run' + ('' if holds else f' (fails in test(s) {", ".join(map(str, fails))})')
+          + '.')
+        # at least as good: ties count for FSTOPID
+        good = [n for n, c in vs if c[0] is not False and c[2] is not False]
+        w(f'  At least as good as the {LABELS[BASE]} in settling time and IAE: test(s) '
+          f'{", ".join(map(str, good)) or "none"} of {", ".join(str(n) for n, _ in vs)}.')
+    w('')
+    _held_out_claim(w, r)
+
+
+def _held_out_claim(w, r: RunData) -> None:
+    """Settling time and IAE of each other tune against the base one on each held-out scenario
+    (simulated on the identified model after the tune; the search never saw them)."""
+    hp = ((r.tunes[BASE] or {}).get('held_out') or {}).get('scenarios') or {}
+    for t in tune_types()[1:]:
+        hf = ((r.tunes[t] or {}).get('held_out') or {}).get('scenarios') or {}
+        names = [n for n in hp if n in hf]
+        if not names:
+            continue
+        label = tuned_variant(t).label
+        w('On the held-out scenarios (simulated on the identified model with each tune\'s gains '
+          f'after the tune; {label.split(" (")[0]} value / {LABELS[BASE]} value):\n')
+        w('| scenario | settling time | IAE |\n| --- | --- | --- |')
+        good = []
+        for n in names:
+            a, b = hf[n], hp[n]
+            cells = [_versus(a.get(k), b.get(k), sc, u, label)
+                     for k, sc, u in (('settling_time', 1e3, 'ms'), ('iae', 1.0, 'rad'))]
+            if _faster(a.get('settling_time'), b.get('settling_time')) is not False and \
+                    _faster(a.get('iae'), b.get('iae')) is not False:
+                good.append(n)
+            w(f'| {n} | ' + ' | '.join(cells) + ' |')
+        w(f'\n{label} at least as good in both: {", ".join(good) or "none"} of '
+          f'{len(names)} held-out scenarios.\n')
+
+
+def sim_gap_markdown(w, gap: dict) -> None:
+    """The sim-to-model gap ``gap`` (:func:`pmsm_bringup.experiments.sim_gap.compute_gap`,
+    ``sim_gap.json``) as the report's section 6."""
+    w('## 6. Sim-to-model gap: the physical plant against its identified model\n')
+    w('The plant of this run is the physical drive model (PMSM in dq coordinates, the '
+      "drive's current and speed loops, friction, the load on the shaft, the analog speed "
+      'output and the 12-bit ADC: doc/plant.md), not a transfer function. The model '
+      'identified from its chirp, the gains tuned on that model, and the same gains run '
+      'on the physical plant and (offline, the same law) on the identified model.\n')
+    idn = gap.get('identified') or {}
+    fit = gap.get('identified_fit_percent')
+    w(f'- Identified model: **{idn.get("best")}**, num {idn.get("num")}, den '
+      f'{idn.get("den")}; validation fit on the physical plant '
+      f'**{"?" if fit is None else f"{fit:.1f}"} %**.')
+    others_ = gap.get('fit_percent_by_structure') or {}
+    if others_:
+        w('- Fit by structure: ' + ', '.join(f'{k} {v:.1f} %' for k, v in others_.items())
+          + '.')
+    mg = gap.get('margins') or {}
+    if mg.get('identified') and mg.get('physical_small_signal'):
+        def one(m):
+            pm, gm = m['phase_margin_deg'], m['gain_margin_db']
+            return (f'phase margin {"?" if pm is None else f"{pm:.1f}"} deg, gain margin '
+                    f'{"?" if gm is None else f"{gm:.1f}"} dB, closed-loop |z|max '
+                    f'{m["max_pole_magnitude"]:.4f} ({"stable" if m["stable"] else "unstable"})')
+        w(f'- The ACS-PID loop at 1 kHz on the identified model: '
+          f'{one(mg["identified"])}; on the physical plant\'s own small-signal model '
+          f'(pmsm_daq_bridge.physical.small_signal_tf, off the current limit): '
+          f'{one(mg["physical_small_signal"])}.')
+    w('')
+    w('| test | controller | settling on the physical plant [ms] | on the identified '
+      'model [ms] | overshoot physical / model [%] | IAE physical / model |\n'
+      '| --- | --- | --- | --- | --- | --- |')
+    for n, rows in gap.get('tests', {}).items():
+        for v in VARIANTS:
+            if v not in rows:
+                continue
+            p, m = rows[v]['physical'], rows[v]['identified']
+            w(f'| {n} | {v} | {_ms(p["settling_time"])} | {_ms(m["settling_time"])} | '
+              f'{p["overshoot_percent"]:.2f} / {m["overshoot_percent"]:.2f} | '
+              f'{p["iae"]:.4g} / {m["iae"]:.4g} |')
+    w('')
+    w('')
+
+
+def compare_section(w, r: RunData) -> None:
+    """Section 6 of ``pmsm demo --compare``: the same job at another drive profile."""
+    run, meta, spv, timeopt = r.run, r.meta, r.spv, r.timeopt
+    if not meta.get('compare'):
+        return
+    other = (run / meta['compare']).resolve()
+    w('## 6. The same job at another drive profile\n')
+    if not (other / 'run.json').exists():
+        w(f'_The comparison run `{meta["compare"]}` is missing._\n')
+        return
+    a, b = run_summary(run, spv, timeopt), run_summary(other, spv, timeopt)
+    ha = f'{a["profile"]} ({_fmt(a["rate_hz"])} Hz, {_fmt(a["io_delay_ms"])} ms)'
+    hb = f'{b["profile"]} ({_fmt(b["rate_hz"])} Hz, {_fmt(b["io_delay_ms"])} ms)'
+    w(f'This run ({ha}) beside [{meta["compare"]}]({meta["compare"]}/report.md) ({hb}): '
+      'identified, tuned and tested the same way, each at its own rate and I/O delay. '
+      'Settling times in ms (2 % band).\n')
+    w(f'| experiment | settling {ha} | settling {hb} | overshoot [%] | IAE [rad] |\n'
+      '| --- | --- | --- | --- | --- |')
+    for name in sorted(set(a['tests']) | set(b['tests'])):
+        ra, rb = a['tests'].get(name, {}), b['tests'].get(name, {})
+        w(f'| {name} | {_ms(ra.get("settling_time"))} | {_ms(rb.get("settling_time"))} | '
+          f'{_fmt(ra.get("overshoot_percent"))} / {_fmt(rb.get("overshoot_percent"))} | '
+          f'{_fmt(ra.get("iae"))} / {_fmt(rb.get("iae"))} |')
+    w('')
+    rows = []
+    for s in (a, b):
+        m = s['margins']
+        if m is None:
+            continue
+        rows.append(f'| {s["profile"]} | {_fmt(m["gain_margin_db"])} dB | '
+                    f'{_fmt(m["phase_margin_deg"])} deg | {_fmt(m["modulus_margin"])} | '
+                    f'{m["max_pole_magnitude"]:.4f} | ' + ' / '.join(
+                        _ms(s['bounds'].get(n)) for n in (1, 2, 3)) + ' |')
+    if rows:
+        w('| profile | gain margin | phase margin | modulus margin | max pole \\|z\\| | '
+          'time-optimal settling, tests 1 / 2 / 3 [ms] |\n| --- | --- | --- | --- | --- | --- |')
+        w('\n'.join(rows) + '\n')
+    costs = []
+    for n in (1, 2, 3):
+        for v in VARIANTS:
+            sa = a['tests'].get(f'test{n}_{v}', {}).get('settling_time')
+            sb = b['tests'].get(f'test{n}_{v}', {}).get('settling_time')
+            if sa is not None and sb is not None:
+                costs.append((n, v, sa - sb))
+    if costs:
+        w('What this run\'s rate costs against the other (settling, ms; positive: slower here): '
+          + '; '.join(f'test {n} {LABELS[v]} {d * 1e3:+.1f}' for n, v, d in costs) + '.\n')
+
+
+def recorded_table(w, recorded: dict[str, dict], exps: dict | None = None,
+                   bags: list | None = None) -> None:
+    """The controller's recorded parameters of every experiment, one row each, with the rate
+    the run had (from the speed samples' stamps) and a link to the experiment's bag."""
+    if not recorded:
+        w('_No controller parameters recorded in the experiments\' bags._\n')
+        return
+    mcap = {d.as_posix(): m for d, m, _ in bags or ()}
+    keys = ('mode', 'kp', 'ki', 'kd', 'ke', 'kde', 'rate_hz', 'd_filter_tau')
+    w('The controller\'s parameters as recorded in each experiment\'s bag, and the rate each '
+      'run had (the median difference of the speed samples\' stamps):\n')
+    w('| experiment | ' + ' | '.join(keys) + ' | measured rate [Hz] | bag |\n| --- '
+      + '| --- ' * (len(keys) + 2) + '|')
+    off = []
+    for name, p in recorded.items():
+        tr = (exps or {}).get(name, (None, None))[1]
+        rate = measured_rate_hz(tr.t) if tr is not None else None
+        nominal = p.get('rate_hz')
+        if rate and isinstance(nominal, (int, float)) and abs(rate / nominal - 1) > 0.1:
+            off.append(f'{name} ran at {_fmt(rate)} Hz, its controller at {_fmt(nominal)} Hz')
+        m = mcap.get(f'experiments/{name}/bag')
+        w(f'| {name} | ' + ' | '.join(_fmt(p.get(k)) for k in keys) + f' | {_fmt(rate)} | '
+          + f'{_link(m) if m else "-"} |')
+    w('')
+    if off:
+        w('**Rate mismatch:** ' + '; '.join(off) + ' (plant and controller on different drive '
+          'profiles, or a loop that did not keep its rate).\n')
+
+
+def bags_section(w, r: RunData) -> None:
+    """The bags of the run, linked: what Foxglove and PlotJuggler open."""
+    w('## Bags of this run\n')
+    if not r.bags:
+        w('_No bag in this run folder._\n')
+        return
+    w('Each bag is a rosbag2 folder with MCAP storage (ros2msg schemas, CDR messages): open '
+      'its `.mcap` file in Foxglove (Open local file) or PlotJuggler (Load Data: its MCAP '
+      'loader), see the README\'s "Recorded bags in Foxglove and PlotJuggler".\n')
+    w('| bag | MCAP file | messages |\n| --- | --- | --- |')
+    for d, m, n in r.bags:
+        w(f'| {_link(d, d.as_posix())} | {_link(m)} | {"?" if n is None else n} |')
+    w('')
+
+
+def sim_gap_section(w, r: RunData) -> None:
+    """Section 6 of a run on the physical plant (its ``sim_gap.json``)."""
+    gap = load_json(r.run / 'sim_gap.json')
+    if gap:
+        sim_gap_markdown(w, gap)
+
+
+SECTIONS: tuple[Callable[[Callable[[str], None], RunData], None], ...] = (
+    header_section, identification_section, tuning_section, margins_section, tests_section,
+    claim_section, sim_gap_section, compare_section, bags_section)
+"""The report's sections in order, each called as ``section(w, run_data)``."""
+
+
+def write_report(run: Path | str, speed_per_volt: float = DRIVE.speed_per_volt,
+                 timeopt: bool = True) -> Path:
+    """Write ``report.md`` and ``figures/*.png`` into the run folder; returns the report path.
+
+    ``timeopt``: compute the time-optimal bounds (an LP per test; off for a quick report)."""
+    run = Path(run)
+    if not run.is_dir():
+        raise FileNotFoundError(f'{run}: no such run folder')
+    r = read_run(run, speed_per_volt, timeopt)
+    lines: list[str] = []
+    for section in SECTIONS:
+        section(lines.append, r)
+    path = run / 'report.md'
+    path.write_text('\n'.join(lines) + '\n')
+    return path
