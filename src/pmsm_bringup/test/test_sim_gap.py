@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from pmsm_bringup.experiments import make_experiment, read_trace
-from pmsm_bringup.experiments.report.markdown import sim_gap_markdown
+from pmsm_bringup.experiments.report.comparisons import sim_gap_markdown
 from pmsm_bringup.experiments.sim_gap import compute_gap, simulate_experiment
 from pmsm_daq_bridge.plant import Plant
 

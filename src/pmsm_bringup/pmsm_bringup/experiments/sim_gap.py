@@ -10,7 +10,7 @@ gain, which is the plant ``sim_plant`` would be with that model. Sample ``k``: m
 one period under ``u[k]`` and the load in force (the lockstep contract).
 
 :func:`compute_gap` writes ``sim_gap.json``; the report's section 6 shows it
-(:func:`pmsm_bringup.experiments.report.markdown.sim_gap_markdown`).
+(:func:`pmsm_bringup.experiments.report.comparisons.sim_gap_markdown`).
 """
 
 from __future__ import annotations

@@ -1,7 +1,8 @@
 """The run report: Markdown with PNG figures, written into the run folder (no rclpy).
 
-Three modules: :mod:`.analysis` reads the run folder and computes, :mod:`.figures` draws,
-:mod:`.markdown` writes the text, one function per section (:data:`.markdown.SECTIONS`). The
+:mod:`.analysis` reads the run folder and computes, :mod:`.figures` draws, :mod:`.markdown`
+writes the text, one function per section (:data:`.markdown.SECTIONS`; sections 6 in
+:mod:`.comparisons`, number formats in :mod:`.format`). The
 controller variants and their labels come from :mod:`pmsm_bringup.experiments.variants`, made
 from the controller registry.
 

@@ -2,8 +2,8 @@
 
 Each section function takes the line sink ``w`` (``list.append``) and the
 :class:`~.analysis.RunData` of the run, computes through :mod:`.analysis`, draws through
-:mod:`.figures` and writes its lines; a new section is one more function and one more line in
-:data:`SECTIONS`.
+:mod:`.figures`, formats through :mod:`.format` and writes its lines; a new section is one
+more function and one more line in :data:`SECTIONS` (sections 6 are in :mod:`.comparisons`).
 """
 
 from __future__ import annotations
@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from pathlib import Path
-from urllib.parse import quote
 
 import numpy as np
 from pmsm_common.drive import DRIVE
@@ -19,80 +18,29 @@ from pmsm_common.drive import DRIVE
 from pmsm_controller import controllers
 
 from ..paper_tests import METRIC_KEYS, make_experiment
-from ..variants import BASE, LABELS, VARIANTS, others, tune_label, tune_types, tuned_variant
+from ..variants import BASE, LABELS, others, tune_label, tune_types, tuned_variant
 from . import figures
 from .analysis import (
     TABLE1,
     TABLE2,
     RunData,
     continuous_poles,
-    load_json,
     loop_analysis,
     measured_rate_hz,
     paper_units,
     read_run,
-    run_summary,
     time_optimal_bounds,
     variant_metrics,
 )
+from .comparisons import compare_section, sim_gap_section
+from .format import faster, fmt, link, ms, versus
 
 __all__ = ['SECTIONS', 'UNITS', 'write_report', 'header_section', 'identification_section',
            'tuning_section', 'margins_section', 'tests_section', 'claim_section',
-           'sim_gap_section', 'compare_section', 'bags_section', 'recorded_table',
-           'sim_gap_markdown']
+           'bags_section', 'recorded_table']
 
 UNITS = {'rise_time': 's', 'overshoot_percent': '%', 'settling_time': 's',
          'steady_state_error': 'rad/s', 'iae': 'rad', 'error_removal_time': 's'}
-
-
-# -- formatting ------------------------------------------------------------------------------
-def _fmt(v, digits: int = 4) -> str:
-    if v is None:
-        return 'n/a'
-    if isinstance(v, bool):
-        return 'yes' if v else 'no'
-    if isinstance(v, (int, float)):
-        if not math.isfinite(v):
-            return 'n/a'
-        if abs(v) < 1e-9:
-            return '0'
-        return f'{v:.{digits}g}'
-    return str(v)
-
-
-def _ms(v) -> str:
-    return 'not settled' if v is None else f'{v * 1e3:.1f}'
-
-
-def _link(path: Path, text: str | None = None) -> str:
-    return f'[{text or path.name}]({quote(path.as_posix())})'
-
-
-def _versus(a, b, scale: float, unit: str, label: str, other: str = LABELS[BASE]) -> str:
-    """``a / b unit: winner by d (x %)`` (None = not settled)."""
-    fa = 'not settled' if a is None else f'{a * scale:.4g}'
-    fb = 'not settled' if b is None else f'{b * scale:.4g}'
-    head = f'{fa} / {fb} {unit}'
-    if a is None or b is None:
-        if a is None and b is None:
-            return head + ': neither'
-        return head + f': {other if a is None else label.split(" (")[0]}'
-    if a == b:
-        return head + ': tie'
-    win = label.split(' (')[0] if a < b else other
-    d = abs(a - b)
-    return head + f': {win} by {d * scale:.3g} {unit} ({100.0 * d / max(a, b):.0f} %)'
-
-
-def _faster(a, b):
-    """True if ``a`` is smaller than ``b`` (None = never settled, worst); None if both are."""
-    if a is None and b is None:
-        return None
-    if a is None:
-        return False
-    if b is None:
-        return True
-    return bool(a < b)
 
 
 # -- sections --------------------------------------------------------------------------------
@@ -104,17 +52,17 @@ def header_section(w, r: RunData) -> None:
         return
     prof = meta.get('profile') or {}
     if prof:
-        w(f'Drive profile: **{prof.get("name", "?")}** ({_fmt(prof.get("rate_hz"))} Hz, '
-          f'{prof.get("device", "?")}, I/O delay {_fmt(prof.get("io_delay_ms"))} ms '
-          f'+- {_fmt(prof.get("io_jitter_ms"))} ms).\n')
+        w(f'Drive profile: **{prof.get("name", "?")}** ({fmt(prof.get("rate_hz"))} Hz, '
+          f'{prof.get("device", "?")}, I/O delay {fmt(prof.get("io_delay_ms"))} ms '
+          f'+- {fmt(prof.get("io_jitter_ms"))} ms).\n')
     w(f'Clock: **{meta.get("clock", "?")}**; plant: **{meta.get("plant", "lti")}**; '
       f'started {meta.get("started", "?")}; '
-      f'total {_fmt(meta.get("seconds"))} s. Command: `{meta.get("command", "")}`.\n')
+      f'total {fmt(meta.get("seconds"))} s. Command: `{meta.get("command", "")}`.\n')
     phases = meta.get('phases') or {}
     if phases:
         w('| phase | seconds |\n| --- | --- |')
         for k, v in phases.items():
-            w(f'| {k} | {_fmt(v, 3)} |')
+            w(f'| {k} | {fmt(v, 3)} |')
         w('')
     if meta.get('errors'):
         w('**Errors during the run:**\n')
@@ -145,11 +93,11 @@ def identification_section(w, r: RunData) -> None:
     fits = ident.get('mean_fit_percent') or {}
     if fits:
         w('Mean validation fit (step, square, sine), per candidate: '
-          + ', '.join(f'{k} {_fmt(v)} %' for k, v in fits.items()) + '\n')
+          + ', '.join(f'{k} {fmt(v)} %' for k, v in fits.items()) + '\n')
     chirp = [b for b in r.bags if b[0].parts[:1] == ('identification',)]
     if chirp:
         w('The chirp experiment is recorded in ' + ', '.join(
-            f'`{d}` ({_link(m)})' for d, m, _ in chirp) + '.\n')
+            f'`{d}` ({link(m)})' for d, m, _ in chirp) + '.\n')
     fdir = r.run / 'identification' / 'figures'
     for png in sorted(fdir.glob('*.png')) if fdir.is_dir() else []:
         w(f'![{png.stem}]({png.relative_to(r.run)})\n')
@@ -174,14 +122,14 @@ def tuning_section(w, r: RunData) -> None:
     for k in ('kp', 'ki', 'kd'):
         w(f'| {k} | {gains[k]:.5g} | {gains[k] * spv:.5g} | {TABLE2[k]:g} |')
     w('')
-    w(f'ACS cost {_fmt(tp.get("cost"))}, {tp.get("evaluations", "?")} evaluations in '
-      f'{_fmt(tp.get("seconds"))} s.')
+    w(f'ACS cost {fmt(tp.get("cost"))}, {tp.get("evaluations", "?")} evaluations in '
+      f'{fmt(tp.get("seconds"))} s.')
     for t in tune_types()[1:]:
         other = r.tunes[t]
         if other and other.get('gains'):
             w(f' {controllers.get(t).label} tune: '
-              + ', '.join(f'{k} = {_fmt(v)}' for k, v in other['gains'].items())
-              + f' (cost {_fmt(other.get("cost"))}).')
+              + ', '.join(f'{k} = {fmt(v)}' for k, v in other['gains'].items())
+              + f' (cost {fmt(other.get("cost"))}).')
     w('')
     _scenario_tables(w, r)
 
@@ -208,18 +156,18 @@ def _scenario_tables(w, r: RunData) -> None:
             for _, t in both:
                 m = ((t.get(key) or {}).get('scenarios') or {}).get(sc)
                 cells.append('-' if m is None else
-                             f'{_fmt(m.get("cost"))} / {_ms(m.get("settling_time"))} / '
-                             f'{_fmt(m.get("overshoot_percent"))}')
+                             f'{fmt(m.get("cost"))} / {ms(m.get("settling_time"))} / '
+                             f'{fmt(m.get("overshoot_percent"))}')
             w(f'| {label} | {sc} | ' + ' | '.join(cells) + ' |')
-        totals = [_fmt((t.get(key) or {}).get('cost')) for _, t in both]
+        totals = [fmt((t.get(key) or {}).get('cost')) for _, t in both]
         w(f'| {label} | **all** | ' + ' | '.join(f'**{x}**' for x in totals) + ' |')
     w('')
     w('| tune | gain margin | phase margin | modulus margin | max pole \\|z\\| |\n'
       '| --- | --- | --- | --- | --- |')
     for n, t in both:
         m = t.get('margins') or {}
-        w(f'| {n} | {_fmt(m.get("gain_margin_db"))} dB | {_fmt(m.get("phase_margin_deg"))} deg '
-          f'| {_fmt(m.get("modulus_margin"))} | {_fmt(m.get("max_pole_magnitude"))} |')
+        w(f'| {n} | {fmt(m.get("gain_margin_db"))} dB | {fmt(m.get("phase_margin_deg"))} deg '
+          f'| {fmt(m.get("modulus_margin"))} | {fmt(m.get("max_pole_magnitude"))} |')
     w('\nA held-out cost well above the tuned one is overfitting.\n')
     png = figures.plot_pareto(r.figs, both)
     if png:
@@ -240,9 +188,9 @@ def _scenario_tables(w, r: RunData) -> None:
             ch = p.get('chosen') or {}
             lo = min(fr, key=lambda q: q['iae_sum'])
             w(f'| {n} | {p.get("candidates")} | {len(fr)} | '
-              f'{_ms(ch.get("settling_time_max"))} / {_fmt(ch.get("iae_sum"))} | '
-              f'{_ms(fr[0]["settling_time_max"])} / {_fmt(fr[0]["iae_sum"])} | '
-              f'{_fmt(lo["iae_sum"])} / {_ms(lo["settling_time_max"])} |')
+              f'{ms(ch.get("settling_time_max"))} / {fmt(ch.get("iae_sum"))} | '
+              f'{ms(fr[0]["settling_time_max"])} / {fmt(fr[0]["iae_sum"])} | '
+              f'{fmt(lo["iae_sum"])} / {ms(lo["settling_time_max"])} |')
         w('')
 
 
@@ -261,9 +209,9 @@ def margins_section(w, r: RunData) -> None:
     la = loop_analysis(model_num, model_den, float(ctl['kp']), float(ctl['ki']),
                        float(ctl['kd']), ts, tf, io_delay)
     w(f'The controller as recorded in `experiments/{r.settings[0]}/bag` (its parameter '
-      f'events): mode {ctl.get("mode", "?")}, kp = {_fmt(ctl["kp"])}, '
-      f'ki = {_fmt(ctl["ki"])}, kd = {_fmt(ctl["kd"])}, rate_hz = {_fmt(ctl["rate_hz"])}, '
-      f'd_filter_tau = {_fmt(tf)} s, output {_fmt(u_limits[0])}..{_fmt(u_limits[1])} V.'
+      f'events): mode {ctl.get("mode", "?")}, kp = {fmt(ctl["kp"])}, '
+      f'ki = {fmt(ctl["ki"])}, kd = {fmt(ctl["kd"])}, rate_hz = {fmt(ctl["rate_hz"])}, '
+      f'd_filter_tau = {fmt(tf)} s, output {fmt(u_limits[0])}..{fmt(u_limits[1])} V.'
       + ('' if not gains or all(gains[k] == ctl[k] for k in ('kp', 'ki', 'kd')) else
          ' These gains differ from the tuner\'s answer above.') + '\n')
     w(f'Discrete loop at {1 / ts:g} Hz with {io_delay * 1e3:g} ms I/O delay (ZOH plant '
@@ -272,10 +220,10 @@ def margins_section(w, r: RunData) -> None:
       f'{tf * 1e3:g} ms, no saturation):\n')
     w('| gain margin | phase margin | modulus margin | gain crossover | phase crossover | '
       'closed loop |\n| --- | --- | --- | --- | --- | --- |')
-    w(f'| {_fmt(la["gain_margin_db"])} dB ({_fmt(la["gain_margin"])}x) | '
-      f'{_fmt(la["phase_margin_deg"])} deg | {_fmt(la["modulus_margin"])} | '
-      f'{_fmt(la["gain_crossover_rad_s"])} rad/s | '
-      f'{_fmt(la["phase_crossover_rad_s"])} rad/s | max pole |z| = '
+    w(f'| {fmt(la["gain_margin_db"])} dB ({fmt(la["gain_margin"])}x) | '
+      f'{fmt(la["phase_margin_deg"])} deg | {fmt(la["modulus_margin"])} | '
+      f'{fmt(la["gain_crossover_rad_s"])} rad/s | '
+      f'{fmt(la["phase_crossover_rad_s"])} rad/s | max pole |z| = '
       f'{la["max_pole_magnitude"]:.4f} ({"stable" if la["stable"] else "UNSTABLE"}) |\n')
     pg = {k: v / spv for k, v in TABLE2.items()}
     lp = loop_analysis(model_num, model_den, pg['kp'], pg['ki'], pg['kd'], ts, tf, io_delay)
@@ -322,7 +270,7 @@ def tests_section(w, r: RunData) -> None:
         for v, m in rows.items():
             cells = []
             for k in keys:
-                s = _fmt(m.get(k)) if m.get(k) is not None else 'not settled'
+                s = fmt(m.get(k)) if m.get(k) is not None else 'not settled'
                 cells.append(f'**{s}**' if best.get(k) == v else s)
             w(f'| {LABELS[v]} | ' + ' | '.join(cells) + ' |')
         w('\nBold: the best value of the column (smallest). A settling time of "not settled" '
@@ -335,8 +283,8 @@ def tests_section(w, r: RunData) -> None:
                 dist = 'not settled' if st is None else \
                     f'{(st - b["settling_time"]) * 1e3:+.1f} ms'
                 parts.append(f'{LABELS[v]} {dist}')
-            w(f'Time-optimal settling bound under {_fmt(r.u_limits[0])}..'
-              f'{_fmt(r.u_limits[1])} V at {1 / r.ts:g} Hz (LP on the identified model, load '
+            w(f'Time-optimal settling bound under {fmt(r.u_limits[0])}..'
+              f'{fmt(r.u_limits[1])} V at {1 / r.ts:g} Hz (LP on the identified model, load '
               f'referred to the input with g_L = {b["load_gain"]:.4g} V/N m): '
               f'**{b["settling_time"] * 1e3:.0f} ms**; distance of each controller: '
               + '; '.join(parts) + '.\n')
@@ -369,9 +317,9 @@ def claim_section(w, r: RunData) -> None:
         for v in (o.name for o in others()):
             if v not in rows:
                 continue
-            cmp = [_faster(rows[v].get(k), rows[BASE].get(k)) for k, *_ in keys]
+            cmp = [faster(rows[v].get(k), rows[BASE].get(k)) for k, *_ in keys]
             verdicts.append((n, v, cmp))
-            cells = [_versus(rows[v].get(k), rows[BASE].get(k), sc, u, LABELS[v])
+            cells = [versus(rows[v].get(k), rows[BASE].get(k), sc, u, LABELS[v])
                      for k, _, sc, u in keys]
             w(f'| {n} | {LABELS[v]} | ' + ' | '.join(cells) + ' |')
     w('')
@@ -408,108 +356,14 @@ def _held_out_claim(w, r: RunData) -> None:
         good = []
         for n in names:
             a, b = hf[n], hp[n]
-            cells = [_versus(a.get(k), b.get(k), sc, u, label)
+            cells = [versus(a.get(k), b.get(k), sc, u, label)
                      for k, sc, u in (('settling_time', 1e3, 'ms'), ('iae', 1.0, 'rad'))]
-            if _faster(a.get('settling_time'), b.get('settling_time')) is not False and \
-                    _faster(a.get('iae'), b.get('iae')) is not False:
+            if faster(a.get('settling_time'), b.get('settling_time')) is not False and \
+                    faster(a.get('iae'), b.get('iae')) is not False:
                 good.append(n)
             w(f'| {n} | ' + ' | '.join(cells) + ' |')
         w(f'\n{label} at least as good in both: {", ".join(good) or "none"} of '
           f'{len(names)} held-out scenarios.\n')
-
-
-def sim_gap_markdown(w, gap: dict) -> None:
-    """The sim-to-model gap ``gap`` (:func:`pmsm_bringup.experiments.sim_gap.compute_gap`,
-    ``sim_gap.json``) as the report's section 6."""
-    w('## 6. Sim-to-model gap: the physical plant against its identified model\n')
-    w('The plant of this run is the physical drive model (PMSM in dq coordinates, the '
-      "drive's current and speed loops, friction, the load on the shaft, the analog speed "
-      'output and the 12-bit ADC: doc/plant.md), not a transfer function. The model '
-      'identified from its chirp, the gains tuned on that model, and the same gains run '
-      'on the physical plant and (offline, the same law) on the identified model.\n')
-    idn = gap.get('identified') or {}
-    fit = gap.get('identified_fit_percent')
-    w(f'- Identified model: **{idn.get("best")}**, num {idn.get("num")}, den '
-      f'{idn.get("den")}; validation fit on the physical plant '
-      f'**{"?" if fit is None else f"{fit:.1f}"} %**.')
-    others_ = gap.get('fit_percent_by_structure') or {}
-    if others_:
-        w('- Fit by structure: ' + ', '.join(f'{k} {v:.1f} %' for k, v in others_.items())
-          + '.')
-    mg = gap.get('margins') or {}
-    if mg.get('identified') and mg.get('physical_small_signal'):
-        def one(m):
-            pm, gm = m['phase_margin_deg'], m['gain_margin_db']
-            return (f'phase margin {"?" if pm is None else f"{pm:.1f}"} deg, gain margin '
-                    f'{"?" if gm is None else f"{gm:.1f}"} dB, closed-loop |z|max '
-                    f'{m["max_pole_magnitude"]:.4f} ({"stable" if m["stable"] else "unstable"})')
-        w(f'- The ACS-PID loop at 1 kHz on the identified model: '
-          f'{one(mg["identified"])}; on the physical plant\'s own small-signal model '
-          f'(pmsm_daq_bridge.physical.small_signal_tf, off the current limit): '
-          f'{one(mg["physical_small_signal"])}.')
-    w('')
-    w('| test | controller | settling on the physical plant [ms] | on the identified '
-      'model [ms] | overshoot physical / model [%] | IAE physical / model |\n'
-      '| --- | --- | --- | --- | --- | --- |')
-    for n, rows in gap.get('tests', {}).items():
-        for v in VARIANTS:
-            if v not in rows:
-                continue
-            p, m = rows[v]['physical'], rows[v]['identified']
-            w(f'| {n} | {v} | {_ms(p["settling_time"])} | {_ms(m["settling_time"])} | '
-              f'{p["overshoot_percent"]:.2f} / {m["overshoot_percent"]:.2f} | '
-              f'{p["iae"]:.4g} / {m["iae"]:.4g} |')
-    w('')
-    w('')
-
-
-def compare_section(w, r: RunData) -> None:
-    """Section 6 of ``pmsm demo --compare``: the same job at another drive profile."""
-    run, meta, spv, timeopt = r.run, r.meta, r.spv, r.timeopt
-    if not meta.get('compare'):
-        return
-    other = (run / meta['compare']).resolve()
-    w('## 6. The same job at another drive profile\n')
-    if not (other / 'run.json').exists():
-        w(f'_The comparison run `{meta["compare"]}` is missing._\n')
-        return
-    a, b = run_summary(run, spv, timeopt), run_summary(other, spv, timeopt)
-    ha = f'{a["profile"]} ({_fmt(a["rate_hz"])} Hz, {_fmt(a["io_delay_ms"])} ms)'
-    hb = f'{b["profile"]} ({_fmt(b["rate_hz"])} Hz, {_fmt(b["io_delay_ms"])} ms)'
-    w(f'This run ({ha}) beside [{meta["compare"]}]({meta["compare"]}/report.md) ({hb}): '
-      'identified, tuned and tested the same way, each at its own rate and I/O delay. '
-      'Settling times in ms (2 % band).\n')
-    w(f'| experiment | settling {ha} | settling {hb} | overshoot [%] | IAE [rad] |\n'
-      '| --- | --- | --- | --- | --- |')
-    for name in sorted(set(a['tests']) | set(b['tests'])):
-        ra, rb = a['tests'].get(name, {}), b['tests'].get(name, {})
-        w(f'| {name} | {_ms(ra.get("settling_time"))} | {_ms(rb.get("settling_time"))} | '
-          f'{_fmt(ra.get("overshoot_percent"))} / {_fmt(rb.get("overshoot_percent"))} | '
-          f'{_fmt(ra.get("iae"))} / {_fmt(rb.get("iae"))} |')
-    w('')
-    rows = []
-    for s in (a, b):
-        m = s['margins']
-        if m is None:
-            continue
-        rows.append(f'| {s["profile"]} | {_fmt(m["gain_margin_db"])} dB | '
-                    f'{_fmt(m["phase_margin_deg"])} deg | {_fmt(m["modulus_margin"])} | '
-                    f'{m["max_pole_magnitude"]:.4f} | ' + ' / '.join(
-                        _ms(s['bounds'].get(n)) for n in (1, 2, 3)) + ' |')
-    if rows:
-        w('| profile | gain margin | phase margin | modulus margin | max pole \\|z\\| | '
-          'time-optimal settling, tests 1 / 2 / 3 [ms] |\n| --- | --- | --- | --- | --- | --- |')
-        w('\n'.join(rows) + '\n')
-    costs = []
-    for n in (1, 2, 3):
-        for v in VARIANTS:
-            sa = a['tests'].get(f'test{n}_{v}', {}).get('settling_time')
-            sb = b['tests'].get(f'test{n}_{v}', {}).get('settling_time')
-            if sa is not None and sb is not None:
-                costs.append((n, v, sa - sb))
-    if costs:
-        w('What this run\'s rate costs against the other (settling, ms; positive: slower here): '
-          + '; '.join(f'test {n} {LABELS[v]} {d * 1e3:+.1f}' for n, v, d in costs) + '.\n')
 
 
 def recorded_table(w, recorded: dict[str, dict], exps: dict | None = None,
@@ -531,10 +385,10 @@ def recorded_table(w, recorded: dict[str, dict], exps: dict | None = None,
         rate = measured_rate_hz(tr.t) if tr is not None else None
         nominal = p.get('rate_hz')
         if rate and isinstance(nominal, (int, float)) and abs(rate / nominal - 1) > 0.1:
-            off.append(f'{name} ran at {_fmt(rate)} Hz, its controller at {_fmt(nominal)} Hz')
+            off.append(f'{name} ran at {fmt(rate)} Hz, its controller at {fmt(nominal)} Hz')
         m = mcap.get(f'experiments/{name}/bag')
-        w(f'| {name} | ' + ' | '.join(_fmt(p.get(k)) for k in keys) + f' | {_fmt(rate)} | '
-          + f'{_link(m) if m else "-"} |')
+        w(f'| {name} | ' + ' | '.join(fmt(p.get(k)) for k in keys) + f' | {fmt(rate)} | '
+          + f'{link(m) if m else "-"} |')
     w('')
     if off:
         w('**Rate mismatch:** ' + '; '.join(off) + ' (plant and controller on different drive '
@@ -552,15 +406,8 @@ def bags_section(w, r: RunData) -> None:
       'loader), see the README\'s "Recorded bags in Foxglove and PlotJuggler".\n')
     w('| bag | MCAP file | messages |\n| --- | --- | --- |')
     for d, m, n in r.bags:
-        w(f'| {_link(d, d.as_posix())} | {_link(m)} | {"?" if n is None else n} |')
+        w(f'| {link(d, d.as_posix())} | {link(m)} | {"?" if n is None else n} |')
     w('')
-
-
-def sim_gap_section(w, r: RunData) -> None:
-    """Section 6 of a run on the physical plant (its ``sim_gap.json``)."""
-    gap = load_json(r.run / 'sim_gap.json')
-    if gap:
-        sim_gap_markdown(w, gap)
 
 
 SECTIONS: tuple[Callable[[Callable[[str], None], RunData], None], ...] = (
