@@ -32,6 +32,7 @@ from .analysis import (
     time_optimal_bounds,
     variant_metrics,
 )
+from .commissioning import commissioning_section
 from .comparisons import compare_section, sim_gap_section
 from .format import faster, fmt, link, ms, versus
 
@@ -411,7 +412,8 @@ def bags_section(w, r: RunData) -> None:
 
 
 SECTIONS: tuple[Callable[[Callable[[str], None], RunData], None], ...] = (
-    header_section, identification_section, tuning_section, margins_section, tests_section,
+    header_section, identification_section, tuning_section, commissioning_section,
+    margins_section, tests_section,
     claim_section, sim_gap_section, compare_section, bags_section)
 """The report's sections in order, each called as ``section(w, run_data)``."""
 
