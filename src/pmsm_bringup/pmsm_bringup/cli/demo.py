@@ -216,7 +216,8 @@ def run_demo(args: argparse.Namespace) -> int:
         progress = ProgressLog(c, f'{tuner}/progress')
         loop = tune_loop(idres, spv)
         say('tune: ACS on the PID gains ...')
-        tune_pid = tune(c, tuner, progress, {**TUNER['pid'], **loop}, 'tune (pid)')
+        tune_pid = tune(c, tuner, progress, {**TUNER['pid'], **loop}, 'tune (pid)', sess,
+                        run / 'tune' / 'pid' / 'bag')
         (run / 'tune_pid.json').write_text(json.dumps(tune_pid, indent=2) + '\n')
         phase('tune pid', t0)
         # the gains the tune left applied: verified on the plant, or backed off
@@ -227,7 +228,8 @@ def run_demo(args: argparse.Namespace) -> int:
         if not args.no_fuzzy_tune:
             t0 = time.monotonic()
             say('tune: ACS on Kp, Ki, Kd, Ke, Kde for FSTOPID ...')
-            tune_f = tune(c, tuner, progress, {**TUNER['fstpid'], **loop}, 'tune (fstpid)')
+            tune_f = tune(c, tuner, progress, {**TUNER['fstpid'], **loop}, 'tune (fstpid)',
+                          sess, run / 'tune' / 'fstpid' / 'bag')
             (run / 'tune_fstpid.json').write_text(json.dumps(tune_f, indent=2) + '\n')
             phase('tune fstpid', t0)
             gains_f = {k: float(v) for k, v in (tune_f.get('applied_gains') or

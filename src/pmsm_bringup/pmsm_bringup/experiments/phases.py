@@ -119,10 +119,12 @@ def _record(sess: GraphSession, bag: Path, extra: tuple[str, ...] = ()):
                           record=[*EXPERIMENT_TOPICS, *extra])
 
 
-def tune(c, tuner: str, progress, params: dict, what: str) -> dict:
+def tune(c, tuner: str, progress, params: dict, what: str, sess: GraphSession | None = None,
+         bag: Path | None = None) -> dict:
     """Set ``params`` on the tuner node, call its ``~/tune`` and return the answer, with the
     convergence history (``progress``: a :class:`~pmsm_bringup.graph.ros_client.ProgressLog`
-    of the tuner's ``~/progress``) and the parameters set.
+    of the tuner's ``~/progress``) and the parameters set. With ``sess`` and ``bag`` the call
+    is recorded (the verification on the plant, its steps and the gains' parameter events).
 
     Parameters
     ----------
@@ -134,6 +136,12 @@ def tune(c, tuner: str, progress, params: dict, what: str) -> dict:
     what : str
         Names the call in errors.
     """
+    if sess is not None and bag is not None:
+        rec = _record(sess, bag)
+        try:
+            return tune(c, tuner, progress, params, what)
+        finally:
+            stop_recorder(sess, rec)
     c.set_parameters(tuner, params)
     progress.take()
     res = json_answer(*c.trigger(f'{tuner}/tune', timeout=300.0), what)
