@@ -4,7 +4,9 @@
 through a :class:`PlantIO` (the ``acs_tuner`` node gives one over ROS; tests give fakes):
 
 1. the step about the operating point ``r0`` (the given reference, else the tune's
-   ``loop.reference``) with windows long enough for the predicted response to settle;
+   ``loop.reference``) with windows long enough for the predicted response to settle (five
+   times its settling, at most :data:`MAX_WINDOW`; gains whose predicted step needs more
+   than a third of that to settle are not run: rolled back, said why);
 2. for the new gains, then each back-off ``prev + a (new - prev)``: set the gains and the
    controller's mode (the tune's target) atomically, run the step, predict the same step on
    the model, judge both windows (each against the prediction delayed by the number of
@@ -37,8 +39,11 @@ from .verify import StepPlan, VerifySpec, backed_off, judge_step, noise_sigma, p
 
 __all__ = ['PlantIO', 'verify_gains', 'settling_samples']
 
-TRACE_POINTS = 1500
+TRACE_POINTS = 600
 """Most points of a trace kept in the answer."""
+MAX_WINDOW = 3.0
+"""Longest step window [s] (and hold before the step): gains whose predicted step needs more
+than a third of it to settle are not run on the plant."""
 
 
 class PlantIO(Protocol):
@@ -78,9 +83,14 @@ def _plan(tuner, gains: dict, r0: float, spec: VerifySpec) -> StepPlan:
     s = probe.settle_samples
     k_app = settling_samples(y[:s], r0, r0 if r0 else probe.step)
     k_step = settling_samples(y[s:s + probe.window_samples], probe.r1, probe.step)
-    settle = max(spec.settle, 1.5 * ts * (k_app if k_app is not None else s))
-    window = spec.window if spec.window > 0 else max(
-        0.3, 5.0 * ts * (k_step if k_step is not None else probe.window_samples), 30 * ts)
+    if k_step is None or (spec.window <= 0 and 3.0 * ts * k_step > MAX_WINDOW):
+        how = ('does not settle within 2 s' if k_step is None else
+               f'settles in {1e3 * ts * k_step:.0f} ms')
+        raise ValueError(f'the step the model predicts for these gains {how}: too slow to '
+                         f'verify within {MAX_WINDOW:g} s windows')
+    settle = min(MAX_WINDOW, max(spec.settle, 1.5 * ts * (k_app if k_app is not None else s)))
+    window = spec.window if spec.window > 0 else min(MAX_WINDOW,
+                                                     max(0.3, 5.0 * ts * k_step, 30 * ts))
     return plan_step(r0, g0, u_min, u_max, ts,
                      VerifySpec(**{**spec.as_dict(), 'settle': settle, 'window': window}))
 
@@ -165,6 +175,8 @@ def verify_gains(tuner, new: dict, prev: dict, io: PlantIO, spec: VerifySpec | N
             learned[-1]['gains'] = new
     r0 = float(tuner.spec.reference if reference is None or reference < 0 else reference)
     out = {'spec': spec.as_dict(), 'attempts': []}
+    if learned:
+        out['relearned'] = learned
     try:
         plan = _plan(tuner, new, r0, spec)
     except ValueError as exc:
@@ -219,8 +231,6 @@ def verify_gains(tuner, new: dict, prev: dict, io: PlantIO, spec: VerifySpec | N
     if not _keep_records:
         for att in out['attempts']:
             att.pop('record', None)
-    if learned:
-        out['relearned'] = learned
     if passed is None:
         ok, why = io.apply({**prev_gains, 'mode': prev.get('mode', 'off')})
         reasons = []

@@ -85,7 +85,11 @@ def json_answer(ok: bool, msg: str, what: str) -> dict:
     """The JSON object of a Trigger answer ``(ok, msg)``; a GraphError naming ``what`` if the
     call failed or the message is not a JSON object."""
     if not ok:
-        raise GraphError(f'{what} failed: {msg}')
+        try:                      # a JSON answer (the tuner's): its reason, not the whole
+            why = json.loads(msg).get('reason') or msg
+        except (ValueError, AttributeError):
+            why = msg
+        raise GraphError(f'{what} failed: {why}')
     try:
         data = json.loads(msg)
     except ValueError:
