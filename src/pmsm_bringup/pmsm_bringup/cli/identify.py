@@ -71,6 +71,9 @@ def add_identify_arguments(parser: argparse.ArgumentParser) -> None:
                         help="rad/s per speed volt for the paper units (default the drive "
                              "profile's, 10 pi)")
     parser.add_argument('--min-samples', type=int, default=200)
+    parser.add_argument('--no-frf', action='store_true',
+                        help='choose by the time records alone (no measured frequency '
+                             'response)')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
     parser.add_argument('--out', help='write the model YAML here')
     parser.add_argument('--figures', metavar='DIR', help='write the PNG figures here')
@@ -101,7 +104,7 @@ def _warn(text: str) -> None:
 
 
 def run_identify(args: argparse.Namespace) -> int:
-    from pmsm_identification import excitation, modelio, nls, validation
+    from pmsm_identification import excitation, frequency, modelio, nls, validation
 
     if args.max_delay < 0:
         return _fail(f'--max-delay must be >= 0 samples, got {args.max_delay}')
@@ -134,9 +137,13 @@ def run_identify(args: argparse.Namespace) -> int:
                                         '(99 % of its energy)')
         if warning:
             _warn(warning)
+        # the measured frequency response of the whole record (the hold-out too: it is not a
+        # fit, and every sample averages)
+        nls.check_data(ue, ye, min_samples=args.min_samples, what='estimation data')
+        frf = None if args.no_frf else frequency.estimate_frf(u, y, ts)
         result = validation.identify(ue, ye, ts, records, structures=structures,
                                      max_delay=args.max_delay, tol=args.tol,
-                                     min_samples=args.min_samples)
+                                     min_samples=args.min_samples, frf=frf)
     except (BagReadError, ValueError) as e:
         return _fail(str(e))
     summ = modelio.summary(result, args.speed_per_volt)
@@ -165,6 +172,11 @@ def run_identify(args: argparse.Namespace) -> int:
     best = next(m for m in summ['models'] if m['name'] == summ['best'])
     print(f'paper units (speed V per V): {best["paper"]["num"]} / {best["paper"]["den"]}')
     d = best['delay_samples']
-    print(f'input delay: {d} samples ({d * ts * 1e3:.4g} ms)')
+    print(f'input delay: {d:.4g} samples ({d * ts * 1e3:.4g} ms)')
+    meas = summ.get('measurement')
+    if meas:
+        b = meas['band']
+        print('trusted band: ' + ('none' if not b else f'{b[0]:.4g}..{b[1]:.4g} rad/s') +
+              f'; implied delay {meas["implied_delay_s"] * 1e3:.4g} ms')
     print(summ['explanation'])
     return 0
