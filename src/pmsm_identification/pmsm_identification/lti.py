@@ -1,15 +1,18 @@
-"""Linear time-invariant models: transfer function to state space, ZOH discretization, and a
-batched discrete simulation with explicit state (the shape of ``scipy.signal.lfilter`` with
-``zi``).
+"""Linear time-invariant models: ZOH discretization and a batched discrete simulation with
+explicit state (the shape of ``scipy.signal.lfilter`` with ``zi``).
 
-A continuous model ``G(s) = num(s) / den(s)`` (proper, ``len(num) <= len(den)``) is realized in
-controllable canonical form ``x' = A x + B u``, ``y = C x + D u`` and discretized with a
-zero-order hold at sampling period ``Ts``::
+A continuous model is a transfer function ``num/den``, zeros-poles-gain or a state space
+(:mod:`pmsm_identification.realization`, whose names this module re-exports: a transfer
+function of order above :data:`CANONICAL_MAX_ORDER` is realized from its zeros and poles as a
+balanced cascade, not in the canonical form of its polynomials). The ZOH discretization at
+sampling period ``Ts``::
 
     Ad = expm(A Ts),   Bd = int_0^Ts expm(A t) dt B,   Cd = C,   Dd = D
 
-computed from one matrix exponential of the augmented matrix ``[[A, B], [0, 0]] Ts`` (this is
-``scipy.signal.cont2discrete(method='zoh')``). The discrete model steps as::
+is computed from one matrix exponential of the augmented matrix ``[[A, B], [0, 0]] Ts`` (this
+is ``scipy.signal.cont2discrete(method='zoh')``); :func:`delay_split` gives the input vector
+of a command that switches within the period (a fractional I/O delay). The discrete model
+steps as::
 
     y[n] = Cd x[n] + Dd u[n]
     x[n+1] = Ad x[n] + Bd u[n]
@@ -24,60 +27,34 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
-import scipy.signal
 
-__all__ = ['DiscreteModel', 'discretize', 'tf_to_ss', 'validate_tf', 'dc_gain', 'simulate']
+from .realization import (
+    CANONICAL_MAX_ORDER,
+    StateSpace,
+    Zpk,
+    as_state_space,
+    balance,
+    feedback,
+    freqresp,
+    series,
+    ss_to_zpk,
+    tf_realization,
+    tf_to_zpk,
+    validate_tf,
+    zpk_to_ss,
+)
 
-
-def validate_tf(num, den) -> tuple[np.ndarray, np.ndarray]:
-    """Check and normalize a transfer function.
-
-    Parameters
-    ----------
-    num, den : sequence of float
-        Polynomial coefficients in descending powers of ``s``.
-
-    Returns
-    -------
-    num, den : ndarray
-        ``den`` normalized to a leading 1, ``num`` scaled alike and left-padded with zeros to
-        the length of ``den``.
-
-    Raises
-    ------
-    ValueError
-        Non-finite or empty coefficients, a zero leading denominator coefficient, an improper
-        model (more zeros than poles) or an all-zero numerator.
-    """
-    num = np.atleast_1d(np.asarray(num, dtype=float))
-    den = np.atleast_1d(np.asarray(den, dtype=float))
-    if num.ndim != 1 or den.ndim != 1 or num.size == 0 or den.size == 0:
-        raise ValueError('num and den must be non-empty 1-D coefficient lists')
-    if not (np.all(np.isfinite(num)) and np.all(np.isfinite(den))):
-        raise ValueError('num and den must be finite')
-    den = np.trim_zeros(den, 'f')
-    if den.size == 0:
-        raise ValueError('den must not be all zero')
-    if den.size < 2:
-        raise ValueError('den must have at least one pole (degree >= 1)')
-    num = np.trim_zeros(num, 'f')
-    if num.size == 0:
-        raise ValueError('num must not be all zero')
-    if num.size > den.size:
-        raise ValueError(
-            f'improper model: numerator degree {num.size - 1} > denominator degree '
-            f'{den.size - 1}'
-        )
-    lead = den[0]
-    num = np.concatenate([np.zeros(den.size - num.size), num]) / lead
-    den = den / lead
-    return num, den
+__all__ = ['CANONICAL_MAX_ORDER', 'DiscreteModel', 'StateSpace', 'Zpk', 'as_state_space',
+           'balance', 'dc_gain', 'delay_split', 'discretize', 'discretize_model', 'feedback',
+           'freqresp', 'series', 'simulate', 'ss_to_zpk', 'tf_realization', 'tf_to_ss',
+           'tf_to_zpk', 'validate_tf', 'zpk_to_ss']
 
 
 def tf_to_ss(num, den) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Controllable canonical realization ``(A, B, C, D)`` of ``num/den``."""
-    num, den = validate_tf(num, den)
-    return scipy.signal.tf2ss(np.trim_zeros(num, 'f'), den)
+    """``(A, B, C, D)`` (shapes ``(n, n), (n, 1), (1, n), (1, 1)`` as ``scipy.signal.tf2ss``)
+    of :func:`tf_realization`: the state coordinates :func:`discretize` uses."""
+    ss = tf_realization(num, den)
+    return ss.a.copy(), ss.b[:, None].copy(), ss.c[None, :].copy(), np.array([[ss.d]])
 
 
 def dc_gain(num, den) -> float:
@@ -93,7 +70,9 @@ class DiscreteModel:
     """ZOH-discretized state-space model ``(Ad, Bd, Cd, Dd)`` at period ``ts`` [s].
 
     ``Ad`` is ``(nx, nx)``, ``Bd`` ``(nx,)``, ``Cd`` ``(nx,)``, ``Dd`` a float (single input,
-    single output).
+    single output). ``num``, ``den``: the transfer function (normalized as by
+    :func:`validate_tf`; for display when the model came as zeros-poles-gain or state space);
+    ``continuous``: the continuous realization the state coordinates are those of.
     """
 
     ad: np.ndarray
@@ -103,6 +82,7 @@ class DiscreteModel:
     ts: float
     num: np.ndarray
     den: np.ndarray
+    continuous: StateSpace | None = None
 
     @property
     def nx(self) -> int:
@@ -131,26 +111,64 @@ class DiscreteModel:
 
 
 def discretize(num, den, ts: float) -> DiscreteModel:
-    """ZOH discretization of ``num/den`` at period ``ts`` [s] > 0."""
+    """ZOH discretization of ``num/den`` at period ``ts`` [s] > 0.
+
+    Realized by :func:`tf_realization`: the controllable canonical form up to order
+    :data:`CANONICAL_MAX_ORDER` (the results of the identified models, bit for bit), a
+    balanced cascade from the zeros and poles above it."""
+    _check_ts(ts)
+    num, den = validate_tf(num, den)
+    return discretize_model(tf_realization(num, den), ts, num=num, den=den)
+
+
+def _check_ts(ts) -> None:
     if not (np.isfinite(ts) and ts > 0):
         raise ValueError(f'ts must be a positive finite period, got {ts!r}')
-    num, den = validate_tf(num, den)
-    # tf2ss on the unpadded numerator: leading zeros would trip scipy's BadCoefficients.
-    a, b, c, d = scipy.signal.tf2ss(np.trim_zeros(num, 'f'), den)
+
+
+def _zoh(a: np.ndarray, b: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:
+    # Ad = e^{A ts}, Bd = int_0^ts e^{A s} ds B from one exponential of the augmented matrix.
     n = a.shape[0]
     m = np.zeros((n + 1, n + 1))
     m[:n, :n] = a * ts
-    m[:n, n] = b[:, 0] * ts
+    m[:n, n] = b * ts
     e = scipy.linalg.expm(m)
-    return DiscreteModel(
-        ad=e[:n, :n].copy(),
-        bd=e[:n, n].copy(),
-        cd=c[0].copy(),
-        dd=float(d[0, 0]),
-        ts=float(ts),
-        num=num,
-        den=den,
-    )
+    return e[:n, :n].copy(), e[:n, n].copy()
+
+
+def discretize_model(model, ts: float, num=None, den=None) -> DiscreteModel:
+    """ZOH discretization of a continuous model at period ``ts`` [s] > 0.
+
+    Parameters
+    ----------
+    model : StateSpace, Zpk or a tuple
+        Anything :func:`as_state_space` takes; its state coordinates are those of the result.
+    ts : float > 0 [s]
+    num, den : ndarray, optional
+        The model's transfer function as :func:`validate_tf` returns it, kept in the result
+        for display (computed from the zeros and poles when not given).
+    """
+    _check_ts(ts)
+    ss = as_state_space(model)
+    if num is None or den is None:
+        num, den = ss.to_tf()
+    ad, bd = _zoh(ss.a, ss.b, ts)
+    return DiscreteModel(ad=ad, bd=bd, cd=ss.c.copy(), dd=float(ss.d), ts=float(ts),
+                         num=num, den=den, continuous=ss)
+
+
+def delay_split(model, ts: float, frac: float) -> np.ndarray:
+    """Input vector ``B1 = e^{A (ts - f)} int_0^f e^{A s} ds B`` of the command still in
+    effect over the first ``f = frac`` [s] of a period ``ts`` (``0 < f < ts``; the
+    fractional-delay split of the zero-order hold: ``x_{k+1} = Ad x_k + Bd u_new + B1 (u_old -
+    u_new)``), in the state coordinates of :func:`as_state_space` of ``model``."""
+    _check_ts(ts)
+    if not (np.isfinite(frac) and 0.0 < frac < ts):
+        raise ValueError(f'frac must lie in (0, ts), got {frac!r}')
+    ss = as_state_space(model)
+    rest, _ = _zoh(ss.a, ss.b, ts - frac)
+    _, head = _zoh(ss.a, ss.b, frac)
+    return rest @ head
 
 
 def simulate(model: DiscreteModel, u, x0=None) -> tuple[np.ndarray, np.ndarray]:
@@ -179,7 +197,8 @@ def simulate(model: DiscreteModel, u, x0=None) -> tuple[np.ndarray, np.ndarray]:
     if x.shape != (b, model.nx):
         raise ValueError(f'x0 must have shape {(b, model.nx)}, got {x.shape}')
     # Output-only recursion through scipy's IIR filter on the discrete transfer function
-    # would lose the explicit state; the state recursion is short (nx <= 4) and exact.
+    # would lose the explicit state (and a polynomial of high order its accuracy); the
+    # state recursion is short and exact.
     y = np.empty_like(u2)
     adt = model.ad.T
     for k in range(n):
