@@ -38,9 +38,10 @@ x_q`` (current PI integrals), ``i_q*``, ``w*``, ``x_w``, ``w_n``, ``v_ao``, inne
 
 :class:`PhysicalPlant` has the interface of :class:`pmsm_daq_bridge.plant.Plant` (batched
 ``step``/``simulate`` with state in and out, and the float path the node runs), so
-``sim_plant`` runs either. :func:`small_signal_tf` is the model's own analytic linearization
-(inner delays as first-order lags) and :func:`fit_speed_loop` fits the speed loop to a target
-model (Table 1) on it.
+``sim_plant`` runs either. :func:`small_signal_ss` is the model's own analytic linearization
+(inner delays as first-order lags; as zeros-poles-gain :func:`small_signal_zpk`, as a
+transfer function :func:`small_signal_tf`) and :func:`fit_speed_loop` fits the speed loop to
+a target model (Table 1) on it.
 """
 
 from __future__ import annotations
@@ -54,6 +55,7 @@ import numpy as np
 import yaml
 from pmsm_common.drive import DRIVE, DriveProfile
 from pmsm_common.jit import njit
+from pmsm_identification.lti import StateSpace, Zpk, balance, feedback, series
 
 from pmsm_daq_bridge.daq_profile import (
     CONVERTERS,
@@ -67,7 +69,8 @@ from pmsm_daq_bridge.daq_profile import (
 from pmsm_daq_bridge.io_delay import IoTiming, schedule, switch_index
 from pmsm_daq_bridge.plant import PlantRun, measured_run
 
-__all__ = ['PhysicalDrive', 'PhysicalPlant', 'load_physical_drive', 'small_signal_tf',
+__all__ = ['PhysicalDrive', 'PhysicalPlant', 'load_physical_drive', 'small_signal_ss',
+           'small_signal_zpk', 'small_signal_tf',
            'fit_speed_loop', 'simulate_motor', 'DEFAULT_PATH', 'STATE_NAMES', 'NX']
 
 DEFAULT_PATH = 'physical_drive.yaml'
@@ -486,49 +489,70 @@ def simulate_motor(drive: PhysicalDrive, v_dq, load=0.0, x0=(0.0, 0.0, 0.0)) -> 
 
 
 # ------------------------------------------------------------------ analytic small signal
-def small_signal_tf(drive: PhysicalDrive) -> tuple[np.ndarray, np.ndarray]:
-    """The model's continuous small-signal transfer function, command V to analog speed
-    output V: ``(num, den)`` (highest power first).
+def _lag(tau: float) -> StateSpace:
+    """``1 / (tau s + 1)`` (a unit gain for ``tau = 0``)."""
+    if tau <= 0.0:
+        return StateSpace(np.zeros((0, 0)), np.zeros(0), np.zeros(0), 1.0)
+    return StateSpace([[-1.0 / tau]], [1.0 / tau], [1.0], 0.0)
+
+
+def _pi(kp: float, ki: float) -> StateSpace:
+    """``kp + ki / s``."""
+    return StateSpace([[0.0]], [1.0], [ki], kp)
+
+
+def small_signal_ss(drive: PhysicalDrive) -> StateSpace:
+    """The model's continuous small-signal model, command V to analog speed output V, as a
+    state space (:class:`pmsm_identification.lti.StateSpace`, balanced).
 
     Off the limits (no current or voltage saturation) and away from standstill (friction a
     constant), with the decoupling and EMF feed-forward exact, the drive is linear::
 
-        u -> k_sp / (tau_sp s + 1) -> e^{-T_w s / 2} -> PI_w -> [current loop] -> 1/(J s + B)
-                                    ^- 1/(tau_n s + 1) <----------------------------'
-        output: w_n / speed_per_volt / (tau_ao s + 1)
+        w*  = k_sp / (tau_sp s + 1) u                   setpoint filter
+        e   = w* - w_n
+        i_q = Gc(s) (Kp + Ki / s) / (T_w/2 s + 1) e     hold lag, speed PI, current loop
+        w   = kt / (J s + B) i_q                        mechanics
+        w_n = w / (tau_n s + 1)                         speed filter (feedback and output)
+        y   = w_n / speed_per_volt / (tau_ao s + 1)     analog output filter
 
-    The current loop is its PI on ``1/(L s + R)`` with the delay ``T_s = 1.5 dt`` as a lag
-    ``1/(T_s s + 1)``; the speed loop's sample-and-hold is a lag of ``T_w / 2``.
+    The closed current loop ``Gc`` is its PI ``kpc + kic / s`` on ``1/(L s + R)`` with the
+    delay ``T_s = 1.5 dt`` as a lag ``1/(T_s s + 1)``, under unity feedback; the speed loop's
+    sample-and-hold is a lag of ``T_w / 2``. The blocks are connected in state space
+    (:func:`pmsm_identification.lti.series`, :func:`~pmsm_identification.lti.feedback`), the
+    speed filter once (its output is both the feedback and the output path), so the model
+    is minimal: order 9 with all lags present. No polynomial is formed.
     """
-    P = np.polynomial.polynomial
-    J, B, kt = drive.inertia, drive.damping, drive.kt_dq
-    la, ra, kpc, kic = drive.la, drive.ra, drive.kpc, drive.kic
-    ts_c = drive.loop_delay
-    # current loop: C_c = (kpc s + kic)/s, G = 1/(L s + R), lag 1/(ts_c s + 1); closed
-    cn = P.polymul([kic, kpc], [1.0])
-    cd = P.polymul(P.polymul([0.0, 1.0], [ra, la]), [1.0, ts_c])
-    gi_n, gi_d = cn, P.polyadd(cd, cn)           # i_q / i_q*
-    # speed loop: PI_w, hold lag, current loop, mechanics kt/(J s + B), filter in feedback
-    tw2 = drive.t_speed / 2.0
-    fw_n = P.polymul(P.polymul([drive.ki, drive.kp], gi_n), [kt])
-    fw_d = P.polymul(P.polymul(P.polymul([0.0, 1.0], [1.0, tw2]), gi_d), [B, J])
-    hn = [1.0, drive.speed_filter_tau]       # denominator of the feedback filter
-    # w / w* = F / (1 + F H): with F = fw_n/fw_d, H = 1/hn -> fw_n hn / (fw_d hn + fw_n)
-    cl_n = P.polymul(fw_n, hn)
-    cl_d = P.polyadd(P.polymul(fw_d, hn), fw_n)
-    # output: w_n / spv / (tau_ao s + 1); w_n = w / hn; input: k_sp / (tau_sp s + 1)
-    num = P.polymul(cl_n, [drive.k_sp / drive.speed_per_volt])
-    den = P.polymul(P.polymul(P.polymul(cl_d, hn), [1.0, drive.ao_filter_tau]),
-                    [1.0, drive.setpoint_tau])
-    num, den = P.polytrim(num, 0.0), P.polytrim(den, 0.0)
-    # highest power first, monic denominator
-    num, den = num[::-1], den[::-1]
-    return num / den[0], den / den[0]
+    winding = StateSpace([[-drive.ra / drive.la]], [1.0 / drive.la], [1.0], 0.0)
+    current = feedback(series(_pi(drive.kpc, drive.kic), _lag(drive.loop_delay), winding))
+    mech = StateSpace([[-drive.damping / drive.inertia]], [drive.kt_dq / drive.inertia],
+                      [1.0], 0.0)
+    forward = series(_lag(drive.t_speed / 2.0), _pi(drive.kp, drive.ki), current, mech,
+                     _lag(drive.speed_filter_tau))              # e -> w_n
+    setpoint = _lag(drive.setpoint_tau).scaled(drive.k_sp)
+    output = _lag(drive.ao_filter_tau).scaled(1.0 / drive.speed_per_volt)
+    return balance(series(setpoint, feedback(forward), output))
+
+
+def small_signal_zpk(drive: PhysicalDrive) -> Zpk:
+    """:func:`small_signal_ss` as zeros, poles and gain (command V to speed output V)."""
+    return small_signal_ss(drive).zpk()
+
+
+def small_signal_tf(drive: PhysicalDrive) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`small_signal_ss` as a transfer function, command V to analog speed output V:
+    ``(num, den)`` (highest power first, monic ``den``, ``num`` padded to its length), from
+    the zeros and poles of :func:`small_signal_zpk`.
+
+    Coefficients reach 1e28: compute with the state space or the zeros and poles, not with
+    these polynomials (``pmsm_identification.lti`` realizes a transfer function of this order
+    from its roots).
+    """
+    return small_signal_zpk(drive).to_tf()
 
 
 def fit_speed_loop(drive: PhysicalDrive, num=None, den=None, horizon: float = 0.25,
                    n: int = 2501) -> tuple[PhysicalDrive, dict]:
-    """Fit the speed loop (``kp``, ``ki``, ``setpoint_tau``) so that :func:`small_signal_tf`'s
+    """Fit the speed loop (``kp``, ``ki``, ``setpoint_tau``) so that :func:`small_signal_ss`'s
     step response matches ``num/den`` (speed-V per V; default the profile's Table 1 model).
 
     Starts from the reduced model (current loop, filters and delays ignored), where the fit
@@ -564,7 +588,8 @@ def fit_speed_loop(drive: PhysicalDrive, num=None, den=None, horizon: float = 0.
 
     def resp(z):
         d = drive.with_(kp=float(z[0]), ki=float(z[1]), setpoint_tau=float(z[2]))
-        return scipy.signal.step(small_signal_tf(d), T=t)[1]
+        ss = small_signal_ss(d)
+        return scipy.signal.step((ss.a, ss.b[:, None], ss.c[None, :], [[ss.d]]), T=t)[1]
 
     z0 = np.array([kp0, ki0, kp0 / ki0])
     sol = scipy.optimize.least_squares(lambda z: (resp(z * z0) - y_ref) / scale,

@@ -1,5 +1,6 @@
 """Physical drive model: against gym-electric-motor, against its own analytic small-signal
-transfer function, the packaged speed-loop fit, the float path's bits, limits and friction."""
+model (state space, zeros-poles-gain, transfer function), the packaged speed-loop fit, the
+float path's bits, limits and friction."""
 
 from __future__ import annotations
 
@@ -22,9 +23,13 @@ from pmsm_daq_bridge.physical import (
     fit_speed_loop,
     load_physical_drive,
     simulate_motor,
+    small_signal_ss,
     small_signal_tf,
+    small_signal_zpk,
 )
 from pmsm_daq_bridge.plant import Plant
+
+from pmsm_identification import lti
 
 DRIVE_P = load_physical_drive()
 
@@ -93,6 +98,55 @@ def test_small_signal_matches_own_analytic_tf():
         np.ones(dy.size)).speed_volts
     np.testing.assert_allclose(ref[-1], DRIVE_P.target_gain, rtol=1e-4)
     np.testing.assert_allclose(dy, ref, rtol=0, atol=0.03 * DRIVE_P.target_gain)
+
+
+def test_small_signal_step_of_the_state_space_is_the_measured_one():
+    """The same 0.1 V step against the ZOH-discretized :func:`small_signal_ss` (its own
+    coordinates; 3 % as above), which is the transfer function's step to 1e-9."""
+    dy = _small_step(DRIVE_P)
+    m = lti.discretize_model(small_signal_ss(DRIVE_P), 1e-3)
+    y, _ = lti.simulate(m, np.ones(dy.size))
+    np.testing.assert_allclose(dy, y, rtol=0, atol=0.03 * DRIVE_P.target_gain)
+    ref = Plant(*small_signal_tf(DRIVE_P), 1e-3, profile=None, speed_per_volt=1.0).simulate(
+        np.ones(dy.size)).speed_volts
+    np.testing.assert_allclose(y, ref, rtol=0, atol=1e-9 * DRIVE_P.target_gain)
+
+
+def _blocks_response(d, s):
+    """The blocks of small_signal_ss's docstring, each evaluated at ``s`` and combined by
+    complex arithmetic (no realization, no polynomial)."""
+    def lag(tau):
+        return 1.0 / (tau * s + 1.0)
+
+    open_c = (d.kpc + d.kic / s) * lag(d.loop_delay) / (d.la * s + d.ra)
+    gc = open_c / (1.0 + open_c)
+    f = lag(d.t_speed / 2.0) * (d.kp + d.ki / s) * gc * d.kt_dq / (d.inertia * s + d.damping)
+    h = lag(d.speed_filter_tau)
+    return d.k_sp * lag(d.setpoint_tau) * f * h / (1.0 + f * h) * lag(d.ao_filter_tau) / \
+        d.speed_per_volt
+
+
+@pytest.mark.parametrize('changes', [{}, {'speed_filter_tau': 0.0, 'kp': 0.0},
+                                     {'ao_filter_tau': 5e-3, 'j_load': 4e-3}])
+def test_small_signal_ss_zpk_and_tf_agree(changes):
+    """State space, zeros-poles-gain and transfer function of the small-signal model agree
+    with the blocks evaluated one by one to 1e-6 relative over 1..1e4 rad/s; the state space
+    is minimal (order 9 with every lag, the speed filter shared by feedback and output), its
+    zeros are the two PI zeros and its static gain the setpoint path's."""
+    d = DRIVE_P.with_(**changes)
+    s = 1j * np.logspace(0, 4, 400)
+    ref = _blocks_response(d, s)
+    ss, zpk = small_signal_ss(d), small_signal_zpk(d)
+    num, den = small_signal_tf(d)
+    for got in (ss.response(s), zpk.response(s), np.polyval(num, s) / np.polyval(den, s)):
+        np.testing.assert_allclose(got, ref, rtol=1e-6)
+    lags = sum(getattr(d, k) > 0 for k in ('setpoint_tau', 'speed_filter_tau',
+                                           'ao_filter_tau'))
+    assert ss.nx == 6 + lags and len(den) == ss.nx + 1
+    pi_zeros = [-d.kic / d.kpc] + ([-d.ki / d.kp] if d.kp > 0 else [])
+    np.testing.assert_allclose(np.sort(zpk.zeros.real), np.sort(pi_zeros), rtol=1e-8)
+    assert ss.dc_gain() == pytest.approx(d.target_gain, rel=1e-9)
+    assert np.all(zpk.poles.real < 0)
 
 
 def test_small_signal_close_to_table1():
