@@ -1,7 +1,8 @@
 """Batched closed-loop step simulation: the controller law of pmsm_controller on a model.
 
 The plant is the identified model ``G(s) = num(s) / den(s)`` in topic units (speed [rad/s]
-per drive-input volt), driven through a zero-order hold at the controller period ``Ts``,
+per drive-input volt; or the model as zeros-poles-gain or state space, for one of high order:
+:mod:`pmsm_identification.lti`), driven through a zero-order hold at the controller period ``Ts``,
 strictly proper so ``y`` does not depend on the same sample's command, with the loop's I/O
 delay ``io_delay = m Ts + f`` (``0 <= f < Ts``): the command computed from the speed sampled
 at ``t_k`` reaches the drive at ``t_k + io_delay``. Within the period ``[t_k, t_{k+1})`` the
@@ -45,11 +46,18 @@ from pmsm_common.drive import DRIVE
 from pmsm_common.jit import njit
 from pmsm_controller.fuzzy import partition_mask
 from pmsm_controller.rules import FuzzyTables, load_rules
-from pmsm_identification.lti import DiscreteModel, validate_tf
+from pmsm_identification.lti import (
+    CANONICAL_MAX_ORDER,
+    DiscreteModel,
+    StateSpace,
+    as_state_space,
+    tf_to_zpk,
+    validate_tf,
+)
 
 from pmsm_controller import controllers, law
 
-from .margins import SampledPlant, sample_plant, split_delay
+from .margins import SampledPlant, sample_model, sample_plant, split_delay
 from .metrics import StepMetrics
 
 __all__ = ['GAIN_NAMES', 'ClosedLoop', 'LoopSpec', 'SimResult', 'validate_model',
@@ -63,32 +71,59 @@ A_T10, A_T90, A_PMAX, A_SETTLE, A_IAE, A_ISE, A_ITAE, A_YLAST, A_FINITE = range(
 NA = 9
 
 
-def validate_model(num, den) -> tuple[np.ndarray, np.ndarray]:
+def validate_model(num, den=None):
     """Check that ``num/den`` is a usable drive model (speed per input volt).
+
+    With ``den`` None, ``num`` is a model given as zeros-poles-gain or state space (anything
+    :func:`pmsm_identification.lti.as_state_space` takes), checked alike.
 
     Returns
     -------
     num, den : ndarray
-        Normalized (``den[0] = 1``), ``num`` padded to the length of ``den``.
+        Normalized (``den[0] = 1``), ``num`` padded to the length of ``den`` (a transfer
+        function).
+    model : StateSpace
+        The model's realization (``den`` None).
 
     Raises
     ------
     ValueError
         Malformed coefficients, a model that is not strictly proper (a motor's speed does not
         jump with its voltage), unstable or marginally stable poles, or a static gain that is
-        not positive (more voltage must mean more speed).
+        not positive (more voltage must mean more speed). The poles of a transfer function of
+        order above ``lti.CANONICAL_MAX_ORDER`` are the roots of its scaled polynomial
+        (:func:`pmsm_identification.lti.tf_to_zpk`), not of the raw coefficients.
     """
+    if den is None:
+        try:
+            ss = as_state_space(num)
+        except TypeError as exc:
+            raise ValueError(str(exc)) from None
+        if ss.nx == 0 or ss.d != 0.0:
+            raise ValueError('model must be strictly proper (no direct feed-through, at least '
+                             'one pole)')
+        _check_poles(ss.poles())
+        gain = ss.dc_gain()
+        if not (np.isfinite(gain) and gain > 0.0):
+            raise ValueError(f'model static gain must be positive, got {gain!r}')
+        return ss
     num, den = validate_tf(num, den)
     if num[0] != 0.0:
         raise ValueError('model must be strictly proper (numerator degree < denominator degree)')
-    poles = np.roots(den)
-    if poles.size and np.max(poles.real) >= 0.0:
-        raise ValueError(f'model is not stable: pole(s) {poles[poles.real >= 0].tolist()} '
-                         'in the closed right half plane')
+    if den.size - 1 <= CANONICAL_MAX_ORDER:
+        _check_poles(np.roots(den))
+    else:
+        _check_poles(tf_to_zpk(num, den).poles)
     gain = num[-1] / den[-1]
     if not (np.isfinite(gain) and gain > 0.0):
         raise ValueError(f'model static gain must be positive, got {gain!r}')
     return num, den
+
+
+def _check_poles(poles: np.ndarray) -> None:
+    if poles.size and np.max(poles.real) >= 0.0:
+        raise ValueError(f'model is not stable: pole(s) {poles[poles.real >= 0].tolist()} '
+                         'in the closed right half plane')
 
 
 @dataclass(frozen=True)
@@ -496,7 +531,8 @@ def closed_loop_kernel_parallel(ad, bd, b1, nd, cd, params, opts, in_mf, out_mf,
 
 def _metrics_from_acc(acc: np.ndarray, r_final: float, y0: float) -> StepMetrics:
     amp = abs(r_final - y0)
-    rise = acc[:, A_T90] - acc[:, A_T10]
+    with np.errstate(invalid='ignore'):     # inf - inf: never reached 10 % (set below)
+        rise = acc[:, A_T90] - acc[:, A_T10]
     rise[~np.isfinite(acc[:, A_T90])] = np.inf
     ess = np.abs(r_final - acc[:, A_YLAST])
     m = StepMetrics(rise_time=rise,
@@ -517,18 +553,38 @@ class ClosedLoop:
     Parameters
     ----------
     num, den : sequence of float
-        Identified model in topic units [rad/s per V] (see :func:`validate_model`).
+        Identified model in topic units [rad/s per V] (see :func:`validate_model`). With
+        ``den`` None, ``num`` is the model as zeros-poles-gain or state space
+        (:class:`pmsm_identification.lti.Zpk`, :class:`~pmsm_identification.lti.StateSpace`
+        or a tuple), sampled in its own coordinates.
     spec : LoopSpec
     tables : FuzzyTables, optional
         Fuzzy rule base for mode 'fstpid' (default: pmsm_controller's default rules).
+
+    Attributes
+    ----------
+    continuous : StateSpace
+        The continuous realization the loop samples (:func:`pmsm_identification.lti.
+        tf_realization` of a transfer function).
+    num, den : ndarray
+        The transfer function (computed from the zeros and poles of a model given otherwise;
+        for display).
+    given_as_tf : bool
+        The model came as ``num/den``.
     """
 
-    def __init__(self, num, den, spec: LoopSpec = LoopSpec(),
+    def __init__(self, num, den=None, spec: LoopSpec = LoopSpec(),
                  tables: FuzzyTables | None = None) -> None:
-        self.num, self.den = validate_model(num, den)
+        self.given_as_tf = den is not None
+        if self.given_as_tf:
+            self.num, self.den = validate_model(num, den)
+            self.plant: SampledPlant = sample_plant(self.num, self.den, spec.ts, spec.io_delay)
+        else:
+            self.plant = sample_model(validate_model(num), spec.ts, spec.io_delay)
+            self.num, self.den = self.plant.model.num, self.plant.model.den
+        self.continuous: StateSpace = self.plant.model.continuous
         self.spec = spec
         self.tables = tables if tables is not None else load_rules()
-        self.plant: SampledPlant = sample_plant(self.num, self.den, spec.ts, spec.io_delay)
         self.model: DiscreteModel = self.plant.model
         n = spec.n_samples
         self.t = np.arange(n) * spec.ts
@@ -539,6 +595,18 @@ class ClosedLoop:
                 -spec.volts_per_newton_metre * spec.load_torque)
         self._opts1 = law.pack_options(mode=spec.mode, derivative_on=spec.derivative_on,
                                        anti_windup=spec.anti_windup, batch=1)
+
+    def model_summary(self) -> dict:
+        """The model as JSON-ready lists: ``num``, ``den``, ``order``, and for a model not
+        given as ``num/den`` its ``zeros`` and ``poles`` (``[re, im]`` pairs) and ``gain``."""
+        out = {'num': [float(v) for v in self.num], 'den': [float(v) for v in self.den],
+               'order': int(self.continuous.nx)}
+        if not self.given_as_tf:
+            zpk = self.continuous.zpk()
+            out.update({'zeros': [[float(z.real), float(z.imag)] for z in zpk.zeros],
+                        'poles': [[float(p.real), float(p.imag)] for p in zpk.poles],
+                        'gain': float(zpk.gain)})
+        return out
 
     @property
     def gain_names(self) -> tuple[str, ...]:

@@ -1,11 +1,12 @@
 """Margins of the discrete PID loop as the controller runs it: ZOH plant, I/O delay, the law.
 
-The plant is ``G(s) = num(s) / den(s)`` driven through a zero-order hold at the loop period
-``Ts``, with the loop's I/O delay ``d >= 0``: the command ``u_k`` computed from the speed
-sampled at ``t_k = k Ts`` reaches the drive at ``t_k + d``. With ``d = m Ts + f``
-(``m`` whole periods, ``0 <= f < Ts``) the plant input over ``[t_k, t_k + f)`` is
-``u_{k-m-1}`` and over ``[t_k + f, t_{k+1})`` it is ``u_{k-m}``. Integrating exactly over the
-two pieces (the modified z-transform, in state space)::
+The plant is ``G(s) = num(s) / den(s)`` (or zeros-poles-gain, or a state space: realized
+by :func:`pmsm_identification.lti.as_state_space`, well-conditioned at any order) driven
+through a zero-order hold at the loop period ``Ts``, with the loop's I/O delay ``d >= 0``:
+the command ``u_k`` computed from the speed sampled at ``t_k = k Ts`` reaches the drive at
+``t_k + d``. With ``d = m Ts + f`` (``m`` whole periods, ``0 <= f < Ts``) the plant input
+over ``[t_k, t_k + f)`` is ``u_{k-m-1}`` and over ``[t_k + f, t_{k+1})`` it is ``u_{k-m}``.
+Integrating exactly over the two pieces (the modified z-transform, in state space)::
 
     x_{k+1} = Ad x_k + B2 u_{k-m} + B1 u_{k-m-1}
             = Ad x_k + Bd u_{k-m} + B1 (u_{k-m-1} - u_{k-m})
@@ -50,9 +51,17 @@ import warnings
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from pmsm_identification.lti import DiscreteModel, discretize
+from pmsm_identification.lti import (
+    DiscreteModel,
+    StateSpace,
+    as_state_space,
+    delay_split,
+    discretize_model,
+    tf_realization,
+    validate_tf,
+)
 
-__all__ = ['SampledPlant', 'LoopMargins', 'sample_plant', 'as_sampled_plant',
+__all__ = ['SampledPlant', 'LoopMargins', 'sample_plant', 'sample_model', 'as_sampled_plant',
            'split_delay', 'pid_response', 'loop_matrix', 'closed_loop_poles',
            'spectral_radius', 'loop_margins', 'grid_margins', 'ultimate_gain',
            'integral_ultimate_gain', 'pid_loop_analysis']
@@ -185,21 +194,32 @@ def sample_plant(num, den, ts: float, io_delay: float = 0.0) -> SampledPlant:
 
     ``Ad``, ``Bd``, ``Cd`` are those of :func:`pmsm_identification.lti.discretize` (the same
     realization and arithmetic), ``B1 = e^{A (Ts-f)} int_0^f e^{A s} ds B`` from the same
-    realization discretized over ``Ts - f`` and ``f``.
+    realization discretized over ``Ts - f`` and ``f``
+    (:func:`pmsm_identification.lti.delay_split`). With ``den`` None, ``num`` is a model as
+    :func:`sample_model` takes it.
     """
+    if den is None:
+        return sample_model(num, ts, io_delay)
+    num, den = validate_tf(num, den)
+    return _sample(tf_realization(num, den), ts, io_delay, num, den)
+
+
+def sample_model(model, ts: float, io_delay: float = 0.0) -> SampledPlant:
+    """:func:`sample_plant` of a model given as zeros-poles-gain or state space (anything
+    :func:`pmsm_identification.lti.as_state_space` takes: ``StateSpace``, ``Zpk`` or a
+    ``(num, den)``, ``(zeros, poles, gain)`` or ``(A, B, C, D)`` tuple), in its own state
+    coordinates."""
+    return _sample(as_state_space(model), ts, io_delay)
+
+
+def _sample(ss: StateSpace, ts: float, io_delay: float, num=None, den=None) -> SampledPlant:
     whole, frac = split_delay(float(io_delay), float(ts))
     from scipy.signal import BadCoefficients
 
     with warnings.catch_warnings():
-        # scipy's tf2ss warns about a zero-padded numerator.
         warnings.simplefilter('ignore', BadCoefficients)
-        model = discretize(num, den, ts)
-        if frac > 0.0:
-            rest = discretize(num, den, ts - frac)
-            head = discretize(num, den, frac)
-            b1 = rest.ad @ head.bd
-        else:
-            b1 = np.zeros(model.nx)
+        model = discretize_model(ss, ts, num=num, den=den)
+        b1 = delay_split(ss, ts, frac) if frac > 0.0 else np.zeros(model.nx)
     return SampledPlant(model=model, b1=np.ascontiguousarray(b1), io_delay=float(io_delay),
                         whole=whole, frac=frac)
 
@@ -499,7 +519,8 @@ def integral_ultimate_gain(plant, ki_max: float = 1e6) -> float:
 
 def pid_loop_analysis(num, den, kp: float, ki: float, kd: float, ts: float,
                       d_filter_tau: float, io_delay: float = 0.0) -> dict:
-    """The loop of the law's PID on ``num/den`` at ``ts`` with ``io_delay``, as a dict.
+    """The loop of the law's PID on ``num/den`` (or a model as :func:`sample_model` takes it,
+    ``den`` None) at ``ts`` with ``io_delay``, as a dict.
 
     Keys: ``ts``, ``io_delay``, ``d_filter_tau``, ``kp``, ``ki``, ``kd``, the fields of
     :class:`LoopMargins` (JSON-safe: None where not finite), and ``ultimate_gain`` [V per

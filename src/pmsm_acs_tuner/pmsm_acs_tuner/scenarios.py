@@ -189,6 +189,27 @@ class Scenario:
         den[-1] *= self.c
         return num, den
 
+    def perturbed_system(self, model):
+        """:meth:`perturbed_model` of a model given as zeros-poles-gain or state space
+        (anything :func:`pmsm_identification.lti.as_state_space` takes): ``k`` scales the
+        gain; ``b`` and ``c`` the last two coefficients of the denominator, on the monic
+        polynomial of the poles scaled by their geometric-mean magnitude ``alpha`` (the
+        same relative change; no polynomial in ``s`` of high order is formed). Returns a
+        ``Zpk`` (the model itself when nominal)."""
+        from pmsm_identification.lti import Zpk, as_state_space
+
+        if self.nominal:
+            return model
+        zpk = as_state_space(model).zpk()
+        poles = zpk.poles
+        mags = np.abs(poles[np.abs(poles) > 0])
+        alpha = float(np.exp(np.mean(np.log(mags)))) if mags.size else 1.0
+        q = np.real(np.poly(poles / alpha))
+        q[-1] *= self.c
+        if q.size >= 3:
+            q[-2] *= self.b
+        return Zpk(zpk.zeros, np.roots(q) * alpha, zpk.gain * self.k)
+
     @property
     def nominal(self) -> bool:
         return self.k == self.b == self.c == 1.0
