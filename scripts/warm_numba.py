@@ -18,7 +18,7 @@ import numpy as np
 def main() -> int:
     t0 = time.perf_counter()
     from pmsm_acs_tuner.acs import AcsParams
-    from pmsm_acs_tuner.tuner import Tuner
+    from pmsm_acs_tuner.tuner import TuneError, Tuner
     from pmsm_common.drive import DRIVE
     from pmsm_controller.rules import load_rules
     from pmsm_daq_bridge.physical import PhysicalPlant, simulate_motor
@@ -44,8 +44,11 @@ def main() -> int:
         law.step_kernel(params, opts, tables.in_mf, tables.out_mf, tables.rules, r[:, 0],
                         y[:, 0], np.full(1, 1e-3), state, terms)
         for threads in (0, 1):
-            Tuner(*DRIVE.model_rad(), target=mode, threads=threads,
-                  acs=AcsParams(ants=2, iterations=1)).tune()
+            try:        # two candidates: whether one passes does not matter, only compiling
+                Tuner(*DRIVE.model_rad(), target=mode, threads=threads,
+                      acs=AcsParams(ants=2, iterations=1)).tune()
+            except TuneError:
+                pass
     from pmsm_common import jit
 
     compiled = sum(sum(k.stats.cache_misses.values()) for k in jit.kernels())

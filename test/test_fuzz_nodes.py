@@ -282,7 +282,7 @@ model_coeffs = st.lists(st.one_of(floats, st.sampled_from([0.0, K_RAD, *DEN[1:]]
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(st.lists(st.tuples(st.integers(0, 1000), values), min_size=0, max_size=3),
        model_coeffs, model_coeffs)
-@example([], [K_RAD], DEN)                           # Table 1: a tune that runs and applies
+@example([], [K_RAD], DEN)           # Table 1: a tune that runs (two candidates: may be refused)
 @example([], [math.nan], DEN)
 @example([], [K_RAD], [DEN[0], -DEN[1], DEN[2]])    # unstable
 def test_tuner_parameters_and_tune(ros, tuner_rig, sets, num, den):
@@ -315,6 +315,8 @@ def test_tuner_table1_tune_applies_gains(ros, tuner_rig):
 
     rig = tuner_rig
     assert all(r.successful for r in rig.params.set({'model.num': [K_RAD], 'model.den': DEN}))
+    # a colony large enough to find passing gains (with two candidates the tune is refused)
+    assert all(r.successful for r in rig.params.set({'acs.ants': 10, 'acs.iterations': 8}))
     before = rig.ctl_params.get(['kp', 'ki', 'kd'])
     res = rig.tune()
     assert res is not None and res.success, res

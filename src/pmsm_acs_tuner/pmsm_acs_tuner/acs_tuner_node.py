@@ -16,8 +16,12 @@ response: ``success`` and, in ``message``, a JSON object::
 ``stable``, ...; :meth:`pmsm_acs_tuner.tuner.Tuner.margins`). The loop's period and I/O delay
 default to the drive profile's (``loop.ts``, ``loop.io_delay`` from
 :data:`pmsm_common.drive.DRIVE`, i.e. ``$PMSM_PROFILE``); the controller's ``rate_hz`` replaces
-``loop.ts`` when the loop is read from it. Gains that are unstable there are never applied:
-the tune answers ``success: false`` with the reason (:class:`pmsm_acs_tuner.tuner.TuneError`).
+``loop.ts`` when the loop is read from it. Gains that are unstable there are never applied,
+nor the best of a search in which no candidate passed (stable, margins met, settled): the
+tune answers ``success: false`` with the reason (:class:`pmsm_acs_tuner.tuner.TuneError`),
+``"applied": false`` and the figures (``evaluations``, ``failures`` per reason, ``most``,
+``best_cost``, ``best_gains``); the controller keeps its gains and nothing is recorded as
+the last tune.
 
 The loop that really runs: before a tune (``loop.from_controller: true``, the default) the
 node reads the controller node's law settings through its standard ``get_parameters``
@@ -449,7 +453,7 @@ class AcsTunerNode(Node):
         try:
             record_last_tune(gains or result.gains, result.cost, tuner.target,
                              f'acs_tuner node {self.get_fully_qualified_name()}',
-                             {'num': list(tuner.loop.num), 'den': list(tuner.loop.den)},
+                             tuner.loop.model_summary(),
                              margins=result.margins)
         except OSError as exc:
             self.get_logger().warning(f'last tune not recorded: {exc}')
@@ -493,8 +497,8 @@ class AcsTunerNode(Node):
             except TuneError as exc:
                 response.success = False
                 response.message = json.dumps(json_safe({
-                    'reason': str(exc), 'applied': False, 'loop': asdict(tuner.spec),
-                    'loop_source': source}))
+                    **exc.details, 'reason': str(exc), 'applied': False,
+                    'loop': asdict(tuner.spec), 'loop_source': source}))
                 self.get_logger().error(f'tune {exc}')
                 return response
             ver = None

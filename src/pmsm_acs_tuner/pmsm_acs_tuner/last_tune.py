@@ -1,11 +1,15 @@
 """The record of the last tune: ``<ROS home>/pmsm/last_tune.json``.
 
 Written after every tune whose gains were found, by the ``acs_tuner`` node (``~/tune``, once
-the controller accepted them) and by ``pmsm tune``; read by ``pmsm experiment`` when no gains
-are given. Layout (JSON; the ``gains`` key is what ``--gains-file`` reads too)::
+the controller accepted them) and by ``pmsm tune``; never after a refused tune (no candidate
+passed, or unstable gains). Read by ``pmsm experiment`` when no gains are given. Layout
+(JSON; the ``gains`` key is what ``--gains-file`` reads too)::
 
     {"gains": {"kp", "ki", "kd"[, "ke", "kde"]},   topic units (V s/rad, V/rad, V s^2/rad)
-     "cost": float, "target": "pid" | "fstpid", "model": {"num", "den"} | null,
+     "cost": float, "target": "pid" | "fstpid",
+     "model": {"num", "den", "order"[, "zeros", "poles", "gain"]} | null,
+                 (zeros, poles as [re, im] pairs: a model given as zeros-poles-gain or
+                 state space, ``ClosedLoop.model_summary``)
      "source": "acs_tuner node /pmsm/acs_tuner" | "pmsm tune", "time": ISO 8601 UTC}
 """
 

@@ -31,8 +31,15 @@ where the search finds stable gains.
 The tuner never returns unstable gains: after ACS the best gains are checked on the
 unsaturated loop at the loop's period and delay (the drive profile's by default; FSTOPID
 linearized at the setpoint, its fuzzy multipliers at ``E = DE = 0``); a closed-loop pole on or
-outside the unit circle raises :class:`TuneError`. The result carries the discrete margins
-(:func:`pmsm_acs_tuner.margins.loop_margins`) of those gains.
+outside the unit circle raises :class:`TuneError`. Nor gains that did not pass: when the best
+cost of the search is ``cost.worst`` or more (no candidate was stable, met the margins and
+settled) the tune raises :class:`TuneError` with the number of evaluations and what failed
+(:data:`FAILURES`, counted per candidate), and nothing is kept. The result carries the
+discrete margins (:func:`pmsm_acs_tuner.margins.loop_margins`) of those gains.
+
+The model may be a transfer function of any order (above
+``pmsm_identification.lti.CANONICAL_MAX_ORDER`` it is realized from its zeros and poles) or
+given as zeros-poles-gain or state space (``Tuner(model)``).
 """
 
 from __future__ import annotations
@@ -57,7 +64,7 @@ from .robust import Measurement, RobustSpec, measurement_from_parameters, model_
 from .robust import check as robust_check
 from .scenarios import ScenarioSet
 
-__all__ = ['DEFAULT_POINTS', 'TARGETS', 'BOUND_FACTORS', 'PARETO_POINTS', 'TuneError',
+__all__ = ['DEFAULT_POINTS', 'TARGETS', 'BOUND_FACTORS', 'PARETO_POINTS', 'FAILURES', 'TuneError',
            'TuneResult', 'Tuner',
            'default_encoding', 'up_125', 'search_bounds', 'bounded_encoding',
            'linear_spectral_radius', 'paper_encoding', 'ultimate_gain', 'json_safe',
@@ -73,8 +80,23 @@ BOUND_FACTORS = {'kp': 2.0, 'ki': 2.0, 'kd': 0.15}
 
 
 class TuneError(ValueError):
-    """A tune that cannot return gains: the best gains found are unstable on the loop they are
-    for (one line, says at which rate and delay)."""
+    """A tune that cannot return gains (one line): no candidate of the search passed (says
+    how many were evaluated and what failed), or the best gains found are unstable on the
+    loop they are for (says at which rate and delay). ``details``: the figures, JSON-ready."""
+
+    def __init__(self, message: str, details: dict | None = None) -> None:
+        super().__init__(message)
+        self.details = dict(details or {})
+
+
+FAILURES = ('unstable', 'margins', 'not_settled', 'refused')
+"""Why a candidate fails, first reason counted (:meth:`Tuner.cost_fn`): its small-signal loop
+is unstable, its margins are below the requirement (:meth:`Tuner.margin_shortfall`: on the
+model, and on the measured response when the tuner has one), its simulated response does
+not settle (or is not finite), the law refuses its gains."""
+
+_FAILURE_TEXT = {'unstable': 'unstable small-signal loop', 'margins': 'below the margins',
+                 'not_settled': 'not settled', 'refused': 'gains the law refuses'}
 
 TARGETS = controllers.names()
 # Digits before the decimal point per gain, for the default encoding (5 digits each).
@@ -232,7 +254,9 @@ class Tuner:
     Parameters
     ----------
     num, den : sequence of float
-        Model [rad/s per V] (stable, strictly proper, positive static gain).
+        Model [rad/s per V] (stable, strictly proper, positive static gain). With ``den``
+        None, ``num`` is the model as zeros-poles-gain or state space
+        (:class:`pmsm_acs_tuner.closed_loop.ClosedLoop` takes it alike).
     loop : LoopSpec, optional
         The experiment (period, horizon, reference, limits, law options, load step); its
         ``mode`` is set from ``target``.
@@ -266,7 +290,7 @@ class Tuner:
         at another period than the loop's.
     """
 
-    def __init__(self, num, den, loop: LoopSpec | None = None,
+    def __init__(self, num, den=None, loop: LoopSpec | None = None,
                  cost_spec: CostSpec | None = None, encoding: Encoding | None = None,
                  acs: AcsParams | None = None, target: str = controllers.DEFAULT,
                  threads: int = 1,
@@ -281,6 +305,7 @@ class Tuner:
         if loop.mode != target:
             loop = LoopSpec(**{**asdict(loop), 'mode': target})
         self.loop = ClosedLoop(num, den, loop, tables=tables)
+        self.failures = dict.fromkeys(FAILURES, 0)
         self.spec = loop
         self.cost_spec = cost_spec
         if encoding is None:
@@ -311,10 +336,14 @@ class Tuner:
         key = repr(sc)
         cl = self._loops.get(key)
         if cl is None:
-            num, den = sc.perturbed_model(self.loop.num, self.loop.den)
             spec = LoopSpec(**{**asdict(self.spec), 'horizon': sc.duration,
                                'load_time': -1.0, 'load_torque': 0.0})
-            cl = ClosedLoop(num, den, spec, tables=self.loop.tables)
+            if self.loop.given_as_tf:
+                num, den = sc.perturbed_model(self.loop.num, self.loop.den)
+                cl = ClosedLoop(num, den, spec, tables=self.loop.tables)
+            else:
+                cl = ClosedLoop(sc.perturbed_system(self.loop.continuous), None, spec,
+                                tables=self.loop.tables)
             cl.r, cl.dist = sc.profile(spec.ts, spec.volts_per_newton_metre)
             self._loops[key] = cl
         return cl
@@ -468,14 +497,23 @@ class Tuner:
         ``worst``: a limit cycle inside the settling band does not count as settled."""
         g = np.atleast_2d(np.asarray(gains, dtype=float))
         c = self.evaluate(g, early_exit=True)[0]
+        worst = self.cost_spec.worst
+        failed = c >= worst
         with np.errstate(all='ignore'):
             unstable = ~(self.spectral_radius(g) < 1.0)
-        c[unstable] = np.maximum(c[unstable], self.cost_spec.worst)
+        c[unstable] = np.maximum(c[unstable], worst)
         short = self.margin_shortfall(g)
         low = short > 0.0
         # Rejected: worst, raised by the shortfall so that the search still moves towards
         # the margins while no candidate meets them.
-        c[low] = self.cost_spec.worst * (1.0 + short[low])
+        c[low] = worst * (1.0 + short[low])
+        # Tally of the failures, first reason only (FAILURES; TuneError quotes it).
+        _, ok = self._checked(g)
+        f = self.failures
+        f['refused'] += int(np.sum(~ok))
+        f['unstable'] += int(np.sum(ok & unstable))
+        f['margins'] += int(np.sum(ok & ~unstable & low))
+        f['not_settled'] += int(np.sum(ok & ~unstable & ~low & failed))
         return c
 
     def margin_shortfall(self, gains) -> np.ndarray:
@@ -646,9 +684,40 @@ class Tuner:
                 f'(encoding.scales) or lengthen loop.horizon')
         return m
 
+    def check_passed(self, gains, best_cost: float, evaluations: int) -> None:
+        """Raise :class:`TuneError` when the best cost of a search is ``cost.worst`` or more:
+        no candidate passed (stable, margins met, settled). The message and ``details`` give
+        the number of evaluations, the tally of :attr:`failures` (first reason per
+        candidate, :data:`FAILURES`) and what failed most."""
+        worst = self.cost_spec.worst
+        if np.isfinite(best_cost) and best_cost < worst:
+            return
+        f = dict(self.failures)
+        most = max(FAILURES, key=lambda k: f[k])
+        cs = self.cost_spec
+        req = {'margins': f' (required {cs.min_gain_margin_db:g} dB / '
+                          f'{cs.min_phase_margin_deg:g} deg / modulus '
+                          f'{cs.min_modulus_margin:g}'
+                          + (', on the measured response too' if self.measurement else '')
+                          + ')'}
+        tally = ', '.join(f'{_FAILURE_TEXT[k]} {f[k]}{req.get(k, "")}' for k in FAILURES
+                          if f[k])
+        shown = ', '.join(f'{k}={v:.4g}' for k, v in
+                          zip(self.gain_names, np.ravel(gains), strict=True))
+        details = {'evaluations': int(evaluations), 'failures': f, 'most': most,
+                   'best_cost': json_safe(float(best_cost)), 'worst': worst,
+                   'best_gains': dict(zip(self.gain_names, map(float, np.ravel(gains)),
+                                          strict=True)),
+                   'rate_hz': 1.0 / self.spec.ts, 'io_delay': self.spec.io_delay}
+        raise TuneError(
+            f'refused: no candidate passed in {evaluations} evaluations at '
+            f'{1.0 / self.spec.ts:g} Hz with {self.spec.io_delay * 1e3:g} ms I/O delay '
+            f'({tally}; most: {_FAILURE_TEXT[most]}); the best ({shown}) scores '
+            f'{best_cost:.4g} >= cost.worst {worst:g}: nothing kept', details)
+
     def settings(self) -> dict:
         return json_safe({
-            'target': self.target, 'model': {'num': self.loop.num, 'den': self.loop.den},
+            'target': self.target, 'model': self.loop.model_summary(),
             'loop': asdict(self.spec), 'cost': asdict(self.cost_spec),
             'encoding': asdict(self.encoding),
             'search_max': dict(zip(self.gain_names, self.encoding.max_value.tolist(),
@@ -667,10 +736,13 @@ class Tuner:
         Raises
         ------
         TuneError
-            The best gains are unstable at the loop's period and delay (:meth:`check_stable`).
+            No candidate passed (:meth:`check_passed`: the best cost is ``cost.worst`` or
+            more), or the best gains are unstable at the loop's period and delay
+            (:meth:`check_stable`).
         """
         t0 = time.perf_counter()
         before = self.evaluations
+        self.failures = dict.fromkeys(FAILURES, 0)
         archive: list[tuple[np.ndarray, np.ndarray]] = []
 
         def archived(g):
@@ -680,7 +752,8 @@ class Tuner:
 
         r = acs_minimize(archived if pareto else self.cost_fn, self.encoding, self.acs,
                          progress=progress, should_stop=should_stop)
-        margins = self.check_stable(r.x, settled=r.cost < self.cost_spec.worst)
+        self.check_passed(r.x, r.cost, self.evaluations - before)
+        margins = self.check_stable(r.x)
         margins['meets_requirement'] = bool(
             (margins['gain_margin_db'] is None
              or margins['gain_margin_db'] >= self.cost_spec.min_gain_margin_db)
@@ -825,7 +898,8 @@ def _scenario_sets(vals: dict):
     return sset, held
 
 
-def tuner_from_parameters(values: dict, tables=None, threads: int = 1) -> Tuner:
+def tuner_from_parameters(values: dict, tables=None, threads: int = 1,
+                          model=None) -> Tuner:
     """A :class:`Tuner` from flat parameter values (the node's, or a parameter YAML's).
 
     The identified model's own input delay (``model.delay`` >= 0 [s]: what the
@@ -833,6 +907,8 @@ def tuner_from_parameters(values: dict, tables=None, threads: int = 1) -> Tuner:
     included) replaces ``loop.io_delay``; its measured frequency response (``model.frf.*``,
     ``model.band``, ``model.error_bound``, ``model.ts``) makes the tuner check every candidate
     against it (:mod:`pmsm_acs_tuner.robust`).
+    ``model``: the model as zeros-poles-gain or state space (:class:`Tuner` with ``den``
+    None), instead of ``model.num`` / ``model.den``.
 
     Raises
     ------
@@ -840,10 +916,13 @@ def tuner_from_parameters(values: dict, tables=None, threads: int = 1) -> Tuner:
         No model, a bad model, or a bad setting (the message says which).
     """
     vals = {**parameter_defaults(), **values}
-    num = [float(x) for x in vals['model.num']]
-    den = [float(x) for x in vals['model.den']]
-    if not any(den) or not any(num):
-        raise ValueError('no model: set model.num and model.den')
+    if model is None:
+        num = [float(x) for x in vals['model.num']]
+        den = [float(x) for x in vals['model.den']]
+        if not any(den) or not any(num):
+            raise ValueError('no model: set model.num and model.den')
+    else:
+        num, den = model, None
     specs = specs_from_parameters(values)
     loop = specs['loop']
     delay = float(vals['model.delay'])

@@ -21,6 +21,8 @@ from std_srvs.srv import Trigger  # noqa: E402
 NUM, DEN = DRIVE.model_rad()      # Table 1 [rad/s per V]
 
 FAST = {'loop.horizon': 0.3, 'acs.ants': 8, 'acs.iterations': 4}
+# FSTOPID: with seed 0 no candidate of so short a search passes (the tune is refused)
+FAST_FSTPID = {**FAST, 'target': 'fstpid', 'acs.seed': 1}
 
 
 GAINS = ('kp', 'ki', 'kd', 'ke', 'kde', 'kp1_scale', 'ki1_scale', 'kd1_scale')
@@ -128,7 +130,7 @@ def test_tune_sets_gains_atomically_and_publishes_progress(ros, tuner_factory):
 def test_fstpid_target_sets_fuzzy_gains_too(ros, tuner_factory, tmp_path, monkeypatch):
     monkeypatch.setenv('ROS_HOME', str(tmp_path / 'ros_home'))
     ctrl = ros.add(FakeController(ros.context))
-    tuner_factory(**{'model.num': NUM, 'model.den': DEN, 'target': 'fstpid', **FAST})
+    tuner_factory(**{'model.num': NUM, 'model.den': DEN, **FAST_FSTPID})
     ok, out = _tune(ros, ros.node('tester'))
     assert ok, out
     assert ctrl.calls == [sorted(GAINS)]
@@ -268,7 +270,7 @@ def test_fstpid_target_against_the_real_controller_node(ros, tuner_factory):
     if cls is None:
         pytest.skip('no controller node class')
     ctrl = ros.add(cls(context=ros.context))
-    tuner_factory(**{'model.num': NUM, 'model.den': DEN, 'target': 'fstpid', **FAST})
+    tuner_factory(**{'model.num': NUM, 'model.den': DEN, **FAST_FSTPID})
     ok, out = _tune(ros, ros.node('tester'))
     assert ok, out
     for k in ('kp', 'ki', 'kd', 'ke', 'kde'):
@@ -288,7 +290,7 @@ def test_tunes_the_loop_the_real_controller_runs(ros, tuner_factory):
     ctrl = ros.add(FstpidController(context=ros.context,
                                     parameter_overrides=[P(k, value=v) for k, v in law.items()]))
     # The tuner's own loop.* differ everywhere; they must not be used.
-    tuner_factory(**{'model.num': NUM, 'model.den': DEN, 'target': 'fstpid', **FAST,
+    tuner_factory(**{'model.num': NUM, 'model.den': DEN, **FAST_FSTPID,
                      'loop.u_max': 5.0, 'loop.ts': 0.001, 'loop.anti_windup': 'none'})
     ok, out = _tune(ros, ros.node('tester'))
     assert ok, out
@@ -299,7 +301,7 @@ def test_tunes_the_loop_the_real_controller_runs(ros, tuner_factory):
     assert used['derivative_on'] == 'error' and used['anti_windup'] == 'conditional_integration'
     assert used['ke'] == 0.02 and used['kde'] == 0.002
     offline = tuner_from_parameters({
-        'model.num': NUM, 'model.den': DEN, 'target': 'fstpid', **FAST,
+        'model.num': NUM, 'model.den': DEN, **FAST_FSTPID,
         **{f'loop.{k}': v for k, v in law.items() if k != 'rate_hz'},
         'loop.ts': 1.0 / 500.0}).tune()
     assert out['gains'] == offline.gains and out['cost'] == offline.cost
@@ -356,18 +358,24 @@ def test_tune_answers_the_margins_at_the_loop_rate_and_delay(ros, tuner_factory)
     assert out['loop']['io_delay'] == 0.002
 
 
-def test_unstable_gains_are_refused_and_not_applied(ros, tuner_factory):
+def test_unstable_gains_are_refused_and_not_applied(ros, tuner_factory, tmp_path, monkeypatch):
+    monkeypatch.setenv('ROS_HOME', str(tmp_path / 'ros_home'))
     ctrl = ros.add(FakeController(ros.context))
-    # the 1 kHz box (scales 1) on the 100 Hz loop with 2 ms of delay: ACS ends on unstable gains
+    # the 1 kHz box (scales 1) on the 100 Hz loop with 2 ms of delay: every candidate's loop
+    # is unstable there, no candidate passes, the tune is refused with the figures
     tuner_factory(**{'model.num': NUM, 'model.den': DEN, **USB_LOOP,
                      'encoding.scales': [1.0, 1.0, 1.0], 'acs.seed': 1,
                      'cost.min_gain_margin_db': 0.0, 'cost.min_phase_margin_deg': 0.0})
     before = ctrl.gains()
     ok, out = _tune(ros, ros.node('tester'))
-    assert not ok and not out['applied']
-    assert 'unstable at 100 Hz with 2 ms I/O delay' in out['reason']
+    assert not ok and not out['applied'] and 'gains' not in out
+    assert 'no candidate passed in 1000 evaluations at 100 Hz with 2 ms I/O delay' in \
+        out['reason']
     assert '\n' not in out['reason']
+    assert out['evaluations'] == 1000 and sum(out['failures'].values()) == 1000
+    assert out['most'] == 'unstable'
     assert ctrl.calls == [] and ctrl.gains() == before
+    assert not (tmp_path / 'ros_home' / 'pmsm' / 'last_tune.json').exists()
 
 
 def test_the_node_follows_the_drive_profile(tmp_path):

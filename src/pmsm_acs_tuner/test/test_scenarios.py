@@ -227,7 +227,7 @@ def test_tune_carries_the_front_of_its_archive():
     assert p['chosen']['cost'] == pytest.approx(r.cost)
     assert p['chosen']['gains'] == r.gains
     assert 'pareto' not in t.tune(pareto=False).to_dict()
-    plain = Tuner(NUM, DEN, acs=AcsParams(ants=8, iterations=6, seed=3))
+    plain = Tuner(NUM, DEN, cost_spec=NO_MARGINS, acs=AcsParams(ants=8, iterations=6, seed=3))
     assert 'pareto' not in plain.tune().to_dict()
 
 

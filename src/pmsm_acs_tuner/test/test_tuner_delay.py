@@ -93,13 +93,16 @@ def test_fast_daq_keeps_its_box_and_its_gains():
 
 @pytest.mark.parametrize('seed', [1, 3, 4])
 def test_the_1khz_box_at_100hz_gives_unstable_gains_and_they_are_refused(seed):
-    # no margin requirement: it would steer the search to stable gains
+    # no margin requirement (it would steer the search to stable gains): every candidate of
+    # the 1 kHz box is unstable there, and the tune refuses, saying so
     tu = _usb_tuner(seed=seed, encoding=default_encoding('pid'),
                     cost_spec=CostSpec(min_gain_margin_db=0.0, min_phase_margin_deg=0.0,
                                        min_modulus_margin=0.0))
-    with pytest.raises(TuneError, match='unstable at 100 Hz with 2 ms I/O delay') as exc:
+    with pytest.raises(TuneError, match='no candidate passed in 1000 evaluations at 100 Hz '
+                       'with 2 ms I/O delay \\(unstable small-signal loop 1000') as exc:
         tu.tune()
     assert '\n' not in str(exc.value)
+    assert exc.value.details['most'] == 'unstable'
 
 
 def test_check_stable_refuses_the_1khz_gains_at_the_usb6008_rate():

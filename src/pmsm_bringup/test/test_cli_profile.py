@@ -76,11 +76,12 @@ def test_tune_at_the_usb6008_profile_gives_stable_gains_with_margins(tmp_path):
 def test_tune_refuses_unstable_gains_with_exit_2(tmp_path):
     env = {'ROS_HOME': str(tmp_path)}
     # the 1 kHz search box at 100 Hz, and no margin requirement (with it the search is steered
-    # to stable gains): the best gains are unstable, and refused
+    # to stable gains): every candidate is unstable, and the tune refused
     r = _pmsm('tune', '--profile', 'usb6008', '--seed', '1', '--set',
               'encoding.scales=[1.0, 1.0, 1.0]', '--set', 'cost.min_gain_margin_db=0',
               '--set', 'cost.min_phase_margin_deg=0', env=env)
     assert r.returncode == 2 and 'Traceback' not in r.stderr, r.stderr
-    assert 'unstable at 100 Hz with 2 ms I/O delay' in r.stderr
+    assert 'no candidate passed in 1000 evaluations at 100 Hz with 2 ms I/O delay (unstable' \
+        in r.stderr
     assert r.stderr.count('\n') == 1 and r.stdout == ''
     assert not (tmp_path / 'pmsm' / 'last_tune.json').exists()

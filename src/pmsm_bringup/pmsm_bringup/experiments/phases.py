@@ -46,12 +46,14 @@ TUNER = {
 DEMO = {
     'identification': {'chirp.duration': 3.0, 'validation.duration': 0.5, 'settle_time': 0.2},
 }
-# --short: the same path on small horizons (seconds of simulated time, a small colony).
+# --short: the same path on small horizons (seconds of simulated time, a small colony: 80
+# candidates, enough for the search to find passing gains on Table 1 with every seed tried,
+# PID and FSTOPID; with fewer a tune can end with no candidate passed, and is refused).
 SHORT = {
     'identification': {'chirp.duration': 1.0, 'validation.duration': 0.25,
                        'validation.signals': ['step'], 'settle_time': 0.1,
                        'structures': ['p1', 'p2']},
-    'acs_tuner': {'acs.ants': 6, 'acs.iterations': 4},
+    'acs_tuner': {'acs.ants': 10, 'acs.iterations': 8},
     'duration': 1.0,
     't_step': 0.5,
 }
