@@ -1,13 +1,18 @@
 """``pmsm tune``: ACS-tune the controller gains for a model, offline (no ROS).
 
-    pmsm tune [--num B,... --den A,...] [--seed N] [--json] [--params-file YAML] [--set K=V]...
+    pmsm tune [--num B,... --den A,... | --model physical-small-signal [--physical-drive FILE]]
+              [--seed N] [--json] [--params-file YAML] [--set K=V]...
               [--scenarios FILE|paper|paper_full|none] [--combine sum|worst]
               [--held-out FILE|default|none]
     pmsm tune --evaluate KP,KI,KD [--paper-units]
 
 The model is ``num/den`` in topic units (speed [rad/s] per command volt; default the drive
 profile's nominal model, the paper's Table 1, times ``speed_per_volt``; ``--help`` prints
-it). Settings come
+it), of any order (above ``pmsm_identification.lti.CANONICAL_MAX_ORDER`` it is realized from
+its zeros and poles). ``--model physical-small-signal`` tunes on the physical drive model's
+own small-signal model instead (:func:`pmsm_daq_bridge.physical.small_signal_ss`, order 9,
+as a balanced state space, times ``speed_per_volt``; ``--physical-drive`` its parameter file,
+default the packaged ``physical_drive.yaml``). Settings come
 from the tuner's parameter YAML (``--params-file``, e.g. ``config/acs_tuner.yaml``), then
 ``--set name=value`` (the node's parameter names: ``acs.ants=40``, ``cost.kind=itae``...),
 then the explicit options. The run is the very tune the ``acs_tuner`` node performs.
@@ -32,7 +37,11 @@ loop.ts=..`` / ``loop.io_delay=..`` override them), and the search box of Kp, Ki
 that sampled, delayed plant (:func:`pmsm_acs_tuner.tuner.bounded_encoding`). The answer
 carries ``"margins"``: gain margin [dB], phase margin [deg], modulus margin and the largest
 closed-loop pole of the gains on that loop. Gains that are unstable there are refused: one
-line on stderr, exit 2, nothing recorded.
+line on stderr, exit 2, nothing recorded. So is a tune in which no candidate passed (the best
+cost is ``cost.worst`` or more: none was stable, met the margins and settled): the line says
+how many candidates were evaluated and what failed (unstable, below the margins, not
+settled); with ``--json`` stdout has ``{"refused": true, "reason", "evaluations",
+"failures", "most", "best_cost", "best_gains", ...}``.
 
 ``--evaluate`` scores given gains on the same loop instead of tuning, with the spectral radius
 of the unsaturated linear loop and its margins; ``--paper-units`` reads them in the paper's
@@ -54,6 +63,10 @@ from pmsm_controller import controllers
 
 from .args import add_profile_argument, comma_list
 
+MODELS = {'physical-small-signal': "the physical drive model's own small-signal model "
+                                   '(order 9, state space; pmsm_daq_bridge.physical)'}
+"""Built-in models of ``--model``."""
+
 
 def add_tune_arguments(p: argparse.ArgumentParser) -> None:
     add_profile_argument(p)
@@ -63,6 +76,12 @@ def add_tune_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--den', type=comma_list(float), metavar='A,...',
                    help='model denominator, descending powers of s (default: the drive '
                         "profile's, " + ','.join(f'{c:g}' for c in DRIVE.model.den) + ')')
+    p.add_argument('--model', choices=list(MODELS),
+                   help='tune on a built-in model instead of --num/--den: '
+                        + '; '.join(f'{k}: {v}' for k, v in MODELS.items()))
+    p.add_argument('--physical-drive', type=Path, metavar='YAML',
+                   help='physical drive parameter file of --model physical-small-signal '
+                        '(default: the packaged physical_drive.yaml)')
     p.add_argument('--speed-per-volt', type=float, default=DRIVE.speed_per_volt,
                    help="rad/s per speed volt (default the drive profile's, 10 pi)")
     p.add_argument('--params-file', type=Path, metavar='YAML',
@@ -144,6 +163,8 @@ def _collect(args) -> dict:
     if args.num is not None or args.den is not None:
         if args.num is None or args.den is None:
             raise ValueError('give both --num and --den')
+        if args.model is not None:
+            raise ValueError('give --num/--den or --model, not both')
         vals['model.num'] = list(args.num)
         vals['model.den'] = list(args.den)
     elif 'model.num' not in vals or not any(vals.get('model.den', [0.0])):
@@ -207,12 +228,24 @@ def _fmt_margins(m: dict) -> str:
             f'{m["max_pole_magnitude"]:.4f} ({"stable" if m["stable"] else "UNSTABLE"})')
 
 
+def _model(args):
+    """The state-space model of ``--model`` in topic units (None: ``num/den``)."""
+    if args.physical_drive is not None and args.model != 'physical-small-signal':
+        raise ValueError('--physical-drive is for --model physical-small-signal')
+    if args.model is None:
+        return None
+    from pmsm_daq_bridge.physical import load_physical_drive, small_signal_ss
+
+    drive = load_physical_drive(args.physical_drive)
+    return small_signal_ss(drive).scaled(args.speed_per_volt)
+
+
 def run_tune(args) -> int:
     from pmsm_acs_tuner.tuner import TuneError, json_safe, tuner_from_parameters
 
     try:
         vals = _collect(args)
-        tuner = tuner_from_parameters(vals)
+        tuner = tuner_from_parameters(vals, model=_model(args))
     except ValueError as exc:
         return _fail(str(exc))
     names = tuner.gain_names
@@ -225,7 +258,7 @@ def run_tune(args) -> int:
         if any(not math.isfinite(x) or x < 0 for x in g):
             return _fail('--evaluate gains must be finite and >= 0')
         s = tuner.summary([g])
-        s['model'] = {'num': list(tuner.loop.num), 'den': list(tuner.loop.den)}
+        s['model'] = tuner.loop.model_summary()
         if args.json:
             print(json.dumps(json_safe(s)))
         else:
@@ -241,19 +274,24 @@ def run_tune(args) -> int:
             print(f'margins {_fmt_margins(s["margins"])}')
         return 0 if s['scored'] else 1
     bar = _Bar(tuner.acs.iterations)
+    refused = None
     try:
         res = tuner.tune(progress=bar)
     except TuneError as exc:
-        return _fail(str(exc))
+        refused = exc
     finally:
         bar.close()
+    if refused is not None:
+        if args.json:
+            print(json.dumps(json_safe({'refused': True, 'reason': str(refused),
+                                        **refused.details})))
+        return _fail(str(refused))
     out = res.to_dict()
     from pmsm_acs_tuner.last_tune import record_last_tune
 
     try:
         where = record_last_tune(res.gains, res.cost, tuner.target, 'pmsm tune',
-                                 {'num': list(tuner.loop.num), 'den': list(tuner.loop.den)},
-                                 margins=res.margins)
+                                 tuner.loop.model_summary(), margins=res.margins)
         print(f'pmsm tune: recorded as the last tune in {where}', file=sys.stderr)
     except OSError as exc:
         print(f'pmsm tune: last tune not recorded: {exc}', file=sys.stderr)
