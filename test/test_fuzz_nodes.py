@@ -315,8 +315,10 @@ def test_tuner_table1_tune_applies_gains(ros, tuner_rig):
 
     rig = tuner_rig
     assert all(r.successful for r in rig.params.set({'model.num': [K_RAD], 'model.den': DEN}))
-    # a colony large enough to find passing gains (with two candidates the tune is refused)
-    assert all(r.successful for r in rig.params.set({'acs.ants': 10, 'acs.iterations': 8}))
+    # a colony large enough to find passing gains (with two candidates the tune is refused);
+    # the rig has no plant to verify the gains on
+    assert all(r.successful for r in rig.params.set({'acs.ants': 10, 'acs.iterations': 8,
+                                                     'verify.enabled': False}))
     before = rig.ctl_params.get(['kp', 'ki', 'kd'])
     res = rig.tune()
     assert res is not None and res.success, res
