@@ -57,7 +57,10 @@ Clocks (parameter ``clock``, fixed at start):
   0 waits until a ``speed`` subscriber and a ``voltage_command`` publisher are matched, every
   speed subscriber of the graph is matched and every process publishing ``voltage_command``
   has its speed subscriber in the graph (when ``wait_for_peers``), so the first sample reaches
-  the controller and the first answer is not lost to discovery. A ``voltage_command``
+  the controller and the first answer is not lost to discovery, whether the plant starts
+  running or paused (then the resume waits). The first sample of every later run (a resume,
+  a reset) waits, at most ``hold_timeout``, until every speed subscriber of the graph is
+  matched (a recorder started for the run). A ``voltage_command``
   publisher whose node is not named yet stops sample time instead of putting 0 V on the
   samples discovery's timing picks (see ``_answer``; doc/safety.md).
 
@@ -291,6 +294,8 @@ class SimPlantNode(Node):
         self.defer_deadline = 0.0           # not named yet, and until when (see _answer)
         self._defer_expired = False         # ... that wait timed out in this conflict
         self.hold_deadline = 0.0
+        self._start_pending = True          # lockstep: the next sample opens a run (_try_start)
+        self._start_deadline = math.inf
         self.samples_published = 0
         self.hold_timeouts = 0
         self.load_rejected = 0
@@ -385,7 +390,7 @@ class SimPlantNode(Node):
             with self._lock:
                 self.guard.touch(self._guard_now())
                 if self.clock_mode == 'lockstep' and not self.awaiting:
-                    self._emit_sample()
+                    self._start_run()
             self._publish_status()
         elif self.paused and self._state == 'running':
             self._pause_schedule()
@@ -487,7 +492,7 @@ class SimPlantNode(Node):
             if self.clock_mode == 'wall':
                 self._wall_resync = True
             elif not self.paused:
-                self._emit_sample()
+                self._start_run()
         self._kick.set()
         response.success = True
         response.message = 'plant at rest, sample time 0, 0 V applied'
@@ -644,15 +649,8 @@ class SimPlantNode(Node):
             if self.paused or self._stop.is_set():
                 return
             if not self.awaiting:
-                if self.samples_published == 0:
-                    if self.wait_for_peers and not self._peers_ready():
-                        if not getattr(self, '_said_waiting', False):
-                            self._said_waiting = True
-                            self.get_logger().info(
-                                'lockstep: waiting for a speed subscriber and a '
-                                'voltage_command publisher')
-                        return
-                    self._emit_sample()
+                if self._start_pending:
+                    self._try_start()
                 return
             if self._deferred:
                 if time.monotonic() > self.defer_deadline:
@@ -673,6 +671,45 @@ class SimPlantNode(Node):
                 self.awaiting = False
                 self._advance()
                 self._emit_sample()
+
+    def _start_run(self) -> None:
+        """Lockstep: the next sample opens a run (start, resume, reset): published as soon
+        as :meth:`_try_start` lets it, else by the poll (under the lock)."""
+        self._start_pending = True
+        self._start_deadline = time.monotonic() + self.hold_timeout
+        self._try_start()
+
+    def _try_start(self) -> bool:
+        """Publish the sample that opens a run once its readers can take it (under the lock).
+
+        Sample 0 of the plant's life waits for its peers (:meth:`_peers_ready`). Every later
+        start (a resume, a reset) waits until this writer has matched every ``speed``
+        subscriber the graph knows (a recorder started for the run: a sample published
+        before the match never reaches it), at most ``hold_timeout``. A resume used to
+        publish its sample at once: a plant started paused and resumed by a parameter call
+        sent sample 0 before its writer had matched the controller's reader (seen under
+        load: the controller never got it, the plant held for ``hold_timeout``)."""
+        if self.wait_for_peers:
+            if self.samples_published == 0:
+                if not self._peers_ready():
+                    if not getattr(self, '_said_waiting', False):
+                        self._said_waiting = True
+                        self.get_logger().info('lockstep: waiting for a speed subscriber and '
+                                               'a voltage_command publisher')
+                    return False
+            elif not self._readers_matched():
+                if time.monotonic() < self._start_deadline:
+                    return False
+                self.get_logger().warn(
+                    f'lockstep: a speed subscriber of the graph is still not matched after '
+                    f'{self.hold_timeout:g} s; resuming without it', throttle_duration_sec=1.0)
+        self._start_pending = False
+        return self._emit_sample()
+
+    def _readers_matched(self) -> bool:
+        """Every ``speed`` subscriber of the graph is matched by this writer."""
+        return (self.pub_speed.get_subscription_count()
+                >= self.count_subscribers(self.pub_speed.topic_name))
 
     def _peers_ready(self) -> bool:
         # Every speed subscriber the graph knows of must be matched by this writer (a recorder

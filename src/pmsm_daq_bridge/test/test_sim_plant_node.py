@@ -432,3 +432,58 @@ def test_lockstep_sample_0_waits_for_the_commanders_speed_reader(ros, probe_fact
         commander.destroy_node()
     finally:
         rclpy.try_shutdown(context=other)
+
+
+def test_lockstep_resume_of_a_plant_started_paused_waits_for_its_peers(ros, probe_factory):
+    # sim_plant started paused and resumed by a parameter call (as a test or a driver starts
+    # it): its resume used to publish sample 0 at once, before its writer had matched the
+    # controller's reader (under load the controller never got it; the plant held)
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    other = Context()
+    rclpy.init(context=other)
+    try:
+        commander = Node('commander', namespace=NS, context=other)
+        commander.create_publisher(Float64, 'voltage_command', qos)
+        probe = probe_factory('sim_plant')
+        plant = make(ros, clock='lockstep', paused=True)
+        assert ros.spin_until(lambda: plant.sub_cmd.get_publisher_count() > 0
+                              and plant.pub_speed.get_subscription_count() > 0, 15.0)
+        assert probe.set_params(ros, paused=False)[0].successful
+        ros.spin_for(0.3)
+        # the commander's process has no speed reader yet: sample 0 waits for it
+        assert plant.samples_published == 0 and probe.samples == []
+        received = []
+        commander.create_subscription(JointState, 'speed', received.append, qos)
+        assert ros.spin_until(lambda: plant.samples_published > 0, 15.0)
+        ex = rclpy.executors.SingleThreadedExecutor(context=other)
+        ex.add_node(commander)
+        deadline = time.monotonic() + 10.0
+        while not received and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.01)
+            ros.spin_for(0.01)
+        assert received and stamp_ns(received[0]) == 0
+        ex.shutdown()
+        commander.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=other)
+
+
+def test_lockstep_resume_sent_again_after_the_pause_at_pauses_again(ros, probe_factory):
+    # a driver's resume ({pause_at, paused: false}, one request) sent again while its answer
+    # is late: served after the plant paused itself at pause_at, it publishes nothing more
+    plant = make(ros, clock='lockstep', paused=True)
+    probe = probe_factory('sim_plant', answer=lambda m: 1.0)
+    assert ros.spin_until(lambda: plant.pub_speed.get_subscription_count() > 0, 15.0)
+    assert probe.set_params(ros, pause_at=0.1, paused=False)[0].successful
+    assert ros.spin_until(lambda: len(probe.samples) >= 100
+                          and plant.get_parameter('paused').value, 15.0)
+    assert probe.set_params(ros, pause_at=0.1, paused=False)[0].successful
+    ros.spin_for(0.3)
+    assert len(probe.samples) == 100 and plant.get_parameter('paused').value
+    assert plant.get_parameter('pause_at').value == -1.0 and plant.hold_timeouts == 0
