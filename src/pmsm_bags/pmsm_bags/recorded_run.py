@@ -17,7 +17,9 @@ latest reference published before it.
 References are placed by the controller's own account when the bag has its ``~/state``
 (``/pmsm/fstpid_controller/state``): the node publishes a state row the moment a new reference
 arrives, whose ``t`` is the stamp of the last sample it had handled, so the reference is in
-force from the next sample on (:func:`anchor_references`). Publish times of different
+force from the next sample on (:func:`anchor_references`); every row of a newer node also
+carries that stamp as ``reference_t``, so the first row showing the reference places it even
+when the one published with it is not in the bag. Publish times of different
 publishers cannot order a reference against the samples on their own: the recorder's
 EventsExecutor gives receive times only, and a sample repaired by the reliable transport can
 reach the recorder after a reference published later.
@@ -209,10 +211,14 @@ def load_run(path: str, controller: str = CONTROLLER,
             elif m.topic == state_topic:
                 row = decode(STATE_TYPE, m.data)
                 names = row.layout.dim[0].label.split(',') if len(row.layout.dim) else []
-                if 'reference' in names and 't' in names and len(row.data) >= len(names):
+                # reference_t (newer rows): where the reference in force began, in every
+                # row; t: the last sample when the row went out (right for the row
+                # published with a new reference, not for a periodic row after it)
+                at = 'reference_t' if 'reference_t' in names else 't'
+                if 'reference' in names and at in names and len(row.data) >= len(names):
                     ref_now = float(row.data[names.index('reference')])
                     if ref_now != shown:
-                        changes.append((ref_now, float(row.data[names.index('t')]),
+                        changes.append((ref_now, float(row.data[names.index(at)]),
                                         m.publish_ns))
                         shown = ref_now
             else:
@@ -244,10 +250,10 @@ def anchor_references(ref_log: np.ndarray, ref: np.ndarray, t: np.ndarray,
         The samples' stamps [s] and recorded times [ns].
     changes : list of (value, t_last, time)
         From the controller's ``~/state`` rows, in their order: each new reference it showed,
-        the stamp of the last sample it had handled then (NaN: none yet) and the row's
-        recorded time [ns]. A row recorded before the bag's first sample shows a reference
-        that arrived before that sample, whatever its ``t_last`` (a sample of an earlier run:
-        lockstep stamps restart at 0).
+        the stamp of the last sample it had handled when that reference arrived (NaN: none
+        yet) and the row's recorded time [ns]. A row recorded before the bag's first sample
+        shows a reference that arrived before that sample, whatever its ``t_last`` (a sample
+        of an earlier run: lockstep stamps restart at 0).
 
     Returns
     -------
@@ -264,12 +270,14 @@ def anchor_references(ref_log: np.ndarray, ref: np.ndarray, t: np.ndarray,
         if not np.isfinite(v) or v == current:
             continue            # ignored by the controller, or no change it could show
         current = float(v)
-        while j < len(changes) and changes[j][0] != current:
-            j += 1
-        if j == len(changes):
-            break               # the rest as recorded
-        _, last, row_ns = changes[j]
-        j += 1
+        q = next((q for q in range(j, len(changes)) if changes[q][0] == current), None)
+        if q is None:
+            # no row in the bag shows it (lost, or superseded before a row went out): this
+            # one as recorded, the later ones still by their rows (a break here left every
+            # later step where a lagging recorder's receive order put it)
+            continue
+        _, last, row_ns = changes[q]
+        j = q + 1
         if not np.isfinite(last) or row_ns < speed_log[0]:
             k = 0               # before the first sample
         else:

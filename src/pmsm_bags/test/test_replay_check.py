@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from pmsm_bags.bag import BagError
 from pmsm_bags.recorded_run import (
@@ -128,15 +129,49 @@ def test_recorded_parameters_are_the_last_in_force(tmp_path):
         recorded_parameters(str(nop))
 
 
-def _rewrite_with_late_samples(src, dst, drop_state: bool = False):
+def _with_reference_t(msgs):
+    """The messages with every ``~/state`` row given the ``reference_t`` column the node now
+    publishes: the ``t`` of the first row that showed the reference in force, NaN for a row
+    before the run's first sample (the node's reset clears its last stamp)."""
+    from bagkit import TS, cdr
+    from pmsm_bags.bag import BagMessage, decode
+
+    first = min(m.publish_ns for m in msgs if m.topic == SPEED)
+    out, shown, since = [], 0.0, float('nan')
+    for m in msgs:
+        if m.topic.endswith('/state'):
+            row = decode('std_msgs/msg/Float64MultiArray', m.data)
+            names = row.layout.dim[0].label.split(',')
+            data = list(row.data)
+            if data[names.index('reference')] != shown:
+                shown = data[names.index('reference')]
+                since = data[names.index('t')] if m.publish_ns > first else float('nan')
+            dim = TS.types['std_msgs/msg/MultiArrayDimension'](
+                label=','.join([*names, 'reference_t']), size=len(names) + 1,
+                stride=len(names) + 1)
+            layout = TS.types['std_msgs/msg/MultiArrayLayout'](dim=[dim], data_offset=0)
+            m = BagMessage(m.topic, m.log_ns, m.publish_ns, cdr(
+                'std_msgs/msg/Float64MultiArray', layout=layout,
+                data=np.array([*data, since])))
+        out.append(m)
+    return out
+
+
+def _rewrite_with_late_samples(src, dst, drop_state: bool = False, lose_first_row: bool = False):
     """Copy a reference bag with the speed samples before Test 2's step recorded after the
     step's reference (a sample the reliable transport repaired late reaches the recorder
-    after a reference published later): publish time = log time, as the recorder writes."""
+    after a reference published later): publish time = log time, as the recorder writes.
+    ``lose_first_row``: the rows carry ``reference_t`` and the first one (published with the
+    first reference) is not in the bag."""
     from pmsm_bags.bag import BagReader, BagWriter, decode
 
     with BagReader(src) as r:
         topics = {n: t.type for n, t in r.topics.items()}
         msgs = list(r.messages(list(topics)))
+    if lose_first_row:
+        msgs = _with_reference_t(msgs)
+        first = next(m for m in msgs if m.topic.endswith('/state'))
+        msgs = [m for m in msgs if m is not first]
     step_ref = [m for m in msgs if m.topic == REFERENCE][-1]
     late = []
     for m in msgs:
@@ -166,3 +201,12 @@ def test_references_are_placed_by_the_controllers_account_not_the_receive_order(
     # without the controller's ~/state the receive order puts the step 367 samples early
     _rewrite_with_late_samples(src, tmp_path / 'nostate', drop_state=True)
     assert not replay_check(load_run(str(tmp_path / 'nostate'))).ok
+
+
+def test_a_lost_reference_row_is_made_good_by_the_next_rows(tmp_path):
+    # the row published with the first reference went out before the controller's writer had
+    # matched the recorder: the next rows' reference_t still place both references
+    src = Path(__file__).resolve().parents[3] / 'bags' / 'test2_pid'
+    _rewrite_with_late_samples(src, tmp_path / 'lost', lose_first_row=True)
+    res = replay_check(load_run(str(tmp_path / 'lost')))
+    assert res.ok and res.max_abs_diff == 0.0

@@ -24,7 +24,11 @@ next sample sees all of it).
 ``layout.dim[0].label``): see STATE_FIELDS. Published every ``state_decimation`` samples and
 immediately when a new reference arrives. ``latency_us`` is the time from entering the speed
 callback to the return of the command ``publish()`` for the last sample; ``latency_us_p50`` and
-``latency_us_p99`` are taken over the last LATENCY_WINDOW samples.
+``latency_us_p99`` are taken over the last LATENCY_WINDOW samples. ``reference_t`` is the stamp
+of the last sample handled when the reference in force arrived (NaN: before the first sample
+since start or reset): every row says from which sample on the reference holds, so a recording
+that lost the row published with the reference still places it
+(``pmsm_bags.recorded_run.anchor_references``).
 
 ``~/reset`` (std_srvs/Trigger): law state at rest (integral 0 unless ``reset_keeps_integral``,
 no history, last output 0 V).
@@ -69,7 +73,7 @@ from pmsm_controller.speed_controller import SETTINGS, SpeedController, check_se
 STATE_FIELDS = ('t', 'reference', 'speed', 'error', 'p', 'i', 'd', 'kp_eff', 'ki_eff',
                 'kd_eff', 'u', 'saturated', 'stale', 'mode', 'kp1', 'ki1', 'kd1', 'derror',
                 'status', 'dt', 'latency_us', 'bad_speed', 'bad_reference', 'dt_guarded',
-                'latency_us_p50', 'latency_us_p99', 'measured_rate_hz')
+                'latency_us_p50', 'latency_us_p99', 'measured_rate_hz', 'reference_t')
 LATENCY_WINDOW = 1000   # samples over which latency_us_p50 / _p99 are taken
 LATENCY_REFRESH = 100   # samples between two computations of latency_us_p50 / _p99
 WATCHDOG_PERIOD = 0.005   # s, how often the stale watchdog looks
@@ -344,7 +348,8 @@ class FstpidController(Node):
                t.ki_eff, t.kd_eff, 0.0 if c.stale else t.u, t.saturated, float(c.stale),
                float(c.mode_code), t.kp1, t.ki1, t.kd1, t.derror, t.status, c.last_dt,
                self.latency_us, float(c.bad_speed), float(c.bad_reference),
-               float(c.dt_guarded), *self._latency_stats(), c.measured_rate_hz]
+               float(c.dt_guarded), *self._latency_stats(), c.measured_rate_hz,
+               c.reference_t]
         msg = self._state_msg
         msg.data = array.array('d', row)
         self.pub_state.publish(msg)

@@ -246,6 +246,7 @@ class SpeedController:
         self.last_dt = math.nan
         self.last_speed = math.nan
         self.last_stamp = math.nan
+        self.reference_t = math.nan
         self._dts = np.empty(RATE_WINDOW)
         self._n_dt = 0
         self.measured_rate_hz = math.nan
@@ -327,12 +328,17 @@ class SpeedController:
                      st[0], tm[0], self._h, self._xs, self._res)
 
     def on_reference(self, r: float) -> bool:
-        """A new reference [rad/s]; a non-finite one is ignored and counted (returns False)."""
+        """A new reference [rad/s]; a non-finite one is ignored and counted (returns False).
+
+        A new value is in force from the next sample on: :attr:`reference_t` is then the stamp
+        of the last sample handled (NaN: none since start or reset)."""
         if not math.isfinite(r):
             self.bad_reference += 1
             self._event('bad_reference', f'non-finite speed_reference ignored '
                         f'({self.bad_reference})')
             return False
+        if float(r) != self.reference:
+            self.reference_t = self.last_stamp
         self.reference = float(r)
         return True
 
@@ -486,10 +492,13 @@ class SpeedController:
     def reset(self, keep_integral: bool | None = None) -> None:
         """Law state at rest: no history, last output 0 V, integral 0 (kept with
         ``keep_integral``; default: the ``reset_keeps_integral`` setting). The next sample
-        takes ``1 / rate_hz`` as its dt."""
+        takes ``1 / rate_hz`` as its dt; the reference stays, in force from that sample on
+        (no sample handled since: ``last_stamp`` and ``reference_t`` NaN, the sample stamps of
+        a lockstep plant start again at 0)."""
         keep = self._values['reset_keeps_integral'] if keep_integral is None else keep_integral
         law.reset_state(self._state, keep_integral=bool(keep), out=self._state)
         self._prev_stamp = None
+        self.last_stamp = self.reference_t = math.nan
         if self.held is None:
             # at rest: the next sample starts the law from the reset state, not a return from
             # stale (a hold at start-up, before the plant's name was known, made the first

@@ -162,6 +162,25 @@ def test_reset_with_and_without_the_integral():
     assert ctl._state[0, law.S_I] == kept
 
 
+def test_reference_t_says_from_which_sample_on_the_reference_holds():
+    # what every ~/state row carries: a recording that lost the row published with a new
+    # reference still places it by the next row
+    ctl, _ = make()
+    assert math.isnan(ctl.reference_t)
+    ctl.on_reference(20.0)                       # before any sample: from the first one on
+    assert math.isnan(ctl.reference_t)
+    feed(ctl, [0.0] * 5)                          # stamps 0 .. 4 ms
+    ctl.on_reference(20.0)                       # the same value: it held before
+    assert math.isnan(ctl.reference_t)
+    ctl.on_reference(30.0)
+    assert ctl.reference_t == 4e-3
+    ctl.on_reference(math.nan)                   # ignored
+    assert ctl.reference == 30.0 and ctl.reference_t == 4e-3
+    ctl.reset()                                  # stamps start again: in force from the first
+    assert math.isnan(ctl.reference_t) and math.isnan(ctl.last_stamp)
+    assert ctl.reference == 30.0
+
+
 def test_a_reset_ends_the_stale_state_unless_held():
     """After a reset the first sample is the law's from rest, as on a fresh controller, not a
     bumpless return from the stale 0 V (a hold at start-up would otherwise shape the first
