@@ -60,10 +60,14 @@ def start_recorder(sess: GraphSession, bag: Path, topics: list[str], timeout: fl
     is the event waited for, since a subscription shown on the pmsm process's graph may not be
     matched to the publisher yet on a loaded machine, and the graph may still list the
     previous recorder's subscriptions. With ``snapshot`` it also
-    waits until the recorder has written the controller's parameter set into the bag.
+    waits until the recorder has written the controller's parameter set into the bag. Then the
+    loop topics this process publishes (``speed_reference``, ``load_torque``) wait until its
+    writers have matched the recorder's readers.
     """
     c = sess.client
     spec = _recorder_spec(sess, bag, record)
+    before = {t: c.subscription_gids(t, spec.name) for t in c.published
+              if record is None or t in record}
     sess.sup.start(spec)
     waits = [(re.compile(rf'\b[1-9]\d* publisher\(s\) on {re.escape(c.full(t))}\b'),
               f'the recorder to match the publisher of {c.full(t)}') for t in topics]
@@ -72,6 +76,10 @@ def start_recorder(sess: GraphSession, bag: Path, topics: list[str], timeout: fl
                       "the recorder's snapshot of the controller's parameters"))
     for rx, what in waits:
         c.spin_until(lambda rx=rx: bool(rx.search(sess.sup.output(spec.name))), timeout, what)
+    # and this process's own writers (reference, load) matched with the recorder's readers:
+    # the recorder seeing them says nothing about this side's match
+    for t, gids in before.items():
+        c.wait_subscribers(t, 1, timeout, new=(spec.name, gids))
     return spec
 
 

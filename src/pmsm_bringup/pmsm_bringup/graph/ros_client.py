@@ -238,11 +238,30 @@ class GraphClient:
         """Publish one std_msgs/Float64 on a loop topic."""
         self.publisher(topic).publish(Float64(data=float(value)))
 
-    def wait_subscribers(self, topic: str, count: int = 1, timeout: float = 10.0) -> None:
-        """Wait until ``topic`` (published by this node) has ``count`` subscribers matched."""
+    def wait_subscribers(self, topic: str, count: int = 1, timeout: float = 10.0,
+                         new: tuple[str, set] | None = None) -> None:
+        """Wait until this node's writer of ``topic`` has matched every subscription of it the
+        graph lists, at least ``count``; with ``new = (node, gids)`` also until that node has
+        a subscription not among ``gids`` (:meth:`subscription_gids` before it started).
+
+        A subscriber listed but not matched yet (a recorder started for a run) would not get
+        what is published now: a reference published to a new recorder before the match is
+        not in its bag, and the run does not replay."""
         pub = self.publisher(topic)
-        self.spin_until(lambda: pub.get_subscription_count() >= count, timeout,
-                        f'a subscriber of {self.full(topic)}')
+        full = self.full(topic)
+
+        def matched() -> bool:
+            if new is not None and not self.subscription_gids(topic, new[0]) - new[1]:
+                return False
+            return pub.get_subscription_count() >= max(count, self.node.count_subscribers(full))
+
+        self.spin_until(matched, timeout, f'the subscribers of {full} to be matched'
+                        + (f' (a new one of {new[0]} among them)' if new else ''))
+
+    @property
+    def published(self) -> list[str]:
+        """The loop topics this node publishes (made by :meth:`publisher`)."""
+        return list(self._pubs)
 
     def subscribers_of(self, topic: str) -> set[str]:
         """Names of the nodes subscribed to ``topic``."""
@@ -380,8 +399,10 @@ class ExperimentDriver:
                 say(f'pause at {t0:.3f} s: reference {ref:.4g} rad/s, load {load}')
             self.send_inputs(ref, load)
             t_end = segments[i + 1][0] if i + 1 < len(segments) else duration
-            self.c.set_parameters(self.plant, {'pause_at': float(t_end)})
-            self.c.set_parameters(self.plant, {'paused': False})
+            # one request: a copy resent after the plant has paused itself at t_end (its
+            # answer late on a loaded machine) resumes it only to pause it again at once; a
+            # lone paused=False resent then ran the test on past its step
+            self.c.set_parameters(self.plant, {'pause_at': float(t_end), 'paused': False})
             self.wait_paused()
         self.c.set_parameters(self.plant, {'pause_at': -1.0})
 
