@@ -13,6 +13,11 @@ check runs on recorded runs. Under ``use_sim_time`` (a lockstep plant) the watch
 simulated time, so a paused plant never makes the controller stale. With a lockstep plant
 (``lockstep`` true, or ``use_sim_time``) a hold publishes no 0 V of its own: the plant takes
 every command for the answer to its pending sample, so the hold's 0 V answers the samples.
+Samples stamped on a simulated clock (more than SIM_CLOCK_GAP from this machine's system
+time: a lockstep plant's stamps count from 0) are taken the same way without either
+parameter: the wall-clock watchdog leaves them alone and a hold publishes nothing (a lockstep
+run that stalled past ``stale_timeout`` on a loaded machine got the watchdog's 0 V as the
+answer to its pending sample, and the law's stale reset, and no longer replayed).
 
 Parameters: :data:`PARAMS` (the controller's settings of
 :data:`pmsm_controller.speed_controller.SETTINGS`, ``state_decimation`` and ``executor``),
@@ -77,6 +82,8 @@ STATE_FIELDS = ('t', 'reference', 'speed', 'error', 'p', 'i', 'd', 'kp_eff', 'ki
 LATENCY_WINDOW = 1000   # samples over which latency_us_p50 / _p99 are taken
 LATENCY_REFRESH = 100   # samples between two computations of latency_us_p50 / _p99
 WATCHDOG_PERIOD = 0.005   # s, how often the stale watchdog looks
+SIM_CLOCK_GAP = 86400.0   # s: a sample stamped farther than this from the system time is on a
+                          # simulated clock (a lockstep plant's stamps start at 0)
 
 
 def _check(values) -> str | None:
@@ -127,7 +134,8 @@ class FstpidController(Node):
         self._sim_time = bool(self.get_parameter('use_sim_time').value)
         # a lockstep plant takes every command for the answer to its pending sample (under
         # use_sim_time the plant is lockstep too)
-        self._lockstep = self._sim_time or bool(self._values['lockstep'])
+        self._lockstep_set = self._sim_time or bool(self._values['lockstep'])
+        self._sim_stamps = False        # the last sample was stamped on a simulated clock
         self._decimation = int(self._values['state_decimation'])
         self.latency_us = math.nan
         self._rx = (math.nan, math.nan)     # the last sample: (stamp, system time received)
@@ -224,10 +232,18 @@ class FstpidController(Node):
         in mode off. The command is published on ``voltage_command`` as well."""
         return self._answer(time.perf_counter_ns(), stamp, speed)
 
+    @property
+    def _lockstep(self) -> bool:
+        """The plant waits for each answer: set (``lockstep``, ``use_sim_time``) or seen from
+        the samples' stamps (a simulated clock)."""
+        return self._lockstep_set or self._sim_stamps
+
     def _answer(self, t0: int, stamp: float, y: float) -> float | None:
         with self._lock:
             ctl = self.ctl
-            self._rx = (stamp, time.time())
+            rx = time.time()
+            self._rx = (stamp, rx)
+            self._sim_stamps = abs(stamp - rx) > SIM_CLOCK_GAP
             u = ctl.on_sample(stamp, y, self._now())
             if u is not None:
                 self.pub_cmd.publish(Float64(data=u))
@@ -275,7 +291,10 @@ class FstpidController(Node):
             return
         with self._lock:
             now = self._now()
-            if not self.ctl.overdue(now):
+            # samples on a simulated clock (a lockstep plant) stop when the plant waits or
+            # pauses: wall time says nothing about them (under use_sim_time this timer runs
+            # on that clock)
+            if (self._sim_stamps and not self._sim_time) or not self.ctl.overdue(now):
                 return
             late = self.ctl.overdue_by(now)
             stamp, rx = self._rx

@@ -18,11 +18,15 @@ QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
 
 
 class Rig:
-    """Controller under test plus a helper node playing the plant."""
+    """Controller under test plus a helper node playing the plant: stamps from 0 as a
+    lockstep plant's, or (``wall_clock``) from the system time as a wall-clock plant's."""
 
-    def __init__(self, ros, **overrides):
+    def __init__(self, ros, wall_clock: bool = False, **overrides):
+        import time
+
         from pmsm_controller.fstpid_controller_node import FstpidController
 
+        self.t0 = float(int(time.time())) if wall_clock else 0.0
         over = {'state_decimation': 1, 'stale_timeout': 5.0} | overrides
         self.ros = ros
         self.ctl = ros.add(FstpidController(
@@ -51,7 +55,7 @@ class Rig:
         msg.name = ['motor']
         msg.velocity = [v]
         t = self.k * period
-        msg.header.stamp.sec = int(t)
+        msg.header.stamp.sec = int(self.t0) + int(t)
         msg.header.stamp.nanosec = int(round((t - int(t)) * 1e9))
         self.k += 1
         self.pub_speed.publish(msg)
@@ -200,7 +204,7 @@ def test_nan_samples_are_ignored_counted_and_answered_with_the_held_command(ros)
 
 
 def test_stale_watchdog_zero_volts_then_bumpless_return(ros):
-    rig = Rig(ros, kp=0.1, ki=20.0, stale_timeout=0.2)
+    rig = Rig(ros, wall_clock=True, kp=0.1, ki=20.0, stale_timeout=0.2)
     rig.ref(20.0)
     for _ in range(30):
         u = rig.send(5.0)
@@ -213,6 +217,21 @@ def test_stale_watchdog_zero_volts_then_bumpless_return(ros):
     assert ros.spin_until(lambda: rig.states[-1]['stale'] == 0.0, 1.0)
     # Restart from 0 V: only the integral increment of one sample, not the old output.
     assert 0.0 <= u <= 20.0 * 15.0 * 1e-3 + 1e-9
+
+
+def test_samples_on_a_simulated_clock_are_never_stale_by_wall_time(ros):
+    """A lockstep plant (its stamps count from 0) waits and pauses: the wall-clock watchdog
+    leaves its samples alone, without use_sim_time or lockstep set (a lockstep run that
+    stalled past stale_timeout got the watchdog's 0 V as the answer to its pending sample)."""
+    rig = Rig(ros, kp=0.1, ki=20.0, stale_timeout=0.1)
+    rig.ref(20.0)
+    for _ in range(30):
+        u = rig.send(5.0)
+    assert u > 1.0
+    n = len(rig.cmds)
+    ros.spin_for(0.5)                       # five stale_timeouts of wall time
+    assert len(rig.cmds) == n and not rig.ctl.ctl.stale
+    assert rig.send(5.0) > 1.0              # where it was, not a return from 0 V
 
 
 def test_stale_watchdog_follows_sim_time_under_use_sim_time(ros):
@@ -248,7 +267,7 @@ def test_a_hold_publishes_its_0v_only_without_a_lockstep_plant(ros, lockstep):
     """A second publisher of speed: held, 0 V. On the wall clock the 0 V goes out at once; a
     lockstep plant would take it for the answer to its pending sample (every later answer one
     sample late), so there the hold answers the next sample with 0 V instead."""
-    rig = Rig(ros, kp=0.1, ki=20.0, plants=['plant_stub'], lockstep=lockstep)
+    rig = Rig(ros, wall_clock=True, kp=0.1, ki=20.0, plants=['plant_stub'], lockstep=lockstep)
     rig.ref(20.0)
     for _ in range(5):
         assert rig.send(5.0) > 0.0
