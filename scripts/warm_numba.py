@@ -28,6 +28,7 @@ def main() -> int:
     tables = load_rules()
     phys = PhysicalPlant()
     phys.advance_scalar([0.0] * phys.nx, phys.input_scalar(1.0, 0.0))
+    phys.advance_scalar(phys.scalar_state(), phys.input_scalar(1.0, 0.0))
     phys.simulate(np.ones((1, 3)))
     simulate_motor(phys.drive, np.zeros((2, 2)))
     for mode in controllers.names():

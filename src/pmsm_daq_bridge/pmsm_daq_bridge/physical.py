@@ -415,6 +415,27 @@ def advance_kernel(x, u, tl, p):
 
 
 @njit
+def advance_one_kernel(x, u, tl, p):
+    """One loop period of one plant: ``x`` (nx,) in place under DAC output ``u`` and load
+    ``tl`` (the node's float path: one call a period, nothing allocated)."""
+    for _ in range(int(p[P_NIN])):
+        _inner(x, u, tl, p)
+
+
+@njit
+def advance_switch_one_kernel(x, u0, sw_j, sw_v, cnt, tl, p):
+    """:func:`advance_one_kernel` whose input switches within the period: ``u0`` at its
+    start, then ``sw_v[s]`` from inner period ``sw_j[s]`` on (``cnt`` switches, in order)."""
+    u = u0
+    s = 0
+    for j in range(int(p[P_NIN])):
+        while s < cnt and sw_j[s] <= j:
+            u = sw_v[s]
+            s += 1
+        _inner(x, u, tl, p)
+
+
+@njit
 def simulate_kernel(x, u, tl, p, y):
     """``N`` loop periods of ``B`` plants: ``y[b, k]`` = analog speed output at the start of
     period ``k`` [V]; ``x`` (B, nx) advanced in place."""
@@ -425,24 +446,6 @@ def simulate_kernel(x, u, tl, p, y):
             y[b, k] = xb[VAO]
             for _ in range(nin):
                 _inner(xb, u[b, k], tl[b, k], p)
-
-
-@njit
-def advance_switch_kernel(x, u0, sw_j, sw_v, cnt, tl, p):
-    """One loop period of ``B`` plants whose input switches within it: ``u0`` (B,) in effect
-    at the start, then ``sw_v[b, s]`` from inner period ``sw_j[b, s]`` on (``cnt[b]``
-    switches, in order); ``x`` (B, nx) advanced in place."""
-    nin = int(p[P_NIN])
-    for b in range(x.shape[0]):
-        xb = x[b]
-        u = u0[b]
-        s = 0
-        c = cnt[b]
-        for j in range(nin):
-            while s < c and sw_j[b, s] <= j:
-                u = sw_v[b, s]
-                s += 1
-            _inner(xb, u, tl[b], p)
 
 
 @njit
@@ -633,6 +636,8 @@ class PhysicalPlant:
         self._one_u = np.zeros(1)
         self._one_l = np.zeros(1)
         self._buf = np.zeros((1, NX))
+        self._sw_j = np.zeros(4, dtype=np.int64)     # the delayed float path's switches
+        self._sw_v = np.zeros(4)
 
     @property
     def ts(self) -> float:
@@ -710,8 +715,18 @@ class PhysicalPlant:
         y = adc_scalar(y, self.profile)
         return min(max(y * self.speed_per_volt, -self.max_speed), self.max_speed)
 
-    def advance_scalar(self, x, u_in) -> list[float]:
-        """One loop period of one plant: ``x`` (nx floats), ``u_in = (applied, load)``."""
+    def scalar_state(self) -> np.ndarray:
+        """A state at rest for the float path: a float array (nx,), which
+        :meth:`advance_scalar` and :meth:`advance_delayed_scalar` advance in place."""
+        return np.zeros(NX)
+
+    def advance_scalar(self, x, u_in):
+        """One loop period of one plant, ``u_in = (applied, load)``: a state array of
+        :meth:`scalar_state` is advanced in place and returned (one kernel call, nothing
+        allocated); nx floats of another kind give a new list."""
+        if isinstance(x, np.ndarray):
+            advance_one_kernel(x, float(u_in[0]), float(u_in[1]), self.params)
+            return x
         buf = self._buf
         buf[0, :] = x
         self._one_u[0], self._one_l[0] = u_in
@@ -721,20 +736,25 @@ class PhysicalPlant:
     def advance_delayed_scalar(self, x, start: float, switches: list[tuple[float, float]],
                                load: float):
         """One loop period of one plant through the I/O delay (as
-        :meth:`Plant.advance_delayed_scalar`): returns ``(x_next, u_in)``."""
+        :meth:`Plant.advance_delayed_scalar`): returns ``(x_next, u_in)``; a state array of
+        :meth:`scalar_state` is advanced in place (one kernel call)."""
         dt = self.drive.dt
         c = len(switches)
-        sw_j = np.empty((1, max(c, 1)), dtype=np.int64)
-        sw_v = np.empty((1, max(c, 1)))
+        if c > self._sw_j.size:
+            self._sw_j = np.zeros(2 * c, dtype=np.int64)
+            self._sw_v = np.zeros(2 * c)
+        sw_j, sw_v = self._sw_j, self._sw_v
         for i, (tau, v) in enumerate(switches):
-            sw_j[0, i] = switch_index(tau, dt)
-            sw_v[0, i] = v
+            sw_j[i] = switch_index(tau, dt)
+            sw_v[i] = v
+        end = switches[-1][1] if switches else start
+        if isinstance(x, np.ndarray):
+            advance_switch_one_kernel(x, float(start), sw_j, sw_v, c, float(load), self.params)
+            return x, (float(end), float(load))
         buf = self._buf
         buf[0, :] = x
-        self._one_u[0], self._one_l[0] = start, load
-        advance_switch_kernel(buf, self._one_u, sw_j, sw_v, np.array([c], dtype=np.int64),
-                              self._one_l, self.params)
-        end = switches[-1][1] if switches else start
+        advance_switch_one_kernel(buf[0], float(start), sw_j, sw_v, c, float(load),
+                                  self.params)
         return buf[0].tolist(), (float(end), float(load))
 
     def simulate(self, u, load=None, x0=None, rng: np.random.Generator | None = None,

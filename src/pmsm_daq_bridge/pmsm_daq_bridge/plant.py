@@ -393,6 +393,10 @@ class Plant:
             y = pr.ai_min + code * ai_lsb
         return min(max(y * self.speed_per_volt, -self.max_speed), self.max_speed)
 
+    def scalar_state(self) -> list[float]:
+        """A state at rest for the float path (nx floats)."""
+        return [0.0] * self.nx
+
     def advance_scalar(self, x: list[float], u_eff: float) -> list[float]:
         """:meth:`advance` for one plant with state ``x`` (list of nx floats)."""
         _, ad, bd, _, _, _, _, _ = self._scalar_constants()

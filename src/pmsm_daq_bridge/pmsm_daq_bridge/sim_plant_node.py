@@ -284,7 +284,7 @@ class SimPlantNode(Node):
         self.paused = p['paused']
         self.pause_at = p['pause_at']
         # plant state
-        self.x = [0.0] * self.plant.nx
+        self.x = self.plant.scalar_state()
         self.k = 0                  # index of the next sample to publish
         self.load = 0.0             # [N m]
         self.applied = 0.0          # [V] held over the current period
@@ -479,7 +479,7 @@ class SimPlantNode(Node):
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response):
         with self._lock:
-            self.x = [0.0] * self.plant.nx
+            self.x = self.plant.scalar_state()
             self.k = 0
             self.applied = 0.0
             self.u_eff = 0.0

@@ -249,14 +249,16 @@ def test_physical_delay_is_the_same_plant_at_a_finer_period_shifted():
     assert np.max(np.abs(plain.speed_volts - coarse.speed_volts)) > 1e-2
 
 
+@pytest.mark.parametrize('state', ['array', 'list'])
 @pytest.mark.parametrize('jitter', [0.0, 4e-4])
-def test_physical_float_path_is_the_array_path(jitter):
+def test_physical_float_path_is_the_array_path(jitter, state):
     n = 150
     u = np.where(np.arange(n) >= 20, 2.0, 0.0)
     plant = PhysicalPlant(ts=1e-3, io_delay=1.5e-3, io_jitter=jitter)
     run = plant.simulate(u, np.full(n, 0.5), io_rng=np.random.default_rng(1))
     line = CommandDelay(plant.io, np.random.default_rng(1))
-    x, speeds = plant.initial_state(1)[0].tolist(), []
+    x = plant.scalar_state() if state == 'array' else plant.initial_state(1)[0].tolist()
+    speeds = []
     for k in range(n):
         speeds.append(plant.measure_scalar(x))
         applied, _ = plant.command_scalar(float(u[k]))

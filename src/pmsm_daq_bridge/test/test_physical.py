@@ -132,18 +132,21 @@ def test_float_path_and_batches_give_the_same_bits():
     run1b = plant.simulate(u[1:2], load[1:2], rng=np.random.default_rng(0))
     np.testing.assert_array_equal(run1.speed, run1b.speed[0])
     np.testing.assert_array_equal(run1.x_final, run1b.x_final)
-    # the float path the node runs (command, measure, advance), row 1 of the batch
+    # the float path the node runs (command, measure, advance), row 1 of the batch, with the
+    # node's state array (advanced in place) and with a list of floats
     clean = PhysicalPlant(DRIVE_P)
-    x = [0.0] * NX
-    speeds = []
-    for k in range(n):
-        a, _ = clean.command_scalar(u[1, k])
-        uin = clean.input_scalar(a, load[1, k])
-        speeds.append(clean.measure_scalar(x, uin))
-        x = clean.advance_scalar(x, uin)
     ref = clean.simulate(u[1:2], load[1:2])
-    np.testing.assert_array_equal(np.array(speeds), ref.speed[0])
-    np.testing.assert_array_equal(np.array(x), ref.x_final[0])
+    for x in (clean.scalar_state(), [0.0] * NX):
+        first = x
+        speeds = []
+        for k in range(n):
+            a, _ = clean.command_scalar(u[1, k])
+            uin = clean.input_scalar(a, load[1, k])
+            speeds.append(clean.measure_scalar(x, uin))
+            x = clean.advance_scalar(x, uin)
+        assert (x is first) == isinstance(first, np.ndarray)
+        np.testing.assert_array_equal(np.array(speeds), ref.speed[0])
+        np.testing.assert_array_equal(np.array(x), ref.x_final[0])
     # step() is the same sample
     xs = clean.initial_state(3)
     for k in range(5):
