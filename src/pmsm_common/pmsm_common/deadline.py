@@ -24,6 +24,11 @@ it is served); ``missed = periods - on_time`` (late, overrun and skipped periods
 The schedule can be stopped (a paused loop owes nothing) and started again with a new
 origin; the counts add up over the segments.
 
+Each miss is also kept until :meth:`DeadlineAccount.take_misses` (a node's status reports
+them, so a long run says when each one happened): a :class:`Miss` with its window, kind,
+lateness and work; a run of skipped windows is one entry, found when the next window is
+served.
+
 Times are integers in nanoseconds of one monotonic clock; nothing here reads a clock, so the
 accounting is exact and testable. rclpy-free.
 """
@@ -31,8 +36,34 @@ accounting is exact and testable. rclpy-free.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
-__all__ = ['DeadlineAccount', 'DeadlineStats']
+__all__ = ['DeadlineAccount', 'DeadlineStats', 'Miss', 'MISS_LOG']
+
+MISS_LOG = 200
+"""Misses a :class:`DeadlineAccount` keeps between two :meth:`~DeadlineAccount.take_misses`
+(the later ones are only counted)."""
+
+
+class Miss(NamedTuple):
+    """One missed period: ``window`` (index in its segment; the segment's origin is
+    ``t0_ns``), ``kind`` ('late', 'overrun', 'late_overrun' or 'skipped'), ``count`` (windows:
+    more than 1 for a run of skipped ones), ``lateness_ns`` and ``work_ns`` (0 when
+    skipped)."""
+
+    t0_ns: int
+    window: int
+    kind: str
+    count: int
+    lateness_ns: int
+    work_ns: int
+
+    def text(self, period_ns: int) -> str:
+        """``window@ms kind lateness/work us`` (time from the segment's origin)."""
+        at = f'{self.window}@{self.window * period_ns * 1e-6:.1f}ms'
+        if self.kind == 'skipped':
+            return f'{at} skipped x{self.count}'
+        return f'{at} {self.kind} {self.lateness_ns * 1e-3:.0f}/{self.work_ns * 1e-3:.0f}us'
 
 
 @dataclass(frozen=True)
@@ -102,6 +133,8 @@ class DeadlineAccount:
         self.extra = 0
         self.lateness_max_ns = 0
         self.work_max_ns = 0
+        self._misses: list[Miss] = []
+        self.misses_dropped = 0         # misses past MISS_LOG between two takes
 
     @property
     def running(self) -> bool:
@@ -148,6 +181,8 @@ class DeadlineAccount:
         if n <= self._last:
             self.extra += 1
             return 'extra'
+        if n > self._last + 1:
+            self._miss(self._last + 1, 'skipped', n - self._last - 1, 0, 0)
         self._last = n
         self._served += 1
         opens = self.t0 + n * self.period_ns
@@ -162,7 +197,24 @@ class DeadlineAccount:
         if not (late or overrun):
             self.on_time += 1
             return 'on_time'
-        return 'late_overrun' if late and overrun else ('late' if late else 'overrun')
+        kind = 'late_overrun' if late and overrun else ('late' if late else 'overrun')
+        self._miss(n, kind, 1, lateness, work)
+        return kind
+
+    def _miss(self, window: int, kind: str, count: int, lateness: int, work: int) -> None:
+        if len(self._misses) < MISS_LOG:
+            self._misses.append(Miss(self.t0, window, kind, count, lateness, work))
+        else:
+            self.misses_dropped += 1
+
+    def take_misses(self) -> list[Miss]:
+        """The misses since the previous call (at most :data:`MISS_LOG`), oldest first."""
+        out, self._misses = self._misses, []
+        return out
+
+    def take_misses_text(self) -> str:
+        """:meth:`take_misses` as one line of :meth:`Miss.text` ('; ' between), '' if none."""
+        return '; '.join(m.text(self.period_ns) for m in self.take_misses())
 
     def _segment(self, now_ns: int) -> tuple[int, int]:
         """(periods, skipped) of the running segment at ``now_ns``."""

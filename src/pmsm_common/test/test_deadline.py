@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from pmsm_common.deadline import DeadlineAccount
+from pmsm_common.deadline import MISS_LOG, DeadlineAccount, Miss
 
 T = 1_000_000            # 1 ms [ns]
 TOL = T // 2
@@ -43,6 +43,20 @@ def test_late_overrun_and_skipped_are_missed():
     assert (s.on_time, s.late, s.overruns, s.skipped, s.extra) == (3, 2, 1, 3, 1)
     assert s.missed == 6 == s.late + s.overruns + s.skipped
     assert s.on_time_percent == pytest.approx(100 * 3 / 9)
+    # each miss is kept, with its window, until taken (a run of skipped windows is one)
+    got = [(m.window, m.kind, m.count) for m in acc.take_misses()]
+    assert got == [(1, 'late', 1), (2, 'overrun', 1), (3, 'late', 1), (4, 'skipped', 3)]
+    assert acc.take_misses() == []
+    late = Miss(0, 1, 'late', 1, int(0.7 * T), int(0.1 * T))
+    assert late.text(T) == '1@1.0ms late 700/100us'
+    assert Miss(0, 4, 'skipped', 3, 0, 0).text(T) == '4@4.0ms skipped x3'
+
+
+def test_the_miss_log_is_bounded_between_takes():
+    acc = DeadlineAccount(T, TOL)
+    acc.start(0)
+    run(acc, [(n + 0.9, 0.05) for n in range(MISS_LOG + 5)])     # every period late
+    assert len(acc.take_misses()) == MISS_LOG and acc.misses_dropped == 5
 
 
 def test_late_and_overrun_in_one_period_count_once_as_missed():

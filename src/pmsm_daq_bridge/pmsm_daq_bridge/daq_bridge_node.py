@@ -361,6 +361,8 @@ class DaqBridgeNode(Node):
             if self.deadlines.running:
                 counters['schedule_origin_unix_ns'] = (
                     self.deadlines.t0 + time.time_ns() - time.monotonic_ns())
+            counters['misses'] = self.deadlines.take_misses_text()
+            counters['misses_dropped'] = self.deadlines.misses_dropped
             state = self._state
             missed = stats.missed
             if state.startswith('error'):

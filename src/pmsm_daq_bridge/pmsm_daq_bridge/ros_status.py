@@ -15,7 +15,11 @@ state changes::
                  extra, on_time_percent, lateness_max_s, work_max_s, period_s; absent in
                  lockstep), then the node's own counters (samples, commands accepted, ...,
                  speed_subscribers: the subscriptions this node's speed publisher is matched
-                 with now, which a run's driver can wait for before it releases the loop)
+                 with now, which a run's driver can wait for before it releases the loop;
+                 misses: the periods missed since the previous report, each
+                 ``window@ms kind lateness/work us`` from the schedule's origin
+                 (``schedule_origin_unix_ns``; pmsm_common.deadline.Miss), misses_dropped:
+                 those only counted, beyond the log's bound)
 
 Numbers are written with ``repr`` precision (``float(value)`` reads them back exactly).
 """

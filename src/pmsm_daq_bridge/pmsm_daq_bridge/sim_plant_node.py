@@ -595,6 +595,9 @@ class SimPlantNode(Node):
             if self.deadlines is not None and self.deadlines.running:
                 counters['schedule_origin_unix_ns'] = (
                     self.deadlines.t0 + time.time_ns() - time.monotonic_ns())
+            if self.deadlines is not None:
+                counters['misses'] = self.deadlines.take_misses_text()
+                counters['misses_dropped'] = self.deadlines.misses_dropped
             missed = stats.missed if stats is not None else 0
             level = (WARN if missed > self._missed_reported or self.guard.stale
                      or self.guard.blocked is not None else OK)

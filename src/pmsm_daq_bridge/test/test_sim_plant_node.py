@@ -273,6 +273,10 @@ def test_wall_deadline_accounting_counts_an_overloaded_loop(ros, probe_factory, 
     assert max(w['write_us_max'] for w in wall) >= 3.7e6 / rate
     assert v['io_us_max_all'] >= 3.7e6 / rate
     assert all(w['io_us_max'] >= w['io_us_mean'] > 0.0 for w in wall)
+    # each miss is in a report: the stalled period's overrun, the windows it skipped
+    log = [x for m in status for x in status_values(m).get('misses', '').split('; ') if x]
+    assert sum(' overrun ' in x or ' late_overrun ' in x for x in log) >= n
+    assert sum(' skipped x' in x for x in log) >= n - 1
     # the misses began with the first stall, and that is said once (they never stop for 10 s)
     assert v['miss_episodes'] == 1.0
     err = capfd.readouterr().err
