@@ -27,6 +27,7 @@ from benchkit import best_time, load_note
 ROOT = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
 RUN_DEMO = os.environ.get('PMSM_BENCH_PHYSICAL_DEMO', '1') != '0'
+BATCH = 100     # periods per timed batch of the float path
 
 
 def core_figures() -> dict:
@@ -40,10 +41,11 @@ def core_figures() -> dict:
     n = 20000
     u = np.random.default_rng(1).uniform(0.0, 5.0, n)
 
-    def float_path(p):
+    def float_path(p, state):
+        # the fastest of many short batches: a shared machine's load lands on some of them
         def run():
-            x = [0.0] * p.nx
-            for k in range(n):
+            x = state()
+            for k in range(BATCH):
                 a, _ = p.command_scalar(u[k])
                 uin = p.input_scalar(a, 1.0)
                 p.measure_scalar(x, uin)
@@ -51,9 +53,13 @@ def core_figures() -> dict:
         return run
 
     phys.simulate(u[:10])   # load the compiled kernels
-    t_phys = best_time(float_path(phys), 3) / n
-    t_lti = best_time(float_path(lti), 3) / n
-    t_sim1 = best_time(lambda: phys.simulate(u, 1.0), 3) / n
+    phys.advance_scalar(phys.scalar_state(), (0.0, 0.0))
+    phys.advance_scalar([0.0] * phys.nx, (0.0, 0.0))
+    reps = n // BATCH
+    t_phys = best_time(float_path(phys, phys.scalar_state), reps) / BATCH
+    t_list = best_time(float_path(phys, lambda: [0.0] * phys.nx), reps) / BATCH
+    t_lti = best_time(float_path(lti, lti.scalar_state), reps) / BATCH
+    t_sim1 = best_time(lambda: phys.simulate(u[:BATCH], 1.0), reps) / BATCH
     b, m = 1000, 1000
     ub = np.random.default_rng(2).uniform(0.0, 5.0, (b, m))
     t_b = best_time(lambda: phys.simulate(ub, 1.0), 1)
@@ -64,13 +70,20 @@ def core_figures() -> dict:
             'note': f'physical model, batch 1, one {DRIVE.ts * 1e3:g} ms loop period '
                     f'({n_in} inner periods at {drive.inner_rate_hz / 1e3:g} kHz: current '
                     f'loop, speed loop every {drive.decimation}, RK4 motor) on the float path '
-                    f'sim_plant runs (numba kernel); best of 3 x {n}; {load_note()}'},
+                    f'sim_plant runs (the state array advanced in place by one numba kernel '
+                    f'call, nothing allocated); the fastest of {n // BATCH} batches of '
+                    f'{BATCH} periods; {load_note()}'},
+        'physical_plant_period_us_list_state': {
+            'value': t_list * 1e6, 'unit': 'us',
+            'note': 'the same with the state as a list of floats (copied into an array and '
+                    'out again each period: the node\'s float path before), same run'},
         'physical_plant_period_us_lti': {
             'value': t_lti * 1e6, 'unit': 'us',
             'note': 'the LTI (Table 1) plant, same float path, same run'},
         'physical_plant_period_us_simulate': {
             'value': t_sim1 * 1e6, 'unit': 'us',
-            'note': f'PhysicalPlant.simulate, batch 1, {n} periods in one call'},
+            'note': f'PhysicalPlant.simulate, batch 1, {BATCH} periods in one call (the '
+                    f'kernel alone)'},
         'physical_plant_periods_per_s_batch1000': {
             'value': b * m / t_b, 'unit': 'periods/s',
             'note': 'PhysicalPlant.simulate (1000, 1000), USB-6008 converters'},
@@ -214,23 +227,74 @@ def demo_figures() -> dict:
     return figs
 
 
+NODE_RATES = (1000.0, 500.0, 250.0)
+FIFO = ('-p', 'rt.policy:=fifo', '-p', 'rt.priority:=70')     # rt.threads process: all
+
+
+def _misses_note(misses: list[str]) -> str:
+    kinds = {}
+    for x in misses:
+        kind = x.split(' ')[1]
+        kinds[kind] = kinds.get(kind, 0) + 1
+    if not misses:
+        return 'no period missed'
+    return ('missed: ' + ', '.join(f'{k} {v}' for k, v in sorted(kinds.items()))
+            + '; first: ' + '; '.join(misses[:4]))
+
+
 def node_figures() -> dict:
-    """sim_plant at 1 kHz wall with the physical model beside the LTI one, same run."""
-    from bench_plant import NODE_SECONDS, node_period
+    """sim_plant on the wall clock with the physical model beside the LTI one, same run: at
+    1 kHz, 500 Hz and 250 Hz with the default settings, and at 1 kHz with every thread of the
+    process at SCHED_FIFO 70 (rt.threads process); beside each rate, the machine's own limit
+    (a bare sleeper, bench_plant.sleeper_on_time) at the same settings."""
+    from bench_plant import NODE_SECONDS, node_period, sleeper_on_time
 
     figs = {}
-    res = {m: node_period('events', 'timer', extra=('-p', f'model:={m}')) for m in
-           ('physical', 'lti')}
-    for m, r in res.items():
-        tag = '' if m == 'physical' else '_lti'
-        figs[f'physical_sim_plant_period_us_p99{tag}'] = {
-            'value': float(r['st'][1]), 'unit': 'us',
-            'note': f'sim_plant model={m}, 1 kHz wall (events, timer), {NODE_SECONDS:g} s: '
-                    f'stamp periods p50 {r["st"][0]:.0f} / max {r["st"][2]:.0f} us, '
-                    f'{r["late"]:.2f}% > 1.1 ms, node CPU {r["cpu"]:.0f}% of a core, '
-                    f'{r["n"]} samples, load average {r["load"]:.1f} on {os.cpu_count()} '
-                    f'cores'}
+    cases = [(rate, '') for rate in NODE_RATES] + [(NODE_RATES[0], 'fifo')]
+    for rate, rt in cases:
+        bare = sleeper_on_time(rate, NODE_SECONDS, fifo=bool(rt))
+        tag = ('' if rate == NODE_RATES[0] else f'_{rate:g}hz') + (f'_{rt}' if rt else '')
+        figs[f'physical_sim_plant_on_time_percent{tag}_machine'] = {
+            'value': bare['on_time'], 'unit': '%',
+            'note': f'the machine\'s own limit beside the node figures: a bare Python process '
+                    f'sleeping to absolute deadlines at {rate:g} Hz for {NODE_SECONDS:g} s '
+                    f'({"SCHED_FIFO 70" if bare["fifo"] else "SCHED_OTHER"}), no ROS, no '
+                    f'work: periods it woke within half a period of the deadline; worst '
+                    f'{bare["worst_us"]:.0f} us; {load_note()}'}
+        for m in ('physical', 'lti'):
+            r = node_period('events', 'timer', rate_hz=rate,
+                            extra=('-p', f'model:={m}', *(FIFO if rt else ())))
+            tag = ('' if rate == NODE_RATES[0] else f'_{rate:g}hz') + (f'_{rt}' if rt else '') \
+                + ('' if m == 'physical' else '_lti')
+            a = r['account']
+            what = (f'sim_plant model={m}, {rate:g} Hz wall (events, timer'
+                    + (', every thread of the process SCHED_FIFO 70' if rt else
+                       ', default settings') + f'), {NODE_SECONDS:g} s')
+            figs[f'physical_sim_plant_on_time_percent{tag}'] = {
+                'value': r['on_time'], 'unit': '%',
+                'note': f'{what}: periods whose sample was taken within half a period of its '
+                        f'deadline and whose work ended within the period, by the plant\'s '
+                        f'own account (~/status, the measured seconds: periods '
+                        f'{a.get("periods")}, late {a.get("late")}, overruns '
+                        f'{a.get("overruns")}, skipped {a.get("skipped")}); its work p99 '
+                        f'{r["io_us_p99"]:.0f} us (worst 1 s window); '
+                        f'{_misses_note(r["misses"])}; stamp periods p50 {r["st"][0]:.0f} / '
+                        f'p99 {r["st"][1]:.0f} / max {r["st"][2]:.0f} us, '
+                        f'{r["late"]:.2f}% over 1.1 periods; node CPU {r["cpu"]:.0f}% of a '
+                        f'core; load average {r["load"]:.1f} on {os.cpu_count()} cores'}
+            if rate == NODE_RATES[0] and not rt:
+                figs[f'physical_sim_plant_period_us_p99{tag}'] = {
+                    'value': float(r['st'][1]), 'unit': 'us',
+                    'note': f'{what}: stamp periods p50 {r["st"][0]:.0f} / max '
+                            f'{r["st"][2]:.0f} us, {r["late"]:.2f}% > 1.1 ms, node CPU '
+                            f'{r["cpu"]:.0f}% of a core, {r["n"]} samples, load average '
+                            f'{r["load"]:.1f} on {os.cpu_count()} cores'}
     return figs
+
+
+def complete() -> bool:
+    """False when ``PMSM_BENCH_PHYSICAL_DEMO=0`` left the demo's figures out (they are kept)."""
+    return RUN_DEMO
 
 
 def run() -> dict:

@@ -96,28 +96,34 @@ import sys, time, json
 import rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.experimental import EventsExecutor
+from diagnostic_msgs.msg import DiagnosticStatus
+from pmsm_daq_bridge.ros_status import STATUS_QOS, status_values
 from sensor_msgs.msg import JointState
 secs = float(sys.argv[1])
 rclpy.init()
 node = rclpy.create_node('bench_listener', namespace='/pmsm')
-rx, st = [], []
+rx, st, status = [], [], []
 def cb(m):
     rx.append(time.monotonic_ns())
     st.append(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec)
 node.create_subscription(JointState, 'speed', cb,
                          QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+node.create_subscription(DiagnosticStatus, 'sim_plant/status',
+                         lambda m: status.append(status_values(m)), STATUS_QOS)
 ex = EventsExecutor()
 ex.add_node(node)
-t_end = None
+t_warm = t_end = None
 while rclpy.ok():
     ex.spin_once(timeout_sec=0.05)
-    if len(rx) > 1000 and t_end is None:   # warm-up: one second of samples
-        rx.clear(); st.clear()
+    if rx and t_warm is None:
+        t_warm = time.monotonic() + 1.0          # warm-up: one second of samples
+    if t_warm is not None and t_end is None and time.monotonic() > t_warm:
+        rx.clear(); st.clear(); status.clear()
         t_end = time.monotonic() + secs
         print('measuring', flush=True)  # then one JSON line
     if t_end is not None and time.monotonic() > t_end:
         break
-json.dump({'rx': rx, 'st': st}, sys.stdout)
+json.dump({'rx': rx, 'st': st, 'status': status}, sys.stdout)
 '''
 
 
@@ -127,15 +133,25 @@ def _cpu_s(pid: int) -> float:
 
 
 def node_period(executor: str, loop: str, seconds: float = NODE_SECONDS,
-                extra: tuple[str, ...] = ()) -> dict:
-    """Periods [us] of sim_plant at 1 kHz wall from sample stamps and receive times
-    (``extra``: more ``--ros-args``, e.g. ``('-p', 'model:=physical')``)."""
+                extra: tuple[str, ...] = (), rate_hz: float = 1000.0) -> dict:
+    """Periods [us] of sim_plant at ``rate_hz`` on the wall clock from sample stamps and
+    receive times, and the plant's own deadline account over the same seconds (``extra``:
+    more ``--ros-args``, e.g. ``('-p', 'model:=physical')``).
+
+    Returns ``n`` (samples), ``cpu`` (% of a core), ``st``/``rx`` (p50, p99, max of the
+    stamp and receive periods [us]), ``late`` (% of stamp periods over 1.1 periods),
+    ``on_time`` (% of the plant's periods on time, from its ``~/status``: the difference of
+    the first and the last report of the measured seconds), ``account`` (those reports'
+    differences: periods, on_time, late, overruns, skipped), ``io_us_p99`` (the worst
+    report window's p99 of the period's own work), ``misses`` (the periods missed, as the
+    reports list them) and ``load`` (1-minute load average at the end)."""
     import json
 
     env = dict(os.environ, PYTHONUNBUFFERED='1')
     plant = subprocess.Popen(
         [str(VENV_BIN / 'sim_plant'), '--ros-args', '-r', '__ns:=/pmsm', '-p',
-         f'executor:={executor}', '-p', f'wall_loop:={loop}', *extra, '--log-level', 'warn'],
+         f'executor:={executor}', '-p', f'wall_loop:={loop}', '-p', f'rate_hz:={rate_hz}',
+         *extra, '--log-level', 'warn'],
         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         lis = subprocess.Popen([sys.executable, '-c', LISTENER, str(seconds)], env=env,
@@ -155,11 +171,66 @@ def node_period(executor: str, loop: str, seconds: float = NODE_SECONDS,
             plant.kill()
     load = os.getloadavg()[0]
     d = json.loads(out)
+    period_us = 1e6 / rate_hz
     st = np.diff(np.array(d['st'], dtype=np.int64)) / 1e3
     rx = np.diff(np.array(d['rx'], dtype=np.int64)) / 1e3
+    reports = [r for r in d['status'] if 'periods' in r]
+    keys = ('periods', 'on_time', 'late', 'overruns', 'skipped')
+    account = ({k: int(reports[-1][k]) - int(reports[0][k]) for k in keys}
+               if len(reports) >= 2 else {})
+    windows = [float(r['io_us_p99']) for r in reports[1:] if 'io_us_p99' in r
+               and float(r.get('io_window_periods', 0)) > 0]
+    misses = [x for r in reports[1:] for x in r.get('misses', '').split('; ') if x]
     return {'n': int(st.size + 1), 'cpu': 100.0 * cpu,
             'st': np.percentile(st, [50, 99, 100]), 'rx': np.percentile(rx, [50, 99, 100]),
-            'late': float(np.mean(st > 1100.0) * 100.0), 'load': load}
+            'late': float(np.mean(st > 1.1 * period_us) * 100.0), 'load': load,
+            'on_time': (100.0 * account['on_time'] / account['periods']
+                        if account.get('periods') else float('nan')),
+            'account': account, 'io_us_p99': max(windows) if windows else float('nan'),
+            'misses': misses}
+
+
+SLEEPER = r'''
+import ctypes, json, os, sys, time
+rate, secs, fifo = float(sys.argv[1]), float(sys.argv[2]), sys.argv[3] == '1'
+if fifo:
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(70))
+    except OSError:
+        fifo = False
+ctypes.CDLL(None).prctl(29, 1, 0, 0, 0)          # PR_SET_TIMERSLACK 1 ns
+T = int(round(1e9 / rate))
+n = int(secs * rate)                             # the nominal windows
+t = time.monotonic_ns()
+k = on_time = worst = 0
+while k < n:
+    t += T
+    k += 1
+    d = t - time.monotonic_ns()
+    if d > 0:
+        time.sleep(d * 1e-9)
+    late = time.monotonic_ns() - t
+    worst = max(worst, late)
+    if late <= T // 2:
+        on_time += 1
+    elif late >= T:
+        t += (late // T) * T                     # the windows it slept through: missed
+        k += late // T
+print(json.dumps({'on_time': 100.0 * on_time / n, 'worst_us': worst / 1e3, 'fifo': fifo}))
+'''
+
+
+def sleeper_on_time(rate_hz: float, seconds: float, fifo: bool) -> dict:
+    """The machine's own limit beside a node figure: a bare Python process sleeping to
+    absolute deadlines at ``rate_hz`` (SCHED_FIFO 70 with ``fifo`` where allowed), no ROS, no
+    work: ``on_time`` (% of its periods it woke within half a period of the deadline; a
+    period it slept through counts as missed), ``worst_us``, ``fifo`` (what it got)."""
+    import json
+
+    out = subprocess.run([sys.executable, '-c', SLEEPER, str(rate_hz), str(seconds),
+                          '1' if fifo else '0'], capture_output=True, text=True,
+                         timeout=seconds + 30)
+    return json.loads(out.stdout)
 
 
 def run() -> dict:

@@ -139,19 +139,58 @@ def _read_bag(bag: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict]
 
 
 def _periods_on_time(stamps: np.ndarray, lat_us: np.ndarray, status: list[dict]
-                     ) -> tuple[int, int, dict]:
-    """(periods answered on time, nominal periods, the plant's final counts) against the
-    plant's schedule (see the module docstring)."""
+                     ) -> tuple[int, int, dict, list[tuple[int, str]]]:
+    """(periods answered on time, nominal periods, the plant's final counts, the missed
+    windows with their cause) against the plant's schedule (see the module docstring).
+
+    A missed window's cause is the plant's own account when its ``~/status`` lists the window
+    (``misses``: late, overrun, late_overrun, skipped), else ``answer late`` (its sample was
+    on time, the command reached the recorder after the window closed) or ``no sample in the
+    bag``."""
     running = [s for s in status if 'schedule_origin_unix_ns' in s]
     final = status[-1] if status else {}
     if not running or 'periods' not in final:
-        return 0, 0, final
+        return 0, 0, final, []
     origin = int(running[-1]['schedule_origin_unix_ns'])
     period = round(float(final['period_s']) * 1e9)
     window = (stamps - origin) // period
     answer = stamps + np.where(np.isfinite(lat_us), lat_us * 1e3, np.inf)
     ok = answer < origin + (window + 1) * period
-    return int(np.unique(window[ok]).size), int(final['periods']), final
+    served = set(np.unique(window[ok]).tolist())
+    sampled = set(window.tolist())
+    own = _plant_misses(status)
+    nominal = int(final['periods'])
+    missed = [(w, own.get(w) or ('answer late' if w in sampled else 'no sample in the bag'))
+              for w in range(nominal) if w not in served]
+    return len(served), nominal, final, missed
+
+
+def _plant_misses(status: list[dict]) -> dict[int, str]:
+    """Window -> kind of each period the plant's ``~/status`` reports missed
+    (``misses``: ``window@ms kind ...``, ``window@ms skipped xN``)."""
+    out: dict[int, str] = {}
+    for s in status:
+        for item in filter(None, s.get('misses', '').split('; ')):
+            head, kind, *rest = item.split(' ')
+            w = int(head.split('@')[0])
+            count = int(rest[0][1:]) if kind == 'skipped' else 1
+            for i in range(count):
+                out[w + i] = 'plant ' + kind
+    return out
+
+
+def missed_note(missed: list[tuple[int, str]], period_s: float, first: int = 30) -> str:
+    """The missed windows for a figure's note: counts by cause and the first ones with their
+    time since the release."""
+    if not missed:
+        return 'no window missed'
+    causes: dict[str, int] = {}
+    for _, c in missed:
+        causes[c] = causes.get(c, 0) + 1
+    head = ', '.join(f'{c} {n}' for c, n in sorted(causes.items(), key=lambda x: -x[1]))
+    items = '; '.join(f'{w * period_s:.2f} s {c}' for w, c in missed[:first])
+    more = f' (and {len(missed) - first} more)' if len(missed) > first else ''
+    return f'missed windows by cause: {head}; at: {items}{more}'
 
 
 def _pair(stamps: np.ndarray, slog: np.ndarray, clog: np.ndarray, exact: bool
@@ -181,21 +220,24 @@ FIFO = {'rt.policy': 'fifo', 'rt.priority': 70, 'rt.lock_memory': True}
 RECORDER_FIFO = ('-p', 'rt.policy:=fifo', '-p', 'rt.priority:=60')
 
 
-def _loop_procs(loop: str, work: Path, bag: Path) -> tuple[dict, dict]:
+def _loop_procs(loop: str, work: Path, bag: Path, rt: bool = False) -> tuple[dict, dict]:
     """(process name -> Popen, process name -> log) of one loop with its recorder; the plant
-    starts paused, the controller in mode pid."""
+    starts paused, the controller in mode pid. ``rt`` (separate loop): plant and controller
+    with :data:`FIFO` on every thread of their process, the recorder at SCHED_FIFO 60."""
     plant = {'clock': 'wall', 'paused': True}
     names = ('sim_plant', 'fstpid_controller') if loop == 'separate' else ('pmsm_loop',)
     logs = {n: work / f'{loop}_{n}.log' for n in ('recorder', *names)}
-    rec_rt = RECORDER_FIFO if loop == 'composed_fifo' else ()
+    rec_rt = RECORDER_FIFO if loop == 'composed_fifo' or rt else ()
     procs = {'recorder': _start(['recorder', *_ros('recorder', '-p', f'output:={bag}',
                                                    *rec_rt)], logs['recorder'])}
     if loop == 'separate':
+        peer_rt = [x for k, v in FIFO.items() for x in ('-p', f'{k}:={str(v).lower()}')] \
+            if rt else []
         procs['sim_plant'] = _start(['sim_plant', *_ros('sim_plant', '-p', 'clock:=wall',
-                                                        '-p', 'paused:=true')],
+                                                        '-p', 'paused:=true', *peer_rt)],
                                     logs['sim_plant'])
         procs['fstpid_controller'] = _start(['fstpid_controller', *_ros(
-            'fstpid_controller', '-p', 'mode:=pid')], logs['fstpid_controller'])
+            'fstpid_controller', '-p', 'mode:=pid', *peer_rt)], logs['fstpid_controller'])
         return procs, logs
     import yaml
 
@@ -212,7 +254,7 @@ def _loop_procs(loop: str, work: Path, bag: Path) -> tuple[dict, dict]:
     return procs, logs
 
 
-def soak(duration: float, work: Path, loop: str = 'separate') -> dict:
+def soak(duration: float, work: Path, loop: str = 'separate', rt: bool = False) -> dict:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import Float64
@@ -221,7 +263,7 @@ def soak(duration: float, work: Path, loop: str = 'separate') -> dict:
     from stress_kit import QOS, ParamClient
 
     bag = work / f'{loop}_bag'
-    procs, logs = _loop_procs(loop, work, bag)
+    procs, logs = _loop_procs(loop, work, bag, rt)
     plant_log = logs['sim_plant' if loop == 'separate' else 'pmsm_loop']
     ctl_log = logs['fstpid_controller' if loop == 'separate' else 'pmsm_loop']
     # separate: the recorder and the controller read speed; composed: the recorder (the
@@ -337,13 +379,14 @@ def soak(duration: float, work: Path, loop: str = 'separate') -> dict:
         paired += f' ({early} command(s) before the first sample left out)'
     cpu = {nm: 100.0 * (end[nm][0] - cpu0[nm][0]) / t_run for nm in procs}
     growth = sum(end[nm][1] - rss_early[nm] for nm in procs) if rss_early else math.nan
-    on_time, nominal, final = _periods_on_time(stamps, lat_us, status)
+    on_time, nominal, final, missed = _periods_on_time(stamps, lat_us, status)
     rec_text = logs['recorder'].read_text(errors='replace')
     rec_m = re.search(r'rt\.threads process: ([^,\s]+)', rec_text)
     rec_rt = ('' if rec_m is None else f'; recorder: every thread {rec_m[1]}'
               + (' (refused in part: see its log)' if 'refused' in rec_text else ''))
     return dict(loop=loop, rec_rt=rec_rt, t_run=t_run, published=published, received=received,
                 overruns=overruns, paired=paired, on_time=on_time, nominal=nominal, final=final,
+                missed=missed,
                 n_speed=int(stamps.size), n_cmd=int(clog.size), lost_speed=lost_speed,
                 lost_cmd=lost_cmd, lat_us=lat_us, lat_ctl_us=lat_ctl_us, cpu=cpu,
                 series=series, growth=growth, rss_end={nm: end[nm][1] for nm in procs},
@@ -371,7 +414,7 @@ def run() -> dict:
     return out
 
 
-def _rt(final: dict) -> str:
+def rt_note(final: dict) -> str:
     """What the loop thread got (composed loop; '' for a plant of its own)."""
     if 'rt_policy' not in final:
         return ''
@@ -391,7 +434,7 @@ def _figures(r: dict) -> dict:
     where = (f'{r["loop"]} loop, {r["t_run"]:.0f} s at 1 kHz wall clock, recorder on, '
              f'2-core machine shared with other work (load average {load[0]:.1f}); '
              f'{r["n_speed"]} samples in the bag, pairing {r["paired"]}, {unanswered} without '
-             f'an answer in the bag{_rt(r["final"])}{r["rec_rt"]}')
+             f'an answer in the bag{rt_note(r["final"])}{r["rec_rt"]}')
     series = '; '.join(f'{n} ' + '/'.join(f'{v:.0f}' for v in s)
                        for n, s in r['series'].items())
     lost = int(max(r['lost_speed'], 0) + max(r['lost_cmd'], 0))
@@ -404,7 +447,8 @@ def _figures(r: dict) -> dict:
             'unit': '%',
             'note': f'periods answered within their 1 ms window over the nominal count '
                     f'({r["on_time"]} of {r["nominal"]}; a skipped period is a miss); '
-                    f'the plant: {plant}; {where}'},
+                    f'the plant: {plant}; {where}; '
+                    + missed_note(r['missed'], float(f.get('period_s', 1e-3)), 10)},
         'soak_plant_on_time_percent': {
             'value': (round(100.0 * int(f['on_time']) / int(f['periods']), 3)
                       if f.get('periods') else math.nan), 'unit': '%',

@@ -10,9 +10,13 @@ the same job at fast_daq (1 kHz), and a wall-clock soak at the usb6008 rate.
    The time-optimal bounds and margins are in the run's report (section 6).
 2. The soak of ``bench_soak`` (sim_plant on the wall clock, the controller, the recorder on),
    every process on the usb6008 profile (``PMSM_PROFILE``): ``PMSM_USB6008_SOAK_S`` seconds
-   (default 600). ``usb6008_soak_periods_on_time_percent``: periods answered within their
-   10 ms window over the NOMINAL count of the plant's schedule (a skipped or late period is a
-   miss); ``usb6008_soak_lost_messages``.
+   (default 600), once with the default settings and once with the real-time settings
+   (:data:`SOAK_SETTINGS`; figures suffixed ``_fifo``). ``usb6008_soak_periods_on_time_percent``:
+   periods answered within their 10 ms window over the NOMINAL count of the plant's schedule
+   (a skipped or late period is a miss; the note lists the missed windows, when and why: the
+   plant's own account from its ``~/status``, or the answer late); ``usb6008_soak_lost_messages``.
+
+``PMSM_USB6008_DEMO=0`` runs the soaks alone (the demo's figures are kept).
 """
 
 from __future__ import annotations
@@ -61,14 +65,19 @@ def demo_figures(work: Path) -> dict:
             **_settling(other, 'fast_daq', note + '; 1 kHz, no I/O delay')}
 
 
-def soak_figures(work: Path) -> dict:
+SOAK_SETTINGS = ('default', 'fifo')
+"""The soak's two runs: the default settings, and every thread of the plant's and the
+controller's process at SCHED_FIFO 70 with locked memory, the recorder at SCHED_FIFO 60."""
+
+
+def soak_figures(work: Path, settings: str = 'default') -> dict:
     import bench_soak
 
     duration = float(os.environ.get('PMSM_USB6008_SOAK_S', '600'))
     before = os.environ.get('PMSM_PROFILE')
     os.environ['PMSM_PROFILE'] = 'usb6008'
     try:
-        r = bench_soak.soak(duration, work)
+        r = bench_soak.soak(duration, work, rt=settings == 'fifo')
     finally:
         if before is None:
             os.environ.pop('PMSM_PROFILE', None)
@@ -77,27 +86,42 @@ def soak_figures(work: Path) -> dict:
     f = r['final']
     plant = ', '.join(f'{k} {f.get(k, "?")}' for k in ('periods', 'on_time', 'late', 'overruns',
                                                        'skipped'))
-    where = (f'{r["t_run"]:.0f} s at 100 Hz (usb6008 profile) on the wall clock, recorder on; '
-             f'{load_note()}')
+    how = ('default settings' if settings == 'default' else
+           'plant and controller with rt.policy fifo, rt.priority 70, rt.lock_memory true, '
+           f'rt.threads process (the plant: {f.get("rt_threads", "?")} threads set), the '
+           'recorder at SCHED_FIFO 60' + r['rec_rt'])
+    where = (f'{r["t_run"]:.0f} s at 100 Hz (usb6008 profile) on the wall clock, recorder on, '
+             f'{how}; {load_note()}')
     lost = int(max(r['lost_speed'], 0) + max(r['lost_cmd'], 0))
+    tag = '' if settings == 'default' else f'_{settings}'
     return {
-        'usb6008_soak_periods_on_time_percent': {
+        f'usb6008_soak_periods_on_time_percent{tag}': {
             'value': round(100.0 * r['on_time'] / r['nominal'], 4) if r['nominal'] else None,
             'unit': '%',
             'note': f'periods answered within their 10 ms window over the nominal count '
                     f'({r["on_time"]} of {r["nominal"]}; a skipped or late period is a miss); '
-                    f'the plant: {plant}; goal >= 99.99; {where}'},
-        'usb6008_soak_lost_messages': {
+                    f'the plant: {plant}; goal >= 99.99; {where}; '
+                    + bench_soak.missed_note(r['missed'], float(f.get('period_s', 0.01)))},
+        f'usb6008_soak_lost_messages{tag}': {
             'value': lost, 'unit': 'msgs',
             'note': f'speed: plant published {r["published"]}, bag {r["n_speed"]}; commands: '
                     f'plant received {r["received"]}, bag {r["n_cmd"]}; goal 0; {where}'},
     }
 
 
+DEMO = os.environ.get('PMSM_USB6008_DEMO', '1') != '0'
+
+
+def complete() -> bool:
+    """False when ``PMSM_USB6008_DEMO=0`` left the demo's figures out (they are kept)."""
+    return DEMO
+
+
 def run() -> dict:
     with tempfile.TemporaryDirectory(prefix='pmsm_usb6008_') as tmp:
-        figs = demo_figures(Path(tmp) / 'runs')
-        soak = Path(tmp) / 'soak'
-        soak.mkdir()
-        figs.update(soak_figures(soak))
+        figs = demo_figures(Path(tmp) / 'runs') if DEMO else {}
+        for settings in SOAK_SETTINGS:
+            soak = Path(tmp) / f'soak_{settings}'
+            soak.mkdir()
+            figs.update(soak_figures(soak, settings))
     return figs
