@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import scipy.signal
-from benchkit import best_time, load_note
+from benchkit import best_time, fig, load_note
 
 ROOT = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
@@ -252,43 +252,38 @@ def node_figures() -> dict:
     figs = {}
     cases = [(rate, '') for rate in NODE_RATES] + [(NODE_RATES[0], 'fifo')]
     for rate, rt in cases:
-        bare = sleeper_on_time(rate, NODE_SECONDS, fifo=bool(rt))
         tag = ('' if rate == NODE_RATES[0] else f'_{rate:g}hz') + (f'_{rt}' if rt else '')
-        figs[f'physical_sim_plant_on_time_percent{tag}_machine'] = {
-            'value': bare['on_time'], 'unit': '%',
-            'note': f'the machine\'s own limit beside the node figures: a bare Python process '
-                    f'sleeping to absolute deadlines at {rate:g} Hz for {NODE_SECONDS:g} s '
-                    f'({"SCHED_FIFO 70" if bare["fifo"] else "SCHED_OTHER"}), no ROS, no '
-                    f'work: periods it woke within half a period of the deadline; worst '
-                    f'{bare["worst_us"]:.0f} us; {load_note()}'}
+        bare = sleeper_on_time(rate, NODE_SECONDS, fifo=bool(rt))
+        figs[f'physical_sim_plant_on_time_percent{tag}_machine'] = fig(
+            bare['on_time'], '%',
+            f'the machine\'s own limit beside the node figures: a bare Python process sleeping '
+            f'to absolute deadlines at {rate:g} Hz for {NODE_SECONDS:g} s '
+            f'({"SCHED_FIFO 70" if bare["fifo"] else "SCHED_OTHER"}), no ROS, no work: periods '
+            f'it woke within half a period of the deadline; worst {bare["worst_us"]:.0f} us; '
+            f'{load_note()}')
         for m in ('physical', 'lti'):
             r = node_period('events', 'timer', rate_hz=rate,
                             extra=('-p', f'model:={m}', *(FIFO if rt else ())))
-            tag = ('' if rate == NODE_RATES[0] else f'_{rate:g}hz') + (f'_{rt}' if rt else '') \
-                + ('' if m == 'physical' else '_lti')
+            name = tag + ('' if m == 'physical' else '_lti')
             a = r['account']
-            what = (f'sim_plant model={m}, {rate:g} Hz wall (events, timer'
-                    + (', every thread of the process SCHED_FIFO 70' if rt else
-                       ', default settings') + f'), {NODE_SECONDS:g} s')
-            figs[f'physical_sim_plant_on_time_percent{tag}'] = {
-                'value': r['on_time'], 'unit': '%',
-                'note': f'{what}: periods whose sample was taken within half a period of its '
-                        f'deadline and whose work ended within the period, by the plant\'s '
-                        f'own account (~/status, the measured seconds: periods '
-                        f'{a.get("periods")}, late {a.get("late")}, overruns '
-                        f'{a.get("overruns")}, skipped {a.get("skipped")}); its work p99 '
-                        f'{r["io_us_p99"]:.0f} us (worst 1 s window); '
-                        f'{_misses_note(r["misses"])}; stamp periods p50 {r["st"][0]:.0f} / '
-                        f'p99 {r["st"][1]:.0f} / max {r["st"][2]:.0f} us, '
-                        f'{r["late"]:.2f}% over 1.1 periods; node CPU {r["cpu"]:.0f}% of a '
-                        f'core; load average {r["load"]:.1f} on {os.cpu_count()} cores'}
-            if rate == NODE_RATES[0] and not rt:
-                figs[f'physical_sim_plant_period_us_p99{tag}'] = {
-                    'value': float(r['st'][1]), 'unit': 'us',
-                    'note': f'{what}: stamp periods p50 {r["st"][0]:.0f} / max '
-                            f'{r["st"][2]:.0f} us, {r["late"]:.2f}% > 1.1 ms, node CPU '
-                            f'{r["cpu"]:.0f}% of a core, {r["n"]} samples, load average '
-                            f'{r["load"]:.1f} on {os.cpu_count()} cores'}
+            what = (f'sim_plant model={m}, {rate:g} Hz wall (events, timer, '
+                    + ('every thread of the process SCHED_FIFO 70' if rt else 'default settings')
+                    + f'), {NODE_SECONDS:g} s')
+            stamps = (f'stamp periods p50 {r["st"][0]:.0f} / p99 {r["st"][1]:.0f} / max '
+                      f'{r["st"][2]:.0f} us, {r["late"]:.2f}% over 1.1 periods, node CPU '
+                      f'{r["cpu"]:.0f}% of a core, load average {r["load"]:.1f} on '
+                      f'{os.cpu_count()} cores')
+            figs[f'physical_sim_plant_on_time_percent{name}'] = fig(
+                r['on_time'], '%',
+                f'{what}: periods whose sample was taken within half a period of its deadline '
+                f'and whose work ended within the period, by the plant\'s own account '
+                f'(~/status over the measured seconds: periods {a.get("periods")}, late '
+                f'{a.get("late")}, overruns {a.get("overruns")}, skipped {a.get("skipped")}); '
+                f'its work p99 {r["io_us_p99"]:.0f} us (worst 1 s window); '
+                f'{_misses_note(r["misses"])}; {stamps}')
+            if not (tag or rt):
+                figs[f'physical_sim_plant_period_us_p99{name}'] = fig(
+                    r['st'][1], 'us', f'{what}: {stamps}, {r["n"]} samples')
     return figs
 
 

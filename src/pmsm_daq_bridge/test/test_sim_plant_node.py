@@ -399,49 +399,12 @@ def test_lockstep_commander_named_foreign_or_never_named_gets_0v(ros, probe_fact
     assert probe.applied[n0 + 5:n0 + 40] == [0.0] * 35
 
 
-def test_lockstep_sample_0_waits_for_the_commanders_speed_reader(ros, probe_factory):
+@pytest.mark.parametrize('start', ['running', 'paused'])
+def test_lockstep_sample_0_waits_for_the_commanders_speed_reader(ros, probe_factory, start):
     # A process whose voltage_command publisher is discovered before its speed subscription:
-    # sample 0 must wait for the subscription, or that volatile sample never reaches it.
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.node import Node
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from sensor_msgs.msg import JointState
-
-    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-    other = Context()
-    rclpy.init(context=other)
-    try:
-        commander = Node('commander', namespace=NS, context=other)
-        commander.create_publisher(Float64, 'voltage_command', qos)
-        listener = ros.node('listener', namespace=NS)
-        got = []
-        listener.create_subscription(JointState, 'speed', got.append, qos)
-        plant = make(ros, clock='lockstep')
-        assert ros.spin_until(lambda: plant.sub_cmd.get_publisher_count() > 0
-                              and plant.pub_speed.get_subscription_count() > 0, 15.0)
-        ros.spin_for(0.3)
-        assert plant.samples_published == 0 and got == []
-        received = []
-        commander.create_subscription(JointState, 'speed', received.append, qos)
-        assert ros.spin_until(lambda: plant.samples_published > 0, 15.0)
-        ex = rclpy.executors.SingleThreadedExecutor(context=other)
-        ex.add_node(commander)
-        deadline = time.monotonic() + 10.0
-        while not received and time.monotonic() < deadline:
-            ex.spin_once(timeout_sec=0.01)
-            ros.spin_for(0.01)
-        assert received and stamp_ns(received[0]) == 0
-        ex.shutdown()
-        commander.destroy_node()
-    finally:
-        rclpy.try_shutdown(context=other)
-
-
-def test_lockstep_resume_of_a_plant_started_paused_waits_for_its_peers(ros, probe_factory):
-    # sim_plant started paused and resumed by a parameter call (as a test or a driver starts
-    # it): its resume used to publish sample 0 at once, before its writer had matched the
-    # controller's reader (under load the controller never got it; the plant held)
+    # sample 0 must wait for the subscription, or that volatile sample never reaches it. So
+    # must the resume of a plant started paused (a test or a driver starts it so): it used
+    # to publish sample 0 at once (under load the controller never got it; the plant held).
     import rclpy
     from rclpy.context import Context
     from rclpy.node import Node
@@ -455,12 +418,12 @@ def test_lockstep_resume_of_a_plant_started_paused_waits_for_its_peers(ros, prob
         commander = Node('commander', namespace=NS, context=other)
         commander.create_publisher(Float64, 'voltage_command', qos)
         probe = probe_factory('sim_plant')
-        plant = make(ros, clock='lockstep', paused=True)
+        plant = make(ros, clock='lockstep', paused=start == 'paused')
         assert ros.spin_until(lambda: plant.sub_cmd.get_publisher_count() > 0
                               and plant.pub_speed.get_subscription_count() > 0, 15.0)
-        assert probe.set_params(ros, paused=False)[0].successful
+        if start == 'paused':
+            assert probe.set_params(ros, paused=False)[0].successful
         ros.spin_for(0.3)
-        # the commander's process has no speed reader yet: sample 0 waits for it
         assert plant.samples_published == 0 and probe.samples == []
         received = []
         commander.create_subscription(JointState, 'speed', received.append, qos)
