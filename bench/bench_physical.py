@@ -245,28 +245,33 @@ def _misses_note(misses: list[str]) -> str:
 def node_figures() -> dict:
     """sim_plant on the wall clock with the physical model beside the LTI one, same run: at
     1 kHz, 500 Hz and 250 Hz with the default settings, and at 1 kHz with every thread of the
-    process at SCHED_FIFO 70 (rt.threads process); beside each rate, the machine's own limit
-    (a bare sleeper, bench_plant.sleeper_on_time) at the same settings."""
+    process at SCHED_FIFO 70 (rt.threads process), on the rclpy timer and (the physical model)
+    on the loop thread; beside each rate, the machine's own limit (a bare sleeper,
+    bench_plant.sleeper_on_time) at the same settings."""
     from bench_plant import NODE_SECONDS, node_period, sleeper_on_time
 
     figs = {}
-    cases = [(rate, '') for rate in NODE_RATES] + [(NODE_RATES[0], 'fifo')]
+    cases = [(rate, '') for rate in NODE_RATES] + [(NODE_RATES[0], 'fifo'),
+                                                   (NODE_RATES[0], 'fifo_thread')]
     for rate, rt in cases:
         tag = ('' if rate == NODE_RATES[0] else f'_{rate:g}hz') + (f'_{rt}' if rt else '')
-        bare = sleeper_on_time(rate, NODE_SECONDS, fifo=bool(rt))
-        figs[f'physical_sim_plant_on_time_percent{tag}_machine'] = fig(
+        loop = 'thread' if rt.endswith('thread') else 'timer'
+        models = ('physical',) if loop == 'thread' else ('physical', 'lti')
+        if loop == 'timer':
+            bare = sleeper_on_time(rate, NODE_SECONDS, fifo=bool(rt))
+            figs[f'physical_sim_plant_on_time_percent{tag}_machine'] = fig(
             bare['on_time'], '%',
             f'the machine\'s own limit beside the node figures: a bare Python process sleeping '
             f'to absolute deadlines at {rate:g} Hz for {NODE_SECONDS:g} s '
-            f'({"SCHED_FIFO 70" if bare["fifo"] else "SCHED_OTHER"}), no ROS, no work: periods '
-            f'it woke within half a period of the deadline; worst {bare["worst_us"]:.0f} us; '
-            f'{load_note()}')
-        for m in ('physical', 'lti'):
-            r = node_period('events', 'timer', rate_hz=rate,
+            f'({"SCHED_FIFO 70" if bare["fifo"] else "SCHED_OTHER"}), no ROS, no work: '
+            f'periods it woke within half a period of the deadline; worst '
+            f'{bare["worst_us"]:.0f} us; {load_note()}')
+        for m in models:
+            r = node_period('events', loop, rate_hz=rate,
                             extra=('-p', f'model:={m}', *(FIFO if rt else ())))
             name = tag + ('' if m == 'physical' else '_lti')
             a = r['account']
-            what = (f'sim_plant model={m}, {rate:g} Hz wall (events, timer, '
+            what = (f'sim_plant model={m}, {rate:g} Hz wall (events, wall_loop {loop}, '
                     + ('every thread of the process SCHED_FIFO 70' if rt else 'default settings')
                     + f'), {NODE_SECONDS:g} s')
             stamps = (f'stamp periods p50 {r["st"][0]:.0f} / p99 {r["st"][1]:.0f} / max '

@@ -88,7 +88,18 @@ ROWS: tuple[tuple[str, str | None, str], ...] = (
     ('soak_rss_growth_mb_composed', 'soak_rss_growth_mb_separate', 'goal: no growth'),
     # physical plant
     ('physical_plant_period_us', 'physical_plant_period_us_lti',
-     'one 1 ms period of the physical model (16 inner periods), float path, batch 1'),
+     'one 1 ms period of the physical model (16 inner periods, one kernel call on a state '
+     'array), float path, batch 1 / the LTI plant'),
+    ('physical_sim_plant_on_time_percent_fifo', 'physical_sim_plant_on_time_percent_fifo_machine',
+     'sim_plant model=physical, 1 kHz wall, every thread SCHED_FIFO 70: periods within their '
+     'period by its own account / a bare SCHED_FIFO sleeper, same minutes (the machine\'s '
+     'limit); goal >= 99'),
+    ('physical_sim_plant_on_time_percent_fifo_thread',
+     'physical_sim_plant_on_time_percent_fifo_lti',
+     'the same on the loop thread (wall_loop thread) / the LTI model on the timer'),
+    ('physical_sim_plant_on_time_percent', 'physical_sim_plant_on_time_percent_machine',
+     'the same with the default settings (SCHED_OTHER) / a bare SCHED_OTHER sleeper; 500 Hz, '
+     '250 Hz and the LTI model in results.json'),
     ('physical_gem_period_us_euler', 'physical_gem_period_us_dopri5',
      'gym-electric-motor, the motor alone, 16 steps: cannot keep a 1 kHz loop'),
     ('physical_small_signal_fit_percent', None,
@@ -120,6 +131,9 @@ ROWS: tuple[tuple[str, str | None, str], ...] = (
     ('usb6008_test2_settling_ms_fstpid', 'fast_daq_test2_settling_ms_fstpid', 'Test 2'),
     ('usb6008_test3_settling_ms_pid', 'fast_daq_test3_settling_ms_pid', 'Test 3'),
     ('usb6008_test3_settling_ms_fstpid', 'fast_daq_test3_settling_ms_fstpid', 'Test 3'),
+    ('usb6008_soak_periods_on_time_percent_fifo', 'usb6008_soak_periods_on_time_percent',
+     'goal >= 99.99; 10 min at 100 Hz, wall clock, recorder on, against the nominal schedule: '
+     'plant and controller SCHED_FIFO 70 on every thread, recorder 60 / default settings'),
     ('usb6008_soak_periods_on_time_percent', None,
      'goal >= 99.99; 10 min at 100 Hz, wall clock, recorder on, against the nominal schedule'),
     ('usb6008_soak_lost_messages', None, 'goal 0'),
