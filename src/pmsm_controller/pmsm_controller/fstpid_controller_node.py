@@ -13,6 +13,11 @@ check runs on recorded runs. Under ``use_sim_time`` (a lockstep plant) the watch
 simulated time, so a paused plant never makes the controller stale. With a lockstep plant
 (``lockstep`` true, or ``use_sim_time``) a hold publishes no 0 V of its own: the plant takes
 every command for the answer to its pending sample, so the hold's 0 V answers the samples.
+Samples stamped on a simulated clock (more than SIM_CLOCK_GAP from this machine's system
+time: a lockstep plant's stamps count from 0) are taken the same way without either
+parameter: the wall-clock watchdog leaves them alone and a hold publishes nothing (a lockstep
+run that stalled past ``stale_timeout`` on a loaded machine got the watchdog's 0 V as the
+answer to its pending sample, and the law's stale reset, and no longer replayed).
 
 Parameters: :data:`PARAMS` (the controller's settings of
 :data:`pmsm_controller.speed_controller.SETTINGS`, ``state_decimation`` and ``executor``),
@@ -24,7 +29,11 @@ next sample sees all of it).
 ``layout.dim[0].label``): see STATE_FIELDS. Published every ``state_decimation`` samples and
 immediately when a new reference arrives. ``latency_us`` is the time from entering the speed
 callback to the return of the command ``publish()`` for the last sample; ``latency_us_p50`` and
-``latency_us_p99`` are taken over the last LATENCY_WINDOW samples.
+``latency_us_p99`` are taken over the last LATENCY_WINDOW samples. ``reference_t`` is the stamp
+of the last sample handled when the reference in force arrived (NaN: before the first sample
+since start or reset): every row says from which sample on the reference holds, so a recording
+that lost the row published with the reference still places it
+(``pmsm_bags.recorded_run.anchor_references``).
 
 ``~/reset`` (std_srvs/Trigger): law state at rest (integral 0 unless ``reset_keeps_integral``,
 no history, last output 0 V).
@@ -69,10 +78,12 @@ from pmsm_controller.speed_controller import SETTINGS, SpeedController, check_se
 STATE_FIELDS = ('t', 'reference', 'speed', 'error', 'p', 'i', 'd', 'kp_eff', 'ki_eff',
                 'kd_eff', 'u', 'saturated', 'stale', 'mode', 'kp1', 'ki1', 'kd1', 'derror',
                 'status', 'dt', 'latency_us', 'bad_speed', 'bad_reference', 'dt_guarded',
-                'latency_us_p50', 'latency_us_p99', 'measured_rate_hz')
+                'latency_us_p50', 'latency_us_p99', 'measured_rate_hz', 'reference_t')
 LATENCY_WINDOW = 1000   # samples over which latency_us_p50 / _p99 are taken
 LATENCY_REFRESH = 100   # samples between two computations of latency_us_p50 / _p99
 WATCHDOG_PERIOD = 0.005   # s, how often the stale watchdog looks
+SIM_CLOCK_GAP = 86400.0   # s: a sample stamped farther than this from the system time is on a
+                          # simulated clock (a lockstep plant's stamps start at 0)
 
 
 def _check(values) -> str | None:
@@ -123,7 +134,8 @@ class FstpidController(Node):
         self._sim_time = bool(self.get_parameter('use_sim_time').value)
         # a lockstep plant takes every command for the answer to its pending sample (under
         # use_sim_time the plant is lockstep too)
-        self._lockstep = self._sim_time or bool(self._values['lockstep'])
+        self._lockstep_set = self._sim_time or bool(self._values['lockstep'])
+        self._sim_stamps = False        # the last sample was stamped on a simulated clock
         self._decimation = int(self._values['state_decimation'])
         self.latency_us = math.nan
         self._rx = (math.nan, math.nan)     # the last sample: (stamp, system time received)
@@ -220,10 +232,18 @@ class FstpidController(Node):
         in mode off. The command is published on ``voltage_command`` as well."""
         return self._answer(time.perf_counter_ns(), stamp, speed)
 
+    @property
+    def _lockstep(self) -> bool:
+        """The plant waits for each answer: set (``lockstep``, ``use_sim_time``) or seen from
+        the samples' stamps (a simulated clock)."""
+        return self._lockstep_set or self._sim_stamps
+
     def _answer(self, t0: int, stamp: float, y: float) -> float | None:
         with self._lock:
             ctl = self.ctl
-            self._rx = (stamp, time.time())
+            rx = time.time()
+            self._rx = (stamp, rx)
+            self._sim_stamps = abs(stamp - rx) > SIM_CLOCK_GAP
             u = ctl.on_sample(stamp, y, self._now())
             if u is not None:
                 self.pub_cmd.publish(Float64(data=u))
@@ -271,7 +291,10 @@ class FstpidController(Node):
             return
         with self._lock:
             now = self._now()
-            if not self.ctl.overdue(now):
+            # samples on a simulated clock (a lockstep plant) stop when the plant waits or
+            # pauses: wall time says nothing about them (under use_sim_time this timer runs
+            # on that clock)
+            if (self._sim_stamps and not self._sim_time) or not self.ctl.overdue(now):
                 return
             late = self.ctl.overdue_by(now)
             stamp, rx = self._rx
@@ -344,7 +367,8 @@ class FstpidController(Node):
                t.ki_eff, t.kd_eff, 0.0 if c.stale else t.u, t.saturated, float(c.stale),
                float(c.mode_code), t.kp1, t.ki1, t.kd1, t.derror, t.status, c.last_dt,
                self.latency_us, float(c.bad_speed), float(c.bad_reference),
-               float(c.dt_guarded), *self._latency_stats(), c.measured_rate_hz]
+               float(c.dt_guarded), *self._latency_stats(), c.measured_rate_hz,
+               c.reference_t]
         msg = self._state_msg
         msg.data = array.array('d', row)
         self.pub_state.publish(msg)

@@ -273,6 +273,10 @@ def test_wall_deadline_accounting_counts_an_overloaded_loop(ros, probe_factory, 
     assert max(w['write_us_max'] for w in wall) >= 3.7e6 / rate
     assert v['io_us_max_all'] >= 3.7e6 / rate
     assert all(w['io_us_max'] >= w['io_us_mean'] > 0.0 for w in wall)
+    # each miss is in a report: the stalled period's overrun, the windows it skipped
+    log = [x for m in status for x in status_values(m).get('misses', '').split('; ') if x]
+    assert sum(' overrun ' in x or ' late_overrun ' in x for x in log) >= n
+    assert sum(' skipped x' in x for x in log) >= n - 1
     # the misses began with the first stall, and that is said once (they never stop for 10 s)
     assert v['miss_episodes'] == 1.0
     err = capfd.readouterr().err
@@ -395,9 +399,12 @@ def test_lockstep_commander_named_foreign_or_never_named_gets_0v(ros, probe_fact
     assert probe.applied[n0 + 5:n0 + 40] == [0.0] * 35
 
 
-def test_lockstep_sample_0_waits_for_the_commanders_speed_reader(ros, probe_factory):
+@pytest.mark.parametrize('start', ['running', 'paused'])
+def test_lockstep_sample_0_waits_for_the_commanders_speed_reader(ros, probe_factory, start):
     # A process whose voltage_command publisher is discovered before its speed subscription:
-    # sample 0 must wait for the subscription, or that volatile sample never reaches it.
+    # sample 0 must wait for the subscription, or that volatile sample never reaches it. So
+    # must the resume of a plant started paused (a test or a driver starts it so): it used
+    # to publish sample 0 at once (under load the controller never got it; the plant held).
     import rclpy
     from rclpy.context import Context
     from rclpy.node import Node
@@ -410,14 +417,14 @@ def test_lockstep_sample_0_waits_for_the_commanders_speed_reader(ros, probe_fact
     try:
         commander = Node('commander', namespace=NS, context=other)
         commander.create_publisher(Float64, 'voltage_command', qos)
-        listener = ros.node('listener', namespace=NS)
-        got = []
-        listener.create_subscription(JointState, 'speed', got.append, qos)
-        plant = make(ros, clock='lockstep')
+        probe = probe_factory('sim_plant')
+        plant = make(ros, clock='lockstep', paused=start == 'paused')
         assert ros.spin_until(lambda: plant.sub_cmd.get_publisher_count() > 0
                               and plant.pub_speed.get_subscription_count() > 0, 15.0)
+        if start == 'paused':
+            assert probe.set_params(ros, paused=False)[0].successful
         ros.spin_for(0.3)
-        assert plant.samples_published == 0 and got == []
+        assert plant.samples_published == 0 and probe.samples == []
         received = []
         commander.create_subscription(JointState, 'speed', received.append, qos)
         assert ros.spin_until(lambda: plant.samples_published > 0, 15.0)
@@ -432,3 +439,18 @@ def test_lockstep_sample_0_waits_for_the_commanders_speed_reader(ros, probe_fact
         commander.destroy_node()
     finally:
         rclpy.try_shutdown(context=other)
+
+
+def test_lockstep_resume_sent_again_after_the_pause_at_pauses_again(ros, probe_factory):
+    # a driver's resume ({pause_at, paused: false}, one request) sent again while its answer
+    # is late: served after the plant paused itself at pause_at, it publishes nothing more
+    plant = make(ros, clock='lockstep', paused=True)
+    probe = probe_factory('sim_plant', answer=lambda m: 1.0)
+    assert ros.spin_until(lambda: plant.pub_speed.get_subscription_count() > 0, 15.0)
+    assert probe.set_params(ros, pause_at=0.1, paused=False)[0].successful
+    assert ros.spin_until(lambda: len(probe.samples) >= 100
+                          and plant.get_parameter('paused').value, 15.0)
+    assert probe.set_params(ros, pause_at=0.1, paused=False)[0].successful
+    ros.spin_for(0.3)
+    assert len(probe.samples) == 100 and plant.get_parameter('paused').value
+    assert plant.get_parameter('pause_at').value == -1.0 and plant.hold_timeouts == 0
