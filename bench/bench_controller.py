@@ -12,10 +12,9 @@ import subprocess
 import sys
 import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
-from benchkit import fig
+from benchkit import VENV_BIN, CpuMeter, fig, main, percentile, start, stop, timed
 from pmsm_common.drive import DRIVE
 from pmsm_controller.fuzzy_numpy import fuzzy_multipliers_numpy
 from pmsm_controller.rules import INPUT_LABELS, OUTPUT_LABELS, OUTPUTS, load_rules
@@ -23,12 +22,7 @@ from pmsm_controller.speed_controller import SpeedController
 
 from pmsm_controller import fuzzy, law
 
-VENV_BIN = Path(sys.executable).parent
 TS = DRIVE.ts      # the loop period [s]
-
-
-def _pct(a, q) -> float:
-    return float(np.percentile(np.asarray(a), q))
 
 
 def bench_step(tables) -> dict:
@@ -90,20 +84,21 @@ def bench_step(tables) -> dict:
         sc[k] = pc() - t0
     sc *= 1e-3
     return {
-        'speed_controller_sample_us_p50': fig(_pct(sc, 50), 'us', 'SpeedController.on_sample '
-                                              'from Python (the node\'s per-sample call: dt '
-                                              'and guards, then step_one), mode fstpid; '
-                                              'compare fstpid_step_us_p50'),
-        'fstpid_step_us_p50': fig(_pct(dts, 50), 'us', 'law.step_one from Python, batch 1, '
+        'speed_controller_sample_us_p50': fig(percentile(sc, 50), 'us',
+                                              'SpeedController.on_sample from Python (the '
+                                              'node\'s per-sample call: dt and guards, then '
+                                              'step_one), mode fstpid; compare '
+                                              'fstpid_step_us_p50'),
+        'fstpid_step_us_p50': fig(percentile(dts, 50), 'us', 'law.step_one from Python, batch 1, '
                                   'mode fstpid (3 exact centroids + PID), incl. dispatch; '
                                   'goal <= 10'),
-        'fstpid_step_us_p99': fig(_pct(dts, 99), 'us', 'same, 99th percentile'),
+        'fstpid_step_us_p99': fig(percentile(dts, 99), 'us', 'same, 99th percentile'),
         'fstpid_step_us_injit': fig(injit, 'us', 'mean per sample inside one jitted trace '
                                     '(trace_kernel, best of 5), what the tuner loop pays'),
-        'fstpid_step_numpy_us_p50': fig(_pct(nd, 50), 'us', 'baseline: law.step_numpy, '
+        'fstpid_step_numpy_us_p50': fig(percentile(nd, 50), 'us', 'baseline: law.step_numpy, '
                                         'plain vectorized numpy, batch 1'),
-        'pid_step_us_p50': fig(_pct(pd, 50), 'us', 'law.step_one from Python, mode pid'),
-        'numba_over_numpy_step_speedup': fig(_pct(nd, 50) / _pct(dts, 50), 'x',
+        'pid_step_us_p50': fig(percentile(pd, 50), 'us', 'law.step_one from Python, mode pid'),
+        'numba_over_numpy_step_speedup': fig(percentile(nd, 50) / percentile(dts, 50), 'x',
                                              'step_numpy p50 / step_one p50, batch 1'),
     }
 
@@ -115,17 +110,11 @@ def bench_fuzzy(tables) -> dict:
     den = rng.uniform(-1, 1, B)
     out = np.empty((B, 3))
     fuzzy.fuzzy_kernel(tables.in_mf, tables.out_mf, tables.rules, en[:10], den[:10], out[:10])
-    runs = []
-    for _ in range(30):
-        t0 = time.perf_counter()
-        fuzzy.fuzzy_kernel(tables.in_mf, tables.out_mf, tables.rules, en, den, out)
-        runs.append(time.perf_counter() - t0)
+    runs, _ = timed(lambda: fuzzy.fuzzy_kernel(tables.in_mf, tables.out_mf, tables.rules, en,
+                                                den, out), 30)
     best = min(runs)
-    nbest = np.inf
-    for _ in range(3):
-        t0 = time.perf_counter()
-        ref = fuzzy_multipliers_numpy(en, den, tables)
-        nbest = min(nbest, time.perf_counter() - t0)
+    nruns, ref = timed(lambda: fuzzy_multipliers_numpy(en, den, tables), 3)
+    nbest = min(nruns)
     assert np.allclose(ref, out, atol=1e-12)
     # One evaluation at batch 1 from Python (for the scikit-fuzzy ratio).
     one = np.empty((1, 3))
@@ -145,7 +134,7 @@ def bench_fuzzy(tables) -> dict:
                                                  'of the 30 runs'),
         'fuzzy_numpy_evals_per_s_batch10k': fig(B / nbest, '1/s', 'baseline: '
                                                 'fuzzy_multipliers_numpy, same batch'),
-        'fuzzy_eval_us_batch1': fig(_pct(ts, 50), 'us', 'fuzzy_kernel at batch 1 from '
+        'fuzzy_eval_us_batch1': fig(percentile(ts, 50), 'us', 'fuzzy_kernel at batch 1 from '
                                     'Python (3 outputs), p50'),
     }
 
@@ -217,11 +206,6 @@ def bench_numba_cache() -> dict:
     }
 
 
-def _cpu_s(pid: int) -> float:
-    f = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
-    return (int(f[11]) + int(f[12])) / os.sysconf('SC_CLK_TCK')
-
-
 def bench_latency(kind: str, seconds: float = 5.0, rate: float = DRIVE.rate_hz,
                   feeder: str = 'single') -> dict:
     """A real fstpid_controller process fed at ``rate`` Hz by this process."""
@@ -238,8 +222,7 @@ def bench_latency(kind: str, seconds: float = 5.0, rate: float = DRIVE.rate_hz,
     argv = [str(VENV_BIN / 'fstpid_controller'), '--ros-args', '-r', '__ns:=/bench', '-p',
             f'executor:={kind}', '-p', 'state_decimation:=1000', '-p', 'mode:=fstpid', '-p',
             'stale_timeout:=5.0']
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            start_new_session=True)
+    proc = start(argv)
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     node = Node('bench_feeder', namespace='/bench', context=ctx)
@@ -287,7 +270,7 @@ def bench_latency(kind: str, seconds: float = 5.0, rate: float = DRIVE.rate_hz,
         msg = JointState()
         msg.name = ['motor']
         period = 1.0 / rate
-        cpu0 = _cpu_s(proc.pid)
+        meter = CpuMeter(proc.pid)
         t_start = time.perf_counter()
         for k in range(n):
             # Paced at most at `rate`; each sample waits for its command (ping-pong, as in
@@ -307,16 +290,12 @@ def bench_latency(kind: str, seconds: float = 5.0, rate: float = DRIVE.rate_hz,
             if got[0] < want:
                 recv[k] = -1
         wall = time.perf_counter() - t_start
-        cpu = (_cpu_s(proc.pid) - cpu0) / wall * 100.0
+        cpu = meter.percent()
         spin_until(time.perf_counter() + 0.1)
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
-        proc.send_signal(2)
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop(proc, 10)
     ok = recv > 0
     rt = (recv[ok] - send[ok]) * 1e-3
     win = np.array(windows) if windows else np.full((1, 2), np.nan)
@@ -331,10 +310,10 @@ def bench_latency(kind: str, seconds: float = 5.0, rate: float = DRIVE.rate_hz,
                                                f'load avg {load:.1f} on {os.cpu_count()} '
                                                'cpus'),
         f'controller_latency_us_p99{sfx}': fig(np.median(win[:, 1]), 'us', 'same, p99'),
-        f'controller_roundtrip_us_p50{sfx}': fig(_pct(rt, 50), 'us', f'{name}: feeder '
+        f'controller_roundtrip_us_p50{sfx}': fig(percentile(rt, 50), 'us', f'{name}: feeder '
                                                  'publish -> its command received (2 hops, '
                                                  'feeder in Python, ping-pong)'),
-        f'controller_roundtrip_us_p99{sfx}': fig(_pct(rt, 99), 'us', 'same, p99'),
+        f'controller_roundtrip_us_p99{sfx}': fig(percentile(rt, 99), 'us', 'same, p99'),
         f'controller_within_1ms_pct{sfx}': fig(100.0 * np.mean(rt < 1000.0), '%',
                                                'round trips under 1 ms'),
         f'controller_cpu_pct{sfx}': fig(cpu, '%', f'controller process CPU, {name}, 1 kHz, '
@@ -359,6 +338,4 @@ def run() -> dict:
 
 
 if __name__ == '__main__':
-    import json
-
-    print(json.dumps(run(), indent=1))
+    main(run)

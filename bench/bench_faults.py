@@ -53,10 +53,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+from benchkit import ROOT, VENV_BIN, main, node_command, start, stop
 
-ROOT = Path(__file__).resolve().parent.parent
-VENV_BIN = Path(sys.executable).parent
-CONFIG = ROOT / 'src' / 'pmsm_bringup' / 'config'
 NS = '/fault'
 TIMEOUT_S = 0.1            # stale_timeout of the controller, command_timeout of the plant
 SPARES = 3                 # peers started ahead of their turn
@@ -72,16 +70,9 @@ class Proc:
     """A node process with its output in a file."""
 
     def __init__(self, exe: str, node: str, params: list[str], log: Path, env: dict) -> None:
-        cfg = CONFIG / f'{exe}.yaml'
-        args = [str(VENV_BIN / exe), '--ros-args', '-r', f'__ns:={NS}', '-r', f'__node:={node}']
-        if cfg.exists():
-            args += ['--params-file', str(cfg)]
-        for p in params:
-            args += ['-p', p]
+        args = node_command(exe, NS, *(a for p in params for a in ('-p', p)), node=node)
         self.node, self.log = node, log
-        with open(log, 'wb') as fh:
-            self.popen = subprocess.Popen(args, stdout=fh, stderr=subprocess.STDOUT,
-                                          start_new_session=True, env=env)
+        self.popen = start(args, log, env=env)
 
     def text(self) -> str:
         return self.log.read_text(errors='replace')
@@ -95,18 +86,7 @@ class Proc:
         self.popen.wait(10)
 
     def stop(self) -> None:
-        if self.popen.poll() is None:
-            os.killpg(self.popen.pid, signal.SIGINT)
-            try:
-                self.popen.wait(15)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.popen.pid, signal.SIGKILL)
-                try:
-                    self.popen.wait(5)
-                except subprocess.TimeoutExpired:
-                    # not reaped yet (a starved machine): it is killed; the series' figures
-                    # must not be lost for it
-                    print(f'{self.node}: not gone 5 s after SIGKILL', file=sys.stderr)
+        stop(self.popen, 15)
 
 
 class Load:
@@ -408,6 +388,4 @@ def run() -> dict:
 
 
 if __name__ == '__main__':
-    import json
-
-    print(json.dumps(run(), indent=2, default=str))
+    main(run)

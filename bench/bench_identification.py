@@ -8,25 +8,19 @@ DAC/ADC quantization and 10 mV (speed-volt) noise, as in the acceptance test.
 from __future__ import annotations
 
 import json
-import math
 import os
-import subprocess
-import sys
 import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 import scipy.optimize
 import scipy.signal
-from benchkit import median_time
+from benchkit import CONFIG, VENV_BIN, median_time, percentile, start, stop
 from pmsm_common.drive import DRIVE
 
 from pmsm_identification import excitation, nls, synthetic
 
 TS = DRIVE.ts
-VENV_BIN = Path(sys.executable).parent
-CONFIG = Path(__file__).resolve().parents[1] / 'src' / 'pmsm_bringup' / 'config'
 STRUCTS = ('p1', 'p2', 'p2z1', 'p3')
 
 
@@ -57,22 +51,8 @@ def _lsim_fit(u, y, st, x0_num, x0_den, max_nfev=300):
     return res
 
 
-def _pct(a, q) -> float:
-    return float(np.percentile(a, q)) if len(a) else math.nan
-
-
-def _spawn(argv: list[str]) -> subprocess.Popen:
-    return subprocess.Popen([str(VENV_BIN / argv[0]), *argv[1:]], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, start_new_session=True)
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    proc.send_signal(2)
-    try:
-        proc.wait(10)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(5)
+def _spawn(argv: list[str]):
+    return start([str(VENV_BIN / argv[0]), *argv[1:]], env=dict(os.environ))
 
 
 def _ros(events: bool = False):
@@ -157,7 +137,7 @@ def bench_answer(executor: str = 'events', chirp_s: float = 3.0) -> dict:
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
-        _stop(proc)
+        stop(proc, 10)
     if not res.success:
         raise RuntimeError(f'identify failed: {res.message}')
     a = np.flatnonzero(answered)
@@ -203,9 +183,9 @@ def bench_service(executor: str = 'events') -> dict:
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
-        _stop(ident)
-        _stop(ctrl)
-        _stop(plant)
+        stop(ident, 10)
+        stop(ctrl, 10)
+        stop(plant, 10)
     if res is None or not res.success:
         raise RuntimeError(f'identify failed: {res.message if res else "no answer"}')
     return {'wall': wall, 'out': json.loads(res.message)}
@@ -218,13 +198,13 @@ def bench_node() -> dict:
         a = bench_answer(kind)
         name = 'EventsExecutor' if kind == 'events' else 'SingleThreadedExecutor'
         out[f'identification_answer_us_p50{sfx}'] = {
-            'value': _pct(a['rt'], 50), 'unit': 'us',
+            'value': percentile(a['rt'], 50), 'unit': 'us',
             'note': f'identification node ({name}) answering a lockstep plant in the bench '
                     f'process (EventsExecutor): speed publish -> its command received, '
                     f'{a["rt"].size} samples (3 s chirp + 3 x 1 s validation); load avg '
                     f'{load:.1f}'}
         out[f'identification_answer_us_p99{sfx}'] = {
-            'value': _pct(a['rt'], 99), 'unit': 'us', 'note': 'same, p99'}
+            'value': percentile(a['rt'], 99), 'unit': 'us', 'note': 'same, p99'}
         out[f'identification_answer_missing{sfx}'] = {
             'value': a['missing'], 'unit': '1',
             'note': 'samples between the first and the last answer not answered within 0.1 s'}

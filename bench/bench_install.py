@@ -18,12 +18,10 @@ import tempfile
 import time
 from pathlib import Path
 
+from benchkit import ROOT, VENV_BIN, main, start, stop
 from pmsm_common.drive import DRIVE
 
-HERE = Path(__file__).resolve().parent
-ROOT = HERE.parent
 SRC = ROOT / 'src'
-VENV_BIN = Path(sys.executable).parent
 NUM, DEN = (list(map(float, c)) for c in DRIVE.model_rad())  # the nominal model, rad/s per V
 
 
@@ -74,16 +72,17 @@ def tune_twice(install: Path | None, env: dict[str, str], log: Path) -> dict:
     ns = ['--ros-args', '-r', '__ns:=/bench']
     model = ['-p', f'model.num:={NUM}', '-p', f'model.den:={DEN}', '-p',
              'controller_timeout:=30.0']
-    procs = []
     t_start = time.perf_counter()
-    with open(log, 'w') as out:
-        for pkg, exe, cfg, extra in (
-                ('pmsm_controller', 'fstpid_controller', 'fstpid_controller.yaml', []),
-                ('pmsm_acs_tuner', 'acs_tuner', 'acs_tuner.yaml', model)):
-            procs.append(subprocess.Popen(
-                [_exe(pkg, exe, install), *ns, '--params-file', str(_config(cfg, install)),
-                 *extra], env=env, stdout=out, stderr=subprocess.STDOUT,
-                start_new_session=True))
+    procs = [start([_exe(pkg, exe, install), *ns, '--params-file', str(_config(cfg, install)),
+                    *extra], log.with_suffix(f'.{exe}.log'), env=env)
+             for pkg, exe, cfg, extra in (
+                 ('pmsm_controller', 'fstpid_controller', 'fstpid_controller.yaml', []),
+                 ('pmsm_acs_tuner', 'acs_tuner', 'acs_tuner.yaml', model))]
+
+    def logs() -> str:
+        return ''.join(log.with_suffix(f'.{e}.log').read_text()
+                       for e in ('fstpid_controller', 'acs_tuner'))
+
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     ex = SingleThreadedExecutor(context=ctx)
@@ -96,7 +95,7 @@ def tune_twice(install: Path | None, env: dict[str, str], log: Path) -> dict:
         deadline = time.monotonic() + 300.0
         while not (cli.service_is_ready() and ctrl.service_is_ready()):
             if time.monotonic() > deadline or any(p.poll() is not None for p in procs):
-                raise RuntimeError(f'the nodes did not come up: {log.read_text()[-2000:]}')
+                raise RuntimeError(f'the nodes did not come up: {logs()[-2000:]}')
             ex.spin_once(timeout_sec=0.05)
         ready = time.perf_counter() - t_start
         for _ in range(2):
@@ -113,13 +112,7 @@ def tune_twice(install: Path | None, env: dict[str, str], log: Path) -> dict:
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
         for p in procs:
-            p.send_signal(2)
-        for p in procs:
-            try:
-                p.wait(15)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(5)
+            stop(p, 15)
     return {'ready': ready, 'first': calls[0][0], 'second': calls[1][0],
             'tune_s': calls[0][1].get('seconds'), 'same': calls[0][1]['gains'] ==
             calls[1][1]['gains']}
@@ -165,4 +158,4 @@ def run() -> dict:
 
 
 if __name__ == '__main__':
-    print(json.dumps(run(), indent=2))
+    main(run)

@@ -22,10 +22,8 @@ from pathlib import Path
 
 import numpy as np
 import scipy.signal
-from benchkit import best_time, load_note
+from benchkit import ROOT, VENV_BIN, best_time, load_note, main
 
-ROOT = Path(__file__).resolve().parents[1]
-VENV_BIN = Path(sys.executable).parent
 RUN_DEMO = os.environ.get('PMSM_BENCH_PHYSICAL_DEMO', '1') != '0'
 
 
@@ -242,4 +240,4 @@ def run() -> dict:
 
 
 if __name__ == '__main__':
-    print(json.dumps(run(), indent=2))
+    main(run)

@@ -9,16 +9,12 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import time
 import warnings
-from pathlib import Path
 
 import numpy as np
 import scipy.signal
-from benchkit import best_time
+from benchkit import VENV_BIN, CpuMeter, best_time, main, start, stop
 
-ROOT = Path(__file__).resolve().parents[1]
-VENV_BIN = Path(sys.executable).parent
 NODE_SECONDS = float(os.environ.get('PMSM_BENCH_NODE_SECONDS', '10'))
 
 
@@ -121,11 +117,6 @@ json.dump({'rx': rx, 'st': st}, sys.stdout)
 '''
 
 
-def _cpu_s(pid: int) -> float:
-    f = open(f'/proc/{pid}/stat').read().rsplit(')', 1)[1].split()
-    return (int(f[11]) + int(f[12])) / os.sysconf('SC_CLK_TCK')
-
-
 def node_period(executor: str, loop: str, seconds: float = NODE_SECONDS,
                 extra: tuple[str, ...] = ()) -> dict:
     """Periods [us] of sim_plant at 1 kHz wall from sample stamps and receive times
@@ -133,31 +124,26 @@ def node_period(executor: str, loop: str, seconds: float = NODE_SECONDS,
     import json
 
     env = dict(os.environ, PYTHONUNBUFFERED='1')
-    plant = subprocess.Popen(
+    plant = start(
         [str(VENV_BIN / 'sim_plant'), '--ros-args', '-r', '__ns:=/pmsm', '-p',
          f'executor:={executor}', '-p', f'wall_loop:={loop}', *extra, '--log-level', 'warn'],
-        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        env=env)
     try:
         lis = subprocess.Popen([sys.executable, '-c', LISTENER, str(seconds)], env=env,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         first = lis.stdout.readline()  # 'measuring' after one second of warm-up
         if not first.startswith('measuring'):
             raise RuntimeError(f'listener failed: {first!r} {lis.stderr.read()[-2000:]}')
-        t0 = time.monotonic()
-        c0 = _cpu_s(plant.pid)
+        meter = CpuMeter(plant.pid)
         out, err = lis.communicate(timeout=seconds + 60)
-        cpu = (_cpu_s(plant.pid) - c0) / (time.monotonic() - t0)
+        cpu = meter.percent()
     finally:
-        plant.send_signal(2)
-        try:
-            plant.wait(10)
-        except subprocess.TimeoutExpired:
-            plant.kill()
+        stop(plant, 10)
     load = os.getloadavg()[0]
     d = json.loads(out)
     st = np.diff(np.array(d['st'], dtype=np.int64)) / 1e3
     rx = np.diff(np.array(d['rx'], dtype=np.int64)) / 1e3
-    return {'n': int(st.size + 1), 'cpu': 100.0 * cpu,
+    return {'n': int(st.size + 1), 'cpu': cpu,
             'st': np.percentile(st, [50, 99, 100]), 'rx': np.percentile(rx, [50, 99, 100]),
             'late': float(np.mean(st > 1100.0) * 100.0), 'load': load}
 
@@ -194,6 +180,4 @@ def run() -> dict:
 
 
 if __name__ == '__main__':
-    import json
-
-    print(json.dumps(run(), indent=2))
+    main(run)

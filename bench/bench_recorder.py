@@ -28,8 +28,8 @@ import time
 from pathlib import Path
 
 import yaml
+from benchkit import VENV_BIN, CpuMeter, main, start, stop, wait_for_line
 
-VENV_BIN = Path(sys.executable).parent
 TOPICS = ['/pmsm/speed', '/pmsm/voltage_command', '/pmsm/speed_reference',
           '/pmsm/load_torque', '/pmsm/sim_plant/applied_voltage']
 
@@ -116,59 +116,40 @@ print(sum(counts.values()), flush=True)
 '''.replace('TOPICS_PLACEHOLDER', repr(TOPICS))
 
 
-def _cpu_seconds(pid: int) -> float:
-    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
-
-
-def _wait_line(p: subprocess.Popen, log: Path, text: str, timeout: float) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if text in log.read_text(errors='replace'):
-            return
-        if p.poll() is not None:
-            break
-        time.sleep(0.05)
-    raise RuntimeError(f'{text!r} not seen: {log.read_text(errors="replace")[-2000:]}')
-
-
 def _run_load(rate: float, duration: float, target: str, tmp: Path, tag: str) -> dict:
     """Start the target (recorder or counter), run the load, stop, return counts and CPU."""
     log = tmp / f'{tag}.log'
     bag = tmp / f'bag_{tag}'
-    with open(log, 'wb') as fh:
-        if target == 'recorder':
-            cmd = [str(VENV_BIN / 'recorder'), '--ros-args', '-p', f'output:={bag}',
-                   '-p', 'record_all_pmsm:=false']
-            ready = 'recording to'
-        else:
-            cmd = [sys.executable, '-c', COUNTER]
-            ready = 'ready'
-        proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT,
-                                start_new_session=True,
-                                env=dict(os.environ, PYTHONUNBUFFERED='1'))
+    if target == 'recorder':
+        cmd = [str(VENV_BIN / 'recorder'), '--ros-args', '-p', f'output:={bag}',
+               '-p', 'record_all_pmsm:=false']
+        ready = 'recording to'
+    else:
+        cmd = [sys.executable, '-c', COUNTER]
+        ready = 'ready'
+    proc = start(cmd, log)
+    hung = []
+
+    def dump() -> None:
+        hung.append(True)
+        os.killpg(proc.pid, signal.SIGUSR1)     # thread stacks into the log
+        time.sleep(1)
+
     try:
-        _wait_line(proc, log, ready, 30)
-        cpu0, w0 = _cpu_seconds(proc.pid), time.monotonic()
+        wait_for_line(log, ready, proc, 30)
+        meter = CpuMeter(proc.pid)
         load = subprocess.run([sys.executable, '-c', LOAD, str(rate), str(duration), '1'],
                               capture_output=True, text=True, timeout=duration + 120)
-        cpu1, w1 = _cpu_seconds(proc.pid), time.monotonic()
+        cpu_percent = meter.percent()
         if load.returncode != 0:
             raise RuntimeError(load.stderr[-2000:])
         res = json.loads(load.stdout.strip().splitlines()[-1])
     finally:
-        os.killpg(proc.pid, signal.SIGINT)
-        try:
-            proc.wait(120)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGUSR1)     # thread stacks into the log
-            time.sleep(1)
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(10)
+        stop(proc, 120, before_kill=dump)
+        if hung:
             keep = Path(tempfile.gettempdir()) / f'bench_recorder_{tag}_hung.log'
             keep.write_text(log.read_text(errors='replace'))
-            raise RuntimeError(f'{target} did not stop within 120 s of SIGINT (log: {keep})') \
-                from None
+            raise RuntimeError(f'{target} did not stop within 120 s of SIGINT (log: {keep})')
     published = res['per_topic'] * len(TOPICS)
     if target == 'recorder':
         info = yaml.safe_load((bag / 'metadata.yaml').read_text())
@@ -186,7 +167,7 @@ def _run_load(rate: float, duration: float, target: str, tmp: Path, tag: str) ->
         recorded = int(log.read_text().strip().splitlines()[-1])
     return {'published': published, 'recorded': recorded, 'lost': published - recorded,
             'skipped': res['skipped'],
-            'cpu_percent': 100.0 * (cpu1 - cpu0) / (w1 - w0),
+            'cpu_percent': cpu_percent,
             'achieved_per_s': published / res['elapsed'], 'elapsed': res['elapsed']}
 
 
@@ -237,4 +218,4 @@ def run() -> dict:
 
 
 if __name__ == '__main__':
-    print(json.dumps(run(), indent=2))
+    main(run)

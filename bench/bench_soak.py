@@ -63,57 +63,20 @@ from __future__ import annotations
 import math
 import os
 import re
-import signal
 import struct
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+from benchkit import CONFIG, ROOT, VENV_BIN, cpu_rss, main, node_command, start, stop
 
-ROOT = Path(__file__).resolve().parent.parent
-VENV_BIN = Path(sys.executable).parent
-CONFIG = ROOT / 'src' / 'pmsm_bringup' / 'config'
 NS = '/pmsm'
-CLK_TCK = os.sysconf('SC_CLK_TCK')
-PAGE = os.sysconf('SC_PAGE_SIZE')
-
-
-def _start(cmd: list[str], log: Path) -> subprocess.Popen:
-    fh = open(log, 'wb')  # noqa: SIM115 - closed below, the child keeps its copy
-    p = subprocess.Popen([str(VENV_BIN / cmd[0]), *cmd[1:]], stdout=fh,
-                         stderr=subprocess.STDOUT, start_new_session=True,
-                         env=dict(os.environ, PYTHONUNBUFFERED='1'))
-    fh.close()
-    return p
 
 
 def _ros(node: str, *extra: str) -> list[str]:
-    cfg = CONFIG / f'{node}.yaml'
-    files = ['--params-file', str(cfg)] if cfg.exists() else []
-    return ['--ros-args', '-r', f'__ns:={NS}', '-r', f'__node:={node}', *files, *extra]
-
-
-def _cpu_rss(pid: int) -> tuple[float, float]:
-    """(user + system CPU [s], RSS [MiB]) of a process from /proc."""
-    with open(f'/proc/{pid}/stat') as f:
-        fields = f.read().rsplit(')', 1)[1].split()
-    cpu = (int(fields[11]) + int(fields[12])) / CLK_TCK
-    rss = int(fields[21]) * PAGE / 2**20
-    return cpu, rss
-
-
-def _stop(p: subprocess.Popen, timeout: float = 20.0) -> int:
-    if p.poll() is None:
-        os.killpg(p.pid, signal.SIGINT)
-        try:
-            p.wait(timeout)
-        except subprocess.TimeoutExpired:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait(5)
-    return p.returncode
+    return node_command(node, NS, *extra, node=node)
 
 
 def _read_bag(bag: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict]]:
@@ -188,14 +151,13 @@ def _loop_procs(loop: str, work: Path, bag: Path) -> tuple[dict, dict]:
     names = ('sim_plant', 'fstpid_controller') if loop == 'separate' else ('pmsm_loop',)
     logs = {n: work / f'{loop}_{n}.log' for n in ('recorder', *names)}
     rec_rt = RECORDER_FIFO if loop == 'composed_fifo' else ()
-    procs = {'recorder': _start(['recorder', *_ros('recorder', '-p', f'output:={bag}',
-                                                   *rec_rt)], logs['recorder'])}
+    procs = {'recorder': start(_ros('recorder', '-p', f'output:={bag}', *rec_rt),
+                               logs['recorder'])}
     if loop == 'separate':
-        procs['sim_plant'] = _start(['sim_plant', *_ros('sim_plant', '-p', 'clock:=wall',
-                                                        '-p', 'paused:=true')],
-                                    logs['sim_plant'])
-        procs['fstpid_controller'] = _start(['fstpid_controller', *_ros(
-            'fstpid_controller', '-p', 'mode:=pid')], logs['fstpid_controller'])
+        procs['sim_plant'] = start(_ros('sim_plant', '-p', 'clock:=wall', '-p', 'paused:=true'),
+                                   logs['sim_plant'])
+        procs['fstpid_controller'] = start(_ros('fstpid_controller', '-p', 'mode:=pid'),
+                                           logs['fstpid_controller'])
         return procs, logs
     import yaml
 
@@ -205,10 +167,10 @@ def _loop_procs(loop: str, work: Path, bag: Path) -> tuple[dict, dict]:
     over.write_text(yaml.safe_dump({
         '/**/sim_plant': {'ros__parameters': plant},
         '/**/fstpid_controller': {'ros__parameters': {'mode': 'pid'}}}))
-    procs['pmsm_loop'] = _start(['pmsm_loop', '--ros-args', '-r', f'__ns:={NS}',
-                                 '--params-file', str(CONFIG / 'sim_plant.yaml'),
-                                 '--params-file', str(CONFIG / 'fstpid_controller.yaml'),
-                                 '--params-file', str(over)], logs['pmsm_loop'])
+    procs['pmsm_loop'] = start([str(VENV_BIN / 'pmsm_loop'), '--ros-args', '-r', f'__ns:={NS}',
+                                '--params-file', str(CONFIG / 'sim_plant.yaml'),
+                                '--params-file', str(CONFIG / 'fstpid_controller.yaml'),
+                                '--params-file', str(over)], logs['pmsm_loop'])
     return procs, logs
 
 
@@ -271,7 +233,7 @@ def soak(duration: float, work: Path, loop: str = 'separate') -> dict:
         spin_until(lambda: False, 0.5)
         assert plant.set({'paused': False})[0].successful
         t0 = time.monotonic()
-        cpu0 = {n: _cpu_rss(p.pid) for n, p in procs.items()}
+        cpu0 = {n: cpu_rss(p.pid) for n, p in procs.items()}
         series = {n: [] for n in procs}
         rss_early: dict | None = None
         n_int = 10
@@ -290,10 +252,10 @@ def soak(duration: float, work: Path, loop: str = 'separate') -> dict:
                 ref.publish(Float64(data=80.0 if k % 2 else 40.0))
                 load.publish(Float64(data=0.5 if int((now - t0) // 5.0) % 2 else 0.0))
             if rss_early is None and now - t0 >= 0.1 * duration:
-                rss_early = {n: _cpu_rss(p.pid)[1] for n, p in procs.items()}
+                rss_early = {n: cpu_rss(p.pid)[1] for n, p in procs.items()}
             if now >= next_sample:
                 for n, p in procs.items():
-                    c, _r = _cpu_rss(p.pid)
+                    c, _r = cpu_rss(p.pid)
                     series[n].append(100.0 * (c - last_cpu[n]) / (now - last_t))
                     last_cpu[n] = c
                 last_t = now
@@ -303,7 +265,7 @@ def soak(duration: float, work: Path, loop: str = 'separate') -> dict:
                     raise RuntimeError(f'{n} died: {logs[n].read_text(errors="replace")[-800:]}')
             ex.spin_once(timeout_sec=0.05)
         t_run = time.monotonic() - t0
-        end = {n: _cpu_rss(p.pid) for n, p in procs.items()}
+        end = {n: cpu_rss(p.pid) for n, p in procs.items()}
         for n in procs:
             if len(series[n]) < n_int:
                 series[n].append(100.0 * (end[n][0] - last_cpu[n]) / (t0 + t_run - last_t))
@@ -312,9 +274,9 @@ def soak(duration: float, work: Path, loop: str = 'separate') -> dict:
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
-        rc_rec = _stop(procs['recorder'], 60.0)
+        rc_rec = stop(procs['recorder'], 60.0)
         for n in reversed([n for n in procs if n != 'recorder']):
-            _stop(procs[n])
+            stop(procs[n])
     text = plant_log.read_text(errors='replace')
     m = re.search(r'samples=(\d+) accepted=(\d+) clamped=(\d+) rejected=(\d+) stale=(\d+) '
                   r'holds=(\d+) overruns=(\d+) periods=(\d+) on_time=(\d+) late=(\d+) '
@@ -448,6 +410,4 @@ def _figures(r: dict) -> dict:
 
 
 if __name__ == '__main__':
-    import json
-
-    print(json.dumps(run(), indent=2))
+    main(run)

@@ -17,19 +17,16 @@ from __future__ import annotations
 
 import math
 import subprocess
-import sys
 import time
 import warnings
-from pathlib import Path
 
 import numpy as np
-from benchkit import best_time, fig, load_note
+from benchkit import VENV_BIN, best_thread_time, best_time, fig, load_note, main, median_time
 from pmsm_acs_tuner.acs import AcsParams, acs_minimize
 from pmsm_acs_tuner.tuner import Tuner
 from pmsm_common.drive import DRIVE
 from pmsm_common.jit import njit
 
-VENV_BIN = Path(sys.executable).parent
 NUM, DEN = DRIVE.model_rad()      # the nominal model (Table 1) in rad/s per V
 # Seeds other than the 0..4 the ACS defaults were chosen on (doc/tuner.md).
 SEEDS = (10, 11, 12, 13, 14)
@@ -153,16 +150,6 @@ def lean_pid(tuner: Tuner, g: np.ndarray) -> float:
     return g.shape[0] / best_time(go)
 
 
-def _cpu_best(fn, reps: int = 3) -> float:
-    """Best thread CPU time of ``fn`` [s] (this thread only: single-threaded calls)."""
-    best = math.inf
-    for _ in range(reps):
-        t0 = time.thread_time()
-        fn()
-        best = min(best, time.thread_time() - t0)
-    return best
-
-
 def speed(tuner: Tuner) -> dict:
     rng = np.random.default_rng(1)
     g1000 = _gains(rng, tuner, 1000)
@@ -171,7 +158,7 @@ def speed(tuner: Tuner) -> dict:
     for th in (0, 1, 2):
         loop.simulate(g20, threads=th)   # load the jitted code
     t1000 = best_time(lambda: loop.simulate(g1000, threads=1))
-    c1000 = _cpu_best(lambda: loop.simulate(g1000, threads=1))
+    c1000 = best_thread_time(lambda: loop.simulate(g1000, threads=1))
     t1000_2 = best_time(lambda: loop.simulate(g1000, threads=2))
     t1000_serial = best_time(lambda: loop.simulate(g1000, threads=0))
     t1000_exit = best_time(lambda: loop.simulate(g1000, threads=1, exit_hold=0.1))
@@ -236,26 +223,14 @@ def speed(tuner: Tuner) -> dict:
 
 def tune_time(tuner: Tuner) -> dict:
     tuner.tune()
-    times = []
-    for _ in range(5):
-        t0 = time.perf_counter()
-        r = tuner.tune()
-        times.append(time.perf_counter() - t0)
+    t_one, r = median_time(tuner.tune, 5)
     two = Tuner(NUM, DEN, threads=2)
     two.tune()
-    times2 = []
-    for _ in range(5):
-        t0 = time.perf_counter()
-        r2 = two.tune()
-        times2.append(time.perf_counter() - t0)
+    t_two, r2 = median_time(two.tune, 5)
     same = r2.gains == r.gains and r2.cost == r.cost
     fz = Tuner(NUM, DEN, target='fstpid')
     fz.tune()
-    timesf = []
-    for _ in range(3):
-        t0 = time.perf_counter()
-        rf = fz.tune()
-        timesf.append(time.perf_counter() - t0)
+    t_fz, rf = median_time(fz.tune, 3)
     t0 = time.perf_counter()
     proc = subprocess.run([str(VENV_BIN / 'pmsm'), 'tune', '--json'], capture_output=True,
                           text=True, timeout=300)
@@ -263,14 +238,14 @@ def tune_time(tuner: Tuner) -> dict:
     ok = proc.returncode == 0
     return {
         'acs_tune_s_paper_size': fig(
-            float(np.median(times)), 's', f'20 ants x 50 iterations, 1 s horizon at 1 kHz, '
+            t_one, 's', f'20 ants x 50 iterations, 1 s horizon at 1 kHz, '
             f'{r.evaluations} evaluations, warm process, ONE thread, median of 5; goal <= 1 s; '
             f'{load_note()}'),
         'acs_tune_s_paper_size_2threads': fig(
-            float(np.median(times2)), 's', 'the same on 2 threads (same result: '
+            t_two, 's', 'the same on 2 threads (same result: '
             f'{"yes" if same else "NO"})'),
         'acs_tune_s_paper_size_fstpid': fig(
-            float(np.median(timesf)), 's', f'target fstpid (25-line graph, {rf.evaluations} '
+            t_fz, 's', f'target fstpid (25-line graph, {rf.evaluations} '
             'evaluations), one thread, median of 3'),
         'pmsm_tune_cli_s': fig(cli if ok else math.nan, 's',
                                'pmsm tune --json in a fresh process (imports and numba cache '
@@ -289,18 +264,12 @@ def scenario_tune() -> dict:
         t = Tuner(NUM, DEN, target=target, scenarios=paper_scenarios(),
                   held_out=held_out_scenarios())
         t.tune()
-        times = []
-        for _ in range(reps):
-            t0 = time.perf_counter()
-            r = t.tune()
-            times.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        t.tune(pareto=False)
-        bare = time.perf_counter() - t0
+        t_med, r = median_time(t.tune, reps)
+        bare = best_time(lambda t=t: t.tune(pareto=False), 1)
         res[target] = (t, r)
         sfx = '' if target == 'pid' else '_fstpid'
         out[f'acs_tune_s_paper_scenarios{sfx}'] = fig(
-            float(np.median(times)), 's',
+            t_med, 's',
             f'target {target}, the default colony (20 ants x 50 iterations, {r.evaluations} '
             f'evaluations) on the paper set (Tests 1-3, 1 s each at 1 kHz) with the margin '
             f'requirement, the held-out set scored and the Pareto front of the archive, ONE '
@@ -333,6 +302,4 @@ def run() -> dict:
 
 
 if __name__ == '__main__':
-    import json
-
-    print(json.dumps(run(), indent=2))
+    main(run)

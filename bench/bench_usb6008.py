@@ -27,9 +27,9 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
-from benchkit import load_note  # noqa: E402
+from benchkit import VENV_BIN, load_note, main  # noqa: E402
 
-PMSM = Path(sys.executable).parent / 'pmsm'
+PMSM = VENV_BIN / 'pmsm'
 VARIANTS = {'pid': 'pid', 'fstpid': 'fstpid_acs'}
 
 
@@ -101,3 +101,7 @@ def run() -> dict:
         soak.mkdir()
         figs.update(soak_figures(soak))
     return figs
+
+
+if __name__ == '__main__':
+    main(run)

@@ -41,9 +41,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import re
-import signal
-import subprocess
 import sys
 import tempfile
 import time
@@ -51,14 +48,20 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from benchkit import fig, load_note
+from benchkit import (
+    CONFIG,
+    cpu_seconds,
+    fig,
+    load_note,
+    main,
+    node_command,
+    start,
+    stop,
+    wait_for_line,
+)
 from pmsm_common.drive import DRIVE
 
-ROOT = Path(__file__).resolve().parent.parent
-VENV_BIN = Path(sys.executable).parent
-CONFIG = ROOT / 'src' / 'pmsm_bringup' / 'config'
 NS = '/pmsm'
-CLK_TCK = os.sysconf('SC_CLK_TCK')
 ARMS = ('without', 'with', 'idle')
 # the view's niceness as `pmsm launch --view` gives it (graph.yaml, graph.view.nice)
 # the channels the view advertises from the start: its topics (config/view.yaml) and the two
@@ -105,34 +108,7 @@ with open(out, 'w') as fh:
 
 
 def _ros(node: str, *extra: str) -> list[str]:
-    return [str(VENV_BIN / node), '--ros-args', '-r', f'__ns:={NS}', '-r', f'__node:={node}',
-            '--params-file', str(CONFIG / f'{node}.yaml'), *extra]
-
-
-def _start(cmd: list[str], log: Path, nice: int | None = None) -> subprocess.Popen:
-    fh = open(log, 'wb')  # noqa: SIM115 - closed below, the child keeps its copy
-    p = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True,
-                         env=dict(os.environ, PYTHONUNBUFFERED='1'),
-                         preexec_fn=(lambda: os.nice(nice)) if nice else None)
-    fh.close()
-    return p
-
-
-def _stop(p: subprocess.Popen, timeout: float = 20.0) -> int:
-    if p.poll() is None:
-        os.killpg(p.pid, signal.SIGINT)
-        try:
-            p.wait(timeout)
-        except subprocess.TimeoutExpired:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait(5)
-    return p.returncode
-
-
-def _cpu(pid: int) -> float:
-    with open(f'/proc/{pid}/stat') as f:
-        fields = f.read().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / CLK_TCK
+    return node_command(node, NS, *extra, node=node)
 
 
 class _Probe:
@@ -208,23 +184,11 @@ class _Probe:
         self.rclpy.try_shutdown()
 
 
-def _wait_log(log: Path, rx: str, p: subprocess.Popen, probe: _Probe, timeout: float):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        m = re.search(rx, log.read_text(errors='replace'))
-        if m:
-            return m
-        if p.poll() is not None:
-            break
-        probe.spin_for(0.1)
-    raise RuntimeError(f'{rx!r} not seen in {log.name}: {log.read_text(errors="replace")[-800:]}')
-
-
 def bench(arm_s: float, rounds: int, work: Path) -> dict:
     logs = {n: work / f'{n}.log' for n in ('sim_plant', 'fstpid_controller')}
-    loop = {'sim_plant': _start(_ros('sim_plant', '-p', 'clock:=wall'), logs['sim_plant']),
-            'fstpid_controller': _start(_ros('fstpid_controller', '-p', 'mode:=pid'),
-                                        logs['fstpid_controller'])}
+    loop = {'sim_plant': start(_ros('sim_plant', '-p', 'clock:=wall'), logs['sim_plant']),
+            'fstpid_controller': start(_ros('fstpid_controller', '-p', 'mode:=pid'),
+                                       logs['fstpid_controller'])}
     probe = _Probe()
     res = {a: {'lat': [], 'cpu': 0.0, 'wall': 0.0, 'periods': 0, 'on_time': 0}
            for a in ARMS}
@@ -250,26 +214,27 @@ def bench(arm_s: float, rounds: int, work: Path) -> dict:
                 tag = f'{arm}{k}'
                 if arm != 'without':
                     vlog = work / f'view_{tag}.log'
-                    view = _start(_ros('view', '-p', 'port:=0'), vlog, VIEW_NICE)
-                    port = _wait_log(vlog, r'serving ws://127\.0\.0\.1:(\d+)', view, probe,
-                                     60).group(1)
+                    view = start(_ros('view', '-p', 'port:=0'), vlog, VIEW_NICE)
+                    port = wait_for_line(vlog, r'serving ws://127\.0\.0\.1:(\d+)', view, 60,
+                                         lambda: probe.spin_for(0.1)).group(1)
                 if arm == 'with':
                     clog, cout = work / f'client_{tag}.log', work / f'client_{tag}.json'
-                    client = _start([sys.executable, '-c', CLIENT, f'ws://127.0.0.1:{port}',
-                                     str(cout), str(VIEW_CHANNELS)], clog)
-                    _wait_log(clog, r'subscribed \d+ channels', client, probe, 60)
+                    client = start([sys.executable, '-c', CLIENT, f'ws://127.0.0.1:{port}',
+                                    str(cout), str(VIEW_CHANNELS)], clog)
+                    wait_for_line(clog, r'subscribed \d+ channels', client, 60,
+                                  lambda: probe.spin_for(0.1))
                 probe.spin_for(1.5, guard)      # settle after the start
-                c0 = _cpu(view.pid) if view else 0.0
-                cc0 = _cpu(client.pid) if client else 0.0
+                c0 = cpu_seconds(view.pid) if view else 0.0
+                cc0 = cpu_seconds(client.pid) if client else 0.0
                 t0, w0 = time.time_ns(), time.monotonic()
                 probe.spin_for(arm_s, guard)
                 t1, w1 = time.time_ns(), time.monotonic()
                 r = res[arm]
                 if view:
-                    r['cpu'] += _cpu(view.pid) - c0
+                    r['cpu'] += cpu_seconds(view.pid) - c0
                 r['wall'] += w1 - w0
                 if client:
-                    client_cpu.append(100.0 * (_cpu(client.pid) - cc0) / (w1 - w0))
+                    client_cpu.append(100.0 * (cpu_seconds(client.pid) - cc0) / (w1 - w0))
                 probe.spin_for(1.2, guard)      # the last reports of the arm
                 lat = probe.latencies(t0, t1)
                 r['lat'].append(lat)
@@ -278,13 +243,13 @@ def bench(arm_s: float, rounds: int, work: Path) -> dict:
                     r['periods'] += pl['periods']
                     r['on_time'] += pl['on_time']
                 if client:
-                    _stop(client)
+                    stop(client)
                     got = json.loads(cout.read_text())
                     cs = np.asarray(got['speed_stamps'], np.int64)
                     if pl:
                         inside = int(((cs >= pl['t0']) & (cs < pl['t1'])).sum())
                         delivered.append((inside, pl['samples']))
-                if view and _stop(view) != 0:
+                if view and stop(view) != 0:
                     raise RuntimeError(f'view exit code {view.returncode}: '
                                        f'{(work / f"view_{tag}.log").read_text()[-800:]}')
                 print(f'  {tag}: {lat.size} latencies, p50 '
@@ -294,7 +259,7 @@ def bench(arm_s: float, rounds: int, work: Path) -> dict:
     finally:
         probe.close()
         for p in loop.values():
-            _stop(p)
+            stop(p)
     return {'res': res, 'delivered': delivered, 'client_cpu': client_cpu}
 
 
@@ -361,4 +326,4 @@ def run() -> dict:
 
 
 if __name__ == '__main__':
-    print(json.dumps(run(), indent=2))
+    main(run)

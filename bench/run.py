@@ -5,25 +5,24 @@ Each group is a module ``bench/bench_<group>.py`` with ``run() -> dict`` returni
 bool`` (False when its environment narrowed the run: the group's other figures are kept; a
 complete run replaces all of the group's figures, dropping those it no longer gives).
 Figures are measured side by side with their baselines in the same run. Results are merged
-into ``bench/results.json`` (``{"figures": {...}, "machine": {...}}``) under a file lock, so
-groups can be refreshed one at a time, the whole table is printed, and the README's table is
-rewritten from the file (bench/readme_table.py).
+into ``bench/results.json`` (``{"figures": {...}, "machine": {...}}``) under a file lock
+(``benchkit.write_results``), so groups can be refreshed one at a time, the whole table is
+printed, and the README's table is rewritten from the file (bench/readme_table.py). What the
+groups share (timers, a process's CPU, starting and stopping processes, figures) is
+``bench/benchkit.py``.
 """
 
 from __future__ import annotations
 
-import fcntl
 import importlib.util
-import json
 import math
-import os
-import platform
 import sys
 import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-RESULTS = HERE / 'results.json'
+sys.path.insert(0, str(HERE))
+from benchkit import write_results  # noqa: E402
 
 
 def groups() -> list[str]:
@@ -33,35 +32,8 @@ def groups() -> list[str]:
 def load(group: str):
     spec = importlib.util.spec_from_file_location(f'bench_{group}', HERE / f'bench_{group}.py')
     mod = importlib.util.module_from_spec(spec)
-    sys.path.insert(0, str(HERE))
     spec.loader.exec_module(mod)
     return mod
-
-
-def merge(figures: dict, group_of: dict, complete: bool = True) -> dict:
-    with open(HERE / '.results.lock', 'w') as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        data = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
-        # a group measured again owns exactly the figures it gave now: one it no longer
-        # gives (renamed, dropped) goes, instead of standing beside the new ones as if current
-        redone = set(group_of.values()) if complete else set()
-        for k, g in list(data.get('groups', {}).items()):
-            if g in redone and k not in figures:
-                data['groups'].pop(k)
-                data.get('figures', {}).pop(k, None)
-        data.setdefault('figures', {}).update(figures)
-        data.setdefault('groups', {}).update(group_of)
-        data['figures'] = dict(sorted(data['figures'].items()))
-        data['machine'] = {
-            'cpus': os.cpu_count(),
-            'python': platform.python_version(),
-            'platform': platform.platform(),
-            'measured': time.strftime('%Y-%m-%d'),
-        }
-        tmp = RESULTS.with_suffix('.tmp')
-        tmp.write_text(json.dumps(data, indent=2, sort_keys=False) + '\n')
-        tmp.replace(RESULTS)
-        return data
 
 
 def fmt(v) -> str:
@@ -112,7 +84,7 @@ def main(argv: list[str]) -> int:
             failed.append(g)
             continue
         # written group by group: a later group's failure loses nothing measured before it
-        data = merge(figs, {k: g for k in figs}, complete)
+        data = write_results(figs, {k: g for k in figs}, complete)
         print(f'bench: {g} done in {time.perf_counter() - t0:.1f} s', file=sys.stderr)
     if data is not None:
         print(table(data['figures']))
