@@ -7,16 +7,16 @@ group; this process publishes a square speed reference (40 <-> 80 rad/s every 2 
 the controller's ``~/state`` and the plant's ``~/status`` with their publish times (about 100
 messages/s: the probe itself loads the machine little).
 
-The run alternates three arms of ``PMSM_BENCH_VIEW_S`` seconds each (default 5),
-``PMSM_BENCH_VIEW_ROUNDS`` times (default 2), side by side in one run on the same loop (about
-70 s in all with the defaults):
+The run alternates three arms of ``PMSM_BENCH_VIEW_S`` seconds each (default 10),
+``PMSM_BENCH_VIEW_ROUNDS`` times (default 4), side by side in one run on the same loop (about
+3 min in all with the defaults):
 
 * ``without``: no view;
 * ``with``: the ``view`` process (config/view.yaml, port 0, at the niceness graph.yaml gives
   it) and a Foxglove-protocol client in a process of its own, at normal priority, subscribed
   to every channel the view advertises (every graph topic, ``~/gains``, ``~/acs_progress``)
-  that only counts the frames and reads the speed stamps: the view forwards every loop
-  message;
+  that only counts the frames and reads the speed stamps: the view sends each channel at
+  most ``max_rate_hz`` messages a second (config/view.yaml), the 1 kHz ones decimated;
 * ``idle``: the view running with no client (it then subscribes to nothing).
 
 Figures:
@@ -30,10 +30,15 @@ Figures:
   middleware's source timestamp) of the ``~/state`` the controller publishes right after
   the command (an upper bound by the few microseconds that takes), minus the stamp ``t`` it
   carries; pooled over the arm's runs; ``view_loop_within_period_percent_<arm>_view``:
-  the share of those samples answered within one period (1 ms at 1 kHz). The notes give
-  the plant's periods on time (its own deadline accounting) in each arm;
-* ``view_delivered_percent``: speed samples the client received over those the plant
-  published in the same span (the plant's ``~/status`` counters): what the view lost.
+  the share of those samples answered within one period (1 ms at 1 kHz);
+  ``view_loop_within_period_cost_points``: ``without`` minus ``with`` of that share, what a
+  client costs the loop (goal <= 1 point);
+* ``view_plant_periods_on_time_percent_<arm>_view``: the plant's periods on time (its own
+  deadline accounting, every period, from its ``~/status`` counters) in each arm;
+* ``view_delivered_percent``: speed samples the client received over those the view is to
+  send in the same span (``max_rate_hz`` a second while the plant publishes faster; the
+  plant's ``~/status`` counters give the span and what it published): what the view lost on
+  top of the decimation.
 """
 
 from __future__ import annotations
@@ -70,6 +75,9 @@ VIEW_CHANNELS = len(yaml.safe_load((CONFIG / 'view.yaml').read_text())['/**/view
                     ['ros__parameters']['topics']) + 2
 VIEW_NICE = int(yaml.safe_load((CONFIG / 'graph.yaml').read_text())['graph']['view']
                 .get('nice') or 0)
+# the most messages a second the view sends per channel (config/view.yaml, else its default)
+VIEW_RATE = float(yaml.safe_load((CONFIG / 'view.yaml').read_text())['/**/view']
+                  ['ros__parameters'].get('max_rate_hz', 200.0))
 
 CLIENT = r'''
 import json, signal, struct, sys, threading
@@ -248,7 +256,9 @@ def bench(arm_s: float, rounds: int, work: Path) -> dict:
                     cs = np.asarray(got['speed_stamps'], np.int64)
                     if pl:
                         inside = int(((cs >= pl['t0']) & (cs < pl['t1'])).sum())
-                        delivered.append((inside, pl['samples']))
+                        span = (pl['t1'] - pl['t0']) * 1e-9
+                        delivered.append((inside, min(pl['samples'], round(VIEW_RATE * span)),
+                                          pl['samples']))
                 if view and stop(view) != 0:
                     raise RuntimeError(f'view exit code {view.returncode}: '
                                        f'{(work / f"view_{tag}.log").read_text()[-800:]}')
@@ -264,8 +274,8 @@ def bench(arm_s: float, rounds: int, work: Path) -> dict:
 
 
 def run() -> dict:
-    arm_s = float(os.environ.get('PMSM_BENCH_VIEW_S', '5'))
-    rounds = int(os.environ.get('PMSM_BENCH_VIEW_ROUNDS', '2'))
+    arm_s = float(os.environ.get('PMSM_BENCH_VIEW_S', '10'))
+    rounds = int(os.environ.get('PMSM_BENCH_VIEW_ROUNDS', '4'))
     with tempfile.TemporaryDirectory(prefix='bench_view_') as tmp:
         out = bench(arm_s, rounds, Path(tmp))
     res = out['res']
@@ -283,45 +293,53 @@ def run() -> dict:
         x = lat[a]
         return round(100.0 * float(np.mean(x < period_us)), 3) if x.size else math.nan
 
-    def on_time(a: str) -> str:
+    def on_time(a: str) -> float:
         r = res[a]
-        return (f'plant periods on time {100.0 * r["on_time"] / r["periods"]:.2f} % of '
-                f'{r["periods"]}' if r['periods'] else 'no plant report')
+        return round(100.0 * r['on_time'] / r['periods'], 3) if r['periods'] else math.nan
 
     def cpu(a: str) -> float:
         r = res[a]
         return round(100.0 * r['cpu'] / r['wall'], 1) if r['wall'] else math.nan
 
-    got = sum(g for g, _ in out['delivered'])
-    published = sum(n for _, n in out['delivered'])
+    got = sum(g for g, _, _ in out['delivered'])
+    due = sum(n for _, n, _ in out['delivered'])
+    published = sum(n for _, _, n in out['delivered'])
     ccpu = float(np.mean(out['client_cpu'])) if out['client_cpu'] else math.nan
     figs = {
         'view_cpu_percent': fig(
             cpu('with'), '% of one core',
-            f'view process (nice {VIEW_NICE}), a Foxglove client subscribed to every channel '
-            f'(the client process itself {ccpu:.1f} %); {where}'),
+            f'view process (nice {VIEW_NICE}), a Foxglove client subscribed to every channel, '
+            f'at most {VIEW_RATE:g} messages/s each (the client process itself {ccpu:.1f} %); '
+            f'{where}'),
         'view_cpu_percent_idle': fig(
             cpu('idle'), '% of one core',
             f'view process, no client (no topic subscribed); {where}'),
         'view_delivered_percent': fig(
-            round(100.0 * got / published, 3) if published else math.nan, '%',
-            f'speed samples the client received ({got}) over those the plant published '
-            f'({published}, its ~/status counters) in the same span; {where}'),
+            round(100.0 * got / due, 3) if due else math.nan, '%',
+            f'speed samples the client received ({got}) over those the view is to send in the '
+            f'same span ({due}: {VIEW_RATE:g} a second; the plant published {published}, its '
+            f'~/status counters); {where}'),
+        'view_loop_within_period_cost_points': fig(
+            round(within('without') - within('with'), 3), 'points',
+            f"the loop's answers within one period without the view minus with the view "
+            f'serving a client (goal <= 1); {where}'),
     }
-    what = {'with': 'view forwarding every channel to a client', 'without': 'no view',
-            'idle': 'view running, no client'}
+    what = {'with': f'view serving every channel to a client (at most {VIEW_RATE:g}/s each)',
+            'without': 'no view', 'idle': 'view running, no client'}
     for arm in ARMS:
         side = f'{arm}_view'
         figs[f'view_loop_latency_p50_us_{side}'] = fig(
             pct(arm, 50), 'us',
             f"sample stamp -> the controller's answer out (its ~/state, published after the "
-            f'command; every 10th sample, {lat[arm].size} samples); {what[arm]}; '
-            f'{on_time(arm)}; {where}')
+            f'command; every 10th sample, {lat[arm].size} samples); {what[arm]}; {where}')
         figs[f'view_loop_latency_p99_us_{side}'] = fig(pct(arm, 99), 'us',
                                                        f'same, p99; {what[arm]}')
         figs[f'view_loop_within_period_percent_{side}'] = fig(
             within(arm), '%', f'same samples, answered within one period '
                               f'({period_us:g} us); {what[arm]}')
+        figs[f'view_plant_periods_on_time_percent_{side}'] = fig(
+            on_time(arm), '%', f"the plant's periods on time (its own deadline accounting, "
+                               f'{res[arm]["periods"]} periods); {what[arm]}')
     return figs
 
 

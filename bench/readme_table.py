@@ -125,10 +125,16 @@ ROWS: tuple[tuple[str, str | None, str], ...] = (
     ('usb6008_soak_lost_messages', None, 'goal 0'),
     # live view
     ('view_cpu_percent', 'view_cpu_percent_idle',
-     'the live view with a client on every channel at 1 kHz / with none'),
+     'the live view with a client on every channel (at most max_rate_hz each) / with none'),
+    ('view_loop_within_period_percent_with_view', 'view_loop_within_period_percent_without_view',
+     "the 1 kHz loop's answers within one period with the view serving a client / without "
+     'the view'),
+    ('view_loop_within_period_cost_points', None,
+     'goal <= 1: what a Foxglove client costs the loop (without minus with)'),
     ('view_loop_latency_p99_us_with_view', 'view_loop_latency_p99_us_without_view',
      "the loop's answer p99 with the view serving a client / without the view"),
-    ('view_delivered_percent', None, 'speed samples the view delivered to its client'),
+    ('view_delivered_percent', None,
+     'speed samples the client received of those the view is to send (max_rate_hz)'),
 )
 
 

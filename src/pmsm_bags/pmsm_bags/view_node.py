@@ -21,11 +21,23 @@ Channels, advertised from the start:
 * ``~/acs_progress`` (JSON): the tuner's report after each ACS iteration (``tuner_progress``,
   JSON text in a std_msgs/String): :data:`PROGRESS_FIELDS`.
 
-Cost: a topic is subscribed only while a client is subscribed to a channel it feeds (checked
-every :data:`SYNC_PERIOD` s), so with no client the view takes no message at all. The
-subscriptions use the loop's QoS (``pmsm_common.ros_runtime.LOOP_QOS``; the latched status
-topics transient local, depth 1): the loop's publishers serve the view like any other reader,
-and a view that falls behind loses samples at its depth of 10, never holding the loop back.
+Cost, what the loop pays for a client: nothing on its own path but one more reader of its
+topics.
+
+* A topic is subscribed only while a client is subscribed to a channel it feeds (checked every
+  :data:`SYNC_PERIOD` s), so with no client the view takes no message at all.
+* Decimated to what a client can plot: each channel sends at most ``max_rate_hz`` messages a
+  second (default 200, a token bucket of :data:`BURST` messages: a topic slower than that,
+  bursts included, comes through whole; a 1 kHz one sends its newest sample every
+  1/``max_rate_hz`` s). Log time = the middleware's receive time of the message sent.
+* Off the loop's path: the view's readers belong to a node of their own (``<name>_reader``,
+  no executor, no callbacks); one sender thread (:class:`_Sender`) takes from them at
+  ``max_rate_hz``, decodes and encodes (``~/gains``, ``~/acs_progress``) and hands the bytes to
+  the server. Nothing runs per loop message in Python.
+* Drop rather than queue: the readers are best effort, keep last :data:`BURST` (the latched
+  status topics: transient local, depth 1), so the loop's writers never wait for the view or
+  resend to it, and what the view does not take in time is overwritten; a slow client loses
+  the oldest frames of its queue in the server (foxglove-sdk's per-client backlog).
 
 Bad input: a port in use or a host that cannot be bound gives one line and exit code 2.
 """
@@ -35,14 +47,17 @@ from __future__ import annotations
 import importlib
 import json
 import math
+import struct
+import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import foxglove
 from pmsm_common.params import Param, ParamSet
-from pmsm_common.ros_runtime import LOOP_QOS, declare_parameters, executor_param, run_node
+from pmsm_common.ros_runtime import declare_parameters, executor_param, run_node
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64MultiArray, String
 
@@ -66,6 +81,22 @@ PROGRESS_FIELDS = ('iteration', 'iterations', 'best_cost', 'iteration_best',
 """Fields of ``~/acs_progress``: those of the tuner's ``~/progress``."""
 SYNC_PERIOD = 0.05
 """How often the subscriptions follow the clients' [s]."""
+BURST = 10
+"""Messages a channel may send at once after a quiet spell (its token bucket's depth), and its
+reader's history."""
+IDLE_TICKS = 8
+"""A source whose reader was empty is looked at again after 1, 2, 4 ... at most this many
+periods (a quiet topic costs the sender little; its messages wait in the reader)."""
+CROWDED_TICKS = 10
+"""Periods in a row in which a source had more than it could send: from then on its reader
+keeps the newest message only (``NEWEST_QOS``): one take a period instead of :data:`BURST`."""
+VIEW_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=BURST,
+                      reliability=ReliabilityPolicy.BEST_EFFORT)
+"""The view's readers of the graph's topics: best effort (the loop's reliable writers never
+wait for the view nor resend to it), the newest :data:`BURST` messages kept."""
+NEWEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                        reliability=ReliabilityPolicy.BEST_EFFORT)
+"""The reader of a source faster than the view sends (a 1 kHz loop topic)."""
 LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -85,6 +116,8 @@ PARAMS = ParamSet([
           'source of ~/gains', read_only=True),
     Param('tuner_progress', '/pmsm/acs_tuner/progress', "the tuner's ~/progress, source of "
           '~/acs_progress', read_only=True),
+    Param('max_rate_hz', 100.0, 'most messages a second a channel sends (the newest since the '
+          'last; the recorder keeps every message)', 1.0, 1000.0, read_only=True),
     executor_param('events'),
 ])
 """The node's parameters (config/view.yaml holds their defaults)."""
@@ -95,12 +128,16 @@ GAINS_SCHEMA = {'title': 'pmsm.ViewGains', 'type': 'object',
 PROGRESS_SCHEMA = {'title': 'pmsm.AcsProgress', 'type': 'object',
                    'properties': {f: dict(_NUMBER) for f in PROGRESS_FIELDS}}
 
-Handler = Callable[[bytes], None]
+Handler = Callable[[bytes, int], None]
+"""A channel's writer: ``(CDR bytes of the message, its receive time [ns])``."""
 
 
 @dataclass
 class _Source:
-    """A ROS topic and the channels it feeds (``outputs``: channel -> handler)."""
+    """A ROS topic, the channels it feeds (``outputs``: channel -> handler) and its reader
+    (``sub``, while a client wants one of them, keeping ``depth`` messages); ``tokens``: what
+    it may send now; ``crowded``: periods in a row it had more than that; ``wait``, ``skip``:
+    periods between looks at its reader, periods left until the next one."""
 
     name: str
     type_name: str
@@ -108,6 +145,11 @@ class _Source:
     outputs: list[tuple[foxglove.Channel, Handler]] = field(default_factory=list)
     active: tuple[Handler, ...] = ()
     sub: object = None
+    depth: int = BURST
+    tokens: float = float(BURST)
+    crowded: int = 0
+    wait: int = 0
+    skip: int = 0
 
 
 def _message_class(type_name: str) -> type:
@@ -117,6 +159,39 @@ def _message_class(type_name: str) -> type:
 
 def _finite(x: float) -> float | None:
     return x if math.isfinite(x) else None
+
+
+_U32 = struct.Struct('<I')
+
+
+def _multi_array(data: bytes) -> tuple[str, tuple[float, ...]]:
+    """(label of the first dimension, data) of a std_msgs/Float64MultiArray in CDR, read
+    straight from the bytes (plain little-endian CDR, what Fast DDS sends) instead of building
+    the message; any other encoding through :func:`rclpy.serialization.deserialize_message`."""
+    if data[:2] == b'\x00\x01':              # PLAIN_CDR, little endian; aligned from byte 4
+        try:
+            def align(p: int, n: int) -> int:
+                return 4 + (p - 4 + n - 1) // n * n
+
+            (ndim,), p, label = _U32.unpack_from(data, 4), 8, ''
+            for i in range(ndim):
+                (ln,) = _U32.unpack_from(data, p)          # length with its NUL
+                if i == 0:
+                    label = data[p + 4:p + 3 + ln].decode()
+                p = align(p + 4 + ln, 4) + 8               # size, stride
+            p = align(p, 4) + 4                            # data_offset
+            (n,) = _U32.unpack_from(data, p)
+            p = align(p + 4, 8)
+            if p + 8 * n <= len(data):
+                return label, struct.unpack_from(f'<{n}d', data, p)
+        except (struct.error, UnicodeDecodeError):
+            pass
+    msg = deserialize_message(data, Float64MultiArray)
+    return (msg.layout.dim[0].label if msg.layout.dim else ''), tuple(msg.data)
+
+
+def _never(_data) -> None:
+    """The readers' callback: never called (no executor spins their node)."""
 
 
 class _Listener:
@@ -130,6 +205,39 @@ class _Listener:
 
     def on_unsubscribe(self, client, channel) -> None:
         self.logger.info(f'client {client.id} left {channel.topic}')
+
+
+class _Sender(threading.Thread):
+    """The view's reader side, on a thread of its own: every ``1 / rate`` s it takes what the
+    readers hold and sends the newest of each source within its token bucket (``rate`` tokens
+    a second, at most :data:`BURST`); every :data:`SYNC_PERIOD` s the readers follow the
+    clients (``view._sync``). A tick that comes late is not made up for: its messages are
+    the newest ones then, the others dropped."""
+
+    def __init__(self, view: ViewNode, rate: float) -> None:
+        super().__init__(name='view_sender', daemon=True)
+        self.view, self.period = view, 1.0 / rate
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        view = self.view
+        last = next_sync = time.monotonic()
+        t_next = last + self.period
+        while not self.stop.is_set():
+            now = time.monotonic()
+            busy = True
+            try:
+                if now >= next_sync:
+                    view._sync()
+                    next_sync = now + SYNC_PERIOD
+                busy = view._send((now - last) / self.period)
+            except Exception as exc:  # noqa: BLE001 - the view stays up, the loop unaffected
+                view.get_logger().error(f'sender: {type(exc).__name__}: {exc}',
+                                        throttle_duration_sec=5.0)
+            last = now
+            # no reader (no client): nothing to send until the next look at the clients
+            t_next = max(t_next + self.period, now + 0.2 * self.period) if busy else next_sync
+            self.stop.wait(max(0.0, t_next - time.monotonic()))
 
 
 class ViewNode(Node):
@@ -149,6 +257,8 @@ class ViewNode(Node):
             raise ValueError(f'cannot serve on ws://{self.host}:{port}: {why}') from None
         self.port = int(self.server.port)
         self.sources: dict[str, _Source] = {}
+        self._lock = threading.Lock()       # sources and their outputs (discovery, sender)
+        self._reading: list[_Source] = []   # the sources with a reader (the sender's)
         self._served: set[str] = set()      # topics with a raw channel
         self._refused: set[str] = set()
         self._gain_index: tuple[str, list[int]] = ('', [])
@@ -165,16 +275,24 @@ class ViewNode(Node):
                                       'std_msgs/msg/String', self._on_progress)
         self._discover()
         self.create_timer(float(p['discovery_period']), self._discover)
-        self.create_timer(SYNC_PERIOD, self._sync)
+        # the readers: a node no executor spins (its subscriptions are taken by the sender)
+        self._reader = Node(f'{self.get_name()}_reader', namespace=self.get_namespace(),
+                            context=self.context, use_global_arguments=False,
+                            enable_rosout=False, start_parameter_services=False)
+        self.max_rate = float(p['max_rate_hz'])
+        self._sender = _Sender(self, self.max_rate)
+        self._sender.start()
         self.get_logger().info(
-            f'serving ws://{self.host}:{self.port} ({len(self.channels())} channels); in '
-            'Foxglove: Open connection -> Foxglove WebSocket')
+            f'serving ws://{self.host}:{self.port} ({len(self.channels())} channels, at most '
+            f'{self.max_rate:g} messages/s each); in Foxglove: Open connection -> Foxglove '
+            'WebSocket')
 
     # -- channels ----------------------------------------------------------------------------
 
     def channels(self) -> list[str]:
         """The topics of every channel advertised now."""
-        return sorted({ch.topic() for s in self.sources.values() for ch, _ in s.outputs})
+        with self._lock:
+            return sorted({ch.topic() for s in self.sources.values() for ch, _ in s.outputs})
 
     def _source(self, name: str, type_name: str) -> _Source | None:
         s = self.sources.get(name)
@@ -187,7 +305,8 @@ class ViewNode(Node):
                 self._refused.add(name)
                 self.get_logger().warning(f'cannot serve {name}: unknown type {type_name}')
             return None
-        self.sources[name] = s
+        with self._lock:
+            self.sources[name] = s
         return s
 
     def _serve(self, name: str, type_name: str | None) -> None:
@@ -207,10 +326,11 @@ class ViewNode(Node):
                               schema=foxglove.Schema(name=type_name, encoding='ros2msg',
                                                      data=schema.encode()))
 
-        def forward(data: bytes, _log=ch.base.log) -> None:
-            _log(data, None, None)          # log time: now, taken by the SDK
+        def forward(data: bytes, log_time: int, _log=ch.base.log) -> None:
+            _log(data, log_time, None)
 
-        s.outputs.append((ch, forward))
+        with self._lock:
+            s.outputs.append((ch, forward))
         self._served.add(name)
 
     def _derived(self, channel: str, schema: dict, source: str, type_name: str,
@@ -220,7 +340,8 @@ class ViewNode(Node):
         if source:
             s = self._source(self.resolve_topic_name(source), type_name)
             if s is not None:
-                s.outputs.append((ch, handler))
+                with self._lock:
+                    s.outputs.append((ch, handler))
         return ch
 
     def _discover(self) -> None:
@@ -230,31 +351,75 @@ class ViewNode(Node):
             if types and name.startswith(self._prefix) and name not in self._served:
                 self._serve(name, types[0])
 
-    # -- subscriptions follow the clients ----------------------------------------------------
+    # -- the sender thread: readers follow the clients, decimated sending -------------------
+
+    def _sources(self) -> list[tuple[_Source, list]]:
+        with self._lock:
+            return [(s, list(s.outputs)) for s in self.sources.values()]
 
     def _sync(self) -> None:
-        for s in self.sources.values():
-            active = tuple(h for ch, h in s.outputs if ch.has_sinks())
+        """The readers follow the clients; :attr:`_reading` lists the sources read now."""
+        for s, outputs in self._sources():
+            active = tuple(h for ch, h in outputs if ch.has_sinks())
             s.active = active
             if active and s.sub is None:
-                qos = LATCHED_QOS if s.name in LATCHED_TOPICS else LOOP_QOS
-
-                def cb(data: bytes, _s: _Source = s) -> None:
-                    for h in _s.active:
-                        h(data)
-
-                s.sub = self.create_subscription(s.msg_class, s.name, cb, qos, raw=True)
+                latched = s.name in LATCHED_TOPICS
+                s.depth = 1 if latched else BURST
+                s.tokens, s.crowded, s.wait, s.skip = float(BURST), 0, 0, 0
+                s.sub = self._reader.create_subscription(
+                    s.msg_class, s.name, _never, LATCHED_QOS if latched else VIEW_QOS, raw=True)
                 self.get_logger().info(f'subscribed {s.name}')
             elif not active and s.sub is not None:
-                self.destroy_subscription(s.sub)
+                self._reader.destroy_subscription(s.sub)
                 s.sub = None
                 self.get_logger().info(f'unsubscribed {s.name} (no client)')
+        self._reading = [s for s, _ in self._sources() if s.sub is not None and s.active]
+
+    def _send(self, ticks: float) -> bool:
+        """Each source read: take what its reader holds, send the newest within its tokens
+        (``ticks`` periods of tokens added since the last call). False: no source read."""
+        for s in self._reading:
+            sub, active = s.sub, s.active
+            s.tokens = min(float(BURST), s.tokens + ticks)
+            if s.skip > 0:
+                s.skip -= 1
+                continue
+            got = []
+            with sub.handle:
+                for _ in range(s.depth):
+                    m = sub.handle.take_message(s.msg_class, True)
+                    if m is None:
+                        break
+                    got.append(m)
+            n = min(len(got), int(s.tokens))
+            s.tokens -= n
+            for data, info in got[len(got) - n:]:
+                t = int(info['received_timestamp'])
+                for h in active:
+                    h(data, t)
+            s.wait = 0 if got else min(IDLE_TICKS, 2 * s.wait or 1)
+            s.skip = s.wait
+            s.crowded = s.crowded + 1 if len(got) > n else 0
+            if s.crowded >= CROWDED_TICKS and s.depth > 1:
+                self._newest_only(s)
+        return bool(self._reading)
+
+    def _newest_only(self, s: _Source) -> None:
+        """The reader of ``s`` from now on keeps its newest message only (the new reader is
+        made before the old one goes: no gap)."""
+        old = s.sub
+        s.sub = self._reader.create_subscription(s.msg_class, s.name, _never, NEWEST_QOS,
+                                                 raw=True)
+        s.depth = 1
+        self._reader.destroy_subscription(old)
+        self.get_logger().info(f'{s.name}: faster than {self.max_rate:g}/s, its newest '
+                               'message only')
+
 
     # -- derived channels --------------------------------------------------------------------
 
-    def _on_state(self, data: bytes) -> None:
-        msg = deserialize_message(data, Float64MultiArray)
-        label = msg.layout.dim[0].label if msg.layout.dim else ''
+    def _on_state(self, data: bytes, log_time: int) -> None:
+        label, values = _multi_array(data)
         if label != self._gain_index[0]:
             names = label.split(',')
             idx = [names.index(f) if f in names else -1 for f in GAIN_FIELDS]
@@ -262,13 +427,12 @@ class ViewNode(Node):
             if -1 in idx:
                 missing = [f for f, i in zip(GAIN_FIELDS, idx, strict=True) if i < 0]
                 self.get_logger().warning(f'controller state without {missing}')
-        values = msg.data
         n = len(values)
         out = {f: (_finite(float(values[i])) if 0 <= i < n else None)
                for f, i in zip(GAIN_FIELDS, self._gain_index[1], strict=True)}
-        self.gains.log(json.dumps(out).encode())
+        self.gains.log(json.dumps(out).encode(), log_time=log_time)
 
-    def _on_progress(self, data: bytes) -> None:
+    def _on_progress(self, data: bytes, log_time: int) -> None:
         text = deserialize_message(data, String).data
         try:
             entry = json.loads(text)
@@ -279,9 +443,15 @@ class ViewNode(Node):
         if not isinstance(entry, dict):
             return
         out = {f: entry.get(f) for f in PROGRESS_FIELDS}
-        self.progress.log(json.dumps(out).encode())
+        self.progress.log(json.dumps(out).encode(), log_time=log_time)
 
     def destroy_node(self) -> None:
+        sender = getattr(self, '_sender', None)
+        if sender is not None:
+            sender.stop.set()
+            sender.join(5.0)
+            self._sender = None
+            self._reader.destroy_node()
         server = getattr(self, 'server', None)
         if server is not None:
             server.stop()

@@ -11,6 +11,7 @@ import json
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -92,6 +93,35 @@ def test_a_topic_is_subscribed_only_while_a_client_wants_it(view, ros):
     assert ros.spin_until(lambda: pub.get_subscription_count() == 0, 10.0)
 
 
+def test_a_fast_topic_is_decimated_and_its_newest_sample_arrives(view, ros):
+    """At most BURST + max_rate_hz x t messages in t seconds, in order, none twice, the last
+    one published among them: a channel sends the newest, drops the ones between."""
+    from pmsm_bags.view_node import BURST
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import Float64
+
+    rate, n = 20.0, 500
+    node, cli = view(max_rate_hz=rate)
+    probe = ros.node('fast_probe', namespace='pmsm')
+    pub = probe.create_publisher(Float64, 'voltage_command', 10)
+    t0 = time.monotonic()               # before the view's reader exists
+    sid = cli.subscribe('/pmsm/voltage_command')
+    assert ros.spin_until(lambda: pub.get_subscription_count() == 1, 10.0)
+    for k in range(1, n + 1):
+        pub.publish(Float64(data=float(k)))
+        if k % 10 == 0:
+            ros.spin_for(0.005)
+
+    def values() -> list[float]:
+        return [deserialize_message(d, Float64).data for _, d in cli.received(sid)]
+
+    assert ros.spin_until(lambda: float(n) in values(), 10.0), values()
+    elapsed = time.monotonic() - t0
+    got = values()
+    assert got == sorted(set(got)) and set(got) <= {float(k) for k in range(1, n + 1)}
+    assert len(got) <= BURST + rate * elapsed + 2, (len(got), elapsed)
+
+
 def test_acs_progress_is_a_json_channel_of_the_tuner_report(view, ros):
     from std_msgs.msg import String
 
@@ -154,3 +184,24 @@ def test_bad_parameters_are_one_line_and_exit_2(ros, args, says):
     lines = [x for x in r.stderr.splitlines() if x.strip()]
     assert len(lines) == 1 and lines[0].startswith('view: ') and says in lines[0], r.stderr
     assert 'Traceback' not in r.stdout + r.stderr
+
+
+@pytest.mark.parametrize('labels', [[], ['t'], ['t,kp_eff'], ['abc', 'de'], ['x' * 13, 'y']])
+@pytest.mark.parametrize('n', [0, 1, 7])
+def test_the_state_read_from_its_bytes_is_the_deserialized_message(labels, n):
+    """The gains channel reads the controller's ~/state straight from its CDR bytes: the
+    first label and the data as rclpy's deserialization gives them, at every alignment."""
+    from pmsm_bags.view_node import _multi_array
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
+
+    msg = Float64MultiArray(
+        layout=MultiArrayLayout(dim=[MultiArrayDimension(label=x, size=3, stride=4)
+                                     for x in labels], data_offset=2),
+        data=[0.5 * k - 1.0 for k in range(n)] + ([float('nan')] if n else []))
+    data = serialize_message(msg)
+    assert data[:2] == b'\x00\x01'       # the plain little-endian CDR the fast path reads
+    label, values = _multi_array(data)
+    assert label == (labels[0] if labels else '')
+    assert len(values) == len(msg.data)
+    assert all(a == b or (a != a and b != b) for a, b in zip(values, msg.data, strict=True))

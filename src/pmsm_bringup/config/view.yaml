@@ -29,5 +29,8 @@
     controller_state: /pmsm/fstpid_controller/state
     # source of the channel ~/acs_progress (cost per ACS iteration)
     tuner_progress: /pmsm/acs_tuner/progress
+    # most messages a second each channel sends (a 1 kHz topic: its newest sample every
+    # 1/max_rate_hz s; slower topics come through whole); the recorder keeps every message
+    max_rate_hz: 100.0
     # events: EventsExecutor (the cheapest); single: SingleThreadedExecutor
     executor: events

@@ -64,7 +64,8 @@ ENCLAVES: dict[str, list[tuple[str, dict[str, tuple[str, ...]]]]] = {
         'reply': ('~/tune',),
         'request': _params_of('fstpid_controller')})],
     'recorder': [('recorder', {'subscribe': _RECORDED})],
-    'view': [('view', {'subscribe': _RECORDED})],
+    # the view's readers are a node of their own (pmsm_bags.view_node: no executor spins it)
+    'view': [('view', {}), ('view_reader', {'subscribe': _RECORDED})],
     'operator': [('operator', {
         'publish': ('speed_reference', 'load_torque'),
         'subscribe': _RECORDED,

@@ -225,6 +225,25 @@
           <topics subscribe="ALLOW">
             <topic>/parameter_events</topic>
             <topic>/clock</topic>
+          </topics>
+          <services reply="ALLOW">
+            <service>~/describe_parameters</service>
+            <service>~/get_parameter_types</service>
+            <service>~/get_parameters</service>
+            <service>~/get_type_description</service>
+            <service>~/list_parameters</service>
+            <service>~/set_parameters</service>
+            <service>~/set_parameters_atomically</service>
+          </services>
+        </profile>
+        <profile ns="/pmsm" node="view_reader">
+          <topics publish="ALLOW">
+            <topic>/rosout</topic>
+            <topic>/parameter_events</topic>
+          </topics>
+          <topics subscribe="ALLOW">
+            <topic>/parameter_events</topic>
+            <topic>/clock</topic>
             <topic>speed</topic>
             <topic>voltage_command</topic>
             <topic>speed_reference</topic>
