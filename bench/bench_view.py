@@ -8,8 +8,8 @@ the controller's ``~/state`` and the plant's ``~/status`` with their publish tim
 messages/s: the probe itself loads the machine little).
 
 The run alternates three arms of ``PMSM_BENCH_VIEW_S`` seconds each (default 10),
-``PMSM_BENCH_VIEW_ROUNDS`` times (default 4), side by side in one run on the same loop (about
-3 min in all with the defaults):
+``PMSM_BENCH_VIEW_ROUNDS`` times (default 4; each round in another order), side by side in one
+run on the same loop (about 3 min in all with the defaults):
 
 * ``without``: no view;
 * ``with``: the ``view`` process (config/view.yaml, port 0, at the niceness graph.yaml gives
@@ -32,7 +32,8 @@ Figures:
   carries; pooled over the arm's runs; ``view_loop_within_period_percent_<arm>_view``:
   the share of those samples answered within one period (1 ms at 1 kHz);
   ``view_loop_within_period_cost_points``: ``without`` minus ``with`` of that share, what a
-  client costs the loop (goal <= 1 point);
+  client costs the loop (goal <= 1 point; its note gives ``without`` minus ``idle``, the noise
+  of the run: an idle view takes no message);
 * ``view_plant_periods_on_time_percent_<arm>_view``: the plant's periods on time (its own
   deadline accounting, every period, from its ``~/status`` counters) in each arm;
 * ``view_delivered_percent``: speed samples the client received over those the view is to
@@ -68,6 +69,9 @@ from pmsm_common.drive import DRIVE
 
 NS = '/pmsm'
 ARMS = ('without', 'with', 'idle')
+SETTLE_S = 3.0
+"""Seconds between an arm's starts (the view's and the client's imports, the discovery of
+their readers) and its measurement, in every arm alike."""
 # the view's niceness as `pmsm launch --view` gives it (graph.yaml, graph.view.nice)
 # the channels the view advertises from the start: its topics (config/view.yaml) and the two
 # derived ones (~/gains, ~/acs_progress)
@@ -217,7 +221,8 @@ def bench(arm_s: float, rounds: int, work: Path) -> dict:
                                f'{len(probe.status)} plant reports')
         probe.spin_for(2.0, guard)              # a settled loop
         for k in range(rounds):
-            for arm in ARMS:
+            # each round in another order: no arm always follows the same one
+            for arm in ARMS[k % len(ARMS):] + ARMS[:k % len(ARMS)]:
                 view = client = None
                 tag = f'{arm}{k}'
                 if arm != 'without':
@@ -231,7 +236,7 @@ def bench(arm_s: float, rounds: int, work: Path) -> dict:
                                     str(cout), str(VIEW_CHANNELS)], clog)
                     wait_for_line(clog, r'subscribed \d+ channels', client, 60,
                                   lambda: probe.spin_for(0.1))
-                probe.spin_for(1.5, guard)      # settle after the start
+                probe.spin_for(SETTLE_S, guard)  # the starts (imports, discovery) over
                 c0 = cpu_seconds(view.pid) if view else 0.0
                 cc0 = cpu_seconds(client.pid) if client else 0.0
                 t0, w0 = time.time_ns(), time.monotonic()
@@ -322,7 +327,9 @@ def run() -> dict:
         'view_loop_within_period_cost_points': fig(
             round(within('without') - within('with'), 3), 'points',
             f"the loop's answers within one period without the view minus with the view "
-            f'serving a client (goal <= 1); {where}'),
+            f'serving a client (goal <= 1); without minus idle '
+            f"{within('without') - within('idle'):+.2f} points (the run's noise: an idle view "
+            f'takes no message); {where}'),
     }
     what = {'with': f'view serving every channel to a client (at most {VIEW_RATE:g}/s each)',
             'without': 'no view', 'idle': 'view running, no client'}

@@ -27,13 +27,17 @@ topics.
 * A topic is subscribed only while a client is subscribed to a channel it feeds (checked every
   :data:`SYNC_PERIOD` s), so with no client the view takes no message at all.
 * Decimated to what a client can plot: each channel sends at most ``max_rate_hz`` messages a
-  second (default 200, a token bucket of :data:`BURST` messages: a topic slower than that,
+  second (default 100, a token bucket of :data:`BURST` messages: a topic slower than that,
   bursts included, comes through whole; a 1 kHz one sends its newest sample every
   1/``max_rate_hz`` s). Log time = the middleware's receive time of the message sent.
 * Off the loop's path: the view's readers belong to a node of their own (``<name>_reader``,
-  no executor, no callbacks); one sender thread (:class:`_Sender`) takes from them at
-  ``max_rate_hz``, decodes and encodes (``~/gains``, ``~/acs_progress``) and hands the bytes to
-  the server. Nothing runs per loop message in Python.
+  no executor, no callbacks, not renamed by ``__node:=``); one sender thread
+  (:class:`_Sender`) takes from them every 1/``max_rate_hz`` s, decodes and encodes
+  (``~/gains``, ``~/acs_progress``) and hands the bytes to the server. No callback runs per
+  loop message: a reader that had more than it could send :data:`CROWDED_TICKS` periods in a
+  row keeps its newest message only (one take a period), an empty one is looked at after up
+  to :data:`IDLE_TICKS` periods, and with no client the thread wakes every
+  :data:`SYNC_PERIOD` s.
 * Drop rather than queue: the readers are best effort, keep last :data:`BURST` (the latched
   status topics: transient local, depth 1), so the loop's writers never wait for the view or
   resend to it, and what the view does not take in time is overwritten; a slow client loses
