@@ -9,16 +9,12 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import time
 import warnings
-from pathlib import Path
 
 import numpy as np
 import scipy.signal
-from benchkit import best_time
+from benchkit import VENV_BIN, CpuMeter, best_time, main, start, stop
 
-ROOT = Path(__file__).resolve().parents[1]
-VENV_BIN = Path(sys.executable).parent
 NODE_SECONDS = float(os.environ.get('PMSM_BENCH_NODE_SECONDS', '10'))
 
 
@@ -127,11 +123,6 @@ json.dump({'rx': rx, 'st': st, 'status': status}, sys.stdout)
 '''
 
 
-def _cpu_s(pid: int) -> float:
-    f = open(f'/proc/{pid}/stat').read().rsplit(')', 1)[1].split()
-    return (int(f[11]) + int(f[12])) / os.sysconf('SC_CLK_TCK')
-
-
 def node_period(executor: str, loop: str, seconds: float = NODE_SECONDS,
                 extra: tuple[str, ...] = (), rate_hz: float = 1000.0) -> dict:
     """Periods [us] of sim_plant at ``rate_hz`` on the wall clock from sample stamps and
@@ -148,27 +139,22 @@ def node_period(executor: str, loop: str, seconds: float = NODE_SECONDS,
     import json
 
     env = dict(os.environ, PYTHONUNBUFFERED='1')
-    plant = subprocess.Popen(
+    plant = start(
         [str(VENV_BIN / 'sim_plant'), '--ros-args', '-r', '__ns:=/pmsm', '-p',
          f'executor:={executor}', '-p', f'wall_loop:={loop}', '-p', f'rate_hz:={rate_hz}',
          *extra, '--log-level', 'warn'],
-        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        env=env)
     try:
         lis = subprocess.Popen([sys.executable, '-c', LISTENER, str(seconds)], env=env,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         first = lis.stdout.readline()  # 'measuring' after one second of warm-up
         if not first.startswith('measuring'):
             raise RuntimeError(f'listener failed: {first!r} {lis.stderr.read()[-2000:]}')
-        t0 = time.monotonic()
-        c0 = _cpu_s(plant.pid)
+        meter = CpuMeter(plant.pid)
         out, err = lis.communicate(timeout=seconds + 60)
-        cpu = (_cpu_s(plant.pid) - c0) / (time.monotonic() - t0)
+        cpu = meter.percent()
     finally:
-        plant.send_signal(2)
-        try:
-            plant.wait(10)
-        except subprocess.TimeoutExpired:
-            plant.kill()
+        stop(plant, 10)
     load = os.getloadavg()[0]
     d = json.loads(out)
     period_us = 1e6 / rate_hz
@@ -181,7 +167,7 @@ def node_period(executor: str, loop: str, seconds: float = NODE_SECONDS,
     windows = [float(r['io_us_p99']) for r in reports[1:] if 'io_us_p99' in r
                and float(r.get('io_window_periods', 0)) > 0]
     misses = [x for r in reports[1:] for x in r.get('misses', '').split('; ') if x]
-    return {'n': int(st.size + 1), 'cpu': 100.0 * cpu,
+    return {'n': int(st.size + 1), 'cpu': cpu,
             'st': np.percentile(st, [50, 99, 100]), 'rx': np.percentile(rx, [50, 99, 100]),
             'late': float(np.mean(st > 1.1 * period_us) * 100.0), 'load': load,
             'on_time': (100.0 * account['on_time'] / account['periods']
@@ -265,6 +251,4 @@ def run() -> dict:
 
 
 if __name__ == '__main__':
-    import json
-
-    print(json.dumps(run(), indent=2))
+    main(run)

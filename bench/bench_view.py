@@ -7,16 +7,16 @@ group; this process publishes a square speed reference (40 <-> 80 rad/s every 2 
 the controller's ``~/state`` and the plant's ``~/status`` with their publish times (about 100
 messages/s: the probe itself loads the machine little).
 
-The run alternates three arms of ``PMSM_BENCH_VIEW_S`` seconds each (default 5),
-``PMSM_BENCH_VIEW_ROUNDS`` times (default 2), side by side in one run on the same loop (about
-70 s in all with the defaults):
+The run alternates three arms of ``PMSM_BENCH_VIEW_S`` seconds each (default 10),
+``PMSM_BENCH_VIEW_ROUNDS`` times (default 4; each round in another order), side by side in one
+run on the same loop (about 3 min in all with the defaults):
 
 * ``without``: no view;
 * ``with``: the ``view`` process (config/view.yaml, port 0, at the niceness graph.yaml gives
   it) and a Foxglove-protocol client in a process of its own, at normal priority, subscribed
   to every channel the view advertises (every graph topic, ``~/gains``, ``~/acs_progress``)
-  that only counts the frames and reads the speed stamps: the view forwards every loop
-  message;
+  that only counts the frames and reads the speed stamps: the view sends each channel at
+  most ``max_rate_hz`` messages a second (config/view.yaml), the 1 kHz ones decimated;
 * ``idle``: the view running with no client (it then subscribes to nothing).
 
 Figures:
@@ -30,10 +30,16 @@ Figures:
   middleware's source timestamp) of the ``~/state`` the controller publishes right after
   the command (an upper bound by the few microseconds that takes), minus the stamp ``t`` it
   carries; pooled over the arm's runs; ``view_loop_within_period_percent_<arm>_view``:
-  the share of those samples answered within one period (1 ms at 1 kHz). The notes give
-  the plant's periods on time (its own deadline accounting) in each arm;
-* ``view_delivered_percent``: speed samples the client received over those the plant
-  published in the same span (the plant's ``~/status`` counters): what the view lost.
+  the share of those samples answered within one period (1 ms at 1 kHz);
+  ``view_loop_within_period_cost_points``: ``without`` minus ``with`` of that share, what a
+  client costs the loop (goal <= 1 point; its note gives ``without`` minus ``idle``, the noise
+  of the run: an idle view takes no message);
+* ``view_plant_periods_on_time_percent_<arm>_view``: the plant's periods on time (its own
+  deadline accounting, every period, from its ``~/status`` counters) in each arm;
+* ``view_delivered_percent``: speed samples the client received over those the view is to
+  send in the same span (``max_rate_hz`` a second while the plant publishes faster; the
+  plant's ``~/status`` counters give the span and what it published): what the view lost on
+  top of the decimation.
 """
 
 from __future__ import annotations
@@ -41,9 +47,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import re
-import signal
-import subprocess
 import sys
 import tempfile
 import time
@@ -51,15 +54,24 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from benchkit import fig, load_note
+from benchkit import (
+    CONFIG,
+    cpu_seconds,
+    fig,
+    load_note,
+    main,
+    node_command,
+    start,
+    stop,
+    wait_for_line,
+)
 from pmsm_common.drive import DRIVE
 
-ROOT = Path(__file__).resolve().parent.parent
-VENV_BIN = Path(sys.executable).parent
-CONFIG = ROOT / 'src' / 'pmsm_bringup' / 'config'
 NS = '/pmsm'
-CLK_TCK = os.sysconf('SC_CLK_TCK')
 ARMS = ('without', 'with', 'idle')
+SETTLE_S = 3.0
+"""Seconds between an arm's starts (the view's and the client's imports, the discovery of
+their readers) and its measurement, in every arm alike."""
 # the view's niceness as `pmsm launch --view` gives it (graph.yaml, graph.view.nice)
 # the channels the view advertises from the start: its topics (config/view.yaml) and the two
 # derived ones (~/gains, ~/acs_progress)
@@ -67,6 +79,9 @@ VIEW_CHANNELS = len(yaml.safe_load((CONFIG / 'view.yaml').read_text())['/**/view
                     ['ros__parameters']['topics']) + 2
 VIEW_NICE = int(yaml.safe_load((CONFIG / 'graph.yaml').read_text())['graph']['view']
                 .get('nice') or 0)
+# the most messages a second the view sends per channel (config/view.yaml, else its default)
+VIEW_RATE = float(yaml.safe_load((CONFIG / 'view.yaml').read_text())['/**/view']
+                  ['ros__parameters'].get('max_rate_hz', 200.0))
 
 CLIENT = r'''
 import json, signal, struct, sys, threading
@@ -105,34 +120,7 @@ with open(out, 'w') as fh:
 
 
 def _ros(node: str, *extra: str) -> list[str]:
-    return [str(VENV_BIN / node), '--ros-args', '-r', f'__ns:={NS}', '-r', f'__node:={node}',
-            '--params-file', str(CONFIG / f'{node}.yaml'), *extra]
-
-
-def _start(cmd: list[str], log: Path, nice: int | None = None) -> subprocess.Popen:
-    fh = open(log, 'wb')  # noqa: SIM115 - closed below, the child keeps its copy
-    p = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True,
-                         env=dict(os.environ, PYTHONUNBUFFERED='1'),
-                         preexec_fn=(lambda: os.nice(nice)) if nice else None)
-    fh.close()
-    return p
-
-
-def _stop(p: subprocess.Popen, timeout: float = 20.0) -> int:
-    if p.poll() is None:
-        os.killpg(p.pid, signal.SIGINT)
-        try:
-            p.wait(timeout)
-        except subprocess.TimeoutExpired:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait(5)
-    return p.returncode
-
-
-def _cpu(pid: int) -> float:
-    with open(f'/proc/{pid}/stat') as f:
-        fields = f.read().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / CLK_TCK
+    return node_command(node, NS, *extra, node=node)
 
 
 class _Probe:
@@ -208,23 +196,11 @@ class _Probe:
         self.rclpy.try_shutdown()
 
 
-def _wait_log(log: Path, rx: str, p: subprocess.Popen, probe: _Probe, timeout: float):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        m = re.search(rx, log.read_text(errors='replace'))
-        if m:
-            return m
-        if p.poll() is not None:
-            break
-        probe.spin_for(0.1)
-    raise RuntimeError(f'{rx!r} not seen in {log.name}: {log.read_text(errors="replace")[-800:]}')
-
-
 def bench(arm_s: float, rounds: int, work: Path) -> dict:
     logs = {n: work / f'{n}.log' for n in ('sim_plant', 'fstpid_controller')}
-    loop = {'sim_plant': _start(_ros('sim_plant', '-p', 'clock:=wall'), logs['sim_plant']),
-            'fstpid_controller': _start(_ros('fstpid_controller', '-p', 'mode:=pid'),
-                                        logs['fstpid_controller'])}
+    loop = {'sim_plant': start(_ros('sim_plant', '-p', 'clock:=wall'), logs['sim_plant']),
+            'fstpid_controller': start(_ros('fstpid_controller', '-p', 'mode:=pid'),
+                                       logs['fstpid_controller'])}
     probe = _Probe()
     res = {a: {'lat': [], 'cpu': 0.0, 'wall': 0.0, 'periods': 0, 'on_time': 0}
            for a in ARMS}
@@ -245,31 +221,33 @@ def bench(arm_s: float, rounds: int, work: Path) -> dict:
                                f'{len(probe.status)} plant reports')
         probe.spin_for(2.0, guard)              # a settled loop
         for k in range(rounds):
-            for arm in ARMS:
+            # each round in another order: no arm always follows the same one
+            for arm in ARMS[k % len(ARMS):] + ARMS[:k % len(ARMS)]:
                 view = client = None
                 tag = f'{arm}{k}'
                 if arm != 'without':
                     vlog = work / f'view_{tag}.log'
-                    view = _start(_ros('view', '-p', 'port:=0'), vlog, VIEW_NICE)
-                    port = _wait_log(vlog, r'serving ws://127\.0\.0\.1:(\d+)', view, probe,
-                                     60).group(1)
+                    view = start(_ros('view', '-p', 'port:=0'), vlog, VIEW_NICE)
+                    port = wait_for_line(vlog, r'serving ws://127\.0\.0\.1:(\d+)', view, 60,
+                                         lambda: probe.spin_for(0.1)).group(1)
                 if arm == 'with':
                     clog, cout = work / f'client_{tag}.log', work / f'client_{tag}.json'
-                    client = _start([sys.executable, '-c', CLIENT, f'ws://127.0.0.1:{port}',
-                                     str(cout), str(VIEW_CHANNELS)], clog)
-                    _wait_log(clog, r'subscribed \d+ channels', client, probe, 60)
-                probe.spin_for(1.5, guard)      # settle after the start
-                c0 = _cpu(view.pid) if view else 0.0
-                cc0 = _cpu(client.pid) if client else 0.0
+                    client = start([sys.executable, '-c', CLIENT, f'ws://127.0.0.1:{port}',
+                                    str(cout), str(VIEW_CHANNELS)], clog)
+                    wait_for_line(clog, r'subscribed \d+ channels', client, 60,
+                                  lambda: probe.spin_for(0.1))
+                probe.spin_for(SETTLE_S, guard)  # the starts (imports, discovery) over
+                c0 = cpu_seconds(view.pid) if view else 0.0
+                cc0 = cpu_seconds(client.pid) if client else 0.0
                 t0, w0 = time.time_ns(), time.monotonic()
                 probe.spin_for(arm_s, guard)
                 t1, w1 = time.time_ns(), time.monotonic()
                 r = res[arm]
                 if view:
-                    r['cpu'] += _cpu(view.pid) - c0
+                    r['cpu'] += cpu_seconds(view.pid) - c0
                 r['wall'] += w1 - w0
                 if client:
-                    client_cpu.append(100.0 * (_cpu(client.pid) - cc0) / (w1 - w0))
+                    client_cpu.append(100.0 * (cpu_seconds(client.pid) - cc0) / (w1 - w0))
                 probe.spin_for(1.2, guard)      # the last reports of the arm
                 lat = probe.latencies(t0, t1)
                 r['lat'].append(lat)
@@ -278,13 +256,15 @@ def bench(arm_s: float, rounds: int, work: Path) -> dict:
                     r['periods'] += pl['periods']
                     r['on_time'] += pl['on_time']
                 if client:
-                    _stop(client)
+                    stop(client)
                     got = json.loads(cout.read_text())
                     cs = np.asarray(got['speed_stamps'], np.int64)
                     if pl:
                         inside = int(((cs >= pl['t0']) & (cs < pl['t1'])).sum())
-                        delivered.append((inside, pl['samples']))
-                if view and _stop(view) != 0:
+                        span = (pl['t1'] - pl['t0']) * 1e-9
+                        delivered.append((inside, min(pl['samples'], round(VIEW_RATE * span)),
+                                          pl['samples']))
+                if view and stop(view) != 0:
                     raise RuntimeError(f'view exit code {view.returncode}: '
                                        f'{(work / f"view_{tag}.log").read_text()[-800:]}')
                 print(f'  {tag}: {lat.size} latencies, p50 '
@@ -294,13 +274,13 @@ def bench(arm_s: float, rounds: int, work: Path) -> dict:
     finally:
         probe.close()
         for p in loop.values():
-            _stop(p)
+            stop(p)
     return {'res': res, 'delivered': delivered, 'client_cpu': client_cpu}
 
 
 def run() -> dict:
-    arm_s = float(os.environ.get('PMSM_BENCH_VIEW_S', '5'))
-    rounds = int(os.environ.get('PMSM_BENCH_VIEW_ROUNDS', '2'))
+    arm_s = float(os.environ.get('PMSM_BENCH_VIEW_S', '10'))
+    rounds = int(os.environ.get('PMSM_BENCH_VIEW_ROUNDS', '4'))
     with tempfile.TemporaryDirectory(prefix='bench_view_') as tmp:
         out = bench(arm_s, rounds, Path(tmp))
     res = out['res']
@@ -318,47 +298,57 @@ def run() -> dict:
         x = lat[a]
         return round(100.0 * float(np.mean(x < period_us)), 3) if x.size else math.nan
 
-    def on_time(a: str) -> str:
+    def on_time(a: str) -> float:
         r = res[a]
-        return (f'plant periods on time {100.0 * r["on_time"] / r["periods"]:.2f} % of '
-                f'{r["periods"]}' if r['periods'] else 'no plant report')
+        return round(100.0 * r['on_time'] / r['periods'], 3) if r['periods'] else math.nan
 
     def cpu(a: str) -> float:
         r = res[a]
         return round(100.0 * r['cpu'] / r['wall'], 1) if r['wall'] else math.nan
 
-    got = sum(g for g, _ in out['delivered'])
-    published = sum(n for _, n in out['delivered'])
+    got = sum(g for g, _, _ in out['delivered'])
+    due = sum(n for _, n, _ in out['delivered'])
+    published = sum(n for _, _, n in out['delivered'])
     ccpu = float(np.mean(out['client_cpu'])) if out['client_cpu'] else math.nan
     figs = {
         'view_cpu_percent': fig(
             cpu('with'), '% of one core',
-            f'view process (nice {VIEW_NICE}), a Foxglove client subscribed to every channel '
-            f'(the client process itself {ccpu:.1f} %); {where}'),
+            f'view process (nice {VIEW_NICE}), a Foxglove client subscribed to every channel, '
+            f'at most {VIEW_RATE:g} messages/s each (the client process itself {ccpu:.1f} %); '
+            f'{where}'),
         'view_cpu_percent_idle': fig(
             cpu('idle'), '% of one core',
             f'view process, no client (no topic subscribed); {where}'),
         'view_delivered_percent': fig(
-            round(100.0 * got / published, 3) if published else math.nan, '%',
-            f'speed samples the client received ({got}) over those the plant published '
-            f'({published}, its ~/status counters) in the same span; {where}'),
+            round(100.0 * got / due, 3) if due else math.nan, '%',
+            f'speed samples the client received ({got}) over those the view is to send in the '
+            f'same span ({due}: {VIEW_RATE:g} a second; the plant published {published}, its '
+            f'~/status counters); {where}'),
+        'view_loop_within_period_cost_points': fig(
+            round(within('without') - within('with'), 3), 'points',
+            f"the loop's answers within one period without the view minus with the view "
+            f'serving a client (goal <= 1); without minus idle '
+            f"{within('without') - within('idle'):+.2f} points (the run's noise: an idle view "
+            f'takes no message); {where}'),
     }
-    what = {'with': 'view forwarding every channel to a client', 'without': 'no view',
-            'idle': 'view running, no client'}
+    what = {'with': f'view serving every channel to a client (at most {VIEW_RATE:g}/s each)',
+            'without': 'no view', 'idle': 'view running, no client'}
     for arm in ARMS:
         side = f'{arm}_view'
         figs[f'view_loop_latency_p50_us_{side}'] = fig(
             pct(arm, 50), 'us',
             f"sample stamp -> the controller's answer out (its ~/state, published after the "
-            f'command; every 10th sample, {lat[arm].size} samples); {what[arm]}; '
-            f'{on_time(arm)}; {where}')
+            f'command; every 10th sample, {lat[arm].size} samples); {what[arm]}; {where}')
         figs[f'view_loop_latency_p99_us_{side}'] = fig(pct(arm, 99), 'us',
                                                        f'same, p99; {what[arm]}')
         figs[f'view_loop_within_period_percent_{side}'] = fig(
             within(arm), '%', f'same samples, answered within one period '
                               f'({period_us:g} us); {what[arm]}')
+        figs[f'view_plant_periods_on_time_percent_{side}'] = fig(
+            on_time(arm), '%', f"the plant's periods on time (its own deadline accounting, "
+                               f'{res[arm]["periods"]} periods); {what[arm]}')
     return figs
 
 
 if __name__ == '__main__':
-    print(json.dumps(run(), indent=2))
+    main(run)
