@@ -39,10 +39,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-import numba
 import numpy as np
 from pmsm_common.drive import DRIVE
-from pmsm_common.jit import njit
+from pmsm_common.jit import njit, prange
 from pmsm_controller.fuzzy import partition_mask
 from pmsm_controller.rules import FuzzyTables, load_rules
 from pmsm_identification.lti import DiscreteModel, validate_tf
@@ -483,7 +482,7 @@ def closed_loop_kernel_parallel(ad, bd, b1, nd, cd, params, opts, in_mf, out_mf,
     for i in range(nx):
         bb[0, i] = bd[i]
         bb[1, i] = b1[i]
-    for b in numba.prange(params.shape[0]):
+    for b in prange(params.shape[0]):
         t = np.empty(law.NT)
         xl = np.empty(nx)
         xn = np.empty(nx)
@@ -593,9 +592,9 @@ class ClosedLoop:
             kernel :func:`closed_loop_kernel` (same results, bit for bit; slower, see
             doc/tuner.md).
         """
-        params = self.pack(gains)
+        params = law.kernel_array(self.pack(gains))
         nb = params.shape[0]
-        opts = np.ascontiguousarray(np.broadcast_to(self._opts1, (nb, law.NO)))
+        opts = law.kernel_array(np.broadcast_to(self._opts1, (nb, law.NO)), np.int64)
         m = self.model
         x = m.initial_state(nb)
         state = law.init_state(nb)
@@ -615,6 +614,8 @@ class ClosedLoop:
         if threads == 0:
             closed_loop_kernel(*args)
         else:
+            import numba
+
             # numba's thread count is per calling thread: set it for this call only.
             before = numba.get_num_threads()
             numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
@@ -630,9 +631,9 @@ class ClosedLoop:
         loop over time): the baseline the jitted loop is measured against."""
         from .metrics import step_metrics
 
-        params = self.pack(gains)
+        params = law.kernel_array(self.pack(gains))
         nb = params.shape[0]
-        opts = np.ascontiguousarray(np.broadcast_to(self._opts1, (nb, law.NO)))
+        opts = law.kernel_array(np.broadcast_to(self._opts1, (nb, law.NO)), np.int64)
         m = self.model
         x = m.initial_state(nb)
         state = law.init_state(nb)

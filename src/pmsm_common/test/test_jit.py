@@ -9,8 +9,10 @@ is the control: it hands back the stale machine code.
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -115,14 +117,100 @@ def test_sources_of_the_tuner_loop_cover_the_law_and_the_fuzzy_tuner():
 
 
 def test_cache_root(monkeypatch, tmp_path):
+    """Outside any checkout or venv: a fresh clone, a new venv and an install tree share it."""
     monkeypatch.setenv(jit.ENV_CACHE_DIR, str(tmp_path / 'c'))
     assert jit.cache_root() == tmp_path / 'c'
     monkeypatch.delenv(jit.ENV_CACHE_DIR)
-    if sys.prefix != sys.base_prefix:
-        assert jit.cache_root() == Path(sys.prefix) / 'var' / 'cache' / 'pmsm' / 'numba'
-    monkeypatch.setattr(sys, 'prefix', sys.base_prefix)
     monkeypatch.setenv('XDG_CACHE_HOME', str(tmp_path / 'xdg'))
     assert jit.cache_root() == tmp_path / 'xdg' / 'pmsm' / 'numba'
+    monkeypatch.delenv('XDG_CACHE_HOME')
+    monkeypatch.setenv('HOME', str(tmp_path / 'home'))
+    assert jit.cache_root() == tmp_path / 'home' / '.cache' / 'pmsm' / 'numba'
+
+
+LAZY = """
+import sys
+import {pkg}.a as a
+before = 'numba' in sys.modules
+print(before, type(a.kernel).__name__, a.kernel(2.0), 'numba' in sys.modules,
+      type(a.kernel).__name__, type(sys.modules['{pkg}.b'].scale).__name__)
+"""
+
+
+def test_numba_is_imported_at_the_first_kernel_call_not_with_the_module(tmp_path):
+    """Importing a kernel module imports no numba; the first call does, and then the module
+    globals (the kernel, and the inlined callee the caller compiles against) are numba's."""
+    pkg = 'pmsm_jitprobe'
+    _write(tmp_path, pkg, 3.0)
+    env = dict(os.environ, PMSM_NUMBA_CACHE_DIR=str(tmp_path / 'cache'),
+               PYTHONPATH=str(tmp_path))
+    r = subprocess.run([sys.executable, '-c', LAZY.format(pkg=pkg)], env=env, cwd=tmp_path,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert r.stdout.split() == ['False', 'Kernel', '7.0', 'True', 'CPUDispatcher',
+                                'CPUDispatcher']
+
+
+def _holds_open(pid: int, path: Path) -> bool:
+    fds = Path(f'/proc/{pid}/fd')
+    try:
+        return any(os.path.realpath(fd) == str(path) for fd in fds.iterdir())
+    except OSError:
+        return False
+
+
+def test_a_process_waits_for_another_compiling_the_kernel_and_loads_it(tmp_path):
+    """A cache miss takes the kernel's compile lock and looks again: a process that finds
+    the lock taken waits, and loads what the holder saved instead of compiling it too."""
+    import fcntl
+
+    pkg = 'pmsm_jitprobe'
+    _write(tmp_path, pkg, 1.0)
+    shared, other = tmp_path / 'shared', tmp_path / 'other'
+    # the folder and lock file the kernel will use (same sources: same folder name anywhere)
+    _, misses, _, path, _ = _run(tmp_path, pkg, other)      # compiled into another root
+    assert misses == 1
+    folder = shared / Path(path).name
+    folder.mkdir(parents=True)
+    [index] = Path(path).glob('a.kernel-*.nbi')
+    lock_path = folder / index.with_suffix('.lock').name
+    with open(lock_path, 'w') as held:
+        fcntl.flock(held, fcntl.LOCK_EX)
+        env = dict(os.environ, PMSM_NUMBA_CACHE_DIR=str(shared), PYTHONPATH=str(tmp_path))
+        waiter = subprocess.Popen([sys.executable, '-c', DRIVER.format(pkg=pkg)], env=env,
+                                  cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                  text=True)
+        try:
+            deadline = time.monotonic() + 120
+            while not _holds_open(waiter.pid, lock_path) and waiter.poll() is None \
+                    and time.monotonic() < deadline:
+                time.sleep(0.02)
+            assert _holds_open(waiter.pid, lock_path), 'the waiter never reached the lock'
+            # "the other process" saves the kernel while the waiter waits for its lock
+            for f in Path(path).iterdir():
+                if f.suffix in ('.nbi', '.nbc'):
+                    shutil.copy2(f, folder / f.name)
+        finally:
+            fcntl.flock(held, fcntl.LOCK_UN)
+        out, err = waiter.communicate(timeout=120)
+    assert waiter.returncode == 0, err[-3000:]
+    val, misses, hits, _ = out.split()
+    assert (float(val), int(misses), int(hits)) == (3.0, 0, 1)   # loaded, not compiled
+
+
+def test_prune_keeps_the_most_recently_used_versions(monkeypatch, tmp_path):
+    monkeypatch.setenv(jit.ENV_CACHE_DIR, str(tmp_path))
+    for i in range(5):
+        d = tmp_path / f'pmsm_x.mod-{i:016x}'
+        d.mkdir()
+        os.utime(d, (1000.0 + i, 1000.0 + i))
+    (tmp_path / 'pmsm_y.mod-0000000000000000').mkdir()
+    (tmp_path / 'not-a-version').mkdir()
+    removed = jit.prune(keep=2)
+    assert sorted(d.name for d in removed) == [f'pmsm_x.mod-{i:016x}' for i in range(3)]
+    assert sorted(d.name for d in tmp_path.iterdir()) == [
+        'not-a-version', 'pmsm_x.mod-0000000000000003', 'pmsm_x.mod-0000000000000004',
+        'pmsm_y.mod-0000000000000000']
 
 
 def test_cache_option_is_refused():

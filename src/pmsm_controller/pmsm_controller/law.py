@@ -128,7 +128,7 @@ __all__ = [
     'pack_params', 'derived_tracking_tau', 'pack_options', 'init_state', 'track_output',
     'reset_state',
     'make_scratch', 'make_scratch_jit', 'uses_fuzzy', 'law_coefficients', 'law_core',
-    'step_one', 'step_kernel', 'trace_kernel', 'step', 'run_trace', 'step_numpy',
+    'step_one', 'step_kernel', 'trace_kernel', 'step', 'run_trace', 'step_numpy', 'kernel_array',
 ]
 
 # -- params columns ------------------------------------------------------------------------
@@ -664,23 +664,30 @@ def trace_kernel(params, opts, in_mf, out_mf, rules, r, y, dt, state, u, terms) 
                                terms[b, k], h, xs, res, part)
 
 
+def kernel_array(x, dtype=np.float64) -> np.ndarray:
+    """``x`` as the kernels take every array: C-contiguous, aligned and writable (a copy only
+    when ``x`` is not), so a kernel has one compiled signature whatever the caller passes (a
+    read-only broadcast view would be a second one, compiled again)."""
+    return np.require(x, dtype, ['C', 'A', 'W'])
+
+
 def _batch_in(x, batch: int, name: str) -> np.ndarray:
     a = np.asarray(x, dtype=np.float64)
     try:
-        return np.ascontiguousarray(np.broadcast_to(a, (batch,)))
+        return kernel_array(np.broadcast_to(a, (batch,)))
     except ValueError:
         raise ValueError(f'{name}: shape {a.shape} does not match batch {batch}') from None
 
 
 def _check(params, opts, state):
-    params = np.ascontiguousarray(params, dtype=np.float64)
-    opts = np.ascontiguousarray(opts, dtype=np.int64)
+    params = kernel_array(params)
+    opts = kernel_array(opts, np.int64)
     state = np.array(state, dtype=np.float64, copy=True, order='C')
     if params.ndim != 2 or params.shape[1] != NP:
         raise ValueError(f'params: need shape (B, {NP}), got {params.shape}')
     B = params.shape[0]
     if opts.shape != (B, NO):
-        opts = np.ascontiguousarray(np.broadcast_to(opts.reshape(-1, NO), (B, NO)))
+        opts = kernel_array(np.broadcast_to(opts.reshape(-1, NO), (B, NO)), np.int64)
     if state.shape != (B, NS):
         raise ValueError(f'state: need shape ({B}, {NS}), got {state.shape}')
     return params, opts, state, B
@@ -733,9 +740,9 @@ def run_trace(params, opts, tables, r, y, dt, state) -> LawResult:
     """
     params, opts, state, B = _check(params, opts, state)
     r = np.asarray(r, dtype=np.float64)
-    r = np.ascontiguousarray(np.broadcast_to(r, (B, r.shape[-1])))
-    y = np.ascontiguousarray(np.broadcast_to(np.asarray(y, dtype=np.float64), r.shape))
-    dt = np.ascontiguousarray(np.broadcast_to(np.asarray(dt, dtype=np.float64), (r.shape[1],)))
+    r = kernel_array(np.broadcast_to(r, (B, r.shape[-1])))
+    y = kernel_array(np.broadcast_to(np.asarray(y, dtype=np.float64), r.shape))
+    dt = kernel_array(np.broadcast_to(np.asarray(dt, dtype=np.float64), (r.shape[1],)))
     u = np.empty(r.shape)
     terms = np.empty((B, r.shape[1], NT))
     trace_kernel(params, opts, tables.in_mf, tables.out_mf, tables.rules, r, y, dt, state, u,
