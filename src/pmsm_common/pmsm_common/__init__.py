@@ -6,7 +6,10 @@
   validation and the defaults they write; rclpy-free.
 * :mod:`pmsm_common.paths`: where files go outside a run folder (``<ROS home>/pmsm``).
 * :mod:`pmsm_common.jit`: ``njit``, numba with a disk cache keyed on the hash of the kernels'
-  sources (a kernel never runs stale code; install trees share the compiled cache).
+  sources (a kernel never runs stale code; clones, venvs and install trees share the compiled
+  cache), compiled at first use, numba imported only then.
+* :mod:`pmsm_common.deferred`: scipy's large subpackages imported at their first use, not at
+  ``import`` (this package defers them when it is first imported: fast node starts).
 * :mod:`pmsm_common.ros_runtime`: the ROS side: QoS profiles of the loop topics, the
   executor / spin / shutdown helper and the parameter declaration helper (rclpy).
 * :mod:`pmsm_common.deadline`: deadline accounting of a periodic loop against its nominal
@@ -16,3 +19,8 @@
 * :mod:`pmsm_common.dds`: the Fast DDS profile of every pmsm process (user traffic over UDP,
   not shared memory) and ``use_profile()``; rclpy-free.
 """
+
+from pmsm_common.deferred import DEFERRED as _DEFERRED
+from pmsm_common.deferred import defer as _defer
+
+_defer(*_DEFERRED)
