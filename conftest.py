@@ -2,6 +2,9 @@
 
 * ``ros``: a private rclpy context and executor for node tests run in-process.
 * ``procs``: start real processes (graph tests), reaped at teardown.
+* A run of the whole suite (:data:`WARM_FROM` tests or more) compiles every numba kernel group
+  in background processes while the first tests run (``pmsm_bringup.warm``): a test that
+  reaches a kernel first waits for its compilation and loads it (pmsm_common.jit).
 
 Any test that creates ROS entities must run inside the private network namespace made by
 ``scripts/isolated`` (``make test`` does that); outside it the fixtures refuse to start.
@@ -21,6 +24,24 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent
 VENV_BIN = Path(sys.executable).parent
+
+
+WARM_FROM = 200
+_WARMING: list = []
+
+
+def pytest_collection_finish(session):
+    if len(session.items) >= WARM_FROM and not _WARMING and not session.config.option.collectonly:
+        from pmsm_bringup.warm import start
+
+        _WARMING.extend(start())
+
+
+def pytest_sessionfinish(session, exitstatus):
+    for p in _WARMING:
+        if p.poll() is None:
+            p.terminate()
+        p.wait()
 
 
 @pytest.fixture(scope='session', autouse=True)

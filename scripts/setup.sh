@@ -1,44 +1,41 @@
 #!/usr/bin/env bash
-# Create or refresh .venv from PyPI alone. Idempotent: when requirements.txt, the package
-# manifests and the packages' Python sources have not changed since the last run it returns in
-# well under a second. A change of the sources alone (a kernel module, or code a kernel
-# imports) only recompiles the numba kernels it touches (scripts/warm_numba.py).
+# Create or refresh .venv from PyPI alone. Idempotent: when requirements.txt and the package
+# manifests have not changed since the last run it returns in well under a second.
+#
+# The packages come from PyPI through uv (itself from PyPI, pinned below): the same versions
+# pip resolves, downloaded in parallel and kept in uv's cache (~/.cache/uv), so a second clone
+# installs in seconds. Where uv cannot be installed, pip does the same job, serially.
+# Nothing is compiled here: the numba kernels compile at their first use and stay in the
+# user's kernel cache (pmsm_common.jit), shared by every clone, venv and install tree.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
 VENV=.venv
+UV_VERSION=0.13.8
 PKGS=(pmsm_common pmsm_identification pmsm_controller pmsm_daq_bridge pmsm_acs_tuner pmsm_bags
       pmsm_bringup)
 stamp_src=$(cat requirements.txt src/*/setup.py src/*/setup.cfg src/*/package.xml | sha256sum | cut -c1-16)
 stamp="$VENV/.pmsm-setup-$stamp_src"
-# Every module a kernel can be built from (a superset: all package sources but the tests).
-kernel_src=$(find src/*/pmsm_* -name '*.py' -not -path '*/test/*' -print0 | sort -z |
-  xargs -0 sha256sum | sha256sum | cut -c1-16)
-kstamp="$VENV/.pmsm-kernels-$kernel_src"
-warm() {
-  # Compile the numba kernels into their cache now, not at the first node start or tune.
-  "$VENV/bin/python" scripts/warm_numba.py
-  rm -f "$VENV"/.pmsm-kernels-*
-  touch "$kstamp"
-}
 if [ -f "$stamp" ] && [ -x "$VENV/bin/python" ]; then
-  if [ ! -f "$kstamp" ]; then
-    echo "setup: package sources changed: refreshing the numba kernel cache" >&2
-    warm
-  fi
   exit 0
 fi
 echo "setup: creating $VENV (PyPI only, pinned versions)" >&2
 [ -x "$VENV/bin/python" ] || "$PY" -m venv "$VENV"
-"$VENV/bin/python" -m pip install -q --disable-pip-version-check -r requirements.txt
-args=()
-for p in "${PKGS[@]}"; do args+=(-e "src/$p"); done
 log=$(mktemp)
-if ! "$VENV/bin/python" -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation "${args[@]}" >"$log" 2>&1; then
-  cat "$log" >&2; rm -f "$log"; exit 1
+trap 'rm -f "$log"' EXIT
+run() {  # run quietly; on failure show what it said
+  if ! "$@" >"$log" 2>&1; then cat "$log" >&2; return 1; fi
+}
+editable=()
+for p in "${PKGS[@]}"; do editable+=(-e "src/$p"); done
+if run "$VENV/bin/python" -m pip install -q --disable-pip-version-check "uv==$UV_VERSION"; then
+  install=("$VENV/bin/uv" pip install -q --python "$VENV/bin/python")
+else
+  echo "setup: uv not available, installing with pip" >&2
+  install=("$VENV/bin/python" -m pip install -q --disable-pip-version-check)
 fi
-rm -f "$log"
-warm
-rm -f "$VENV"/.pmsm-setup-*
+run "${install[@]}" -r requirements.txt
+run "${install[@]}" --no-deps --no-build-isolation "${editable[@]}"
+rm -f "$VENV"/.pmsm-setup-* "$VENV"/.pmsm-kernels-*
 touch "$stamp"
 echo "setup: done" >&2

@@ -105,6 +105,17 @@ def _prewarm() -> None:
         pass
 
 
+def _warm_tuner(log: Path) -> list:
+    from ..warm import start
+
+    try:
+        log.parent.mkdir(parents=True, exist_ok=True)
+        with open(log, 'ab') as out:
+            return start(['tuner'], log=out)
+    except OSError:
+        return []     # only a head start: the tuner compiles what it needs itself
+
+
 def _compare_run(args: argparse.Namespace, run: Path, say) -> str | None:
     """The same demo at ``args.compare`` in ``run/compare/``; its folder relative to ``run``
     (None when it failed)."""
@@ -175,6 +186,9 @@ def run_demo(args: argparse.Namespace) -> int:
     meta['speed_per_volt'] = spv
     raise_on_termination()
     threading.Thread(target=_prewarm, name='prewarm', daemon=True).start()
+    # the tuner's kernels compile (or load) on the other core while the graph starts and
+    # identifies; the tune waits for them (pmsm_bringup.warm)
+    helpers = _warm_tuner(run / 'logs' / 'warm.log')
     rc = 0
     t_all = time.monotonic()
 
@@ -262,6 +276,10 @@ def run_demo(args: argparse.Namespace) -> int:
         rc = 130
     finally:
         sess.stop()
+        for h in helpers:
+            if h.poll() is None:
+                h.terminate()
+            h.wait()
         say('graph stopped')
     if args.plant == 'physical' and rc == 0:
         try:
