@@ -1,6 +1,8 @@
 """The tuner never runs a stale law: on a COPY of the workspace sources, an edit of
 ``law_core`` changes the cost ``pmsm tune --evaluate`` reports, and the revert brings the
-original cost back, loaded from the cache (pmsm_common.jit) instead of compiled."""
+original cost back, loaded from the cache (pmsm_common.jit) instead of compiled. The tune runs
+the serial closed-loop kernel (``--threads 0``; the same module and cache as the default
+parallel one, and about half its compile time)."""
 
 from __future__ import annotations
 
@@ -68,7 +70,7 @@ def _evaluate(pkgs: list[Path], cwd: Path) -> tuple[float, list[str], list[str]]
     code = ('import sys, pmsm_controller.law as law; '
             'assert law.__file__.startswith(sys.argv[1]), law.__file__; '
             'from pmsm_bringup.cli import main; '
-            'sys.exit(main(["tune", "--evaluate", sys.argv[2], "--json"]))')
+            'sys.exit(main(["tune", "--evaluate", sys.argv[2], "--threads", "0", "--json"]))')
     r = subprocess.run([sys.executable, '-c', code, str(cwd), GAINS], env=env, cwd=cwd,
                        capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, (r.stdout + r.stderr)[-3000:]

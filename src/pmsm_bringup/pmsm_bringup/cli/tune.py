@@ -92,6 +92,9 @@ def add_tune_arguments(p: argparse.ArgumentParser) -> None:
                    help='combine scenario costs by weighted sum (default) or worst case')
     p.add_argument('--held-out', metavar='FILE|default|none',
                    help='scenarios scored after the tune (default: the held-out set)')
+    p.add_argument('--threads', type=int, default=1, metavar='N',
+                   help='threads the candidates are spread over (default 1; 0: the '
+                        'serial closed-loop kernel, the same results)')
     p.add_argument('--json', action='store_true', help='print one JSON object')
 
 
@@ -212,7 +215,9 @@ def run_tune(args) -> int:
 
     try:
         vals = _collect(args)
-        tuner = tuner_from_parameters(vals)
+        if args.threads < 0:
+            raise ValueError(f'--threads must be >= 0, got {args.threads}')
+        tuner = tuner_from_parameters(vals, threads=args.threads)
     except ValueError as exc:
         return _fail(str(exc))
     names = tuner.gain_names
