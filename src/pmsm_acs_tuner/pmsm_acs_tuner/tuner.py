@@ -278,7 +278,7 @@ class Tuner:
             encoding = bounded_encoding(default_encoding(target), controllers.get(target).gains,
                                         self.loop.plant)
         self.encoding = encoding
-        self.acs = acs
+        self.acs = acs.for_gains(self.encoding.n_gains)
         self.target = target
         names = self.loop.gain_names
         if self.encoding.n_gains != len(names):
@@ -609,7 +609,8 @@ class Tuner:
             return c
 
         r = acs_minimize(archived if pareto else self.cost_fn, self.encoding, self.acs,
-                         progress=progress, should_stop=should_stop)
+                         progress=progress, should_stop=should_stop,
+                         feasible_below=self.cost_spec.worst)
         margins = self.check_stable(r.x, settled=r.cost < self.cost_spec.worst)
         margins['meets_requirement'] = bool(
             (margins['gain_margin_db'] is None

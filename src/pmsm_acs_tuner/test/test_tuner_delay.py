@@ -93,9 +93,11 @@ def test_fast_daq_keeps_its_box_and_its_gains():
 
 @pytest.mark.parametrize('seed', [1, 3, 4])
 def test_the_1khz_box_at_100hz_gives_unstable_gains_and_they_are_refused(seed):
-    # no margin requirement: it would steer the search to stable gains
-    tu = _usb_tuner(seed=seed, encoding=default_encoding('pid'),
-                    cost_spec=CostSpec(min_gain_margin_db=0.0, min_phase_margin_deg=0.0))
+    # no margin requirement: it would steer the search to stable gains; the graph ants alone
+    # (no archive, no restart: with them the search finds stable gains in this box)
+    tu = Tuner(NUM, DEN, loop=LoopSpec.from_profile(USB), encoding=default_encoding('pid'),
+               acs=AcsParams(seed=seed, archive=0, restart=0),
+               cost_spec=CostSpec(min_gain_margin_db=0.0, min_phase_margin_deg=0.0))
     with pytest.raises(TuneError, match='unstable at 100 Hz with 2 ms I/O delay') as exc:
         tu.tune()
     assert '\n' not in str(exc.value)

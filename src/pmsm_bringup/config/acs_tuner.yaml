@@ -50,7 +50,7 @@
     scenarios.combine: sum                 # sum (weighted mean) | worst (largest weighted cost)
     scenarios.held_out: default            # scored after the tune: default | none | a YAML file
     acs.ants: 20                           # colony size
-    acs.iterations: 50                     # maximum iterations
+    acs.iterations: 0                      # iterations (0: from acs.evaluations_per_gain)
     acs.q0: 0.5                            # exploitation probability
     acs.beta: 2.0                          # heuristic weight
     acs.rho: 0.5                           # local evaporation
@@ -60,6 +60,12 @@
     acs.patience: 0                        # early stop after this many iterations without improvement (0: off)
     acs.tol: 1.0e-09                       # relative improvement that counts
     acs.seed: 0                            # random seed (deterministic for a seed)
+    acs.archive: 60                        # best tours kept for the local search (0: graph ants only)
+    acs.local: 0.9                         # fraction of the ants sampled around the archive
+    acs.q: 0.1                             # locality of the archive sampling
+    acs.xi: 0.7                            # width of the archive sampling
+    acs.restart: 8                         # restart after this many iterations without improvement (0: never)
+    acs.evaluations_per_gain: 333          # budget per searched gain when acs.iterations is 0
     encoding.digits: 5                     # digits (graph lines) per gain
     encoding.points: [0]                   # digits before the decimal point per gain ([0]: the target default)
     encoding.scales: [0.0]                 # scale per gain ([0.0]: 1 for every gain)
