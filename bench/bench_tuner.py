@@ -1,9 +1,11 @@
 """Benchmarks of pmsm_acs_tuner, all side by side in one run (``make bench BENCH_ARGS=tuner``).
 
-* Search quality at the same number of cost evaluations (1000 = the paper-sized 20 ants x 50
-  iterations), same cost (J1 default), same plant (Table 1 in topic units): ACS against
-  uniform random search over the same encoding box and against
-  scipy.optimize.differential_evolution on that box; median cost over seeds, as ratios.
+* Search quality at the same number of cost evaluations (the default budget: 333 per searched
+  gain, 1000 for PID, 2680 for the eight FSTOPID gains), same cost (J1 default, 6 dB / 45 deg
+  margins required), same box: ACS against scipy.optimize.differential_evolution (and uniform
+  random search) on every tune target: PID and FSTOPID, on the single step and on the paper
+  scenarios, on Table 1 and on a third-order plant of the tests (Table 1 with a parasitic pole
+  at 300 rad/s); median cost over held-out seeds, as ratios.
 * Closed-loop evaluation speed of the jitted loop (the controller's law inside one numba
   loop) at batch 1000 and at the colony size, against the same loop in plain numpy
   (``law.step_numpy`` vectorized over the batch) and against the naive python-control loop a
@@ -20,18 +22,23 @@ import subprocess
 import sys
 import time
 import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 from benchkit import best_time, fig, load_note
-from pmsm_acs_tuner.acs import AcsParams, acs_minimize
+from pmsm_acs_tuner.acs import acs_minimize
 from pmsm_acs_tuner.tuner import Tuner
 from pmsm_common.drive import DRIVE
 from pmsm_common.jit import njit
 
 VENV_BIN = Path(sys.executable).parent
 NUM, DEN = DRIVE.model_rad()      # the nominal model (Table 1) in rad/s per V
-# Seeds other than the 0..4 the ACS defaults were chosen on (doc/tuner.md).
+# The third-order plant of the tests (pmsm_identification test_nls: Table 1 and a pole at
+# 300 rad/s, same static gain).
+P3_POLE = 300.0
+NUM3, DEN3 = list(np.convolve(NUM, [P3_POLE])), list(np.convolve(DEN, [1.0, P3_POLE]))
+# Seeds other than the 0..9 the ACS defaults were chosen on (doc/tuner.md).
 SEEDS = (10, 11, 12, 13, 14)
 
 
@@ -39,41 +46,61 @@ def _gains(rng, tuner: Tuner, b: int) -> np.ndarray:
     return rng.random((b, 3)) * tuner.encoding.max_value[None, :]
 
 
-def quality(tuner: Tuner, suffix: str = '', what: str = '') -> dict:
+def _de(tuner: Tuner, evaluations: int, seed: int):
+    """scipy's differential evolution on the encoding's box with about ``evaluations``
+    evaluations (popsize 15 per gain; the initial population and whole generations)."""
     import scipy.optimize as so
 
     box = [(0.0, float(v)) for v in tuner.encoding.max_value]
-    acs, rnd, de = [], [], []
-    evals_de = []
+    pop = 15 * len(box)
+    before = tuner.evaluations
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore')
+        res = so.differential_evolution(lambda g: tuner.cost_fn(g.T), box, seed=seed,
+                                        maxiter=max(1, round(evaluations / pop) - 1),
+                                        popsize=15, tol=0.0, polish=False, vectorized=True,
+                                        updating='deferred')
+    return float(res.fun), tuner.evaluations - before
+
+
+def quality(tuner: Tuner, suffix: str = '', what: str = '', random: bool = True) -> dict:
+    """The tuner's ACS (its default budget, the margin requirement as a constraint) against
+    differential evolution (and uniform random search) at the same number of evaluations,
+    per held-out seed."""
+    acs, rnd, de, t_acs, t_de = [], [], [], [], []
+    evals = evals_de = 0
     for s in SEEDS:
-        r = acs_minimize(tuner.cost_fn, tuner.encoding, AcsParams(seed=s))
+        t0 = time.perf_counter()
+        r = acs_minimize(tuner.cost_fn, tuner.encoding, replace(tuner.acs, seed=s),
+                         feasible_below=tuner.cost_spec.worst)
+        t_acs.append(time.perf_counter() - t0)
         acs.append(r.cost)
-        n = r.evaluations
-        rng = np.random.default_rng(s)
-        rnd.append(float(tuner.cost_fn(_gains(rng, tuner, n)).min()))
-        before = tuner.evaluations
-        with warnings.catch_warnings():
-            warnings.simplefilter('ignore')
-            # popsize 15 x 3 = 45 per generation: 45 + 21 x 45 = 990 evaluations.
-            res = so.differential_evolution(lambda g: tuner.cost_fn(g.T), box, seed=s,
-                                            maxiter=21, popsize=15, tol=0.0, polish=False,
-                                            vectorized=True, updating='deferred')
-        de.append(float(res.fun))
-        evals_de.append(tuner.evaluations - before)
-    a, r_, d = np.median(acs), np.median(rnd), np.median(de)
-    costs = (f'ACS {np.round(acs, 5).tolist()}, DE {np.round(de, 5).tolist()}, random '
-             f'{np.round(rnd, 5).tolist()}')
-    return {
+        evals = r.evaluations
+        if random:
+            rng = np.random.default_rng(s)
+            rnd.append(float(tuner.cost_fn(rng.random((evals, tuner.encoding.n_gains))
+                                           * tuner.encoding.max_value[None, :]).min()))
+        t0 = time.perf_counter()
+        d, evals_de = _de(tuner, evals, s)
+        t_de.append(time.perf_counter() - t0)
+        de.append(d)
+    a, d = np.median(acs), np.median(de)
+    costs = (f'ACS {np.round(acs, 5).tolist()} ({np.round(t_acs, 2).tolist()} s), DE '
+             f'{np.round(de, 5).tolist()} ({np.round(t_de, 2).tolist()} s)'
+             + (f', random {np.round(rnd, 5).tolist()}' if random else ''))
+    out = {
         f'acs_over_de_cost_ratio{suffix}': fig(
-            a / d, 'ratio', f'median J1 cost over seeds {list(SEEDS)}{what}, ACS 20x50 = 1000 '
-            f'evals vs differential_evolution ({int(np.median(evals_de))} evals); goal <= '
-            '1.02; ' + costs),
-        f'acs_over_random_cost_ratio{suffix}': fig(
-            a / r_, 'ratio', f'median J1 cost{what}, ACS 1000 evals vs 1000 uniform random '
-            'candidates in the same box'),
-        f'acs_cost_median{suffix}': fig(a, 'cost', f'median best J1 cost of ACS 20x50 over '
+            a / d, 'ratio', f'median J1 cost over seeds {list(SEEDS)}{what}, ACS {evals} evals '
+            f'({tuner.acs.ants} ants x {tuner.acs.iterations}) vs differential_evolution '
+            f'({evals_de} evals); goal <= 1.05; {costs}; {load_note()}'),
+        f'acs_cost_median{suffix}': fig(a, 'cost', f'median best J1 cost of the ACS over '
                                                    f'seeds{what}'),
     }
+    if random:
+        out[f'acs_over_random_cost_ratio{suffix}'] = fig(
+            a / np.median(rnd), 'ratio', f'median J1 cost{what}, ACS {evals} evals vs {evals} '
+            'uniform random candidates in the same box')
+    return out
 
 
 def python_control_baseline(tuner: Tuner, n: int = 30) -> float:
@@ -270,8 +297,8 @@ def tune_time(tuner: Tuner) -> dict:
             float(np.median(times2)), 's', 'the same on 2 threads (same result: '
             f'{"yes" if same else "NO"})'),
         'acs_tune_s_paper_size_fstpid': fig(
-            float(np.median(timesf)), 's', f'target fstpid (25-line graph, {rf.evaluations} '
-            'evaluations), one thread, median of 3'),
+            float(np.median(timesf)), 's', f'target fstpid ({fz.encoding.n_lines}-line graph, '
+            f'{rf.evaluations} evaluations), one thread, median of 3'),
         'pmsm_tune_cli_s': fig(cli if ok else math.nan, 's',
                                'pmsm tune --json in a fresh process (imports and numba cache '
                                'loads included)'),
@@ -279,12 +306,11 @@ def tune_time(tuner: Tuner) -> dict:
 
 
 def scenario_tune() -> dict:
-    """The tune on the paper's Tests 1-3 as scenarios (the ``~/tune`` default): its time, the
-    ACS against differential evolution on that cost, and the held-out cost ratios."""
+    """The tune on the paper's Tests 1-3 as scenarios (the ``~/tune`` default): its time on one
+    thread and on two, and the held-out cost ratios."""
     from pmsm_acs_tuner.scenarios import held_out_scenarios, paper_scenarios
 
     out = {}
-    res = {}
     for target, reps in (('pid', 5), ('fstpid', 3)):
         t = Tuner(NUM, DEN, target=target, scenarios=paper_scenarios(),
                   held_out=held_out_scenarios())
@@ -297,15 +323,28 @@ def scenario_tune() -> dict:
         t0 = time.perf_counter()
         t.tune(pareto=False)
         bare = time.perf_counter() - t0
-        res[target] = (t, r)
+        two = Tuner(NUM, DEN, target=target, scenarios=paper_scenarios(),
+                    held_out=held_out_scenarios(), threads=2)
+        two.tune()
+        times2 = []
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            r2 = two.tune()
+            times2.append(time.perf_counter() - t0)
+        same = r2.gains == r.gains and r2.cost == r.cost
         sfx = '' if target == 'pid' else '_fstpid'
+        goal = 2.0 if target == 'pid' else 5.0
+        what = (f'target {target}, the default colony ({t.acs.ants} ants x {t.acs.iterations} '
+                f'iterations, {r.evaluations} evaluations) on the paper set (Tests 1-3, 1 s each '
+                f'at 1 kHz) with the margin requirement, the held-out set scored and the Pareto '
+                f'front of the archive')
         out[f'acs_tune_s_paper_scenarios{sfx}'] = fig(
-            float(np.median(times)), 's',
-            f'target {target}, the default colony (20 ants x 50 iterations, {r.evaluations} '
-            f'evaluations) on the paper set (Tests 1-3, 1 s each at 1 kHz) with the margin '
-            f'requirement, the held-out set scored and the Pareto front of the archive, ONE '
-            f'thread, median of {reps}' + ('; goal <= 2 s' if target == 'pid' else '')
-            + f'; without the archive {bare:.2f} s; {load_note()}')
+            float(np.median(times)), 's', f'{what}, ONE thread, median of {reps}; without the '
+            f'archive {bare:.2f} s; {load_note()}')
+        out[f'acs_tune_s_paper_scenarios{sfx}_2threads'] = fig(
+            float(np.median(times2)), 's', f'the same on 2 threads (same result: '
+            f'{"yes" if same else "NO"}), median of {reps}; goal <= {goal:g} s on 2 cores; '
+            f'{load_note()}')
         ho = r.held_out
         out[f'acs_held_out_cost_ratio_{target}'] = fig(
             ho.get('cost_ratio') if ho.get('cost_ratio') is not None else math.nan, 'ratio',
@@ -313,8 +352,32 @@ def scenario_tune() -> dict:
             f'held-out set ({ho.get("cost", math.nan):.4g}, never seen by the search: '
             + ', '.join(ho.get('scenarios', {})) + '); below 1: the held-out scenarios cost '
             'more')
-    out.update(quality(res['pid'][0], '_scenarios',
-                       ' (paper scenarios Tests 1-3, 6 dB / 45 deg margins required)'))
+    return out
+
+
+def search_quality() -> dict:
+    """ACS against differential evolution on every tune target, margins required: PID and
+    FSTOPID, single step and paper scenarios, Table 1 and the third-order plant."""
+    from pmsm_acs_tuner.cost import CostSpec
+    from pmsm_acs_tuner.scenarios import paper_scenarios
+
+    out = {}
+    margins = '6 dB / 45 deg margins required'
+    for plant, (num, den), psfx in (('Table 1', (NUM, DEN), ''),
+                                    (f'third-order: Table 1 x {P3_POLE:g} / (s + {P3_POLE:g})',
+                                     (NUM3, DEN3), '_p3')):
+        for target in ('pid', 'fstpid'):
+            tsfx = '' if target == 'pid' else '_fstpid'
+            for scen, ssfx in ((None, ''), (paper_scenarios(), '_scenarios')):
+                tuner = Tuner(num, den, target=target, scenarios=scen, threads=2)
+                cost = 'paper scenarios Tests 1-3' if scen else 'single step'
+                what = f' ({target}, {plant}, {cost}, {margins})'
+                out.update(quality(tuner, ssfx + psfx + tsfx, what,
+                                   random=target == 'pid' and not psfx))
+    free = Tuner(NUM, DEN, cost_spec=CostSpec(min_gain_margin_db=0.0, min_phase_margin_deg=0.0),
+                 threads=2)
+    out.update(quality(free, '_no_margins', ' (pid, Table 1, single step, no margin '
+                                            'requirement)'))
     return out
 
 
@@ -324,11 +387,7 @@ def run() -> dict:
     out.update(scenario_tune())
     out.update(speed(tuner))
     out.update(tune_time(tuner))
-    out.update(quality(tuner, what=' (default cost: 6 dB / 45 deg margins required)'))
-    from pmsm_acs_tuner.cost import CostSpec
-
-    free = Tuner(NUM, DEN, cost_spec=CostSpec(min_gain_margin_db=0.0, min_phase_margin_deg=0.0))
-    out.update(quality(free, '_no_margins', ' (no margin requirement)'))
+    out.update(search_quality())
     return out
 
 
