@@ -361,11 +361,13 @@ def test_tune_answers_the_margins_at_the_loop_rate_and_delay(ros, tuner_factory)
 def test_unstable_gains_are_refused_and_not_applied(ros, tuner_factory, tmp_path, monkeypatch):
     monkeypatch.setenv('ROS_HOME', str(tmp_path / 'ros_home'))
     ctrl = ros.add(FakeController(ros.context))
-    # the 1 kHz box (scales 1) on the 100 Hz loop with 2 ms of delay: every candidate's loop
-    # is unstable there, no candidate passes, the tune is refused with the figures
+    # the 1 kHz box (scales 1) on the 100 Hz loop with 2 ms of delay, the graph ants alone (no
+    # archive, no restart): every candidate's loop is unstable there, no candidate passes, the
+    # tune is refused with the figures
     tuner_factory(**{'model.num': NUM, 'model.den': DEN, **USB_LOOP,
-                     'encoding.scales': [1.0, 1.0, 1.0], 'acs.seed': 1,
-                     'cost.min_gain_margin_db': 0.0, 'cost.min_phase_margin_deg': 0.0})
+                     'encoding.scales': [1.0, 1.0, 1.0], 'acs.seed': 1, 'acs.archive': 0,
+                     'acs.restart': 0, 'cost.min_gain_margin_db': 0.0,
+                     'cost.min_phase_margin_deg': 0.0, 'cost.min_modulus_margin': 0.0})
     before = ctrl.gains()
     ok, out = _tune(ros, ros.node('tester'))
     assert not ok and not out['applied'] and 'gains' not in out

@@ -75,11 +75,13 @@ def test_tune_at_the_usb6008_profile_gives_stable_gains_with_margins(tmp_path):
 
 def test_tune_refuses_unstable_gains_with_exit_2(tmp_path):
     env = {'ROS_HOME': str(tmp_path)}
-    # the 1 kHz search box at 100 Hz, and no margin requirement (with it the search is steered
-    # to stable gains): every candidate is unstable, and the tune refused
+    # the 1 kHz search box at 100 Hz, no margin requirement (with it the search is steered to
+    # stable gains) and the graph ants alone (with the archive and restarts the search finds
+    # stable gains in this box): every candidate is unstable, and the tune refused
     r = _pmsm('tune', '--profile', 'usb6008', '--seed', '1', '--set',
               'encoding.scales=[1.0, 1.0, 1.0]', '--set', 'cost.min_gain_margin_db=0',
-              '--set', 'cost.min_phase_margin_deg=0', env=env)
+              '--set', 'cost.min_phase_margin_deg=0', '--set', 'cost.min_modulus_margin=0',
+              '--set', 'acs.archive=0', '--set', 'acs.restart=0', env=env)
     assert r.returncode == 2 and 'Traceback' not in r.stderr, r.stderr
     assert 'no candidate passed in 1000 evaluations at 100 Hz with 2 ms I/O delay (unstable' \
         in r.stderr

@@ -11,7 +11,7 @@ import pytest
 from pmsm_bringup import cli
 
 FAST = ['--iterations', '4', '--ants', '6', '--horizon', '0.3']
-# so short a search finds passing gains with some seeds only (pid: 2; fstpid: 3); with the
+# so short a search finds passing gains with some seeds only (pid: 2; fstpid: 0); with the
 # others no candidate passes and the tune is refused
 
 
@@ -49,7 +49,7 @@ def test_a_tune_is_recorded_as_the_last_tune_an_evaluate_is_not(capsys, tmp_path
 
 
 def test_human_summary_and_fstpid_target(capsys):
-    rc, out, _ = _run(capsys, '--target', 'fstpid', '--seed', '3', *FAST)
+    rc, out, _ = _run(capsys, '--target', 'fstpid', '--seed', '0', *FAST)
     assert rc == 0 and 'ke=' in out and 'kde=' in out and 'evaluations' in out
 
 
@@ -83,7 +83,7 @@ def test_bad_input_exit_2_one_line(capsys, argv, why):
 def test_params_file(capsys, tmp_path):
     f = tmp_path / 'p.yaml'
     f.write_text('/**/acs_tuner:\n  ros__parameters:\n    acs:\n      ants: 5\n'
-                 '      iterations: 2\n      seed: 4\n    loop.horizon: 0.2\n')
+                 '      iterations: 2\n      seed: 3\n    loop.horizon: 0.2\n')
     rc, out, _ = _run(capsys, '--params-file', str(f), '--json')
     assert rc == 0 and json.loads(out)['evaluations'] == 10
 

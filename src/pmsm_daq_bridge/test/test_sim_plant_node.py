@@ -422,6 +422,9 @@ def test_lockstep_sample_0_waits_for_the_commanders_speed_reader(ros, probe_fact
         assert ros.spin_until(lambda: plant.sub_cmd.get_publisher_count() > 0
                               and plant.pub_speed.get_subscription_count() > 0, 15.0)
         if start == 'paused':
+            # the commander's publisher discovered too (the probe's alone satisfies the wait
+            # above): the gate can only hold for a commander the plant knows of
+            assert ros.spin_until(lambda: plant.sub_cmd.get_publisher_count() >= 2, 15.0)
             assert probe.set_params(ros, paused=False)[0].successful
         ros.spin_for(0.3)
         assert plant.samples_published == 0 and probe.samples == []
