@@ -414,6 +414,7 @@ def test_lockstep_sample_0_waits_for_the_commanders_speed_reader(ros, probe_fact
     qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
     other = Context()
     rclpy.init(context=other)
+    commander = ex = None
     try:
         commander = Node('commander', namespace=NS, context=other)
         commander.create_publisher(Float64, 'voltage_command', qos)
@@ -438,9 +439,14 @@ def test_lockstep_sample_0_waits_for_the_commanders_speed_reader(ros, probe_fact
             ex.spin_once(timeout_sec=0.01)
             ros.spin_for(0.01)
         assert received and stamp_ns(received[0]) == 0
-        ex.shutdown()
-        commander.destroy_node()
     finally:
+        # destroyed whatever failed: a node left alive keeps its voltage_command publisher in
+        # this process's graph, and every later lockstep plant of the session would wait for
+        # that publisher's speed reader
+        if ex is not None:
+            ex.shutdown()
+        if commander is not None:
+            commander.destroy_node()
         rclpy.try_shutdown(context=other)
 
 
