@@ -10,7 +10,7 @@ from pmsm_bringup.experiments.commissioning import SimDrive, commission, identif
 from pmsm_common.drive import DRIVE
 from pmsm_daq_bridge.physical import PhysicalPlant, load_physical_drive
 
-TUNE = {'acs.ants': 12, 'acs.iterations': 15, 'acs.seed': 0}
+TUNE = {'acs.ants': 20, 'acs.iterations': 20, 'acs.seed': 0}
 # (changes to physical_drive.yaml, I/O delay [s])
 VARIANTS = {
     'nominal': ({}, 0.0),
