@@ -33,11 +33,15 @@ TUNE = {'model.num': NUM, 'model.den': DEN, 'acs.ants': 10, 'acs.iterations': 8,
 
 class LockstepPlant(Node):
     """Publishes sample k, applies the command answering it (``delay`` samples late), then
-    publishes k + 1: the drive ``num/den`` at rest at 0 V. A sample nobody answers within
-    0.2 s (the controller in mode off) is held with the last command, as sim_plant's
-    hold_timeout does."""
+    publishes k + 1: the drive ``num/den`` at rest at 0 V. A sample published while the
+    controller does not answer (``answering()`` false: mode off) is held with the last
+    command at once, as a drive on the wall clock runs on; one published while it answers
+    waits for the answer, at most ``HOLD_S`` (as sim_plant's hold_timeout), so a loaded machine
+    slows the run down without changing it."""
 
-    def __init__(self, context, num=NUM, den=DEN, delay=0):
+    HOLD_S = 5.0
+
+    def __init__(self, context, num=NUM, den=DEN, delay=0, answering=lambda: True):
         super().__init__('plant', context=context)
         self.model = lti.discretize(num, den, DRIVE.ts)
         self.x = self.model.initial_state(1)
@@ -46,15 +50,18 @@ class LockstepPlant(Node):
         self.pub = self.create_publisher(JointState, 'speed', QoSProfile(depth=1000))
         self.create_subscription(Float64, 'voltage_command', self._on_cmd, QOS)
         self.lock = threading.Lock()
-        self.create_timer(0.05, self._kick)
+        self.answering = answering
+        self.create_timer(0.002, self._kick)
         self.waiting = False
         self.sent = 0.0
+        self.sent_answered = False     # whether the controller answered when it was sent
         self.u = 0.0
 
     def _publish(self):
         import time
 
         self.sent = time.monotonic()
+        self.sent_answered = self.answering()
         msg = JointState()
         t = self.k * DRIVE.ts
         msg.header.stamp.sec = int(t)
@@ -69,7 +76,8 @@ class LockstepPlant(Node):
         with self.lock:
             if not self.waiting and self.pub.get_subscription_count() > 0:
                 self._publish()
-            elif self.waiting and time.monotonic() - self.sent > 0.2:
+            elif self.waiting and (not self.sent_answered
+                                   or time.monotonic() - self.sent > self.HOLD_S):
                 self._advance(self.u)
 
     def _advance(self, u):
@@ -101,7 +109,8 @@ def graph(ros):
             # this plant takes any command as the answer to its sample: no stale 0 V on a
             # loaded machine (sim_plant tells the controller's commands apart)
             Parameter('stale_timeout', value=5.0)])
-        plant = LockstepPlant(ros.context, delay=delay)
+        plant = LockstepPlant(ros.context, delay=delay,
+                              answering=lambda: ctrl.get_parameter('mode').value != 'off')
         tuner = AcsTunerNode(context=ros.context, parameter_overrides=[
             Parameter(k, value=v) for k, v in {**TUNE, **params}.items()])
         ex = MultiThreadedExecutor(num_threads=4, context=ros.context)
