@@ -3,6 +3,8 @@ SHELL := /bin/bash
 VENV := .venv
 ISO := scripts/isolated
 PYTEST_ARGS ?=
+# the suite's workers (pytest-xdist; each on a ROS domain of its own, conftest.py); 0: one process
+TEST_WORKERS ?= 2
 
 .PHONY: setup demo test bench lint colcon clean bags
 
@@ -17,7 +19,7 @@ bags: setup
 	@$(ISO) $(VENV)/bin/pmsm make-bags bags --force
 
 test: setup
-	@$(ISO) $(VENV)/bin/python -m pytest $(PYTEST_ARGS)
+	@$(ISO) $(VENV)/bin/python -m pytest -n $(TEST_WORKERS) --dist worksteal --durations=20 $(PYTEST_ARGS)
 
 bench: setup
 	@$(ISO) $(VENV)/bin/python bench/run.py $(BENCH_ARGS)

@@ -30,8 +30,24 @@ WARM_FROM = 200
 _WARMING: list = []
 
 
+def _worker_domain() -> None:
+    """Under pytest-xdist (``-n N``) every worker gets a ROS domain of its own, the session's
+    domain plus its index: the graphs of tests run side by side never see each other (every
+    process a test starts inherits it), as the graphs of tests run one after the other never
+    do."""
+    worker = os.environ.get('PYTEST_XDIST_WORKER', '')
+    if worker.startswith('gw'):
+        base = int(os.environ.get('ROS_DOMAIN_ID', '1'))
+        os.environ['ROS_DOMAIN_ID'] = str((base + int(worker[2:])) % 101 + 1)
+
+
+_worker_domain()
+
+
 def pytest_collection_finish(session):
-    if len(session.items) >= WARM_FROM and not _WARMING and not session.config.option.collectonly:
+    worker = os.environ.get('PYTEST_XDIST_WORKER', 'gw0')
+    if len(session.items) >= WARM_FROM and not _WARMING and worker == 'gw0' \
+            and not session.config.option.collectonly:
         from pmsm_bringup.warm import start
 
         _WARMING.extend(start())

@@ -419,13 +419,15 @@ def test_lockstep_sample_0_waits_for_the_commanders_speed_reader(ros, probe_fact
         commander = Node('commander', namespace=NS, context=other)
         commander.create_publisher(Float64, 'voltage_command', qos)
         probe = probe_factory('sim_plant')
+        # the commander's publisher discovered by this process (the plant shares its
+        # participant) before the plant starts: the gate can only hold for a commander the
+        # plant knows of, and the probe's own publisher and reader are ready at once
+        seer = ros.node('seer', namespace=NS)
+        assert ros.spin_until(lambda: seer.count_publishers(f'{NS}/voltage_command') >= 2, 15.0)
         plant = make(ros, clock='lockstep', paused=start == 'paused')
-        assert ros.spin_until(lambda: plant.sub_cmd.get_publisher_count() > 0
+        assert ros.spin_until(lambda: plant.sub_cmd.get_publisher_count() >= 2
                               and plant.pub_speed.get_subscription_count() > 0, 15.0)
         if start == 'paused':
-            # the commander's publisher discovered too (the probe's alone satisfies the wait
-            # above): the gate can only hold for a commander the plant knows of
-            assert ros.spin_until(lambda: plant.sub_cmd.get_publisher_count() >= 2, 15.0)
             assert probe.set_params(ros, paused=False)[0].successful
         ros.spin_for(0.3)
         assert plant.samples_published == 0 and probe.samples == []
