@@ -12,6 +12,7 @@ gym-electric-motor is measured when it is installed (it is pinned in requirement
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -164,38 +165,62 @@ def fit_figures(drive) -> dict:
     }
 
 
-def demo_figures() -> dict:
-    """``pmsm demo --plant physical`` in a temporary folder; figures from its sim_gap.json."""
+DEMO_PROFILES = ('fast_daq', 'usb6008')
+"""The drive profiles the physical demo runs at: fast_daq's figures carry no suffix, the
+others ``_<profile>``."""
+
+
+def demo_figures(profile: str = 'fast_daq') -> dict:
+    """``pmsm demo --plant physical --profile PROFILE`` in a temporary folder; figures from
+    its sim_gap.json (the tests on the physical plant, the same gains on the identified model,
+    the PID loop's margins on both) and from its report's verification of each tune."""
+    sfx = '' if profile == 'fast_daq' else f'_{profile}'
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.monotonic()
         proc = subprocess.run([str(VENV_BIN / 'pmsm'), 'demo', '--plant', 'physical',
-                               '--runs', tmp], capture_output=True, text=True, cwd=ROOT,
-                              timeout=1800)
+                               '--profile', profile, '--runs', tmp], capture_output=True,
+                              text=True, cwd=ROOT, timeout=1800)
         seconds = time.monotonic() - t0
         if proc.returncode != 0:
             tail = (proc.stderr.strip().splitlines() or ['?'])[-1]
-            print(f'bench physical: demo failed: {tail}', file=sys.stderr)
+            print(f'bench physical: demo at {profile} failed: {tail}', file=sys.stderr)
             return {}
         run = Path(proc.stdout.strip().splitlines()[-1])
         gap = json.loads((run / 'sim_gap.json').read_text())
-    figs = {'physical_identified_fit_percent': {
+        verdicts = {}
+        for f in sorted(run.glob('tune_*.json')):
+            a = json.loads(f.read_text())
+            verdicts[f.stem.removeprefix('tune_')] = (a.get('verification') or {}).get(
+                'verdict')
+    figs = _demo_figures(gap, profile, sfx, seconds, verdicts)
+    return figs
+
+
+def _demo_figures(gap: dict, profile: str, sfx: str, seconds: float, verdicts: dict) -> dict:
+    figs = {f'physical_identified_fit_percent{sfx}': {
         'value': gap['identified_fit_percent'], 'unit': '%',
         'note': f'validation fit of the model identified on the physical plant '
                 f'({gap["identified"]["best"]}: num {gap["identified"]["num"]}, den '
-                f'{gap["identified"]["den"]}); pmsm demo --plant physical, {seconds:.0f} s, '
+                f'{gap["identified"]["den"]}); pmsm demo --plant physical --profile '
+                f'{profile}, {seconds:.0f} s; tunes verified on the plant: {verdicts}; '
                 f'{load_note()}'}}
-    for where, m in (gap.get('margins') or {}).items():
-        if where == 'gains' or m.get('phase_margin_deg') is None:
+    margins = gap.get('margins') or {}
+    for where, m in margins.items():
+        if not isinstance(m, dict) or where == 'gains' or m.get('phase_margin_deg') is None:
             continue
-        figs[f'physical_pid_phase_margin_deg_{where}'] = {
+        what = (f'the ACS-PID loop at {profile} ({1.0 / margins.get("ts", 1e-3):g} Hz, '
+                f'{m.get("io_delay", 0.0) * 1e3:.3g} ms delay; gains {margins["gains"]}) on the '
+                + ('identified model (its own delay)' if where == 'identified' else
+                   "physical plant's own small-signal model (small_signal_ss, order 9, the "
+                   "profile's I/O delay)"))
+        figs[f'physical_pid_phase_margin_deg_{where}{sfx}'] = {
             'value': m['phase_margin_deg'], 'unit': 'deg',
-            'note': f'the ACS-PID loop at 1 kHz ({gap["margins"]["gains"]}) on the '
-                    + ('identified model' if where == 'identified' else
-                       "physical plant's own small-signal model (small_signal_tf)")
-                    + f': gain margin {m["gain_margin_db"]} dB, closed-loop |z|max '
+            'note': f'{what}: gain margin {m["gain_margin_db"]} dB, closed-loop |z|max '
                     f'{m["max_pole_magnitude"]:.4f} ({"stable" if m["stable"] else "unstable"})'}
-    g = (gap.get('margins') or {}).get('gains')
-    if g:
+        figs[f'physical_pid_gain_margin_db_{where}{sfx}'] = {
+            'value': m['gain_margin_db'], 'unit': 'dB', 'note': f'{what} (goal >= 6 dB)'}
+    g = margins.get('gains')
+    if g and not sfx:
         from pmsm_bringup.experiments import experiment_metrics, make_experiment
         from pmsm_bringup.experiments.sim_gap import simulate_experiment
         from pmsm_common.drive import DRIVE
@@ -216,9 +241,11 @@ def demo_figures() -> dict:
         for ctrl in ('pid', 'fstpid'):
             for where, key in (('physical', ''), ('identified', '_identified_model')):
                 st = row[ctrl][where]['settling_time']
-                figs[f'physical_test{n}_settling_ms_{ctrl}{key}'] = {
+                figs[f'physical_test{n}_settling_ms_{ctrl}{key}{sfx}'] = {
                     'value': None if st is None else st * 1e3, 'unit': 'ms',
-                    'note': (f'Test {n}, {ctrl} (ACS gains tuned on the identified model), '
+                    'note': (f'Test {n}, {ctrl} (ACS gains tuned on the identified model '
+                             f'and verified on the plant), {profile}, overshoot '
+                             f'{row[ctrl][where].get("overshoot_percent", math.nan):.1f} %, '
                              + ('on the physical plant (lockstep)' if not key else
                                 'the same gains on the identified model (offline, the same '
                                 'law)'))}
@@ -299,7 +326,8 @@ def run() -> dict:
     figs = core_figures()
     figs.update(node_figures())
     if RUN_DEMO:
-        figs.update(demo_figures())
+        for profile in DEMO_PROFILES:
+            figs.update(demo_figures(profile))
     return figs
 
 

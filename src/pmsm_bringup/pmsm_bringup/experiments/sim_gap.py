@@ -81,11 +81,14 @@ def _identified_plant(ident: dict, spv: float, ts: float):
 
 
 def _margins(ident: dict, results: dict, spv: float, ts: float, physical_drive) -> dict:
-    """Margins of the PID loop (the ACS gains) on the identified model and on the physical
-    plant's own small-signal model (:func:`pmsm_daq_bridge.physical.small_signal_tf`)."""
+    """Margins of the PID loop (the ACS gains) at the run's period on the identified model
+    with its own input delay, and on the physical plant's own small-signal model
+    (:func:`pmsm_daq_bridge.physical.small_signal_ss`, the state space: its polynomials reach
+    1e28) with the drive profile's I/O delay, as the plant node applies it."""
     from pmsm_acs_tuner.margins import pid_loop_analysis
     from pmsm_controller.law import DEFAULTS
-    from pmsm_daq_bridge.physical import load_physical_drive, small_signal_tf
+    from pmsm_daq_bridge.physical import load_physical_drive, small_signal_zpk
+    from pmsm_identification.realization import Zpk
 
     tf = DEFAULTS['d_filter_tau']   # the law's default, as simulate_experiment runs it
 
@@ -93,14 +96,17 @@ def _margins(ident: dict, results: dict, spv: float, ts: float, physical_drive) 
     if pid is None:
         return {}
     g = pid['gains']
-    num_p, den_p = small_signal_tf(load_physical_drive(physical_drive))
-    out = {'gains': {k: g[k] for k in ('kp', 'ki', 'kd')}}
-    for where, (num, den) in (('identified', (ident['num'], ident['den'])),
-                              ('physical_small_signal', ([v * spv for v in num_p], den_p))):
-        a = pid_loop_analysis(num, den, g['kp'], g['ki'], g['kd'], ts, tf)
+    zpk = small_signal_zpk(load_physical_drive(physical_drive))
+    physical = Zpk(zpk.zeros, zpk.poles, zpk.gain * spv)          # V -> rad/s
+    io_delay = float(DRIVE.timing.io_delay_s)
+    out = {'gains': {k: g[k] for k in ('kp', 'ki', 'kd')}, 'ts': ts}
+    for where, model, den, delay in (
+            ('identified', ident['num'], ident['den'], float(ident.get('delay_s') or 0.0)),
+            ('physical_small_signal', physical, None, io_delay)):
+        a = pid_loop_analysis(model, den, g['kp'], g['ki'], g['kd'], ts, tf, delay)
         out[where] = {k: a[k] for k in ('gain_margin_db', 'phase_margin_deg',
                                         'gain_crossover_rad_s', 'max_pole_magnitude',
-                                        'stable')}
+                                        'stable', 'io_delay')}
     return out
 
 
