@@ -237,15 +237,20 @@ def _demo_figures(gap: dict, profile: str, sfx: str, seconds: float, verdicts: d
                     f'filter and analog-output filter set to 0 (offline; overshoot '
                     f'{m["overshoot_percent"]:.1f} %): the lag those filters add is what the '
                     f'identified model misses'}
+    # figure name -> the report's variant: fstpid is FSTOPID with its own ACS tune (as the
+    # usb6008 group's figures), fstpid_default FSTOPID with the PID's gains, default Ke, Kde
+    names = {'pid': 'pid', 'fstpid': 'fstpid_acs', 'fstpid_default': 'fstpid'}
     for n, row in gap['tests'].items():
-        for ctrl in ('pid', 'fstpid'):
+        for ctrl, variant in names.items():
+            if variant not in row:
+                continue
             for where, key in (('physical', ''), ('identified', '_identified_model')):
-                st = row[ctrl][where]['settling_time']
+                st = row[variant][where]['settling_time']
                 figs[f'physical_test{n}_settling_ms_{ctrl}{key}{sfx}'] = {
                     'value': None if st is None else st * 1e3, 'unit': 'ms',
-                    'note': (f'Test {n}, {ctrl} (ACS gains tuned on the identified model '
+                    'note': (f'Test {n}, {variant} (ACS gains tuned on the identified model '
                              f'and verified on the plant), {profile}, overshoot '
-                             f'{row[ctrl][where].get("overshoot_percent", math.nan):.1f} %, '
+                             f'{row[variant][where].get("overshoot_percent", math.nan):.1f} %, '
                              + ('on the physical plant (lockstep)' if not key else
                                 'the same gains on the identified model (offline, the same '
                                 'law)'))}

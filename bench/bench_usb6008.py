@@ -16,7 +16,8 @@ the same job at fast_daq (1 kHz), and a wall-clock soak at the usb6008 rate.
    (a skipped or late period is a miss; the note lists the missed windows, when and why: the
    plant's own account from its ``~/status``, or the answer late); ``usb6008_soak_lost_messages``.
 
-``PMSM_USB6008_DEMO=0`` runs the soaks alone (the demo's figures are kept).
+``PMSM_USB6008_DEMO=0`` runs the soaks alone (the demo's figures are kept);
+``PMSM_USB6008_SOAK=0`` the demo alone (the soaks' figures are kept).
 """
 
 from __future__ import annotations
@@ -110,17 +111,19 @@ def soak_figures(work: Path, settings: str = 'default') -> dict:
 
 
 DEMO = os.environ.get('PMSM_USB6008_DEMO', '1') != '0'
+SOAK = os.environ.get('PMSM_USB6008_SOAK', '1') != '0'
 
 
 def complete() -> bool:
-    """False when ``PMSM_USB6008_DEMO=0`` left the demo's figures out (they are kept)."""
-    return DEMO
+    """False when ``PMSM_USB6008_DEMO=0`` or ``PMSM_USB6008_SOAK=0`` left figures out (they
+    are kept)."""
+    return DEMO and SOAK
 
 
 def run() -> dict:
     with tempfile.TemporaryDirectory(prefix='pmsm_usb6008_') as tmp:
         figs = demo_figures(Path(tmp) / 'runs') if DEMO else {}
-        for settings in SOAK_SETTINGS:
+        for settings in SOAK_SETTINGS if SOAK else ():
             soak = Path(tmp) / f'soak_{settings}'
             soak.mkdir()
             figs.update(soak_figures(soak, settings))
