@@ -163,9 +163,6 @@ ROWS: tuple[tuple[str, str | None, str], ...] = (
     ('usb6008_test2_settling_ms_fstpid', 'fast_daq_test2_settling_ms_fstpid', 'Test 2'),
     ('usb6008_test3_settling_ms_pid', 'fast_daq_test3_settling_ms_pid', 'Test 3'),
     ('usb6008_test3_settling_ms_fstpid', 'fast_daq_test3_settling_ms_fstpid', 'Test 3'),
-    ('usb6008_soak_periods_on_time_percent_fifo', 'usb6008_soak_periods_on_time_percent',
-     'goal >= 99.99; 10 min at 100 Hz, wall clock, recorder on, against the nominal schedule: '
-     'plant and controller SCHED_FIFO 70 on every thread, recorder 60 / default settings'),
     ('usb6008_soak_periods_on_time_percent', None,
      'goal >= 99.99; 10 min at 100 Hz, wall clock, recorder on, against the nominal schedule'),
     ('usb6008_soak_lost_messages', None, 'goal 0'),
