@@ -28,6 +28,14 @@ from .verify import StepPlan, StepRecord
 __all__ = ['StepRunner']
 
 
+PRESETTLE_BAND = 0.02
+"""The loop is at ``r0`` before a step when the speed stays within this share of
+``max(|r0|, |step|)`` of it (the 2 % band of the tests) ..."""
+PRESETTLE_HOLD = 10
+"""... for this many samples in a row; it gets at most ``max(300, 10 settle_samples)``
+samples (3 s at 100 Hz and at 1 kHz with the default plans)."""
+
+
 class StepRunner:
     """Runs a plan through ``node``'s topics (relative names, the node's namespace).
 
@@ -49,12 +57,17 @@ class StepRunner:
         self._rec: StepRecord | None = None
         self._plan: StepPlan | None = None
         self._limit = math.inf
+        self._pre: dict | None = None
         self._msg = Float64()
         self._last = time.monotonic()
 
     # -- callbacks ---------------------------------------------------------------------
     def _on_speed(self, msg: JointState) -> None:
         with self._lock:
+            pre = self._pre
+            if pre is not None:
+                self._presettle(pre, msg)
+                return
             rec, plan = self._rec, self._plan
             if rec is None or self._done.is_set():
                 return
@@ -88,6 +101,22 @@ class StepRunner:
                 self._publish(plan.r0)
             if rec.samples >= rec.y.size:
                 self._done.set()
+
+    def _presettle(self, pre: dict, msg: JointState) -> None:
+        """Before the plan's first sample (under the lock): the loop, with the new gains and
+        ``r0`` in force, is to stay within ``pre['tol']`` of ``r0`` for ``pre['hold']``
+        samples in a row. The plant comes from wherever the last phase left it (a held
+        command, another operating point), while the prediction starts settled at ``r0``: a
+        step taken before the loop got there is judged against the wrong start."""
+        self._last = time.monotonic()
+        y = float(msg.velocity[0]) if len(msg.velocity) else math.nan
+        pre['seen'] += 1
+        pre['last'] = y
+        pre['run'] = pre['run'] + 1 if math.isfinite(y) and abs(y - pre['r0']) <= pre['tol'] \
+            else 0
+        if pre['run'] >= pre['hold'] or pre['seen'] >= pre['max'] or not math.isfinite(y) \
+                or abs(y) > self.max_speed:
+            pre['done'].set()
 
     def _on_command(self, msg: Float64) -> None:
         with self._lock:
@@ -149,8 +178,35 @@ class StepRunner:
                                'publishes speed')
                 return rec
             self._publish(plan.r0)
-            # the matched reference reaches the controller before the first recorded sample
-            time.sleep(0.05)
+            # the loop at r0 before the plan's first sample (PRESETTLE_* in samples: a
+            # lockstep plant's samples come as fast as the loop answers them)
+            pre = {'r0': float(plan.r0), 'tol': PRESETTLE_BAND * max(abs(plan.r0),
+                                                                     abs(plan.step)),
+                   'hold': PRESETTLE_HOLD, 'max': max(300, 10 * plan.settle_samples),
+                   'seen': 0, 'run': 0, 'last': math.nan, 'done': threading.Event()}
+            with self._lock:
+                self._pre = pre
+                self._last = time.monotonic()
+            deadline = time.monotonic() + timeout
+            while not pre['done'].wait(0.05):
+                if time.monotonic() - self._last > self.sample_timeout:
+                    rec.aborted = f'no speed sample for {self.sample_timeout:g} s'
+                elif time.monotonic() > deadline:
+                    rec.aborted = f'the loop did not reach r0 within {timeout:g} s'
+                elif should_stop is not None and should_stop():
+                    rec.aborted = 'stopped'
+                if rec.aborted:
+                    break
+            with self._lock:
+                self._pre = None
+            if rec.aborted:
+                return rec
+            if pre['run'] < pre['hold']:
+                rec.aborted = (f'not settled at r0 = {plan.r0:.4g} rad/s before the step: '
+                               f'{pre["seen"]} samples with the new gains, the last '
+                               f'{pre["last"]:.4g} rad/s (band +-{pre["tol"]:.3g} rad/s for '
+                               f'{pre["hold"]} samples)')
+                return rec
             self._done.clear()
             with self._lock:
                 self._limit = float(abort_limit)

@@ -174,7 +174,8 @@ def test_a_drive_the_model_does_not_describe_keeps_the_previous_gains(ros, graph
     assert ver['verdict'] == 'rolled_back', ver['reason']
     assert 'previous gains are back' in out['reason']
     assert any(w in out['reason'] for w in ('diverging', 'outside the band', 'oscillation',
-                                            'limit cycle', 'saturating'))
+                                            'limit cycle', 'saturating',
+                                            'not settled at r0'))
     got = {k: ctrl.get_parameter(k).value for k in ('kp', 'ki', 'kd')}
     assert got == {'kp': 0.006, 'ki': 1.0, 'kd': 1.8e-4}
     assert ctrl.get_parameter('mode').value == 'off'
