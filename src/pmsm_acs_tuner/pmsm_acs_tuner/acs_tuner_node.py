@@ -70,6 +70,7 @@ from dataclasses import asdict
 
 from pmsm_common.drive import DRIVE
 from pmsm_common.params import Param, ParamSet
+from pmsm_common.ros_diagnostics import OK, WARN, Diagnostics
 from pmsm_common.ros_runtime import ResentCall, declare_parameters, executor_param, run_node
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import (
@@ -305,6 +306,8 @@ class AcsTunerNode(Node):
         self._controller_service(GetParameters)
         self._controller_service(SetParametersAtomically)
         self.create_service(Trigger, '~/tune', self._on_tune, callback_group=self._svc_group)
+        self.last_tune: dict = {}     # the last tune's outcome (/diagnostics)
+        self.diagnostics = Diagnostics(self, self._health)
         self.get_logger().info(
             f'ready: call ~/tune to tune the controller on the current model (drive profile '
             f'{DRIVE.name!r}: loop.ts {self.params["loop.ts"]:g} s, loop.io_delay '
@@ -470,6 +473,45 @@ class AcsTunerNode(Node):
             response.message = json.dumps({'reason': 'busy: a tune is already running'})
             return response
         try:
+            self._tune(response)
+        finally:
+            self._busy.release()
+        self._note_tune(response)
+        return response
+
+    def _note_tune(self, response) -> None:
+        """Keep the outcome of a tune for ``/diagnostics``."""
+        try:
+            out = json.loads(response.message)
+        except ValueError:
+            out = {'reason': response.message}
+        ver = out.get('verification') or {}
+        gains = out.get('applied_gains') or out.get('gains') or {}
+        margins = out.get('applied_margins') or out.get('margins') or {}
+        self.last_tune = {
+            'success': bool(response.success), 'applied': bool(out.get('applied', False)),
+            'verification': ver.get('verdict', 'off' if response.success else ''),
+            'reason': out.get('reason', '') or ver.get('reason', ''),
+            **{f'gain.{k}': v for k, v in gains.items()},
+            'gain_margin_db': margins.get('gain_margin_db', ''),
+            'phase_margin_deg': margins.get('phase_margin_deg', '')}
+        self.diagnostics.publish()
+
+    def _health(self) -> tuple[int, str, dict]:
+        """``/diagnostics``: the last tune and its verification; WARN when it was refused,
+        failed or rolled back (the controller kept its gains)."""
+        t = self.last_tune
+        busy = self._busy.locked()
+        if not t:
+            return OK, 'tuning' if busy else 'no tune yet', {'busy': busy}
+        values = {'busy': busy, **t}
+        if not t['success']:
+            return WARN, f'last tune not applied: {t["reason"]}', values
+        what = f'last tune applied ({t["verification"]})'
+        return OK, ('tuning; ' if busy else '') + what, values
+
+    def _tune(self, response) -> None:
+        try:
             overrides, tables, source = {}, None, 'parameters'
             if self.params['loop.from_controller']:
                 try:
@@ -481,7 +523,7 @@ class AcsTunerNode(Node):
                     response.success = False
                     response.message = json.dumps({'reason': why, 'applied': False})
                     self.get_logger().error(f'tune refused: {why}')
-                    return response
+                    return
             self._overrides, self._tables = overrides, tables
             try:
                 tuner = self.make_tuner(overrides, tables)
@@ -491,7 +533,7 @@ class AcsTunerNode(Node):
                 response.success = False
                 response.message = json.dumps({'reason': f'bad input{where}: {exc}'})
                 self.get_logger().error(f'tune refused: {exc}')
-                return response
+                return
             total = tuner.acs.iterations
             self.get_logger().info(
                 f'tuning {tuner.target} ({", ".join(tuner.gain_names)}): {tuner.acs.ants} ants '
@@ -506,7 +548,7 @@ class AcsTunerNode(Node):
                     **exc.details, 'reason': str(exc), 'applied': False,
                     'loop': asdict(tuner.spec), 'loop_source': source}))
                 self.get_logger().error(f'tune {exc}')
-                return response
+                return
             ver = None
             final = dict(result.gains)
             if self.params['verify.enabled']:
@@ -543,14 +585,11 @@ class AcsTunerNode(Node):
                 self._record(tuner, result, final)
             else:
                 self.get_logger().error(f'tuned {gains} but not applied: {reason}')
-            return response
+            return
         except Exception as exc:  # noqa: BLE001 - a tune must never take the node down
             response.success = False
             response.message = json.dumps({'reason': f'tune failed: {exc}'})
             self.get_logger().error(f'tune failed: {exc}')
-            return response
-        finally:
-            self._busy.release()
 
 
     # -- verification on the plant --------------------------------------------------------

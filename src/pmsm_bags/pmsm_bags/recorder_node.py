@@ -41,6 +41,7 @@ the bag (summary, indexes, metadata.yaml) and exit 0.
 
 from __future__ import annotations
 
+import shutil
 import sys
 import threading
 import time
@@ -54,6 +55,7 @@ from pmsm_common.realtime import (
     rt_check,
     rt_params,
 )
+from pmsm_common.ros_diagnostics import ERROR, OK, WARN, Diagnostics
 from pmsm_common.ros_runtime import ResentCall, declare_parameters, executor_param, run_node
 from rcl_interfaces.msg import ParameterEvent
 from rcl_interfaces.srv import GetParameters, ListParameters
@@ -66,6 +68,8 @@ from pmsm_bags.bag import KNOWN_TYPES, LATCHED_TOPICS, BagError, qos_profile, tr
 from pmsm_bags.threaded_writer import ThreadedBagWriter
 
 DEFAULT_TOPICS = list(KNOWN_TYPES)
+DISK_LOW_BYTES = 100_000_000
+"""Below this much free disk the recorder's ``/diagnostics`` says WARN [bytes]."""
 
 PARAMS = ParamSet([
     Param('topics', DEFAULT_TOPICS, 'topics to record (absolute names); the known ones are '
@@ -123,6 +127,8 @@ class RecorderNode(Node):
         self._snapshot_state = 'wait'
         self._list_cli = self._get_cli = None
         self._snapshot_call = None
+        self._losses_reported = 0
+        self.diagnostics = Diagnostics(self, self._health)
         try:
             self.writer = ThreadedBagWriter(self.output, float(p['flush_interval']))
         except (BagError, ValueError) as exc:
@@ -298,6 +304,34 @@ class RecorderNode(Node):
         self.writer.put('/parameter_events', data, time.time_ns())
         self._snapshot_state = 'done'
         self.get_logger().info(f'recorded the {len(names)} parameters of {self.controller}')
+
+    # -- health ----------------------------------------------------------------------------
+
+    def _health(self) -> tuple[int, str, dict]:
+        """``/diagnostics``: ERROR once the bag cannot be written, WARN when messages were
+        dropped or reported lost since the previous report or the disk is nearly full."""
+        w = self.writer
+        written, dropped = (w.written, w.dropped) if w is not None else (0, 0)
+        lost = sum(self.lost.values())
+        try:
+            free = shutil.disk_usage(self.output if self.output.exists()
+                                     else self.output.parent).free
+        except OSError:
+            free = -1
+        losses = dropped + lost
+        values = {'output': str(self.output), 'messages_written': written,
+                  'messages_dropped': dropped, 'messages_lost': lost,
+                  'backlog': w.backlog() if w is not None else 0,
+                  'topics': len(self._subs), 'disk_free_bytes': free}
+        if self.failed or w is None:
+            return ERROR, (w.error if w is not None and w.error else 'not recording'), values
+        level, what = OK, 'recording'
+        if losses > self._losses_reported:
+            level, what = WARN, f'{losses - self._losses_reported} messages dropped or lost'
+        elif 0 <= free < DISK_LOW_BYTES:
+            level, what = WARN, f'disk nearly full: {free / 1e6:.0f} MB free'
+        self._losses_reported = losses
+        return level, what, values
 
     # -- faults ----------------------------------------------------------------------------
 

@@ -59,6 +59,7 @@ from pmsm_common.realtime import (
     rt_params,
     rt_threads_param,
 )
+from pmsm_common.ros_diagnostics import OK, WARN, Diagnostics
 from pmsm_common.ros_runtime import (
     LOOP_QOS,
     PUB_QOS,
@@ -156,6 +157,7 @@ class FstpidController(Node):
         self._sync_tracking()
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.watch = PublisherWatch(self, 'speed', self._values['plants'], self._on_plants)
+        self.diagnostics = Diagnostics(self, self._health)
         # checked every 5 ms: 0 V at most 5 ms (plus scheduling) after stale_timeout. On the
         # wall clock on a thread of its own (pmsm_common.watchdog: not behind the executor's
         # queue) with the rt.* settings; under simulated time on a timer of that clock, in
@@ -335,6 +337,28 @@ class FstpidController(Node):
             log.info(line + (': leaving the stale state on the next sample' if stale
                              else ': no sample was held'))
         # no ~/state row here: rows belong to samples (a lockstep trace keys them by stamp)
+
+    def _health(self) -> tuple[int, str, dict]:
+        """``/diagnostics``: WARN while stale (the watchdog's 0 V) or held (a foreign
+        ``speed`` publisher), or when the samples come at another rate than ``rate_hz``."""
+        c, v = self.ctl, self._values
+        what = [c.mode]
+        if c.held is not None:
+            what.append(f'held: {c.held}')
+        elif c.stale:
+            what.append('stale: 0 V')
+        if c.rate_mismatch:
+            what.append(f'samples at {c.measured_rate_hz:.4g} Hz, not {v["rate_hz"]:g} Hz')
+        level = WARN if (c.stale or c.held is not None or c.rate_mismatch) else OK
+        p50, p99 = self._lat_stats
+        return level, ', '.join(what), {
+            'mode': c.mode, 'stale': c.stale, 'held': c.held or '',
+            **{n: v[n] for n in ('kp', 'ki', 'kd', 'ke', 'kde') if n in v},
+            'samples': c.samples, 'bad_speed': c.bad_speed,
+            'bad_reference': c.bad_reference, 'dt_guarded': c.dt_guarded,
+            'reference': c.reference, 'output': c.output, 'rate_hz': v['rate_hz'],
+            'measured_rate_hz': c.measured_rate_hz, 'latency_us_p50': p50,
+            'latency_us_p99': p99}
 
     def _on_reset(self, request, response):
         keep = bool(self._values['reset_keeps_integral'])

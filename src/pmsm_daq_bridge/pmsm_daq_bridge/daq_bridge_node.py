@@ -72,6 +72,7 @@ from pmsm_common.realtime import (
     rt_status,
     rt_threads_param,
 )
+from pmsm_common.ros_diagnostics import Diagnostics
 from pmsm_common.ros_runtime import (
     LOOP_QOS,
     PUB_QOS,
@@ -100,6 +101,7 @@ from pmsm_daq_bridge.ros_status import (
     WARN,
     speed_subscribers,
     status_message,
+    status_parts,
 )
 from pmsm_daq_bridge.sim_plant_node import set_timer_slack_ns
 
@@ -279,6 +281,8 @@ class DaqBridgeNode(Node):
         self.pub_speed = self.create_publisher(JointState, 'speed', PUB_QOS)
         self.pub_applied = self.create_publisher(Float64, '~/applied_voltage', PUB_QOS)
         self.pub_status = self.create_publisher(DiagnosticStatus, '~/status', STATUS_QOS)
+        self._last_status: DiagnosticStatus | None = None
+        self.diagnostics = Diagnostics(self, lambda: status_parts(self._last_status))
         self.sub_cmd = self.create_subscription(Float64, 'voltage_command', self._on_command,
                                                 LOOP_QOS)
         self.watch = PublisherWatch(self, 'voltage_command', p['commanders'],
@@ -387,8 +391,9 @@ class DaqBridgeNode(Node):
                 f"worst I/O {counters['io_us_max_all']:.0f} us against a period of "
                 f'{self.period_ns * 1e-3:.0f} us); counted on ~/status, said again only after '
                 f'{self.miss_onset.quiet_s:g} s without a miss')
-        self.pub_status.publish(status_message(self.get_fully_qualified_name(), state, level,
-                                               stats, counters))
+        self._last_status = status_message(self.get_fully_qualified_name(), state, level,
+                                           stats, counters)
+        self.pub_status.publish(self._last_status)
 
     def _on_commanders(self, conflict: bool, line: str) -> None:
         # A foreign voltage_command publisher: 0 V until it is gone, then a fresh command.

@@ -33,7 +33,7 @@ from pmsm_common.deadline import DeadlineStats
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 __all__ = ['STATUS_QOS', 'OK', 'WARN', 'ERROR', 'speed_subscribers', 'status_message',
-           'status_values']
+           'status_parts', 'status_values']
 
 STATUS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -67,3 +67,11 @@ def status_message(name: str, message: str, level: bytes, stats: DeadlineStats |
 def status_values(msg: DiagnosticStatus) -> dict[str, str]:
     """``{key: value}`` of a status message (the text as published)."""
     return {kv.key: kv.value for kv in msg.values}
+
+
+def status_parts(msg: DiagnosticStatus | None) -> tuple[bytes, str, dict[str, str]]:
+    """``(level, message, values)`` of the last ``~/status`` for ``/diagnostics``
+    (pmsm_common.ros_diagnostics): the same report, on the topic the ROS tools read."""
+    if msg is None:
+        return OK, 'starting', {}
+    return msg.level, msg.message, status_values(msg)

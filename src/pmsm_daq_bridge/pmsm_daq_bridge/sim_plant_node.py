@@ -99,6 +99,7 @@ from pmsm_common.realtime import (
     rt_status,
     rt_threads_param,
 )
+from pmsm_common.ros_diagnostics import Diagnostics
 from pmsm_common.ros_runtime import (
     LOOP_QOS,
     PUB_QOS,
@@ -127,6 +128,7 @@ from pmsm_daq_bridge.ros_status import (
     WARN,
     speed_subscribers,
     status_message,
+    status_parts,
 )
 
 CLOCKS = ('wall', 'lockstep')
@@ -321,6 +323,8 @@ class SimPlantNode(Node):
         self.sub_load = self.create_subscription(Float64, 'load_torque', self._on_load,
                                                  LOOP_QOS)
         self.pub_status = self.create_publisher(DiagnosticStatus, '~/status', STATUS_QOS)
+        self._last_status: DiagnosticStatus | None = None
+        self.diagnostics = Diagnostics(self, lambda: status_parts(self._last_status))
         self.srv_reset = self.create_service(Trigger, '~/reset', self._on_reset)
         self.watch = PublisherWatch(self, 'voltage_command', p['commanders'],
                                     self._on_commanders)
@@ -623,8 +627,9 @@ class SimPlantNode(Node):
         if not self.context.ok():
             return
         try:
-            self.pub_status.publish(status_message(self.get_fully_qualified_name(), state,
-                                                   level, stats, counters))
+            self._last_status = status_message(self.get_fully_qualified_name(), state,
+                                               level, stats, counters)
+            self.pub_status.publish(self._last_status)
         except Exception:  # noqa: BLE001 - a status at shutdown is best effort
             if state != 'stopped':
                 raise

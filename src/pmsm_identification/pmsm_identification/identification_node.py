@@ -68,6 +68,7 @@ import rclpy
 import rclpy.executors
 from pmsm_common.drive import DRIVE
 from pmsm_common.params import Param, ParamSet
+from pmsm_common.ros_diagnostics import ERROR, OK, WARN, Diagnostics
 from pmsm_common.ros_runtime import (
     LOOP_QOS,
     RESEND_AFTER,
@@ -347,6 +348,8 @@ class IdentificationNode(Node):
         self.model: dict | None = None     # the model in force (last successful run)
         self.last_summary: dict | None = None
         self.last_records: dict | None = None   # (u, y) per experiment of the last run
+        self.last_outcome = ''                  # '' (none yet) | ok | the last failure
+        self.diagnostics = Diagnostics(self, self._health, callback_group=self._aux_group)
         path = self.output_paths()[0]
         if path.is_file():
             try:
@@ -356,6 +359,20 @@ class IdentificationNode(Node):
         self.get_logger().info(
             f'identification ready: controller={self._p("controller_node")} '
             f'tuner={self._p("tuner_node")} model_path={path}')
+
+    def _health(self) -> tuple[int, str, dict]:
+        """``/diagnostics``: ERROR while an aborted experiment holds 0 V, WARN when the last
+        identification failed (the previous model stays in force), else OK."""
+        state = self._run.state
+        values = {'state': state, 'samples': self._run.samples,
+                  'last_identification': self.last_outcome or 'none',
+                  'model': (self.last_summary or {}).get('best', '') if self.last_summary
+                  else ('loaded from file' if self.model is not None else 'none')}
+        if state == 'stopped':
+            return ERROR, 'experiment aborted: 0 V until the controller is back', values
+        if self.last_outcome and self.last_outcome != 'ok':
+            return WARN, f'last identification failed: {self.last_outcome}', values
+        return OK, state, values
 
     # ----------------------------------------------------------------- parameters
     def _p(self, name: str):
@@ -685,6 +702,7 @@ class IdentificationNode(Node):
             self._busy.release()
         response.success = ok
         response.message = msg
+        self.last_outcome = 'ok' if ok else msg
         if ok:
             self.get_logger().info(f'identify: {msg}')
         else:
