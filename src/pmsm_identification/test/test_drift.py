@@ -1,0 +1,130 @@
+"""pmsm_identification.drift: the model's residual against the running loop and its CUSUM, on
+white noise with a known change and on the physical drive model whose load inertia triples."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pmsm_common.drive import DRIVE
+from pmsm_identification.drift import (
+    DriftWatch,
+    Predictor,
+    WatchSettings,
+    cusum_arl,
+    cusum_threshold,
+    model_of,
+)
+from pmsm_identification.nls import simulate_tf
+
+TS = DRIVE.ts
+NUM, DEN = [1864.57, 659823.3], [1.0, 101.07, 21595.35]      # an identified p2z1 [rad/s/V]
+
+
+def test_threshold_inverts_the_run_length():
+    for shift in (1.0, 3.0):
+        h = cusum_threshold(1e6, shift)
+        assert cusum_arl(h, shift) == pytest.approx(1e6, rel=1e-6)
+    assert cusum_threshold(1e8, 3.0) > cusum_threshold(1e4, 3.0) > 0
+    with pytest.raises(ValueError, match='shift'):
+        cusum_threshold(1e6, 0.0)
+    with pytest.raises(ValueError, match='run length'):
+        cusum_threshold(0.5, 3.0)
+
+
+@pytest.mark.parametrize('delay', [0.0, 2.0 * TS, 2.3 * TS])
+def test_predictor_is_the_identifications_simulation(delay):
+    rng = np.random.default_rng(0)
+    u = 2.0 + np.repeat(rng.choice([-0.3, 0.3], size=60), 25)
+    want = simulate_tf(NUM, DEN, TS, u, delay / TS)
+    p = Predictor((NUM, DEN), TS, delay, batch=2)
+    p.reset(u[0])
+    uu = np.stack([u, u])
+    got = np.concatenate([p.predict(uu[:, :700]), p.predict(uu[:, 700:])], axis=1)
+    np.testing.assert_allclose(got, np.stack([want, want]), rtol=1e-9, atol=1e-9)
+
+
+def test_bad_input_is_refused():
+    with pytest.raises(ValueError, match='delay'):
+        Predictor((NUM, DEN), TS, -1.0)
+    with pytest.raises(ValueError, match='static gain'):
+        Predictor(([1.0], [1.0, 0.0]), TS)
+    with pytest.raises(ValueError, match='block'):
+        WatchSettings(block=1)
+    with pytest.raises(ValueError, match='arl_s'):
+        WatchSettings(arl_s=-1.0)
+    w = DriftWatch((NUM, DEN), TS)
+    with pytest.raises(ValueError, match='non-finite'):
+        w.update([1.0, math.nan], [0.0, 0.0])
+    with pytest.raises(ValueError, match='shape'):
+        w.update([1.0, 1.0], [0.0])
+    assert model_of({'num': NUM, 'den': DEN, 'delay_samples': 2, 'ts': TS})[1] == 2 * TS
+    with pytest.raises(ValueError, match='num and den'):
+        model_of({'num': NUM})
+
+
+def test_false_alarm_rate_at_most_the_stated_one_and_a_change_found_at_once():
+    """White residuals, 100 loops at once: with a stated run length of 50 blocks the mean run
+    to a false alarm (censored at 1000 blocks) is no shorter; a residual twice as large
+    from block 1000 on is found within a few blocks in every loop."""
+    b, blk = 100, 20
+    s = WatchSettings(block=blk, calibrate=200 * blk * TS, arl_s=50 * blk * TS, shift=3.0,
+                      sigma_min=1e-9)
+    w = DriftWatch(([1.0], [0.01, 1.0]), TS, batch=b, settings=s)
+    rng = np.random.default_rng(3)
+    u = np.zeros((b, 1000))
+    runs = np.full(b, np.nan)
+    for _ in range(20):
+        w.update(u, rng.standard_normal(u.shape))
+        new = np.isnan(runs) & w.alarm
+        runs[new] = (w.alarm_n[new] - 200 * blk) / blk
+    assert np.nanmean(np.where(np.isnan(runs), 1000.0, runs)) >= 50.0
+    w2 = DriftWatch(([1.0], [0.01, 1.0]), TS, batch=b, settings=s)
+    w2.update(u[:, :1] * np.zeros((b, 200 * blk)), rng.standard_normal((b, 200 * blk)))
+    assert w2.calibrated and not w2.alarm.any()
+    w2.update(np.zeros((b, 10 * blk)), 2.0 * rng.standard_normal((b, 10 * blk)))
+    assert w2.alarm.all()
+    delay_blocks = (w2.alarm_n - 200 * blk) / blk
+    assert delay_blocks.max() <= 5
+    ch = w2.change(0)
+    assert ch.residual_rms == pytest.approx(2.0, rel=0.5)
+
+
+# -- the physical drive model ----------------------------------------------------------------
+
+def _watch(run, model, delay):
+    w = DriftWatch(model, run.ts, delay)
+    for c in range(0, run.y.size, 50):          # as a node gets them: 50 samples at a time
+        w.update(run.u[c:c + 50], run.y[c:c + 50])
+    return w
+
+
+@pytest.fixture(scope='module')
+def drive_model():
+    """The nominal drive's own small-signal model [rad/s per V]: the model a perfect
+    identification would hand the watch."""
+    from pmsm_daq_bridge.physical import load_physical_drive, small_signal_ss
+
+    return small_signal_ss(load_physical_drive()).scaled(DRIVE.speed_per_volt), 0.0
+
+
+def test_load_inertia_x3_at_5_s_is_found_within_1_s(drive_model):
+    from pmsm_bringup.experiments.drift_run import drift_run
+
+    run = drift_run({'j_load': 3e-3}, t_change=5.0, duration=20.0, noise_std=0.005)
+    w = _watch(run, *drive_model)
+    assert w.alarm[0]
+    ch = w.change(0)
+    assert 5.0 < ch.alarm_s <= 6.0, ch
+    assert 4.5 <= ch.onset_s <= ch.alarm_s
+    assert ch.residual_rms > 3.0                   # well beyond the noise
+
+
+def test_a_steady_run_gives_no_alarm(drive_model):
+    from pmsm_bringup.experiments.drift_run import drift_run
+
+    run = drift_run(None, duration=20.0, noise_std=0.005, seed=1)
+    w = _watch(run, *drive_model)
+    assert w.calibrated and not w.alarm[0]
+    assert w.g[0] < w.h
