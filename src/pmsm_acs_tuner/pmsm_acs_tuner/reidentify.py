@@ -23,19 +23,11 @@ import math
 from dataclasses import asdict
 
 import numpy as np
+from pmsm_identification.drift import perturbed as _perturbed
 
 from .closed_loop import ClosedLoop, LoopSpec
 
 __all__ = ['refit']
-
-
-def _perturbed(num, den, k: float, b: float, c: float):
-    num = np.asarray(num, dtype=float) * k
-    den = np.array(den, dtype=float)
-    if den.size >= 3:
-        den[-2] *= b
-    den[-1] *= c
-    return num, den
 
 
 def refit(tuner, gains: dict, reference, y, start: int, max_delay: float = 20.0) -> dict:

@@ -34,7 +34,20 @@ predicted ones since then (least squares; 1: the same gain).
 
 Everything has a leading batch axis ``B`` (several models or runs watched at once); the
 state is explicit in the objects and carried from one chunk of samples to the next, so a node
-feeds it whatever arrived since its last call. No rclpy.
+feeds it whatever arrived since its last call.
+
+Re-identification from the running loop (:func:`refit_window`): the last seconds of the
+loop's own record (each speed with the command answering it, the controller in the loop)
+refit the current model's structure by output error, ``theta = (log k, log b, log c, d)`` as
+in :mod:`pmsm_acs_tuner.reidentify` (:func:`perturbed`: the numerator's gain and the last two
+denominator coefficients as factors, and the input delay ``d`` [samples]), from the model at
+rest under the window's first command, the first ``burn`` s not scored (the loop's state
+at the window's start is not known: its transient decays there), on deviations from the
+window's means (the load and the operating point drop out). The loop's own moves (reference
+steps) are the excitation; where the command moved too little (:class:`PoorExcitation`) the
+fit refuses, and a small dither is what helps (``pmsm_bringup.experiments.drift_run``).
+
+No rclpy.
 """
 
 from __future__ import annotations
@@ -48,7 +61,8 @@ import scipy.signal
 from .lti import as_state_space, delay_split, discretize_model
 
 __all__ = ['Predictor', 'DriftWatch', 'WatchSettings', 'Change', 'cusum_threshold',
-           'cusum_arl', 'model_of']
+           'cusum_arl', 'model_of', 'perturbed', 'refit_window', 'PoorExcitation',
+           'dominant_pole']
 
 SIEGMUND = 1.166
 """Siegmund's correction of the CUSUM threshold for the overshoot of the last increment."""
@@ -388,3 +402,105 @@ class DriftWatch:
         self._blk = np.zeros((batch, 0))
         self._cal_e = []
         self._cal_n = self.n + int(round(self.settings.calibrate / self.ts))
+
+
+def perturbed(num, den, k: float, b: float, c: float) -> tuple[np.ndarray, np.ndarray]:
+    """``num`` x ``k``, ``den[-2]`` x ``b`` (when the model has two poles or more),
+    ``den[-1]`` x ``c``: the refit's parameterization (the same as a tuner's scenario)."""
+    num = np.asarray(num, dtype=float) * k
+    den = np.array(den, dtype=float)
+    if den.size >= 3:
+        den[-2] *= b
+    den[-1] *= c
+    return num, den
+
+
+def dominant_pole(poles) -> complex:
+    """The pole closest to the origin (of a conjugate pair the one with ``imag >= 0``)."""
+    p = np.asarray(poles, dtype=complex)
+    if not p.size:
+        raise ValueError('no poles')
+    p = p[p.imag >= 0]
+    return complex(p[np.argmin(np.abs(p))])
+
+
+class PoorExcitation(ValueError):
+    """The window's command moved too little to refit the model from."""
+
+
+def refit_window(num, den, delay: float, ts: float, u, y, burn: float = 0.3,
+                 min_excitation: float = 0.02, max_delay: float = 20.0) -> dict:
+    """Refit ``num/den`` (delay ``delay`` [s]) from a closed-loop window (module docstring).
+
+    Parameters
+    ----------
+    num, den : sequence of float
+        The current model [rad/s per V], a transfer function of low order.
+    delay : float >= 0 [s]
+    ts : float > 0 [s]
+    u, y : array (N,)
+        Commands [V] and speeds [rad/s] of the window, each speed with the command answering
+        it.
+    burn : float >= 0 [s]
+        Not scored at the start.
+    min_excitation : float > 0 [V]
+        The command's standard deviation below which the window is refused.
+    max_delay : float [samples]
+
+    Returns
+    -------
+    dict
+        ``num``, ``den``, ``delay_s``, ``factors`` (k, b, c), ``fit_percent`` (of the scored
+        deviations), ``static_gain`` [rad/s per V], ``dominant_pole`` ([re, im] [1/s]),
+        ``excitation`` (the command's standard deviation [V]), ``evaluations``.
+
+    Raises
+    ------
+    PoorExcitation
+        The command's standard deviation is below ``min_excitation``.
+    ValueError
+        A window too short for ``burn`` or with non-finite samples.
+    """
+    from scipy.optimize import least_squares
+
+    from .nls import simulate_tf
+
+    u = np.asarray(u, dtype=float)
+    y = np.asarray(y, dtype=float)
+    if u.shape != y.shape or u.ndim != 1:
+        raise ValueError(f'refit: commands {u.shape} and speeds {y.shape} must be one window')
+    if not (np.isfinite(u).all() and np.isfinite(y).all()):
+        raise ValueError('refit: non-finite samples in the window')
+    b0 = int(round(burn / ts))
+    if u.size < b0 + 50:
+        raise ValueError(f'refit: a window of {u.size} samples is too short for a burn-in of '
+                         f'{b0}')
+    exc = float(u.std())
+    if exc < min_excitation:
+        raise PoorExcitation(f'the command moved too little to refit the model: std '
+                             f'{exc:.3g} V < {min_excitation:g} V (a dither would help)')
+    dy = y[b0:] - y[b0:].mean()
+    count = [0]
+
+    def resid(theta) -> np.ndarray:
+        k, b, c = np.exp(theta[:3])
+        n2, d2 = perturbed(num, den, k, b, c)
+        count[0] += 1
+        ys = simulate_tf(n2, d2, ts, u, float(theta[3]))[b0:]
+        e = (ys - ys.mean()) - dy
+        return np.where(np.isfinite(e), e, 1e6)
+
+    d0 = min(max(delay / ts, 0.0), max_delay)
+    res = least_squares(resid, np.array([0.0, 0.0, 0.0, d0]),
+                        bounds=([-2.0, -2.0, -2.0, 0.0], [2.0, 2.0, 2.0, float(max_delay)]),
+                        method='trf', diff_step=1e-3, max_nfev=400)
+    k, b, c = np.exp(res.x[:3])
+    n2, d2 = perturbed(num, den, k, b, c)
+    spread = float(np.linalg.norm(dy))
+    fit = 100.0 * (1.0 - float(np.linalg.norm(res.fun)) / spread) if spread > 0 else -math.inf
+    p = dominant_pole(np.roots(d2))
+    return {'num': [float(v) for v in np.trim_zeros(n2, 'f')], 'den': [float(v) for v in d2],
+            'delay_s': float(res.x[3]) * ts, 'factors': {'k': k, 'b': b, 'c': c},
+            'fit_percent': fit, 'static_gain': float(n2[-1] / d2[-1]),
+            'dominant_pole': [p.real, p.imag], 'excitation': exc,
+            'evaluations': count[0]}

@@ -10,11 +10,14 @@ import pytest
 from pmsm_common.drive import DRIVE
 from pmsm_identification.drift import (
     DriftWatch,
+    PoorExcitation,
     Predictor,
     WatchSettings,
     cusum_arl,
     cusum_threshold,
+    dominant_pole,
     model_of,
+    refit_window,
 )
 from pmsm_identification.nls import simulate_tf
 
@@ -109,10 +112,16 @@ def drive_model():
     return small_signal_ss(load_physical_drive()).scaled(DRIVE.speed_per_volt), 0.0
 
 
-def test_load_inertia_x3_at_5_s_is_found_within_1_s(drive_model):
+@pytest.fixture(scope='module')
+def x3_run():
+    """20 s of the loop on the physical drive model, its load inertia x3 from 5 s on."""
     from pmsm_bringup.experiments.drift_run import drift_run
 
-    run = drift_run({'j_load': 3e-3}, t_change=5.0, duration=20.0, noise_std=0.005)
+    return drift_run({'j_load': 3e-3}, t_change=5.0, duration=20.0, noise_std=0.005)
+
+
+def test_load_inertia_x3_at_5_s_is_found_within_1_s(drive_model, x3_run):
+    run = x3_run
     w = _watch(run, *drive_model)
     assert w.alarm[0]
     ch = w.change(0)
@@ -128,3 +137,63 @@ def test_a_steady_run_gives_no_alarm(drive_model):
     w = _watch(run, *drive_model)
     assert w.calibrated and not w.alarm[0]
     assert w.g[0] < w.h
+
+
+# -- re-identification from the running loop -------------------------------------------------
+
+def _truth(changes):
+    """Static gain [rad/s per V] and dominant pole of the changed drive's small-signal model."""
+    from pmsm_bringup.experiments.drift_run import static_gain
+    from pmsm_daq_bridge.physical import load_physical_drive, small_signal_zpk
+
+    z = small_signal_zpk(load_physical_drive().with_(**changes))
+    return static_gain(z) * DRIVE.speed_per_volt, dominant_pole(z.poles)
+
+
+def _errors(res, changes):
+    g, p = _truth(changes)
+    q = complex(*res['dominant_pole'])
+    return abs(res['static_gain'] / g - 1.0), abs(q - p) / abs(p)
+
+
+def _nominal():
+    from pmsm_bringup.experiments.drift_run import reduced_model
+    from pmsm_daq_bridge.physical import load_physical_drive
+
+    return reduced_model(load_physical_drive())
+
+
+def test_reidentified_after_the_alarm_within_10_percent(drive_model, x3_run):
+    """The 2 s after the alarm refit the current model (the nominal drive's, reduced): gain
+    and dominant pole within 10 % of the changed drive's own small-signal model, where the
+    model before was 43 % off in its pole."""
+    run = x3_run
+    w = _watch(run, *drive_model)
+    a = int(w.alarm_n[0])
+    b = a + int(round(2.0 / run.ts))
+    m = _nominal()
+    res = refit_window(m['num'], m['den'], m['delay_s'], run.ts, run.u[a:b], run.y[a:b])
+    gain_err, pole_err = _errors(res, {'j_load': 3e-3})
+    assert gain_err < 0.10 and pole_err < 0.10, (res, gain_err, pole_err)
+    before = _errors({'static_gain': m['num'][-1] / m['den'][-1],
+                      'dominant_pole': [dominant_pole(np.roots(m['den'])).real,
+                                        dominant_pole(np.roots(m['den'])).imag]},
+                     {'j_load': 3e-3})
+    assert before[1] > 0.3
+
+
+def test_a_steady_reference_is_too_poor_without_dither_and_enough_with_it():
+    from pmsm_bringup.experiments.drift_run import R0, drift_run
+
+    m = _nominal()
+    window = slice(int(5.3 / TS), int(7.3 / TS))
+    flat = np.full(int(8.0 / TS), R0)
+    run = drift_run({'j_load': 3e-3}, duration=8.0, reference=flat, noise_std=0.005)
+    with pytest.raises(PoorExcitation, match='dither'):
+        refit_window(m['num'], m['den'], m['delay_s'], TS, run.u[window], run.y[window])
+    run = drift_run({'j_load': 3e-3}, duration=8.0, reference=flat, noise_std=0.005,
+                    dither=0.05)
+    assert np.abs(np.diff(run.u)).max() < 0.25      # bounded: 2 x 0.05 V plus the loop's move
+    res = refit_window(m['num'], m['den'], m['delay_s'], TS, run.u[window], run.y[window])
+    gain_err, pole_err = _errors(res, {'j_load': 3e-3})
+    assert gain_err < 0.10 and pole_err < 0.10, (res, gain_err, pole_err)

@@ -22,7 +22,8 @@ import numpy as np
 from pmsm_common.drive import DRIVE
 from pmsm_common.paper_tests import NORMAL_LOAD
 
-__all__ = ['DriftRun', 'work_reference', 'drift_run', 'dither_signal', 'R0', 'GAINS']
+__all__ = ['DriftRun', 'work_reference', 'drift_run', 'dither_signal', 'reduced_model',
+           'static_gain', 'R0', 'GAINS']
 
 R0 = 2.0 * DRIVE.speed_per_volt
 """The operating point [rad/s]: the paper's 2 V of speed signal."""
@@ -116,3 +117,27 @@ def drift_run(changes: dict | None = None, t_change: float = 5.0, duration: floa
         u[k] = sim.command((0.0 if out is None else float(out)) + dith[k])
         io.k += 1
     return DriftRun(np.arange(n) * ts, r, u, y, e, ts, t_change)
+
+
+def reduced_model(drive) -> dict:
+    """The drive's small-signal model reduced to what an identification of low order returns:
+    the dominant pole pair and the static gain of :func:`pmsm_daq_bridge.physical.
+    small_signal_zpk` (scaled to rad/s per V), the faster poles as an input delay (the sum of
+    their time constants). A model dict as :mod:`pmsm_identification.modelio` holds one."""
+    from pmsm_daq_bridge.physical import small_signal_zpk
+    from pmsm_identification.drift import dominant_pole
+
+    z = small_signal_zpk(drive)
+    p = np.asarray(z.poles, dtype=complex)
+    dom = dominant_pole(p)
+    den = np.real(np.poly([dom, dom.conjugate()]))
+    gain = static_gain(z) * DRIVE.speed_per_volt
+    fast = p[np.abs(p) > 2.0 * abs(dom)]
+    return {'num': [float(gain * den[-1])], 'den': [float(v) for v in den],
+            'delay_s': float(np.sum(1.0 / np.abs(fast.real))), 'ts': DRIVE.ts}
+
+
+def static_gain(zpk) -> float:
+    """``G(0)`` of a zeros-poles-gain model."""
+    return float(np.real(zpk.gain * np.prod(-np.asarray(zpk.zeros, dtype=complex))
+                         / np.prod(-np.asarray(zpk.poles, dtype=complex))))
