@@ -11,8 +11,8 @@ with its input delay ``d = m Ts + f``), ZOH-sampled at the loop period ``Ts`` as
 (sample ``n``'s speed is paired with the command ``u[n]`` answering it, as the identification
 pairs them). Its residual ``e = y - y^``, less a slow offset (an exponential mean of time
 constant ``offset_tau``: a load or a friction the model does not carry), is normalized by the
-noise estimate ``sigma`` (1.4826 x the median absolute residual of the first ``calibrate``
-seconds, at least ``sigma_min``): ``z = (e - offset) / sigma``.
+noise estimate ``sigma`` (1.4826 x the median absolute residual of the ``calibrate`` seconds
+after the first ``settle`` s, at least ``sigma_min``): ``z = (e - offset) / sigma``.
 
 The detector works on blocks of ``L`` samples: ``s_b = log(mean(z^2))``, standardized by its
 mean and standard deviation over the calibration (``x_b = (s_b - mu) / sd``: a block of a
@@ -38,9 +38,11 @@ feeds it whatever arrived since its last call.
 
 Re-identification from the running loop (:func:`refit_window`): the last seconds of the
 loop's own record (each speed with the command answering it, the controller in the loop)
-refit the current model's structure by output error, ``theta = (log k, log b, log c, d)`` as
+refit the current model (reduced to second order, :func:`second_order`, when it is of higher
+order) by output error, ``theta = (log k, log b, log c, d)`` as
 in :mod:`pmsm_acs_tuner.reidentify` (:func:`perturbed`: the numerator's gain and the last two
-denominator coefficients as factors, and the input delay ``d`` [samples]), from the model at
+denominator coefficients as factors, and the input delay ``d`` [samples], started from the
+model's delay and 2 and 5 samples more), from the model at
 rest under the window's first command, the first ``burn`` s not scored (the loop's state
 at the window's start is not known: its transient decays there), on deviations from the
 window's means (the load and the operating point drop out). The loop's own moves (reference
@@ -62,7 +64,7 @@ from .lti import as_state_space, delay_split, discretize_model
 
 __all__ = ['Predictor', 'DriftWatch', 'WatchSettings', 'Change', 'cusum_threshold',
            'cusum_arl', 'model_of', 'perturbed', 'refit_window', 'PoorExcitation',
-           'dominant_pole']
+           'dominant_pole', 'second_order', 'FaultWatch', 'Pairing']
 
 SIEGMUND = 1.166
 """Siegmund's correction of the CUSUM threshold for the overshoot of the last increment."""
@@ -194,6 +196,10 @@ class WatchSettings:
         Time constant of the residual's slow offset.
     sigma_min : float > 0 [rad/s]
         Floor of the noise estimate (the ADC's quantization step / sqrt(12), say).
+    settle : float >= 0 [s]
+        After a start (or :meth:`DriftWatch.rearm`) the predictor runs this long before the
+        calibration begins: its start at rest under the first command, and a loop that
+        starts from rest, settle there.
     """
 
     block: int = 20
@@ -202,10 +208,13 @@ class WatchSettings:
     shift: float = 3.0
     offset_tau: float = 2.0
     sigma_min: float = 0.01
+    settle: float = 1.0
 
     def __post_init__(self) -> None:
         if int(self.block) != self.block or self.block < 2:
             raise ValueError(f'block {self.block!r} must be a whole number >= 2 of samples')
+        if not (math.isfinite(self.settle) and self.settle >= 0):
+            raise ValueError(f'settle {self.settle!r} must be >= 0 s')
         for name in ('calibrate', 'arl_s', 'shift', 'offset_tau', 'sigma_min'):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -256,8 +265,10 @@ class DriftWatch:
         self.ts = float(ts)
         self.batch = int(batch)
         self.h = cusum_threshold(s.arl_s / (s.block * ts), s.shift)
-        self._cal_n = int(round(s.calibrate / ts))
-        if self._cal_n < 10 * s.block:
+        self._settle_n = int(round(s.settle / ts))
+        self._cal_from = self._settle_n
+        self._cal_n = self._settle_n + int(round(s.calibrate / ts))
+        if self._cal_n - self._settle_n < 10 * s.block:
             raise ValueError(f'calibrate {s.calibrate} s holds fewer than 10 blocks of '
                              f'{s.block} samples at {ts} s')
         self._a = 1.0 - math.exp(-ts / s.offset_tau)
@@ -314,7 +325,8 @@ class DriftWatch:
         z = np.full_like(ec, np.nan)
         if not self.calibrated:
             need = self._cal_n - n0
-            self._cal_e.append(ec[:, :max(need, 0)])
+            skip = min(max(self._cal_from - n0, 0), ec.shape[1])
+            self._cal_e.append(ec[:, skip:max(need, skip)])
             if need <= e.shape[1]:
                 self._calibrate()
                 z[:, need:] = self._blocks(ec[:, need:], n0 + need)
@@ -401,7 +413,8 @@ class DriftWatch:
         self.alarm_n = np.full(batch, -1)
         self._blk = np.zeros((batch, 0))
         self._cal_e = []
-        self._cal_n = self.n + int(round(self.settings.calibrate / self.ts))
+        self._cal_from = self.n + self._settle_n
+        self._cal_n = self._cal_from + int(round(self.settings.calibrate / self.ts))
 
 
 def perturbed(num, den, k: float, b: float, c: float) -> tuple[np.ndarray, np.ndarray]:
@@ -428,6 +441,32 @@ class PoorExcitation(ValueError):
     """The window's command moved too little to refit the model from."""
 
 
+def second_order(num, den) -> tuple[np.ndarray, np.ndarray, float]:
+    """``num/den`` reduced to second order: its dominant pole pair (or its two slowest real
+    poles) with its static gain, ``g p1 p2 / ((s - p1)(s - p2))``, and the lag of what was
+    dropped as a delay [s] (the time constants of the other poles less those of the
+    left-half-plane zeros, at least 0); a model of order two or less as it is (delay 0)."""
+    from .lti import dc_gain, tf_to_zpk, validate_tf
+
+    n, d = validate_tf(num, den)
+    if d.size <= 3:
+        return n, d, 0.0
+    z = tf_to_zpk(n, d)
+    poles = np.asarray(z.poles, dtype=complex)
+    p1 = dominant_pole(poles)
+    if abs(p1.imag) > 0:
+        pair = [p1, p1.conjugate()]
+    else:
+        real = poles[np.abs(poles.imag) == 0]
+        pair = list(real[np.argsort(np.abs(real))][:2])
+    rest = list(poles)
+    for q in pair:
+        rest.pop(int(np.argmin(np.abs(np.asarray(rest) - q))))
+    lag = float(np.sum(1.0 / np.abs(np.real(rest))))
+    d2 = np.real(np.poly(pair))
+    return np.array([dc_gain(n, d) * d2[-1]]), d2, max(lag, 0.0)
+
+
 def refit_window(num, den, delay: float, ts: float, u, y, burn: float = 0.3,
                  min_excitation: float = 0.02, max_delay: float = 20.0) -> dict:
     """Refit ``num/den`` (delay ``delay`` [s]) from a closed-loop window (module docstring).
@@ -435,7 +474,7 @@ def refit_window(num, den, delay: float, ts: float, u, y, burn: float = 0.3,
     Parameters
     ----------
     num, den : sequence of float
-        The current model [rad/s per V], a transfer function of low order.
+        The current model [rad/s per V] (above second order: :func:`second_order` of it).
     delay : float >= 0 [s]
     ts : float > 0 [s]
     u, y : array (N,)
@@ -469,6 +508,8 @@ def refit_window(num, den, delay: float, ts: float, u, y, burn: float = 0.3,
     y = np.asarray(y, dtype=float)
     if u.shape != y.shape or u.ndim != 1:
         raise ValueError(f'refit: commands {u.shape} and speeds {y.shape} must be one window')
+    num, den, lag = second_order(num, den)
+    delay = delay + lag
     if not (np.isfinite(u).all() and np.isfinite(y).all()):
         raise ValueError('refit: non-finite samples in the window')
     b0 = int(round(burn / ts))
@@ -491,9 +532,13 @@ def refit_window(num, den, delay: float, ts: float, u, y, burn: float = 0.3,
         return np.where(np.isfinite(e), e, 1e6)
 
     d0 = min(max(delay / ts, 0.0), max_delay)
-    res = least_squares(resid, np.array([0.0, 0.0, 0.0, d0]),
-                        bounds=([-2.0, -2.0, -2.0, 0.0], [2.0, 2.0, 2.0, float(max_delay)]),
-                        method='trf', diff_step=1e-3, max_nfev=400)
+    res = None
+    for d_start in sorted({d0, min(d0 + 2.0, max_delay), min(d0 + 5.0, max_delay)}):
+        r = least_squares(resid, np.array([0.0, 0.0, 0.0, d_start]),
+                          bounds=([-2.0, -2.0, -2.0, 0.0], [2.0, 2.0, 2.0, float(max_delay)]),
+                          method='trf', diff_step=1e-3, max_nfev=200)
+        if res is None or r.cost < res.cost:
+            res = r
     k, b, c = np.exp(res.x[:3])
     n2, d2 = perturbed(num, den, k, b, c)
     spread = float(np.linalg.norm(dy))
@@ -504,3 +549,173 @@ def refit_window(num, den, delay: float, ts: float, u, y, burn: float = 0.3,
             'fit_percent': fit, 'static_gain': float(n2[-1] / d2[-1]),
             'dominant_pole': [p.real, p.imag], 'excitation': exc,
             'evaluations': count[0]}
+
+
+class FaultWatch:
+    """Changes no retune can handle: the drive held at its torque limit, a stalled motor.
+
+    * at the limit: ``|effort| >= (1 - tol) torque_limit`` [N m] (``JointState.effort``, the
+      drive's active current as torque; :mod:`pmsm_identification.limits`) for ``limit_time``
+      s without a break (0 ``torque_limit``: not checked);
+    * stalled: ``|speed| <= stall_speed`` [rad/s] while ``|command| >= stall_command`` [V]
+      for ``stall_time`` s without a break.
+
+    :meth:`update` returns the first reason found (None: none). NaN efforts (a plant that
+    measures none) never count.
+    """
+
+    def __init__(self, ts: float, torque_limit: float = 0.0, tol: float = 0.01,
+                 limit_time: float = 0.2, stall_speed: float = 1.0,
+                 stall_command: float = 0.5, stall_time: float = 0.5) -> None:
+        for name, v in (('ts', ts), ('limit_time', limit_time), ('stall_time', stall_time)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f'{name} {v!r} must be > 0 s')
+        if not (math.isfinite(torque_limit) and torque_limit >= 0):
+            raise ValueError(f'torque_limit {torque_limit!r} must be >= 0 N m')
+        self.ts = float(ts)
+        self.torque_limit, self.tol = float(torque_limit), float(tol)
+        self.stall_speed, self.stall_command = float(stall_speed), float(stall_command)
+        self._n_limit = max(1, int(round(limit_time / ts)))
+        self._n_stall = max(1, int(round(stall_time / ts)))
+        self._at_limit = 0
+        self._stalled = 0
+
+    @staticmethod
+    def _run_end(flags: np.ndarray, before: int) -> tuple[int, int]:
+        """(the longest run of True including the carried ``before``, the run at the end)."""
+        longest, run = 0, before
+        for f in flags:
+            run = run + 1 if f else 0
+            longest = max(longest, run)
+        return longest, run
+
+    def update(self, u, y, effort) -> str | None:
+        u = np.asarray(u, dtype=float)
+        y = np.asarray(y, dtype=float)
+        e = np.asarray(effort, dtype=float)
+        reason = None
+        if self.torque_limit > 0:
+            at = np.abs(e) >= (1.0 - self.tol) * self.torque_limit   # NaN: False
+            longest, self._at_limit = self._run_end(at, self._at_limit)
+            if longest >= self._n_limit:
+                peak = float(np.nanmax(np.abs(e)))
+                reason = (f'the drive is at its torque limit ({self.torque_limit:.3g} N m, '
+                          f'|torque| up to {peak:.3g} N m) for {longest * self.ts:.2f} s: the '
+                          'load needs more than the drive can give')
+        stall = (np.abs(y) <= self.stall_speed) & (np.abs(u) >= self.stall_command)
+        longest, self._stalled = self._run_end(stall, self._stalled)
+        if reason is None and longest >= self._n_stall:
+            reason = (f'the motor is stalled: |speed| <= {self.stall_speed:g} rad/s under '
+                      f'|command| >= {self.stall_command:g} V for {longest * self.ts:.2f} s')
+        return reason
+
+
+class Pairing:
+    """Which command answers which speed sample, from two topics of their own.
+
+    The controller answers sample ``n`` with command ``n``, but the two messages can reach a
+    third node in either order, and one of them may come a sample late: a command's arrival
+    tells its sample only up to one either way. So the offset between the counts (command
+    ``i`` answers speed ``i + offset``) is found once from the data: over the first
+    ``align_n`` commands the median of ``speeds received - 1 - i`` at each command's
+    arrival, and of that value and its two neighbours the one whose pairs the model
+    predicts best (:class:`Predictor`, the residual's variance after 100 samples). Then the
+    pairs come by count. Messages lost (the controller off: samples unanswered) show as
+    arrivals off that offset by more than one for ``lost_after`` commands in a row: the
+    pairing aligns afresh (``realigned`` counts it, ``take`` says it).
+
+    Parameters
+    ----------
+    predictor : callable
+        ``predictor() -> Predictor`` of the current model (batch 1).
+    """
+
+    def __init__(self, predictor, align_n: int = 500, lost_after: int = 20,
+                 keep: int = 2000) -> None:
+        self._predictor = predictor
+        self.align_n = int(align_n)
+        self.lost_after = int(lost_after)
+        self.keep = int(keep)
+        self.realigned = 0
+        self._fresh = False
+        self._reset()
+
+    def _reset(self) -> None:
+        self._speeds: dict[int, tuple[float, float]] = {}
+        self._commands: dict[int, float] = {}
+        self._d: list[int] = []
+        self.ns = self.nc = 0
+        self.offset: int | None = None
+        self._next = 0            # next command index to pair
+        self._off_run = 0
+        self._out: list[tuple[float, float, float, float]] = []
+
+    def speed(self, y: float, effort: float = math.nan, stamp: float = math.nan) -> None:
+        self._speeds[self.ns] = (float(y), float(effort), float(stamp))
+        self.ns += 1
+        self._pair()
+
+    def command(self, u: float) -> None:
+        d = self.ns - 1 - self.nc
+        self._commands[self.nc] = float(u)
+        self.nc += 1
+        if self.offset is None:
+            self._d.append(d)
+            if len(self._d) >= self.align_n:
+                self._align()
+        else:
+            self._off_run = self._off_run + 1 if abs(d - self.offset) > 1 else 0
+            if self._off_run >= self.lost_after:
+                self.realigned += 1
+                self._fresh = True
+                self._reset()
+                return
+        self._pair()
+
+    def _pairs(self, offset: int, start: int = 0) -> tuple[list[int], list[tuple]]:
+        idx = [i for i in range(start, self.nc) if i in self._commands
+               and i + offset in self._speeds]
+        return idx, [(self._commands[i], *self._speeds[i + offset]) for i in idx]
+
+    def _align(self) -> None:
+        c = int(np.median(self._d))
+        best, best_var = None, math.inf
+        for o in (c - 1, c, c + 1):
+            _, pairs = self._pairs(o)
+            if len(pairs) < 200:
+                continue
+            a = np.asarray(pairs, dtype=float)
+            p = self._predictor()
+            p.reset(a[0, 0])
+            e = a[100:, 1] - p.predict(a[:, 0])[0, 100:]
+            var = float(np.var(e))
+            if var < best_var:
+                best, best_var = o, var
+        if best is None:
+            self._d = self._d[len(self._d) // 2:]     # not enough yet: keep collecting
+            return
+        self.offset = best
+        self._next = 0
+
+    def _pair(self) -> None:
+        if self.offset is not None:
+            while self._next < self.nc:
+                i = self._next
+                j = i + self.offset
+                if j >= self.ns:
+                    break                               # its speed is still to come
+                u = self._commands.pop(i, None)
+                ye = self._speeds.get(j)
+                if u is not None and ye is not None and math.isfinite(u) \
+                        and math.isfinite(ye[0]):
+                    self._out.append((u, *ye))
+                self._next += 1
+        self._speeds.pop(self.ns - self.keep, None)      # one in, one out: kept bounded
+        self._commands.pop(self.nc - self.keep, None)
+
+    def take(self) -> tuple[list[tuple[float, float, float, float]], bool]:
+        """The pairs ``(command, speed, effort, stamp)`` since the last call, and whether the
+        pairing aligned afresh since then (a gap: the watch starts afresh)."""
+        out, self._out = self._out, []
+        fresh, self._fresh = self._fresh, False
+        return out, fresh

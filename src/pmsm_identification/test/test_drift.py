@@ -73,7 +73,7 @@ def test_false_alarm_rate_at_most_the_stated_one_and_a_change_found_at_once():
     from block 1000 on is found within a few blocks in every loop."""
     b, blk = 100, 20
     s = WatchSettings(block=blk, calibrate=200 * blk * TS, arl_s=50 * blk * TS, shift=3.0,
-                      sigma_min=1e-9)
+                      sigma_min=1e-9, settle=0.0)
     w = DriftWatch(([1.0], [0.01, 1.0]), TS, batch=b, settings=s)
     rng = np.random.default_rng(3)
     u = np.zeros((b, 1000))
@@ -157,16 +157,16 @@ def _errors(res, changes):
 
 
 def _nominal():
-    from pmsm_bringup.experiments.drift_run import reduced_model
+    from pmsm_bringup.experiments.drift_run import drive_model
     from pmsm_daq_bridge.physical import load_physical_drive
 
-    return reduced_model(load_physical_drive())
+    return drive_model(load_physical_drive())
 
 
 def test_reidentified_after_the_alarm_within_10_percent(drive_model, x3_run):
-    """The 2 s after the alarm refit the current model (the nominal drive's, reduced): gain
-    and dominant pole within 10 % of the changed drive's own small-signal model, where the
-    model before was 43 % off in its pole."""
+    """The 2 s after the alarm refit the current model (the nominal drive's own): gain and
+    dominant pole within 10 % of the changed drive's own small-signal model, where the model
+    before was 43 % off in its pole."""
     run = x3_run
     w = _watch(run, *drive_model)
     a = int(w.alarm_n[0])
@@ -175,9 +175,11 @@ def test_reidentified_after_the_alarm_within_10_percent(drive_model, x3_run):
     res = refit_window(m['num'], m['den'], m['delay_s'], run.ts, run.u[a:b], run.y[a:b])
     gain_err, pole_err = _errors(res, {'j_load': 3e-3})
     assert gain_err < 0.10 and pole_err < 0.10, (res, gain_err, pole_err)
-    before = _errors({'static_gain': m['num'][-1] / m['den'][-1],
-                      'dominant_pole': [dominant_pole(np.roots(m['den'])).real,
-                                        dominant_pole(np.roots(m['den'])).imag]},
+    from pmsm_identification.drift import second_order
+
+    n2, d2, _ = second_order(m['num'], m['den'])
+    p0 = dominant_pole(np.roots(d2))
+    before = _errors({'static_gain': n2[-1] / d2[-1], 'dominant_pole': [p0.real, p0.imag]},
                      {'j_load': 3e-3})
     assert before[1] > 0.3
 

@@ -22,7 +22,7 @@ import numpy as np
 from pmsm_common.drive import DRIVE
 from pmsm_common.paper_tests import NORMAL_LOAD
 
-__all__ = ['DriftRun', 'work_reference', 'drift_run', 'dither_signal', 'reduced_model',
+__all__ = ['DriftRun', 'work_reference', 'drift_run', 'dither_signal', 'drive_model',
            'static_gain', 'R0', 'GAINS']
 
 R0 = 2.0 * DRIVE.speed_per_volt
@@ -119,22 +119,16 @@ def drift_run(changes: dict | None = None, t_change: float = 5.0, duration: floa
     return DriftRun(np.arange(n) * ts, r, u, y, e, ts, t_change)
 
 
-def reduced_model(drive) -> dict:
-    """The drive's small-signal model reduced to what an identification of low order returns:
-    the dominant pole pair and the static gain of :func:`pmsm_daq_bridge.physical.
-    small_signal_zpk` (scaled to rad/s per V), the faster poles as an input delay (the sum of
-    their time constants). A model dict as :mod:`pmsm_identification.modelio` holds one."""
-    from pmsm_daq_bridge.physical import small_signal_zpk
-    from pmsm_identification.drift import dominant_pole
+def drive_model(drive) -> dict:
+    """The drive's own small-signal model (:func:`pmsm_daq_bridge.physical.small_signal_tf`)
+    in rad/s per V, as a model dict as :mod:`pmsm_identification.modelio` holds one: what a
+    perfect identification would hand the watch (order 9; the watch and the refit realize it
+    from its zeros and poles)."""
+    from pmsm_daq_bridge.physical import small_signal_tf
 
-    z = small_signal_zpk(drive)
-    p = np.asarray(z.poles, dtype=complex)
-    dom = dominant_pole(p)
-    den = np.real(np.poly([dom, dom.conjugate()]))
-    gain = static_gain(z) * DRIVE.speed_per_volt
-    fast = p[np.abs(p) > 2.0 * abs(dom)]
-    return {'num': [float(gain * den[-1])], 'den': [float(v) for v in den],
-            'delay_s': float(np.sum(1.0 / np.abs(fast.real))), 'ts': DRIVE.ts}
+    num, den = small_signal_tf(drive)
+    return {'num': [float(v) * DRIVE.speed_per_volt for v in num],
+            'den': [float(v) for v in den], 'delay_s': 0.0, 'ts': DRIVE.ts}
 
 
 def static_gain(zpk) -> float:
