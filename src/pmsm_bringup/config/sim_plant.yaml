@@ -6,6 +6,7 @@
     # lti: the num/den model below; physical: PMSM, drive loops, friction (doc/plant.md)
     model: lti
     physical_drive: ''                  # model physical: parameter YAML ('' = packaged)
+    load_inertia_scale: 1.0             # model physical: load inertia x this (settable)
     # The loop rate, the model (num, den), speed_per_volt, the command limits u_min/u_max and
     # max_speed come from the drive profile (pmsm_common/profiles/*.yaml), not from this file.
     # the converters of the drive profile (USB-6008: AO 0..5 V 12 bit, AI +-10 V 12 bit)

@@ -32,7 +32,8 @@ command as written (after the DAC); it acts from its arrival on.
 ``model: physical`` (``pmsm_daq_bridge.physical``) is the PMSM with the drive's current and
 speed loops, friction, the load torque on the shaft and the analog speed output, parameters
 from ``physical_drive`` (a YAML path; '' = the packaged ``physical_drive.yaml``); ``num``,
-``den`` and ``load_gain`` do not apply to it.
+``den`` and ``load_gain`` do not apply to it. ``load_inertia_scale`` multiplies its load
+inertia, also while it runs (a load that changes: the drift watch's tests, doc/drift.md).
 
 Clocks (parameter ``clock``, fixed at start):
 
@@ -168,6 +169,9 @@ PARAMS = ParamSet([
           read_only=True, choices=MODELS),
     Param('physical_drive', '', "model physical: its parameter YAML ('' = the packaged "
           'physical_drive.yaml)', read_only=True),
+    Param('load_inertia_scale', 1.0, "model physical: the load's inertia (j_load of "
+          'physical_drive) times this, settable while it runs: a load that changes', 0.01,
+          100.0),
     Param('num', list(DRIVE.model.num), 'model numerator, V -> speed-V', read_only=True),
     Param('den', list(DRIVE.model.den), 'model denominator', read_only=True),
     Param('speed_per_volt', DRIVE.speed_per_volt, 'speed signal scaling [rad/s per V]',
@@ -278,6 +282,10 @@ class SimPlantNode(Node):
                                load_gain=None if lg < 0 else lg, noise_std=p['noise_std'],
                                profile=profile, max_speed=p['max_speed'],
                                io_delay=p['io_delay'], io_jitter=p['io_jitter'])
+        if self.plant.kind == 'physical':
+            self._j_load = self.plant.drive.j_load
+            if p['load_inertia_scale'] != 1.0:
+                self._scale_inertia(float(p['load_inertia_scale']))
         self.guard = CommandGuard(p['u_min'], p['u_max'], p['command_timeout'])
         self.rng = np.random.default_rng(p['seed'])
         # the commands on their way to the model's input (None: the plain zero-order hold)
@@ -381,6 +389,8 @@ class SimPlantNode(Node):
                         if v < 0 else float(v))
                 elif name == 'noise_std':
                     self.plant.noise_std = float(v)
+                elif name == 'load_inertia_scale' and self.plant.kind == 'physical':
+                    self._scale_inertia(float(v))
                 elif name == 'command_timeout':
                     self.guard.command_timeout = float(v)
                 elif name == 'hold_timeout':
@@ -402,6 +412,15 @@ class SimPlantNode(Node):
             self._publish_status()
         elif self.paused and self._state == 'running':
             self._pause_schedule()
+
+    def _scale_inertia(self, scale: float) -> None:
+        """The physical drive with its load inertia ``scale`` x the file's, from the next
+        period on (the state carries on: every variant has the same state)."""
+        d = self.plant.drive.with_(j_load=self._j_load * scale)
+        self.plant.drive = d
+        self.plant.params = d.packed(self.plant.ts)
+        self.get_logger().info(f'load inertia x{scale:g}: J_load {d.j_load:.4g} kg m^2, '
+                               f'J {d.inertia:.4g} kg m^2')
 
     # ----------------------------------------------------------------- inputs
     def _guard_now(self) -> float:
