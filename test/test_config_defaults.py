@@ -48,6 +48,9 @@ DRIVE_VALUES: dict[str, dict[str, object]] = {
                   'u_max': lambda d: d.u_max, 'max_speed': lambda d: d.max_speed,
                   'io_delay': lambda d: d.timing.io_delay_s,
                   'io_jitter': lambda d: d.timing.io_jitter_s},
+    'drift_watch': {'rate_hz': lambda d: d.rate_hz,
+                    'watch.sigma_min': lambda d: d.converters.ai_lsb * d.speed_per_volt
+                    / 12.0 ** 0.5},
     'fstpid_controller': {'rate_hz': lambda d: d.rate_hz, 'u_min': lambda d: d.u_min,
                           'u_max': lambda d: d.u_max,
                           'i_min': lambda d: -(d.u_max - d.u_min),

@@ -21,6 +21,7 @@ setup(
     entry_points={
         'console_scripts': [
             'acs_tuner = pmsm_acs_tuner.acs_tuner_node:main',
+            'drift_watch = pmsm_acs_tuner.drift_watch_node:main',
         ],
     },
 )

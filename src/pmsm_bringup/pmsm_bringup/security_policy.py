@@ -6,7 +6,8 @@ properties that keep the motor safe on a ROS install whose Fast DDS has DDS Secu
 * only the controller and the identification's experiment node publish ``voltage_command``;
 * only the plant side (``sim_plant``, ``daq_bridge``) publishes ``speed``;
 * the controller's parameter services (its gains and mode) answer only the tuner, the
-  identification and the operator's enclave (``/pmsm/operator``: ``pmsm param``, ``ros2 param``,
+  identification, the drift watch (``set_parameters``: its mode off on a fault) and the
+  operator's enclave (``/pmsm/operator``: ``pmsm param``, ``ros2 param``,
   ``pmsm experiment``), which also sends the speed reference and the load.
 
 ``python -m pmsm_bringup.security_policy > config/security/policy.xml`` writes the file; a test
@@ -26,13 +27,14 @@ PARAM_SERVICES = ('describe_parameters', 'get_parameter_types', 'get_parameters'
                   'set_parameters_atomically')
 """The parameter services every rclpy node serves (``~/<name>``)."""
 
-_COMMON_PUB = ('/rosout', '/parameter_events')
+_COMMON_PUB = ('/rosout', '/parameter_events', '/diagnostics')
 _COMMON_SUB = ('/parameter_events', '/clock')
 _OPERATED = ('sim_plant', 'daq_bridge', 'fstpid_controller', 'identification', 'acs_tuner')
 _RECORDED = ('speed', 'voltage_command', 'speed_reference', 'load_torque',
              'sim_plant/applied_voltage', 'sim_plant/applied_load', 'daq_bridge/applied_voltage',
              'fstpid_controller/state', 'sim_plant/status', 'daq_bridge/status',
-             'acs_tuner/progress', '/clock', '/parameter_events')
+             'acs_tuner/progress', 'drift_watch/events', 'identification/result',
+             '/clock', '/parameter_events', '/diagnostics')
 
 
 def _params_of(*nodes: str) -> tuple[str, ...]:
@@ -63,6 +65,14 @@ ENCLAVES: dict[str, list[tuple[str, dict[str, tuple[str, ...]]]]] = {
         'publish': ('~/progress',),
         'reply': ('~/tune',),
         'request': _params_of('fstpid_controller')})],
+    # the drift watch: the loop's topics in; the tuner's model and ~/tune, and on a fault the
+    # controller's mode off (set_parameters, never its gains' atomic set)
+    'drift_watch': [('drift_watch', {
+        'publish': ('~/events',),
+        'subscribe': ('speed', 'voltage_command', 'identification/result'),
+        'reply': ('~/rearm',),
+        'request': ('acs_tuner/get_parameters', 'acs_tuner/set_parameters_atomically',
+                    'acs_tuner/tune', 'fstpid_controller/set_parameters')})],
     'recorder': [('recorder', {'subscribe': _RECORDED})],
     # the view's readers are a node of their own (pmsm_bags.view_node: no executor spins it)
     'view': [('view', {}), ('view_reader', {'subscribe': _RECORDED})],

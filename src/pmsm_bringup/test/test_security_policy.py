@@ -75,8 +75,9 @@ def test_only_the_controller_and_the_experiment_command_the_drive():
 
 def test_only_the_graph_sets_the_controllers_gains():
     rules = _rules()
-    for svc in ('set_parameters', 'set_parameters_atomically'):
+    for svc, extra in (('set_parameters', {'drift_watch'}), ('set_parameters_atomically', set())):
+        # the drift watch sets the mode off on a fault, never the gains' atomic set
         callers = _who(rules, 'request', f'/pmsm/fstpid_controller/{svc}')
-        assert callers == {'acs_tuner', 'identification', 'operator'}, callers
+        assert callers == {'acs_tuner', 'identification', 'operator', *extra}, callers
     assert _who(rules, 'reply', '/pmsm/fstpid_controller/set_parameters') == {
         'fstpid_controller'}

@@ -9,6 +9,7 @@
           <topics publish="ALLOW">
             <topic>/rosout</topic>
             <topic>/parameter_events</topic>
+            <topic>/diagnostics</topic>
             <topic>speed</topic>
             <topic>~/applied_voltage</topic>
             <topic>~/applied_load</topic>
@@ -40,6 +41,7 @@
           <topics publish="ALLOW">
             <topic>/rosout</topic>
             <topic>/parameter_events</topic>
+            <topic>/diagnostics</topic>
             <topic>speed</topic>
             <topic>~/applied_voltage</topic>
             <topic>~/status</topic>
@@ -68,6 +70,7 @@
           <topics publish="ALLOW">
             <topic>/rosout</topic>
             <topic>/parameter_events</topic>
+            <topic>/diagnostics</topic>
             <topic>voltage_command</topic>
             <topic>~/state</topic>
           </topics>
@@ -97,6 +100,7 @@
           <topics publish="ALLOW">
             <topic>/rosout</topic>
             <topic>/parameter_events</topic>
+            <topic>/diagnostics</topic>
           </topics>
           <topics subscribe="ALLOW">
             <topic>/parameter_events</topic>
@@ -128,6 +132,7 @@
           <topics publish="ALLOW">
             <topic>/rosout</topic>
             <topic>/parameter_events</topic>
+            <topic>/diagnostics</topic>
             <topic>voltage_command</topic>
           </topics>
           <topics subscribe="ALLOW">
@@ -153,6 +158,7 @@
           <topics publish="ALLOW">
             <topic>/rosout</topic>
             <topic>/parameter_events</topic>
+            <topic>/diagnostics</topic>
             <topic>~/progress</topic>
           </topics>
           <topics subscribe="ALLOW">
@@ -181,12 +187,48 @@
         </profile>
       </profiles>
     </enclave>
+    <enclave path="/pmsm/drift_watch">
+      <profiles>
+        <profile ns="/pmsm" node="drift_watch">
+          <topics publish="ALLOW">
+            <topic>/rosout</topic>
+            <topic>/parameter_events</topic>
+            <topic>/diagnostics</topic>
+            <topic>~/events</topic>
+          </topics>
+          <topics subscribe="ALLOW">
+            <topic>/parameter_events</topic>
+            <topic>/clock</topic>
+            <topic>speed</topic>
+            <topic>voltage_command</topic>
+            <topic>identification/result</topic>
+          </topics>
+          <services reply="ALLOW">
+            <service>~/describe_parameters</service>
+            <service>~/get_parameter_types</service>
+            <service>~/get_parameters</service>
+            <service>~/get_type_description</service>
+            <service>~/list_parameters</service>
+            <service>~/set_parameters</service>
+            <service>~/set_parameters_atomically</service>
+            <service>~/rearm</service>
+          </services>
+          <services request="ALLOW">
+            <service>acs_tuner/get_parameters</service>
+            <service>acs_tuner/set_parameters_atomically</service>
+            <service>acs_tuner/tune</service>
+            <service>fstpid_controller/set_parameters</service>
+          </services>
+        </profile>
+      </profiles>
+    </enclave>
     <enclave path="/pmsm/recorder">
       <profiles>
         <profile ns="/pmsm" node="recorder">
           <topics publish="ALLOW">
             <topic>/rosout</topic>
             <topic>/parameter_events</topic>
+            <topic>/diagnostics</topic>
           </topics>
           <topics subscribe="ALLOW">
             <topic>/parameter_events</topic>
@@ -202,6 +244,9 @@
             <topic>sim_plant/status</topic>
             <topic>daq_bridge/status</topic>
             <topic>acs_tuner/progress</topic>
+            <topic>drift_watch/events</topic>
+            <topic>identification/result</topic>
+            <topic>/diagnostics</topic>
           </topics>
           <services reply="ALLOW">
             <service>~/describe_parameters</service>
@@ -221,6 +266,7 @@
           <topics publish="ALLOW">
             <topic>/rosout</topic>
             <topic>/parameter_events</topic>
+            <topic>/diagnostics</topic>
           </topics>
           <topics subscribe="ALLOW">
             <topic>/parameter_events</topic>
@@ -240,6 +286,7 @@
           <topics publish="ALLOW">
             <topic>/rosout</topic>
             <topic>/parameter_events</topic>
+            <topic>/diagnostics</topic>
           </topics>
           <topics subscribe="ALLOW">
             <topic>/parameter_events</topic>
@@ -255,6 +302,9 @@
             <topic>sim_plant/status</topic>
             <topic>daq_bridge/status</topic>
             <topic>acs_tuner/progress</topic>
+            <topic>drift_watch/events</topic>
+            <topic>identification/result</topic>
+            <topic>/diagnostics</topic>
           </topics>
           <services reply="ALLOW">
             <service>~/describe_parameters</service>
@@ -274,6 +324,7 @@
           <topics publish="ALLOW">
             <topic>/rosout</topic>
             <topic>/parameter_events</topic>
+            <topic>/diagnostics</topic>
             <topic>speed_reference</topic>
             <topic>load_torque</topic>
           </topics>
@@ -291,6 +342,9 @@
             <topic>sim_plant/status</topic>
             <topic>daq_bridge/status</topic>
             <topic>acs_tuner/progress</topic>
+            <topic>drift_watch/events</topic>
+            <topic>identification/result</topic>
+            <topic>/diagnostics</topic>
           </topics>
           <services reply="ALLOW">
             <service>~/describe_parameters</service>
