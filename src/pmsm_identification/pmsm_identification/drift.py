@@ -657,14 +657,16 @@ class Pairing:
 
     def command(self, u: float) -> None:
         d = self.ns - 1 - self.nc
-        self._commands[self.nc] = float(u)
+        off = self.offset is not None and abs(d - self.offset) > 1
+        if not off:                  # a command off the offset is not paired
+            self._commands[self.nc] = float(u)
         self.nc += 1
         if self.offset is None:
             self._d.append(d)
             if len(self._d) >= self.align_n:
                 self._align()
         else:
-            self._off_run = self._off_run + 1 if abs(d - self.offset) > 1 else 0
+            self._off_run = self._off_run + 1 if off else 0
             if self._off_run >= self.lost_after:
                 self.realigned += 1
                 self._fresh = True

@@ -199,3 +199,87 @@ def test_a_steady_reference_is_too_poor_without_dither_and_enough_with_it():
     res = refit_window(m['num'], m['den'], m['delay_s'], TS, run.u[window], run.y[window])
     gain_err, pole_err = _errors(res, {'j_load': 3e-3})
     assert gain_err < 0.10 and pole_err < 0.10, (res, gain_err, pole_err)
+
+
+# -- the pairing of two topics and the faults ------------------------------------------------
+
+@pytest.mark.parametrize('order', ['speed_first', 'command_first', 'mixed'])
+def test_pairing_finds_which_command_answers_which_sample(order):
+    """Commands u[n] answer speeds y[n] of the model; the messages come in either order (and
+    mixed, a command one sample late now and then): every pair is the right one, also after
+    a stretch of unanswered samples (the controller off) made it align afresh."""
+    from pmsm_identification.drift import Pairing
+
+    rng = np.random.default_rng(4)
+    u = 2.0 + np.repeat(rng.choice([-0.3, 0.3], size=120), 25)
+    y = simulate_tf(NUM, DEN, TS, u, 0.0)
+    pairing = Pairing(lambda: Predictor((NUM, DEN), TS), align_n=500)
+    flips = rng.random(u.size) < 0.5
+    late = rng.random(u.size) < 0.1
+    held = None
+    got = []
+    for n in range(u.size):
+        first = {'speed_first': True, 'command_first': False, 'mixed': flips[n]}[order]
+        if 1500 <= n < 1600:                 # the controller off: samples unanswered
+            pairing.speed(y[n], stamp=n * TS)
+            continue
+        if first:
+            pairing.speed(y[n], stamp=n * TS)
+            if order == 'mixed' and late[n] and held is None:
+                held = u[n]
+                continue
+            if held is not None:
+                pairing.command(held)
+                held = None
+            pairing.command(u[n])
+        else:
+            if held is not None:             # each topic keeps its order
+                pairing.command(held)
+                held = None
+            pairing.command(u[n])
+            pairing.speed(y[n], stamp=n * TS)
+        out, _ = pairing.take()
+        got += out
+    assert len(got) > 2000
+    for uu, yy, _e, stamp in got:
+        n = int(round(stamp / TS))
+        assert uu == u[n] and yy == y[n]
+    assert pairing.realigned >= 1
+
+
+def test_faults_torque_limit_held_and_stall():
+    from pmsm_identification.drift import FaultWatch
+
+    f = FaultWatch(TS, torque_limit=8.0, limit_time=0.2)
+    e = np.full(100, 7.0)
+    assert f.update(np.full(100, 2.0), np.full(100, 60.0), e) is None
+    e[:] = 8.0                               # at the limit, 0.1 s, then 0.1 s more
+    assert f.update(np.full(100, 2.0), np.full(100, 60.0), e) is None
+    why = f.update(np.full(100, 2.0), np.full(100, 60.0), e)
+    assert 'torque limit' in why
+    g = FaultWatch(TS, stall_time=0.5)
+    nan = np.full(600, np.nan)               # no torque measured: never a limit
+    assert g.update(np.full(600, 0.2), np.zeros(600), nan) is None     # no command: at rest
+    assert 'stalled' in g.update(np.full(600, 2.0), np.zeros(600), nan)
+    with pytest.raises(ValueError, match='torque_limit'):
+        FaultWatch(TS, torque_limit=-1.0)
+
+
+def test_the_predictor_settles_before_the_calibration():
+    """A watch started on a loop that is still on its way up (a start at rest) calibrates
+    on what follows, not on the start."""
+    from pmsm_bringup.experiments.drift_run import drift_run, drive_model
+    from pmsm_daq_bridge.physical import load_physical_drive
+
+    m = drive_model(load_physical_drive())
+    run = drift_run(None, duration=4.0, noise_std=0.005)
+    step = np.concatenate([np.zeros(200), run.u])          # the watch sees a jump of 2 V
+    ys = np.concatenate([np.full(200, 0.0), run.y])
+    settled = DriftWatch((m['num'], m['den']), TS, settings=WatchSettings(calibrate=1.0))
+    settled.update(step, ys)
+    raw = DriftWatch((m['num'], m['den']), TS,
+                     settings=WatchSettings(calibrate=1.0, settle=0.0))
+    raw.update(step, ys)
+    assert settled.calibrated and raw.calibrated
+    assert settled.sd[0] < raw.sd[0] / 3.0
+    assert settled.sigma[0] < 2.0 * 0.005 * DRIVE.speed_per_volt     # about its noise
