@@ -65,6 +65,14 @@ graph:
     # writers' 10-sample history behind loses messages. Its process gets the CPU first
     # (a negative nice needs CAP_SYS_NICE; without it the setting is dropped).
     nice: -5
+  # the drift watch, started only on request (`pmsm launch --drift-watch`, the launch files'
+  # drift_watch:=true): is the model still the drive (config/drift_watch.yaml, doc/drift.md)
+  drift_watch:
+    name: drift_watch
+    package: pmsm_acs_tuner
+    executable: drift_watch
+    config: drift_watch.yaml
+    role: watch
   # the live view, started only on request (`pmsm launch --view`, the launch files'
   # view:=true): a Foxglove WebSocket server on ws://127.0.0.1:8765 (config/view.yaml)
   view:

@@ -14,7 +14,8 @@ environment sets them or ``network:=true`` (subnet discovery); the launch log sa
 environment (the nodes read it once at start), and the profile's ``/**`` parameter file
 (``config/profiles/<name>.yaml``) first in each node's parameter list.
 
-Arguments: ``clock:=lockstep|wall``, ``record:=DIR`` (also the recorder), ``view:=true`` (also
+Arguments: ``clock:=lockstep|wall``, ``record:=DIR`` (also the recorder), ``drift_watch:=true``
+(also the drift watch, doc/drift.md), ``view:=true`` (also
 the live view: a Foxglove WebSocket server on ws://127.0.0.1:8765, config/view.yaml),
 ``secure:=true`` (DDS Security, enforced: each node in its enclave ``/pmsm/<node>`` of the
 keystore ``$ROS_SECURITY_KEYSTORE``, made from config/security/policy.xml, doc/safety.md;
@@ -55,6 +56,7 @@ def _nodes(context, hardware: bool):
         if os.path.isfile(packaged):
             first.append(packaged)
     view = LaunchConfiguration('view').perform(context) == 'true'
+    watch = LaunchConfiguration('drift_watch').perform(context) == 'true'
     secure = LaunchConfiguration('secure').perform(context) == 'true'
     if secure:
         if have is False:
@@ -80,7 +82,7 @@ def _nodes(context, hardware: bool):
                   prefix=f'nice -n {n.nice}' if n.nice and n.nice > 0 else None)
             for n in graph_nodes(cfg, work, clock=clock, hardware=hardware,
                                  record=Path(record) if record else None,
-                                 view=view)]
+                                 view=view, watch=watch)]
     return [LogInfo(msg=f'pmsm: {line}; {note}'), *nodes]
 
 
@@ -99,6 +101,9 @@ def graph_description(hardware: bool) -> LaunchDescription:
         DeclareLaunchArgument('view', default_value='false', choices=['true', 'false'],
                               description='true: also the live view (Foxglove WebSocket '
                                           'server, ws://127.0.0.1:8765)'),
+        DeclareLaunchArgument('drift_watch', default_value='false', choices=['true', 'false'],
+                              description='true: also the drift watch (config/'
+                                          'drift_watch.yaml, doc/drift.md)'),
         DeclareLaunchArgument('secure', default_value='false', choices=['true', 'false'],
                               description='true: DDS Security enforced, one enclave per node '
                                           '(needs ROS_SECURITY_KEYSTORE; doc/safety.md)'),

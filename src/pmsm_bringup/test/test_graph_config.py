@@ -24,7 +24,7 @@ def test_every_node_is_a_declared_executable_with_its_config():
     cfg = load_graph_config()
     assert cfg.namespace == '/pmsm'
     for name, e in {**cfg.nodes, cfg.recorder['name']: cfg.recorder,
-                    cfg.view['name']: cfg.view}.items():
+                    cfg.view['name']: cfg.view, cfg.watch_name: cfg.watch}.items():
         assert e['executable'] in _console_scripts(e['package']), name
         assert (PKG / 'config' / e['config']).is_file(), e['config']
         data = yaml.safe_load((PKG / 'config' / e['config']).read_text())
@@ -58,6 +58,9 @@ def test_argv_lockstep_and_overrides(tmp_path):
     assert view['view'].nice > 0            # yields the CPU to the loop, needs no privilege
     assert yaml.safe_load(files[-1].read_text()) == {'/**/view': {'ros__parameters':
                                                                   {'port': 0}}}
+    watch = {s.name: s for s in node_specs(cfg, tmp_path, watch=True)}
+    assert set(watch) == set(specs) | {'drift_watch'}
+    assert Path(watch['drift_watch'].params_files[1]).name == 'drift_watch.yaml'
     with pytest.raises(GraphError, match='unknown clock'):
         node_specs(cfg, tmp_path, clock='fast')
 
@@ -116,10 +119,10 @@ def test_launch_files_and_launcher_share_one_parameter_layering(tmp_path):
     assert over['/**/recorder']['ros__parameters']['output'] == str(tmp_path / 'bag')
     launch_args = {n.args[0].value for n in ast.walk(tree) if isinstance(n, ast.Call)
                    and getattr(n.func, 'id', '') == 'DeclareLaunchArgument'}
-    assert {'clock', 'record', 'view'} <= launch_args
+    assert {'clock', 'record', 'view', 'drift_watch'} <= launch_args
     passed = {k.arg for n in ast.walk(tree) if isinstance(n, ast.Call)
               and getattr(n.func, 'id', '') == 'graph_nodes' for k in n.keywords}
-    assert {'clock', 'hardware', 'record', 'view'} <= passed
+    assert {'clock', 'hardware', 'record', 'view', 'watch'} <= passed
     node_kw = {k.arg for n in ast.walk(tree) if isinstance(n, ast.Call)
                and getattr(n.func, 'id', '') == 'Node' for k in n.keywords}
     assert 'prefix' in node_kw              # the view's positive nice, as pmsm launch gives it

@@ -58,6 +58,9 @@ def add_launch_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--view', action='store_true',
                    help='also run the live view: a Foxglove WebSocket server on '
                         'ws://127.0.0.1:8765 (view.host, view.port)')
+    p.add_argument('--drift-watch', action='store_true',
+                   help='also run the drift watch: is the model still the drive '
+                        '(config/drift_watch.yaml, doc/drift.md)')
     p.add_argument('--compose', choices=COMPOSE, default=None,
                    help='loop: the plant and the controller in one process, one loop thread '
                         '(default: graph.compose of the graph config)')
@@ -84,7 +87,7 @@ def run_launch(args: argparse.Namespace) -> int:
         sess = GraphSession(log_dir, args.config, clock=args.clock, hardware=args.hardware,
                             record=args.record, overrides=parse_sets(args.set), say=say,
                             ready_timeout=args.ready_timeout, view=args.view,
-                            compose=args.compose)
+                            compose=args.compose, watch=args.drift_watch)
     except GraphError as exc:
         print(f'pmsm launch: {exc}', file=sys.stderr)
         return 2

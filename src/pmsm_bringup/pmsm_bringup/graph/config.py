@@ -70,6 +70,8 @@ class GraphConfig:
         request only.
     view : dict
         The live view's entry (same keys, and ``name``), started on request only.
+    watch : dict
+        The drift watch's entry (same keys, and ``name``), started on request only.
     common : dict
         Parameters given to every node (``/**`` in a generated params file).
     lockstep : dict
@@ -99,6 +101,7 @@ class GraphConfig:
     source: Path
     compose: str = 'none'
     composed: dict | None = None
+    watch: dict | None = None
 
     @property
     def recorder_name(self) -> str:
@@ -107,6 +110,10 @@ class GraphConfig:
     @property
     def view_name(self) -> str:
         return str(self.view.get('name', 'view'))
+
+    @property
+    def watch_name(self) -> str:
+        return str((self.watch or {}).get('name', 'drift_watch'))
 
 
 def _check_composition(path, where: str, e, nodes) -> None:
@@ -167,6 +174,7 @@ def load_graph_config(path: Path | str | None = None) -> GraphConfig:
         nodes=dict(nodes),
         recorder=dict(g.get('recorder') or {}),
         view=dict(g.get('view') or {}),
+        watch=dict(g.get('drift_watch') or {}),
         common=dict(g.get('common') or {}),
         lockstep=dict(g.get('lockstep') or {}),
         services=list(g.get('services') or []),
@@ -228,7 +236,7 @@ class NodeLaunch:
 def graph_nodes(cfg: GraphConfig, work_dir: Path, clock: str = 'lockstep',
                 hardware: bool = False, record: Path | None = None,
                 overrides: dict | None = None, view: bool = False,
-                compose: str | None = None) -> list[NodeLaunch]:
+                compose: str | None = None, watch: bool = False) -> list[NodeLaunch]:
     """The nodes of one graph run with their layered parameter files (module docstring).
 
     Parameters
@@ -247,6 +255,8 @@ def graph_nodes(cfg: GraphConfig, work_dir: Path, clock: str = 'lockstep',
         node name -> extra parameters (they win over everything else).
     view : bool
         Also start the live view (the Foxglove WebSocket server of ``graph.view``).
+    watch : bool
+        Also start the drift watch (``graph.drift_watch``, doc/drift.md).
     compose : {'none', 'loop'}, optional
         Run the nodes of ``graph.composed.<compose>`` as one process (their parameter files
         together, each keyed by its node's name); default ``graph.compose``.
@@ -269,6 +279,10 @@ def graph_nodes(cfg: GraphConfig, work_dir: Path, clock: str = 'lockstep',
         if not cfg.view:
             raise GraphError('graph config has no view entry')
         entries[cfg.view_name] = cfg.view
+    if watch:
+        if not cfg.watch:
+            raise GraphError('graph config has no drift_watch entry')
+        entries[cfg.watch_name] = cfg.watch
     out = []
     for name, e in entries.items():
         hw = e.get('hardware')

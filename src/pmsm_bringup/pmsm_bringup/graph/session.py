@@ -43,13 +43,13 @@ class GraphSession:
                  hardware: bool = False, record: Path | None = None,
                  overrides: dict | None = None, say=None, ready_timeout: float | None = None,
                  nodes: list[str] | None = None, view: bool = False,
-                 compose: str | None = None) -> None:
+                 compose: str | None = None, watch: bool = False) -> None:
         self.cfg = load_graph_config(config)
         self.clock = 'wall' if hardware else clock
         self.log_dir = Path(log_dir)
         self.specs = node_specs(self.cfg, self.log_dir, clock=clock, hardware=hardware,
                                 record=record, overrides=overrides, view=view,
-                                compose=compose)
+                                compose=compose, watch=watch)
         if nodes is not None:
             known = {m for s in self.specs for m, _ in s.members} | {s.name for s in self.specs}
             unknown = set(nodes) - known

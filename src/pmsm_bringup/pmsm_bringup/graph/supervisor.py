@@ -143,7 +143,7 @@ def resolve_executable(name: str) -> str:
 def node_specs(cfg: GraphConfig, work_dir: Path, clock: str = 'lockstep',
                hardware: bool = False, record: Path | None = None,
                overrides: dict | None = None, view: bool = False,
-               compose: str | None = None) -> list[NodeSpec]:
+               compose: str | None = None, watch: bool = False) -> list[NodeSpec]:
     """The node processes of one graph run: :func:`pmsm_bringup.graph.config.graph_nodes`
     (the nodes and their layered parameter files) with each executable resolved.
 
@@ -151,7 +151,7 @@ def node_specs(cfg: GraphConfig, work_dir: Path, clock: str = 'lockstep',
     """
     out = []
     for n in graph_nodes(cfg, work_dir, clock=clock, hardware=hardware, record=record,
-                         overrides=overrides, view=view, compose=compose):
+                         overrides=overrides, view=view, compose=compose, watch=watch):
         command = n.executable if isinstance(n.executable, tuple) else \
             (resolve_executable(n.executable),)
         command = (*command, *n.arguments)
