@@ -4,6 +4,8 @@ Interfaces (relative names)::
 
     speed                in   sensor_msgs/JointState  velocity[0] [rad/s], effort[0] [N m]
     voltage_command      in   std_msgs/Float64        [V], the answer to each speed sample
+                                                  (``command_topic``; or the plant's
+                                                  ~/applied_voltage)
     identification/result in  std_msgs/String         a new identification's model (JSON)
     ~/events             out  std_msgs/String         JSON, one per step (recorded in the bag)
     /diagnostics         out  diagnostic_msgs/DiagnosticArray   OK / WARN / ERROR, 1 Hz
@@ -26,9 +28,10 @@ On an alarm (WARN, the estimated change on ``/diagnostics`` and ``~/events``) th
 
 * ``off``: the re-identified model is logged and published, nothing else;
 * ``propose``: also the tuner's ``model.*`` it would set, as a proposal (nothing is set);
-* ``apply``: the tuner's ``model.*`` set atomically with ``verify.enabled: true``, its
-  ``~/tune`` called, the answer's verification (verified / backed_off / rolled_back) logged,
-  published and put on ``/diagnostics``.
+* ``apply``: the tuner's ``model.*`` set atomically with ``verify.enabled: true`` (and
+  ``cost.min_phase_margin_deg`` from ``retune.min_phase_margin_deg``), its ``~/tune``
+  called, the answer's verification (verified / backed_off / rolled_back) logged, published
+  and put on ``/diagnostics``.
 
 The watch then watches the re-identified model. A change no retune can handle (the drive at
 its torque limit ``fault.torque_limit`` for ``fault.limit_time``, a stalled motor) is an
@@ -49,7 +52,7 @@ from pmsm_common.drive import DRIVE
 from pmsm_common.params import Param, ParamSet
 from pmsm_common.ros_diagnostics import ERROR, OK, WARN, Diagnostics
 from pmsm_common.ros_runtime import (
-    LOOP_QOS,
+    PUB_QOS,
     ResentCall,
     declare_parameters,
     executor_param,
@@ -98,6 +101,9 @@ PARAMS = ParamSet([
     Param('model.delay', 0.0, 'model input delay [s] (model_source parameters; < 0: none)'),
     Param('tuner_node', 'acs_tuner', 'the tuner whose model.* are read and set'),
     Param('controller_node', 'fstpid_controller', 'the controller put in mode off on a fault'),
+    Param('command_topic', 'voltage_command', "the drive's input: voltage_command, or the "
+          "plant side's ~/applied_voltage (what the drive got: a command that came after "
+          'its deadline acts a period later)', read_only=True),
     Param('identification_topic', 'identification/result', 'the identification result'),
     Param('rate_hz', DRIVE.rate_hz, 'loop rate [Hz]', 1.0, 2e4, read_only=True),
     Param('watch.block', 20, 'CUSUM block [samples]', 2, 10000, read_only=True),
@@ -121,6 +127,10 @@ PARAMS = ParamSet([
     Param('retune', 'propose', 'after a re-identification: off (log it) | propose (publish '
           "the tuner's model.* it would set) | apply (set them, call ~/tune with "
           'verification)', choices=RETUNE),
+    Param('retune.min_phase_margin_deg', 55.0, "the tuner's cost.min_phase_margin_deg for a "
+          'retune [deg] (0: the tuner\'s own): the model refitted from the loop has no '
+          'measured frequency response and less lag than the drive; 10 deg above the '
+          "commissioning's 45 keep 45 on the drive itself (doc/drift.md)", 0.0, 89.0),
     Param('tune_timeout', 300.0, "seconds to wait for the tuner's ~/tune [s]", 1.0, 3600.0),
     Param('service_timeout', 5.0, 'seconds to wait for a parameter service [s]', 0.1, 600.0),
     Param('fault.torque_limit', 0.0, "the drive's torque limit [N m] (its current limit "
@@ -181,8 +191,10 @@ class DriftWatchNode(Node):
         self._worker: threading.Thread | None = None
         self._closing = threading.Event()
         self.pub_events = self.create_publisher(String, '~/events', QoSProfile(depth=100))
-        self.create_subscription(JointState, 'speed', self._on_speed, LOOP_QOS)
-        self.create_subscription(Float64, 'voltage_command', self._on_command, LOOP_QOS)
+        # the publishers keep 1000 samples (PUB_QOS): so do these readers, so a watch behind
+        # for a moment loses nothing (a lost sample shifts the pairing)
+        self.create_subscription(JointState, 'speed', self._on_speed, PUB_QOS)
+        self.create_subscription(Float64, p['command_topic'], self._on_command, PUB_QOS)
         self.create_subscription(
             String, p['identification_topic'], self._on_identification,
             QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
@@ -311,6 +323,7 @@ class DriftWatchNode(Node):
             watch = self.watch
             state = self.state
         if realign and watch is not None and state == 'watching':
+            self._event('realigned', samples=self.samples)
             self._rearm_watch(None)      # messages were lost: watch afresh
             return
         if not buf or watch is None or state == 'fault':
@@ -390,7 +403,9 @@ class DriftWatchNode(Node):
             self.get_logger().info(f'proposal for {p["tuner_node"]}: {tuner_params}')
         elif mode == 'apply':
             # the measured frequency response was the drive's before the change: none now
+            pm = float(p['retune.min_phase_margin_deg'])
             self._retune({**tuner_params, 'model.ts': self.ts,
+                          **({'cost.min_phase_margin_deg': pm} if pm > 0 else {}),
                           **{k: [0.0] for k in ('model.frf.w', 'model.frf.re', 'model.frf.im',
                                                 'model.frf.coherence', 'model.band',
                                                 'model.error_bound')}})

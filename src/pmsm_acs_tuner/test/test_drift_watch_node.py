@@ -12,7 +12,7 @@ from pmsm_common.drive import DRIVE
 from pmsm_common.ros_diagnostics import DIAGNOSTICS_QOS, ERROR, WARN, diagnostic_values, level_of
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile
+from rclpy.qos import DurabilityPolicy, QoSProfile
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
@@ -204,7 +204,8 @@ class StandInTuner:
 
         self.node = ros.add(Node('acs_tuner', namespace=NS, context=ros.context))
         for name, v in (('model.num', [0.0]), ('model.den', [0.0]), ('model.delay', -1.0),
-                        ('model.ts', 0.0), ('verify.enabled', False)):
+                        ('model.ts', 0.0), ('verify.enabled', False),
+                        ('cost.min_phase_margin_deg', 45.0)):
             self.node.declare_parameter(name, v)
         for name in ('model.frf.w', 'model.frf.re', 'model.frf.im', 'model.frf.coherence',
                      'model.band', 'model.error_bound'):
@@ -250,6 +251,7 @@ def test_apply_sets_the_model_and_tunes_with_verification(ros, loop_executor):
     assert list(tuner.node.get_parameter('model.den').value) == \
         watcher.event('reidentified')['den']
     assert list(tuner.node.get_parameter('model.frf.w').value) == [0.0]
+    assert tuner.node.get_parameter('cost.min_phase_margin_deg').value == 55.0
     kinds = watcher.kinds()
     assert kinds.index('drift_detected') < kinds.index('reidentified') < \
         kinds.index('retune_requested') < kinds.index('retune')
@@ -283,3 +285,29 @@ def test_a_change_it_cannot_handle_is_an_error_and_0_v(ros, loop_executor, fault
     me = ros.node('rearm')
     res = ros.call(me.create_client(Trigger, f'{NS}/drift_watch/rearm'), Trigger.Request())
     assert res is not None and res.success and dw.state != 'fault'
+
+
+def test_the_model_comes_from_the_tuner_or_a_new_identification(ros):
+    """model_source tuner: the tuner's model.* read at start; a new identification's
+    ~/result (transient local) replaces it."""
+    from pmsm_acs_tuner.drift_watch_node import DriftWatchNode
+
+    watcher = Watcher(ros)
+    tuner = StandInTuner(ros)
+    m = _model()
+    tuner.node.set_parameters([Parameter('model.num', value=m['num']),
+                               Parameter('model.den', value=m['den']),
+                               Parameter('model.delay', value=0.002)])
+    dw = ros.add(DriftWatchNode(context=ros.context, namespace=NS))
+    assert ros.spin_until(lambda: watcher.event('model') is not None, 15.0), watcher.kinds()
+    ev = watcher.event('model')
+    assert ev['source'] == 'tuner' and ev['den'] == m['den'] and ev['delay_s'] == 0.002
+    pub = ros.node('ident', namespace=NS).create_publisher(
+        String, 'identification/result',
+        QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    summ = {'best': 'p2', 'ts': DRIVE.ts, 'models': [
+        {'name': 'p2', 'num': [600000.0], 'den': [1.0, 90.0, 20000.0], 'delay_s': 0.001}]}
+    pub.publish(String(data=json.dumps(summ)))
+    assert ros.spin_until(lambda: any(e['event'] == 'model' and e['source'] ==
+                                      'identification' for e in watcher.events), 10.0)
+    assert dw.model['den'] == [1.0, 90.0, 20000.0] and dw.model['delay_s'] == 0.001

@@ -10,6 +10,7 @@
     tuner_node: acs_tuner
     controller_node: fstpid_controller   # set to mode off on a fault (0 V by the plant's watchdog)
     identification_topic: identification/result
+    command_topic: voltage_command       # or sim_plant/applied_voltage: what the drive got
     watch.block: 20                      # samples per CUSUM block
     watch.settle: 1.0                    # s the predictor runs before the calibration
     watch.calibrate: 4.0                 # s of noise and block statistics at the start
@@ -19,7 +20,8 @@
     reid.window: 2.0                     # s of the loop after an alarm refitted from
     reid.burn: 0.3                       # s of it not scored
     reid.min_excitation: 0.02            # V, command std below which the window is too poor
-    retune: propose                      # off | propose | apply (set model.*, ~/tune verified)
+    retune: propose                      # 'off' (quoted: YAML) | propose | apply (~/tune verified)
+    retune.min_phase_margin_deg: 55.0    # the tuner's phase margin for a retune (0: its own)
     tune_timeout: 300.0
     service_timeout: 5.0
     fault.torque_limit: 0.0              # N m; 0: not checked (the physical model: 8.63)

@@ -30,6 +30,7 @@ from collections.abc import Mapping
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from pmsm_common.deadline import DeadlineStats
+from pmsm_common.ros_diagnostics import text_value
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 __all__ = ['STATUS_QOS', 'OK', 'WARN', 'ERROR', 'speed_subscribers', 'status_message',
@@ -38,14 +39,6 @@ __all__ = ['STATUS_QOS', 'OK', 'WARN', 'ERROR', 'speed_subscribers', 'status_mes
 STATUS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
-
-
-def _text(v) -> str:
-    if isinstance(v, bool):
-        return 'true' if v else 'false'
-    if isinstance(v, float):
-        return repr(v)
-    return str(v)
 
 
 def speed_subscribers(publisher) -> int:
@@ -61,7 +54,8 @@ def status_message(name: str, message: str, level: bytes, stats: DeadlineStats |
     """The ``~/status`` message of a plant-side node (see the module docstring)."""
     values = {**(stats.as_dict() if stats is not None else {}), **counters}
     return DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id,
-                            values=[KeyValue(key=k, value=_text(v)) for k, v in values.items()])
+                            values=[KeyValue(key=k, value=text_value(v))
+                                    for k, v in values.items()])
 
 
 def status_values(msg: DiagnosticStatus) -> dict[str, str]:

@@ -273,23 +273,28 @@ class DriftWatch:
                              f'{s.block} samples at {ts} s')
         self._a = 1.0 - math.exp(-ts / s.offset_tau)
         self.n = 0                     # samples seen
-        self.started = False
         self.offset = np.zeros(batch)
+        self.onset_n = np.zeros(batch, dtype=int)
+        self._zero_n = np.zeros(batch, dtype=int)
+        self._fresh()
+        self._keep = int(round(self.HISTORY_S / ts))
+        self.u_hist = np.zeros((batch, 0))
+        self.y_hist = np.zeros((batch, 0))
+        self.yh_hist = np.zeros((batch, 0))
+        self.z_last = np.zeros(batch)
+
+    def _fresh(self) -> None:
+        """Uncalibrated, no alarm, the predictor to start again at the next sample."""
+        batch = self.batch
+        self.started = False
         self.sigma = np.full(batch, np.nan)
         self.mu = np.full(batch, np.nan)
         self.sd = np.full(batch, np.nan)
         self.g = np.zeros(batch)
         self.alarm = np.zeros(batch, dtype=bool)
         self.alarm_n = np.full(batch, -1)
-        self.onset_n = np.zeros(batch, dtype=int)
-        self._zero_n = np.zeros(batch, dtype=int)
         self._blk = np.zeros((batch, 0))   # normalized residuals of the open block
         self._cal_e: list[np.ndarray] = []
-        self._keep = int(round(self.HISTORY_S / ts))
-        self.u_hist = np.zeros((batch, 0))
-        self.y_hist = np.zeros((batch, 0))
-        self.yh_hist = np.zeros((batch, 0))
-        self.z_last = np.zeros(batch)
 
     @property
     def calibrated(self) -> bool:
@@ -404,15 +409,7 @@ class DriftWatch:
         if model is not None:
             self.pred = Predictor(model, self.ts, self.pred.delay if delay is None
                                   else delay, batch)
-        self.started = False
-        self.sigma = np.full(batch, np.nan)
-        self.mu = np.full(batch, np.nan)
-        self.sd = np.full(batch, np.nan)
-        self.g = np.zeros(batch)
-        self.alarm = np.zeros(batch, dtype=bool)
-        self.alarm_n = np.full(batch, -1)
-        self._blk = np.zeros((batch, 0))
-        self._cal_e = []
+        self._fresh()
         self._cal_from = self.n + self._settle_n
         self._cal_n = self._cal_from + int(round(self.settings.calibrate / self.ts))
 
