@@ -181,6 +181,18 @@ ROWS: tuple[tuple[str, str | None, str], ...] = (
      "the loop's answer p99 with the view serving a client / without the view"),
     ('view_delivered_percent', None,
      'speed samples the client received of those the view is to send (max_rate_hz)'),
+    # the drift watch (doc/drift.md): load inertia x3 at 5 s of 20 s on the physical drive
+    ('drift_detect_s', None, 'goal <= 1 s: from the change to the alarm'),
+    ('drift_reid_gain_error_percent', 'drift_reid_pole_error_percent',
+     "goal <= 10 %: the model refitted from the loop, static gain / dominant pole, against "
+     "the changed drive's small-signal model"),
+    ('drift_retune_verified', None, '1: the retune verified on the changed drive'),
+    ('drift_retune_gain_margin_db', 'drift_retune_phase_margin_deg',
+     "goal >= 6 dB / 45 deg: the retuned gains on the changed drive's small-signal model"),
+    ('drift_test1_settling_ms_after', 'drift_test1_settling_ms_before',
+     'goal <= 1.5x: Test 1 after the change with the retuned gains / before it'),
+    ('drift_false_alarms_10min', 'drift_false_alarms_10min_offline',
+     'goal 0: 10 minutes steady, the nodes on the wall clock / simulated'),
 )
 
 

@@ -135,3 +135,135 @@ def static_gain(zpk) -> float:
     """``G(0)`` of a zeros-poles-gain model."""
     return float(np.real(zpk.gain * np.prod(-np.asarray(zpk.zeros, dtype=complex))
                          / np.prod(-np.asarray(zpk.poles, dtype=complex))))
+
+
+def drift_scenario(changes: dict | None = None, t_change: float = 5.0,
+                   duration: float = 20.0, window: float = 2.0, noise_std: float = 0.005,
+                   tuner_settings: dict | None = None, seed: int = 0) -> dict:
+    """What the drift watch does with a drive that changes, offline and end to end.
+
+    1. The nominal drive identified as the identification node does it
+       (:func:`~pmsm_bringup.experiments.commissioning.identify_drive`): the watched model.
+    2. :func:`drift_run` with the change at ``t_change`` under :data:`GAINS`, watched
+       (:class:`pmsm_identification.drift.DriftWatch`, 50 samples at a time as the node).
+    3. Re-identified from ``window`` s of the loop after the alarm
+       (:func:`pmsm_identification.drift.refit_window`), against the changed drive's own
+       small-signal model (static gain, dominant pole).
+    4. Retuned on the re-identified model (the tuner of ``pmsm tune``) and verified on the
+       changed drive (:func:`pmsm_acs_tuner.commission.verify_gains`); the margins of the
+       gains in force on the changed drive's small-signal model, before and after.
+    5. Test 1 with the gains in force: on the nominal drive before, on the changed one after.
+
+    Returns a dict of the figures (seconds, fractions, dB, degrees; see the keys).
+    """
+    from pmsm_acs_tuner.commission import verify_gains
+    from pmsm_acs_tuner.margins import loop_margins, sample_model
+    from pmsm_acs_tuner.tuner import tuner_from_parameters
+    from pmsm_common.paper_tests import make_experiment
+    from pmsm_controller.speed_controller import SpeedController
+    from pmsm_daq_bridge.physical import (
+        PhysicalPlant,
+        load_physical_drive,
+        small_signal_ss,
+        small_signal_zpk,
+    )
+    from pmsm_identification.drift import DriftWatch, dominant_pole, refit_window
+
+    from pmsm_identification import modelio
+
+    from .commissioning import SimDrive, SimulatedPlantIO, _run_experiment, identify_drive
+    from .paper_tests import experiment_metrics
+
+    changes = changes or {'j_load': 3e-3}
+    d0 = load_physical_drive()
+    d1 = d0.with_(**changes)
+    ts = DRIVE.ts
+    out: dict = {}
+    summ, _res, _rec = identify_drive(SimDrive(PhysicalPlant(d0, ts=ts), seed=seed))
+    tp = modelio.tuner_parameters(summ)
+    model = (tp['model.num'], tp['model.den'])
+    delay = max(tp['model.delay'], 0.0)
+    out['model'] = {'name': summ['best'], 'num': tp['model.num'], 'den': tp['model.den'],
+                    'delay_s': delay}
+    p0 = dominant_pole(np.roots(tp['model.den']))
+    out['model_pole'] = [p0.real, p0.imag]
+    run = drift_run(changes, t_change=t_change, duration=duration, noise_std=noise_std,
+                    seed=seed)
+    w = DriftWatch(model, ts, delay)
+    for c in range(0, run.y.size, 50):
+        w.update(run.u[c:c + 50], run.y[c:c + 50])
+    out['calibrated'] = bool(w.calibrated)
+    if not w.alarm[0]:
+        out['detect_s'] = None
+        return out
+    ch = w.change(0)
+    out['detect_s'] = ch.alarm_s - t_change
+    out['change'] = ch.as_dict()
+    a = int(w.alarm_n[0])
+    b = a + int(round(window / ts))
+    reid = refit_window(model[0], model[1], delay, ts, run.u[a:b], run.y[a:b])
+    z1 = small_signal_zpk(d1)
+    g1 = static_gain(z1) * DRIVE.speed_per_volt
+    p1 = dominant_pole(z1.poles)
+    q = complex(*reid['dominant_pole'])
+    out['reid'] = reid
+    out['gain_error'] = abs(reid['static_gain'] / g1 - 1.0)
+    out['pole_error'] = abs(q - p1) / abs(p1)
+    # retune on the re-identified model, verify on the changed drive
+    ref = float(make_experiment(1, DRIVE.speed_per_volt).reference)
+    params = {'model.num': reid['num'], 'model.den': reid['den'],
+              'model.delay': reid['delay_s'], 'target': 'pid', 'loop.ts': ts,
+              'loop.reference': ref, **(tuner_settings or {})}
+    tuner = tuner_from_parameters(params)
+    result = tuner.tune(pareto=False)
+    base = {**SpeedController().values, **GAINS, 'mode': 'pid'}
+    io = SimulatedPlantIO(SimDrive(PhysicalPlant(d1, ts=ts), seed=seed), base)
+    ver = verify_gains(tuner, result.gains, base, io)
+    out['retune'] = {'gains': result.gains, 'verdict': ver['verdict'], 'reason': ver['reason'],
+                     'gains_in_force': ver['gains']}
+    final = ver['gains'] if ver['verdict'] != 'rolled_back' else GAINS
+    plant1 = sample_model(small_signal_ss(d1).scaled(DRIVE.speed_per_volt), ts,
+                          DRIVE.timing.io_delay_s)
+    tau = float(base['d_filter_tau'])
+
+    def margins(g):
+        m = loop_margins(plant1, g.get('kp', 0.0), g.get('ki', 0.0), g.get('kd', 0.0), tau)
+        return {'gain_margin_db': m.gain_margin_db, 'phase_margin_deg': m.phase_margin_deg,
+                'stable': bool(m.stable)}
+
+    out['margins_before'] = margins(GAINS)
+    out['margins_after'] = margins(final)
+
+    def test1(drive, gains):
+        exp = make_experiment(1, DRIVE.speed_per_volt)
+        loop = SimulatedPlantIO(SimDrive(PhysicalPlant(drive, ts=ts), load=exp.segments[0][2],
+                                         seed=seed + 1), {**base, **gains, 'mode': 'pid'})
+        t, y = _run_experiment(exp, loop)
+        return experiment_metrics(exp, t, y)['settling_time']
+
+    out['test1_settling_before'] = test1(d0, GAINS)
+    out['test1_settling_after'] = test1(d1, final)
+    out['test1_settling_after_old_gains'] = test1(d1, GAINS)
+    return out
+
+
+def false_alarms(duration: float = 600.0, noise_std: float = 0.005, seed: int = 2,
+                 chunk: float = 60.0) -> dict:
+    """A steady drive watched for ``duration`` s (the drive's own small-signal model as the
+    watched one; :func:`drift_run` in pieces of ``chunk`` s carrying the drive on): the
+    alarms (each rearms the watch, as the node does), the samples watched."""
+    from pmsm_daq_bridge.physical import load_physical_drive
+    from pmsm_identification.drift import DriftWatch
+
+    m = drive_model(load_physical_drive())
+    w = DriftWatch((m['num'], m['den']), DRIVE.ts, m['delay_s'])
+    run = drift_run(None, duration=duration, noise_std=noise_std, seed=seed)
+    alarms = 0
+    step = 50
+    for c in range(0, run.y.size, step):
+        w.update(run.u[c:c + step], run.y[c:c + step])
+        if w.alarm[0]:
+            alarms += 1
+            w.rearm()
+    return {'alarms': alarms, 'seconds': run.y.size * DRIVE.ts, 'h': w.h,
+            'arl_s': w.settings.arl_s}
