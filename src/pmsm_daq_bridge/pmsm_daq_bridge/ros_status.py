@@ -30,22 +30,15 @@ from collections.abc import Mapping
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from pmsm_common.deadline import DeadlineStats
+from pmsm_common.ros_diagnostics import text_value
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 __all__ = ['STATUS_QOS', 'OK', 'WARN', 'ERROR', 'speed_subscribers', 'status_message',
-           'status_values']
+           'status_parts', 'status_values']
 
 STATUS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
-
-
-def _text(v) -> str:
-    if isinstance(v, bool):
-        return 'true' if v else 'false'
-    if isinstance(v, float):
-        return repr(v)
-    return str(v)
 
 
 def speed_subscribers(publisher) -> int:
@@ -61,9 +54,18 @@ def status_message(name: str, message: str, level: bytes, stats: DeadlineStats |
     """The ``~/status`` message of a plant-side node (see the module docstring)."""
     values = {**(stats.as_dict() if stats is not None else {}), **counters}
     return DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id,
-                            values=[KeyValue(key=k, value=_text(v)) for k, v in values.items()])
+                            values=[KeyValue(key=k, value=text_value(v))
+                                    for k, v in values.items()])
 
 
 def status_values(msg: DiagnosticStatus) -> dict[str, str]:
     """``{key: value}`` of a status message (the text as published)."""
     return {kv.key: kv.value for kv in msg.values}
+
+
+def status_parts(msg: DiagnosticStatus | None) -> tuple[bytes, str, dict[str, str]]:
+    """``(level, message, values)`` of the last ``~/status`` for ``/diagnostics``
+    (pmsm_common.ros_diagnostics): the same report, on the topic the ROS tools read."""
+    if msg is None:
+        return OK, 'starting', {}
+    return msg.level, msg.message, status_values(msg)
