@@ -43,6 +43,11 @@ def test_demo_short_path(procs, tmp_path):
     assert set(tune['gains']) == {'kp', 'ki', 'kd'} and tune['history']
     tune_f = json.loads((run / 'tune_fstpid.json').read_text())
     assert {'ke', 'kde'} <= set(tune_f['gains'])
+    # the FSTOPID tune starts from this very PID (output scales 0: the PID exactly) and so is
+    # never worse on the cost both tunes minimize
+    assert tune_f['seed']['from'] == 'pid' and tune_f['seed']['cost'] == tune['cost']
+    assert tune_f['cost'] <= tune['cost'], (tune_f['cost'], tune['cost'])
+    _check_recorded_gains(run, tune, tune_f)
     for v in ('pid', 'fstpid', 'fstpid_acs'):
         res = json.loads((run / 'experiments' / f'test2_{v}' / 'result.json').read_text())
         assert res['samples'] == 1000 and set(res['metrics']) >= {'rise_time', 'iae'}
@@ -52,6 +57,32 @@ def test_demo_short_path(procs, tmp_path):
     assert '## 5. The paper\'s claim, measured' in report
     assert (run / 'figures' / 'test2_speed.png').is_file()
     assert (run / 'figures' / 'test2_u.png').is_file()
+
+
+def _check_recorded_gains(run: Path, tune: dict, tune_f: dict) -> None:
+    """Every experiment ran the gains its variant names, read from the bag's
+    ``/parameter_events`` of the controller (what the controller held at the end of the run):
+    the ACS-PID its tune's, FSTOPID (ACS-tuned) every gain its tune applied (the three output
+    scales included), FSTOPID (default) the PID tune's Kp, Ki, Kd and the controller's
+    defaults for each of its own gains (not what the FSTOPID tune left on the controller)."""
+    from pmsm_bags.recorded_run import recorded_parameters
+    from pmsm_controller.speed_controller import SETTINGS
+
+    from pmsm_controller import controllers
+
+    defaults = {p.name: p.default for p in SETTINGS}
+    fz = controllers.get('fstpid').gains
+    applied = tune_f.get('applied_gains') or tune_f['gains']
+    assert set(applied) == set(fz)
+    want = {'pid': {'mode': 'pid', **(tune.get('applied_gains') or tune['gains'])},
+            'fstpid_acs': {'mode': 'fstpid', **applied},
+            'fstpid': {'mode': 'fstpid', **(tune.get('applied_gains') or tune['gains']),
+                       **{g: defaults.get(g, controllers.GAINS[g].default) for g in fz
+                          if g not in ('kp', 'ki', 'kd')}}}
+    for v, gains in want.items():
+        rec = recorded_parameters(str(run / 'experiments' / f'test2_{v}' / 'bag'))
+        got = {k: rec[k] for k in gains}
+        assert got == gains, (v, got, gains)
 
 
 def test_demo_short_path_on_the_physical_plant(procs, tmp_path):

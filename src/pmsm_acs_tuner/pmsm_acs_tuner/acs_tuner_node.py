@@ -181,6 +181,8 @@ _HELP = {
                      "each scenario on the plant with 20 % less and more gain",
     'scenarios.combine': 'sum (weighted mean) | worst (largest weighted cost)',
     'scenarios.held_out': 'scored after the tune: default | none | a YAML file',
+    'seed.from_pid': 'a fuzzy target starts from the best PID of the same settings (tuned '
+                     'first; output scales 0: the PID exactly), so it is never worse',
     'acs.ants': 'colony size',
     'acs.iterations': 'iterations (0: from acs.evaluations_per_gain)',
     'acs.q0': 'exploitation probability',

@@ -37,6 +37,13 @@ settled) the tune raises :class:`TuneError` with the number of evaluations and w
 (:data:`FAILURES`, counted per candidate), and nothing is kept. The result carries the
 discrete margins (:func:`pmsm_acs_tuner.margins.loop_margins`) of those gains.
 
+A fuzzy target's tune is seeded from the best PID (``seed_from_pid``, default on): the tuner
+first tunes the PID with the same loop, cost, scenarios, search settings and seed (the Kp, Ki,
+Kd box of the fuzzy target's encoding), and puts that PID, as FSTOPID with its output scales at
+0 (exactly the PID, :mod:`pmsm_controller.law`) and the loop's Ke, Kde, into the colony's
+first iteration. The search keeps the best tour, so the FSTOPID tune's cost is never above the
+ACS-PID's on the cost both minimize (``seed`` in the result: the PID's gains and cost).
+
 The model may be a transfer function of any order (above
 ``pmsm_identification.lti.CANONICAL_MAX_ORDER`` it is realized from its zeros and poles) or
 given as zeros-poles-gain or state space (``Tuner(model)``).
@@ -212,6 +219,10 @@ class TuneResult:
     pareto : dict
         With a scenario set: :meth:`Tuner.pareto_front` of every candidate the colony
         evaluated (its archive), with the returned gains' point.
+    seed : dict
+        The feasible seed of the colony's first iteration, when there was one: ``from``
+        (``'pid'``: the tune of the PID on the same settings), ``gains`` (as the target's
+        gains), ``cost`` (the PID tune's).
     """
 
     gains: dict
@@ -228,6 +239,7 @@ class TuneResult:
     scenarios: dict = field(default_factory=dict)
     held_out: dict = field(default_factory=dict)
     pareto: dict = field(default_factory=dict)
+    seed: dict = field(default_factory=dict)
 
     def to_dict(self, history: bool = True) -> dict:
         d = {'gains': self.gains, 'cost': self.cost, 'metrics': self.metrics, 'j1': self.j1,
@@ -240,6 +252,8 @@ class TuneResult:
             d['held_out'] = self.held_out
         if self.pareto:
             d['pareto'] = self.pareto
+        if self.seed:
+            d['seed'] = self.seed
         if history:
             d['history'] = [[h['iteration'], h['best_cost'], h['iteration_median'],
                              h['evaluations']] for h in self.history]
@@ -282,6 +296,9 @@ class Tuner:
         (:mod:`pmsm_acs_tuner.robust`): candidates must meet the margins on it too, keep their
         crossover in the band and pass the robust-stability test. Its period must be the
         loop's.
+    seed_from_pid : bool
+        For a fuzzy target: seed the search with the best PID of the same settings (module
+        docstring; :meth:`pid_seed`).
 
     Raises
     ------
@@ -296,7 +313,7 @@ class Tuner:
                  threads: int = 1,
                  tables=None, scenarios: ScenarioSet | None = None,
                  held_out: ScenarioSet | None = None,
-                 measurement: Measurement | None = None) -> None:
+                 measurement: Measurement | None = None, seed_from_pid: bool = True) -> None:
         loop = LoopSpec() if loop is None else loop
         cost_spec = CostSpec() if cost_spec is None else cost_spec
         acs = AcsParams() if acs is None else acs
@@ -312,6 +329,9 @@ class Tuner:
             encoding = bounded_encoding(default_encoding(target), controllers.get(target).gains,
                                         self.loop.plant)
         self.encoding = encoding
+        self._model = (num, den)
+        self._acs_given = acs
+        self.seed_from_pid = bool(seed_from_pid)
         self.acs = acs.for_gains(self.encoding.n_gains)
         self.target = target
         names = self.loop.gain_names
@@ -726,12 +746,47 @@ class Tuner:
             'scenarios': None if self.scenarios is None else self.scenarios.to_dict(),
             'held_out': None if self.held_out is None else self.held_out.name})
 
+    def pid_tuner(self) -> Tuner:
+        """The PID tuner of this tuner's settings: the same model, loop (mode pid), cost,
+        scenarios, measurement and ACS settings (its budget resolved for three gains), the
+        Kp, Ki, Kd lines of this encoding."""
+        names = self.gain_names
+        idx = [names.index(n) for n in controllers.get('pid').gains]
+        enc = self.encoding
+        pid_enc = Encoding(points=tuple(enc.points[i] for i in idx),
+                           scales=tuple(enc.scales[i] for i in idx), digits=enc.digits)
+        t = Tuner(*self._model, loop=self.spec, cost_spec=self.cost_spec, encoding=pid_enc,
+                  acs=self._acs_given, target='pid', threads=self.threads,
+                  tables=self.loop.tables, scenarios=self.scenarios,
+                  measurement=self.measurement)
+        return t
+
+    def pid_seed(self, should_stop: Callable[[], bool] | None = None) -> dict:
+        """The best PID of this tuner's settings (:meth:`pid_tuner`) as gains of this
+        fuzzy target: Kp, Ki, Kd of the PID tune, the loop's Ke, Kde, every output scale 0
+        (the plain PID exactly). ``{'from': 'pid', 'gains', 'cost', 'evaluations'}``; ``{}``
+        for a target that is not fuzzy, or when no PID passed."""
+        if not controllers.get(self.target).fuzzy:
+            return {}
+        pt = self.pid_tuner()
+        try:
+            r = pt.tune(should_stop=should_stop, pareto=False)
+        except TuneError:
+            return {}
+        fixed = {'ke': self.spec.ke, 'kde': self.spec.kde}
+        gains = {n: float(r.gains.get(n, fixed.get(n, 0.0))) for n in self.gain_names}
+        return {'from': 'pid', 'gains': gains, 'cost': float(r.cost),
+                'evaluations': int(r.evaluations)}
+
     def tune(self, progress: Callable[[dict], None] | None = None,
              should_stop: Callable[[], bool] | None = None,
              pareto: bool = True) -> TuneResult:
         """Run ACS; ``progress`` gets each iteration's history entry. With ``pareto`` and a
         scenario set, every candidate evaluated is archived and the result carries
         :meth:`pareto_front` of the archive.
+
+        A fuzzy target with :attr:`seed_from_pid` first tunes the PID (:meth:`pid_seed`) and
+        starts from it; its evaluations are not counted in the result's.
 
         Raises
         ------
@@ -741,6 +796,9 @@ class Tuner:
             (:meth:`check_stable`).
         """
         t0 = time.perf_counter()
+        seed = self.pid_seed(should_stop) if self.seed_from_pid else {}
+        initial = None if not seed else np.array([[seed['gains'][n]
+                                                   for n in self.gain_names]])
         before = self.evaluations
         self.failures = dict.fromkeys(FAILURES, 0)
         archive: list[tuple[np.ndarray, np.ndarray]] = []
@@ -752,7 +810,7 @@ class Tuner:
 
         r = acs_minimize(archived if pareto else self.cost_fn, self.encoding, self.acs,
                          progress=progress, should_stop=should_stop,
-                         feasible_below=self.cost_spec.worst)
+                         feasible_below=self.cost_spec.worst, initial=initial)
         self.check_passed(r.x, r.cost, self.evaluations - before)
         margins = self.check_stable(r.x)
         margins['meets_requirement'] = bool(
@@ -781,7 +839,7 @@ class Tuner:
         if pareto and archive and self.scenarios is not None:
             extra['pareto'] = self.pareto_front(np.concatenate([a for a, _ in archive]),
                                                 np.concatenate([c for _, c in archive]), r.x)
-        return TuneResult(**extra,
+        return TuneResult(**extra, seed=seed,
             gains=dict(zip(self.gain_names, map(float, r.x), strict=True)),
             cost=float(c[0]), metrics=json_safe(m.row(0)),
             j1=json_safe(float(j1_paper(m, self.cost_spec, self.horizon)[0])),
@@ -816,7 +874,7 @@ def parameter_defaults() -> dict:
             d[f'{prefix}.{f.name}'] = f.default
     d.update({'encoding.digits': 5, 'encoding.points': [0], 'encoding.scales': [0.0]})
     d.update({'scenarios.set': 'paper', 'scenarios.combine': 'sum',
-              'scenarios.held_out': 'default'})
+              'scenarios.held_out': 'default', 'seed.from_pid': True})
     return d
 
 
@@ -932,10 +990,13 @@ def tuner_from_parameters(values: dict, tables=None, threads: int = 1,
     if delay >= 0.0:
         loop = LoopSpec(**{**asdict(loop), 'io_delay': delay})
     meas = measurement_from_parameters(vals)
+    if not isinstance(vals['seed.from_pid'], bool):
+        raise ValueError(f'seed.from_pid must be true or false, got {vals["seed.from_pid"]!r}')
     tuner = Tuner(num, den, loop=loop, cost_spec=specs['cost'],
                   encoding=specs['encoding'], acs=specs['acs'], target=vals['target'],
                   threads=threads, tables=tables, scenarios=specs['scenarios'],
-                  held_out=specs['held_out'], measurement=meas)
+                  held_out=specs['held_out'], measurement=meas,
+                  seed_from_pid=vals['seed.from_pid'])
     if specs['bounded']:
         tuner.encoding = bounded_encoding(tuner.encoding, tuner.gain_names, tuner.loop.plant)
     return tuner

@@ -173,11 +173,49 @@ def test_fuzzy_output_scaling_reaches_the_law():
     assert np.any(np.abs(out[0] - 1.0) > 1e-3)
 
 
-@pytest.mark.parametrize('bad', [0.0, 1.5, -0.1])
+@pytest.mark.parametrize('bad', [1.5, -0.1])
 def test_fuzzy_output_scaling_is_validated(bad):
     from pmsm_controller.speed_controller import check_settings
 
     assert 'kp1_scale' in check_settings({'kp1_scale': bad})
+    assert check_settings({'kp1_scale': 0.0, 'ki1_scale': 0.0, 'kd1_scale': 0.0}) is None
+
+
+def test_fstpid_with_scales_zero_costs_what_the_pid_costs():
+    """On the tuner's closed loops too: FSTOPID with its output scales at 0 is the PID (every
+    scenario's trace and the combined cost equal, bit for bit, margins and all)."""
+    pid = Tuner(NUM, DEN, scenarios=paper_scenarios())
+    fz = Tuner(NUM, DEN, target='fstpid', scenarios=paper_scenarios())
+    g = GAINS[:4]
+    gf = np.hstack([g, np.tile([0.03, 1e-3, 0.0, 0.0, 0.0], (g.shape[0], 1))])
+    np.testing.assert_array_equal(fz.cost_fn(gf), pid.cost_fn(g))
+    for sc in pid.scenarios.scenarios:
+        y_pid = pid._scenario_loop(sc).simulate(g, record=True).y
+        y_fz = fz._scenario_loop(sc).simulate(gf, record=True).y
+        np.testing.assert_array_equal(y_fz, y_pid)
+    for a, b in zip(g, gf, strict=True):
+        assert fz.margins(b) == pid.margins(a)
+
+
+@pytest.mark.parametrize('seed', [0, 3])
+def test_fstpid_tune_is_never_worse_than_the_pid_tune(seed):
+    """The FSTOPID tune starts from the best PID of the same settings (scales 0), so on the
+    cost both minimize it is never worse."""
+    from pmsm_acs_tuner.acs import AcsParams
+
+    acs = AcsParams(ants=8, iterations=4, seed=seed)
+    pid = Tuner(NUM, DEN, acs=acs, scenarios=paper_scenarios()).tune(pareto=False)
+    fz = Tuner(NUM, DEN, target='fstpid', acs=acs, scenarios=paper_scenarios())
+    r = fz.tune(pareto=False)
+    assert r.seed['from'] == 'pid' and r.seed['cost'] == pid.cost
+    assert {k: r.seed['gains'][k] for k in pid.gains} == pid.gains
+    assert [r.seed['gains'][f'{o}1_scale'] for o in ('kp', 'ki', 'kd')] == [0.0] * 3
+    assert r.cost <= pid.cost
+    assert r.evaluations == acs.ants * acs.iterations     # the PID's are its own
+    assert r.to_dict()['seed'] == r.seed
+    off = Tuner(NUM, DEN, target='fstpid', acs=acs, scenarios=paper_scenarios(),
+                seed_from_pid=False)
+    assert off.pid_seed() != {} and not off.seed_from_pid
 
 
 def _objectives(tuner, g):

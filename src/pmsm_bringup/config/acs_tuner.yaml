@@ -76,6 +76,7 @@
     scenarios.set: paper                   # paper (Tests 1-3) | paper_full | a YAML file | none (loop.*)
     scenarios.combine: sum                 # sum (weighted mean) | worst (largest weighted cost)
     scenarios.held_out: default            # scored after the tune: default | none | a YAML file
+    seed.from_pid: true                    # fuzzy target: start from the best PID of the same settings
     acs.ants: 20                           # colony size
     acs.iterations: 0                      # iterations (0: from acs.evaluations_per_gain)
     acs.q0: 0.5                            # exploitation probability

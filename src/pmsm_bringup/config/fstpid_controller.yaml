@@ -10,9 +10,9 @@
     mode: pid              # off | a controller type of pmsm_controller.controllers (pid, fstpid)
     ke: 0.015915494309189534   # s/rad, fuzzy error normalizing gain (1 / (20 pi))
     kde: 0.001             # s^2/rad, fuzzy error-rate normalizing gain
-    kp1_scale: 1.0         # output scaling of the fuzzy Kp1 about 1 (1: the rules file)
-    ki1_scale: 1.0         # output scaling of the fuzzy Ki1 about 1 (1: the rules file)
-    kd1_scale: 1.0         # output scaling of the fuzzy Kd1 about 1 (1: the rules file)
+    kp1_scale: 1.0         # output scaling of the fuzzy Kp1 about 1 (1: the rules file, 0: PID)
+    ki1_scale: 1.0         # output scaling of the fuzzy Ki1 about 1 (1: the rules file, 0: PID)
+    kd1_scale: 1.0         # output scaling of the fuzzy Kd1 about 1 (1: the rules file, 0: PID)
     d_filter_tau: 0.002    # s, derivative filter time constant (0 = unfiltered)
     derivative_on: measurement   # measurement | error
     anti_windup: back_calculation  # back_calculation | conditional_integration | none

@@ -114,10 +114,10 @@ GAINS: dict[str, Gain] = {g.name: g for g in (
     Gain('kde', 1.0e-3, 1e-12, 1e6, 's^2/rad', 'fuzzy error-rate normalizing gain Kde', -2,
          positive=True, symbol='Kde'),
     # output scaling of the fuzzy multipliers about 1 (pmsm_controller.law): 1 = the rules
-    # file's universes, towards 0 = the plain PID
-    *(Gain(f'{o}1_scale', 1.0, 1e-6, 1.0, '-', f'output scaling of the fuzzy {o.upper()[:1]}'
-           f'{o[1:]}1 about 1 (its universe mapped x -> 1 + s (x - 1); 1: the rules file)', 0,
-           positive=True) for o in ('kp', 'ki', 'kd')),
+    # file's universes, 0 = the plain PID exactly
+    *(Gain(f'{o}1_scale', 1.0, 0.0, 1.0, '-', f'output scaling of the fuzzy {o.upper()[:1]}'
+           f'{o[1:]}1 about 1 (its universe mapped x -> 1 + s (x - 1); 1: the rules file, '
+           '0: the plain PID)', 0) for o in ('kp', 'ki', 'kd')),
 )}
 """Every gain of the law, in the order the node declares them."""
 

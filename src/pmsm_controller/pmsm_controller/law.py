@@ -66,11 +66,14 @@ multipliers of (e_k, de_k) (see pmsm_controller.fuzzy)::
     E = clip(Ke e_k, -1, 1),  DE = clip(Kde de_k, -1, 1)
 
 Output scaling of the fuzzy multipliers (``kp1_scale``, ``ki1_scale``, ``kd1_scale``: s in
-(0, 1]): each multiplier's output sets, universe included, are mapped affinely about 1,
+[0, 1]): each multiplier's output sets, universe included, are mapped affinely about 1,
 ``x -> 1 + s (x - 1)`` (the default universe [0, 2] of Kp1 becomes [1 - s, 1 + s]). The
 centroid follows the same map exactly, so the law computes ``K_o1 = 1 + s (K_o1' - 1)`` from the
 rules file's multiplier ``K_o1'``; s = 1 is the rules file itself (computed as it is), smaller
 s moves FSTOPID towards the plain PID, and a multiplier that is 1 at E = DE = 0 stays 1 there.
+s = 0 is the plain PID exactly: the multiplier is 1.0 (``1 + 0 (K' - 1)``, K' finite), so
+FSTOPID with the three scales at 0 gives the PID's output bit for bit, sample by sample (the
+fuzzy family contains the PID).
 
 Terms, output and clamp (I is the integral TERM in volts, accumulated from past samples)::
 
@@ -248,9 +251,9 @@ def pack_params(kp, ki, kd, *, u_min: float = DEFAULTS['u_min'],
         measurement; 1 is the error). Ignored with ``derivative_on='error'``.
     i_deadband : float >= 0 [rad/s]
         No integration while ``|e| <= i_deadband`` (0: none).
-    kp1_scale, ki1_scale, kd1_scale : float in (0, 1]
+    kp1_scale, ki1_scale, kd1_scale : float in [0, 1]
         Output scaling of the fuzzy multipliers about 1 (module docstring; 1: the rules
-        file's universes).
+        file's universes, 0: the plain PID).
     batch : int, optional
         Batch size (default: from the array arguments).
 
@@ -286,9 +289,9 @@ def pack_params(kp, ki, kd, *, u_min: float = DEFAULTS['u_min'],
         if np.any((c[k] < 0.0) | (c[k] > 1.0)):
             raise ValueError(f'{k}: must be in [0, 1], got {c[k][(c[k] < 0) | (c[k] > 1)][0]}')
     for k in ('kp1_scale', 'ki1_scale', 'kd1_scale'):
-        if np.any((c[k] <= 0.0) | (c[k] > 1.0)):
-            raise ValueError(f'{k}: must be in (0, 1], got '
-                             f'{c[k][(c[k] <= 0) | (c[k] > 1)][0]}')
+        if np.any((c[k] < 0.0) | (c[k] > 1.0)):
+            raise ValueError(f'{k}: must be in [0, 1], got '
+                             f'{c[k][(c[k] < 0) | (c[k] > 1)][0]}')
     if np.any(c['u_min'] >= c['u_max']):
         raise ValueError('u_min must be < u_max')
     if np.any(c['i_min'] > c['i_max']):

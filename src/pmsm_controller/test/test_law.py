@@ -260,3 +260,46 @@ def test_pack_params_refuses_bad_values(kwargs, match):
 def test_pack_options_refuses_unknown_names():
     with pytest.raises(ValueError, match='mode'):
         law.pack_options('bang_bang')
+
+
+def test_fstpid_with_scales_zero_is_the_pid_sample_by_sample():
+    """The FSTOPID family contains the PID: output scales 0 give the PID's output, terms and
+    state bit for bit on every sample, whatever Ke, Kde (a varied trace with saturation, a
+    dt = 0 hold and both derivative forms); the numpy twin agrees."""
+    rng = np.random.default_rng(26)
+    B, n = 6, 400
+    g = dict(kp=rng.uniform(0, 2, B), ki=rng.uniform(0, 20, B), kd=rng.uniform(0, 0.02, B),
+             d_filter_tau=rng.uniform(0, 0.01, B))
+    pid = law.pack_params(**g)
+    fz = law.pack_params(**g, ke=rng.uniform(1e-3, 1.0, B), kde=rng.uniform(1e-5, 1e-2, B),
+                         kp1_scale=0.0, ki1_scale=0.0, kd1_scale=0.0)
+    forms = [('measurement', 'back_calculation'), ('error', 'conditional_integration'),
+             ('measurement', 'none')]
+    o_pid = np.concatenate([law.pack_options('pid', *forms[b % 3]) for b in range(B)])
+    o_fz = np.concatenate([law.pack_options('fstpid', *forms[b % 3]) for b in range(B)])
+    r = np.repeat(rng.uniform(0, 80, (B, 8)), n // 8, axis=1)
+    y = rng.uniform(0, 80, (B, n))
+    dt = np.where(rng.random(n) < 0.02, 0.0, 1e-3)
+    s_pid, s_fz = law.init_state(B), law.init_state(B)
+    s_np = law.init_state(B)
+    for k in range(n):
+        u1, s_pid, t1 = law.step(pid, o_pid, TABLES, r[:, k], y[:, k], dt[k], s_pid)
+        u2, s_fz, t2 = law.step(fz, o_fz, TABLES, r[:, k], y[:, k], dt[k], s_fz)
+        u3, s_np, _ = law.step_numpy(fz, o_fz, TABLES, r[:, k], y[:, k], dt[k], s_np)
+        np.testing.assert_array_equal(u2, u1)
+        np.testing.assert_array_equal(t2, t1)     # every term, the multipliers (1) included
+        np.testing.assert_allclose(u3, u1, rtol=1e-12, atol=1e-12)
+    # the state differs only in the mode it records
+    keep = [i for i in range(s_pid.shape[1]) if i != law.S_MODE]
+    np.testing.assert_array_equal(s_fz[:, keep], s_pid[:, keep])
+    # and the scales matter: away from 0 the same trace gives another output
+    fz1 = law.pack_params(**g, kp1_scale=0.5, ki1_scale=0.5, kd1_scale=0.5)
+    u_pid = law.run_trace(pid, o_pid, TABLES, r, y, 1e-3, law.init_state(B))[0]
+    u_fz1 = law.run_trace(fz1, o_fz, TABLES, r, y, 1e-3, law.init_state(B))[0]
+    assert np.max(np.abs(u_fz1 - u_pid)) > 1e-3
+
+
+@pytest.mark.parametrize('bad', [-1e-9, 1.0 + 1e-9, np.nan])
+def test_output_scales_outside_zero_one_are_refused(bad):
+    with pytest.raises(ValueError, match='kp1_scale'):
+        law.pack_params(1.0, 1.0, 0.0, kp1_scale=bad)
