@@ -167,6 +167,8 @@ _HELP = {
     'cost.m_pd': 'desired overshoot [%]',
     'cost.t_sd': 'desired settling time [s]',
     'cost.e_ssd': 'desired steady-state error [% of the step]',
+    'cost.c7': 'weight of the delay time (to half the step) [1/s]',
+    'cost.t_dd': 'desired delay time [s]',
     'cost.c_tie': 'weight of the normalized IAE tie-break [1/s]',
     'cost.worst': 'cost of an unstable or unsettled candidate',
     'cost.hold': 'fraction of the horizon the response must end inside the band',
@@ -521,7 +523,8 @@ class AcsTunerNode(Node):
             out = result.to_dict(history=False)
             out.pop('settings', None)
             out.update({'applied': applied, 'controller': self._applied_to(),
-                        'reason': reason, 'loop': asdict(tuner.spec), 'loop_source': source})
+                        'reason': reason, 'loop': asdict(tuner.spec), 'loop_source': source,
+                        'cost_spec': asdict(tuner.cost_spec)})
             if ver is not None:
                 out['verification'] = ver
                 out['applied_gains'] = ver['gains']

@@ -66,8 +66,8 @@ __all__ = ['GAIN_NAMES', 'ClosedLoop', 'LoopSpec', 'SimResult', 'validate_model'
 GAIN_NAMES = {t.name: t.gains for t in controllers.TYPES.values()}
 
 # Accumulator columns of the kernel's per-candidate metrics.
-A_T10, A_T90, A_PMAX, A_SETTLE, A_IAE, A_ISE, A_ITAE, A_YLAST, A_FINITE = range(9)
-NA = 9
+A_T10, A_T90, A_PMAX, A_SETTLE, A_IAE, A_ISE, A_ITAE, A_YLAST, A_FINITE, A_T50 = range(10)
+NA = 10
 
 
 def validate_model(num, den=None):
@@ -325,6 +325,7 @@ def _candidate(b, ad, bb, cd, params, opts, in_mf, out_mf, rules, r, dist, ts, r
     for i in range(nx):
         xl[i] = x[b, i]
     t10 = inf
+    t50 = inf
     t90 = inf
     pprev = 0.0
     pmax = -inf
@@ -388,6 +389,8 @@ def _candidate(b, ad, bb, cd, params, opts, in_mf, out_mf, rules, r, dist, ts, r
         pk = (y - y0) / amp
         if t10 == inf and pk >= 0.1:
             t10 = 0.0 if k == 0 else (k - 1 + (0.1 - pprev) / (pk - pprev)) * ts
+        if t50 == inf and pk >= 0.5:
+            t50 = 0.0 if k == 0 else (k - 1 + (0.5 - pprev) / (pk - pprev)) * ts
         if t90 == inf and pk >= 0.9:
             t90 = 0.0 if k == 0 else (k - 1 + (0.9 - pprev) / (pk - pprev)) * ts
         if pk > pmax:
@@ -418,6 +421,7 @@ def _candidate(b, ad, bb, cd, params, opts, in_mf, out_mf, rules, r, dist, ts, r
         x[b, i] = xl[i]
     acc[b, A_T10] = t10
     acc[b, A_T90] = t90
+    acc[b, A_T50] = t50
     acc[b, A_PMAX] = pmax
     acc[b, A_SETTLE] = inf if was_out else settle
     acc[b, A_IAE] = iae * ts
@@ -538,7 +542,8 @@ def _metrics_from_acc(acc: np.ndarray, r_final: float, y0: float) -> StepMetrics
                     overshoot_percent=100.0 * np.maximum(0.0, acc[:, A_PMAX] - 1.0),
                     settling_time=acc[:, A_SETTLE].copy(), steady_state_error=ess,
                     steady_state_error_percent=100.0 * ess / amp, iae=acc[:, A_IAE].copy(),
-                    ise=acc[:, A_ISE].copy(), itae=acc[:, A_ITAE].copy())
+                    ise=acc[:, A_ISE].copy(), itae=acc[:, A_ITAE].copy(),
+                    delay_time=acc[:, A_T50].copy())
     bad = acc[:, A_FINITE] != 1.0
     if bad.any():
         for a in m.as_arrays().values():

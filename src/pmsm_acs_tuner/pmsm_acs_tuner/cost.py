@@ -12,12 +12,21 @@ metric can cancel a bad one on another, ``D`` can reach 0 (``J1`` infinite) or g
 (``J1`` negative, ranked below every poor candidate). The tuner therefore minimizes::
 
     J = c1 max(0, t_r - t_rd) + c2 max(0, M_p - M_pd) + c3 max(0, t_s - t_sd)
-        + c4 max(0, e_ss - e_ssd) + c_tie IAE / |A|
+        + c4 max(0, e_ss - e_ssd) + c7 max(0, t_d - t_dd) + c_tie IAE / |A|
 
-Each term is clamped at zero (beating a target earns nothing, missing one always costs) and
-the small tie-break ``c_tie IAE / |A|`` (the IAE of the error normalized by the step amplitude
-``A``, in seconds) orders the candidates that meet every target, so the optimum is unique and
-finite. ``J1`` itself is reported as ``1 / D`` (``inf`` where ``D <= 0``) for comparison.
+over the five criteria the paper judges its controllers by (rise time, peak overshoot,
+settling time, steady-state error, delay time: :data:`CRITERIA`); eq. (4) has the first four,
+the delay time ``t_d`` (first time at half the step) is the fifth, with its weight ``c7`` and
+target ``t_dd``. Each term is clamped at zero (beating a target earns nothing, missing one
+always costs) and the small tie-break ``c_tie IAE / |A|`` (the IAE of the error normalized by
+the step amplitude ``A``, in seconds) orders the candidates that meet every target, so the
+optimum is unique and finite. ``J1`` itself is reported as ``1 / D`` of eq. (4) (``inf`` where
+``D <= 0``) for comparison.
+
+The same objective judges a finished run: :func:`criteria_cost` computes ``J`` term by term
+from measured criteria (a recorded test, a held-out scenario), and :func:`dominance` compares
+two controllers on the criteria alone (Pareto dominance), so that a verdict and the tune
+read the same rules; a criterion whose weight is 0 is not weighed (:func:`weighed`).
 
 The alternatives are the normalized integral criteria ``IAE / |A|`` [s], ``ISE / A^2`` [s]
 and ``ITAE / |A|`` [s^2].
@@ -54,14 +63,15 @@ the band from passing as settled.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 
 import numpy as np
 
 from .metrics import StepMetrics
 
-__all__ = ['COST_KINDS', 'CostSpec', 'cost', 'j1_paper', 'window_metrics',
-           'scenario_cost']
+__all__ = ['COST_KINDS', 'CRITERIA', 'Criterion', 'CostSpec', 'cost', 'j1_paper',
+           'window_metrics', 'scenario_cost', 'criteria_cost', 'dominance', 'weighed']
 
 COST_KINDS = ('j1', 'iae', 'ise', 'itae')
 
@@ -85,6 +95,10 @@ class CostSpec:
         Desired settling time.
     e_ssd : float >= 0 [% of the step]
         Desired steady-state error.
+    c7 : float >= 0 [1/s]
+        Weight of the delay time (the paper's fifth criterion; not in eq. 4).
+    t_dd : float >= 0 [s]
+        Desired delay time (to half the step).
     c_tie : float >= 0 [1/s]
         Weight of the normalized IAE that breaks ties between candidates meeting every target.
     worst : float > 0
@@ -120,6 +134,8 @@ class CostSpec:
     m_pd: float = 1.0
     t_sd: float = 0.03
     e_ssd: float = 0.1
+    c7: float = 10.0
+    t_dd: float = 0.01
     c_tie: float = 1.0
     worst: float = 1.0e6
     hold: float = 0.1
@@ -149,8 +165,9 @@ class CostSpec:
             raise ValueError(f'cost.worst must be > 0, got {self.worst!r}')
         if self.crossover_room < 1:
             raise ValueError(f'cost.crossover_room must be >= 1, got {self.crossover_room!r}')
-        if self.kind == 'j1' and self.c1 + self.c2 + self.c3 + self.c4 + self.c_tie == 0:
-            raise ValueError('cost: at least one of c1..c4, c_tie must be > 0')
+        if self.kind == 'j1' and (self.c1 + self.c2 + self.c3 + self.c4 + self.c7
+                                  + self.c_tie == 0):
+            raise ValueError('cost: at least one of c1..c4, c7, c_tie must be > 0')
 
 
 def _valid(m: StepMetrics, spec: CostSpec, horizon: float | None) -> np.ndarray:
@@ -186,6 +203,7 @@ def cost(m: StepMetrics, amplitude: float, spec: CostSpec,
                  + spec.c2 * np.maximum(0.0, m.overshoot_percent - spec.m_pd)
                  + spec.c3 * np.maximum(0.0, m.settling_time - spec.t_sd)
                  + spec.c4 * np.maximum(0.0, m.steady_state_error_percent - spec.e_ssd)
+                 + spec.c7 * np.maximum(0.0, m.delay_time - spec.t_dd)
                  + spec.c_tie * m.iae / a)
         elif spec.kind == 'iae':
             j = m.iae / a
@@ -303,3 +321,110 @@ def scenario_cost(wm: dict, scenario, spec: CostSpec) -> np.ndarray:
         j = c + extra
     ok &= np.isfinite(j) & (c < spec.worst)
     return np.where(ok, np.minimum(j, spec.worst), spec.worst)
+
+
+@dataclass(frozen=True)
+class Criterion:
+    """One of the paper's criteria as the J cost weighs it.
+
+    Attributes
+    ----------
+    key : str
+        Its name in a metrics dict (:meth:`pmsm_acs_tuner.metrics.StepMetrics.row`).
+    label, unit : str
+    weight, target : str
+        The :class:`CostSpec` fields of its weight and of its desired value.
+    """
+
+    key: str
+    label: str
+    unit: str
+    weight: str
+    target: str
+
+
+CRITERIA: tuple[Criterion, ...] = (
+    Criterion('rise_time', 'rise time', 's', 'c1', 't_rd'),
+    Criterion('overshoot_percent', 'peak overshoot', '%', 'c2', 'm_pd'),
+    Criterion('settling_time', 'settling time', 's', 'c3', 't_sd'),
+    Criterion('steady_state_error_percent', 'steady-state error', '% of the step', 'c4',
+              'e_ssd'),
+    Criterion('delay_time', 'delay time', 's', 'c7', 't_dd'),
+)
+"""The paper's five criteria (section VI: rise time, peak overshoot, settling time,
+steady-state error, delay time), each with its term of the J cost."""
+
+
+def weighed(spec: CostSpec, key: str) -> bool:
+    """Whether the J cost of ``spec`` weighs the criterion ``key`` (a :data:`CRITERIA` key, or
+    ``'iae'`` for the tie-break): its weight is > 0 and the cost kind is ``j1``; for an
+    integral kind only its own integral is weighed."""
+    if spec.kind != 'j1':
+        return key == spec.kind
+    if key == 'iae':
+        return spec.c_tie > 0
+    c = next((c for c in CRITERIA if c.key == key), None)
+    return c is not None and getattr(spec, c.weight) > 0
+
+
+def _num(v) -> float:
+    return math.inf if v is None else float(v)
+
+
+def criteria_cost(metrics: dict, amplitude: float, spec: CostSpec) -> dict:
+    """The J cost of one response from its measured criteria, term by term.
+
+    ``metrics`` holds the :data:`CRITERIA` keys and ``iae`` [rad] (None or inf: not reached,
+    not settled); ``steady_state_error_percent`` may be given as ``steady_state_error``
+    [signal unit] instead (divided by ``|amplitude|``). The same arithmetic as :func:`cost`
+    for ``kind: j1`` (a test compares them), without the horizon check: a response that did
+    not settle scores ``spec.worst``.
+
+    Returns
+    -------
+    dict
+        ``{'cost', 'terms': {key: term}, 'values': {key: value}, 'settled'}``.
+    """
+    a = abs(float(amplitude))
+    if not (math.isfinite(a) and a > 0):
+        raise ValueError(f'amplitude must be finite and non-zero, got {amplitude!r}')
+    vals = {}
+    for c in CRITERIA:
+        if c.key == 'steady_state_error_percent' and c.key not in metrics:
+            ess = metrics.get('steady_state_error')
+            vals[c.key] = math.inf if ess is None else 100.0 * float(ess) / a
+        else:
+            vals[c.key] = _num(metrics.get(c.key))
+    iae = _num(metrics.get('iae'))
+    terms = {c.key: getattr(spec, c.weight) * max(0.0, vals[c.key] - getattr(spec, c.target))
+             for c in CRITERIA}
+    terms['iae'] = spec.c_tie * iae / a
+    settled = all(math.isfinite(v) for v in (*vals.values(), iae))
+    total = sum(terms.values()) if settled else spec.worst
+    vals['iae'] = iae
+    return {'cost': float(min(total, spec.worst)), 'terms': terms, 'values': vals,
+            'settled': settled}
+
+
+def dominance(a: dict, b: dict, keys=tuple(c.key for c in CRITERIA), rtol: float = 1e-9,
+              atol: float = 1e-9) -> str:
+    """Pareto dominance of two responses over the criteria ``keys`` (all minimized; None or
+    missing: not reached, worse than any value): ``'a'`` when ``a`` is no worse in every one
+    and better in at least one, ``'b'`` likewise, ``'equal'``, or ``'neither'`` (each is
+    better in some criterion: a trade-off). Values within ``rtol`` (relative) or ``atol`` (in
+    the criterion's unit: s or %) count as equal."""
+    better_a = better_b = False
+    for k in keys:
+        x, y = _num(a.get(k)), _num(b.get(k))
+        if x == y or (math.isfinite(x) and math.isfinite(y)
+                      and abs(x - y) <= max(atol, rtol * max(abs(x), abs(y)))):
+            continue
+        if x < y:
+            better_a = True
+        else:
+            better_b = True
+    if better_a and not better_b:
+        return 'a'
+    if better_b and not better_a:
+        return 'b'
+    return 'equal' if not (better_a or better_b) else 'neither'

@@ -6,6 +6,8 @@ A step of the reference from ``y0`` to ``r`` is applied at ``t[0]``; ``y`` is sa
 
 * rise time (10-90 %): ``t_r = t(p = 0.9) - t(p = 0.1)``, each the first crossing, linearly
   interpolated between the two samples around it (``inf`` if the trace never gets there);
+* delay time: ``t_d = t(p = 0.5) - t[0]``, the first crossing of half the step, interpolated
+  alike (``inf`` if never reached);
 * maximum overshoot: ``M_p = 100 max(0, max_k p[k] - 1)`` [%];
 * settling time (2 % band): ``t_s`` = the instant after which ``|e| < 0.02 |A|`` for good,
   interpolated between the last sample outside the band and the first inside it (``t[0]`` if
@@ -32,7 +34,7 @@ import numpy as np
 __all__ = ['METRIC_NAMES', 'StepMetrics', 'step_metrics']
 
 METRIC_NAMES = ('rise_time', 'overshoot_percent', 'settling_time', 'steady_state_error',
-                'steady_state_error_percent', 'iae', 'ise', 'itae')
+                'steady_state_error_percent', 'iae', 'ise', 'itae', 'delay_time')
 
 
 @dataclass(frozen=True)
@@ -53,6 +55,8 @@ class StepMetrics:
         The same relative to the step amplitude.
     iae, ise, itae : ndarray
         Integral of ``|e|`` [unit s], ``e^2`` [unit^2 s], ``t |e|`` [unit s^2].
+    delay_time : ndarray [s]
+        Time to half the step (first crossing), ``inf`` if never reached.
     """
 
     rise_time: np.ndarray
@@ -63,6 +67,7 @@ class StepMetrics:
     iae: np.ndarray
     ise: np.ndarray
     itae: np.ndarray
+    delay_time: np.ndarray
 
     @property
     def settled(self) -> np.ndarray:
@@ -147,6 +152,7 @@ def step_metrics(y, r: float, ts: float, y0: float = 0.0, band: float = 0.02,
     e = r - y
     ae = np.abs(e)
 
+    t_half = _first_crossing(p, 0.5, ts, interpolate)
     t_lo = _first_crossing(p, lo, ts, interpolate)
     t_hi = _first_crossing(p, hi, ts, interpolate)
     rise = t_hi - t_lo
@@ -179,8 +185,8 @@ def step_metrics(y, r: float, ts: float, y0: float = 0.0, band: float = 0.02,
     itae = (ae * tk).sum(axis=1) * ts
 
     bad = ~finite
-    for a in (rise, settle, ess, iae, ise, itae, overshoot):
+    for a in (rise, settle, ess, iae, ise, itae, overshoot, t_half):
         a[bad] = np.inf
     return StepMetrics(rise_time=rise, overshoot_percent=overshoot, settling_time=settle,
                        steady_state_error=ess, steady_state_error_percent=100.0 * ess / abs(amp),
-                       iae=iae, ise=ise, itae=itae)
+                       iae=iae, ise=ise, itae=itae, delay_time=t_half)

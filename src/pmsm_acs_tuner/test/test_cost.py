@@ -4,19 +4,74 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from pmsm_acs_tuner.cost import CostSpec, cost, j1_paper
+from pmsm_acs_tuner.cost import (
+    CRITERIA,
+    CostSpec,
+    cost,
+    criteria_cost,
+    dominance,
+    j1_paper,
+    weighed,
+)
 from pmsm_acs_tuner.metrics import StepMetrics
 
 
-def _m(rise, mp, ts, ess, iae=0.01):
+def _m(rise, mp, ts, ess, iae=0.01, td=0.005):
     a = lambda v: np.atleast_1d(np.asarray(v, dtype=float))  # noqa: E731
     return StepMetrics(rise_time=a(rise), overshoot_percent=a(mp), settling_time=a(ts),
                        steady_state_error=a(ess), steady_state_error_percent=a(ess),
-                       iae=a(iae), ise=a(iae), itae=a(iae))
+                       iae=a(iae), ise=a(iae), itae=a(iae), delay_time=a(td))
 
 
 SPEC = CostSpec(c1=10.0, c2=0.1, c3=10.0, c4=1.0, t_rd=0.01, m_pd=1.0, t_sd=0.03, e_ssd=0.1,
-                c_tie=1.0)
+                c_tie=1.0, c7=10.0, t_dd=0.01)
+
+
+def test_delay_time_is_the_fifth_criterion():
+    # a delay time beyond its target costs c7 per second, one within it nothing; the
+    # published J1 of eq. (4) has no delay term and does not change
+    on = _m(0.02, 5.0, 0.05, 0.3, td=0.01)
+    late = _m(0.02, 5.0, 0.05, 0.3, td=0.03)
+    assert cost(late, 1.0, SPEC)[0] - cost(on, 1.0, SPEC)[0] == pytest.approx(10.0 * 0.02)
+    assert cost(_m(0.02, 5.0, 0.05, 0.3, td=0.0), 1.0, SPEC)[0] == cost(on, 1.0, SPEC)[0]
+    assert j1_paper(late, SPEC)[0] == j1_paper(on, SPEC)[0]
+    free = CostSpec(c7=0.0)
+    assert cost(late, 1.0, free)[0] == cost(on, 1.0, free)[0]
+    assert not weighed(free, 'delay_time') and weighed(SPEC, 'delay_time')
+
+
+@pytest.mark.parametrize('row', [(0.02, 5.0, 0.05, 0.3, 0.2, 0.03), (0.005, 0.0, 0.02, 0.0,
+                                                                     0.01, 0.002),
+                                 (0.02, 1.0, np.inf, 0.3, 0.2, 0.03)])
+def test_criteria_cost_is_the_tune_cost(row):
+    """The verdict's cost of measured criteria is the tune's J, term for term."""
+    rise, mp, ts, ess, iae, td = row
+    m = _m(rise, mp, ts, ess, iae=iae, td=td)
+    amp = 2.0
+    got = criteria_cost({**m.row(0), 'steady_state_error_percent': ess}, amp, SPEC)
+    assert got['cost'] == pytest.approx(cost(m, amp, SPEC)[0], rel=1e-12)
+    assert got['settled'] == bool(np.isfinite(ts))
+    if got['settled']:
+        assert sum(got['terms'].values()) == pytest.approx(got['cost'])
+    # None (not settled, as a result.json writes it) scores worst
+    assert criteria_cost({**m.row(0), 'settling_time': None}, amp, SPEC)['cost'] == SPEC.worst
+    # the error in signal units is read as a percentage of the step
+    alt = {k: v for k, v in m.row(0).items() if k != 'steady_state_error_percent'}
+    alt['steady_state_error'] = ess * amp / 100.0
+    assert criteria_cost(alt, amp, SPEC)['cost'] == pytest.approx(got['cost'])
+
+
+def test_dominance_over_the_criteria():
+    a = {'rise_time': 0.01, 'overshoot_percent': 0.0, 'settling_time': 0.02,
+         'steady_state_error_percent': 0.0, 'delay_time': 0.005}
+    assert dominance(a, a) == 'equal'
+    worse = {**a, 'settling_time': 0.03}
+    assert dominance(a, worse) == 'a' and dominance(worse, a) == 'b'
+    trade = {**worse, 'overshoot_percent': -1.0}
+    assert dominance(a, trade) == 'neither'
+    assert dominance(a, {**a, 'settling_time': None}) == 'a'
+    assert [c.key for c in CRITERIA] == ['rise_time', 'overshoot_percent', 'settling_time',
+                                         'steady_state_error_percent', 'delay_time']
 
 
 def test_j1_terms_above_targets_match_the_published_denominator():

@@ -57,6 +57,10 @@ def test_rise_interpolation_exact_on_a_ramp():
     y = np.linspace(0.0, 2.0, 201)[None, :]   # y = t on t in [0, 2] with Ts = 0.01
     m = step_metrics(y, 1.0, 0.01)
     assert m.rise_time[0] == pytest.approx(0.8, abs=1e-12)
+    assert m.delay_time[0] == pytest.approx(0.5, abs=1e-12)    # the paper's delay time
+    assert step_metrics(y, 1.0, 0.01, interpolate=False).delay_time[0] == \
+        pytest.approx(0.5, abs=1e-12)
+    assert step_metrics(y[:, :40], 1.0, 0.01).delay_time[0] == np.inf   # never at half
 
 
 def test_negative_step_and_bad_input():

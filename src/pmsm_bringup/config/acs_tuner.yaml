@@ -62,6 +62,8 @@
     cost.m_pd: 1.0                         # desired overshoot [%]
     cost.t_sd: 0.03                        # desired settling time [s]
     cost.e_ssd: 0.1                        # desired steady-state error [% of the step]
+    cost.c7: 10.0                          # weight of the delay time (to half the step) [1/s]
+    cost.t_dd: 0.01                        # desired delay time [s]
     cost.c_tie: 1.0                        # weight of the normalized IAE tie-break [1/s]
     cost.worst: 1000000.0                  # cost of an unstable or unsettled candidate
     cost.hold: 0.1                         # fraction of the horizon the response must end inside the band

@@ -74,9 +74,10 @@ def test_experiment_json_and_bag(procs, tmp_path):
     res = json.loads(line)
     m = res['metrics']
     assert set(m) == {'rise_time', 'overshoot_percent', 'settling_time', 'steady_state_error',
-                      'iae'}
+                      'iae', 'delay_time'}
     assert all(isinstance(v, float) and math.isfinite(v) for v in m.values()), m
     assert 0 < m['rise_time'] < 0.2 and 0 < m['settling_time'] < 1.5
+    assert 0 < m['delay_time'] < m['settling_time']
     assert res['samples'] == 3000 and res['test'] == 2 and res['controller'] == 'pid'
     assert res['experiment']['t_step'] == 1.5
     assert res['gains'] == {'kp': 0.05, 'ki': 1.0, 'kd': 0.0}

@@ -202,12 +202,28 @@ def test_report_marks_and_checks_the_claim(tmp_path, fuzzy_wins):
         assert (run / 'figures' / f'test{n}_u.png').stat().st_size > 1000
     assert (run / 'figures' / 'acs_convergence.png').exists()
     assert (run / 'figures' / 'time_optimal.png').exists() == fuzzy_wins
-    verdict = 'the claim **holds**' if fuzzy_wins else 'the claim **does not hold**'
-    assert verdict in text
-    # which wins, and by how much (the fake runs: first-order responses, tau 20 vs 30 ms)
-    assert (': FSTOPID by ' if fuzzy_wins else ': ACS-PID by ') in text
-    assert ('At least as good as the ACS-PID in settling time and IAE: test(s) '
-            + ('1, 2, 3' if fuzzy_wins else 'none')) in text
+    # the fake runs: first-order responses, tau 20 vs 30 ms: the faster one is better in
+    # rise, settling and delay time, both have no overshoot; so it has the lower J (the
+    # tune's cost on the test), Pareto-dominates, and the claim is met exactly when FSTOPID
+    # is the faster one
+    claim = text[text.index("## 5. The paper's claim"):]
+    assert claim.count('**met**') == (3 if fuzzy_wins else 0)
+    assert claim.count('**not met**') == (0 if fuzzy_wins else 3)
+    assert claim.count('it dominates the ACS-PID' if fuzzy_wins
+                       else 'it is dominated by the ACS-PID') == 3
+    assert claim.count(': **FSTOPID (default Ke, Kde)** lower by' if fuzzy_wins
+                       else ': **ACS-PID** lower by') == 3
+    assert ("FSTOPID (default Ke, Kde): the paper's claim met in test(s) "
+            + ('1, 2, 3' if fuzzy_wins else 'none') + ' of 1, 2, 3') in claim
+    # every criterion of the paper with its weight in J; what the tune does not weigh says so
+    for row in ('| rise time [ms] | c1 10 beyond 10 ms |',
+                '| delay time [ms] | c7 10 beyond 10 ms |',
+                '| error removal (1 %) [ms] | not weighed by the tune |'):
+        assert row in claim
+    assert 'removes the steady-state error faster' in claim
+    # a failed claim on a criterion the tune does not weigh says so
+    assert ('not better in settling time, error removal (1 %) (not weighed by the tune)'
+            in claim) != fuzzy_wins
 
 
 def test_report_shows_the_fronts_and_the_held_out_verdict(tmp_path):
@@ -236,9 +252,10 @@ def test_report_shows_the_fronts_and_the_held_out_verdict(tmp_path):
     assert (run / 'figures' / 'acs_pareto.png').stat().st_size > 1000
     assert '| ACS-PID | 50 | 2 | 50.0 / 1 |' in text
     assert 'On the held-out scenarios' in text
-    assert '| step_3v | 40 / 50 ms: FSTOPID by 10 ms (20 %) | 1.2 / 1 rad: ACS-PID by 0.2 rad' \
-        in text
-    assert 'at least as good in both: none of 2 held-out scenarios' in text
+    # J equal (1 / 1): a tie on the tune's objective; on the criteria FSTOPID settles sooner
+    # with the same overshoot: it dominates
+    assert '| step_3v | 1 / 1 | 40 / 50 | n/a / n/a | 1 / 1 | tie | FSTOPID dominates |' in text
+    assert 'lower J on 0 and Pareto-dominates on 1 of 2 held-out scenarios' in text
 
 
 def test_report_reads_the_recorded_rate_filter_and_gains(tmp_path):
@@ -459,7 +476,7 @@ def test_a_new_controller_type_reaches_the_report(tmp_path):
                   'SMC (ACS-tuned Lam)'):
         assert f'| {label} |' in test1
     assert 'SMC tune: kp = 0.01, ki = 0.5, lam = 2 (cost 1).' in text
-    assert '| 1 | SMC (default Lam) |' in text          # the claim's table compares it too
+    assert '- SMC (default Lam): verdict 1' in text       # the claim's verdicts too
 
 
 def test_the_report_modules_import_no_circle():

@@ -10,9 +10,9 @@ Metrics (:func:`experiment_metrics`) are measured after the last reference step 
 (0 for Test 1, 1.5 s for Tests 2 and 3), on the samples ``t >= t_s``, for the step from the
 previous reference ``y0`` (0 for Test 1) to the final reference ``r``, with the definitions of
 ``pmsm_acs_tuner.metrics.step_metrics`` (10-90 % rise time, overshoot relative to the step,
-2 % settling band, rectangle-rule IAE), except the steady-state error, which is the mean error
-over the last 100 ms, ``e_ss = |r - mean(y[t > T - 0.1])|`` [rad/s], so that one noisy sample
-does not decide it. Times are in seconds from the step.
+2 % settling band, rectangle-rule IAE, delay time to half the step), except the steady-state
+error, which is the mean error over the last 100 ms, ``e_ss = |r - mean(y[t > T - 0.1])|``
+[rad/s], so that one noisy sample does not decide it. Times are in seconds from the step.
 """
 
 from __future__ import annotations
@@ -46,7 +46,8 @@ __all__ = [
     'METRIC_KEYS',
 ]
 
-METRIC_KEYS = ('rise_time', 'overshoot_percent', 'settling_time', 'steady_state_error', 'iae')
+METRIC_KEYS = ('rise_time', 'overshoot_percent', 'settling_time', 'steady_state_error', 'iae',
+               'delay_time')
 
 
 @dataclass
@@ -190,7 +191,8 @@ def experiment_metrics(exp: Experiment, t, y, ss_window: float = 0.1) -> dict:
     -------
     dict
         ``rise_time`` [s], ``overshoot_percent`` [%], ``settling_time`` [s] (None if not
-        settled), ``steady_state_error`` [rad/s], ``iae`` [rad], and ``samples``.
+        settled), ``steady_state_error`` [rad/s], ``iae`` [rad], ``delay_time`` [s] (to half
+        the step; None if never), and ``samples``.
     """
     from pmsm_acs_tuner.metrics import step_metrics
 
@@ -211,6 +213,7 @@ def experiment_metrics(exp: Experiment, t, y, ss_window: float = 0.1) -> dict:
         'settling_time': m['settling_time'],
         'steady_state_error': float(abs(exp.reference - np.mean(tail))),
         'iae': m['iae'],
+        'delay_time': m['delay_time'],
         'samples': int(ys.size),
     }
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)

@@ -40,9 +40,11 @@ bag of the ACS-PID run. What it computes itself:
 * the time-optimal settling bound of each test under the recorded output limits
   (:func:`pmsm_bringup.experiments.time_optimal.time_optimal_settling` on the identified
   model) and each controller's distance from it;
-* the check of the paper's claim: per test, FSTOPID settles faster than the PID (2 % band) and
-  removes the steady-state error faster (the time after which ``|e|`` stays below 1 % of the
-  step, ``error_removal_time``).
+* the check of the paper's claim (:mod:`.claim`): per test, the tune's own cost J of each
+  controller on the recorded test (the paper's five criteria with the tune's weights), Pareto
+  dominance over the five criteria, and the paper's claim of that test on the criteria it
+  names (Test 1's "removes the steady-state error faster" read as ``error_removal_time``, the
+  time after which ``|e|`` stays below 1 % of the step, which no tune term weighs).
 """
 
 from .analysis import (

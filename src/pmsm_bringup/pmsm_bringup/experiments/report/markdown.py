@@ -18,7 +18,7 @@ from pmsm_common.drive import DRIVE
 from pmsm_controller import controllers
 
 from ..paper_tests import METRIC_KEYS, make_experiment
-from ..variants import BASE, LABELS, others, tune_label, tune_types, tuned_variant
+from ..variants import BASE, LABELS, tune_label, tune_types, tuned_variant
 from . import figures
 from .analysis import (
     TABLE1,
@@ -32,16 +32,18 @@ from .analysis import (
     time_optimal_bounds,
     variant_metrics,
 )
+from .claim import claim_section
 from .commissioning import commissioning_section
 from .comparisons import compare_section, sim_gap_section
-from .format import faster, fmt, link, ms, versus
+from .format import fmt, link, ms
 
 __all__ = ['SECTIONS', 'UNITS', 'write_report', 'header_section', 'identification_section',
            'tuning_section', 'margins_section', 'tests_section', 'claim_section',
            'bags_section', 'recorded_table']
 
 UNITS = {'rise_time': 's', 'overshoot_percent': '%', 'settling_time': 's',
-         'steady_state_error': 'rad/s', 'iae': 'rad', 'error_removal_time': 's'}
+         'steady_state_error': 'rad/s', 'iae': 'rad', 'delay_time': 's',
+         'error_removal_time': 's'}
 
 
 # -- sections --------------------------------------------------------------------------------
@@ -292,79 +294,6 @@ def tests_section(w, r: RunData) -> None:
     to = figures.plot_timeopt(r, bounds)
     if to:
         w(f'![time-optimal bound](figures/{to})\n')
-
-
-def claim_section(w, r: RunData) -> None:
-    """Section 5: per test and metric, each other variant against the base one (in the tests
-    that ran the base variant and another on the base tune's gains), the verdict on the
-    paper's claim and the held-out scenarios."""
-    w('## 5. The paper\'s claim, measured\n')
-    w('Claim: FSTOPID settles faster and removes the steady-state error faster than the '
-      'optimal PID, in all three tests.\n')
-    claim_rows = [(n, rows) for n, rows in ((n, variant_metrics(r, n)) for n in (1, 2, 3))
-                  if BASE in rows and any(v.name in rows and v.tune == BASE for v in others())]
-    if not claim_rows:
-        w('_Needs the PID and FSTOPID runs of at least one test._\n')
-        return
-    w('Per test and metric: the FSTOPID variant\'s value / the ACS-PID\'s, then which is '
-      'smaller (better) and by how much (the difference, and in % of the larger value).\n')
-    keys = (('settling_time', 'settling time', 1e3, 'ms'),
-            ('error_removal_time', 'error removal', 1e3, 'ms'),
-            ('iae', 'IAE', 1.0, 'rad'))
-    w('| test | variant | ' + ' | '.join(k[1] for k in keys) + ' |\n'
-      '| --- | --- |' + ' --- |' * len(keys))
-    verdicts = []
-    for n, rows in claim_rows:
-        for v in (o.name for o in others()):
-            if v not in rows:
-                continue
-            cmp = [faster(rows[v].get(k), rows[BASE].get(k)) for k, *_ in keys]
-            verdicts.append((n, v, cmp))
-            cells = [versus(rows[v].get(k), rows[BASE].get(k), sc, u, LABELS[v])
-                     for k, _, sc, u in keys]
-            w(f'| {n} | {LABELS[v]} | ' + ' | '.join(cells) + ' |')
-    w('')
-    for v in (o.name for o in others()):
-        vs = [(n, c) for n, vv, c in verdicts if vv == v]
-        if not vs:
-            continue
-        holds = all(c[0] and c[1] for _, c in vs)
-        fails = [n for n, c in vs if not (c[0] and c[1])]
-        w(f'- {LABELS[v]}: the claim **{"holds" if holds else "does not hold"}** in this '
-          f'run' + ('' if holds else f' (fails in test(s) {", ".join(map(str, fails))})')
-          + '.')
-        # at least as good: ties count for FSTOPID
-        good = [n for n, c in vs if c[0] is not False and c[2] is not False]
-        w(f'  At least as good as the {LABELS[BASE]} in settling time and IAE: test(s) '
-          f'{", ".join(map(str, good)) or "none"} of {", ".join(str(n) for n, _ in vs)}.')
-    w('')
-    _held_out_claim(w, r)
-
-
-def _held_out_claim(w, r: RunData) -> None:
-    """Settling time and IAE of each other tune against the base one on each held-out scenario
-    (simulated on the identified model after the tune; the search never saw them)."""
-    hp = ((r.tunes[BASE] or {}).get('held_out') or {}).get('scenarios') or {}
-    for t in tune_types()[1:]:
-        hf = ((r.tunes[t] or {}).get('held_out') or {}).get('scenarios') or {}
-        names = [n for n in hp if n in hf]
-        if not names:
-            continue
-        label = tuned_variant(t).label
-        w('On the held-out scenarios (simulated on the identified model with each tune\'s gains '
-          f'after the tune; {label.split(" (")[0]} value / {LABELS[BASE]} value):\n')
-        w('| scenario | settling time | IAE |\n| --- | --- | --- |')
-        good = []
-        for n in names:
-            a, b = hf[n], hp[n]
-            cells = [versus(a.get(k), b.get(k), sc, u, label)
-                     for k, sc, u in (('settling_time', 1e3, 'ms'), ('iae', 1.0, 'rad'))]
-            if faster(a.get('settling_time'), b.get('settling_time')) is not False and \
-                    faster(a.get('iae'), b.get('iae')) is not False:
-                good.append(n)
-            w(f'| {n} | ' + ' | '.join(cells) + ' |')
-        w(f'\n{label} at least as good in both: {", ".join(good) or "none"} of '
-          f'{len(names)} held-out scenarios.\n')
 
 
 def recorded_table(w, recorded: dict[str, dict], exps: dict | None = None,
