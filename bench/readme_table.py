@@ -72,6 +72,15 @@ ROWS: tuple[tuple[str, str | None, str], ...] = (
     ('acs_over_random_cost_ratio', None, ''),
     ('acs_held_out_cost_ratio_pid', 'acs_held_out_cost_ratio_fstpid',
      'tuned-set cost / held-out cost, PID / FSTOPID (below 1: the unseen scenarios cost more)'),
+    # where self-tuning should pay: inertia x0.5 / x2 / x4, load steps up to the rated torque
+    ('selftune_heldout_cost_ratio_lti', 'selftune_heldout_cost_ratio_lti_de',
+     'held-out J of FSTOPID over the fixed PID, both tuned on another inertia/load set, LTI '
+     'plant, ACS / DE tunes; below 1: the self-tuner wins'),
+    ('selftune_heldout_cost_ratio_physical', 'selftune_heldout_cost_ratio_physical_de',
+     'the same on the physical drive model (tuned on its small-signal model, judged on the '
+     'nonlinear drive), ACS / DE'),
+    ('selftune_heldout_fstpid_wins_lti', 'selftune_heldout_fstpid_wins_physical',
+     'held-out scenarios (of 3) where the ACS-tuned FSTOPID has the lower J, LTI / physical'),
     # recorder, soak
     ('recorder_lost_messages', None, 'goal 0'),
     ('recorder_cpu_percent', 'raw_subscriber_cpu_percent',

@@ -41,7 +41,7 @@ No rclpy.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -98,6 +98,12 @@ class Scenario:
     k, b, c : float > 0
         Model perturbation factors (numerator, ``den[-2]``, ``den[-1]``).
     weight : float > 0
+    system : model, optional
+        The scenario's own plant (anything :func:`pmsm_identification.lti.as_state_space`
+        takes: zeros-poles-gain, state space), replacing the tuner's model for this scenario
+        (a drive variant, e.g. the physical drive's small-signal model at another inertia);
+        ``k``, ``b``, ``c`` must then be 1. Not compared, not in :meth:`to_dict` beyond a
+        marker.
     """
 
     name: str
@@ -108,6 +114,7 @@ class Scenario:
     b: float = 1.0
     c: float = 1.0
     weight: float = 1.0
+    system: object = field(default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -127,6 +134,9 @@ class Scenario:
                              'step)')
         if self.r_final == self.y0:
             raise ValueError(f'{what}: the last reference step has no amplitude')
+        if self.system is not None and not self.nominal:
+            raise ValueError(f'{what}: a scenario with its own system takes no k, b, c '
+                             'factors')
         last = max(self.reference[-1][0], self.load[-1][0])
         if last >= self.duration:
             raise ValueError(f'{what}: every change must lie inside the duration '
@@ -218,7 +228,8 @@ class Scenario:
         return {'name': self.name, 'duration': self.duration,
                 'reference': [list(p) for p in self.reference],
                 'load': [list(p) for p in self.load],
-                'model': {'k': self.k, 'b': self.b, 'c': self.c}, 'weight': self.weight}
+                'model': ({'k': self.k, 'b': self.b, 'c': self.c} if self.system is None
+                          else 'own system'), 'weight': self.weight}
 
 
 @dataclass(frozen=True)

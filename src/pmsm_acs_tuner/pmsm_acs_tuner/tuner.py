@@ -353,12 +353,15 @@ class Tuner:
     def _scenario_loop(self, sc) -> ClosedLoop:
         # The closed loop of one scenario: the tuner's law settings, period and delay, the
         # scenario's model, duration and input profiles (cached by scenario).
-        key = repr(sc)
+        key = repr(sc) if sc.system is None else (repr(sc), id(sc.system))
         cl = self._loops.get(key)
         if cl is None:
             spec = LoopSpec(**{**asdict(self.spec), 'horizon': sc.duration,
                                'load_time': -1.0, 'load_torque': 0.0})
-            if self.loop.given_as_tf:
+            if sc.system is not None:
+                cl = ClosedLoop(sc.system, None, spec, tables=self.loop.tables)
+                cl.scenario_system = sc.system   # held: its id stays this key's while cached
+            elif self.loop.given_as_tf:
                 num, den = sc.perturbed_model(self.loop.num, self.loop.den)
                 cl = ClosedLoop(num, den, spec, tables=self.loop.tables)
             else:

@@ -514,3 +514,31 @@ def test_the_report_modules_import_no_circle():
         return seen
 
     assert [m for m in graph if m in reach(m, set())] == []
+
+
+def test_report_has_the_selftune_section_when_the_run_has_the_trial(tmp_path):
+    run = _fake_run(tmp_path, pid_settles_faster=False, bags=False)
+    assert '## 7. Where self-tuning' not in report.write_report(run, timeopt=False).read_text()
+
+    def row(c, st):
+        return {'cost': c, 'settling_time': st, 'delay_time': 0.01, 'overshoot_percent': 0.0,
+                'peak_deviation_percent': 5.0, 'recovery_time': 0.05}
+
+    held = {'pid': {'j0.5_load1': row(2.0, 0.05), 'j4_load1': row(3.0, 0.09)},
+            'fstpid': {'j0.5_load1': row(1.5, 0.04), 'j4_load1': row(3.3, 0.1)}}
+    tunes = {f'{t}_acs': {'gains': {'kp': 0.03}, 'cost': 1.0,
+                          'held_out': {'cost': sum(r['cost'] for r in h.values()) / 2,
+                                       'scenarios': h}} for t, h in held.items()}
+    trial = {'plant': 'lti', 'tune_set': {'scenarios': [{'name': 'j2_load1'}]},
+             'held_out_set': {'scenarios': [{'name': n} for n in held['pid']]},
+             'tunes': tunes, 'verdicts': {'acs': {
+                 'cost': [2.4, 2.5], 'ratio': 0.96, 'tuned_ratio': 1.0, 'scenarios': {
+                     'j0.5_load1': {'cost': [1.5, 2.0], 'fstpid_lower': True, 'pareto': 'a'},
+                     'j4_load1': {'cost': [3.3, 3.0], 'fstpid_lower': False,
+                                  'pareto': 'b'}}}}}
+    (run / 'selftune.json').write_text(json.dumps([trial]))
+    text = report.write_report(run, timeopt=False).read_text()
+    sec = text[text.index('## 7. Where self-tuning'):]
+    assert ('beats the fixed PID (ACS, lti): j0.5_load1 (-25 %); where not: j4_load1 (+10 %)'
+            in sec)
+    assert '= **0.96**' in sec and '| j4_load1 | 3.3 / 3 |' in sec

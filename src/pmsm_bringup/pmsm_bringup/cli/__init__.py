@@ -41,6 +41,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     'margins': ('pmsm_bringup.cli.report', "margins and stability of a PID loop at the "
                 "profile's rate and I/O delay"),
     'make-bags': ('pmsm_bringup.cli.make_bags', 'regenerate the reference bags (bags/)'),
+    'selftune': ('pmsm_bringup.cli.selftune', 'FSTOPID against a fixed PID on changed inertia '
+                 'and load: tuned on one set, judged on a held-out one, offline'),
 }
 
 

@@ -32,6 +32,9 @@ side by side: settling, overshoot and IAE of every experiment, the discrete marg
 ACS-PID loop and the time-optimal settling bound at each rate (``pmsm demo --profile usb6008
 --compare fast_daq``: what the USB-6008's rate costs).
 
+``--selftune`` adds, offline after the graph, the trial of
+:mod:`pmsm_bringup.experiments.selftune` (``selftune.json``, the report's section 7).
+
 ``--short`` shortens every horizon (chirp, validation, ACS colony, 1 s tests) for the test
 suite; the path is the same. Exit codes: 0 done, 1 a phase failed (message says which; every
 process stopped, partial bags finalized, the report of what was done written), 2 bad input.
@@ -82,6 +85,10 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--config', type=Path, metavar='YAML', help='graph.yaml to use')
     p.add_argument('--set', action='append', metavar='NODE.PARAM=VALUE',
                    help='a start-up parameter override (repeatable)')
+    p.add_argument('--selftune', action='store_true',
+                   help='then, offline, FSTOPID against the fixed PID on changed inertia and '
+                        'load (tuned on one set, judged on a held-out one; the report\'s '
+                        'section 7; pmsm selftune)')
     p.add_argument('--compare', metavar='PROFILE',
                    help='then the same job at another drive profile (name or YAML), in '
                         'compare/ of the run folder; the report puts both side by side')
@@ -305,6 +312,14 @@ def run_demo(args: argparse.Namespace) -> int:
             meta['errors'].append(f'sim gap: {type(exc).__name__}: {exc}')
             print(f'pmsm demo: sim gap: {type(exc).__name__}: {exc}', file=sys.stderr)
             rc = 1
+    if args.selftune and rc == 0:
+        t0 = time.monotonic()
+        say('self-tuning trial: inertia and load changed, held-out scenarios ...')
+        from ..experiments.selftune import run_trial
+
+        (run / 'selftune.json').write_text(json.dumps(
+            [run_trial(p) for p in ('lti', 'physical')], indent=2) + '\n')
+        phase('selftune', t0)
     if args.compare and rc == 0:
         t0 = time.monotonic()
         rel = _compare_run(args, run, say)

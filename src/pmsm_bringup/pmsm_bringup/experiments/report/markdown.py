@@ -36,6 +36,7 @@ from .claim import claim_section
 from .commissioning import commissioning_section
 from .comparisons import compare_section, sim_gap_section
 from .format import fmt, link, ms
+from .selftune import selftune_section
 
 __all__ = ['SECTIONS', 'UNITS', 'write_report', 'header_section', 'identification_section',
            'tuning_section', 'margins_section', 'tests_section', 'claim_section',
@@ -343,7 +344,7 @@ def bags_section(w, r: RunData) -> None:
 SECTIONS: tuple[Callable[[Callable[[str], None], RunData], None], ...] = (
     header_section, identification_section, tuning_section, commissioning_section,
     margins_section, tests_section,
-    claim_section, sim_gap_section, compare_section, bags_section)
+    claim_section, sim_gap_section, compare_section, selftune_section, bags_section)
 """The report's sections in order, each called as ``section(w, run_data)``."""
 
 
