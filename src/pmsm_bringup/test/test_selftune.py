@@ -25,6 +25,10 @@ def test_the_sets_split_inertia_and_load_in_a_checkerboard():
         assert sc.t_disturbance == selftune.T_LOAD
     with pytest.raises(ValueError, match='plant'):
         selftune.scenario_set(selftune.TUNE_SET, 'hydraulic')
+    # the Pareto verdict reads the paper's five criteria and the two of the load step
+    from pmsm_acs_tuner.cost import CRITERIA
+
+    assert selftune.PARETO_KEYS[:5] == tuple(c.key for c in CRITERIA)
 
 
 def test_physical_scenarios_carry_the_drive_at_their_inertia():

@@ -43,7 +43,7 @@ import warnings
 import numpy as np
 from pmsm_common.drive import DRIVE
 
-__all__ = ['INERTIA', 'LOAD_STEPS', 'TUNE_SET', 'HELD_OUT_SET', 'METHODS', 'PLANTS',
+__all__ = ['INERTIA', 'LOAD_STEPS', 'TUNE_SET', 'HELD_OUT_SET', 'METHODS', 'PLANTS', 'PARETO_KEYS',
            'scenario_set', 'run_trial', 'judge_physical']
 
 INERTIA = (0.5, 2.0, 4.0)
@@ -54,6 +54,10 @@ TUNE_SET = ((0.5, 0.5), (2.0, 1.0), (4.0, 0.5))
 """(inertia factor, load step [N m]) of the scenarios the tunes see."""
 HELD_OUT_SET = ((0.5, 1.0), (2.0, 0.5), (4.0, 1.0))
 """(inertia factor, load step [N m]) of the scenarios the tunes are judged on."""
+PARETO_KEYS = ('rise_time', 'overshoot_percent', 'settling_time', 'steady_state_error_percent',
+               'delay_time', 'peak_deviation_percent', 'recovery_time')
+"""The criteria of the Pareto verdict: the paper's five (``cost.CRITERIA``) and the two the J
+cost weighs after a load step."""
 METHODS = ('acs', 'de')
 PLANTS = ('lti', 'physical')
 DURATION = 1.0
@@ -236,7 +240,7 @@ def run_trial(plant: str = 'lti', acs=None, seed: int = 0, threads: int = 2,
             rb = b['held_out']['scenarios'][n]
             per[n] = {'cost': [ra['cost'], rb['cost']],
                       'fstpid_lower': bool(ra['cost'] < rb['cost']),
-                      'pareto': dominance(ra, rb)}
+                      'pareto': dominance(ra, rb, PARETO_KEYS)}
         ca, cb = a['held_out']['cost'], b['held_out']['cost']
         verdicts[meth] = {'cost': [ca, cb],
                           'ratio': ca / cb if cb and math.isfinite(cb) else None,
