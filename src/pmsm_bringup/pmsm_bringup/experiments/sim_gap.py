@@ -142,7 +142,8 @@ def compute_gap(run: Path | str, spv: float = DRIVE.speed_per_volt, ts: float = 
         t, y, u = simulate_experiment(exp, plant, ctrl, ts)
         m = experiment_metrics(exp, t, y)
         tests.setdefault(str(n), {})[variant] = {
-            'physical': {k: res['metrics'][k] for k in METRIC_KEYS},
+            # a result recorded before a metric existed (delay_time) lacks it
+            'physical': {k: res['metrics'][k] for k in METRIC_KEYS if k in res['metrics']},
             'identified': {k: m[k] for k in METRIC_KEYS},
             'gains': res['gains'],
         }
