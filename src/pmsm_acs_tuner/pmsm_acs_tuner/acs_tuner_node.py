@@ -168,6 +168,8 @@ _HELP = {
     'cost.m_pd': 'desired overshoot [%]',
     'cost.t_sd': 'desired settling time [s]',
     'cost.e_ssd': 'desired steady-state error [% of the step]',
+    'cost.c7': 'weight of the delay time (to half the step) [1/s]',
+    'cost.t_dd': 'desired delay time [s]',
     'cost.c_tie': 'weight of the normalized IAE tie-break [1/s]',
     'cost.worst': 'cost of an unstable or unsettled candidate',
     'cost.hold': 'fraction of the horizon the response must end inside the band',
@@ -182,6 +184,8 @@ _HELP = {
                      "each scenario on the plant with 20 % less and more gain",
     'scenarios.combine': 'sum (weighted mean) | worst (largest weighted cost)',
     'scenarios.held_out': 'scored after the tune: default | none | a YAML file',
+    'seed.from_pid': 'a fuzzy target starts from the best PID of the same settings (tuned '
+                     'first; output scales 0: the PID exactly), so it is never worse',
     'acs.ants': 'colony size',
     'acs.iterations': 'iterations (0: from acs.evaluations_per_gain)',
     'acs.q0': 'exploitation probability',
@@ -561,7 +565,8 @@ class AcsTunerNode(Node):
             out = result.to_dict(history=False)
             out.pop('settings', None)
             out.update({'applied': applied, 'controller': self._applied_to(),
-                        'reason': reason, 'loop': asdict(tuner.spec), 'loop_source': source})
+                        'reason': reason, 'loop': asdict(tuner.spec), 'loop_source': source,
+                        'cost_spec': asdict(tuner.cost_spec)})
             if ver is not None:
                 out['verification'] = ver
                 out['applied_gains'] = ver['gains']

@@ -62,6 +62,8 @@
     cost.m_pd: 1.0                         # desired overshoot [%]
     cost.t_sd: 0.03                        # desired settling time [s]
     cost.e_ssd: 0.1                        # desired steady-state error [% of the step]
+    cost.c7: 10.0                          # weight of the delay time (to half the step) [1/s]
+    cost.t_dd: 0.01                        # desired delay time [s]
     cost.c_tie: 1.0                        # weight of the normalized IAE tie-break [1/s]
     cost.worst: 1000000.0                  # cost of an unstable or unsettled candidate
     cost.hold: 0.1                         # fraction of the horizon the response must end inside the band
@@ -76,6 +78,7 @@
     scenarios.set: paper                   # paper (Tests 1-3) | paper_full | a YAML file | none (loop.*)
     scenarios.combine: sum                 # sum (weighted mean) | worst (largest weighted cost)
     scenarios.held_out: default            # scored after the tune: default | none | a YAML file
+    seed.from_pid: true                    # fuzzy target: start from the best PID of the same settings
     acs.ants: 20                           # colony size
     acs.iterations: 0                      # iterations (0: from acs.evaluations_per_gain)
     acs.q0: 0.5                            # exploitation probability
