@@ -13,6 +13,8 @@ ROOT = Path(__file__).resolve().parents[1]
 # dependencies a wheel does not declare.
 TOOLS = {
     'pytest': 'the test runner',
+    'pytest-xdist': "make test's two workers (pytest -n, a plugin)",
+    'execnet': "pytest-xdist's worker transport, pinned with it",
     'ruff': 'the linter (make lint, test_lint)',
     'colcon-core': 'make colcon, test_colcon', 'colcon-bash': 'install/setup.bash',
     'colcon-ros': 'colcon: ament_python packages',

@@ -32,8 +32,9 @@ PRESETTLE_BAND = 0.02
 """The loop is at ``r0`` before a step when the speed stays within this share of
 ``max(|r0|, |step|)`` of it (the 2 % band of the tests) ..."""
 PRESETTLE_HOLD = 10
-"""... for this many samples in a row; it gets at most ``max(300, 10 settle_samples)``
-samples (3 s at 100 Hz and at 1 kHz with the default plans)."""
+"""... for this many samples in a row; it gets at most ``100 + 2 settle_samples`` samples
+(twice what the model needs to settle from rest, the plan's settle hold), and a speed off
+``r0`` by more than the abort limit ends it at once."""
 
 
 class StepRunner:
@@ -112,10 +113,12 @@ class StepRunner:
         y = float(msg.velocity[0]) if len(msg.velocity) else math.nan
         pre['seen'] += 1
         pre['last'] = y
+        if pre['seen'] == 1 and math.isfinite(y):
+            pre['e0'] = abs(y - pre['r0'])      # the approach starts this far off
         pre['run'] = pre['run'] + 1 if math.isfinite(y) and abs(y - pre['r0']) <= pre['tol'] \
             else 0
         if pre['run'] >= pre['hold'] or pre['seen'] >= pre['max'] or not math.isfinite(y) \
-                or abs(y) > self.max_speed:
+                or abs(y) > self.max_speed or abs(y - pre['r0']) > pre['e0'] + pre['limit']:
             pre['done'].set()
 
     def _on_command(self, msg: Float64) -> None:
@@ -182,7 +185,8 @@ class StepRunner:
             # lockstep plant's samples come as fast as the loop answers them)
             pre = {'r0': float(plan.r0), 'tol': PRESETTLE_BAND * max(abs(plan.r0),
                                                                      abs(plan.step)),
-                   'hold': PRESETTLE_HOLD, 'max': max(300, 10 * plan.settle_samples),
+                   'hold': PRESETTLE_HOLD, 'max': 100 + 2 * plan.settle_samples,
+                   'limit': float(abort_limit), 'e0': 0.0,
                    'seen': 0, 'run': 0, 'last': math.nan, 'done': threading.Event()}
             with self._lock:
                 self._pre = pre
@@ -202,7 +206,12 @@ class StepRunner:
             if rec.aborted:
                 return rec
             if pre['run'] < pre['hold']:
-                rec.aborted = (f'not settled at r0 = {plan.r0:.4g} rad/s before the step: '
+                off = abs(pre['last'] - plan.r0)
+                rec.aborted = (f'diverging before the step: |speed - r0| = {off:.3g} rad/s, '
+                               f'beyond {pre["e0"] + abort_limit:.3g} rad/s (its start '
+                               f'{pre["e0"]:.3g} + {abort_limit:.3g})'
+                               if off > pre['e0'] + abort_limit else
+                               f'not settled at r0 = {plan.r0:.4g} rad/s before the step: '
                                f'{pre["seen"]} samples with the new gains, the last '
                                f'{pre["last"]:.4g} rad/s (band +-{pre["tol"]:.3g} rad/s for '
                                f'{pre["hold"]} samples)')

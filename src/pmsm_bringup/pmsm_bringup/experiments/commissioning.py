@@ -33,7 +33,7 @@ from pmsm_common.paper_tests import NORMAL_LOAD, make_experiment
 from .paper_tests import experiment_metrics
 
 __all__ = ['SimDrive', 'SimulatedPlantIO', 'identify_drive', 'commission', 'Commissioned',
-           'IDENTIFICATION']
+           'IDENTIFICATION', 'run_experiment']
 
 IDENTIFICATION = {
     'chirp.f0': 0.2, 'chirp.duration': 3.0, 'chirp.amplitude': 0.5, 'chirp.offset': 2.5,
@@ -300,7 +300,7 @@ def commission(plant, targets=('pid', 'fstpid'), tuner_settings: dict | None = N
             exp = make_experiment(n, DRIVE.speed_per_volt, **kw)
             loop = SimulatedPlantIO(SimDrive(plant, load=exp.segments[0][2], seed=seed + n),
                                     {**base, **gains, 'mode': target})
-            t, y = _run_experiment(exp, loop)
+            t, y = run_experiment(exp, loop)
             m = experiment_metrics(exp, t, y)
             row['tests'][str(n)] = {k: m[k] for k in ('settling_time', 'overshoot_percent',
                                                       'iae', 'rise_time')}
@@ -317,7 +317,7 @@ def _load_gain(best: dict) -> float:
     return float(load_gain([x / spv for x in best['num']], best['den'], spv, DRIVE.motor))
 
 
-def _run_experiment(exp, loop: SimulatedPlantIO) -> tuple[np.ndarray, np.ndarray]:
+def run_experiment(exp, loop: SimulatedPlantIO) -> tuple[np.ndarray, np.ndarray]:
     """One of Tests 1-3 through the loop from rest: ``(t, speed)``; the load of each
     segment set on the drive at its start."""
     ts = loop.drive.ts

@@ -171,7 +171,7 @@ def drift_scenario(changes: dict | None = None, t_change: float = 5.0,
 
     from pmsm_identification import modelio
 
-    from .commissioning import SimDrive, SimulatedPlantIO, _run_experiment, identify_drive
+    from .commissioning import SimDrive, SimulatedPlantIO, identify_drive, run_experiment
     from .paper_tests import experiment_metrics
 
     changes = changes or {'j_load': 3e-3}
@@ -238,7 +238,7 @@ def drift_scenario(changes: dict | None = None, t_change: float = 5.0,
         exp = make_experiment(1, DRIVE.speed_per_volt)
         loop = SimulatedPlantIO(SimDrive(PhysicalPlant(drive, ts=ts), load=exp.segments[0][2],
                                          seed=seed + 1), {**base, **gains, 'mode': 'pid'})
-        t, y = _run_experiment(exp, loop)
+        t, y = run_experiment(exp, loop)
         return experiment_metrics(exp, t, y)['settling_time']
 
     out['test1_settling_before'] = test1(d0, GAINS)
