@@ -171,7 +171,7 @@ def drift_scenario(changes: dict | None = None, t_change: float = 5.0,
 
     from pmsm_identification import modelio
 
-    from .commissioning import SimDrive, SimulatedPlantIO, _run_experiment, identify_drive
+    from .commissioning import SimDrive, SimulatedPlantIO, identify_drive
     from .paper_tests import experiment_metrics
 
     changes = changes or {'j_load': 3e-3}
@@ -235,10 +235,12 @@ def drift_scenario(changes: dict | None = None, t_change: float = 5.0,
     out['margins_after'] = margins(final)
 
     def test1(drive, gains):
+        # Test 1: one segment (the step at 0 under the normal load for the whole test)
         exp = make_experiment(1, DRIVE.speed_per_volt)
         loop = SimulatedPlantIO(SimDrive(PhysicalPlant(drive, ts=ts), load=exp.segments[0][2],
                                          seed=seed + 1), {**base, **gains, 'mode': 'pid'})
-        t, y = _run_experiment(exp, loop)
+        t = np.arange(int(round(exp.duration / ts))) * ts
+        y = loop.loop(exp.reference_at(t))[0]
         return experiment_metrics(exp, t, y)['settling_time']
 
     out['test1_settling_before'] = test1(d0, GAINS)
