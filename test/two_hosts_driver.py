@@ -266,8 +266,11 @@ def scenario(name: str, work: Path) -> dict:
             a.procs = [x for x in a.procs if x[1] is not plant]
             b.procs = [x for x in b.procs if x[1] is not ctl]
             plant = a.node('sim_plant', 'clock:=wall', f'rate_hz:={RATE}')
-            ctl = b.node('fstpid_controller', 'mode:=pid', 'state_decimation:=1',
-                         f'rate_hz:={RATE}')
+            # gains that hold at 200 Hz with up to 10 ms of delay (>= 10.5 dB / 78 deg on Table
+            # 1): the configured 1 kHz gains have 1.1 dB / 4.5 deg at 200 Hz with no delay at
+            # all, so the recovered loop's settling hung on the link's latency under load
+            ctl = b.node('fstpid_controller', 'mode:=pid', 'kp:=0.005', 'ki:=0.6', 'kd:=0.0',
+                         'state_decimation:=1', f'rate_hz:={RATE}')
 
             def running(rows) -> bool:
                 alive()
