@@ -140,6 +140,21 @@ class StepRunner:
             time.sleep(0.01)
         return cond()
 
+    def _await(self, event: threading.Event, timeout: float, should_stop,
+               late: str) -> str | None:
+        """Wait for ``event`` (set by the speed callback); the reason to abort, or None:
+        no sample for ``sample_timeout``, ``late`` after ``timeout`` s, or stopped."""
+        deadline = time.monotonic() + timeout
+        while not event.wait(0.05):
+            now = time.monotonic()
+            if now - self._last > self.sample_timeout:
+                return f'no speed sample for {self.sample_timeout:g} s'
+            if now > deadline:
+                return late
+            if should_stop is not None and should_stop():
+                return 'stopped'
+        return None
+
     def run(self, plan: StepPlan, abort_limit: float, timeout: float = 60.0,
             should_stop=None) -> StepRecord:
         """Run ``plan``; a step error beyond ``abort_limit`` [rad/s] aborts at once. The
@@ -191,16 +206,8 @@ class StepRunner:
             with self._lock:
                 self._pre = pre
                 self._last = time.monotonic()
-            deadline = time.monotonic() + timeout
-            while not pre['done'].wait(0.05):
-                if time.monotonic() - self._last > self.sample_timeout:
-                    rec.aborted = f'no speed sample for {self.sample_timeout:g} s'
-                elif time.monotonic() > deadline:
-                    rec.aborted = f'the loop did not reach r0 within {timeout:g} s'
-                elif should_stop is not None and should_stop():
-                    rec.aborted = 'stopped'
-                if rec.aborted:
-                    break
+            rec.aborted = self._await(pre['done'], timeout, should_stop,
+                                      f'the loop did not reach r0 within {timeout:g} s')
             with self._lock:
                 self._pre = None
             if rec.aborted:
@@ -222,18 +229,11 @@ class StepRunner:
                 self._plan = plan
                 self._rec = rec
                 self._last = time.monotonic()
-            deadline = time.monotonic() + timeout
-            while not self._done.wait(0.05):
-                now = time.monotonic()
-                if now - self._last > self.sample_timeout:
-                    rec.aborted = f'no speed sample for {self.sample_timeout:g} s'
-                    break
-                if now > deadline:
-                    rec.aborted = f'the step took longer than {timeout:g} s'
-                    break
-                if should_stop is not None and should_stop():
-                    rec.aborted = 'stopped'
-                    break
+            # the callback's own reason (diverging, beyond max_speed) stands
+            why = self._await(self._done, timeout, should_stop,
+                              f'the step took longer than {timeout:g} s')
+            if why:
+                rec.aborted = why
         finally:
             with self._lock:
                 self._rec = None
