@@ -93,7 +93,7 @@ import rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.experimental import EventsExecutor
 from diagnostic_msgs.msg import DiagnosticStatus
-from pmsm_daq_bridge.ros_status import STATUS_QOS, status_values
+from pmsm_daq_bridge.ros_status import STATUS_LOG_QOS, status_values
 from sensor_msgs.msg import JointState
 secs = float(sys.argv[1])
 rclpy.init()
@@ -105,7 +105,7 @@ def cb(m):
 node.create_subscription(JointState, 'speed', cb,
                          QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
 node.create_subscription(DiagnosticStatus, 'sim_plant/status',
-                         lambda m: status.append(status_values(m)), STATUS_QOS)
+                         lambda m: status.append(status_values(m)), STATUS_LOG_QOS)
 ex = EventsExecutor()
 ex.add_node(node)
 t_warm = t_end = None

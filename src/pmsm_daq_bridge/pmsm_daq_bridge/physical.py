@@ -47,6 +47,7 @@ a target model (Table 1) on it.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import asdict, dataclass, replace
 from importlib import resources
 from pathlib import Path
@@ -749,6 +750,19 @@ class PhysicalPlant:
         """A state at rest for the float path: a float array (nx,), which
         :meth:`advance_scalar` and :meth:`advance_delayed_scalar` advance in place."""
         return np.zeros(NX)
+
+    def warm_up(self) -> float:
+        """Load (or compile) the kernels of the loop's path, :meth:`advance_scalar` and
+        :meth:`advance_delayed_scalar`, on a scratch state; returns the seconds it took.
+
+        A node calls it before its loop starts: the first call of a kernel loads numba and the
+        machine code from the cache (about a second, several under load, longer when it must
+        compile), and a loop that paid that at its first period would stall its readers."""
+        t0 = time.monotonic()
+        x = self.scalar_state()
+        self.advance_scalar(x, (0.0, 0.0))
+        self.advance_delayed_scalar(x, 0.0, [(0.0, 0.0)], 0.0)
+        return time.monotonic() - t0
 
     def advance_scalar(self, x, u_in):
         """One loop period of one plant, ``u_in = (applied, load)``: a state array of

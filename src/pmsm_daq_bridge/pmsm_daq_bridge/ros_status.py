@@ -21,6 +21,12 @@ state changes::
                  (``schedule_origin_unix_ns``; pmsm_common.deadline.Miss), misses_dropped:
                  those only counted, beyond the log's bound)
 
+The writer keeps one report (depth 1): a reader with a history of one gets the latest, and
+loses a report when two arrive before it takes one (a state change publishes at once, right
+after a periodic report). The misses are per report, so a reader that collects them subscribes
+with :data:`STATUS_LOG_QOS` (a history of 100 reports): each report reaches its history as it
+is written.
+
 Numbers are written with ``repr`` precision (``float(value)`` reads them back exactly).
 """
 
@@ -33,11 +39,13 @@ from pmsm_common.deadline import DeadlineStats
 from pmsm_common.ros_diagnostics import text_value
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-__all__ = ['STATUS_QOS', 'OK', 'WARN', 'ERROR', 'speed_subscribers', 'status_message',
+__all__ = ['STATUS_QOS', 'STATUS_LOG_QOS', 'OK', 'WARN', 'ERROR', 'speed_subscribers', 'status_message',
            'status_parts', 'status_values']
 
 STATUS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+STATUS_LOG_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
 
 

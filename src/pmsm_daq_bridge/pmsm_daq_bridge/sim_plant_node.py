@@ -345,11 +345,14 @@ class SimPlantNode(Node):
         self._msg_applied = Float64()
         self._ready = True
         g = self.plant
+        # the model's kernels loaded before the loop starts, not in its first period
+        warm = getattr(g, 'warm_up', None)
+        warmed = f' (kernels loaded in {warm():.2f} s)' if warm is not None else ''
         self.get_logger().info(
             f'sim_plant: clock={self.clock_mode} rate={self.rate_hz:g} Hz {g.describe()} '
             f'u=[{self.guard.u_min:g}, {self.guard.u_max:g}] V '
             f'speed_per_volt={g.speed_per_volt:.6g} rad/s/V noise_std={g.noise_std:g} V '
-            + (g.io.describe() if g.io.active else 'no I/O delay'))
+            + (g.io.describe() if g.io.active else 'no I/O delay') + warmed)
         if self.clock_mode == 'lockstep':
             self._t0_wall = time.monotonic()
             self.guard.reset(0.0)

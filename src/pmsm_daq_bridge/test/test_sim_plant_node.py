@@ -10,7 +10,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 from pmsm_common.drive import DRIVE
 from pmsm_daq_bridge.plant import Plant
-from pmsm_daq_bridge.ros_status import STATUS_QOS, status_values
+from pmsm_daq_bridge.ros_status import STATUS_LOG_QOS, STATUS_QOS, status_values
 from pmsm_daq_bridge.sim_plant_node import SimPlantNode
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64
@@ -250,7 +250,7 @@ def test_wall_deadline_accounting_counts_an_overloaded_loop(ros, probe_factory, 
     status: list[DiagnosticStatus] = []
     probe = probe_factory('sim_plant', answer=lambda m: 1.0)
     probe.node.create_subscription(DiagnosticStatus, f'{NS}/sim_plant/status', status.append,
-                                   STATUS_QOS)
+                                   STATUS_LOG_QOS)
     assert ros.spin_until(lambda: len(stalls) >= 4, 30.0)
     assert probe.set_params(ros, paused=True)[0].successful
     assert ros.spin_until(lambda: status and status[-1].message == 'paused', 5.0)
