@@ -39,8 +39,8 @@ from pmsm_common.deadline import DeadlineStats
 from pmsm_common.ros_diagnostics import text_value
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-__all__ = ['STATUS_QOS', 'STATUS_LOG_QOS', 'OK', 'WARN', 'ERROR', 'speed_subscribers', 'status_message',
-           'status_parts', 'status_values']
+__all__ = ['STATUS_QOS', 'STATUS_LOG_QOS', 'OK', 'WARN', 'ERROR', 'speed_subscribers',
+           'status_message', 'status_parts', 'status_values']
 
 STATUS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)

@@ -10,7 +10,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 from pmsm_common.drive import DRIVE
 from pmsm_daq_bridge.plant import Plant
-from pmsm_daq_bridge.ros_status import STATUS_LOG_QOS, STATUS_QOS, status_values
+from pmsm_daq_bridge.ros_status import STATUS_LOG_QOS, status_values
 from pmsm_daq_bridge.sim_plant_node import SimPlantNode
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64
