@@ -20,13 +20,21 @@ import time
 from pmsm_common.ros_runtime import LOOP_QOS
 from rclpy.executors import ExternalShutdownException, ShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
 from .verify import StepPlan, StepRecord
 
-__all__ = ['StepRunner']
+__all__ = ['StepRunner', 'RECORD_QOS']
 
+
+RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+"""The run's readers of ``speed`` and ``voltage_command``: a history deep enough that a reader
+that falls behind a lockstep loop (which runs as fast as the controller answers, whether this
+reader keeps up or not) takes every sample late rather than loses some. With the loop's own
+depth of 10 such a reader lost samples and indexed the rest as if none were missing: a step
+response that jumped 17 rad/s in one sample."""
 
 PRESETTLE_BAND = 0.02
 """The loop is at ``r0`` before a step when the speed stays within this share of
@@ -110,6 +118,8 @@ class StepRunner:
         command, another operating point), while the prediction starts settled at ``r0``: a
         step taken before the loop got there is judged against the wrong start."""
         self._last = time.monotonic()
+        if pre['done'].is_set():
+            return      # decided: the samples until the run takes over change nothing
         y = float(msg.velocity[0]) if len(msg.velocity) else math.nan
         pre['seen'] += 1
         pre['last'] = y
@@ -171,8 +181,8 @@ class StepRunner:
                     cli_args=['--ros-args', '-r', f'__node:={name}'],
                     start_parameter_services=False)
         self._pub = node.create_publisher(Float64, 'speed_reference', LOOP_QOS)
-        sub_y = node.create_subscription(JointState, 'speed', self._on_speed, LOOP_QOS)
-        node.create_subscription(Float64, 'voltage_command', self._on_command, LOOP_QOS)
+        sub_y = node.create_subscription(JointState, 'speed', self._on_speed, RECORD_QOS)
+        node.create_subscription(Float64, 'voltage_command', self._on_command, RECORD_QOS)
         ex = SingleThreadedExecutor(context=parent.context)
         ex.add_node(node)
         spinning = threading.Event()

@@ -14,7 +14,7 @@ rclpy = pytest.importorskip('rclpy')
 
 from pmsm_acs_tuner.acs_tuner_node import AcsTunerNode  # noqa: E402
 from pmsm_common.drive import DRIVE  # noqa: E402
-from rclpy.executors import MultiThreadedExecutor  # noqa: E402
+from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
@@ -113,18 +113,25 @@ def graph(ros):
                               answering=lambda: ctrl.get_parameter('mode').value != 'off')
         tuner = AcsTunerNode(context=ros.context, parameter_overrides=[
             Parameter(k, value=v) for k, v in {**TUNE, **params}.items()])
+        # the loop's nodes on one thread, as they run (a loop executor: the controller
+        # makes and destroys its tracking subscription in its parameter callback, which under
+        # a multi-threaded executor races the wait set of the executor's other thread); the
+        # tuner on a multi-threaded one of its own (its ~/tune waits on the controller)
+        loop = SingleThreadedExecutor(context=ros.context)
+        for n in (ctrl, plant):
+            loop.add_node(n)
         ex = MultiThreadedExecutor(num_threads=4, context=ros.context)
-        for n in (ctrl, plant, tuner):
-            ex.add_node(n)
-        stop = threading.Event()
+        ex.add_node(tuner)
+        for e, nodes in ((loop, (ctrl, plant)), (ex, (tuner,))):
+            stop = threading.Event()
 
-        def spin():
-            while not stop.is_set() and ros.context.ok():
-                ex.spin_once(timeout_sec=0.05)
+            def spin(e=e, stop=stop):
+                while not stop.is_set() and ros.context.ok():
+                    e.spin_once(timeout_sec=0.05)
 
-        th = threading.Thread(target=spin, daemon=True)
-        th.start()
-        made.append((ex, stop, th, (ctrl, plant, tuner)))
+            th = threading.Thread(target=spin, daemon=True)
+            th.start()
+            made.append((e, stop, th, nodes))
         return ctrl, plant, tuner
 
     yield make
