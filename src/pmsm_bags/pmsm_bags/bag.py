@@ -57,6 +57,8 @@ KNOWN_TYPES: dict[str, str] = {
     '/pmsm/fstpid_controller/state': 'std_msgs/msg/Float64MultiArray',
     '/pmsm/sim_plant/status': 'diagnostic_msgs/msg/DiagnosticStatus',
     '/pmsm/daq_bridge/status': 'diagnostic_msgs/msg/DiagnosticStatus',
+    # every node's health, the drift watch's verdicts among it (1-2 Hz per node)
+    '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
     '/clock': 'rosgraph_msgs/msg/Clock',
     '/parameter_events': 'rcl_interfaces/msg/ParameterEvent',
 }

@@ -7,11 +7,11 @@ time with ``executor: events``) and queue them; a writer thread
 (:class:`~pmsm_bags.threaded_writer.ThreadedBagWriter`) writes them, closing a chunk at least
 every ``flush_interval`` seconds.
 
-Topics: the ``topics`` parameter (default: every pmsm topic of DESIGN.md, ``/clock`` and
-``/parameter_events``). A configured topic is subscribed as soon as its type is known from the
-graph (polled every ``discovery_period`` s); with ``record_all_pmsm`` every other topic under
-``/pmsm`` that appears is recorded too. A configured topic that never appears is listed in
-``metadata.yaml`` with zero messages and its type from
+Topics: the ``topics`` parameter (default: every pmsm topic of DESIGN.md, ``/diagnostics``,
+``/clock`` and ``/parameter_events``). A configured topic is subscribed as soon as its type is
+known from the graph (polled every ``discovery_period`` s); with ``record_all_pmsm`` every
+other topic under ``/pmsm`` that appears is recorded too. A configured topic that never
+appears is listed in ``metadata.yaml`` with zero messages and its type from
 :data:`~pmsm_bags.bag.KNOWN_TYPES`.
 
 Controller parameters: ``/parameter_events`` is recorded raw (all nodes); in addition, when

@@ -139,19 +139,27 @@ def test_plant_status_is_recorded_latched_and_periodic(ros, procs, tmp_path):
     bag = tmp_path / 'status'
     rec = _start(procs, bag, '-p', 'flush_interval:=0.2')
     assert rec.wait_for(r'1 publisher\(s\) on /pmsm/sim_plant/status', 30), rec.output()
+    # the nodes' health on /diagnostics is a default topic too (1 Hz; the plant's and the
+    # recorder's own)
+    assert rec.wait_for(r'2 publisher\(s\) on /diagnostics', 30), rec.output()
     n = len(seen)
-    assert ros.spin_until(lambda: len(seen) >= n + 3, 20)     # periodic reports go on
+    assert ros.spin_until(lambda: len(seen) >= n + 8, 20)     # periodic reports go on (1.6 s)
     rec.signal(signal.SIGINT)
     assert rec.popen.wait(20) == 0, rec.output()
     with BagReader(bag) as r:
         assert r.topics['/pmsm/sim_plant/status'].type == 'diagnostic_msgs/msg/DiagnosticStatus'
         msgs = [decode(r.topics[m.topic].type, m.data)
                 for m in r.messages(['/pmsm/sim_plant/status'])]
+        assert r.topics['/diagnostics'].type == 'diagnostic_msgs/msg/DiagnosticArray'
+        health = [decode('diagnostic_msgs/msg/DiagnosticArray', m.data)
+                  for m in r.messages(['/diagnostics'])]
     assert len(msgs) >= 2, len(msgs)
     values = {kv.key: kv.value for kv in msgs[-1].values}
     assert msgs[-1].name == '/pmsm/sim_plant' and msgs[-1].message == 'running'
     assert int(values['periods']) > 0 and float(values['period_s']) == 0.01
     assert {'on_time', 'late', 'overruns', 'skipped', 'missed'} <= set(values)
+    names = {st.name for a in health for st in a.status}
+    assert '/pmsm/sim_plant' in names, names
 
 
 def test_rt_policy_on_every_thread_of_the_recorder(procs, tmp_path):

@@ -12,6 +12,7 @@
       - /pmsm/fstpid_controller/state
       - /pmsm/sim_plant/status
       - /pmsm/daq_bridge/status
+      - /diagnostics
       - /clock
       - /parameter_events
     # also record every other /pmsm topic that appears

@@ -17,6 +17,7 @@
       - /pmsm/fstpid_controller/state
       - /pmsm/sim_plant/status
       - /pmsm/daq_bridge/status
+      - /diagnostics
       - /parameter_events
       - /pmsm/sim_plant/applied_load
       - /pmsm/daq_bridge/applied_voltage
