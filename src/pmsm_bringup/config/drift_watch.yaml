@@ -20,7 +20,7 @@
     reid.window: 2.0                     # s of the loop after an alarm refitted from
     reid.burn: 0.3                       # s of it not scored
     reid.min_excitation: 0.02            # V, command std below which the window is too poor
-    retune: propose                      # 'off' (quoted: YAML) | propose | apply (~/tune verified)
+    retune: propose                      # off | propose | apply (~/tune verified)
     retune.min_phase_margin_deg: 55.0    # the tuner's phase margin for a retune (0: its own)
     tune_timeout: 300.0
     service_timeout: 5.0

@@ -38,6 +38,7 @@ from rclpy.executors import (
     SingleThreadedExecutor,
 )
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
@@ -48,7 +49,7 @@ from pmsm_common.realtime import freeze_heap
 
 __all__ = ['LOOP_QOS', 'PUB_QOS', 'EXECUTORS', 'LOOP_EXECUTORS', 'MULTI_THREADS', 'DDS_PROFILE',
            'use_dds_profile', 'make_executor', 'executor_param', 'spin', 'run_node',
-           'descriptor', 'declare_parameters', 'PublisherWatch', 'WATCH_PERIOD',
+           'descriptor', 'yaml_word', 'declare_parameters', 'PublisherWatch', 'WATCH_PERIOD',
            'ResentCall', 'RESEND_AFTER']
 
 EXECUTORS = ('events', 'single', 'multi')
@@ -182,6 +183,26 @@ def run_node(factory, prog: str, args=None, startup_errors: tuple = (), *, serve
     return code
 
 
+def yaml_word(p: Param, value: bool) -> str | None:
+    """The word a YAML bool stands for in string parameter ``p`` (``off`` / ``on``, ``no`` /
+    ``yes``: YAML 1.1 and rcl's parameter files read them as false / true), or None when ``p``
+    is not a string parameter with such a choice."""
+    if not (isinstance(p.default, str) and p.choices):
+        return None
+    for word in (('on', 'yes', 'true') if value else ('off', 'no', 'false')):
+        if word in p.choices:
+            return word
+    return None
+
+
+def _as_word(p: Param | None, q: Parameter) -> Parameter:
+    """``q`` with its bool value as the word :func:`yaml_word` gives, else ``q``."""
+    if p is None or q.type_ != Parameter.Type.BOOL:
+        return q
+    word = yaml_word(p, q.value)
+    return q if word is None else Parameter(q.name, value=word)
+
+
 def descriptor(p: Param) -> ParameterDescriptor:
     """The ROS descriptor of a :class:`~pmsm_common.params.Param` (range, read-only, text)."""
     d = ParameterDescriptor(description=p.description, read_only=p.read_only)
@@ -249,6 +270,22 @@ def declare_parameters(node: Node, pset: ParamSet, apply=None, log=()) -> dict:
         if apply is not None and declared and changed:
             apply(values, changed)
 
+    words = {p.name: p for p in pset
+             if yaml_word(p, True) is not None or yaml_word(p, False) is not None}
+
+    def pre_set(params):
+        # a word YAML reads as a bool (`mode: off` in a parameter file, `ros2 param set
+        # ... retune off`) becomes that word for a string parameter that has it as a choice
+        return [_as_word(words.get(q.name), q) for q in params]
+
+    if words:
+        node.add_pre_set_parameters_callback(pre_set)
+        # the start-up overrides (a parameter file) are declared without the pre-set callback
+        # (rclpy's declare_parameters): rclpy keeps them in Node._parameter_overrides
+        overrides = getattr(node, '_parameter_overrides', {})
+        for name, p in words.items():
+            if name in overrides:
+                overrides[name] = _as_word(p, overrides[name])
     node.add_on_set_parameters_callback(on_set)
     node.add_post_set_parameters_callback(after_set)
     for p in pset:
