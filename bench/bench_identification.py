@@ -18,10 +18,10 @@ import scipy.signal
 from benchkit import CONFIG, VENV_BIN, median_time, percentile, start, stop
 from pmsm_common.drive import DRIVE
 
-from pmsm_identification import excitation, nls, synthetic
+from pmsm_identification import excitation, families, nls, synthetic
 
 TS = DRIVE.ts
-STRUCTS = ('p1', 'p2', 'p2z1', 'p3')
+STRUCTS = families.DEFAULT
 
 
 def _data():

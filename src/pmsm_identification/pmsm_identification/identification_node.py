@@ -90,7 +90,15 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 
-from pmsm_identification import excitation, frequency, limits, modelio, nls, validation
+from pmsm_identification import (
+    excitation,
+    families,
+    frequency,
+    limits,
+    modelio,
+    nls,
+    validation,
+)
 
 SIGNALS = ('step', 'square', 'sine')
 
@@ -247,8 +255,9 @@ PARAMS = ParamSet([
     Param('sample_timeout', 2.0, 'abort when no speed sample comes for this long [s]', 0.01,
           600.0),
     Param('service_timeout', 5.0, 'wait for the controller / tuner services [s]', 0.0, 60.0),
-    Param('structures', list(nls.DEFAULT_STRUCTURES), 'structures to fit (p1, p2, p2z1, p3, '
-          'p2d1, ...)', check=_structures_check),
+    Param('structures', list(nls.DEFAULT_STRUCTURES), 'structures to fit: families of '
+          f'pmsm_identification.families ({", ".join(families.names())}), a suffix dN adds '
+          'N samples of input delay (p2d1, p2z1d1.5)', check=_structures_check),
     Param('max_delay', nls.DEFAULT_MAX_DELAY, 'search input delays 0..N samples (chosen by '
           'the parsimony rule; 0: no search)', 0, 50),
     Param('parsimony_tol', 0.5, 'a larger structure must gain this many fit points', 0.0,

@@ -52,18 +52,18 @@ With the Jacobian ``J`` of the residuals at the optimum, ``sigma^2 = |r|^2 / (N 
 from __future__ import annotations
 
 import math
-import re
 from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.optimize
 import scipy.signal
 
+from . import families
+
 __all__ = ['Structure', 'FittedModel', 'parse_structure', 'DEFAULT_STRUCTURES',
            'DEFAULT_MAX_DELAY', 'check_data', 'fit_structure', 'fit_candidates', 'fit_all',
            'simulate_tf', 'zoh_tf', 'arx_fit', 'split_samples', 'frequency_response']
 
-_NAME_RX = re.compile(r'^p(\d)(?:z(\d))?(?:d(\d+(?:\.\d+)?))?$')
 
 
 @dataclass(frozen=True)
@@ -144,17 +144,15 @@ def split_samples(delay: float) -> tuple[int, float]:
 
 
 def parse_structure(name: str) -> Structure:
-    """``'p2'``, ``'p2z1'``, ``'p3d2'``, ``'p2d1.5'``... -> :class:`Structure` (``ValueError``
-    if malformed)."""
-    m = _NAME_RX.match(name.strip())
-    if not m:
-        raise ValueError(f'unknown model structure {name!r} (expected like p1, p2, p2z1, p3, '
-                         'p2d1, p2d1.5)')
-    d = float(m.group(3) or 0)
-    return Structure(int(m.group(1)), int(m.group(2) or 0), int(d) if d.is_integer() else d)
+    """``'p2'``, ``'p2z1'``, ``'p3d2'``, ``'p2d1.5'``... -> :class:`Structure`: a family of
+    :mod:`pmsm_identification.families` with an optional delay (``ValueError`` naming the
+    problem if malformed or of no registered family)."""
+    fam, d = families.split(name)
+    return Structure(fam.n_poles, fam.n_zeros, int(d) if d.is_integer() else d)
 
 
-DEFAULT_STRUCTURES = ('p1', 'p2', 'p2z1', 'p3')
+DEFAULT_STRUCTURES = families.DEFAULT
+"""The structures a fit tries by default: the registry's default families."""
 DEFAULT_MAX_DELAY = 5
 """Input delays searched by default [samples]: software-timed I/O adds at least one."""
 

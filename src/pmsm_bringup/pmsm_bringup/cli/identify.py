@@ -57,9 +57,13 @@ def add_identify_arguments(parser: argparse.ArgumentParser) -> None:
                         help='skip this many seconds at the start of each record')
     parser.add_argument('--end', type=float, default=math.inf,
                         help='ignore samples after this many seconds')
+    from pmsm_identification import families
+
     parser.add_argument('--structures', type=comma_list(str, what='structures'),
-                        default=['p1', 'p2', 'p2z1', 'p3'], metavar='LIST',
-                        help='structures to fit, e.g. p1,p2,p2z1,p3 (default; also p2d1...)')
+                        default=list(families.DEFAULT), metavar='LIST',
+                        help=f'structures to fit (default {",".join(families.DEFAULT)}): '
+                        f'families {", ".join(families.names())}, a suffix dN adds N samples '
+                        'of input delay (p2d1, p2z1d1.5)')
     from pmsm_identification.nls import DEFAULT_MAX_DELAY
 
     parser.add_argument('--max-delay', type=int, default=DEFAULT_MAX_DELAY,

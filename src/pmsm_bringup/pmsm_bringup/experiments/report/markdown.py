@@ -16,6 +16,7 @@ import numpy as np
 from pmsm_common.drive import DRIVE
 
 from pmsm_controller import controllers
+from pmsm_identification import families
 
 from ..paper_tests import METRIC_KEYS, make_experiment
 from ..variants import BASE, LABELS, tune_label, tune_types, tuned_variant
@@ -75,6 +76,14 @@ def header_section(w, r: RunData) -> None:
         w('')
 
 
+def _family(structure: str):
+    """The registered family of a structure name, or None."""
+    try:
+        return families.split(structure)[0]
+    except ValueError:
+        return None
+
+
 def identification_section(w, r: RunData) -> None:
     """Section 1: the chosen model against Table 1, the fits, the chirp's bag, the figures."""
     w('## 1. Identified model (vs Table 1)\n')
@@ -83,7 +92,10 @@ def identification_section(w, r: RunData) -> None:
         w('_No identification result in this run (identify.json missing)._\n')
         return
     model_num, model_den = ident.get('num'), ident.get('den')
-    w(f'Chosen structure: **{ident.get("best")}**. {ident.get("explanation", "")}\n')
+    best = str(ident.get('best'))
+    fam = _family(best)
+    w(f'Chosen structure: **{best}** ({families.describe(best).split(": ", 1)[-1]}'
+      + (f'; {fam.meaning}' if fam else '') + f'). {ident.get("explanation", "")}\n')
     pu = paper_units({'num': model_num, 'den': model_den}, r.spv)
     if pu and TABLE1:
         w('| coefficient | identified | Table 1 | difference |\n| --- | --- | --- | --- |')
