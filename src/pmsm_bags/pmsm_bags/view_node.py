@@ -149,11 +149,25 @@ class _Source:
     outputs: list[tuple[foxglove.Channel, Handler]] = field(default_factory=list)
     active: tuple[Handler, ...] = ()
     sub: object = None
+    old: object = None              # the reader sub replaces, kept until sub delivers
+    handled_ns: int = -1            # newest source stamp taken while old and sub overlap
     depth: int = BURST
     tokens: float = float(BURST)
     crowded: int = 0
     wait: int = 0
     skip: int = 0
+
+
+def _take(sub, msg_class: type, depth: int) -> list:
+    """Up to ``depth`` raw messages ``(data, info)`` a reader holds, oldest first."""
+    got = []
+    with sub.handle:
+        for _ in range(depth):
+            m = sub.handle.take_message(msg_class, True)
+            if m is None:
+                break
+            got.append(m)
+    return got
 
 
 def _message_class(type_name: str) -> type:
@@ -376,6 +390,9 @@ class ViewNode(Node):
             elif not active and s.sub is not None:
                 self._reader.destroy_subscription(s.sub)
                 s.sub = None
+                if s.old is not None:
+                    self._reader.destroy_subscription(s.old)
+                    s.old = None
                 self.get_logger().info(f'unsubscribed {s.name} (no client)')
         self._reading = [s for s, _ in self._sources() if s.sub is not None and s.active]
 
@@ -388,13 +405,14 @@ class ViewNode(Node):
             if s.skip > 0:
                 s.skip -= 1
                 continue
-            got = []
-            with sub.handle:
-                for _ in range(s.depth):
-                    m = sub.handle.take_message(s.msg_class, True)
-                    if m is None:
-                        break
-                    got.append(m)
+            if s.tokens < 1.0:
+                # nothing may go out now: the messages stay in the reader (its newest kept)
+                # for the next period; taken now they were dropped, and a source's last
+                # message with them, for good
+                continue
+            got = _take(sub, s.msg_class, s.depth)
+            if s.old is not None:
+                got = self._overlap(s, got)
             n = min(len(got), int(s.tokens))
             s.tokens -= n
             for data, info in got[len(got) - n:]:
@@ -409,15 +427,38 @@ class ViewNode(Node):
         return bool(self._reading)
 
     def _newest_only(self, s: _Source) -> None:
-        """The reader of ``s`` from now on keeps its newest message only (the new reader is
-        made before the old one goes: no gap)."""
-        old = s.sub
+        """The reader of ``s`` from now on keeps its newest message only. The new reader
+        gets nothing until it has matched the topic's writers (under load that takes a
+        while): the old one is read beside it until the new one delivers (:meth:`_overlap`),
+        so no message falls into the gap; a source's last message published meanwhile was
+        lost when the old reader went at once."""
+        s.old = s.sub
+        s.handled_ns = -1
         s.sub = self._reader.create_subscription(s.msg_class, s.name, _never, NEWEST_QOS,
                                                  raw=True)
         s.depth = 1
-        self._reader.destroy_subscription(old)
         self.get_logger().info(f'{s.name}: faster than {self.max_rate:g}/s, its newest '
                                'message only')
+
+    def _overlap(self, s: _Source, got: list) -> list:
+        """While the old reader of ``s`` is kept: what it holds and what the new one took
+        (``got``), each message once (both readers may hold it; by source stamp, in order),
+        none taken before. Once the new reader delivers, the old one goes."""
+        merged = _take(s.old, s.msg_class, BURST) + got
+        if got:
+            self._reader.destroy_subscription(s.old)
+            s.old = None
+        out, seen = [], set()
+        for data, info in sorted(merged, key=lambda m: int(m[1]['source_timestamp'])):
+            stamp = int(info['source_timestamp'])
+            key = (stamp, bytes(data))
+            if stamp <= s.handled_ns or key in seen:
+                continue
+            seen.add(key)
+            out.append((data, info))
+        if out:
+            s.handled_ns = max(s.handled_ns, int(out[-1][1]['source_timestamp']))
+        return out
 
 
     # -- derived channels --------------------------------------------------------------------

@@ -93,6 +93,41 @@ def test_a_topic_is_subscribed_only_while_a_client_wants_it(view, ros):
     assert ros.spin_until(lambda: pub.get_subscription_count() == 0, 10.0)
 
 
+def test_the_message_after_the_switch_to_newest_only_arrives(view, ros):
+    """A source faster than the view gets a depth-1 reader; the message published right
+    after the switch still reaches the client: the old reader is read until the new one
+    delivers, and a period without tokens leaves the messages in the reader (taken then,
+    the newest was dropped and nothing came after it)."""
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import Float64
+
+    node, cli = view(max_rate_hz=20.0)
+    probe = ros.node('switch_probe', namespace='pmsm')
+    pub = probe.create_publisher(Float64, 'voltage_command', 10)
+    sid = cli.subscribe('/pmsm/voltage_command')
+    assert ros.spin_until(lambda: pub.get_subscription_count() == 1, 10.0)
+    source = node.sources['/pmsm/voltage_command']
+    k = 0
+
+    def crowded() -> bool:
+        nonlocal k
+        for _ in range(20):
+            k += 1
+            pub.publish(Float64(data=float(k)))
+        return source.depth == 1
+
+    assert ros.spin_until(crowded, 20.0)
+    pub.publish(Float64(data=-1.0))         # the last one: nothing comes after it
+
+    def values() -> list[float]:
+        return [deserialize_message(d, Float64).data for _, d in cli.received(sid)]
+
+    assert ros.spin_until(lambda: -1.0 in values(), 10.0), values()[-5:]
+    got = values()
+    assert len(got) == len(set(got)), 'a message sent twice'
+    assert got[-1] == -1.0
+
+
 def test_a_fast_topic_is_decimated_and_its_newest_sample_arrives(view, ros):
     """At most BURST + max_rate_hz x t messages in t seconds, in order, none twice, the last
     one published among them: a channel sends the newest, drops the ones between."""
