@@ -165,6 +165,74 @@ def fit_figures(drive) -> dict:
     }
 
 
+def oracle_figures() -> dict:
+    """Tests 1-3 with PID gains the tuner finds knowing the drive exactly: its model is the
+    physical drive's own small-signal model (order 9, the profile's I/O delay), as no
+    identification can do better on the command-to-speed path. Beside it, in the same run,
+    the LTI plant (Table 1) tuned on its own model and tested on itself, and those LTI gains
+    on the physical drive; the tuner's default settings (the paper's Tests 1-3 as its
+    scenarios, the margin requirement), fast_daq (1 kHz)."""
+    from pmsm_acs_tuner.tuner import tuner_from_parameters
+    from pmsm_bringup.experiments.commissioning import (
+        SimDrive,
+        SimulatedPlantIO,
+        run_experiment,
+    )
+    from pmsm_bringup.experiments.paper_tests import experiment_metrics
+    from pmsm_common.drive import DRIVE
+    from pmsm_common.paper_tests import NORMAL_LOAD, TESTS, make_experiment
+    from pmsm_controller.speed_controller import SpeedController
+    from pmsm_daq_bridge.physical import PhysicalPlant, load_physical_drive, small_signal_zpk
+    from pmsm_daq_bridge.plant import Plant
+    from pmsm_identification.realization import Zpk
+
+    spv, ts, io = DRIVE.speed_per_volt, DRIVE.ts, float(DRIVE.timing.io_delay_s)
+    drive = load_physical_drive(None)
+    zpk = small_signal_zpk(drive)
+    ref = float(make_experiment(1, spv).reference)
+    base = dict(SpeedController().values)
+    lti_num, den = list(DRIVE.model.num), list(DRIVE.model.den)
+
+    def tune(model=None):
+        p = {'target': 'pid', 'loop.ts': ts, 'loop.reference': ref, 'loop.load_time': 0.0,
+             'loop.load_torque': NORMAL_LOAD, 'model.delay': io}
+        if model is None:
+            p.update({'model.num': [x * spv for x in lti_num], 'model.den': den})
+        return tuner_from_parameters(p, model=model).tune(pareto=False).gains
+
+    def settling(plant, gains) -> dict[int, float]:
+        out = {}
+        for n in TESTS:
+            exp = make_experiment(n, spv)
+            loop = SimulatedPlantIO(SimDrive(plant, load=exp.segments[0][2], seed=n),
+                                    {**base, **gains, 'mode': 'pid'})
+            st = experiment_metrics(exp, *run_experiment(exp, loop))['settling_time']
+            out[n] = 1e3 * st if st is not None and math.isfinite(st) else None
+        return out
+
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore', scipy.signal.BadCoefficients)
+        phys = PhysicalPlant(drive, ts, speed_per_volt=spv, io_delay=io)
+        lti = Plant(lti_num, den, ts, speed_per_volt=spv, io_delay=io)
+        g_or = tune(Zpk(zpk.zeros, zpk.poles, zpk.gain * spv))
+        g_lti = tune()
+        rows = {'physical_oracle': settling(phys, g_or), 'lti_same_tuner': settling(lti, g_lti),
+                'physical_with_lti_gains': settling(phys, g_lti)}
+    gains = {'physical_oracle': g_or, 'lti_same_tuner': g_lti, 'physical_with_lti_gains': g_lti}
+    what = {'physical_oracle': 'the physical drive, PID tuned on its own small-signal model',
+            'lti_same_tuner': 'the LTI plant (Table 1), PID tuned on Table 1',
+            'physical_with_lti_gains': 'the physical drive with the LTI tune\'s gains'}
+    out = {}
+    for key, row in rows.items():
+        g = ', '.join(f'{k} {v:.4g}' for k, v in gains[key].items())
+        for n, v in row.items():
+            out[f'{key}_test{n}_settling_ms_pid'] = {
+                'value': v, 'unit': 'ms',
+                'note': f'Test {n} settling (2 % band) on {what[key]} ({g}); 1 kHz, '
+                        f'{io * 1e3:g} ms I/O delay, the tuner\'s defaults; null: not settled'}
+    return out
+
+
 DEMO_PROFILES = ('fast_daq', 'usb6008')
 """The drive profiles the physical demo runs at: fast_daq's figures carry no suffix, the
 others ``_<profile>``."""
@@ -329,6 +397,7 @@ def complete() -> bool:
 
 def run() -> dict:
     figs = core_figures()
+    figs.update(oracle_figures())
     figs.update(node_figures())
     if RUN_DEMO:
         for profile in DEMO_PROFILES:
