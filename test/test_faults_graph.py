@@ -104,12 +104,11 @@ def logged_after(proc, text: str, t_wall: float, timeout: float = 3.0) -> float 
 
 def watchdog_delay(probe, plant, t_kill: float, t_kill_wall: float) -> float:
     """Kill -> the plant's watchdog applying 0 V, from the plant's own log stamp [s]; also
-    checks that the probe saw the 0 V (within a loose bound: the probe's delivery is not the
-    plant's timing)."""
+    checks that the probe saw the 0 V. Only the plant's stamp times it: the probe's receive
+    time is when this process got to it (seen 1.6 s late with both cores busy)."""
     w = probe.watch
-    assert probe.spin_until(lambda: _first_zero_after(w.applied, t_kill) is not None, 3.0), \
+    assert probe.spin_until(lambda: _first_zero_after(w.applied, t_kill) is not None, 10.0), \
         plant.output()[-1000:]
-    assert _first_zero_after(w.applied, t_kill)[0] - t_kill < COMMAND_TIMEOUT + 0.5
     t_log = logged_after(plant, 'no valid voltage_command', t_kill_wall)
     assert t_log is not None, plant.output()[-1000:]
     return t_log - t_kill_wall
