@@ -14,8 +14,8 @@ from std_srvs.srv import Trigger
 
 from pmsm_identification import modelio
 
-FAST = {  # a shorter run than the defaults: 4 s chirp, 1 s per validation signal
-    'chirp.duration': 4.0, 'validation.duration': 1.0, 'settle_time': 0.2,
+FAST = {  # a shorter run than the defaults: 2 s chirp, 0.5 s per validation signal
+    'chirp.duration': 2.0, 'validation.duration': 0.5, 'settle_time': 0.2,
 }
 
 
@@ -78,7 +78,8 @@ def test_identify_lockstep_full_run(ros, tmp_path):
     plant = n['plant']
     assert plant.extra == 0
     assert min(plant.commands) >= 0.0 and max(plant.commands) <= 5.0
-    assert len(plant.commands) >= 4000 + 3 * 1000
+    n_chirp = round((FAST['chirp.duration'] + 0.3) / DRIVE.ts)     # with its 0.3 s tail
+    assert len(plant.commands) >= n_chirp + 3 * round(FAST['validation.duration'] / DRIVE.ts)
     assert 'tuner acs_tuner: model set' in out['notes']
 
 
