@@ -104,6 +104,7 @@ def test_busy_and_overspeed_abort_keep_previous_model(ros, tmp_path):
     # the over-speed sample was answered with 0 V; nothing beyond the limit was commanded
     plant = n['plant']
     i = next(k for k, w in enumerate(plant.speeds) if abs(w) > 120.0)
+    assert ros.spin_until(lambda: len(plant.commands) > i, 5.0)     # in flight, maybe
     assert plant.commands[i] == 0.0
     assert plant.extra == 0
 
@@ -191,6 +192,9 @@ def test_loop_on_its_own_node(ros, tmp_path):
     assert not r1.success and 'max_speed' in r1.message and 'aborted at 0 V' in r1.message
     plant = n['plant']
     i = next(k for k, w in enumerate(plant.speeds) if abs(w) > 120.0)
+    # the answer to that sample was sent before the service's answer, on another topic: it
+    # may reach the plant after it
+    assert ros.spin_until(lambda: len(plant.commands) > i, 5.0)
     assert plant.commands[i] == 0.0
     n['ident'].set_parameters([Parameter('max_speed', value=400.0)])
     r2 = _identify(ros, n)
