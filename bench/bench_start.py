@@ -113,8 +113,10 @@ def _eager_env(tmp: Path, env: dict) -> dict:
 def _visible(obs: Observer, cmd: list[str], want: set[str], env: dict, log: Path) -> float:
     with open(log, 'ab') as out:
         t0 = time.perf_counter()
+        # in the bench's folder: a node that writes where it runs (the recorder's default
+        # bags/run_<time>) leaves nothing in the checkout
         p = subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT,
-                             start_new_session=True)
+                             start_new_session=True, cwd=log.parent)
     try:
         t = obs.wait(want, t0, p)
     finally:
