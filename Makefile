@@ -6,7 +6,7 @@ PYTEST_ARGS ?=
 # the suite's workers (pytest-xdist; each on a ROS domain of its own, conftest.py); 0: one process
 TEST_WORKERS ?= 2
 
-.PHONY: setup demo test bench lint colcon clean bags
+.PHONY: setup demo test bench bench-fresh lint colcon clean bags
 
 setup:
 	@scripts/setup.sh
@@ -23,6 +23,11 @@ test: setup
 
 bench: setup
 	@$(ISO) $(VENV)/bin/python bench/run.py $(BENCH_ARGS)
+
+# `make demo` in fresh clones from nothing (bench/bench_start.py): outside the private network
+# namespace, as the set-ups download from PyPI; each demo isolates its own nodes
+bench-fresh: setup
+	@PMSM_BENCH_FRESH=1 $(VENV)/bin/python bench/run.py start
 
 lint: setup
 	@$(VENV)/bin/ruff check src test bench

@@ -14,7 +14,8 @@ With the real ROS 2 command line (``PMSM_BENCH_ROS2=<prefix of a ros2cli install
 sim.launch.py`` from a colcon install tree built into a temporary folder, the time until
 ``ros2 node list`` (the daemon running) lists the node(s); eager baseline alike.
 
-Whole commands (``PMSM_BENCH_FRESH=1``; tens of minutes): ``make demo`` in a fresh clone of
+Whole commands (``make bench-fresh``, outside scripts/isolated: the set-ups download from
+PyPI; tens of minutes): ``make demo`` in a fresh clone of
 this commit with empty package and kernel caches (``from nothing``), in a second fresh clone
 with the caches the first one filled, and once more in the same clone (set up); beside them
 the same in a fresh clone of the baseline commit (``PMSM_BENCH_BASE``, default the merge base
@@ -268,12 +269,27 @@ def fresh_demos(tmp: Path) -> dict:
 
 
 def run() -> dict:
+    """Inside ``scripts/isolated`` (``make bench``): the node starts (and ros2cli's). Outside
+    it with ``PMSM_BENCH_FRESH=1`` (``make bench-fresh``): the fresh demos only, whose set-up
+    downloads from PyPI, which the private network namespace cannot reach; each ``make demo``
+    starts its own nodes inside ``scripts/isolated``."""
     global _complete
+    in_ns = os.environ.get('PMSM_IN_NETNS') == '1'
+    fresh = os.environ.get('PMSM_BENCH_FRESH') == '1'
+    if fresh and in_ns:
+        raise RuntimeError('PMSM_BENCH_FRESH: the fresh clones set up from PyPI, which this '
+                           'private network namespace cannot reach: run `make bench-fresh` '
+                           '(outside scripts/isolated; each make demo isolates its nodes)')
+    if not fresh and not in_ns:
+        raise RuntimeError('the node starts start ROS nodes: run inside scripts/isolated '
+                           '(make bench BENCH_ARGS=start)')
     figs = {}
     with tempfile.TemporaryDirectory(prefix='bench_start_') as d:
         tmp = Path(d)
         load = load_note()
-        starts = node_starts(tmp)
+        starts = node_starts(tmp) if in_ns else {}
+        if not in_ns:
+            _complete = False
         for exe, (now, before) in starts.items():
             what = ('pmsm launch --clock wall, until its four nodes are listed'
                     if exe == 'launch' else f'{exe} (venv console script)')
@@ -285,7 +301,7 @@ def run() -> dict:
                              'first (what each node imported at start before), paired run '
                              'by run')
         prefix = os.environ.get('PMSM_BENCH_ROS2')
-        if prefix:
+        if prefix and in_ns:
             cli = _ros2cli(tmp, Path(prefix))
             for k, (now, before) in cli.items():
                 what = {'run': 'ros2 run pmsm_daq_bridge sim_plant',
