@@ -324,6 +324,9 @@ def test_rt_threads_take_the_policy(procs, exe, threads):
         p.output()
     if 'refused' in p.output():
         pytest.skip('SCHED_FIFO refused here: ' + p.output()[-300:])
+    if threads == 'process':
+        # the process-wide policy is applied (and said) after the loop thread's line
+        assert p.wait_for(r'rt\.threads process: ', 60), p.output()
     tids = [int(t) for t in os.listdir(f'/proc/{p.popen.pid}/task')]
     fifo = [t for t in tids if os.sched_getscheduler(t) == os.SCHED_FIFO]
     if threads == 'process':
