@@ -114,6 +114,22 @@ def best_shift(y, y_pred, start: int, length: int, max_shift: int) -> int:
     return out
 
 
+def reference_lag(y, u, y_pred, u_pred, start: int, length: int, ts: float) -> int:
+    """Samples by which a reference change published for sample ``start`` took effect late.
+
+    The controller's commands show it at once (their jump or their change of slope), where the
+    speed shows it only through the plant, so the lag is measured on the commands, over
+    ``0 .. min(length / 4, 0.1 s)`` samples (a lockstep loop runs on while the publisher is
+    behind it; on the rig, the host's latency): :func:`best_shift` of ``u`` against
+    ``u_pred`` on twice that span. Without a command for every sample there, on the speed
+    over ``0 .. min(length / 10, 20 ms)``."""
+    u = np.asarray(u, dtype=float)
+    span = max(2, min(length // 4, int(round(0.1 / ts))))
+    if u.size >= start + 2 * span and len(u_pred) >= start + 2 * span:
+        return best_shift(u, u_pred, start, 2 * span, span)
+    return best_shift(y, y_pred, start, length, max(2, min(length // 10, int(round(0.02 / ts)))))
+
+
 def _relearn(tuner, att: dict | None, plan: dict | None) -> dict:
     """The model refitted from a failed attempt's closed-loop record (``{'refit': ...,
     'model': {num, den, delay_s}}``), or why not (``{'refit': 'reason'}``)."""
@@ -208,9 +224,8 @@ def verify_gains(tuner, new: dict, prev: dict, io: PlantIO, spec: VerifySpec | N
         sigma = noise_sigma(y[s // 2:s])
         att = {'a': a, 'gains': g, 'aborted': rec.aborted, 'noise_sigma': sigma}
         if rec.aborted is None and rec.samples >= s + 2 * w:
-            m = max(2, min(w // 10, int(round(0.02 / tuner.spec.ts))))
-            d_up = best_shift(y, y_pred, s, w, m)
-            d_dn = best_shift(y, y_pred, s + w, w, m)
+            d_up = reference_lag(y, u, y_pred, u_pred, s, w, tuner.spec.ts)
+            d_dn = reference_lag(y, u, y_pred, u_pred, s + w, w, tuner.spec.ts)
             up = judge_step(y[s:s + w], u[s:s + w], y_pred[s - d_up:s + w - d_up], plan.r1,
                             plan.step, u_min, u_max, sigma, spec)
             down = judge_step(y[s + w:], u[s + w:], y_pred[s + w - d_dn:s + 2 * w - d_dn],

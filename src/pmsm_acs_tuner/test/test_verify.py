@@ -112,6 +112,21 @@ def test_noise_estimate_and_backoff_and_shift():
     assert best_shift(y, yp, 40, 120, 20) == 7
 
 
+def test_the_reference_lag_is_read_from_the_commands():
+    # a reference step that reached the controller 40 samples late (a lockstep loop ran on
+    # while the step's publisher was behind): the commands show it at once
+    from pmsm_acs_tuner.commission import reference_lag
+
+    n, s = 1200, 300
+    up = np.concatenate([np.full(s, 2.0), 2.0 + 0.5 * (1.0 - np.exp(-np.arange(n - s) / 30.0))])
+    yp = 30.0 * up
+    u = np.concatenate([np.full(40, 2.0), up[:-40]])
+    y = 30.0 * u
+    assert reference_lag(y, u, yp, up, s, 585, 1e-3) == 40
+    # no commands recorded: the speed, over at most 20 ms
+    assert reference_lag(y, [], yp, up, s, 585, 1e-3) == 20
+
+
 def test_gains_that_hold_on_the_plant_are_verified():
     tu = _tuner()
     plant = FakePlant(_tuner(), late=3)
