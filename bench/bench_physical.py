@@ -173,12 +173,7 @@ def oracle_figures() -> dict:
     on the physical drive; the tuner's default settings (the paper's Tests 1-3 as its
     scenarios, the margin requirement), fast_daq (1 kHz)."""
     from pmsm_acs_tuner.tuner import tuner_from_parameters
-    from pmsm_bringup.experiments.commissioning import (
-        SimDrive,
-        SimulatedPlantIO,
-        run_experiment,
-    )
-    from pmsm_bringup.experiments.paper_tests import experiment_metrics
+    from pmsm_bringup.experiments.commissioning import paper_test
     from pmsm_common.drive import DRIVE
     from pmsm_common.paper_tests import NORMAL_LOAD, TESTS, make_experiment
     from pmsm_controller.speed_controller import SpeedController
@@ -203,10 +198,7 @@ def oracle_figures() -> dict:
     def settling(plant, gains) -> dict[int, float]:
         out = {}
         for n in TESTS:
-            exp = make_experiment(n, spv)
-            loop = SimulatedPlantIO(SimDrive(plant, load=exp.segments[0][2], seed=n),
-                                    {**base, **gains, 'mode': 'pid'})
-            st = experiment_metrics(exp, *run_experiment(exp, loop))['settling_time']
+            st = paper_test(plant, {**base, **gains, 'mode': 'pid'}, n)['settling_time']
             out[n] = 1e3 * st if st is not None and math.isfinite(st) else None
         return out
 

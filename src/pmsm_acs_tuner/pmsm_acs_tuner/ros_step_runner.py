@@ -17,10 +17,9 @@ import math
 import threading
 import time
 
-from pmsm_common.ros_runtime import LOOP_QOS
+from pmsm_common.ros_runtime import LOOP_QOS, PUB_QOS
 from rclpy.executors import ExternalShutdownException, ShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
@@ -29,12 +28,13 @@ from .verify import StepPlan, StepRecord
 __all__ = ['StepRunner', 'RECORD_QOS']
 
 
-RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-"""The run's readers of ``speed`` and ``voltage_command``: a history deep enough that a reader
-that falls behind a lockstep loop (which runs as fast as the controller answers, whether this
-reader keeps up or not) takes every sample late rather than loses some. With the loop's own
-depth of 10 such a reader lost samples and indexed the rest as if none were missing: a step
-response that jumped 17 rad/s in one sample."""
+RECORD_QOS = PUB_QOS
+"""The run's readers of ``speed`` and ``voltage_command``: the loop writers' own history
+(``PUB_QOS``: 1000, reliable), deep enough that a reader that falls behind a lockstep loop
+(which runs as fast as the controller answers, whether this reader keeps up or not) takes
+every sample late rather than loses some. With the loop's own depth of 10 such a reader lost
+samples and indexed the rest as if none were missing: a step response that jumped 17 rad/s in
+one sample."""
 
 PRESETTLE_BAND = 0.02
 """The loop is at ``r0`` before a step when the speed stays within this share of

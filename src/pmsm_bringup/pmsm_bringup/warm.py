@@ -69,8 +69,7 @@ def _physical() -> None:
 
     phys = PhysicalPlant()
     phys.advance_scalar([0.0] * phys.nx, phys.input_scalar(1.0, 0.0))
-    phys.advance_scalar(phys.scalar_state(), phys.input_scalar(1.0, 0.0))
-    phys.advance_delayed_scalar(phys.scalar_state(), 0.0, [(5e-4, 1.0)], 0.0)
+    phys.warm_up()          # sim_plant's path: a state array, with and without the I/O delay
     phys.simulate(np.ones((1, 3)))
     simulate_motor(phys.drive, np.zeros((2, 2)))
 

@@ -33,7 +33,7 @@ from pmsm_common.paper_tests import NORMAL_LOAD, make_experiment
 from .paper_tests import experiment_metrics
 
 __all__ = ['SimDrive', 'SimulatedPlantIO', 'identify_drive', 'commission', 'Commissioned',
-           'IDENTIFICATION', 'run_experiment']
+           'IDENTIFICATION', 'paper_test', 'run_experiment']
 
 IDENTIFICATION = {
     'chirp.f0': 0.2, 'chirp.duration': 3.0, 'chirp.amplitude': 0.5, 'chirp.offset': 2.5,
@@ -297,11 +297,7 @@ def commission(plant, targets=('pid', 'fstpid'), tuner_settings: dict | None = N
             continue
         row['tests'] = {}
         for n in tests:
-            exp = make_experiment(n, DRIVE.speed_per_volt, **kw)
-            loop = SimulatedPlantIO(SimDrive(plant, load=exp.segments[0][2], seed=seed + n),
-                                    {**base, **gains, 'mode': target})
-            t, y = run_experiment(exp, loop)
-            m = experiment_metrics(exp, t, y)
+            m = paper_test(plant, {**base, **gains, 'mode': target}, n, seed, **kw)
             row['tests'][str(n)] = {k: m[k] for k in ('settling_time', 'overshoot_percent',
                                                       'iae', 'rise_time')}
         row['kind'] = controllers.get(target).name
@@ -315,6 +311,16 @@ def _load_gain(best: dict) -> float:
 
     spv = DRIVE.speed_per_volt
     return float(load_gain([x / spv for x in best['num']], best['den'], spv, DRIVE.motor))
+
+
+def paper_test(plant, values: dict, n: int, seed: int = 0, **kw) -> dict:
+    """Test ``n`` on ``plant`` from rest, the controller at the settings ``values`` (gains,
+    mode): its :func:`~pmsm_bringup.experiments.paper_tests.experiment_metrics`. ``kw``:
+    :func:`~pmsm_common.paper_tests.make_experiment`'s ``duration``, ``t_step``; the drive's
+    noise seeded ``seed + n``."""
+    exp = make_experiment(n, DRIVE.speed_per_volt, **kw)
+    loop = SimulatedPlantIO(SimDrive(plant, load=exp.segments[0][2], seed=seed + n), values)
+    return experiment_metrics(exp, *run_experiment(exp, loop))
 
 
 def run_experiment(exp, loop: SimulatedPlantIO) -> tuple[np.ndarray, np.ndarray]:

@@ -171,8 +171,7 @@ def drift_scenario(changes: dict | None = None, t_change: float = 5.0,
 
     from pmsm_identification import modelio
 
-    from .commissioning import SimDrive, SimulatedPlantIO, identify_drive
-    from .paper_tests import experiment_metrics
+    from .commissioning import SimDrive, SimulatedPlantIO, identify_drive, paper_test
 
     changes = changes or {'j_load': 3e-3}
     d0 = load_physical_drive()
@@ -235,13 +234,8 @@ def drift_scenario(changes: dict | None = None, t_change: float = 5.0,
     out['margins_after'] = margins(final)
 
     def test1(drive, gains):
-        # Test 1: one segment (the step at 0 under the normal load for the whole test)
-        exp = make_experiment(1, DRIVE.speed_per_volt)
-        loop = SimulatedPlantIO(SimDrive(PhysicalPlant(drive, ts=ts), load=exp.segments[0][2],
-                                         seed=seed + 1), {**base, **gains, 'mode': 'pid'})
-        t = np.arange(int(round(exp.duration / ts))) * ts
-        y = loop.loop(exp.reference_at(t))[0]
-        return experiment_metrics(exp, t, y)['settling_time']
+        return paper_test(PhysicalPlant(drive, ts=ts), {**base, **gains, 'mode': 'pid'}, 1,
+                          seed)['settling_time']
 
     out['test1_settling_before'] = test1(d0, GAINS)
     out['test1_settling_after'] = test1(d1, final)
