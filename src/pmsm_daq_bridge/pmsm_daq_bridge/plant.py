@@ -52,12 +52,10 @@ from __future__ import annotations
 
 import cmath
 import math
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
-import scipy.signal
 from pmsm_common.drive import DRIVE, load_gain
 from pmsm_identification.lti import DiscreteModel, discretize, tf_to_ss
 
@@ -215,10 +213,7 @@ class Plant:
             raise ValueError(f'speed_per_volt must be > 0, got {speed_per_volt!r}')
         if not (math.isfinite(noise_std) and noise_std >= 0):
             raise ValueError(f'noise_std must be >= 0, got {noise_std!r}')
-        with warnings.catch_warnings():
-            # lti.validate_tf left-pads num with zeros, which tf2ss flags as badly conditioned.
-            warnings.simplefilter('ignore', scipy.signal.BadCoefficients)
-            self.model: DiscreteModel = discretize(num, den, ts)
+        self.model: DiscreteModel = discretize(num, den, ts)
         self.speed_per_volt = float(speed_per_volt)
         if load_gain is None:
             load_gain = derived_load_gain(num, den, speed_per_volt)

@@ -26,7 +26,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
-import scipy.signal
 
 __all__ = ['CANONICAL_MAX_ORDER', 'StateSpace', 'Zpk', 'as_state_space', 'balance',
            'feedback', 'freqresp', 'series', 'ss_to_zpk', 'tf_realization', 'tf_to_zpk',
@@ -460,14 +459,29 @@ def feedback(forward, back=None, sign: float = -1.0) -> StateSpace:
 
 def tf_realization(num, den) -> StateSpace:
     """The realization of ``num/den`` this module computes with: controllable canonical
-    (``scipy.signal.tf2ss``) up to order :data:`CANONICAL_MAX_ORDER`, :func:`zpk_to_ss` of
-    :func:`tf_to_zpk` above it."""
+    (``scipy.signal.tf2ss``'s, bit for bit) up to order :data:`CANONICAL_MAX_ORDER`,
+    :func:`zpk_to_ss` of :func:`tf_to_zpk` above it."""
     num, den = validate_tf(num, den)
     if den.size - 1 <= CANONICAL_MAX_ORDER:
-        # tf2ss on the unpadded numerator: leading zeros would trip scipy's BadCoefficients.
-        a, b, c, d = scipy.signal.tf2ss(np.trim_zeros(num, 'f'), den)
-        return StateSpace(a, b[:, 0], c[0], d[0, 0])
+        return _controller_canonical(num, den)
     return zpk_to_ss(tf_to_zpk(num, den))
+
+
+def _controller_canonical(num: np.ndarray, den: np.ndarray) -> StateSpace:
+    # scipy.signal.tf2ss of the unpadded numerator, written out: the same arithmetic in the
+    # same order, so the same bits (a test compares them), without importing scipy.signal
+    # (about 1.2 s at a node's start). Its normalize step: divide by den[0], drop leading
+    # numerator coefficients of at most 1e-14 (keeping one; scipy warns there, this does not).
+    num = np.trim_zeros(num, 'f')
+    num, den = num / den[0], den / den[0]
+    k = 0
+    while k < num.size - 1 and abs(num[k]) <= 1e-14:
+        k += 1
+    num = np.concatenate([np.zeros(den.size - num.size + k), num[k:]])
+    a = np.vstack([-den[1:][None, :], np.eye(den.size - 2, den.size - 1)])
+    b = np.eye(den.size - 1, 1)[:, 0]
+    c = num[1:] - num[0] * den[1:]
+    return StateSpace(a, b, c, float(num[0]))
 
 
 def as_state_space(model, den=None) -> StateSpace:

@@ -200,3 +200,32 @@ def test_high_order_simulation_is_the_continuous_step():
     _, yc = scipy.signal.step((ss.a, ss.b[:, None], ss.c[None, :], [[ss.d]]), T=t)
     np.testing.assert_allclose(y, yc, rtol=0, atol=1e-9 * abs(ss.dc_gain()))
     assert y[-1] == pytest.approx(ss.dc_gain(), rel=1e-6)
+
+
+def test_the_canonical_realization_is_scipys_bit_for_bit():
+    """tf_realization's controller canonical form is scipy.signal.tf2ss's, the same bits
+    (the plants' state coordinates, and so every recorded lockstep run, depend on them), for
+    every order it is used for, with tiny leading numerator coefficients too."""
+    import warnings
+
+    import scipy.signal
+    from pmsm_identification.realization import CANONICAL_MAX_ORDER, tf_realization
+
+    rng = np.random.default_rng(7)
+    cases = [([21440.0], [1.0, 92.0, 22044.0]), ([0.0, 0.0, 21440.0], [1.0, 92.0, 22044.0]),
+             ([3e-15, 2.0, 1.0], [2.0, 3.0, 1.0]), ([1.0, 3.0, 3.0], [1.0, 2.0, 1.0])]
+    for order in range(1, CANONICAL_MAX_ORDER + 1):
+        for _ in range(25):
+            den = np.concatenate([[rng.uniform(0.1, 10.0)],
+                                  rng.uniform(-1e4, 1e5, order)])
+            cases.append((rng.normal(0.0, 1e4, rng.integers(1, order + 2)), den))
+    for num, den in cases:
+        ss = tf_realization(num, den)
+        with warnings.catch_warnings():
+            warnings.simplefilter('ignore', scipy.signal.BadCoefficients)
+            vn = np.trim_zeros(np.asarray(num, dtype=float), 'f')
+            dn = np.asarray(den, dtype=float)
+            vn = np.concatenate([np.zeros(dn.size - vn.size), vn]) / dn[0]
+            a, b, c, d = scipy.signal.tf2ss(np.trim_zeros(vn, 'f'), dn / dn[0])
+        assert np.array_equal(ss.a, a) and np.array_equal(ss.b, b[:, 0])
+        assert np.array_equal(ss.c, c[0]) and ss.d == d[0, 0], (num, den)
