@@ -171,7 +171,11 @@ def oracle_figures() -> dict:
     identification can do better on the command-to-speed path. Beside it, in the same run,
     the LTI plant (Table 1) tuned on its own model and tested on itself, and those LTI gains
     on the physical drive; the tuner's default settings (the paper's Tests 1-3 as its
-    scenarios, the margin requirement), fast_daq (1 kHz)."""
+    scenarios, the margin requirement), fast_daq (1 kHz). The drive's own speed loop takes
+    the load up (``pmsm_common.drive.plant_load_path``): the oracle's model has no load at the
+    command; ``physical_oracle_load_at_command`` is the same tune with the LTI plant's load
+    path (what the demo assumed before), and ``lti_same_tuner_reference_only`` the LTI plant's
+    Tests 2-3 with the load left unchanged at the step (the reference alone)."""
     from pmsm_acs_tuner.tuner import tuner_from_parameters
     from pmsm_bringup.experiments.commissioning import paper_test
     from pmsm_common.drive import DRIVE
@@ -188,17 +192,18 @@ def oracle_figures() -> dict:
     base = dict(SpeedController().values)
     lti_num, den = list(DRIVE.model.num), list(DRIVE.model.den)
 
-    def tune(model=None):
+    def tune(model=None, load_gain=DRIVE.load_gain):
         p = {'target': 'pid', 'loop.ts': ts, 'loop.reference': ref, 'loop.load_time': 0.0,
-             'loop.load_torque': NORMAL_LOAD, 'model.delay': io}
+             'loop.load_torque': NORMAL_LOAD, 'model.delay': io,
+             'loop.volts_per_newton_metre': load_gain}
         if model is None:
             p.update({'model.num': [x * spv for x in lti_num], 'model.den': den})
         return tuner_from_parameters(p, model=model).tune(pareto=False).gains
 
-    def settling(plant, gains) -> dict[int, float]:
+    def settling(plant, gains, tests=TESTS, **kw) -> dict[int, float]:
         out = {}
-        for n in TESTS:
-            st = paper_test(plant, {**base, **gains, 'mode': 'pid'}, n)['settling_time']
+        for n in tests:
+            st = paper_test(plant, {**base, **gains, 'mode': 'pid'}, n, **kw)['settling_time']
             out[n] = 1e3 * st if st is not None and math.isfinite(st) else None
         return out
 
@@ -206,13 +211,27 @@ def oracle_figures() -> dict:
         warnings.simplefilter('ignore', scipy.signal.BadCoefficients)
         phys = PhysicalPlant(drive, ts, speed_per_volt=spv, io_delay=io)
         lti = Plant(lti_num, den, ts, speed_per_volt=spv, io_delay=io)
-        g_or = tune(Zpk(zpk.zeros, zpk.poles, zpk.gain * spv))
+        exact = Zpk(zpk.zeros, zpk.poles, zpk.gain * spv)
+        g_or = tune(exact, 0.0)
+        g_cmd = tune(exact)
         g_lti = tune()
-        rows = {'physical_oracle': settling(phys, g_or), 'lti_same_tuner': settling(lti, g_lti),
+        rows = {'physical_oracle': settling(phys, g_or),
+                'physical_oracle_load_at_command': settling(phys, g_cmd),
+                'lti_same_tuner': settling(lti, g_lti),
+                'lti_same_tuner_reference_only': settling(lti, g_lti, (2, 3), load_step=0.0),
                 'physical_with_lti_gains': settling(phys, g_lti)}
-    gains = {'physical_oracle': g_or, 'lti_same_tuner': g_lti, 'physical_with_lti_gains': g_lti}
-    what = {'physical_oracle': 'the physical drive, PID tuned on its own small-signal model',
+    gains = {'physical_oracle': g_or, 'physical_oracle_load_at_command': g_cmd,
+             'lti_same_tuner': g_lti, 'lti_same_tuner_reference_only': g_lti,
+             'physical_with_lti_gains': g_lti}
+    what = {'physical_oracle': 'the physical drive, PID tuned on its own small-signal model '
+                               '(no load at the command: the drive takes it up)',
+            'physical_oracle_load_at_command': 'the physical drive, PID tuned on its own '
+                                               'small-signal model with the load at the '
+                                               'command (the LTI plant\'s load path)',
             'lti_same_tuner': 'the LTI plant (Table 1), PID tuned on Table 1',
+            'lti_same_tuner_reference_only': 'the LTI plant (Table 1), PID tuned on Table 1, '
+                                             'the load unchanged at the step (the reference '
+                                             'alone)',
             'physical_with_lti_gains': 'the physical drive with the LTI tune\'s gains'}
     out = {}
     for key, row in rows.items():

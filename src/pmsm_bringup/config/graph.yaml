@@ -100,6 +100,13 @@ graph:
     fstpid_controller:
       stale_timeout: 60.0
       lockstep: true
+  # per-node parameters on the real drive (hardware: the launch files' hardware.launch.py,
+  # `pmsm launch --hardware`). The MOVIDRIVE runs in speed mode (its analog input is its
+  # speed setpoint): its own PI speed loop takes a load torque up, so the tuner's model has
+  # none of it at the command (pmsm_common.drive.LOAD_PATHS; doc/tuner.md)
+  on_hardware:
+    acs_tuner:
+      loop.volts_per_newton_metre: 0.0
   # relative to the namespace; all must exist before the graph counts as ready
   services:
     - sim_plant/reset

@@ -110,6 +110,8 @@ def test_tune_on_the_physical_small_signal_model(capsys, tmp_path, monkeypatch):
     assert d['cost'] < d['settings']['cost']['worst'] and d['margins']['stable']
     model = d['settings']['model']
     assert model['order'] == 9 and len(model['poles']) == 9 and len(model['zeros']) == 2
+    # the drive's own speed loop takes the load up: none of it at the command
+    assert d['settings']['loop']['volts_per_newton_metre'] == 0.0
     rec = json.loads((tmp_path / 'pmsm' / 'last_tune.json').read_text())
     assert rec['gains'] == d['gains'] and rec['model']['order'] == 9
 
@@ -130,8 +132,10 @@ def test_high_order_polynomials_score_as_the_state_space(capsys):
     gains = ['--evaluate', '0.03,1.45,0.00025', '--json']
     with warnings.catch_warnings():
         warnings.simplefilter('error', RuntimeWarning)
+        # --model physical-small-signal has the drive's load path (none at the command)
         rc, out, _ = _run(capsys, '--num', ','.join(repr(float(x)) for x in num), '--den',
-                          ','.join(repr(float(x)) for x in den), *gains)
+                          ','.join(repr(float(x)) for x in den), *gains,
+                          '--set', 'loop.volts_per_newton_metre=0.0')
         rc2, out2, _ = _run(capsys, '--model', 'physical-small-signal', *gains)
     assert rc == rc2 == 0
     a, b = json.loads(out), json.loads(out2)

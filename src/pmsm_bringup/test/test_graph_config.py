@@ -46,8 +46,13 @@ def test_argv_lockstep_and_overrides(tmp_path):
     assert over == {'/**/sim_plant': {'ros__parameters': {'clock': 'lockstep'}}}
     tuner = yaml.safe_load(Path(ros_argv(specs['acs_tuner'])[-1]).read_text())
     assert tuner['/**/acs_tuner']['ros__parameters'] == {'acs.seed': 3}
-    hw = {s.name for s in node_specs(cfg, tmp_path, hardware=True)}
+    hw = {s.name: s for s in node_specs(cfg, tmp_path / 'hw', hardware=True)}
     assert 'daq_bridge' in hw and 'sim_plant' not in hw
+    # the drive in speed mode takes the load up itself: none of it in the tuner's model
+    tuner = yaml.safe_load(Path(hw['acs_tuner'].params_files[-1]).read_text())
+    assert tuner['/**/acs_tuner']['ros__parameters'] == {'loop.volts_per_newton_metre': 0.0}
+    sim = {s.name: s for s in node_specs(cfg, tmp_path / 'sim', clock='wall')}
+    assert not any('acs_tuner.overrides' in str(f) for f in sim['acs_tuner'].params_files)
     with_rec = {s.name for s in node_specs(cfg, tmp_path, record=tmp_path / 'bag')}
     assert 'recorder' in with_rec and 'view' not in with_rec
     view = {s.name: s for s in node_specs(cfg, tmp_path, view=True,

@@ -49,7 +49,7 @@ def test_gap_file_and_report_section(tmp_path):
     (res_dir / 'result.json').write_text(json.dumps({
         'name': 'test1_pid', 'test': 1, 'controller': 'pid', 'gains': gains,
         'metrics': b['metrics']}))
-    gap = compute_gap(tmp_path, SPV)
+    gap = compute_gap(tmp_path, SPV, plant='lti')     # a Table 1 bag: its load path
     assert json.loads((tmp_path / 'sim_gap.json').read_text()) == gap
     row = gap['tests']['1']['pid']
     assert row['physical'] == b['metrics']

@@ -20,6 +20,14 @@ viscous damping ``B = B_m + B_g / N^2``. A steady load torque ``T_L`` lowers the
 ``T_L / B`` [rad/s]; the model's static gain ``G0 = num[-1] / den[-1]`` speed-V per V is
 ``G0 * speed_per_volt`` rad/s per command volt, so the input voltage that gives the same
 steady speed drop is ``g_L = 1 / (B * G0 * speed_per_volt)``.
+
+That is where the load meets the Table 1 plant (the LTI sim_plant): at the command, so the
+outer speed controller's integrator must take it up. A drive in speed mode (the MOVIDRIVE
+with its analog input as the speed setpoint, the physical drive model) closes its own PI speed
+loop: its integrator takes the load up, and the command-to-speed path sees a short transient
+only (on the physical drive model a 0.5 N m step: 2 rad/s for 18 ms) and no steady change.
+:data:`LOAD_PATHS` names the two; :func:`referred_load_gain` is the gain the tuner's model
+gives the load on each (0 for ``'drive'``), :func:`plant_load_path` the path of a plant kind.
 """
 
 from __future__ import annotations
@@ -33,7 +41,8 @@ import yaml
 
 __all__ = ['Converters', 'NominalModel', 'MotorData', 'Timing', 'DriveProfile', 'ProfileError',
            'PROFILE_DIR', 'DEFAULT_PROFILE', 'PROFILE_ENV', 'profile_names', 'load_profile',
-           'active_profile_name', 'node_parameters', 'wildcard_params_text', 'DRIVE']
+           'active_profile_name', 'node_parameters', 'wildcard_params_text', 'DRIVE',
+           'LOAD_PATHS', 'load_gain', 'referred_load_gain', 'plant_load_path']
 
 PROFILE_DIR = Path(__file__).resolve().parent / 'profiles'
 DEFAULT_PROFILE = 'fast_daq'
@@ -303,6 +312,34 @@ def load_gain(num, den, speed_per_volt: float, motor: MotorData) -> float:
     if not (math.isfinite(g0) and g0 != 0.0):
         raise ValueError(f'model static gain is {g0}: give load_gain explicitly')
     return 1.0 / (motor.damping * abs(g0) * float(speed_per_volt))
+
+
+LOAD_PATHS = ('command', 'drive')
+"""Where a load torque reaches the loop the tuner models (module docstring): ``'command'``
+(referred to the command through :func:`load_gain`: the LTI plant) or ``'drive'`` (the drive's
+own speed controller takes it up: the physical drive model, the real drive in speed mode)."""
+
+_PLANT_LOAD_PATHS = {'lti': 'command', 'physical': 'drive', 'daq_bridge': 'drive'}
+
+
+def plant_load_path(kind: str) -> str:
+    """The :data:`LOAD_PATHS` entry of a plant: ``'lti'`` (sim_plant's Table 1 model),
+    ``'physical'`` (sim_plant's physical drive model) or ``'daq_bridge'`` (the real drive)."""
+    try:
+        return _PLANT_LOAD_PATHS[kind]
+    except KeyError:
+        raise ValueError(f'unknown plant {kind!r} (known: '
+                         f'{", ".join(sorted(_PLANT_LOAD_PATHS))})') from None
+
+
+def referred_load_gain(load_path: str, num, den, speed_per_volt: float,
+                       motor: MotorData) -> float:
+    """The load gain [V/(N m)] of the tuner's model on ``load_path``: :func:`load_gain` of
+    the model ``num / den`` (speed-V per V) at the command, 0 where the drive takes the load
+    up itself."""
+    if load_path not in LOAD_PATHS:
+        raise ValueError(f'load path must be one of {LOAD_PATHS}, got {load_path!r}')
+    return 0.0 if load_path == 'drive' else load_gain(num, den, speed_per_volt, motor)
 
 
 def profile_names() -> list[str]:

@@ -95,3 +95,21 @@ def test_the_environment_picks_the_profile_of_a_process(tmp_path):
     r = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True, text=True)
     assert r.returncode == 1 and 'Traceback' not in r.stderr
     assert "PMSM_PROFILE: drive profile 'no_such_rig' not found" in r.stderr
+
+
+def test_the_load_path_of_each_plant():
+    """The LTI plant has the load at its command; a drive in speed mode (the physical model,
+    the real drive) takes it up in its own speed loop: none of it in the tuner's model."""
+    from pmsm_common.drive import LOAD_PATHS, plant_load_path, referred_load_gain
+
+    assert [plant_load_path(k) for k in ('lti', 'physical', 'daq_bridge')] == [
+        'command', 'drive', 'drive']
+    num, den = DRIVE.model.num, DRIVE.model.den
+    spv = DRIVE.speed_per_volt
+    assert referred_load_gain('command', num, den, spv, DRIVE.motor) == DRIVE.load_gain
+    assert referred_load_gain('drive', num, den, spv, DRIVE.motor) == 0.0
+    assert set(LOAD_PATHS) == {'command', 'drive'}
+    with pytest.raises(ValueError, match='unknown plant'):
+        plant_load_path('torque_mode')
+    with pytest.raises(ValueError, match='load path'):
+        referred_load_gain('shaft', num, den, spv, DRIVE.motor)

@@ -235,7 +235,7 @@ def run_demo(args: argparse.Namespace) -> int:
 
         t0 = time.monotonic()
         progress = ProgressLog(c, f'{tuner}/progress')
-        loop = tune_loop(idres, spv)
+        loop = tune_loop(idres, spv, args.plant)
         say('tune: ACS on the PID gains ...')
         tune_pid = tune(c, tuner, progress, {**TUNER['pid'], **loop}, 'tune (pid)', sess,
                         run / 'tune' / 'pid' / 'bag')

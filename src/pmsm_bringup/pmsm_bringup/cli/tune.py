@@ -188,6 +188,10 @@ def _collect(args) -> dict:
         enc = paper_encoding(args.speed_per_volt)
         vals['encoding.points'] = list(enc.points)
         vals['encoding.scales'] = list(enc.scales)
+    if args.model == 'physical-small-signal':
+        # the drive's own speed loop takes the load up: none of it at the command
+        # (pmsm_common.drive.LOAD_PATHS), unless said otherwise
+        vals.setdefault('loop.volts_per_newton_metre', 0.0)
     return vals
 
 

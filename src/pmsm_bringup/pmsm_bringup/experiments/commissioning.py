@@ -275,7 +275,8 @@ def commission(plant, targets=('pid', 'fstpid'), tuner_settings: dict | None = N
         params = {**modelio.tuner_parameters(summ), 'target': target, 'loop.ts': drive.ts,
                   'loop.reference': ref, 'loop.load_time': 0.0,
                   'loop.load_torque': NORMAL_LOAD, **(tuner_settings or {})}
-        params.setdefault('loop.volts_per_newton_metre', _load_gain(best))
+        params.setdefault('loop.volts_per_newton_metre',
+                          _load_gain(best, getattr(plant, 'kind', 'lti')))
         row: dict = {}
         try:
             tuner = tuner_from_parameters(params)
@@ -306,11 +307,14 @@ def commission(plant, targets=('pid', 'fstpid'), tuner_settings: dict | None = N
     return out
 
 
-def _load_gain(best: dict) -> float:
-    from pmsm_common.drive import load_gain
+def _load_gain(best: dict, kind: str) -> float:
+    # the load on the plant's path (pmsm_common.drive.referred_load_gain): at the command of
+    # the LTI plant, taken up by the physical drive's own speed loop
+    from pmsm_common.drive import plant_load_path, referred_load_gain
 
     spv = DRIVE.speed_per_volt
-    return float(load_gain([x / spv for x in best['num']], best['den'], spv, DRIVE.motor))
+    return float(referred_load_gain(plant_load_path(kind), [x / spv for x in best['num']],
+                                    best['den'], spv, DRIVE.motor))
 
 
 def paper_test(plant, values: dict, n: int, seed: int = 0, **kw) -> dict:

@@ -5,7 +5,8 @@
   bag;
 * :func:`tune`: the tuner node's ``~/tune`` with given settings, with its convergence history;
 * :func:`tune_loop`, :func:`identified_load_gain`: the loop to tune on (Test 1's step under
-  the normal load, referred to the input through the identified model's load gain);
+  the normal load, referred to the input through the identified model's load gain on the LTI
+  plant; on a drive in speed mode the drive takes the load up: none in the model);
 * :func:`load_gains_file`: gains from a tuner summary (``pmsm tune --json``, a run's tune);
   :func:`default_gains`: the last tune's gains, else the controller config's;
 * :func:`new_run_dir`, :class:`Progress`: a new run folder, progress lines;
@@ -22,7 +23,7 @@ import sys
 import time
 from pathlib import Path
 
-from pmsm_common.drive import DRIVE, load_gain
+from pmsm_common.drive import DRIVE, plant_load_path, referred_load_gain
 
 from pmsm_controller import controllers
 
@@ -101,22 +102,26 @@ def json_answer(ok: bool, msg: str, what: str) -> dict:
     return data
 
 
-def identified_load_gain(idres: dict, spv: float) -> float:
-    """Load gain [V per N m] of the identified model with the drive profile's motor (the
-    derivation of ``pmsm_common.drive.load_gain``, as the sim_plant derives its own)."""
+def identified_load_gain(idres: dict, spv: float, plant: str = 'lti') -> float:
+    """Load gain [V per N m] of the identified model with the drive profile's motor on the
+    load path of ``plant`` (``pmsm_common.drive.referred_load_gain``: the derivation of
+    ``load_gain``, as the LTI sim_plant derives its own; 0 on a drive in speed mode)."""
     try:
-        return float(load_gain([x / spv for x in idres['num']], idres['den'], spv,
-                               DRIVE.motor))
+        return float(referred_load_gain(plant_load_path(plant),
+                                        [x / spv for x in idres['num']], idres['den'], spv,
+                                        DRIVE.motor))
     except (KeyError, TypeError, ValueError, ZeroDivisionError) as exc:
         raise GraphError(f'identified model unusable for the load gain: {exc}') from None
 
 
-def tune_loop(idres: dict, spv: float) -> dict:
+def tune_loop(idres: dict, spv: float, plant: str = 'lti') -> dict:
     """Tuner settings for the loop the tests run: Test 1's step under the normal load torque,
-    referred to the input through the load gain of the identified model ``idres``."""
+    referred to the input through the load gain of the identified model ``idres`` on the LTI
+    plant; on ``plant`` ``'physical'`` or ``'daq_bridge'`` (a drive in speed mode, whose own
+    speed loop takes the load up) the load gain is 0."""
     return {'loop.reference': float(make_experiment(1, spv).reference),
             'loop.load_time': 0.0, 'loop.load_torque': float(NORMAL_LOAD),
-            'loop.volts_per_newton_metre': identified_load_gain(idres, spv)}
+            'loop.volts_per_newton_metre': identified_load_gain(idres, spv, plant)}
 
 
 def _record(sess: GraphSession, bag: Path, extra: tuple[str, ...] = ()):

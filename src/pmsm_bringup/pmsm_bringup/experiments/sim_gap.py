@@ -4,8 +4,9 @@ The demo identifies a model from the physical plant's chirp, tunes on that model
 Tests 1-3 on the physical plant. This module runs the same tests with the same gains on the
 identified model, offline (no rclpy): the controller law of ``pmsm_controller.law`` (the one
 the node runs) against :class:`pmsm_daq_bridge.plant.Plant` with the identified ``num/den``,
-the USB-6008 converters and the load referred to the input by the identified model's load
-gain, which is the plant ``sim_plant`` would be with that model. Sample ``k``: measure
+the USB-6008 converters and the load where the tuner's model has it on that plant: on the
+physical drive none at the command, as the drive's own speed loop takes the load up
+(:func:`pmsm_common.drive.plant_load_path`; the tuner was given the same). Sample ``k``: measure
 ``y[k]``, the law answers ``u[k]`` for the reference in force at ``k Ts``, the plant advances
 one period under ``u[k]`` and the load in force (the lockstep contract).
 
@@ -71,13 +72,14 @@ def simulate_experiment(exp: Experiment, plant, controller: dict,
     return t, speed, u_out
 
 
-def _identified_plant(ident: dict, spv: float, ts: float):
-    from pmsm_daq_bridge.plant import Plant, derived_load_gain
+def _identified_plant(ident: dict, spv: float, ts: float, kind: str = 'physical'):
+    from pmsm_common.drive import plant_load_path, referred_load_gain
+    from pmsm_daq_bridge.plant import Plant
 
     num = [float(v) / spv for v in ident['num']]
     den = [float(v) for v in ident['den']]
-    return Plant(num, den, ts, speed_per_volt=spv,
-                 load_gain=derived_load_gain(num, den, spv), max_speed=DRIVE.max_speed)
+    gl = referred_load_gain(plant_load_path(kind), num, den, spv, DRIVE.motor)
+    return Plant(num, den, ts, speed_per_volt=spv, load_gain=gl, max_speed=DRIVE.max_speed)
 
 
 def _margins(ident: dict, results: dict, spv: float, ts: float, physical_drive) -> dict:
@@ -112,10 +114,12 @@ def _margins(ident: dict, results: dict, spv: float, ts: float, physical_drive) 
 
 def compute_gap(run: Path | str, spv: float = DRIVE.speed_per_volt, ts: float = DRIVE.ts,
                 duration: float | None = None, t_step: float | None = None,
-                physical_drive: str | None = None) -> dict:
+                physical_drive: str | None = None, plant: str = 'physical') -> dict:
     """Tests on the physical plant (the run's ``experiments/*/result.json``) beside the same
     gains on the identified model, and the PID loop's margins on both; writes and returns
-    ``sim_gap.json``. ``physical_drive``: the plant's parameter file (None: packaged)."""
+    ``sim_gap.json``. ``physical_drive``: the plant's parameter file (None: packaged);
+    ``plant``: the kind of plant the run's tests ran on, whose load path the identified model
+    gets (:func:`pmsm_common.drive.plant_load_path`)."""
     import warnings
 
     import scipy.signal
@@ -128,7 +132,7 @@ def compute_gap(run: Path | str, spv: float = DRIVE.speed_per_volt, ts: float = 
         results[res['name']] = res
     with warnings.catch_warnings():
         warnings.simplefilter('ignore', scipy.signal.BadCoefficients)
-        plant = _identified_plant(ident, spv, ts)
+        model = _identified_plant(ident, spv, ts, plant)
     kw = {k: v for k, v in (('duration', duration), ('t_step', t_step)) if v is not None}
     tests: dict = {}
     traces = {}
@@ -139,7 +143,7 @@ def compute_gap(run: Path | str, spv: float = DRIVE.speed_per_volt, ts: float = 
             continue
         exp = make_experiment(n, spv, **kw)
         ctrl = {'mode': res['controller'], **res['gains']}
-        t, y, u = simulate_experiment(exp, plant, ctrl, ts)
+        t, y, u = simulate_experiment(exp, model, ctrl, ts)
         m = experiment_metrics(exp, t, y)
         tests.setdefault(str(n), {})[variant] = {
             # a result recorded before a metric existed (delay_time) lacks it
@@ -151,7 +155,7 @@ def compute_gap(run: Path | str, spv: float = DRIVE.speed_per_volt, ts: float = 
     best = ident.get('best')
     fits = ident.get('mean_fit_percent') or {}
     gap = {
-        'plant': 'physical',
+        'plant': plant,
         'identified': {'best': best, 'num': ident.get('num'), 'den': ident.get('den')},
         'identified_fit_percent': fits.get(best),
         'fit_percent_by_structure': fits,

@@ -10,7 +10,8 @@ the ``pmsm`` launcher (:func:`pmsm_bringup.graph.node_specs`) and by the ROS 2 l
 
     1. <work_dir>/common.yaml            /**: graph.common (generated)
     2. config/<node>.yaml                /**/<node>: the node's own defaults
-    3. <work_dir>/<node>.overrides.yaml  /**/<node>: lockstep settings (graph.lockstep) or
+    3. <work_dir>/<node>.overrides.yaml  /**/<node>: lockstep settings (graph.lockstep),
+                                         the drive's (graph.on_hardware) or
                                          clock: wall for a simulated plant, the recorder's
                                          output, then the caller's overrides (generated, only
                                          when there is something to set)
@@ -76,6 +77,8 @@ class GraphConfig:
         Parameters given to every node (``/**`` in a generated params file).
     lockstep : dict
         Parameters set per node when the plant runs in lockstep.
+    on_hardware : dict
+        Parameters set per node on the real drive (``graph.on_hardware``).
     services : list of str
         Relative service names that must exist before the graph counts as ready.
     ready_timeout : float [s]
@@ -102,6 +105,7 @@ class GraphConfig:
     compose: str = 'none'
     composed: dict | None = None
     watch: dict | None = None
+    on_hardware: dict | None = None
 
     @property
     def recorder_name(self) -> str:
@@ -177,6 +181,7 @@ def load_graph_config(path: Path | str | None = None) -> GraphConfig:
         watch=dict(g.get('drift_watch') or {}),
         common=dict(g.get('common') or {}),
         lockstep=dict(g.get('lockstep') or {}),
+        on_hardware=dict(g.get('on_hardware') or {}),
         services=list(g.get('services') or []),
         ready_timeout=float(g.get('ready_timeout', 30.0)),
         grace=float(g.get('grace', 5.0)),
@@ -292,7 +297,9 @@ def graph_nodes(cfg: GraphConfig, work_dir: Path, clock: str = 'lockstep',
         if e.get('config') and (cdir / e['config']).is_file():
             files.append(cdir / e['config'])
         params = {}
-        if not hardware and clock == 'lockstep':
+        if hardware:
+            params.update((cfg.on_hardware or {}).get(name) or {})
+        elif clock == 'lockstep':
             params.update(cfg.lockstep.get(name) or {})
         elif not hardware and e.get('role') == 'plant':
             params['clock'] = 'wall'
