@@ -262,6 +262,11 @@ PARAMS = ParamSet([
           'this times its first third\'s', 0.01, 1.0),
     Param('verify.backoff', [0.5, 0.25], 'fractions of the change towards the new gains tried '
           'after a failure, in order ([0.0]: none)'),
+    Param('verify.operating_step', True, 'gains that pass the small step also make the step '
+          'from the operating point to rest and back, judged on the overshoot, settling and '
+          'oscillation (the drive\'s current limit may bind there)'),
+    Param('verify.max_overshoot', 15.0, 'largest overshoot of the operating step [% of the '
+          'step]', 0.1, 100.0),
     Param('verify.reidentify', False, 'a verification the tuned gains do not pass as they are '
           'is learnt from: the model refitted from its closed-loop record, retuned, verified '
           'again (verify.rounds times)'),
@@ -677,7 +682,9 @@ class AcsTunerNode(Node):
             spec = VerifySpec(step_fraction=p['verify.step_fraction'], settle=p['verify.settle'],
                               window=p['verify.window'], band=p['verify.band'],
                               max_saturated=p['verify.max_saturated'], decay=p['verify.decay'],
-                              backoff=tuple(a for a in p['verify.backoff'] if a != 0.0))
+                              backoff=tuple(a for a in p['verify.backoff'] if a != 0.0),
+                              operating_step=bool(p['verify.operating_step']),
+                              max_overshoot=p['verify.max_overshoot'])
         except (LookupError, ValueError) as exc:
             return {'verdict': 'rolled_back', 'gains': {}, 'attempts': [],
                     'reason': f'not verified: {exc}'}

@@ -12,6 +12,10 @@ through a :class:`PlantIO` (the ``acs_tuner`` node gives one over ROS; tests giv
    the model, judge both windows (each against the prediction delayed by the number of
    samples, up to a tenth of the window or 20 ms, that fits it best: the reference reaches the
    controller some samples after it is published); the first that passes stays;
+   gains that pass the small step make the operating step too (``spec.operating_step``): from
+   ``r0`` to rest and back, judged on what the drive did (overshoot, settling, oscillation:
+   :func:`pmsm_acs_tuner.verify.judge_operating_step`), where a drive at its current limit
+   leaves the linear prediction;
 3. none passed: the previous gains and mode are set back (``rolled_back``); otherwise the
    previous mode is set back with the gains that passed (``verified``, ``backed_off``).
 
@@ -35,7 +39,15 @@ from typing import Protocol
 
 import numpy as np
 
-from .verify import StepPlan, VerifySpec, backed_off, judge_step, noise_sigma, plan_step
+from .verify import (
+    StepPlan,
+    VerifySpec,
+    backed_off,
+    judge_operating_step,
+    judge_step,
+    noise_sigma,
+    plan_step,
+)
 
 __all__ = ['PlantIO', 'verify_gains', 'settling_samples']
 
@@ -95,6 +107,62 @@ def _plan(tuner, gains: dict, r0: float, spec: VerifySpec) -> StepPlan:
                      VerifySpec(**{**spec.as_dict(), 'settle': settle, 'window': window}))
 
 
+def _operating_plan(tuner, gains: dict, r0: float, spec: VerifySpec) -> StepPlan:
+    """The operating step: ``r0``, rest, ``r0``; each window 5 x the predicted settling of
+    the step from rest (at least 0.3 s, at most :data:`MAX_WINDOW`; the drive at its current
+    limit takes longer than the model says)."""
+    ts = tuner.spec.ts
+    if not abs(r0) > 0.0:
+        raise ValueError('the operating point is rest: no operating step')
+    probe = StepPlan(float(r0), 0.0, max(1, int(round(spec.settle / ts))),
+                     int(round(2.0 / ts)))
+    y, _ = tuner.predict(_vector(tuner, gains), probe.reference())
+    s, w = probe.settle_samples, probe.window_samples
+    k = settling_samples(y[s + w:], r0, r0)
+    window = MAX_WINDOW if k is None else min(MAX_WINDOW, max(0.3, 5.0 * ts * k, 30 * ts))
+    return StepPlan(float(r0), 0.0, s, int(round(window / ts)))
+
+
+def _operating(tuner, gains: dict, r0: float, spec: VerifySpec, io: PlantIO) -> dict:
+    """Run and judge the operating step with ``gains`` in force (module docstring)."""
+    try:
+        plan = _operating_plan(tuner, gains, r0, spec)
+    except ValueError as exc:
+        return {'passed': True, 'reasons': [], 'skipped': str(exc)}
+    rec = io.run(plan, spec.abort_factor * abs(plan.step))
+    s, w = plan.settle_samples, plan.window_samples
+    out = {'plan': {'r0': plan.r0, 'r1': plan.r1, 'settle_samples': s, 'window_samples': w}}
+    if rec.aborted is not None:
+        return {**out, 'passed': False, 'reasons': [f'the operating step: {rec.aborted}'],
+                'aborted': rec.aborted}
+    y = rec.y[:rec.samples]
+    u = np.asarray(rec.u, dtype=float)
+    y_pred, u_pred = tuner.predict(_vector(tuner, gains), plan.reference())
+    over_pred = 100.0 * max(0.0, float(np.max(y_pred[s + w:] - plan.r0))) / abs(plan.r0)
+    allowed = max(spec.max_overshoot, over_pred + 5.0)
+    out['predicted_overshoot_percent'] = over_pred
+    if rec.onsets is not None:
+        k1 = onset_sample(u, u_pred, rec.onsets[0], s, w)
+        k2 = onset_sample(u, u_pred, rec.onsets[1], s + w, w)
+    elif rec.samples >= s + 2 * w:
+        k1, k2 = s, s + w
+    else:
+        return {**out, 'passed': False,
+                'reasons': [f'the operating step: {rec.samples} samples recorded']}
+    sigma = noise_sigma(y[s // 2:s])
+    stop = judge_operating_step(y[k1:k1 + w], plan.r1, plan.step, sigma, spec)
+    start = judge_operating_step(y[k2:k2 + w], plan.r0, -plan.step, sigma, spec, allowed)
+    return {**out, 'passed': bool(stop['passed'] and start['passed']),
+            'reasons': stop['reasons'] + start['reasons'], 'to_rest': stop, 'from_rest': start,
+            'shift_samples': [k1 - s, k2 - (s + w)]}
+
+
+def _reasons(att: dict) -> list[str]:
+    return ((att.get('up', {}).get('reasons') or []) + (att.get('down', {}).get('reasons')
+                                                        or [])
+            + (att.get('operating', {}).get('reasons') or []))
+
+
 def best_shift(y, y_pred, start: int, length: int, max_shift: int) -> int:
     """The delay ``d`` in ``0..max_shift`` samples by which the measured window
     ``y[start:start + length]`` best follows the prediction (``y_pred[start - d:...]``, least
@@ -128,6 +196,26 @@ def reference_lag(y, u, y_pred, u_pred, start: int, length: int, ts: float) -> i
     if u.size >= start + 2 * span and len(u_pred) >= start + 2 * span:
         return best_shift(u, u_pred, start, 2 * span, span)
     return best_shift(y, y_pred, start, length, max(2, min(length // 10, int(round(0.02 / ts)))))
+
+
+def onset_sample(u, u_pred, k_est: int, start: int, length: int) -> int:
+    """The sample a reference change took effect at on the graph: ``k_est`` (the first sample
+    received after it was published) or one either side, whichever makes the commands after it
+    follow the prediction's after ``start`` best (least squares over a quarter of the window,
+    at least 4 samples): the controller may have taken the change for the sample it was
+    answering when it came, or, with the two arriving together, for the next."""
+    u = np.asarray(u, dtype=float)
+    span = max(4, length // 4)
+    p = np.asarray(u_pred[start:start + span], dtype=float)
+    best, out = math.inf, k_est
+    for k in (k_est, k_est - 1, k_est + 1):
+        seg = u[k:k + p.size] if k >= 0 else u[:0]
+        if seg.size < p.size:
+            continue
+        c = float(np.sum((seg - p) ** 2))
+        if c < best - 1e-12:
+            best, out = c, k
+    return out
 
 
 def _relearn(tuner, att: dict | None, plan: dict | None) -> dict:
@@ -223,7 +311,23 @@ def verify_gains(tuner, new: dict, prev: dict, io: PlantIO, spec: VerifySpec | N
         u = np.asarray(rec.u, dtype=float)
         sigma = noise_sigma(y[s // 2:s])
         att = {'a': a, 'gains': g, 'aborted': rec.aborted, 'noise_sigma': sigma}
-        if rec.aborted is None and rec.samples >= s + 2 * w:
+        r_rec = plan.reference()[:y.size]
+        if rec.aborted is None and rec.onsets is not None:
+            # a run on the graph: each step from the sample it took effect at, a sample
+            # either way refined on the commands (onset_samples)
+            k_up = onset_sample(u, u_pred, rec.onsets[0], s, w)
+            k_dn = onset_sample(u, u_pred, rec.onsets[1], s + w, w)
+            up = judge_step(y[k_up:k_up + w], u[k_up:k_up + w], y_pred[s:s + w], plan.r1,
+                            plan.step, u_min, u_max, sigma, spec)
+            down = judge_step(y[k_dn:k_dn + w], u[k_dn:k_dn + w], y_pred[s + w:s + 2 * w],
+                              plan.r0, -plan.step, u_min, u_max, sigma, spec)
+            up['shift_samples'], down['shift_samples'] = k_up - s, k_dn - (s + w)
+            att.update(up=up, down=down, passed=bool(up['passed'] and down['passed']))
+            # the prediction on the run's own timeline, for the record and its plot
+            r_rec = np.full(y.size, plan.r0)
+            r_rec[k_up:k_dn] = plan.r1
+            y_pred, u_pred = tuner.predict(_vector(tuner, g), r_rec)
+        elif rec.aborted is None and rec.samples >= s + 2 * w:
             d_up = reference_lag(y, u, y_pred, u_pred, s, w, tuner.spec.ts)
             d_dn = reference_lag(y, u, y_pred, u_pred, s + w, w, tuner.spec.ts)
             up = judge_step(y[s:s + w], u[s:s + w], y_pred[s - d_up:s + w - d_up], plan.r1,
@@ -234,10 +338,14 @@ def verify_gains(tuner, new: dict, prev: dict, io: PlantIO, spec: VerifySpec | N
             att.update(up=up, down=down, passed=bool(up['passed'] and down['passed']))
         else:
             att['passed'] = False
-        att['record'] = (plan.reference()[:y.size], y)
+        if att['passed'] and spec.operating_step:
+            att['operating'] = _operating(tuner, g, plan.r0, spec, io)
+            att['passed'] = bool(att['operating']['passed'])
+        att['record'] = (r_rec, y)
         att['trace'] = {'every': every, 'y': _decimated(y, every),
                         'y_pred': _decimated(y_pred[:y.size], every),
-                        'r': _decimated(rec.r[:rec.samples], every),
+                        'r': _decimated(r_rec if rec.onsets is not None
+                                        else rec.r[:rec.samples], every),
                         'u': _decimated(u, every), 'u_pred': _decimated(u_pred[:y.size], every)}
         out['attempts'].append(att)
         if att['passed']:
@@ -250,19 +358,19 @@ def verify_gains(tuner, new: dict, prev: dict, io: PlantIO, spec: VerifySpec | N
         ok, why = io.apply({**prev_gains, 'mode': prev.get('mode', 'off')})
         reasons = []
         for att in out['attempts']:
-            r = att.get('aborted') or '; '.join(
-                (att.get('up', {}).get('reasons') or []) + (att.get('down', {}).get('reasons')
-                                                            or [])) or 'not judged'
-            reasons.append(f'a={att["a"]:g}: {r}')
+            r = att.get('aborted') or '; '.join(_reasons(att)) or 'not judged'
+            late = ''
+            if 'up' in att:
+                late = (f' (steps in force {att["up"]["shift_samples"]} and '
+                        f'{att["down"]["shift_samples"]} samples late)')
+            reasons.append(f'a={att["a"]:g}{late}: {r}')
         return {**out, 'verdict': 'rolled_back', 'gains': prev_gains,
                 'reason': 'no gain set passed the step on the plant, the previous gains are '
                           'back: ' + ' | '.join(reasons) + ('' if ok else f'; and {why}')}
     ok, why = io.apply({'mode': prev.get('mode', tuner.target)})
     verdict = 'verified' if passed['a'] == 1.0 else 'backed_off'
     first = out['attempts'][0]
-    why_first = first.get('aborted') or '; '.join(
-        (first.get('up', {}).get('reasons') or []) + (first.get('down', {}).get('reasons')
-                                                      or []))
+    why_first = first.get('aborted') or '; '.join(_reasons(first))
     reason = ('the step on the plant stayed within the predicted band and settled'
               if verdict == 'verified' else
               f'the tuned gains failed on the plant ({why_first}); backed off to '

@@ -7,8 +7,15 @@ The subscriptions and the publisher live only while a plan runs, on a node of th
 the tuner's process otherwise costs CPU and keeps a lockstep plant's writer waiting on one
 reader more; a standing ``speed_reference`` writer would be one more source of the reference
 for the recorder and the experiments to tell apart). The reference changes are published
-from the speed callback of the sample that ends a hold, so they reach the controller for the
-next sample or the one after (the verification's comparison allows one sample of shift).
+from the speed callback of the sample that ends a hold. That reader may be behind the loop
+(a lockstep loop runs as fast as the controller answers, whoever else reads; on the rig, the
+host's latency), so the change takes effect where the loop is by then, not at the plan's
+sample: the run takes each sample's receive time (the middleware's) and counts the step in
+force from the first sample received after it was published (the controller may have taken
+it one sample earlier: the verification refines by a sample), holds it for the plan's
+window from there, and the step back alike (:attr:`~pmsm_acs_tuner.verify.StepRecord.onsets`).
+Published from the plan's samples and judged there, a step one lockstep run took 40 samples
+late and another 11 failed gains that held on the plant.
 """
 
 from __future__ import annotations
@@ -35,6 +42,10 @@ RECORD_QOS = PUB_QOS
 every sample late rather than loses some. With the loop's own depth of 10 such a reader lost
 samples and indexed the rest as if none were missing: a step response that jumped 17 rad/s in
 one sample."""
+
+MAX_ROOM = 16
+"""A run records at most this many times its first room of ``settle + 3 window`` samples
+(doubled as needed) before it gives up on steps that did not take effect."""
 
 PRESETTLE_BAND = 0.02
 """The loop is at ``r0`` before a step when the speed stays within this share of
@@ -69,9 +80,12 @@ class StepRunner:
         self._pre: dict | None = None
         self._msg = Float64()
         self._last = time.monotonic()
+        self._steps: dict = {}
+        self._room = 0
 
     # -- callbacks ---------------------------------------------------------------------
-    def _on_speed(self, msg: JointState) -> None:
+    def _on_speed(self, msg: JointState, info) -> None:
+        # info: the middleware's message info (its received_timestamp [ns], system clock)
         with self._lock:
             pre = self._pre
             if pre is not None:
@@ -83,15 +97,28 @@ class StepRunner:
             self._last = time.monotonic()
             k = rec.samples
             if k >= rec.y.size:
-                self._done.set()
-                return
+                if rec.y.size >= MAX_ROOM * self._room:
+                    rec.aborted = rec.aborted or self._too_late(plan)
+                    self._done.set()
+                    return
+                rec.grow()      # the reader far behind the loop: the steps came late
             y = float(msg.velocity[0]) if len(msg.velocity) else math.nan
             rec.y[k] = y
             rec.t[k] = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
             if len(msg.effort):
                 rec.effort[k] = float(msg.effort[0])
+            st = self._steps
+            try:
+                recv = int(info['received_timestamp'])
+            except (KeyError, TypeError, ValueError):
+                recv = 0
+            if recv <= 0:
+                recv = time.time_ns()       # no receive time: when it was taken
+            for t_key, k_key in (('t_up', 'k_up'), ('t_dn', 'k_dn')):
+                if st[t_key] is not None and st[k_key] is None and recv > st[t_key]:
+                    st[k_key] = k
             s, w = plan.settle_samples, plan.window_samples
-            r = plan.r0 if (k < s or k >= s + w) else plan.r1
+            r = plan.r1 if st['k_up'] is not None and st['k_dn'] is None else plan.r0
             rec.r[k] = r
             rec.samples = k + 1
             if not math.isfinite(y) or abs(y) > self.max_speed:
@@ -103,13 +130,25 @@ class StepRunner:
             if rec.aborted:
                 self._done.set()
                 return
-            # the next reference, published after the last sample of a hold
-            if k + 1 == s:
+            # the next reference, published after the last sample of a hold: the plan's
+            # settle hold, then a window from where the step took effect
+            if k + 1 == s and st['t_up'] is None:
                 self._publish(plan.r1)
-            elif k + 1 == s + w:
+                st['t_up'] = time.time_ns()
+            elif (st['k_up'] is not None and st['t_dn'] is None
+                  and k + 1 >= st['k_up'] + w):
                 self._publish(plan.r0)
-            if rec.samples >= rec.y.size:
+                st['t_dn'] = time.time_ns()
+            if st['k_dn'] is not None and k + 1 >= st['k_dn'] + w:
+                rec.onsets = (st['k_up'], st['k_dn'])
                 self._done.set()
+
+    def _too_late(self, plan: StepPlan) -> str:
+        st = self._steps
+        return (f'the steps did not take effect in time to be judged: {self._room * MAX_ROOM} '
+                f'samples recorded (the plan: {plan.settle_samples} + 2 x '
+                f'{plan.window_samples}), the step in force from sample {st["k_up"]}, the step '
+                f'back from {st["k_dn"]}')
 
     def _presettle(self, pre: dict, msg: JointState) -> None:
         """Before the plan's first sample (under the lock): the loop, with the new gains and
@@ -174,7 +213,9 @@ class StepRunner:
         executor of its own in a thread of its own; after the run that thread is joined
         first, then the node destroyed, so no executor holds its entities while they go
         (destroying a subscription under a spinning executor raises in that executor)."""
-        n = plan.settle_samples + 2 * plan.window_samples
+        # room for the steps to take effect a window late each (more as it comes)
+        n = plan.settle_samples + 3 * plan.window_samples
+        self._room = n
         parent = self.node
         name = f'{parent.get_name()}_verify'
         node = Node(name, context=parent.context, namespace=parent.get_namespace(),
@@ -235,6 +276,7 @@ class StepRunner:
                 return rec
             self._done.clear()
             with self._lock:
+                self._steps = {'t_up': None, 't_dn': None, 'k_up': None, 'k_dn': None}
                 self._limit = float(abort_limit)
                 self._plan = plan
                 self._rec = rec

@@ -24,6 +24,17 @@ model predicts for the same gains and reference (``y_pred``, the tuner's closed 
   below ``decay`` times that of the first third (once beyond the noise), or a limit cycle:
   ``cycles`` or more sign changes of the error beyond ``+-3 sigma`` in the last 40 %.
 
+A small step keeps a drive off its current limit, and there a linear model can be right
+while the step the drive is used for is not: a drive in speed mode accelerating at its torque
+limit, which the outer controller does not see, winds its integrator up. With
+``operating_step`` the gains that passed the small step also make the **operating step**: from
+``r0`` to rest and back to ``r0`` (the paper's Test 1 step from rest), each window judged by
+:func:`judge_operating_step` on what the drive did, not against the linear prediction:
+settled (as above), no sustained oscillation or limit cycle, and the step from rest
+overshooting by at most ``max_overshoot`` % of the step, or by 5 points more than the model
+predicts for it where that is more (gains the model itself has overshoot are the tune's
+choice, not a drive the model misses).
+
 When a window fails, the node backs the gains off towards the previous ones,
 ``g = g_prev + a (g_new - g_prev)`` for each ``a`` of ``backoff`` (default 0.5, 0.25), and
 verifies again; when none passes it rolls back to the previous gains. The verdict is
@@ -37,8 +48,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-__all__ = ['VerifySpec', 'StepPlan', 'StepRecord', 'plan_step', 'judge_step', 'noise_sigma',
-           'backed_off', 'VERDICTS']
+__all__ = ['VerifySpec', 'StepPlan', 'StepRecord', 'plan_step', 'judge_step',
+           'judge_operating_step', 'noise_sigma', 'backed_off', 'VERDICTS']
 
 VERDICTS = ('verified', 'backed_off', 'rolled_back')
 
@@ -67,6 +78,10 @@ class VerifySpec:
         ``|y - r| > abort_factor |step|``: diverging, stop at once.
     backoff : tuple of float in (0, 1)
         The fractions of the change towards the new gains tried after a failure, in order.
+    operating_step : bool
+        Also the step from ``r0`` to rest and back (module docstring).
+    max_overshoot : float > 0 [%]
+        Largest overshoot of the operating step, of the step.
     """
 
     step_fraction: float = 0.1
@@ -78,17 +93,23 @@ class VerifySpec:
     cycles: int = 6
     abort_factor: float = 3.0
     backoff: tuple[float, ...] = (0.5, 0.25)
+    operating_step: bool = True
+    max_overshoot: float = 15.0
 
     def __post_init__(self) -> None:
         checks = (('step_fraction', 0.0 < self.step_fraction <= 0.5),
                   ('settle', self.settle > 0.0), ('window', self.window >= 0.0),
                   ('band', self.band > 0.0), ('max_saturated', 0.0 <= self.max_saturated <= 1.0),
                   ('decay', 0.0 < self.decay <= 1.0), ('cycles', self.cycles >= 2),
-                  ('abort_factor', self.abort_factor > 1.0))
+                  ('abort_factor', self.abort_factor > 1.0),
+                  ('max_overshoot', self.max_overshoot > 0.0))
         for name, ok in checks:
             v = getattr(self, name)
             if isinstance(v, bool) or not math.isfinite(float(v)) or not ok:
                 raise ValueError(f'verify.{name}: out of range, got {v!r}')
+        if not isinstance(self.operating_step, bool):
+            raise ValueError(f'verify.operating_step: true or false, got '
+                             f'{self.operating_step!r}')
         b = tuple(float(x) for x in self.backoff)
         if not all(0.0 < x < 1.0 for x in b):
             raise ValueError(f'verify.backoff: each in (0, 1), got {self.backoff!r}')
@@ -124,7 +145,11 @@ class StepPlan:
 class StepRecord:
     """What a run recorded: per sample the speed ``y`` [rad/s], its stamp ``t`` [s], the
     reference in force ``r`` [rad/s], the torque ``effort`` [N m] (NaN: none); the commands
-    ``u`` [V] in the order they came; ``aborted`` (None or the reason)."""
+    ``u`` [V] in the order they came; ``aborted`` (None or the reason); ``onsets``: the
+    samples from which the step and the step back were in force, where the run found them
+    (a run on the graph: the first sample received after each reference was published; its
+    steps then take effect where the loop was, not at the plan's samples), None where the
+    plan's samples hold (an offline run)."""
 
     def __init__(self, n: int) -> None:
         self.y = np.full(n, np.nan)
@@ -134,6 +159,14 @@ class StepRecord:
         self.u: list[float] = []
         self.samples = 0
         self.aborted: str | None = None
+        self.onsets: tuple[int, int] | None = None
+
+    def grow(self) -> None:
+        """Twice the room (a run whose steps take effect later than its room allows)."""
+        n = self.y.size
+        for name in ('y', 't', 'r', 'effort'):
+            a = getattr(self, name)
+            setattr(self, name, np.concatenate([a, np.full(n, np.nan)]))
 
     def as_dict(self, every: int = 1) -> dict:
         k = slice(None, self.samples, max(1, every))
@@ -260,6 +293,52 @@ def judge_step(y, u, y_pred, r, step: float, u_min: float, u_max: float, sigma: 
             'allowed_error': tol, 'final_error': final, 'envelope_ratio': ratio,
             'sign_changes': int(changes), 'saturated_share': sat,
             'overshoot_percent': over, 'samples': int(n)}
+
+
+def judge_operating_step(y, r, step: float, sigma: float, spec: VerifySpec,
+                         allowed_overshoot: float | None = None) -> dict:
+    """Figures and verdict of one window of the operating step (module docstring): what the
+    drive did, not against the linear prediction (its current limit may bind). ``y`` from the
+    step's first sample to the window's end, ``r`` the reference after it, ``step`` its size;
+    ``allowed_overshoot`` [%] (None: the overshoot is not judged, as in the stop to rest,
+    which a one-sided command range leaves to the drive).
+
+    Returns ``{'passed', 'reasons', 'overshoot_percent', 'final_error', 'envelope_ratio',
+    'sign_changes', 'samples'}``.
+    """
+    y = np.asarray(y, dtype=float)
+    n = y.size
+    a = abs(float(step))
+    if n < 10 or not np.all(np.isfinite(y)):
+        return {'passed': False, 'reasons': ['too few or non-finite speed samples'],
+                'samples': int(n)}
+    e = y - r
+    reasons = []
+    sgn = 1.0 if step >= 0 else -1.0
+    over = 100.0 * max(0.0, float(np.max(sgn * e))) / a if a > 0 else 0.0
+    if allowed_overshoot is not None and over > allowed_overshoot:
+        reasons.append(f'overshooting the operating step: {over:.1f} % of the '
+                       f'{a:.3g} rad/s step (at most {allowed_overshoot:.3g} %)')
+    tail = e[-max(3, n // 5):]
+    final = float(np.mean(tail))
+    if abs(final) > 0.02 * a + 3.0 * sigma:
+        reasons.append(f'the operating step not settled: mean error {final:.3g} rad/s over the '
+                       f'last fifth of the window (allowed {0.02 * a + 3.0 * sigma:.3g})')
+    third = max(3, n // 3)
+    first_env = float(np.max(np.abs(e[:third] - final)))
+    last_env = float(np.max(np.abs(e[-third:] - final)))
+    ratio = last_env / first_env if first_env > 0 else 0.0
+    if last_env > 4.0 * sigma + 0.02 * a and ratio > spec.decay:
+        reasons.append(f'sustained oscillation after the operating step: the error envelope '
+                       f'of the last third is {ratio:.2f} of the first third (at most '
+                       f'{spec.decay:g})')
+    changes = _sign_changes(e[-max(5, (2 * n) // 5):] - final, max(3.0 * sigma, 0.01 * a))
+    if changes >= spec.cycles:
+        reasons.append(f'limit cycle after the operating step: {changes} sign changes of the '
+                       f'error beyond the noise in the last 40 % of the window')
+    return {'passed': not reasons, 'reasons': reasons, 'overshoot_percent': over,
+            'final_error': final, 'envelope_ratio': ratio, 'sign_changes': int(changes),
+            'samples': int(n)}
 
 
 def backed_off(new: dict, prev: dict, a: float) -> dict:

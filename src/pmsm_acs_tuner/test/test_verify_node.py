@@ -187,3 +187,32 @@ def test_a_drive_the_model_does_not_describe_keeps_the_previous_gains(ros, graph
     assert got == {'kp': 0.006, 'ki': 1.0, 'kd': 1.8e-4}
     assert ctrl.get_parameter('mode').value == 'off'
     assert not (tmp_path / 'pmsm' / 'last_tune.json').exists()
+
+
+def test_a_step_reader_behind_the_lockstep_loop_still_judges_the_step_it_made(
+        ros, graph, tmp_path, monkeypatch):
+    """The tuner's step reader stalls for 0.1 s just before it publishes the step (a pause of
+    its process): a lockstep loop does not wait for it, so the step takes effect many samples
+    after the plan's, where judged at the plan's samples gains that hold would fail. The run
+    counts each step from the first sample received after it was published: verified, and
+    the answer says how late."""
+    import time
+
+    from pmsm_acs_tuner import ros_step_runner
+
+    on_time = ros_step_runner.StepRunner._on_speed
+
+    def stalled(self, msg, info):
+        rec, plan = self._rec, self._plan
+        if rec is not None and plan is not None and rec.samples == plan.settle_samples - 1:
+            time.sleep(0.1)
+        on_time(self, msg, info)
+
+    monkeypatch.setattr(ros_step_runner.StepRunner, '_on_speed', stalled)
+    monkeypatch.setenv('ROS_HOME', str(tmp_path))
+    graph()
+    ok, out = _tune(ros)
+    ver = out['verification']
+    assert ok and ver['verdict'] == 'verified', ver['reason']
+    att = ver['attempts'][0]
+    assert att['up']['shift_samples'] > 2, att['up']   # the step came late, judged there

@@ -29,6 +29,8 @@
     verify.max_saturated: 0.05           # share of commands at a limit
     verify.decay: 0.5                    # error envelope, last third / first third
     verify.backoff: [0.5, 0.25]          # fractions of the change tried after a failure
+    verify.operating_step: true          # then the step to rest and back (the current limit)
+    verify.max_overshoot: 15.0           # % of that step, at most
     verify.reidentify: false             # learn from a failed step: refit, retune, verify
     verify.rounds: 2                     # rounds of verify.reidentify
     verify.plant_node: sim_plant         # a paused simulated plant is resumed for the step

@@ -62,3 +62,43 @@ def test_the_identified_delay_carries_the_io_delay():
     best = next(m for m in summ['models'] if m['name'] == summ['best'])
     assert best['delay_s'] == pytest.approx(0.004, abs=0.0011), res.explanation
     assert summ['measurement']['band'][1] > 2 * math.pi * 20
+
+
+def test_the_drive_takes_the_load_up_in_its_own_speed_loop():
+    """Test 2 (+0.5 V, the load falls 0.5 N m) against the same reference step with the load
+    unchanged, one PID: on the LTI plant the load at the command carries most of the step; the
+    physical drive's own PI speed loop takes the load up, so only the reference is left to
+    the outer loop. Hence the tuner's model has no load at the command on that plant."""
+    from pmsm_bringup.experiments.commissioning import paper_test
+    from pmsm_bringup.experiments.phases import identified_load_gain, tune_loop
+    from pmsm_controller.speed_controller import SpeedController
+    from pmsm_daq_bridge.plant import Plant
+
+    values = {**SpeedController().values, 'mode': 'pid', 'kp': 0.02955, 'ki': 1.598,
+              'kd': 2.63e-4}
+    lti = Plant(list(DRIVE.model.num), list(DRIVE.model.den), DRIVE.ts)
+    phys = _plant({}, 0.0)
+
+    def settling(plant, load_step):
+        return paper_test(plant, values, 2, load_step=load_step)['settling_time']
+
+    assert settling(lti, 0.5) < 0.5 * settling(lti, 0.0)
+    assert settling(phys, 0.5) == pytest.approx(settling(phys, 0.0), rel=0.1)
+    spv = DRIVE.speed_per_volt
+    idres = {'num': [x * spv for x in DRIVE.model.num], 'den': list(DRIVE.model.den)}
+    assert identified_load_gain(idres, spv, 'lti') == pytest.approx(DRIVE.load_gain)
+    assert tune_loop(idres, spv, 'physical')['loop.volts_per_newton_metre'] == 0.0
+    assert tune_loop(idres, spv, 'daq_bridge')['loop.volts_per_newton_metre'] == 0.0
+
+
+def test_the_operating_step_catches_what_the_small_step_cannot():
+    """With three times the load inertia the drive accelerates at its current limit in the
+    step from rest, which the 10 % step never reaches: the tuned PID passes the small step and
+    overshoots the operating step (the outer integrator winds up while the drive is limited);
+    backed off, Test 1 stays within 15 %."""
+    c = commission(_plant({'j_load': 3e-3}, 0.0), targets=('pid',), tuner_settings=TUNE)
+    row = c.targets['pid']
+    ver = row['verification']
+    assert ver['verdict'] == 'backed_off', ver['reason']
+    assert 'overshooting the operating step' in ver['reason']
+    assert row['tests']['1']['overshoot_percent'] <= 15.0
