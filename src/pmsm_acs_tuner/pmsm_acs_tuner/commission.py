@@ -136,7 +136,7 @@ def _operating(tuner, gains: dict, r0: float, spec: VerifySpec, io: PlantIO) -> 
         return {**out, 'passed': False, 'reasons': [f'the operating step: {rec.aborted}'],
                 'aborted': rec.aborted}
     y = rec.y[:rec.samples]
-    u = np.asarray(rec.u, dtype=float)
+    u = np.asarray(rec.u[:rec.samples], dtype=float)
     y_pred, u_pred = tuner.predict(_vector(tuner, gains), plan.reference())
     over_pred = 100.0 * max(0.0, float(np.max(y_pred[s + w:] - plan.r0))) / abs(plan.r0)
     allowed = max(spec.max_overshoot, over_pred + 5.0)
@@ -163,23 +163,32 @@ def _reasons(att: dict) -> list[str]:
             + (att.get('operating', {}).get('reasons') or []))
 
 
+def _least_squares(candidates, default: int) -> int:
+    """The ``k`` of ``(k, a, b)`` (equal sizes) with the least ``sum (a - b)^2``, the first
+    of equals; ``default`` when none."""
+    best, out = math.inf, default
+    for k, a, b in candidates:
+        c = float(np.sum((np.asarray(a, dtype=float) - np.asarray(b, dtype=float)) ** 2))
+        if c < best - 1e-12:
+            best, out = c, k
+    return out
+
+
 def best_shift(y, y_pred, start: int, length: int, max_shift: int) -> int:
     """The delay ``d`` in ``0..max_shift`` samples by which the measured window
     ``y[start:start + length]`` best follows the prediction (``y_pred[start - d:...]``, least
     squares): the reference reaches the controller some samples after it was published (a
     lockstep plant runs on meanwhile; on the rig, the host's latency)."""
-    best, out = math.inf, 0
     seg = np.asarray(y[start:start + length], dtype=float)
-    for d in range(0, max_shift + 1):
-        if start - d < 0:
-            break
-        p = np.asarray(y_pred[start - d:start - d + seg.size], dtype=float)
-        if p.size < seg.size:
-            break
-        c = float(np.sum((seg - p) ** 2))
-        if c < best - 1e-12:
-            best, out = c, d
-    return out
+
+    def shifted():
+        for d in range(0, min(max_shift, start) + 1):
+            p = np.asarray(y_pred[start - d:start - d + seg.size], dtype=float)
+            if p.size < seg.size:
+                return
+            yield d, seg, p
+
+    return _least_squares(shifted(), 0)
 
 
 def reference_lag(y, u, y_pred, u_pred, start: int, length: int, ts: float) -> int:
@@ -205,17 +214,9 @@ def onset_sample(u, u_pred, k_est: int, start: int, length: int) -> int:
     at least 4 samples): the controller may have taken the change for the sample it was
     answering when it came, or, with the two arriving together, for the next."""
     u = np.asarray(u, dtype=float)
-    span = max(4, length // 4)
-    p = np.asarray(u_pred[start:start + span], dtype=float)
-    best, out = math.inf, k_est
-    for k in (k_est, k_est - 1, k_est + 1):
-        seg = u[k:k + p.size] if k >= 0 else u[:0]
-        if seg.size < p.size:
-            continue
-        c = float(np.sum((seg - p) ** 2))
-        if c < best - 1e-12:
-            best, out = c, k
-    return out
+    p = np.asarray(u_pred[start:start + max(4, length // 4)], dtype=float)
+    return _least_squares(((k, u[k:k + p.size], p) for k in (k_est, k_est - 1, k_est + 1)
+                           if k >= 0 and u[k:k + p.size].size == p.size), k_est)
 
 
 def _relearn(tuner, att: dict | None, plan: dict | None) -> dict:
@@ -308,7 +309,7 @@ def verify_gains(tuner, new: dict, prev: dict, io: PlantIO, spec: VerifySpec | N
         rec = io.run(plan, spec.abort_factor * abs(plan.step))
         y_pred, u_pred = tuner.predict(_vector(tuner, g), plan.reference())
         y = rec.y[:rec.samples]
-        u = np.asarray(rec.u, dtype=float)
+        u = np.asarray(rec.u[:rec.samples], dtype=float)
         sigma = noise_sigma(y[s // 2:s])
         att = {'a': a, 'gains': g, 'aborted': rec.aborted, 'noise_sigma': sigma}
         r_rec = plan.reference()[:y.size]

@@ -229,6 +229,30 @@ def _sign_changes(e: np.ndarray, level: float) -> int:
     return n
 
 
+def _settles(e: np.ndarray, a: float, sigma: float, spec: VerifySpec, reasons: list,
+             what: str) -> tuple[float, float, int]:
+    """The checks of a window's error ``e`` for a step of size ``a`` (module docstring:
+    settling, sustained oscillation, limit cycle), their reasons appended to ``reasons``
+    (``what`` after each name); ``(final error, envelope ratio, sign changes)``."""
+    n = e.size
+    final = float(np.mean(e[-max(3, n // 5):]))
+    if abs(final) > 0.02 * a + 3.0 * sigma:
+        reasons.append(f'not settled{what}: mean error {final:.3g} rad/s over the last fifth '
+                       f'of the window (allowed {0.02 * a + 3.0 * sigma:.3g})')
+    third = max(3, n // 3)
+    first_env = float(np.max(np.abs(e[:third] - final)))
+    last_env = float(np.max(np.abs(e[-third:] - final)))
+    ratio = last_env / first_env if first_env > 0 else 0.0
+    if last_env > 4.0 * sigma + 0.02 * a and ratio > spec.decay:
+        reasons.append(f'sustained oscillation{what}: the error envelope of the last third is '
+                       f'{ratio:.2f} of the first third (at most {spec.decay:g})')
+    changes = _sign_changes(e[-max(5, (2 * n) // 5):] - final, max(3.0 * sigma, 0.01 * a))
+    if changes >= spec.cycles:
+        reasons.append(f'limit cycle{what}: {changes} sign changes of the error beyond the '
+                       f'noise in the last 40 % of the window')
+    return final, ratio, changes
+
+
 def judge_step(y, u, y_pred, r, step: float, u_min: float, u_max: float, sigma: float,
                spec: VerifySpec) -> dict:
     """Figures and verdict of one step window (module docstring): arrays from the step's
@@ -263,23 +287,7 @@ def judge_step(y, u, y_pred, r, step: float, u_min: float, u_max: float, sigma: 
         reasons.append(f'outside the band around the predicted response: {dev:.3g} rad/s off '
                        f'at {k} samples after the step (allowed {tol:.3g} = {spec.band:g} x '
                        f'the step + 4 sigma)')
-    tail = e[-max(3, n // 5):]
-    final = float(np.mean(tail))
-    if abs(final) > 0.02 * a + 3.0 * sigma:
-        reasons.append(f'not settled: mean error {final:.3g} rad/s over the last fifth of the '
-                       f'window (allowed {0.02 * a + 3.0 * sigma:.3g})')
-    third = max(3, n // 3)
-    first_env = float(np.max(np.abs(e[:third] - final)))
-    last_env = float(np.max(np.abs(e[-third:] - final)))
-    noise_floor = 4.0 * sigma + 0.02 * a
-    ratio = last_env / first_env if first_env > 0 else 0.0
-    if last_env > noise_floor and ratio > spec.decay:
-        reasons.append(f'sustained oscillation: the error envelope of the last third is '
-                       f'{ratio:.2f} of the first third (at most {spec.decay:g})')
-    changes = _sign_changes(e[-max(5, (2 * n) // 5):] - final, max(3.0 * sigma, 0.01 * a))
-    if changes >= spec.cycles:
-        reasons.append(f'limit cycle: {changes} sign changes of the error beyond the noise '
-                       f'in the last 40 % of the window')
+    final, ratio, changes = _settles(e, a, sigma, spec, reasons, '')
     uu = u[np.isfinite(u)]
     span = max(u_max - u_min, 1e-12)
     sat = float(np.mean((uu <= u_min + 1e-3 * span) | (uu >= u_max - 1e-3 * span))) \
@@ -319,23 +327,7 @@ def judge_operating_step(y, r, step: float, sigma: float, spec: VerifySpec,
     if allowed_overshoot is not None and over > allowed_overshoot:
         reasons.append(f'overshooting the operating step: {over:.1f} % of the '
                        f'{a:.3g} rad/s step (at most {allowed_overshoot:.3g} %)')
-    tail = e[-max(3, n // 5):]
-    final = float(np.mean(tail))
-    if abs(final) > 0.02 * a + 3.0 * sigma:
-        reasons.append(f'the operating step not settled: mean error {final:.3g} rad/s over the '
-                       f'last fifth of the window (allowed {0.02 * a + 3.0 * sigma:.3g})')
-    third = max(3, n // 3)
-    first_env = float(np.max(np.abs(e[:third] - final)))
-    last_env = float(np.max(np.abs(e[-third:] - final)))
-    ratio = last_env / first_env if first_env > 0 else 0.0
-    if last_env > 4.0 * sigma + 0.02 * a and ratio > spec.decay:
-        reasons.append(f'sustained oscillation after the operating step: the error envelope '
-                       f'of the last third is {ratio:.2f} of the first third (at most '
-                       f'{spec.decay:g})')
-    changes = _sign_changes(e[-max(5, (2 * n) // 5):] - final, max(3.0 * sigma, 0.01 * a))
-    if changes >= spec.cycles:
-        reasons.append(f'limit cycle after the operating step: {changes} sign changes of the '
-                       f'error beyond the noise in the last 40 % of the window')
+    final, ratio, changes = _settles(e, a, sigma, spec, reasons, ' (the operating step)')
     return {'passed': not reasons, 'reasons': reasons, 'overshoot_percent': over,
             'final_error': final, 'envelope_ratio': ratio, 'sign_changes': int(changes),
             'samples': int(n)}

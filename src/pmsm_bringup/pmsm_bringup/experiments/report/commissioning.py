@@ -45,11 +45,14 @@ def plot_verification(r: RunData, target: str, ver: dict) -> str | None:
         t = np.arange(len(tr['y'])) * ts * every
         c = f'C{i}'
         lab = f'a = {a["a"]:g}' + (' (passed)' if a.get('passed') else ' (failed)')
+        def cut(x, t=t):
+            n = min(len(t), len(x))         # a trace a sample longer than the speed's
+            return t[:n], x[:n]
+
         axes[0].plot(t, tr['y'], color=c, lw=1.0, label=f'measured, {lab}')
-        axes[0].plot(t[:len(tr['y_pred'])], tr['y_pred'], color=c, lw=0.9, ls='--',
-                     label=f'predicted, {lab}')
-        axes[1].plot(t[:len(tr['u'])], tr['u'], color=c, lw=0.9)
-        axes[1].plot(t[:len(tr['u_pred'])], tr['u_pred'], color=c, lw=0.8, ls='--')
+        axes[0].plot(*cut(tr['y_pred']), color=c, lw=0.9, ls='--', label=f'predicted, {lab}')
+        axes[1].plot(*cut(tr['u']), color=c, lw=0.9)
+        axes[1].plot(*cut(tr['u_pred']), color=c, lw=0.8, ls='--')
     r0 = atts[0]['trace'].get('r')
     if r0:
         t = np.arange(len(r0)) * ts * int(atts[0]['trace'].get('every', 1))
