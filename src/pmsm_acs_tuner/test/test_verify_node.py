@@ -163,7 +163,8 @@ def test_gains_that_hold_on_the_drive_are_verified_and_stay(ros, graph, tmp_path
     assert ctrl.get_parameter('mode').value == 'off'        # the mode it had
     att = ver['attempts'][0]
     assert att['up']['passed'] and att['down']['passed']
-    assert len(att['trace']['y']) == len(att['trace']['y_pred']) > 100
+    tr = att['trace']
+    assert len(tr['y']) == len(tr['y_pred']) == len(tr['u']) == len(tr['r']) > 100
     assert ver['plan']['r1'] > ver['plan']['r0'] == pytest.approx(2 * DRIVE.speed_per_volt)
     rec = json.loads((tmp_path / 'pmsm' / 'last_tune.json').read_text())
     assert rec['gains'] == out['gains']
