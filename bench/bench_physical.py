@@ -244,6 +244,68 @@ def oracle_figures() -> dict:
     return out
 
 
+LTI_BEFORE_MS = (56.21, 48.95, 50.15)
+"""``fast_daq_test{1,2,3}_settling_ms_pid`` in bench/results.json at 95b960e, before the tune
+weighed the paper's five criteria with the margin requirement (the LTI demo's baseline)."""
+
+
+def lti_trade_off_figures() -> dict:
+    """What the LTI demo's Test 1 costs: the PID gains of a grid (kp 0..0.3, ki 0.3..12, kd
+    0 and 2e-5..2e-3) that meet the margin requirement, on the tuner's own loop (Table 1 at
+    fast_daq, Tests 1-3 as its scenarios): the fastest Test 1 among them, and among those no
+    slower than :data:`LTI_BEFORE_MS` by more than 5 % in any test the lowest J, beside the J
+    of the tune's own optimum (ACS, same settings)."""
+    from pmsm_acs_tuner.tuner import tuner_from_parameters
+    from pmsm_common.drive import DRIVE
+    from pmsm_common.paper_tests import NORMAL_LOAD, make_experiment
+
+    spv = DRIVE.speed_per_volt
+    p = {'target': 'pid', 'loop.ts': DRIVE.ts, 'loop.reference': float(
+        make_experiment(1, spv).reference), 'loop.load_time': 0.0,
+        'loop.load_torque': NORMAL_LOAD, 'model.delay': float(DRIVE.timing.io_delay_s),
+        'model.num': [x * spv for x in DRIVE.model.num], 'model.den': list(DRIVE.model.den)}
+    t = tuner_from_parameters(p)
+    kp = np.linspace(0.0, 0.3, 31)
+    ki = np.geomspace(0.3, 12.0, 30)
+    kd = np.concatenate([[0.0], np.geomspace(2e-5, 2e-3, 9)])
+    grid = np.array(np.meshgrid(kp, ki, kd, indexing='ij')).reshape(3, -1).T
+    feas = grid[t.margins_ok(grid)]
+    j, per = t.evaluate_scenarios(feas)
+    st = 1e3 * np.stack([wm['step'].settling_time for _, wm in per])
+    ov = np.stack([wm['step'].overshoot_percent for _, wm in per])
+    best = t.tune(pareto=False)
+    g = np.array([[best.gains[k] for k in t.gain_names]])
+    jb, perb = t.evaluate_scenarios(g)
+    stb = [1e3 * float(wm['step'].settling_time[0]) for _, wm in perb]
+    where = (f'{feas.shape[0]} of {grid.shape[0]} grid gains meet the margins (6 dB, 45 deg, '
+             f'modulus 0.5); the tuner\'s loop (Table 1, fast_daq, Tests 1-3 as scenarios); '
+             f'the ACS optimum J {float(jb[0]):.3f} settles {stb[0]:.0f}/{stb[1]:.0f}/'
+             f'{stb[2]:.0f} ms on it')
+
+    def row(i) -> str:
+        return (f'kp {feas[i, 0]:.3g}, ki {feas[i, 1]:.3g}, kd {feas[i, 2]:.3g}: Tests 1-3 '
+                f'{st[0, i]:.0f}/{st[1, i]:.0f}/{st[2, i]:.0f} ms, overshoot '
+                f'{ov[0, i]:.1f}/{ov[1, i]:.1f}/{ov[2, i]:.1f} %, J {float(j[i]):.3f}')
+
+    i1 = int(np.argmin(np.where(np.isfinite(st[0]), st[0], np.inf)))
+    ok = np.all(st <= 1.05 * np.array(LTI_BEFORE_MS)[:, None], axis=0)
+    out = {'lti_test1_fastest_with_margins_ms': {
+        'value': float(st[0, i1]), 'unit': 'ms',
+        'note': f'the fastest Test 1 of the grid gains that meet the margins ({row(i1)}); '
+                f'{where}'}}
+    if ok.any():
+        i2 = int(np.flatnonzero(ok)[np.argmin(j[ok])])
+        out['lti_no_slower_than_before_best_j'] = {
+            'value': float(j[i2]), 'unit': '',
+            'note': f'the lowest J of the grid gains that meet the margins and are no slower '
+                    f'than before ({"/".join(f"{x:g}" for x in LTI_BEFORE_MS)} ms, 95b960e) '
+                    f'by more than 5 % in any test ({row(i2)}; {int(ok.sum())} such gains); '
+                    f'{where}'}
+    out['lti_tuned_j'] = {'value': float(jb[0]), 'unit': '',
+                          'note': f'J of the ACS tune on the same loop ({best.gains}); {where}'}
+    return out
+
+
 DEMO_PROFILES = ('fast_daq', 'usb6008')
 """The drive profiles the physical demo runs at: fast_daq's figures carry no suffix, the
 others ``_<profile>``."""
@@ -409,6 +471,7 @@ def complete() -> bool:
 def run() -> dict:
     figs = core_figures()
     figs.update(oracle_figures())
+    figs.update(lti_trade_off_figures())
     figs.update(node_figures())
     if RUN_DEMO:
         for profile in DEMO_PROFILES:

@@ -151,6 +151,24 @@ ROWS: tuple[tuple[str, str | None, str], ...] = (
      'Test 2, FSTOPID-ACS'),
     ('physical_test3_settling_ms_fstpid_usb6008', 'usb6008_test3_settling_ms_fstpid',
      'Test 3, FSTOPID-ACS'),
+    ('physical_oracle_test1_settling_ms_pid',
+     'physical_oracle_load_at_command_test1_settling_ms_pid',
+     "the PID tuned on the drive's own small-signal model, Test 1 on the drive: no load at the "
+     'command (the drive takes it up) / the load at the command (the LTI convention)'),
+    ('physical_oracle_test2_settling_ms_pid',
+     'physical_oracle_load_at_command_test2_settling_ms_pid',
+     'Test 2'),
+    ('physical_oracle_test3_settling_ms_pid',
+     'physical_oracle_load_at_command_test3_settling_ms_pid',
+     'Test 3'),
+    ('lti_same_tuner_test2_settling_ms_pid', 'lti_same_tuner_reference_only_test2_settling_ms_pid',
+     'the LTI plant, its PID: Test 2 / the same with the load unchanged at the step (the '
+     'reference alone)'),
+    ('lti_same_tuner_test3_settling_ms_pid', 'lti_same_tuner_reference_only_test3_settling_ms_pid',
+     'Test 3'),
+    ('lti_tuned_j', 'lti_no_slower_than_before_best_j',
+     "the LTI tune's J / the lowest J of gains meeting the margins that keep Tests 1-3 within "
+     "5 % of before (their settlings and overshoots in the note)"),
     # faults
     ('kill_reaction_ms_p50', None, "a peer SIGKILLed (the kills in each note): the "
                                    "survivor's 0 V after the kill, SCHED_FIFO settings"),
@@ -172,8 +190,9 @@ ROWS: tuple[tuple[str, str | None, str], ...] = (
     ('usb6008_test2_settling_ms_fstpid', 'fast_daq_test2_settling_ms_fstpid', 'Test 2'),
     ('usb6008_test3_settling_ms_pid', 'fast_daq_test3_settling_ms_pid', 'Test 3'),
     ('usb6008_test3_settling_ms_fstpid', 'fast_daq_test3_settling_ms_fstpid', 'Test 3'),
-    ('usb6008_soak_periods_on_time_percent', None,
-     'goal >= 99.99; 10 min at 100 Hz, wall clock, recorder on, against the nominal schedule'),
+    ('usb6008_soak_periods_on_time_percent', 'usb6008_soak_periods_on_time_percent_fifo',
+     'goal >= 99.99; 10 min at 100 Hz, wall clock, recorder on, against the nominal schedule: '
+     'default settings / SCHED_FIFO'),
     ('usb6008_soak_lost_messages', None, 'goal 0'),
     # live view
     ('view_cpu_percent', 'view_cpu_percent_idle',
