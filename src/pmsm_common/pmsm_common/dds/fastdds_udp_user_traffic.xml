@@ -23,11 +23,27 @@
   piggybacks one only when that history is full: with 3 s a lost UDP datagram was repaired
   up to 3 s late, and wait_for_all_acked (the composed lockstep loop's back-pressure on the
   recorder) ran into its timeout every time, 50 samples per second.
+
+  Participants announce themselves every 250 ms (Fast DDS's default: 3 s). With discovery on
+  this machine only (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) a new participant's first
+  announcements reach only the few local ports of its initial peers; a peer outside them met
+  it at the next periodic announcement of either, so a node started with `ros2 run` showed in
+  the graph (`ros2 node list`, another node's wait for it) after 0.3 s or after up to 3 s, by
+  the luck of the ports: 2.2 to 3.3 s in 4 of 15 starts of three nodes, 0.7 s at most with 250
+  ms (bench/bench_start.py, `start_*`).
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
     <participant profile_name="pmsm_user_traffic_udp" is_default_profile="true">
       <rtps>
+        <builtin>
+          <discovery_config>
+            <leaseAnnouncement>
+              <sec>0</sec>
+              <nanosec>250000000</nanosec>
+            </leaseAnnouncement>
+          </discovery_config>
+        </builtin>
         <defaultUnicastLocatorList>
           <locator>
             <udpv4/>
