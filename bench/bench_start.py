@@ -12,7 +12,9 @@ whole graph, every node its own process) alike: until all four nodes are listed.
 With the real ROS 2 command line (``PMSM_BENCH_ROS2=<prefix of a ros2cli install>``, see
 ../shared/ROS_CLI.md): ``ros2 run pmsm_daq_bridge sim_plant`` and ``ros2 launch pmsm_bringup
 sim.launch.py`` from a colcon install tree built into a temporary folder, the time until
-``ros2 node list`` (the daemon running) lists the node(s); eager baseline alike.
+the ros2 daemon lists the node(s), what ``ros2 node list`` answers from then on (a client of
+the daemon's interface polls it every 20 ms; a ``ros2 node list`` checks, and its own run time
+is a figure of its own); eager baseline alike.
 
 Whole commands (``make bench-fresh``, outside scripts/isolated: the set-ups download from
 PyPI; tens of minutes): ``make demo`` in a fresh clone of
@@ -177,43 +179,89 @@ def _ros2cli(tmp: Path, prefix: Path) -> dict:
     env = dict(kv.split('=', 1) for kv in src.decode().split('\0') if '=' in kv)
     env['PATH'] = f'{prefix / "bin"}{os.pathsep}{env.get("PATH", "")}'
     ros2 = str(prefix / 'bin' / 'ros2')
+    py = str(prefix / 'bin' / 'python')
     eager = _eager_env(tmp, env)
     subprocess.run([ros2, 'daemon', 'start'], env=env, capture_output=True, timeout=60)
 
-    def listed(want: set[str], t0: float, p: subprocess.Popen) -> float | None:
-        while time.perf_counter() - t0 < 120.0:
-            r = subprocess.run([ros2, 'node', 'list'], env=env, capture_output=True, text=True,
-                               timeout=60)
-            if want <= set(r.stdout.split()):
-                return time.perf_counter() - t0
-            if p.poll() is not None:
-                return None
-        return None
-
-    def one(cmd: list[str], want: set[str], e: dict) -> float:
-        log = tmp / 'ros2cli.log'
-        with open(log, 'ab') as out:
-            t0 = time.perf_counter()
-            p = subprocess.Popen(cmd, env=e, stdout=out, stderr=subprocess.STDOUT,
-                                 start_new_session=True)
+    def one(cmd: list[str], want: set[str], e: dict) -> tuple[float, float]:
+        # the daemon polled every 20 ms by a client of its own interface (what `ros2 node
+        # list` asks it), started and connected first and released once `want` is absent
+        # (a node of the run before may linger in the daemon's graph); then one `ros2 node
+        # list` after the daemon listed it, as a check and for its own duration
+        poll = subprocess.Popen([py, '-c', DAEMON_POLL, *sorted(want)], env=env,
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         try:
-            t = listed(want, t0, p)
+            if poll.stdout.readline().strip() != 'absent':
+                raise RuntimeError(f'daemon poller: {poll.communicate(timeout=10)}')
+            log = tmp / 'ros2cli.log'
+            with open(log, 'ab') as out:
+                t0 = time.monotonic()
+                p = subprocess.Popen(cmd, env=e, stdout=out, stderr=subprocess.STDOUT,
+                                     start_new_session=True)
+            try:
+                poll.stdin.write('go\n')
+                poll.stdin.flush()
+                line = poll.stdout.readline().split()
+                if not line or line[0] != 'listed':
+                    raise RuntimeError(f'{cmd}: not listed: '
+                                       f'{log.read_text(errors="replace")[-1500:]}')
+                t_listed = float(line[1]) - t0
+                t1 = time.monotonic()
+                r = subprocess.run([ros2, 'node', 'list'], env=env, capture_output=True,
+                                   text=True, timeout=60)
+                call = time.monotonic() - t1
+                if not want <= set(r.stdout.split()):
+                    raise RuntimeError(f'the daemon listed {want}, ros2 node list did not: '
+                                       f'{r.stdout!r}')
+            finally:
+                _stop(p)
         finally:
-            _stop(p)
-        if t is None:
-            raise RuntimeError(f'{cmd}: not listed: {log.read_text(errors="replace")[-1500:]}')
+            poll.kill()
+            poll.wait()
+        return t_listed, call
+
+    calls: list[float] = []
+
+    def timed(cmd, want, e) -> float:
+        t, c = one(cmd, want, e)
+        calls.append(c)
         return t
 
     run = [ros2, 'run', 'pmsm_daq_bridge', 'sim_plant', '--ros-args', '-r', '__ns:=/pmsm',
            '-p', 'clock:=wall']
     launch = [ros2, 'launch', 'pmsm_bringup', 'sim.launch.py', 'clock:=wall']
     try:
-        return {'run': _paired(lambda: one(run, {'/pmsm/sim_plant'}, env),
-                               lambda: one(run, {'/pmsm/sim_plant'}, eager)),
-                'launch': _paired(lambda: one(launch, {f'/pmsm/{n}' for n in GRAPH}, env),
-                                  lambda: one(launch, {f'/pmsm/{n}' for n in GRAPH}, eager))}
+        out = {'run': _paired(lambda: timed(run, {'/pmsm/sim_plant'}, env),
+                              lambda: timed(run, {'/pmsm/sim_plant'}, eager)),
+               'launch': _paired(lambda: timed(launch, {f'/pmsm/{n}' for n in GRAPH}, env),
+                                 lambda: timed(launch, {f'/pmsm/{n}' for n in GRAPH}, eager))}
+        out['node_list_call'] = statistics.median(calls)
+        return out
     finally:
         subprocess.run([ros2, 'daemon', 'stop'], env=env, capture_output=True, timeout=60)
+
+
+DAEMON_POLL = r"""
+import sys, time
+from ros2cli.node.daemon import DaemonNode
+want = set(sys.argv[1:])
+def names(d):
+    return {(ns.rstrip('/') + '/' + n) for n, ns, *_ in d.get_node_names_and_namespaces()}
+with DaemonNode(None) as d:
+    while want & names(d):
+        time.sleep(0.05)
+    print('absent', flush=True)
+    sys.stdin.readline()
+    t_end = time.monotonic() + 120.0
+    while time.monotonic() < t_end:
+        if want <= names(d):
+            print('listed', time.monotonic(), flush=True)
+            break
+        time.sleep(0.02)
+    else:
+        print('timeout', flush=True)
+"""
+"""The daemon's client of :func:`_ros2cli` (run by the ros2cli install's Python)."""
 
 
 def _timed(cmd: list[str], cwd: Path, env: dict, log: Path) -> tuple[float, float]:
@@ -303,15 +351,21 @@ def run() -> dict:
         prefix = os.environ.get('PMSM_BENCH_ROS2')
         if prefix and in_ns:
             cli = _ros2cli(tmp, Path(prefix))
+            call = cli.pop('node_list_call')
             for k, (now, before) in cli.items():
                 what = {'run': 'ros2 run pmsm_daq_bridge sim_plant',
                         'launch': 'ros2 launch pmsm_bringup sim.launch.py'}[k]
                 figs[f'start_listed_s_ros2_{k}'] = fig(
-                    now, 's', f'{what} (colcon install tree) until `ros2 node list` (the real '
-                              f'ros2cli, daemon running) lists it, median of {RUNS}; goal <= '
-                              f'2 s; {load_note()}')
+                    now, 's', f'{what} (colcon install tree) until the ros2 daemon lists it '
+                              '(what `ros2 node list` answers from then on; the daemon polled '
+                              'every 20 ms on its own interface, then one `ros2 node list` '
+                              f'checked), median of {RUNS}; goal <= 2 s; {load_note()}')
                 figs[f'start_listed_s_ros2_{k}_eager'] = fig(
                     before, 's', 'the same with the eager imports of before (paired)')
+            figs['start_ros2_node_list_call_s'] = fig(
+                call, 's', 'one `ros2 node list` (the real ros2cli, daemon running): its own '
+                           'run time, what a user waits for the answer, median over the '
+                           'checks above')
         else:
             _complete = False
         if os.environ.get('PMSM_BENCH_FRESH') == '1':
