@@ -188,7 +188,7 @@ ctypes.CDLL(None).prctl(29, 1, 0, 0, 0)          # PR_SET_TIMERSLACK 1 ns
 T = int(round(1e9 / rate))
 n = int(secs * rate)                             # the nominal windows
 t = time.monotonic_ns()
-k = on_time = worst = 0
+k = on_time = within = worst = 0
 while k < n:
     t += T
     k += 1
@@ -199,10 +199,13 @@ while k < n:
     worst = max(worst, late)
     if late <= T // 2:
         on_time += 1
-    elif late >= T:
+    if late < T:
+        within += 1
+    else:
         t += (late // T) * T                     # the windows it slept through: missed
         k += late // T
-print(json.dumps({'on_time': 100.0 * on_time / n, 'worst_us': worst / 1e3, 'fifo': fifo}))
+print(json.dumps({'on_time': 100.0 * on_time / n, 'within_period': 100.0 * within / n,
+                  'worst_us': worst / 1e3, 'fifo': fifo}))
 '''
 
 
@@ -210,7 +213,8 @@ def sleeper_on_time(rate_hz: float, seconds: float, fifo: bool) -> dict:
     """The machine's own limit beside a node figure: a bare Python process sleeping to
     absolute deadlines at ``rate_hz`` (SCHED_FIFO 70 with ``fifo`` where allowed), no ROS, no
     work: ``on_time`` (% of its periods it woke within half a period of the deadline; a
-    period it slept through counts as missed), ``worst_us``, ``fifo`` (what it got)."""
+    period it slept through counts as missed), ``within_period`` (% woken within the period),
+    ``worst_us``, ``fifo`` (what it got)."""
     import json
 
     out = subprocess.run([sys.executable, '-c', SLEEPER, str(rate_hz), str(seconds),

@@ -72,13 +72,22 @@ controller's process at SCHED_FIFO 70 with locked memory, the recorder at SCHED_
 
 
 def soak_figures(work: Path, settings: str = 'default') -> dict:
+    import threading
+
     import bench_soak
+    from bench_plant import sleeper_on_time
 
     duration = float(os.environ.get('PMSM_USB6008_SOAK_S', '600'))
     before = os.environ.get('PMSM_PROFILE')
     os.environ['PMSM_PROFILE'] = 'usb6008'
+    # the machine's own limit over the same minutes: a bare sleeper at 100 Hz, same policy
+    bare: dict = {}
+    th = threading.Thread(target=lambda: bare.update(
+        sleeper_on_time(100.0, duration, fifo=settings == 'fifo')), daemon=True)
+    th.start()
     try:
         r = bench_soak.soak(duration, work, rt=settings == 'fifo')
+        th.join(duration + 60.0)
     finally:
         if before is None:
             os.environ.pop('PMSM_PROFILE', None)
@@ -103,6 +112,14 @@ def soak_figures(work: Path, settings: str = 'default') -> dict:
                     f'({r["on_time"]} of {r["nominal"]}; a skipped or late period is a miss); '
                     f'the plant: {plant}; goal >= 99.99; {where}; '
                     + bench_soak.missed_note(r['missed'], float(f.get('period_s', 0.01)))},
+        f'usb6008_soak_bare_sleeper_within_period_percent{tag}': {
+            'value': (round(float(bare['within_period']), 4) if 'within_period' in bare
+                      else None), 'unit': '%',
+            'note': f'the machine\'s own limit over the same minutes: a bare Python process '
+                    f'sleeping to absolute 10 ms deadlines (no ROS, no work; '
+                    f'{"SCHED_FIFO 70" if bare.get("fifo") else "SCHED_OTHER"}), the share '
+                    f'of its periods it woke within the period; worst '
+                    f'{bare.get("worst_us", float("nan")):.0f} us'},
         f'usb6008_soak_lost_messages{tag}': {
             'value': lost, 'unit': 'msgs',
             'note': f'speed: plant published {r["published"]}, bag {r["n_speed"]}; commands: '
