@@ -194,6 +194,17 @@ ROWS: tuple[tuple[str, str | None, str], ...] = (
      'goal >= 99.99; 10 min at 100 Hz, wall clock, recorder on, against the nominal schedule: '
      'default settings / SCHED_FIFO'),
     ('usb6008_soak_lost_messages', None, 'goal 0'),
+    # start-up
+    ('start_listed_s_ros2_run', 'start_listed_s_ros2_run_eager',
+     'ros2 run pmsm_daq_bridge sim_plant until the ros2 daemon lists it (the real ros2cli); goal '
+     '<= 2 s / with the eager imports of before'),
+    ('start_listed_s_ros2_launch', 'start_listed_s_ros2_launch_eager',
+     'ros2 launch pmsm_bringup sim.launch.py, its four nodes; goal <= 2 s / eager imports'),
+    ('start_visible_s_launch', 'start_visible_s_launch_eager',
+     'pmsm launch, its four nodes in the graph / eager imports'),
+    ('start_visible_s_sim_plant', 'start_visible_s_sim_plant_eager',
+     'sim_plant in the graph (the other nodes: start_visible_s_* in results.json) / eager'),
+    ('start_ros2_node_list_call_s', None, 'one ros2 node list, its own run time'),
     # live view
     ('view_cpu_percent', 'view_cpu_percent_idle',
      'the live view with a client on every channel (at most max_rate_hz each) / with none'),
