@@ -40,6 +40,9 @@ Figures:
   send in the same span (``max_rate_hz`` a second while the plant publishes faster; the
   plant's ``~/status`` counters give the span and what it published): what the view lost on
   top of the decimation.
+
+Then the same again with the loop real-time (every thread of the plant's and the controller's
+process at SCHED_FIFO 70, as the README recommends on the rig): each figure suffixed ``_fifo``.
 """
 
 from __future__ import annotations
@@ -196,10 +199,18 @@ class _Probe:
         self.rclpy.try_shutdown()
 
 
-def bench(arm_s: float, rounds: int, work: Path) -> dict:
+RT = ('-p', 'rt.policy:=fifo', '-p', 'rt.priority:=70', '-p', 'rt.lock_memory:=true', '-p',
+      'rt.threads:=process')
+"""The loop's real-time settings of the ``_fifo`` figures (what the README recommends on the
+rig): every thread of the plant's and the controller's process at SCHED_FIFO 70."""
+
+
+def bench(arm_s: float, rounds: int, work: Path, rt: bool = False) -> dict:
     logs = {n: work / f'{n}.log' for n in ('sim_plant', 'fstpid_controller')}
-    loop = {'sim_plant': start(_ros('sim_plant', '-p', 'clock:=wall'), logs['sim_plant']),
-            'fstpid_controller': start(_ros('fstpid_controller', '-p', 'mode:=pid'),
+    extra = RT if rt else ()
+    loop = {'sim_plant': start(_ros('sim_plant', '-p', 'clock:=wall', *extra),
+                               logs['sim_plant']),
+            'fstpid_controller': start(_ros('fstpid_controller', '-p', 'mode:=pid', *extra),
                                        logs['fstpid_controller'])}
     probe = _Probe()
     res = {a: {'lat': [], 'cpu': 0.0, 'wall': 0.0, 'periods': 0, 'on_time': 0}
@@ -279,15 +290,26 @@ def bench(arm_s: float, rounds: int, work: Path) -> dict:
 
 
 def run() -> dict:
+    figs = {}
+    for rt in (False, True):
+        figs.update(_figures(rt))
+    return figs
+
+
+def _figures(rt: bool) -> dict:
+    """The group's figures with the loop at the default settings, or (``rt``, suffixed
+    ``_fifo``) at SCHED_FIFO (:data:`RT`)."""
     arm_s = float(os.environ.get('PMSM_BENCH_VIEW_S', '10'))
     rounds = int(os.environ.get('PMSM_BENCH_VIEW_ROUNDS', '4'))
     with tempfile.TemporaryDirectory(prefix='bench_view_') as tmp:
-        out = bench(arm_s, rounds, Path(tmp))
+        out = bench(arm_s, rounds, Path(tmp), rt)
     res = out['res']
     period_us = DRIVE.ts * 1e6
     where = (f'{rounds} x {arm_s:g} s per arm, arms alternated on one running loop '
              f'(sim_plant on the wall clock at {DRIVE.rate_hz:g} Hz, profile {DRIVE.name}, '
-             f'+ fstpid_controller pid); {load_note()} after')
+             f'+ fstpid_controller pid; '
+             f'{"every thread of both at SCHED_FIFO 70" if rt else "default settings"}); '
+             f'{load_note()} after')
     lat = {a: np.concatenate(r['lat']) if r['lat'] else np.array([]) for a, r in res.items()}
 
     def pct(a: str, q: float) -> float:
@@ -347,6 +369,9 @@ def run() -> dict:
         figs[f'view_plant_periods_on_time_percent_{side}'] = fig(
             on_time(arm), '%', f"the plant's periods on time (its own deadline accounting, "
                                f'{res[arm]["periods"]} periods); {what[arm]}')
+    if rt:
+        figs = {f'{k}_fifo': {**v, 'note': v['note'] + '; the loop at SCHED_FIFO 70'}
+                for k, v in figs.items()}
     return figs
 
 
