@@ -193,6 +193,10 @@ ROWS: tuple[tuple[str, str | None, str], ...] = (
     ('usb6008_soak_periods_on_time_percent', 'usb6008_soak_periods_on_time_percent_fifo',
      'goal >= 99.99; 10 min at 100 Hz, wall clock, recorder on, against the nominal schedule: '
      'default settings / SCHED_FIFO'),
+    ('usb6008_soak_periods_on_time_percent_fifo',
+     'usb6008_soak_bare_sleeper_within_period_percent_fifo',
+     "SCHED_FIFO / a bare SCHED_FIFO sleeper at 100 Hz over the same minutes (the machine's "
+     'limit)'),
     ('usb6008_soak_lost_messages', None, 'goal 0'),
     # start-up
     ('start_listed_s_ros2_run', 'start_listed_s_ros2_run_eager',
