@@ -86,10 +86,31 @@ def main(run: Callable[[], dict]) -> None:
     print(json.dumps(run(), indent=2, default=str))
 
 
+def _cpu_times() -> tuple[int, int] | None:
+    # (steal, total) jiffies of all CPUs since boot (/proc/stat), None where unreadable
+    try:
+        with open('/proc/stat') as f:
+            v = [int(x) for x in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    return (v[7] if len(v) > 7 else 0), sum(v[:8])
+
+
+_START_TIMES = _cpu_times()
+
+
 def load_note() -> str:
-    """The load average (1, 5, 15 min) and the core count, for a figure's note."""
+    """The load average (1, 5, 15 min) and the core count, for a figure's note; on a virtual
+    machine whose host took CPU time away since this bench process started, that share
+    (``steal`` of /proc/stat: the guest ready to run, the host running something else)."""
     a, b, c = os.getloadavg()
-    return f'load avg {a:.1f}/{b:.1f}/{c:.1f} on {os.cpu_count()} cores'
+    note = f'load avg {a:.1f}/{b:.1f}/{c:.1f} on {os.cpu_count()} cores'
+    now = _cpu_times()
+    if _START_TIMES is not None and now is not None and now[1] > _START_TIMES[1]:
+        share = 100.0 * (now[0] - _START_TIMES[0]) / (now[1] - _START_TIMES[1])
+        if share >= 0.05:
+            note += f'; the host took {share:.1f} % of the CPU time (steal) since the bench began'
+    return note
 
 
 # -- timers ------------------------------------------------------------------------------------
