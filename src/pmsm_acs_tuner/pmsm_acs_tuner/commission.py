@@ -208,14 +208,17 @@ def reference_lag(y, u, y_pred, u_pred, start: int, length: int, ts: float) -> i
 
 
 def onset_sample(u, u_pred, k_est: int, start: int, length: int) -> int:
-    """The sample a reference change took effect at on the graph: ``k_est`` (the first sample
-    received after it was published) or one either side, whichever makes the commands after it
-    follow the prediction's after ``start`` best (least squares over a quarter of the window,
-    at least 4 samples): the controller may have taken the change for the sample it was
-    answering when it came, or, with the two arriving together, for the next."""
+    """The sample a reference change took effect at on the graph: from ``k_est`` (the first
+    sample received after it was published) one earlier up to half a window later, whichever
+    makes the commands after it follow the prediction's after ``start`` best (least squares
+    over a quarter of the window, at least 4 samples; the candidates in that order, the first
+    of equals). The controller may have taken the change for the sample it was answering when
+    it came; or later, when the reference's datagram was lost and the writer repaired it at
+    its next heartbeat (50 ms: a hundred samples of a lockstep loop), which one run met."""
     u = np.asarray(u, dtype=float)
     p = np.asarray(u_pred[start:start + max(4, length // 4)], dtype=float)
-    return _least_squares(((k, u[k:k + p.size], p) for k in (k_est, k_est - 1, k_est + 1)
+    ks = (k_est, k_est - 1, *range(k_est + 1, k_est + max(2, length // 2) + 1))
+    return _least_squares(((k, u[k:k + p.size], p) for k in ks
                            if k >= 0 and u[k:k + p.size].size == p.size), k_est)
 
 

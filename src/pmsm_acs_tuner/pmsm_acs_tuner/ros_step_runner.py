@@ -12,8 +12,9 @@ from the speed callback of the sample that ends a hold. That reader may be behin
 host's latency), so the change takes effect where the loop is by then, not at the plan's
 sample: the run takes each sample's receive time (the middleware's) and counts the step in
 force from the first sample received after it was published (the controller may have taken
-it one sample earlier: the verification refines by a sample), holds it for the plan's
-window from there, and the step back alike (:attr:`~pmsm_acs_tuner.verify.StepRecord.onsets`).
+it one sample earlier, or later when the reference's datagram had to be repaired: the
+verification finds it on the commands), holds it a window and a half from there, and the step
+back alike (:attr:`~pmsm_acs_tuner.verify.StepRecord.onsets`).
 Published from the plan's samples and judged there, a step one lockstep run took 40 samples
 late and another 11 failed gains that held on the plant.
 """
@@ -131,15 +132,16 @@ class StepRunner:
                 self._done.set()
                 return
             # the next reference, published after the last sample of a hold: the plan's
-            # settle hold, then a window from where the step took effect
+            # settle hold, then a window and a half from where the step took effect (room
+            # for a change the controller took later than the samples say)
             if k + 1 == s and st['t_up'] is None:
                 self._publish(plan.r1)
                 st['t_up'] = time.time_ns()
             elif (st['k_up'] is not None and st['t_dn'] is None
-                  and k + 1 >= st['k_up'] + w):
+                  and k + 1 >= st['k_up'] + w + w // 2):
                 self._publish(plan.r0)
                 st['t_dn'] = time.time_ns()
-            if st['k_dn'] is not None and k + 1 >= st['k_dn'] + w:
+            if st['k_dn'] is not None and k + 1 >= st['k_dn'] + w + w // 2:
                 rec.onsets = (st['k_up'], st['k_dn'])
                 self._done.set()
 
@@ -214,7 +216,7 @@ class StepRunner:
         first, then the node destroyed, so no executor holds its entities while they go
         (destroying a subscription under a spinning executor raises in that executor)."""
         # room for the steps to take effect a window late each (more as it comes)
-        n = plan.settle_samples + 3 * plan.window_samples
+        n = plan.settle_samples + 4 * plan.window_samples
         self._room = n
         parent = self.node
         name = f'{parent.get_name()}_verify'

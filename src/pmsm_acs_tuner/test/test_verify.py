@@ -191,3 +191,45 @@ def test_the_loop_learns_the_plant_from_a_failed_step_and_retunes():
     assert ver['verdict'] in ('verified', 'backed_off'), ver['reason']
     assert ver['gains'] == ver['relearned'][0]['gains'] or ver['verdict'] == 'backed_off'
     assert all('record' not in a for a in ver['attempts'])
+
+
+class GraphPlant(FakePlant):
+    """As the step runner on the graph records a run: each step counted from the sample
+    received after it was published (``onsets``), the step held a window and a half from
+    there; the controller takes the step back ``repaired`` samples after that (its datagram
+    lost and repaired at the writer's next heartbeat)."""
+
+    def __init__(self, true_tuner, repaired=0, **kw):
+        super().__init__(true_tuner, **kw)
+        self.repaired = repaired
+
+    def run(self, plan, abort_limit):
+        g = np.array([self.values[n] for n in self.true.gain_names])
+        s, w = plan.settle_samples, plan.window_samples
+        k_up, k_dn = s + 7, s + 7 + w + w // 2
+        n = k_dn + w + w // 2
+        r = np.full(n, plan.r0)
+        r[k_up:k_dn + self.repaired] = plan.r1
+        y, u = self.true.predict(g, r)
+        y = y + self.noise * self.rng.standard_normal(y.size)
+        rec = StepRecord(n)
+        rec.y[:], rec.t[:] = y, np.arange(n) * self.true.spec.ts
+        rec.r[:] = np.where((np.arange(n) >= k_up) & (np.arange(n) < k_dn), plan.r1, plan.r0)
+        rec.u = [float(v) for v in u]
+        rec.samples = n
+        rec.onsets = (k_up, k_dn)
+        return rec
+
+
+def test_a_step_the_controller_took_late_is_judged_where_it_took_effect():
+    """On the graph the step back reached the controller 80 samples after the samples say
+    (a lost datagram repaired): found on the commands, the gains that hold are verified, and
+    the answer says how late each step took effect."""
+    tuner = _tuner(scenarios=None)
+    ver = verify_gains(tuner, GOOD, PREV, GraphPlant(_tuner(scenarios=None), repaired=80),
+                       VerifySpec(operating_step=False))
+    assert ver['verdict'] == 'verified', ver['reason']
+    att = ver['attempts'][0]
+    half = ver['plan']['window_samples'] // 2       # the up step held a window and a half
+    assert att['up']['shift_samples'] == 7
+    assert att['down']['shift_samples'] == 7 + half + 80
