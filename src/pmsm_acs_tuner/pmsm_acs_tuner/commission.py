@@ -213,8 +213,9 @@ def onset_sample(u, u_pred, k_est: int, start: int, length: int) -> int:
     makes the commands after it follow the prediction's after ``start`` best (least squares
     over a quarter of the window, at least 4 samples; the candidates in that order, the first
     of equals). The controller may have taken the change for the sample it was answering when
-    it came; or later, when the reference's datagram was lost and the writer repaired it at
-    its next heartbeat (50 ms: a hundred samples of a lockstep loop), which one run met."""
+    it came; or later: in one lockstep run the step back took effect about a hundred samples
+    after the receive times said, some 50 ms, the reliable writer's heartbeat period (most
+    likely a lost datagram the writer repaired; not captured)."""
     u = np.asarray(u, dtype=float)
     p = np.asarray(u_pred[start:start + max(4, length // 4)], dtype=float)
     ks = (k_est, k_est - 1, *range(k_est + 1, k_est + max(2, length // 2) + 1))

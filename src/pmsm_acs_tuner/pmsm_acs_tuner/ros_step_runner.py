@@ -12,8 +12,8 @@ from the speed callback of the sample that ends a hold. That reader may be behin
 host's latency), so the change takes effect where the loop is by then, not at the plan's
 sample: the run takes each sample's receive time (the middleware's) and counts the step in
 force from the first sample received after it was published (the controller may have taken
-it one sample earlier, or later when the reference's datagram had to be repaired: the
-verification finds it on the commands), holds it a window and a half from there, and the step
+it one sample earlier, or, as one run met, much later: the verification finds it on the
+commands), holds it a window and a half from there, and the step
 back alike (:attr:`~pmsm_acs_tuner.verify.StepRecord.onsets`).
 Published from the plan's samples and judged there, a step one lockstep run took 40 samples
 late and another 11 failed gains that held on the plant.
