@@ -383,8 +383,8 @@ def run() -> dict:
                 bw, bc = fr[f'{k}_baseline']
                 figs[f'demo_s_{k}'] = fig(wall, 's', f'{note}; CPU {cpu:.0f} s; {load_note()}')
                 figs[f'demo_s_{k}_baseline'] = fig(
-                    bw, 's', f'the same at {base} (pip, every kernel compiled at set-up); CPU '
-                             f'{bc:.0f} s')
+                    bw, 's', f'the same at the baseline commit {base} (PMSM_BENCH_BASE, default '
+                             f'the merge base with main); CPU {bc:.0f} s')
         else:
             _complete = False
     return figs

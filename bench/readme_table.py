@@ -209,6 +209,11 @@ ROWS: tuple[tuple[str, str | None, str], ...] = (
     ('start_visible_s_sim_plant', 'start_visible_s_sim_plant_eager',
      'sim_plant in the graph (the other nodes: start_visible_s_* in results.json) / eager'),
     ('start_ros2_node_list_call_s', None, 'one ros2 node list, its own run time'),
+    ('demo_s_fresh', 'demo_s_fresh_baseline',
+     'make demo in a fresh clone from nothing (make bench-fresh); goal <= 150 s / the baseline '
+     'commit in the note'),
+    ('demo_s_set_up', 'demo_s_set_up_baseline',
+     'make demo again in the same clone; goal <= 60 s / the baseline commit'),
     # live view
     ('view_cpu_percent', 'view_cpu_percent_idle',
      'the live view with a client on every channel (at most max_rate_hz each) / with none'),
