@@ -6,6 +6,7 @@ import errno
 import os
 import re
 import threading
+import time
 
 import pytest
 from pmsm_common.params import ParamSet
@@ -179,6 +180,11 @@ def test_the_middlewares_asynchronous_writer_thread_is_left_out():
     finally:
         stop.set()
         t.join()
+    # join returns when the thread's Python code is done, before the kernel has reaped the
+    # task: its /proc entry can outlive join for a moment
+    deadline = time.monotonic() + 5.0
+    while thread_name(tid['id']) and time.monotonic() < deadline:
+        time.sleep(0.01)
     assert thread_name(tid['id']) == ''
 
 
