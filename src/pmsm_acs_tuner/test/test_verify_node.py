@@ -164,7 +164,9 @@ def test_gains_that_hold_on_the_drive_are_verified_and_stay(ros, graph, tmp_path
     att = ver['attempts'][0]
     assert att['up']['passed'] and att['down']['passed']
     tr = att['trace']
-    assert len(tr['y']) == len(tr['y_pred']) == len(tr['u']) == len(tr['r']) > 100
+    assert len(tr['y']) == len(tr['y_pred']) == len(tr['r']) > 100
+    # the command answering the last sample may come after the run has ended
+    assert len(tr['y']) - 1 <= len(tr['u']) <= len(tr['y'])
     assert ver['plan']['r1'] > ver['plan']['r0'] == pytest.approx(2 * DRIVE.speed_per_volt)
     rec = json.loads((tmp_path / 'pmsm' / 'last_tune.json').read_text())
     assert rec['gains'] == out['gains']
