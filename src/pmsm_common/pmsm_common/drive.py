@@ -27,7 +27,8 @@ with its analog input as the speed setpoint, the physical drive model) closes it
 loop: its integrator takes the load up, and the command-to-speed path sees a short transient
 only (on the physical drive model a 0.5 N m step: 2 rad/s for 18 ms) and no steady change.
 :data:`LOAD_PATHS` names the two; :func:`referred_load_gain` is the gain the tuner's model
-gives the load on each (0 for ``'drive'``), :func:`plant_load_path` the path of a plant kind.
+gives the load on each (0 for ``'drive'``), :func:`plant_load_path` the path of a plant kind,
+:func:`plant_load_gain` both for a model in rad/s per V.
 """
 
 from __future__ import annotations
@@ -42,7 +43,8 @@ import yaml
 __all__ = ['Converters', 'NominalModel', 'MotorData', 'Timing', 'DriveProfile', 'ProfileError',
            'PROFILE_DIR', 'DEFAULT_PROFILE', 'PROFILE_ENV', 'profile_names', 'load_profile',
            'active_profile_name', 'node_parameters', 'wildcard_params_text', 'DRIVE',
-           'LOAD_PATHS', 'load_gain', 'referred_load_gain', 'plant_load_path']
+           'LOAD_PATHS', 'load_gain', 'referred_load_gain', 'plant_load_path',
+           'plant_load_gain']
 
 PROFILE_DIR = Path(__file__).resolve().parent / 'profiles'
 DEFAULT_PROFILE = 'fast_daq'
@@ -340,6 +342,14 @@ def referred_load_gain(load_path: str, num, den, speed_per_volt: float,
     if load_path not in LOAD_PATHS:
         raise ValueError(f'load path must be one of {LOAD_PATHS}, got {load_path!r}')
     return 0.0 if load_path == 'drive' else load_gain(num, den, speed_per_volt, motor)
+
+
+def plant_load_gain(kind: str, num_rad, den, speed_per_volt: float, motor: MotorData) -> float:
+    """The load gain [V/(N m)] of a model ``num_rad / den`` in rad/s per command V (an
+    identified model, as the tuner takes it) on the load path of the plant ``kind``
+    (:func:`plant_load_path`, :func:`referred_load_gain`)."""
+    return referred_load_gain(plant_load_path(kind), [x / speed_per_volt for x in num_rad],
+                              den, speed_per_volt, motor)
 
 
 def profile_names() -> list[str]:

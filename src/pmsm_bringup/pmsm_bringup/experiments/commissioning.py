@@ -27,7 +27,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from pmsm_common.drive import DRIVE
+from pmsm_common.drive import DRIVE, plant_load_gain
 from pmsm_common.paper_tests import NORMAL_LOAD, make_experiment
 
 from .paper_tests import experiment_metrics
@@ -275,8 +275,11 @@ def commission(plant, targets=('pid', 'fstpid'), tuner_settings: dict | None = N
         params = {**modelio.tuner_parameters(summ), 'target': target, 'loop.ts': drive.ts,
                   'loop.reference': ref, 'loop.load_time': 0.0,
                   'loop.load_torque': NORMAL_LOAD, **(tuner_settings or {})}
-        params.setdefault('loop.volts_per_newton_metre',
-                          _load_gain(best, getattr(plant, 'kind', 'lti')))
+        # the load on the plant's path: at the command of the LTI plant, taken up by the
+        # physical drive's own speed loop
+        params.setdefault('loop.volts_per_newton_metre', float(plant_load_gain(
+            getattr(plant, 'kind', 'lti'), best['num'], best['den'], DRIVE.speed_per_volt,
+            DRIVE.motor)))
         row: dict = {}
         try:
             tuner = tuner_from_parameters(params)
@@ -305,16 +308,6 @@ def commission(plant, targets=('pid', 'fstpid'), tuner_settings: dict | None = N
         out.targets[target] = row
     out.seconds = time.perf_counter() - t0
     return out
-
-
-def _load_gain(best: dict, kind: str) -> float:
-    # the load on the plant's path (pmsm_common.drive.referred_load_gain): at the command of
-    # the LTI plant, taken up by the physical drive's own speed loop
-    from pmsm_common.drive import plant_load_path, referred_load_gain
-
-    spv = DRIVE.speed_per_volt
-    return float(referred_load_gain(plant_load_path(kind), [x / spv for x in best['num']],
-                                    best['den'], spv, DRIVE.motor))
 
 
 def paper_test(plant, values: dict, n: int, seed: int = 0, **kw) -> dict:

@@ -23,7 +23,7 @@ import sys
 import time
 from pathlib import Path
 
-from pmsm_common.drive import DRIVE, plant_load_path, referred_load_gain
+from pmsm_common.drive import DRIVE, plant_load_gain
 
 from pmsm_controller import controllers
 
@@ -104,12 +104,10 @@ def json_answer(ok: bool, msg: str, what: str) -> dict:
 
 def identified_load_gain(idres: dict, spv: float, plant: str = 'lti') -> float:
     """Load gain [V per N m] of the identified model with the drive profile's motor on the
-    load path of ``plant`` (``pmsm_common.drive.referred_load_gain``: the derivation of
+    load path of ``plant`` (``pmsm_common.drive.plant_load_gain``: the derivation of
     ``load_gain``, as the LTI sim_plant derives its own; 0 on a drive in speed mode)."""
     try:
-        return float(referred_load_gain(plant_load_path(plant),
-                                        [x / spv for x in idres['num']], idres['den'], spv,
-                                        DRIVE.motor))
+        return float(plant_load_gain(plant, idres['num'], idres['den'], spv, DRIVE.motor))
     except (KeyError, TypeError, ValueError, ZeroDivisionError) as exc:
         raise GraphError(f'identified model unusable for the load gain: {exc}') from None
 

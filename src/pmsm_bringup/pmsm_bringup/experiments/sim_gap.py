@@ -73,12 +73,12 @@ def simulate_experiment(exp: Experiment, plant, controller: dict,
 
 
 def _identified_plant(ident: dict, spv: float, ts: float, kind: str = 'physical'):
-    from pmsm_common.drive import plant_load_path, referred_load_gain
+    from pmsm_common.drive import plant_load_gain
     from pmsm_daq_bridge.plant import Plant
 
     num = [float(v) / spv for v in ident['num']]
     den = [float(v) for v in ident['den']]
-    gl = referred_load_gain(plant_load_path(kind), num, den, spv, DRIVE.motor)
+    gl = plant_load_gain(kind, ident['num'], den, spv, DRIVE.motor)
     return Plant(num, den, ts, speed_per_volt=spv, load_gain=gl, max_speed=DRIVE.max_speed)
 
 
