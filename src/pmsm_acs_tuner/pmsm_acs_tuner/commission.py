@@ -141,21 +141,27 @@ def _operating(tuner, gains: dict, r0: float, spec: VerifySpec, io: PlantIO) -> 
     over_pred = 100.0 * max(0.0, float(np.max(y_pred[s + w:] - plan.r0))) / abs(plan.r0)
     allowed = max(spec.max_overshoot, over_pred + 5.0)
     out['predicted_overshoot_percent'] = over_pred
+    sigma = noise_sigma(y[s // 2:s])
     if rec.onsets is not None:
-        sig = noise_sigma(y[s // 2:s])
-        k1 = onset_sample(u, u_pred, rec.onsets[0], s, w, y, plan.r0, plan.step, sig)
-        k2 = onset_sample(u, u_pred, rec.onsets[1], s + w, w, y, plan.r1, -plan.step, sig)
+        k1, k2 = _onsets(rec, plan, y, u, u_pred, sigma)
     elif rec.samples >= s + 2 * w:
         k1, k2 = s, s + w
     else:
         return {**out, 'passed': False,
                 'reasons': [f'the operating step: {rec.samples} samples recorded']}
-    sigma = noise_sigma(y[s // 2:s])
     stop = judge_operating_step(y[k1:k1 + w], plan.r1, plan.step, sigma, spec)
     start = judge_operating_step(y[k2:k2 + w], plan.r0, -plan.step, sigma, spec, allowed)
     return {**out, 'passed': bool(stop['passed'] and start['passed']),
             'reasons': stop['reasons'] + start['reasons'], 'to_rest': stop, 'from_rest': start,
             'shift_samples': [k1 - s, k2 - (s + w)]}
+
+
+def _onsets(rec, plan: StepPlan, y, u, u_pred, sigma: float) -> tuple[int, int]:
+    """The samples the step and the step back of a run on the graph took effect at
+    (:func:`onset_sample` of each about ``rec.onsets``)."""
+    s, w = plan.settle_samples, plan.window_samples
+    return (onset_sample(u, u_pred, rec.onsets[0], s, w, y, plan.r0, plan.step, sigma),
+            onset_sample(u, u_pred, rec.onsets[1], s + w, w, y, plan.r1, -plan.step, sigma))
 
 
 def _reasons(att: dict) -> list[str]:
@@ -208,28 +214,27 @@ def reference_lag(y, u, y_pred, u_pred, start: int, length: int, ts: float) -> i
     return best_shift(y, y_pred, start, length, max(2, min(length // 10, int(round(0.02 / ts)))))
 
 
-def onset_sample(u, u_pred, k_est: int, start: int, length: int, y=None, r_from=None,
-                 step: float = 0.0, sigma: float = 0.0) -> int:
+def onset_sample(u, u_pred, k_est: int, start: int, length: int, y, r_from: float,
+                 step: float, sigma: float) -> int:
     """The sample a reference change took effect at on the graph: from ``k_est`` (the first
     sample received after it was published) one earlier up to half a window later, whichever
     makes the commands after it follow the prediction's after ``start`` best (least squares
     over a quarter of the window, at least 4 samples; the candidates in that order, the first
-    of equals), and with ``y`` no later than the sample the speed left ``r_from`` (by more than
-    a tenth of ``step`` and 4 ``sigma``). The controller may have taken the change for the
-    sample it was answering when
-    it came; or later: in one lockstep run the step back took effect about a hundred samples
-    after the receive times said, some 50 ms, the reliable writer's heartbeat period (most
-    likely a lost datagram the writer repaired; not captured)."""
+    of equals), and no later than the sample the speed ``y`` left ``r_from`` (by more than a
+    tenth of ``step`` and 4 ``sigma``). The controller may have taken the change for the
+    sample it was answering when it came; or later: in one lockstep run the step back took
+    effect about a hundred samples after the receive times said, some 50 ms, the reliable
+    writer's heartbeat period (most likely a lost datagram the writer repaired; not
+    captured)."""
     u = np.asarray(u, dtype=float)
     p = np.asarray(u_pred[start:start + max(4, length // 4)], dtype=float)
     last = k_est + max(2, length // 2)
-    if y is not None and r_from is not None:
-        # no later than the speed's departure from the level before the step (beyond 10 % of
-        # the step and the noise): the step took effect before the plant answered it
-        yy = np.asarray(y[k_est:last + 1], dtype=float)
-        away = np.flatnonzero(np.abs(yy - r_from) > 0.1 * abs(step) + 4.0 * sigma)
-        if away.size:
-            last = k_est + int(away[0])
+    # no later than the speed's departure from the level before the step (beyond 10 % of the
+    # step and the noise): the step took effect before the plant answered it
+    yy = np.asarray(y[k_est:last + 1], dtype=float)
+    away = np.flatnonzero(np.abs(yy - r_from) > 0.1 * abs(step) + 4.0 * sigma)
+    if away.size:
+        last = k_est + int(away[0])
     ks = (k_est, k_est - 1, *range(k_est + 1, last + 1))
     return _least_squares(((k, u[k:k + p.size], p) for k in ks
                            if k >= 0 and u[k:k + p.size].size == p.size), k_est)
@@ -330,11 +335,9 @@ def verify_gains(tuner, new: dict, prev: dict, io: PlantIO, spec: VerifySpec | N
         att = {'a': a, 'gains': g, 'aborted': rec.aborted, 'noise_sigma': sigma}
         r_rec = plan.reference()[:y.size]
         if rec.aborted is None and rec.onsets is not None:
-            # a run on the graph: each step from the sample it took effect at, a sample
-            # either way refined on the commands (onset_samples)
-            k_up = onset_sample(u, u_pred, rec.onsets[0], s, w, y, plan.r0, plan.step, sigma)
-            k_dn = onset_sample(u, u_pred, rec.onsets[1], s + w, w, y, plan.r1, -plan.step,
-                                sigma)
+            # a run on the graph: each step from the sample it took effect at, found on the
+            # commands about the receive-time estimate (onset_sample)
+            k_up, k_dn = _onsets(rec, plan, y, u, u_pred, sigma)
             up = judge_step(y[k_up:k_up + w], u[k_up:k_up + w], y_pred[s:s + w], plan.r1,
                             plan.step, u_min, u_max, sigma, spec)
             down = judge_step(y[k_dn:k_dn + w], u[k_dn:k_dn + w], y_pred[s + w:s + 2 * w],

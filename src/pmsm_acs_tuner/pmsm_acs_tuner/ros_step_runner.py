@@ -45,7 +45,7 @@ samples and indexed the rest as if none were missing: a step response that jumpe
 one sample."""
 
 MAX_ROOM = 16
-"""A run records at most this many times its first room of ``settle + 3 window`` samples
+"""A run records at most this many times its first room of ``settle + 4 window`` samples
 (doubled as needed) before it gives up on steps that did not take effect."""
 
 PRESETTLE_BAND = 0.02
@@ -215,7 +215,7 @@ class StepRunner:
         executor of its own in a thread of its own; after the run that thread is joined
         first, then the node destroyed, so no executor holds its entities while they go
         (destroying a subscription under a spinning executor raises in that executor)."""
-        # room for the steps to take effect a window late each (more as it comes)
+        # room for each step's window and a half, and as much again (more as it comes)
         n = plan.settle_samples + 4 * plan.window_samples
         self._room = n
         parent = self.node

@@ -229,6 +229,14 @@ def _sign_changes(e: np.ndarray, level: float) -> int:
     return n
 
 
+def _overshoot_percent(e: np.ndarray, step: float) -> float:
+    """How far the error ``e = y - r`` goes past the reference in the step's direction, % of
+    the step (0 for no step)."""
+    a = abs(float(step))
+    sgn = 1.0 if step >= 0 else -1.0
+    return 100.0 * max(0.0, float(np.max(sgn * e))) / a if a > 0 else 0.0
+
+
 def _settles(e: np.ndarray, a: float, sigma: float, spec: VerifySpec, reasons: list,
              what: str) -> tuple[float, float, int]:
     """The checks of a window's error ``e`` for a step of size ``a`` (module docstring:
@@ -295,8 +303,7 @@ def judge_step(y, u, y_pred, r, step: float, u_min: float, u_max: float, sigma: 
     if sat > spec.max_saturated:
         reasons.append(f'saturating: {100 * sat:.1f} % of the commands at a limit '
                        f'(at most {100 * spec.max_saturated:g} %)')
-    sgn = 1.0 if step >= 0 else -1.0
-    over = 100.0 * max(0.0, float(np.max(sgn * e))) / a if a > 0 else 0.0
+    over = _overshoot_percent(e, step)
     return {'passed': not reasons, 'reasons': reasons, 'max_error_to_prediction': dev,
             'allowed_error': tol, 'final_error': final, 'envelope_ratio': ratio,
             'sign_changes': int(changes), 'saturated_share': sat,
@@ -322,8 +329,7 @@ def judge_operating_step(y, r, step: float, sigma: float, spec: VerifySpec,
                 'samples': int(n)}
     e = y - r
     reasons = []
-    sgn = 1.0 if step >= 0 else -1.0
-    over = 100.0 * max(0.0, float(np.max(sgn * e))) / a if a > 0 else 0.0
+    over = _overshoot_percent(e, step)
     if allowed_overshoot is not None and over > allowed_overshoot:
         reasons.append(f'overshooting the operating step: {over:.1f} % of the '
                        f'{a:.3g} rad/s step (at most {allowed_overshoot:.3g} %)')
