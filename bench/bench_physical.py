@@ -165,6 +165,25 @@ def fit_figures(drive) -> dict:
     }
 
 
+def paper_tuner(model=None, load_gain: float | None = None):
+    """The PID tuner with its default settings on the paper's Tests 1-3 (Test 1's step under
+    the normal load, fast_daq's period and I/O delay), on ``model`` (None: Table 1), the load
+    at the command through ``load_gain`` (None: the drive profile's)."""
+    from pmsm_acs_tuner.tuner import tuner_from_parameters
+    from pmsm_common.drive import DRIVE
+    from pmsm_common.paper_tests import NORMAL_LOAD, make_experiment
+
+    spv = DRIVE.speed_per_volt
+    p = {'target': 'pid', 'loop.ts': DRIVE.ts,
+         'loop.reference': float(make_experiment(1, spv).reference), 'loop.load_time': 0.0,
+         'loop.load_torque': NORMAL_LOAD, 'model.delay': float(DRIVE.timing.io_delay_s),
+         'loop.volts_per_newton_metre': DRIVE.load_gain if load_gain is None else load_gain}
+    if model is None:
+        p.update({'model.num': [x * spv for x in DRIVE.model.num],
+                  'model.den': list(DRIVE.model.den)})
+    return tuner_from_parameters(p, model=model)
+
+
 def oracle_figures() -> dict:
     """Tests 1-3 with PID gains the tuner finds knowing the drive exactly: its model is the
     physical drive's own small-signal model (order 9, the profile's I/O delay), as no
@@ -176,10 +195,9 @@ def oracle_figures() -> dict:
     command; ``physical_oracle_load_at_command`` is the same tune with the LTI plant's load
     path (what the demo assumed before), and ``lti_same_tuner_reference_only`` the LTI plant's
     Tests 2-3 with the load left unchanged at the step (the reference alone)."""
-    from pmsm_acs_tuner.tuner import tuner_from_parameters
     from pmsm_bringup.experiments.commissioning import paper_test
     from pmsm_common.drive import DRIVE
-    from pmsm_common.paper_tests import NORMAL_LOAD, TESTS, make_experiment
+    from pmsm_common.paper_tests import TESTS
     from pmsm_controller.speed_controller import SpeedController
     from pmsm_daq_bridge.physical import PhysicalPlant, load_physical_drive, small_signal_zpk
     from pmsm_daq_bridge.plant import Plant
@@ -188,17 +206,11 @@ def oracle_figures() -> dict:
     spv, ts, io = DRIVE.speed_per_volt, DRIVE.ts, float(DRIVE.timing.io_delay_s)
     drive = load_physical_drive(None)
     zpk = small_signal_zpk(drive)
-    ref = float(make_experiment(1, spv).reference)
     base = dict(SpeedController().values)
     lti_num, den = list(DRIVE.model.num), list(DRIVE.model.den)
 
-    def tune(model=None, load_gain=DRIVE.load_gain):
-        p = {'target': 'pid', 'loop.ts': ts, 'loop.reference': ref, 'loop.load_time': 0.0,
-             'loop.load_torque': NORMAL_LOAD, 'model.delay': io,
-             'loop.volts_per_newton_metre': load_gain}
-        if model is None:
-            p.update({'model.num': [x * spv for x in lti_num], 'model.den': den})
-        return tuner_from_parameters(p, model=model).tune(pareto=False).gains
+    def tune(model=None, load_gain=None):
+        return paper_tuner(model, load_gain).tune(pareto=False).gains
 
     def settling(plant, gains, tests=TESTS, **kw) -> dict[int, float]:
         out = {}
@@ -255,16 +267,7 @@ def lti_trade_off_figures() -> dict:
     fast_daq, Tests 1-3 as its scenarios): the fastest Test 1 among them, and among those no
     slower than :data:`LTI_BEFORE_MS` by more than 5 % in any test the lowest J, beside the J
     of the tune's own optimum (ACS, same settings)."""
-    from pmsm_acs_tuner.tuner import tuner_from_parameters
-    from pmsm_common.drive import DRIVE
-    from pmsm_common.paper_tests import NORMAL_LOAD, make_experiment
-
-    spv = DRIVE.speed_per_volt
-    p = {'target': 'pid', 'loop.ts': DRIVE.ts, 'loop.reference': float(
-        make_experiment(1, spv).reference), 'loop.load_time': 0.0,
-        'loop.load_torque': NORMAL_LOAD, 'model.delay': float(DRIVE.timing.io_delay_s),
-        'model.num': [x * spv for x in DRIVE.model.num], 'model.den': list(DRIVE.model.den)}
-    t = tuner_from_parameters(p)
+    t = paper_tuner()
     kp = np.linspace(0.0, 0.3, 31)
     ki = np.geomspace(0.3, 12.0, 30)
     kd = np.concatenate([[0.0], np.geomspace(2e-5, 2e-3, 9)])
