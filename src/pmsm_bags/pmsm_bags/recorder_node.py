@@ -36,7 +36,8 @@ CPU.
 
 Faults: a write error (unwritable path, full disk) is logged as one line, the node stops and
 the process exits with code 1; nothing else in the graph is touched. SIGINT/SIGTERM close
-the bag (summary, indexes, metadata.yaml) and exit 0.
+the bag (summary, indexes, metadata.yaml) and exit 0, after taking what is still in flight:
+messages are taken until none came for ``drain_quiet`` s (at most ``drain_max`` s).
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ import threading
 import time
 from pathlib import Path
 
+import rclpy
 from pmsm_common.params import Param, ParamSet
 from pmsm_common.realtime import (
     RtRequest,
@@ -56,7 +58,13 @@ from pmsm_common.realtime import (
     rt_params,
 )
 from pmsm_common.ros_diagnostics import ERROR, OK, WARN, Diagnostics
-from pmsm_common.ros_runtime import ResentCall, declare_parameters, executor_param, run_node
+from pmsm_common.ros_runtime import (
+    ResentCall,
+    declare_parameters,
+    executor_param,
+    run_node,
+    spin,
+)
 from rcl_interfaces.msg import ParameterEvent
 from rcl_interfaces.srv import GetParameters, ListParameters
 from rclpy.event_handler import SubscriptionEventCallbacks
@@ -70,6 +78,8 @@ from pmsm_bags.threaded_writer import ThreadedBagWriter
 DEFAULT_TOPICS = list(KNOWN_TYPES)
 DISK_LOW_BYTES = 100_000_000
 """Below this much free disk the recorder's ``/diagnostics`` says WARN [bytes]."""
+QUICK_POLL = (0.05, 3.0)
+"""The graph poll at start [s]: every 0.05 s for the first 3 s, then ``discovery_period``."""
 
 PARAMS = ParamSet([
     Param('topics', DEFAULT_TOPICS, 'topics to record (absolute names); the known ones are '
@@ -81,6 +91,11 @@ PARAMS = ParamSet([
     Param('discovery_period', 0.5, 'graph poll for new topics and for the controller [s]',
           read_only=True),
     Param('queue_depth', 1000, 'subscription queue depth', read_only=True),
+    Param('drain_quiet', 0.1, 'on SIGINT/SIGTERM the recorder keeps taking messages until none '
+          'came for this long [s] (what was in flight reaches the bag)', 0.0, 10.0,
+          read_only=True),
+    Param('drain_max', 0.5, 'and for at most this long [s] (a loop still running)', 0.0,
+          60.0, read_only=True),
     Param('gil_switch_interval', 0.0002, "Python's GIL switch interval in this process [s]: "
           'the longest a message callback waits while the writer thread closes a chunk',
           1e-5, 0.1, read_only=True),
@@ -148,7 +163,15 @@ class RecorderNode(Node):
                 # starts later are not lost to the discovery poll
                 self._subscribe(t, KNOWN_TYPES[t], known=True)
         self._discover()
-        self.create_timer(float(p['discovery_period']), self._discover)
+        period = float(p['discovery_period'])
+        self.create_timer(period, self._discover)
+        if period > QUICK_POLL[0]:
+            # a run waits for the recorder's "N publisher(s)" lines: at start the graph is
+            # polled every QUICK_POLL[0] s for QUICK_POLL[1] s (peers are seen within about
+            # 0.3 s with the workspace's 250 ms announcements; one 0.5 s poll cost each run
+            # up to 0.5 s)
+            self._quick_end = time.monotonic() + QUICK_POLL[1]
+            self._quick = self.create_timer(QUICK_POLL[0], self._discover_quick)
         self.create_timer(0.2, self._check_writer)
         self.get_logger().info(f'recording to {self.output} ({len(self.topics)} topics '
                                f'configured)')
@@ -169,6 +192,12 @@ class RecorderNode(Node):
         trim_cdr('rcl_interfaces/msg/ParameterEvent', serialize_message(ParameterEvent()))
 
     # -- discovery -------------------------------------------------------------------------
+
+    def _discover_quick(self) -> None:
+        if time.monotonic() >= self._quick_end:
+            self._quick.cancel()
+            return
+        self._discover()
 
     def _wanted(self, name: str) -> bool:
         return name in self.topics or (self.record_all and name.startswith('/pmsm/'))
@@ -363,6 +392,27 @@ class RecorderNode(Node):
         return ok
 
 
+def _serve(node: RecorderNode, executor, stop) -> None:
+    """Spin until SIGINT/SIGTERM (or a write failure), then drain: keep taking messages until
+    none came for ``drain_quiet`` s, at most ``drain_max`` s. A run that has ended (a paused
+    lockstep plant) is quiet at once, so what was in flight (a sample a reliable writer is
+    still repairing) is in the bag without a fixed wait; a loop still running ends at
+    ``drain_max``."""
+    spin(node, executor, stop, until=lambda n: n.failed)
+    if node.failed or node.writer is None or not rclpy.ok(context=node.context):
+        return
+    quiet = float(node.get_parameter('drain_quiet').value)
+    end = time.monotonic() + float(node.get_parameter('drain_max').value)
+    seen, last = node.writer.queued, time.monotonic()
+    while not node.failed and rclpy.ok(context=node.context):
+        now = time.monotonic()
+        if now >= end or now - last >= quiet:
+            break
+        executor.spin_once(timeout_sec=min(0.02, quiet))
+        if node.writer.queued != seen:
+            seen, last = node.writer.queued, time.monotonic()
+
+
 def _finish(node: RecorderNode) -> int:
     """Complete the bag after the node left the executor (no message is taken any more)."""
     return 1 if not node.close() or node.failed else 0
@@ -373,8 +423,7 @@ def main(args: list[str] | None = None) -> None:
     import signal
 
     faulthandler.register(signal.SIGUSR1)   # `kill -USR1 PID` prints every thread's stack
-    raise SystemExit(run_node(RecorderNode, 'recorder', args,
-                              until=lambda node: node.failed, finish=_finish))
+    raise SystemExit(run_node(RecorderNode, 'recorder', args, serve=_serve, finish=_finish))
 
 
 if __name__ == '__main__':

@@ -83,6 +83,45 @@ def test_signal_gives_complete_indexed_bag(ros, procs, tmp_path, sig):
     assert 'bag closed' in rec.output()
 
 
+def test_a_stop_right_after_the_last_message_keeps_what_was_in_flight(ros, procs, tmp_path):
+    """SIGINT the moment the last message is published (no wait on this side, as the
+    experiment runner stops its recorder): the recorder takes what is still in flight until
+    none came for drain_quiet, so every message is in the bag."""
+    ctl, pubs, Float64, JointState = _graph(ros)
+    bag = tmp_path / 'at_once'
+    rec = _start(procs, bag)
+    _ready(ros, rec, pubs)
+    # (fewer than the writers' history of 1000: none is overwritten before it is taken)
+    _publish(ros, pubs, Float64, JointState, 800, period=0.0)
+    rec.signal(signal.SIGINT)
+    while rec.popen.poll() is None:     # this side keeps answering the writers' heartbeats
+        ros.executor.spin_once(timeout_sec=0.05)
+    assert rec.popen.returncode == 0, rec.output()
+    counts = read_back(bag)
+    assert counts['/pmsm/voltage_command'] == 800, rec.output()
+    assert counts['/pmsm/speed'] == 800, rec.output()
+
+
+def test_the_drain_ends_at_drain_max_while_the_loop_runs(ros, procs, tmp_path):
+    """A loop still publishing is never quiet: the recorder stops taking messages after
+    drain_max and closes a complete bag while the publisher goes on."""
+    ctl, pubs, Float64, JointState = _graph(ros)
+    bag = tmp_path / 'running'
+    rec = _start(procs, bag, '-p', 'drain_max:=0.3')
+    _ready(ros, rec, pubs)
+    _publish(ros, pubs, Float64, JointState, 200)
+    rec.signal(signal.SIGINT)
+    sent = 0
+    while rec.popen.poll() is None and sent < 30000:     # at 1 kHz: up to 30 s
+        _publish(ros, pubs, Float64, JointState, 10)
+        sent += 10
+    assert rec.popen.poll() == 0, rec.output()
+    assert sent < 30000
+    counts = read_back(bag)
+    assert 200 <= counts['/pmsm/speed'] < 200 + sent, (counts, sent)
+    assert 'bag closed' in rec.output()
+
+
 def test_sigkill_then_bag_recover(ros, procs, tmp_path):
     ctl, pubs, Float64, JointState = _graph(ros)
     bag = tmp_path / 'killed'

@@ -83,10 +83,11 @@ def start_recorder(sess: GraphSession, bag: Path, topics: list[str], timeout: fl
     return spec
 
 
-def stop_recorder(sess: GraphSession, spec, drain: float = 0.5) -> int | None:
-    """Let the recorder take what is in flight (``drain`` [s]), SIGINT it (it finalizes the
-    bag) and reap it. Returns its exit code. (The next recorder is awaited on its own matched
-    events, so the graph's stale entries of this one do not matter.)"""
+def stop_recorder(sess: GraphSession, spec, drain: float = 0.0) -> int | None:
+    """SIGINT the recorder and reap it; it takes what is still in flight until nothing came
+    for its ``drain_quiet`` (at most ``drain_max``), then finalizes the bag. ``drain`` [s]
+    spins this process first. Returns its exit code. (The next recorder is awaited on its own
+    matched events, so the graph's stale entries of this one do not matter.)"""
     try:
         if sess.client is not None and drain > 0:
             sess.client.spin(drain)
