@@ -257,8 +257,14 @@ def oracle_figures() -> dict:
 
 
 LTI_BEFORE_MS = (56.21, 48.95, 50.15)
-"""``fast_daq_test{1,2,3}_settling_ms_pid`` in bench/results.json at 95b960e, before the tune
-weighed the paper's five criteria with the margin requirement (the LTI demo's baseline)."""
+"""The LTI demo's PID Tests 1-3 [ms] before the commissioning work (the constrained ACS, the
+modulus margin, the margins on the measurement, the verification): bench/results.json's
+``fast_daq_test{1,2,3}_settling_ms_pid`` of 20 Dec (37c0407), which ``pmsm demo`` at 0706e9b
+gives again (56.2/49.0/50.2 ms, with :data:`BEFORE_GAINS`)."""
+
+BEFORE_GAINS = {'kp': 0.03786, 'ki': 5.0015, 'kd': 0.00042205}
+"""The PID gains of that demo (``pmsm demo`` at 0706e9b, fast_daq): Tests 1-3 overshoot 8.4 /
+18.6 / 18.8 %."""
 
 
 def lti_trade_off_figures() -> dict:
@@ -301,12 +307,84 @@ def lti_trade_off_figures() -> dict:
         out['lti_no_slower_than_before_best_j'] = {
             'value': float(j[i2]), 'unit': '',
             'note': f'the lowest J of the grid gains that meet the margins and are no slower '
-                    f'than before ({"/".join(f"{x:g}" for x in LTI_BEFORE_MS)} ms, 95b960e) '
+                    f'than before ({"/".join(f"{x:g}" for x in LTI_BEFORE_MS)} ms, 0706e9b) '
                     f'by more than 5 % in any test ({row(i2)}; {int(ok.sum())} such gains); '
                     f'{where}'}
     out['lti_tuned_j'] = {'value': float(jb[0]), 'unit': '',
                           'note': f'J of the ACS tune on the same loop ({best.gains}); {where}'}
+    g0 = np.array([[BEFORE_GAINS[k] for k in t.gain_names]])
+    j0, per0 = t.evaluate_scenarios(g0)
+    st0 = [1e3 * float(wm['step'].settling_time[0]) for _, wm in per0]
+    ov0 = [float(wm['step'].overshoot_percent[0]) for _, wm in per0]
+    out['lti_before_gains_j'] = {
+        'value': float(j0[0]), 'unit': '',
+        'note': f'J of the PID gains the LTI demo had before the commissioning work '
+                f'({BEFORE_GAINS}, 0706e9b; margins met: {bool(t.margins_ok(g0)[0])}) on the '
+                f'same loop and objective: Tests 1-3 {st0[0]:.0f}/{st0[1]:.0f}/{st0[2]:.0f} ms, '
+                f'overshoot {ov0[0]:.1f}/{ov0[1]:.1f}/{ov0[2]:.1f} %; the ACS now finds J '
+                f'{float(jb[0]):.3f}; {where}'}
     return out
+
+
+def drive_test2_figures(screen: int = 150) -> dict:
+    """How fast a PID can make the paper's Test 2 on the physical drive (fast_daq): the grid
+    PIDs (kp 0..1, ki 0.3..30, kd 0 and 2e-5..2e-3) that meet the margin requirement on the
+    drive's own small-signal model, the ``screen`` of them with the fastest Test 2 on that
+    model run through Tests 1-3 on the drive. Beside it the LTI plant's Test 2 with its own
+    tune (the 1.5x line), and how many of the drive's runs meet it."""
+    from pmsm_bringup.experiments.commissioning import paper_test
+    from pmsm_common.drive import DRIVE
+    from pmsm_controller.speed_controller import SpeedController
+    from pmsm_daq_bridge.physical import PhysicalPlant, load_physical_drive, small_signal_zpk
+    from pmsm_daq_bridge.plant import Plant
+    from pmsm_identification.realization import Zpk
+
+    spv, ts, io = DRIVE.speed_per_volt, DRIVE.ts, float(DRIVE.timing.io_delay_s)
+    drive = load_physical_drive(None)
+    zpk = small_signal_zpk(drive)
+    base = dict(SpeedController().values)
+
+    def st_ms(r) -> float:
+        v = r['settling_time']
+        return 1e3 * v if v is not None and math.isfinite(v) else math.inf
+
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore', scipy.signal.BadCoefficients)
+        t = paper_tuner(Zpk(zpk.zeros, zpk.poles, zpk.gain * spv), 0.0)
+        kp = np.linspace(0.0, 1.0, 41)
+        ki = np.geomspace(0.3, 30.0, 30)
+        kd = np.concatenate([[0.0], np.geomspace(2e-5, 2e-3, 9)])
+        grid = np.array(np.meshgrid(kp, ki, kd, indexing='ij')).reshape(3, -1).T
+        feas = grid[t.margins_ok(grid)]
+        _, per = t.evaluate_scenarios(feas)
+        model_t2 = np.asarray(per[1][1]['step'].settling_time, dtype=float)
+        order = np.argsort(np.where(np.isfinite(model_t2), model_t2, np.inf))[:screen]
+        phys = PhysicalPlant(drive, ts, speed_per_volt=spv, io_delay=io)
+        rows = []
+        for i in order:
+            g = dict(zip(('kp', 'ki', 'kd'), map(float, feas[i]), strict=True))
+            r = [paper_test(phys, {**base, **g, 'mode': 'pid'}, n) for n in (1, 2, 3)]
+            rows.append((g, [st_ms(x) for x in r], [x['overshoot_percent'] for x in r]))
+        g_lti = paper_tuner().tune(pareto=False).gains
+        lti = Plant(list(DRIVE.model.num), list(DRIVE.model.den), ts, speed_per_volt=spv,
+                    io_delay=io)
+        lti_t2 = st_ms(paper_test(lti, {**base, **g_lti, 'mode': 'pid'}, 2))
+    best = min(rows, key=lambda r: r[1][1])
+    line = 1.5 * lti_t2
+    meet = sum(r[1][1] <= line for r in rows)
+    near = sorted((r for r in rows if r is not best and r[0]['kp'] == best[0]['kp']
+                   and r[0]['kd'] == best[0]['kd']), key=lambda r: abs(r[0]['ki'] - best[0]['ki']))
+    near_txt = '; '.join(f'ki {r[0]["ki"]:.3g}: Test 2 {r[1][1]:.0f} ms' for r in near[:2])
+    g = ', '.join(f'{k} {v:.4g}' for k, v in best[0].items())
+    return {'physical_test2_fastest_with_margins_ms': {
+        'value': best[1][1], 'unit': 'ms',
+        'note': f'the fastest Test 2 on the physical drive (fast_daq) of the grid PIDs meeting '
+                f'the margins (6 dB, 45 deg, modulus 0.5) on its own small-signal model '
+                f'({feas.shape[0]} of {grid.shape[0]}; the {len(rows)} fastest on that model '
+                f'run on the drive): {g}: Tests 1-3 {best[1][0]:.0f}/{best[1][1]:.0f}/'
+                f'{best[1][2]:.0f} ms, overshoot {best[2][0]:.1f}/{best[2][1]:.1f}/'
+                f'{best[2][2]:.1f} %; its neighbours {near_txt}; {meet} of the {len(rows)} '
+                f'within 1.5x the LTI plant\'s Test 2 with its own tune ({lti_t2:.1f} ms)'}}
 
 
 DEMO_PROFILES = ('fast_daq', 'usb6008')
@@ -475,6 +553,7 @@ def run() -> dict:
     figs = core_figures()
     figs.update(oracle_figures())
     figs.update(lti_trade_off_figures())
+    figs.update(drive_test2_figures())
     figs.update(node_figures())
     if RUN_DEMO:
         for profile in DEMO_PROFILES:

@@ -169,6 +169,12 @@ ROWS: tuple[tuple[str, str | None, str], ...] = (
     ('lti_tuned_j', 'lti_no_slower_than_before_best_j',
      "the LTI tune's J / the lowest J of gains meeting the margins that keep Tests 1-3 within "
      "5 % of before (their settlings and overshoots in the note)"),
+    ('lti_before_gains_j', None,
+     "J of the LTI demo's PID gains before the commissioning work on today's objective: the "
+     'ACS then stopped short of the optimum'),
+    ('physical_test2_fastest_with_margins_ms', None,
+     'the fastest Test 2 on the drive of grid PIDs meeting the margins on its small-signal '
+     'model (gains, neighbours and the 1.5x count in the note)'),
     # faults
     ('kill_reaction_ms_p50', None, "a peer SIGKILLed (the kills in each note): the "
                                    "survivor's 0 V after the kill, SCHED_FIFO settings"),
