@@ -60,6 +60,7 @@ from dataclasses import dataclass, field
 import foxglove
 from pmsm_common.params import Param, ParamSet
 from pmsm_common.ros_runtime import declare_parameters, executor_param, run_node
+from pmsm_common.view_tap import is_view_topic, view_topic
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
@@ -147,6 +148,7 @@ class _Source:
     type_name: str
     msg_class: type
     outputs: list[tuple[foxglove.Channel, Handler]] = field(default_factory=list)
+    topic: str = ''                 # the topic read: ``name`` or its decimated twin
     active: tuple[Handler, ...] = ()
     sub: object = None
     old: object = None              # the reader sub replaces, kept until sub delivers
@@ -366,7 +368,8 @@ class ViewNode(Node):
         if not self.serve_all:
             return
         for name, types in self.get_topic_names_and_types():
-            if types and name.startswith(self._prefix) and name not in self._served:
+            if (types and name.startswith(self._prefix) and name not in self._served
+                    and not is_view_topic(name)):       # a twin feeds its topic's channel
                 self._serve(name, types[0])
 
     # -- the sender thread: readers follow the clients, decimated sending -------------------
@@ -380,21 +383,40 @@ class ViewNode(Node):
         for s, outputs in self._sources():
             active = tuple(h for ch, h in outputs if ch.has_sinks())
             s.active = active
-            if active and s.sub is None:
-                latched = s.name in LATCHED_TOPICS
-                s.depth = 1 if latched else BURST
-                s.tokens, s.crowded, s.wait, s.skip = float(BURST), 0, 0, 0
-                s.sub = self._reader.create_subscription(
-                    s.msg_class, s.name, _never, LATCHED_QOS if latched else VIEW_QOS, raw=True)
-                self.get_logger().info(f'subscribed {s.name}')
-            elif not active and s.sub is not None:
-                self._reader.destroy_subscription(s.sub)
-                s.sub = None
-                if s.old is not None:
-                    self._reader.destroy_subscription(s.old)
-                    s.old = None
+            if active:
+                want = self._topic_of(s)
+                if s.sub is not None and want != s.topic:
+                    self._unsubscribe(s)        # a twin came or went: read the other
+                if s.sub is None:
+                    latched = s.name in LATCHED_TOPICS
+                    s.depth = 1 if latched else BURST
+                    s.tokens, s.crowded, s.wait, s.skip = float(BURST), 0, 0, 0
+                    s.topic = want
+                    s.sub = self._reader.create_subscription(
+                        s.msg_class, want, _never, LATCHED_QOS if latched else VIEW_QOS,
+                        raw=True)
+                    self.get_logger().info(f'subscribed {s.name}' + (
+                        f' (its decimated twin {want})' if want != s.name else ''))
+            elif s.sub is not None:
+                self._unsubscribe(s)
                 self.get_logger().info(f'unsubscribed {s.name} (no client)')
         self._reading = [s for s, _ in self._sources() if s.sub is not None and s.active]
+
+    def _topic_of(self, s: _Source) -> str:
+        """The topic to read for ``s``: its decimated twin while one has a publisher
+        (``pmsm_common.view_tap``: the loop's writers then send the view nothing at the loop
+        rate), else the topic itself (a bag replayed, a foreign publisher, twins off)."""
+        if s.name in LATCHED_TOPICS:
+            return s.name
+        twin = view_topic(s.name)
+        return twin if self._reader.count_publishers(twin) > 0 else s.name
+
+    def _unsubscribe(self, s: _Source) -> None:
+        self._reader.destroy_subscription(s.sub)
+        s.sub = None
+        if s.old is not None:
+            self._reader.destroy_subscription(s.old)
+            s.old = None
 
     def _send(self, ticks: float) -> bool:
         """Each source read: take what its reader holds, send the newest within its tokens
@@ -434,7 +456,7 @@ class ViewNode(Node):
         lost when the old reader went at once."""
         s.old = s.sub
         s.handled_ns = -1
-        s.sub = self._reader.create_subscription(s.msg_class, s.name, _never, NEWEST_QOS,
+        s.sub = self._reader.create_subscription(s.msg_class, s.topic, _never, NEWEST_QOS,
                                                  raw=True)
         s.depth = 1
         self.get_logger().info(f'{s.name}: faster than {self.max_rate:g}/s, its newest '

@@ -122,6 +122,29 @@ def test_the_drain_ends_at_drain_max_while_the_loop_runs(ros, procs, tmp_path):
     assert 'bag closed' in rec.output()
 
 
+def test_the_live_views_twins_are_not_recorded(ros, procs, tmp_path):
+    """record_all_pmsm records every other /pmsm topic, but not a loop topic's decimated twin
+    for the live view (a reader there would also make the loop publish it)."""
+    from pmsm_common.view_tap import tapped
+
+    ctl, pubs, Float64, JointState = _graph(ros)
+    pubs['u'] = tapped(ctl, pubs['u'], Float64, 'voltage_command', 1000.0, 100.0)
+    other = ctl.create_publisher(Float64, '/pmsm/some_signal', 10)
+    bag = tmp_path / 'twins'
+    rec = _start(procs, bag)
+    _ready(ros, rec, pubs)
+    assert ros.spin_until(lambda: other.get_subscription_count() == 1, 10.0), rec.output()
+    _publish(ros, pubs, Float64, JointState, 100)
+    other.publish(Float64(data=1.0))
+    ros.spin_for(0.3)
+    assert pubs['u'].tap.pub.get_subscription_count() == 0
+    rec.signal(signal.SIGINT)
+    assert rec.popen.wait(20) == 0, rec.output()
+    counts = read_back(bag)
+    assert counts['/pmsm/voltage_command'] == 100 and counts['/pmsm/some_signal'] == 1
+    assert '/pmsm/voltage_command/view' not in counts
+
+
 def test_sigkill_then_bag_recover(ros, procs, tmp_path):
     ctl, pubs, Float64, JointState = _graph(ros)
     bag = tmp_path / 'killed'

@@ -157,6 +157,43 @@ def test_a_fast_topic_is_decimated_and_its_newest_sample_arrives(view, ros):
     assert len(got) <= BURST + rate * elapsed + 2, (len(got), elapsed)
 
 
+def test_a_loop_topic_with_a_decimated_twin_is_read_from_the_twin(view, ros):
+    """A loop node's tap (pmsm_common.view_tap) publishes every 10th message on
+    ``voltage_command/view``: the view reads that, so the full-rate writer has no reader of
+    the view's; the channel keeps the topic's name and carries the twin's messages. When the
+    twin goes, the view reads the topic itself again."""
+    from pmsm_common.view_tap import tapped
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import Float64
+
+    node, cli = view()
+    probe = ros.node('tap_probe', namespace='pmsm')
+    raw = probe.create_publisher(Float64, 'voltage_command', 10)
+    pub = tapped(probe, raw, Float64, 'voltage_command', 1000.0, 100.0)
+    assert pub.tap.every == 10
+    sid = cli.subscribe('/pmsm/voltage_command')
+    assert ros.spin_until(lambda: pub.tap.pub.get_subscription_count() == 1, 10.0)
+    assert node.sources['/pmsm/voltage_command'].topic == '/pmsm/voltage_command/view'
+    assert raw.get_subscription_count() == 0        # the full-rate writer: no view reader
+    assert '/pmsm/voltage_command/view' not in cli.topics()   # no channel of its own
+    k = 0
+
+    def publish() -> bool:
+        nonlocal k
+        for _ in range(10):
+            k += 1
+            pub.publish(Float64(data=float(k)))
+        ros.spin_for(0.01)
+        return len(cli.received(sid)) >= 5
+
+    assert ros.spin_until(publish, 10.0)
+    got = [deserialize_message(d, Float64).data for _, d in cli.received(sid)]
+    assert all(v % 10 == 0 for v in got), got       # every 10th message, the twin's
+    probe.destroy_publisher(pub.tap.pub)            # the twin goes: the topic itself
+    assert ros.spin_until(lambda: raw.get_subscription_count() == 1, 10.0)
+    assert node.sources['/pmsm/voltage_command'].topic == '/pmsm/voltage_command'
+
+
 def test_acs_progress_is_a_json_channel_of_the_tuner_report(view, ros):
     from std_msgs.msg import String
 

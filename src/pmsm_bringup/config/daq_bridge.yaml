@@ -1,6 +1,9 @@
 # daq_bridge (pmsm_daq_bridge): the real drive through an NI USB-6008. See doc/plant.md.
 /**/daq_bridge:
   ros__parameters:
+    # decimated twins <topic>/view of the loop topics for the live view [Hz] (published
+    # only while the view reads them; 0: none, the view then reads the topics)
+    view_rate_hz: 100.0
     # drive values (rate, limits, device rate limits, speed_per_volt) come from the drive
     # profile
     backend: nidaqmx          # or fake (a simulated device, for tests)

@@ -25,6 +25,7 @@
     i_deadband: 0.0        # rad/s, no integration while |error| <= this (0: none)
     reset_keeps_integral: false   # ~/reset keeps the integral term
     state_decimation: 10   # publish ~/state every N samples (and on every new reference)
+    view_rate_hz: 100.0    # the twin voltage_command/view for the live view [Hz] (sent while read; 0: none)
     # read-only: the plant waits for each answer (graph.yaml sets it with a lockstep plant);
     # a hold's 0 V then answers the samples, no command of its own goes out
     lockstep: false

@@ -2,6 +2,9 @@
 # See doc/identification.md for every parameter.
 /**/identification:
   ros__parameters:
+    # decimated twins <topic>/view of the loop topics for the live view [Hz] (published
+    # only while the view reads them; 0: none, the view then reads the topics)
+    view_rate_hz: 100.0
     # drive values (rate_hz, limits, speed_per_volt) come from the drive profile; so does
     # chirp.f1 (min(60 Hz, 0.25 rate_hz): a chirp end above 0.4 rate_hz is refused)
     controller_node: fstpid_controller   # its `mode` is set off during the experiments

@@ -1,6 +1,9 @@
 # sim_plant (pmsm_daq_bridge): the simulated drive. See doc/plant.md for every parameter.
 /**/sim_plant:
   ros__parameters:
+    # decimated twins <topic>/view of the loop topics for the live view [Hz] (published
+    # only while the view reads them; 0: none, the view then reads the topics)
+    view_rate_hz: 100.0
     # wall (real time) or lockstep (deterministic, publishes /clock); fixed at start
     clock: wall
     # lti: the num/den model below; physical: PMSM, drive loops, friction (doc/plant.md)

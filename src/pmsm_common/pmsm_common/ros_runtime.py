@@ -203,6 +203,30 @@ def _as_word(p: Param | None, q: Parameter) -> Parameter:
     return q if word is None else Parameter(q.name, value=word)
 
 
+def _is_float_param(p: Param) -> bool:
+    d = p.default
+    if isinstance(d, float):
+        return True
+    return isinstance(d, (list, tuple)) and bool(d) and all(isinstance(x, float) for x in d)
+
+
+def _as_float(p: Param | None, q: Parameter) -> Parameter:
+    """``q`` with an integer value (``cost.c7:=0``, ``model.num:=[1, 2]``) as the float it
+    stands for when ``p`` is a float (array) parameter, else ``q``: rclpy's static typing
+    refuses an INTEGER for a DOUBLE."""
+    if p is None or not _is_float_param(p):
+        return q
+    if q.type_ == Parameter.Type.INTEGER:
+        return Parameter(q.name, value=float(q.value))
+    if q.type_ == Parameter.Type.INTEGER_ARRAY:
+        return Parameter(q.name, value=[float(x) for x in q.value])
+    return q
+
+
+def _coerced(p: Param | None, q: Parameter) -> Parameter:
+    return _as_float(p, _as_word(p, q))
+
+
 def descriptor(p: Param) -> ParameterDescriptor:
     """The ROS descriptor of a :class:`~pmsm_common.params.Param` (range, read-only, text)."""
     d = ParameterDescriptor(description=p.description, read_only=p.read_only)
@@ -270,22 +294,24 @@ def declare_parameters(node: Node, pset: ParamSet, apply=None, log=()) -> dict:
         if apply is not None and declared and changed:
             apply(values, changed)
 
-    words = {p.name: p for p in pset
-             if yaml_word(p, True) is not None or yaml_word(p, False) is not None}
+    coerced = {p.name: p for p in pset
+               if yaml_word(p, True) is not None or yaml_word(p, False) is not None
+               or _is_float_param(p)}
 
     def pre_set(params):
         # a word YAML reads as a bool (`mode: off` in a parameter file, `ros2 param set
-        # ... retune off`) becomes that word for a string parameter that has it as a choice
-        return [_as_word(words.get(q.name), q) for q in params]
+        # ... retune off`) becomes that word for a string parameter that has it as a choice;
+        # an integer (`cost.c7:=0`) the float it stands for in a float parameter
+        return [_coerced(coerced.get(q.name), q) for q in params]
 
-    if words:
+    if coerced:
         node.add_pre_set_parameters_callback(pre_set)
         # the start-up overrides (a parameter file) are declared without the pre-set callback
         # (rclpy's declare_parameters): rclpy keeps them in Node._parameter_overrides
         overrides = getattr(node, '_parameter_overrides', {})
-        for name, p in words.items():
+        for name, p in coerced.items():
             if name in overrides:
-                overrides[name] = _as_word(p, overrides[name])
+                overrides[name] = _coerced(p, overrides[name])
     node.add_on_set_parameters_callback(on_set)
     node.add_post_set_parameters_callback(after_set)
     for p in pset:

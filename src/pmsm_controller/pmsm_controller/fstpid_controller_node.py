@@ -68,6 +68,7 @@ from pmsm_common.ros_runtime import (
     executor_param,
     run_node,
 )
+from pmsm_common.view_tap import tapped, view_rate_param
 from pmsm_common.watchdog import Watchdog
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -94,6 +95,7 @@ def _check(values) -> str | None:
 PARAMS = ParamSet([
     *SETTINGS,
     Param('state_decimation', 10, 'publish ~/state every N speed samples', lo=1, hi=100000),
+    view_rate_param(),
     Param('lockstep', False, 'the plant waits for the answer to each sample (a lockstep '
           'plant): a hold (a publisher of speed not allowed or not known yet) answers the '
           'samples with 0 V and publishes no command of its own (it would be taken for a '
@@ -141,7 +143,9 @@ class FstpidController(Node):
         self.latency_us = math.nan
         self._rx = (math.nan, math.nan)     # the last sample: (stamp, system time received)
         self._lat = np.full(LATENCY_WINDOW, np.nan)
-        self.pub_cmd = self.create_publisher(Float64, 'voltage_command', PUB_QOS)
+        self.pub_cmd = tapped(self, self.create_publisher(Float64, 'voltage_command', PUB_QOS),
+                              Float64, 'voltage_command', float(self._values['rate_hz']),
+                              float(self._values['view_rate_hz']))
         self.pub_state = self.create_publisher(Float64MultiArray, '~/state', PUB_QOS)
         # one message, its layout set once: a row is ~30 floats copied in (the loop's thread
         # publishes it; building a message per row cost more than the law)

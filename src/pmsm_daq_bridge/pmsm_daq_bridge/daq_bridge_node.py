@@ -81,6 +81,7 @@ from pmsm_common.ros_runtime import (
     executor_param,
     run_node,
 )
+from pmsm_common.view_tap import tapped, view_rate_param
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
@@ -157,6 +158,7 @@ PARAMS = ParamSet([
           read_only=True),
     Param('rate_hz', DRIVE.rate_hz, "loop rate [Hz] (default the drive profile's)",
           1.0, 2e4, read_only=True),
+    view_rate_param(),
     Param('max_rate_hz', _TIMING.max_rate_hz, "highest loop rate the device supports [Hz] "
           "(the drive profile's timing)", 1.0, 1e6, read_only=True),
     Param('allow_beyond_device_limit', False, 'run a rate_hz beyond max_rate_hz anyway '
@@ -278,8 +280,12 @@ class DaqBridgeNode(Node):
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
-        self.pub_speed = self.create_publisher(JointState, 'speed', PUB_QOS)
-        self.pub_applied = self.create_publisher(Float64, '~/applied_voltage', PUB_QOS)
+        vr = float(p['view_rate_hz'])
+        self.pub_speed = tapped(self, self.create_publisher(JointState, 'speed', PUB_QOS),
+                                JointState, 'speed', self.rate_hz, vr)
+        self.pub_applied = tapped(
+            self, self.create_publisher(Float64, '~/applied_voltage', PUB_QOS), Float64,
+            '~/applied_voltage', self.rate_hz, vr)
         self.pub_status = self.create_publisher(DiagnosticStatus, '~/status', STATUS_QOS)
         self._last_status: DiagnosticStatus | None = None
         self.diagnostics = Diagnostics(self, lambda: status_parts(self._last_status))

@@ -109,6 +109,7 @@ from pmsm_common.ros_runtime import (
     executor_param,
     run_node,
 )
+from pmsm_common.view_tap import tapped, view_rate_param
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -165,6 +166,7 @@ PARAMS = ParamSet([
     Param('clock', 'wall', 'wall (real time) or lockstep (deterministic)', read_only=True,
           choices=CLOCKS),
     Param('rate_hz', DRIVE.rate_hz, 'loop rate [Hz]', 1.0, 20000.0, read_only=True),
+    view_rate_param(),
     Param('model', 'lti', 'lti (the num/den model) or physical (PMSM and drive loops)',
           read_only=True, choices=MODELS),
     Param('physical_drive', '', "model physical: its parameter YAML ('' = the packaged "
@@ -321,8 +323,12 @@ class SimPlantNode(Node):
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
-        self.pub_speed = self.create_publisher(JointState, 'speed', PUB_QOS)
-        self.pub_applied = self.create_publisher(Float64, '~/applied_voltage', PUB_QOS)
+        vr = float(p['view_rate_hz'])
+        self.pub_speed = tapped(self, self.create_publisher(JointState, 'speed', PUB_QOS),
+                                JointState, 'speed', self.rate_hz, vr)
+        self.pub_applied = tapped(
+            self, self.create_publisher(Float64, '~/applied_voltage', PUB_QOS), Float64,
+            '~/applied_voltage', self.rate_hz, vr)
         self.pub_load = self.create_publisher(Float64, '~/applied_load', PUB_QOS)
         self.pub_clock = (self.create_publisher(Clock, '/clock', PUB_QOS)
                           if self.clock_mode == 'lockstep' else None)

@@ -78,6 +78,7 @@ from pmsm_common.ros_runtime import (
     run_node,
     spin,
 )
+from pmsm_common.view_tap import tapped, view_rate_param
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
@@ -192,6 +193,7 @@ PARAMS = ParamSet([
     Param('rate_hz', DRIVE.rate_hz, 'loop rate the experiments are designed for [Hz] (the '
           'plant sets the period; the chirp and the validation signals must fit this rate)',
           1.0, 2e4, read_only=True),
+    view_rate_param(),
     Param('controller_node', 'fstpid_controller', 'controller whose mode is set off meanwhile'),
     Param('tuner_node', 'acs_tuner', 'node that receives model.num / model.den'),
     Param('plant_node', 'sim_plant', 'plant whose ~/reset is called first (reset_plant)'),
@@ -343,7 +345,10 @@ class IdentificationNode(Node):
                           cli_args=['--ros-args', '-r', f'__node:={loop_name}'],
                           start_parameter_services=False) if loop_node else self)
         self._cmd_msg = Float64()
-        self.pub_cmd = self.loop.create_publisher(Float64, 'voltage_command', LOOP_QOS)
+        self.pub_cmd = tapped(self.loop,
+                              self.loop.create_publisher(Float64, 'voltage_command', LOOP_QOS),
+                              Float64, 'voltage_command', float(self.params['rate_hz']),
+                              float(self.params['view_rate_hz']))
         self.sub_speed = self.loop.create_subscription(
             JointState, 'speed', self._on_speed, LOOP_QOS,
             callback_group=self._loop_group if self.loop is self else None)
