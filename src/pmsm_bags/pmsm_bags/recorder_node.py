@@ -65,7 +65,7 @@ from pmsm_common.ros_runtime import (
     run_node,
     spin,
 )
-from pmsm_common.view_tap import is_view_topic
+from pmsm_common.ros_view_tap import is_view_topic
 from rcl_interfaces.msg import ParameterEvent
 from rcl_interfaces.srv import GetParameters, ListParameters
 from rclpy.event_handler import SubscriptionEventCallbacks
@@ -201,7 +201,7 @@ class RecorderNode(Node):
         self._discover()
 
     def _wanted(self, name: str) -> bool:
-        # the live view's decimated twins (pmsm_common.view_tap) repeat their topics: never
+        # the live view's decimated twins (pmsm_common.ros_view_tap) repeat their topics: never
         # recorded unless named (and a reader here would make them publish)
         return name in self.topics or (self.record_all and name.startswith('/pmsm/')
                                        and not is_view_topic(name))

@@ -60,7 +60,7 @@ from dataclasses import dataclass, field
 import foxglove
 from pmsm_common.params import Param, ParamSet
 from pmsm_common.ros_runtime import declare_parameters, executor_param, run_node
-from pmsm_common.view_tap import is_view_topic, view_topic
+from pmsm_common.ros_view_tap import is_view_topic, view_topic
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
@@ -404,7 +404,7 @@ class ViewNode(Node):
 
     def _topic_of(self, s: _Source) -> str:
         """The topic to read for ``s``: its decimated twin while one has a publisher
-        (``pmsm_common.view_tap``: the loop's writers then send the view nothing at the loop
+        (``pmsm_common.ros_view_tap``: the loop's writers then send the view nothing at the loop
         rate), else the topic itself (a bag replayed, a foreign publisher, twins off)."""
         if s.name in LATCHED_TOPICS:
             return s.name

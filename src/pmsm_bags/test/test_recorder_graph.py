@@ -125,7 +125,7 @@ def test_the_drain_ends_at_drain_max_while_the_loop_runs(ros, procs, tmp_path):
 def test_the_live_views_twins_are_not_recorded(ros, procs, tmp_path):
     """record_all_pmsm records every other /pmsm topic, but not a loop topic's decimated twin
     for the live view (a reader there would also make the loop publish it)."""
-    from pmsm_common.view_tap import tapped
+    from pmsm_common.ros_view_tap import tapped
 
     ctl, pubs, Float64, JointState = _graph(ros)
     pubs['u'] = tapped(ctl, pubs['u'], Float64, 'voltage_command', 1000.0, 100.0)

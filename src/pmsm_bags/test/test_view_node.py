@@ -158,11 +158,11 @@ def test_a_fast_topic_is_decimated_and_its_newest_sample_arrives(view, ros):
 
 
 def test_a_loop_topic_with_a_decimated_twin_is_read_from_the_twin(view, ros):
-    """A loop node's tap (pmsm_common.view_tap) publishes every 10th message on
+    """A loop node's tap (pmsm_common.ros_view_tap) publishes every 10th message on
     ``voltage_command/view``: the view reads that, so the full-rate writer has no reader of
     the view's; the channel keeps the topic's name and carries the twin's messages. When the
     twin goes, the view reads the topic itself again."""
-    from pmsm_common.view_tap import tapped
+    from pmsm_common.ros_view_tap import tapped
     from rclpy.serialization import deserialize_message
     from std_msgs.msg import Float64
 

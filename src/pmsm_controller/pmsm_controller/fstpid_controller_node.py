@@ -68,7 +68,7 @@ from pmsm_common.ros_runtime import (
     executor_param,
     run_node,
 )
-from pmsm_common.view_tap import tapped, view_rate_param
+from pmsm_common.ros_view_tap import tapped, view_rate_param
 from pmsm_common.watchdog import Watchdog
 from rclpy.node import Node
 from sensor_msgs.msg import JointState

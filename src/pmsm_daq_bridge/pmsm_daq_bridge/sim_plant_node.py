@@ -109,7 +109,7 @@ from pmsm_common.ros_runtime import (
     executor_param,
     run_node,
 )
-from pmsm_common.view_tap import tapped, view_rate_param
+from pmsm_common.ros_view_tap import tapped, view_rate_param
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter

@@ -78,7 +78,7 @@ from pmsm_common.ros_runtime import (
     run_node,
     spin,
 )
-from pmsm_common.view_tap import tapped, view_rate_param
+from pmsm_common.ros_view_tap import tapped, view_rate_param
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically

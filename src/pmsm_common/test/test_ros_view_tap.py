@@ -1,4 +1,4 @@
-"""The loop topics' decimated twins (pmsm_common.view_tap) on a real node: every N-th
+"""The loop topics' decimated twins (pmsm_common.ros_view_tap) on a real node: every N-th
 message, only while the twin has a subscriber; a rate of 0 leaves the publisher alone."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ from std_msgs.msg import Float64
 
 
 def test_every_nth_message_goes_to_the_twin_only_while_it_is_read(ros):
-    from pmsm_common.view_tap import TAP_QOS, TappedPublisher, tapped
+    from pmsm_common.ros_view_tap import TAP_QOS, TappedPublisher, tapped
 
     node = ros.node('tap_owner', namespace='/t')
     pub = tapped(node, node.create_publisher(Float64, 'u', 10), Float64, 'u', 1000.0, 200.0)
@@ -37,7 +37,7 @@ def test_every_nth_message_goes_to_the_twin_only_while_it_is_read(ros):
 
 
 def test_a_rate_of_zero_or_above_the_loop_rate(ros):
-    from pmsm_common.view_tap import ViewTap, tapped
+    from pmsm_common.ros_view_tap import ViewTap, tapped
 
     node = ros.node('tap_zero', namespace='/t')
     raw = node.create_publisher(Float64, 'v', 10)
