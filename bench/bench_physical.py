@@ -267,6 +267,15 @@ BEFORE_GAINS = {'kp': 0.03786, 'ki': 5.0015, 'kd': 0.00042205}
 18.6 / 18.8 %."""
 
 
+def pid_grid(kp_max: float, n_kp: int, ki_max: float) -> np.ndarray:
+    """PID gains ``(B, 3)``: kp 0..``kp_max`` (``n_kp`` steps), ki 0.3..``ki_max`` (30,
+    geometric), kd 0 and 2e-5..2e-3 (9, geometric)."""
+    kp = np.linspace(0.0, kp_max, n_kp)
+    ki = np.geomspace(0.3, ki_max, 30)
+    kd = np.concatenate([[0.0], np.geomspace(2e-5, 2e-3, 9)])
+    return np.array(np.meshgrid(kp, ki, kd, indexing='ij')).reshape(3, -1).T
+
+
 def lti_trade_off_figures() -> dict:
     """What the LTI demo's Test 1 costs: the PID gains of a grid (kp 0..0.3, ki 0.3..12, kd
     0 and 2e-5..2e-3) that meet the margin requirement, on the tuner's own loop (Table 1 at
@@ -274,10 +283,7 @@ def lti_trade_off_figures() -> dict:
     slower than :data:`LTI_BEFORE_MS` by more than 5 % in any test the lowest J, beside the J
     of the tune's own optimum (ACS, same settings)."""
     t = paper_tuner()
-    kp = np.linspace(0.0, 0.3, 31)
-    ki = np.geomspace(0.3, 12.0, 30)
-    kd = np.concatenate([[0.0], np.geomspace(2e-5, 2e-3, 9)])
-    grid = np.array(np.meshgrid(kp, ki, kd, indexing='ij')).reshape(3, -1).T
+    grid = pid_grid(0.3, 31, 12.0)
     feas = grid[t.margins_ok(grid)]
     j, per = t.evaluate_scenarios(feas)
     st = 1e3 * np.stack([wm['step'].settling_time for _, wm in per])
@@ -351,10 +357,7 @@ def drive_test2_figures(screen: int = 150) -> dict:
     with warnings.catch_warnings():
         warnings.simplefilter('ignore', scipy.signal.BadCoefficients)
         t = paper_tuner(Zpk(zpk.zeros, zpk.poles, zpk.gain * spv), 0.0)
-        kp = np.linspace(0.0, 1.0, 41)
-        ki = np.geomspace(0.3, 30.0, 30)
-        kd = np.concatenate([[0.0], np.geomspace(2e-5, 2e-3, 9)])
-        grid = np.array(np.meshgrid(kp, ki, kd, indexing='ij')).reshape(3, -1).T
+        grid = pid_grid(1.0, 41, 30.0)
         feas = grid[t.margins_ok(grid)]
         _, per = t.evaluate_scenarios(feas)
         model_t2 = np.asarray(per[1][1]['step'].settling_time, dtype=float)

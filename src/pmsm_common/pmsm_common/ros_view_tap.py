@@ -21,7 +21,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from .params import Param
 
 __all__ = ['VIEW_SUFFIX', 'VIEW_RATE_HZ', 'TAP_QOS', 'view_topic', 'is_view_topic', 'ViewTap',
-           'TappedPublisher', 'tapped', 'view_rate_param']
+           'TappedPublisher', 'tapped', 'tapped_publisher', 'view_rate_param']
 
 VIEW_SUFFIX = '/view'
 """A twin's name: its topic's name and this."""
@@ -98,6 +98,14 @@ def tapped(node, pub, msg_type: type, topic: str, loop_rate_hz: float,
         return pub
     every = max(1, round(float(loop_rate_hz) / float(view_rate_hz)))
     return TappedPublisher(pub, ViewTap(node, msg_type, topic, every))
+
+
+
+def tapped_publisher(node, msg_type: type, topic: str, qos, loop_rate_hz: float,
+                     view_rate_hz: float):
+    """``node.create_publisher(msg_type, topic, qos)`` with its twin (:func:`tapped`)."""
+    return tapped(node, node.create_publisher(msg_type, topic, qos), msg_type, topic,
+                  loop_rate_hz, view_rate_hz)
 
 
 def view_rate_param() -> Param:

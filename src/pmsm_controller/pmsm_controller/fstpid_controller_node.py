@@ -68,7 +68,7 @@ from pmsm_common.ros_runtime import (
     executor_param,
     run_node,
 )
-from pmsm_common.ros_view_tap import tapped, view_rate_param
+from pmsm_common.ros_view_tap import tapped_publisher, view_rate_param
 from pmsm_common.watchdog import Watchdog
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -143,9 +143,9 @@ class FstpidController(Node):
         self.latency_us = math.nan
         self._rx = (math.nan, math.nan)     # the last sample: (stamp, system time received)
         self._lat = np.full(LATENCY_WINDOW, np.nan)
-        self.pub_cmd = tapped(self, self.create_publisher(Float64, 'voltage_command', PUB_QOS),
-                              Float64, 'voltage_command', float(self._values['rate_hz']),
-                              float(self._values['view_rate_hz']))
+        self.pub_cmd = tapped_publisher(self, Float64, 'voltage_command', PUB_QOS,
+                                        float(self._values['rate_hz']),
+                                        float(self._values['view_rate_hz']))
         self.pub_state = self.create_publisher(Float64MultiArray, '~/state', PUB_QOS)
         # one message, its layout set once: a row is ~30 floats copied in (the loop's thread
         # publishes it; building a message per row cost more than the law)

@@ -81,7 +81,7 @@ from pmsm_common.ros_runtime import (
     executor_param,
     run_node,
 )
-from pmsm_common.ros_view_tap import tapped, view_rate_param
+from pmsm_common.ros_view_tap import tapped_publisher, view_rate_param
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
@@ -280,12 +280,9 @@ class DaqBridgeNode(Node):
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
-        vr = float(p['view_rate_hz'])
-        self.pub_speed = tapped(self, self.create_publisher(JointState, 'speed', PUB_QOS),
-                                JointState, 'speed', self.rate_hz, vr)
-        self.pub_applied = tapped(
-            self, self.create_publisher(Float64, '~/applied_voltage', PUB_QOS), Float64,
-            '~/applied_voltage', self.rate_hz, vr)
+        rates = (self.rate_hz, float(p['view_rate_hz']))
+        self.pub_speed = tapped_publisher(self, JointState, 'speed', PUB_QOS, *rates)
+        self.pub_applied = tapped_publisher(self, Float64, '~/applied_voltage', PUB_QOS, *rates)
         self.pub_status = self.create_publisher(DiagnosticStatus, '~/status', STATUS_QOS)
         self._last_status: DiagnosticStatus | None = None
         self.diagnostics = Diagnostics(self, lambda: status_parts(self._last_status))

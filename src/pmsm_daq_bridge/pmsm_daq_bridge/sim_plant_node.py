@@ -109,7 +109,7 @@ from pmsm_common.ros_runtime import (
     executor_param,
     run_node,
 )
-from pmsm_common.ros_view_tap import tapped, view_rate_param
+from pmsm_common.ros_view_tap import tapped_publisher, view_rate_param
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -323,12 +323,9 @@ class SimPlantNode(Node):
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
-        vr = float(p['view_rate_hz'])
-        self.pub_speed = tapped(self, self.create_publisher(JointState, 'speed', PUB_QOS),
-                                JointState, 'speed', self.rate_hz, vr)
-        self.pub_applied = tapped(
-            self, self.create_publisher(Float64, '~/applied_voltage', PUB_QOS), Float64,
-            '~/applied_voltage', self.rate_hz, vr)
+        rates = (self.rate_hz, float(p['view_rate_hz']))
+        self.pub_speed = tapped_publisher(self, JointState, 'speed', PUB_QOS, *rates)
+        self.pub_applied = tapped_publisher(self, Float64, '~/applied_voltage', PUB_QOS, *rates)
         self.pub_load = self.create_publisher(Float64, '~/applied_load', PUB_QOS)
         self.pub_clock = (self.create_publisher(Clock, '/clock', PUB_QOS)
                           if self.clock_mode == 'lockstep' else None)

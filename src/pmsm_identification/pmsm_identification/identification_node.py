@@ -78,7 +78,7 @@ from pmsm_common.ros_runtime import (
     run_node,
     spin,
 )
-from pmsm_common.ros_view_tap import tapped, view_rate_param
+from pmsm_common.ros_view_tap import tapped_publisher, view_rate_param
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
@@ -345,10 +345,9 @@ class IdentificationNode(Node):
                           cli_args=['--ros-args', '-r', f'__node:={loop_name}'],
                           start_parameter_services=False) if loop_node else self)
         self._cmd_msg = Float64()
-        self.pub_cmd = tapped(self.loop,
-                              self.loop.create_publisher(Float64, 'voltage_command', LOOP_QOS),
-                              Float64, 'voltage_command', float(self.params['rate_hz']),
-                              float(self.params['view_rate_hz']))
+        self.pub_cmd = tapped_publisher(self.loop, Float64, 'voltage_command', LOOP_QOS,
+                                        float(self.params['rate_hz']),
+                                        float(self.params['view_rate_hz']))
         self.sub_speed = self.loop.create_subscription(
             JointState, 'speed', self._on_speed, LOOP_QOS,
             callback_group=self._loop_group if self.loop is self else None)
