@@ -21,9 +21,14 @@ Channels, advertised from the start:
 * ``~/acs_progress`` (JSON): the tuner's report after each ACS iteration (``tuner_progress``,
   JSON text in a std_msgs/String): :data:`PROGRESS_FIELDS`.
 
-Cost, what the loop pays for a client: nothing on its own path but one more reader of its
-topics.
+Cost, what the loop pays for a client: one publish every N samples on its thread, and a
+reader of that twin.
 
+* Decimated at the source: a loop topic ``T`` whose nodes publish a twin ``T/view``
+  (:mod:`pmsm_common.ros_view_tap`: every N-th message at their ``view_rate_hz``, only while
+  read) is read from the twin, so the loop's writers send the view nothing at the loop rate;
+  a topic without one (a replayed bag, a foreign publisher, twins off) is read itself. The
+  channel keeps the topic's name; a twin is no channel of its own.
 * A topic is subscribed only while a client is subscribed to a channel it feeds (checked every
   :data:`SYNC_PERIOD` s), so with no client the view takes no message at all.
 * Decimated to what a client can plot: each channel sends at most ``max_rate_hz`` messages a
