@@ -8,8 +8,9 @@ the controller's ``~/state`` and the plant's ``~/status`` with their publish tim
 messages/s: the probe itself loads the machine little).
 
 The run alternates three arms of ``PMSM_BENCH_VIEW_S`` seconds each (default 10),
-``PMSM_BENCH_VIEW_ROUNDS`` times (default 4; each round in another order), side by side in one
-run on the same loop (about 3 min in all with the defaults):
+``PMSM_BENCH_VIEW_ROUNDS`` times (default 10; each round in another order), side by side in one
+run on the same loop (about 12 min in all with the defaults, both settings; with 4 rounds the
+two arms without a client differed by up to 2 points on this host, more than the goal):
 
 * ``without``: no view;
 * ``with``: the ``view`` process (config/view.yaml, port 0, at the niceness graph.yaml gives
@@ -300,7 +301,7 @@ def _figures(rt: bool) -> dict:
     """The group's figures with the loop at the default settings, or (``rt``, suffixed
     ``_fifo``) at SCHED_FIFO (:data:`RT`)."""
     arm_s = float(os.environ.get('PMSM_BENCH_VIEW_S', '10'))
-    rounds = int(os.environ.get('PMSM_BENCH_VIEW_ROUNDS', '4'))
+    rounds = int(os.environ.get('PMSM_BENCH_VIEW_ROUNDS', '10'))
     with tempfile.TemporaryDirectory(prefix='bench_view_') as tmp:
         out = bench(arm_s, rounds, Path(tmp), rt)
     res = out['res']

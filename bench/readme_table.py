@@ -226,8 +226,9 @@ ROWS: tuple[tuple[str, str | None, str], ...] = (
     ('view_loop_within_period_percent_with_view', 'view_loop_within_period_percent_without_view',
      "the 1 kHz loop's answers within one period with the view serving a client / without "
      'the view'),
-    ('view_loop_within_period_cost_points', None,
-     'goal <= 1: what a Foxglove client costs the loop (without minus with)'),
+    ('view_loop_within_period_cost_points', 'view_loop_within_period_cost_points_fifo',
+     'goal <= 1: what a Foxglove client costs the loop (without minus with), default settings '
+     '/ the loop at SCHED_FIFO'),
     ('view_loop_latency_p99_us_with_view', 'view_loop_latency_p99_us_without_view',
      "the loop's answer p99 with the view serving a client / without the view"),
     ('view_delivered_percent', None,
