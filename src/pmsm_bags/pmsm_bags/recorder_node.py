@@ -92,7 +92,7 @@ PARAMS = ParamSet([
     Param('discovery_period', 0.5, 'graph poll for new topics and for the controller [s]',
           read_only=True),
     Param('queue_depth', 1000, 'subscription queue depth', read_only=True),
-    Param('drain_quiet', 0.1, 'on SIGINT/SIGTERM the recorder keeps taking messages until none '
+    Param('drain_quiet', 0.2, 'on SIGINT/SIGTERM the recorder keeps taking messages until none '
           'came for this long [s] (what was in flight reaches the bag)', 0.0, 10.0,
           read_only=True),
     Param('drain_max', 0.5, 'and for at most this long [s] (a loop still running)', 0.0,

@@ -26,7 +26,7 @@
     # subscription queue depth
     queue_depth: 1000
     # on SIGINT/SIGTERM: messages taken until none came for drain_quiet [s], at most drain_max [s]
-    drain_quiet: 0.1
+    drain_quiet: 0.2
     drain_max: 0.5
     # Python's GIL switch interval in this process [s]: the longest a message callback (its
     # receive time is the log time) waits while the writer thread closes a chunk
