@@ -518,8 +518,13 @@ class SimPlantNode(Node):
             self.u_eff = 0.0
             self.awaiting = False
             self._deferred = []
+            # the noise and the I/O jitter from their seeds again: a run after a reset is the
+            # run of a fresh start, whatever samples went before (a lockstep plant without an
+            # answer goes on one sample per hold_timeout, as many as the wall clock allows)
+            self.rng = np.random.default_rng(self.params['seed'])
             if self.delay_line is not None:
                 self.delay_line.reset(0.0)
+                self.delay_line.rng = np.random.default_rng(self.params['io_seed'])
             self.guard.reset(self._guard_now())
             self._publish_applied(0.0)
             if self.clock_mode == 'wall':
@@ -528,7 +533,8 @@ class SimPlantNode(Node):
                 self._start_run()
         self._kick.set()
         response.success = True
-        response.message = 'plant at rest, sample time 0, 0 V applied'
+        response.message = ('plant at rest, sample time 0, 0 V applied, noise and I/O jitter '
+                            'from their seeds')
         self.get_logger().info('reset: plant at rest, t=0, 0 V')
         return response
 

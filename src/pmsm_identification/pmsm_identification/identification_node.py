@@ -26,7 +26,12 @@ Interfaces (relative names)::
    EXACTLY ONE ``voltage_command`` from the subscription callback. That drives the lockstep
    plant and works as well with a wall-clock plant. Sample ``n``'s speed is paired with the
    command answering it, ``u[n]``, which the plant holds over ``[n Ts, (n+1) Ts)``. The
-   sample period ``Ts`` is the median stamp difference seen while settling;
+   experiments run back to back as one plan: the callback itself goes from a settle to its
+   input and from an input to the next settle, on the sample that completes the step before,
+   so a lockstep identification is the same sample for sample in every run, whatever the
+   load (the plant's noise and I/O jitter are drawn per sample). The inputs are built at
+   ``rate_hz``; the sample period ``Ts``, the median stamp difference seen while settling,
+   must agree within 5 % (else the plan runs again at ``Ts``);
 4. restores the controller's mode, fits every structure on the chirp record
    (:func:`pmsm_identification.validation.identify`, in a worker thread), validates on the
    other records and chooses one model;
@@ -50,7 +55,7 @@ The service callback is a coroutine: it waits by polling its own state on short 
 timers, so the speed subscription keeps running in any executor (``main`` uses a
 SingleThreadedExecutor; the fit runs in a worker thread). Before the first experiment one
 speed sample is left unanswered on purpose to resynchronize a lockstep plant (see
-``_settle``).
+``_run_plan``).
 """
 
 from __future__ import annotations
@@ -306,10 +311,28 @@ class _Run:
         self.effort: np.ndarray | None = None     # the drive's torque [N m] (NaN: none)
         self.abort: str | None = None
         self.skip = 0             # settle samples left unanswered on purpose
+        # a settle that ends on the sample that completes it (settle_for of sample time) and
+        # goes straight on with next_seq, then the phases of plan; each finished run's
+        # (y, stamps, effort) in done (see IdentificationNode._run_plan)
+        self.settle_for: float | None = None
+        self.next_seq: np.ndarray | None = None
+        self.plan: list[tuple[float, float, np.ndarray]] = []
+        self.done: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self.planned = False      # the run now playing belongs to a plan
         self.base_ns: int | None = None
         self.last_sample = time.monotonic()
         self.samples = 0
         self.commands = 0
+
+
+def _start_run(run: _Run, seq: np.ndarray) -> None:
+    """``run`` plays ``seq`` from the next sample on (under the lock)."""
+    run.seq = seq
+    run.idx = 0
+    run.y = np.full(seq.size, np.nan)
+    run.stamps = np.full(seq.size, np.nan)
+    run.effort = np.full(seq.size, np.nan)
+    run.state = 'run'
 
 
 class IdentificationNode(Node):
@@ -424,9 +447,14 @@ class IdentificationNode(Node):
             elif run.state == 'settle':
                 u = run.hold
                 run.settle_stamps.append(stamp)
-                if run.skip > 0:          # resynchronize a lockstep plant (see _settle)
+                if run.skip > 0:          # resynchronize a lockstep plant (see _run_plan)
                     run.skip -= 1
                     return
+                st = run.settle_stamps
+                if (run.next_seq is not None and len(st) >= 10
+                        and st[-1] - st[0] >= run.settle_for):
+                    _start_run(run, run.next_seq)   # the next sample gets its first value
+                    run.next_seq, run.planned = None, True
             elif run.state == 'run':
                 i = run.idx
                 u = float(run.seq[i])
@@ -438,6 +466,13 @@ class IdentificationNode(Node):
                 if run.idx >= run.seq.size:
                     run.state = 'hold'
                     run.hold = u
+                    if run.planned:
+                        run.done.append((run.y, run.stamps, run.effort))
+                        run.planned = False
+                    if run.plan:                  # straight on: no wall-time hold between
+                        hold, settle_for, seq = run.plan.pop(0)
+                        run.state, run.hold, run.settle_stamps = 'settle', hold, []
+                        run.settle_for, run.next_seq = settle_for, seq
             else:  # hold
                 u = run.hold
             if not (self._dac[0] <= u <= self._dac[1]):
@@ -574,83 +609,91 @@ class IdentificationNode(Node):
                              'running?)')
                 raise Abort(run.abort)
 
-    async def _settle(self, hold: float, settle_time: float, skip: int = 0) -> list[float]:
-        """Hold ``hold`` [V] for ``settle_time`` of sample time.
+    def _limit_share(self, effort: np.ndarray):
+        return limits.limited_share(effort, float(self._p('torque_limit')))
+
+    async def _run_plan(self, phases: list[tuple[float, float, np.ndarray]], skip: int = 0
+                        ) -> tuple[list, list[float]]:
+        """Play ``phases`` back to back, each ``(hold, settle_time, seq)``: hold ``hold`` [V] for
+        ``settle_time`` of sample time, then ``seq``. Every switch is made by the speed callback
+        on the sample that completes the step before it, so on a lockstep plant each phase
+        starts at the same sample whatever the wall clock does (the plant's noise and I/O
+        jitter, drawn per sample, meet the same inputs in every run).
 
         ``skip = 1`` leaves the first sample unanswered. A lockstep plant then either waits
         its hold timeout and goes on, or consumes a command some other node sent beyond one
         per sample (e.g. a controller's watchdog before it was switched off) that would
         otherwise answer every later sample one sample early. Either way each later command
         answers the sample it was computed for. A wall-clock plant just holds its command.
-        """
-        run = self._run
+        Returns each phase's ``(y, stamps, effort)`` and the first settle's stamps."""
+        hold, settle_for, seq = phases[0]
         with self._lock:
-            run.hold = hold
-            run.settle_stamps = []
-            run.skip = skip
+            run = self._run
+            run.hold, run.settle_stamps, run.skip = hold, [], skip
+            run.settle_for, run.next_seq, run.planned = settle_for, seq, False
+            run.plan, run.done = list(phases[1:]), []
+            first = run.settle_stamps
             run.state = 'settle'
         while True:
             self._check_abort()
             with self._lock:
-                st = list(run.settle_stamps)
-            if len(st) >= 10 and st[-1] - st[0] >= settle_time:
-                return st
+                if len(run.done) >= len(phases):
+                    return [(y.copy(), t.copy(), e.copy()) for y, t, e in run.done], list(first)
             await self._sleep(0.02)
 
-    async def _play(self, seq: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Play ``seq``; returns the speed, the stamps and the drive's torque (NaN where the
-        samples carry none)."""
-        run = self._run
-        with self._lock:
-            run.seq = seq
-            run.idx = 0
-            run.y = np.full(seq.size, np.nan)
-            run.stamps = np.full(seq.size, np.nan)
-            run.effort = np.full(seq.size, np.nan)
-            run.state = 'run'
-        while True:
-            self._check_abort()
-            with self._lock:
-                if run.state == 'hold':
-                    return run.y.copy(), run.stamps.copy(), run.effort.copy()
-            await self._sleep(0.02)
-
-    def _limit_share(self, effort: np.ndarray):
-        return limits.limited_share(effort, float(self._p('torque_limit')))
-
-    async def _chirp(self, u0: float, ts: float, settle_time: float, notes: list[str]
-                     ) -> tuple[np.ndarray, np.ndarray, dict]:
-        """The chirp experiment, the drive settled at ``u0`` already; while the drive sits at
-        its torque limit in more than ``chirp.max_limited_percent`` of it, again (settled
-        anew) at half the amplitude (``chirp.adapt``, down to ``chirp.min_amplitude``).
-        Returns ``(u, y, limits)``; :class:`Abort` with the figures when the limit cannot be
-        avoided."""
+    async def _experiments(self, firsts: dict[str, float], notes: list[str]
+                           ) -> tuple[dict, float]:
+        """Run every experiment (the chirp first, then the validation inputs) in one plan
+        (:meth:`_run_plan`); returns ({name: (u, y)}, ts). The inputs are built at
+        ``rate_hz``; samples whose period is off it by more than 5 % are noted and the plan is
+        run again with the inputs built at the samples' period. While the drive sits at its
+        torque limit in more than ``chirp.max_limited_percent`` of the chirp, the plan runs
+        again at half the chirp's amplitude (``chirp.adapt``, down to ``chirp.min_amplitude``);
+        :class:`Abort` with the figures when the limit cannot be avoided."""
         p = self._p
+        settle_time = float(p('settle_time'))
+        rate = float(p('rate_hz'))
         amp = float(p('chirp.amplitude'))
         worst = float(p('chirp.max_limited_percent'))
-        tried = []
+        with self._lock:
+            self._run = _Run()          # fresh state: no abort, stamps, skip from before
+        self.last_limits = {}
+        names = list(firsts)
+        ts, rebuilt, tried, skip = 1.0 / rate, False, [], 1
         while True:
             try:
-                u = chirp_input(self.params, ts, *self._dac, amplitude=amp)
+                inputs = self._build_inputs(ts)
+                inputs['chirp'] = chirp_input(self.params, ts, *self._dac, amplitude=amp)
             except ValueError as e:
                 raise Abort(str(e)) from None
-            if tried:
-                await self._settle(u0, settle_time)
-            y, _, eff = await self._play(u)
-            share = self._limit_share(eff)
+            done, stamps = await self._run_plan(
+                [(float(inputs[n][0]), settle_time, inputs[n]) for n in names], skip)
+            skip = 0
+            measured = estimate_period(stamps)
+            if not (math.isfinite(measured) and measured > 0):
+                raise Abort('cannot determine the sample period from the speed stamps')
+            if not rebuilt and abs(measured * rate - 1.0) > 0.05:
+                notes.append(f'samples at {1.0 / measured:.4g} Hz, not rate_hz {rate:g} Hz: '
+                             'the inputs are built at the samples\' rate')
+                self.get_logger().warning(notes[-1])
+                ts, rebuilt = measured, True
+                continue
+            res = dict(zip(names, done, strict=True))
+            share = self._limit_share(res['chirp'][2])
             if share is None:
                 notes.append("the drive's torque is not measured (no effort in the speed "
                              'samples): the chirp was not checked for the current limit')
-                return u, y, {'chirp_amplitude': amp, 'torque_measured': False}
+                self.last_limits = {'chirp_amplitude': amp, 'torque_measured': False}
+                break
             tried.append((amp, share))
-            info = {'chirp_amplitude': amp, 'torque_measured': True,
-                    'chirp': share.as_dict(),
-                    'tried': [{'amplitude': a, **s.as_dict()} for a, s in tried]}
+            self.last_limits = {'chirp_amplitude': amp, 'torque_measured': True,
+                                'chirp': share.as_dict(),
+                                'tried': [{'amplitude': a, **s.as_dict()} for a, s in tried]}
             if share.percent <= worst:
                 if len(tried) > 1:
                     notes.append('chirp amplitude lowered: ' + '; '.join(
                         f'{a:g} V: {s.percent:.1f} % at the torque limit' for a, s in tried))
-                return u, y, info
+                break
             self.get_logger().warning(f'chirp at {amp:g} V: {share.text("its samples")} '
                                       f'(more than {worst:g} %)')
             nxt = 0.5 * amp
@@ -658,42 +701,13 @@ class IdentificationNode(Node):
                 raise Abort(limits.refusal(share, tried, float(p('chirp.offset')), worst,
                                            bool(p('chirp.adapt'))))
             amp = nxt
-
-    async def _experiments(self, firsts: dict[str, float], notes: list[str]
-                           ) -> tuple[dict, float]:
-        """Run every experiment; returns ({name: (u, y)}, ts). The inputs are built at the
-        period of the samples; a period off ``rate_hz`` by more than 5 % is noted."""
-        settle_time = float(self._p('settle_time'))
         records = {}
-        ts = None
-        inputs = None
-        with self._lock:
-            self._run = _Run()          # fresh state: no abort, stamps, skip from before
-        self.last_limits = {}
-        for i, (name, u0) in enumerate(firsts.items()):
-            stamps = await self._settle(u0, settle_time, skip=1 if i == 0 else 0)
-            if ts is None:
-                ts = estimate_period(stamps)
-                if not (math.isfinite(ts) and ts > 0):
-                    raise Abort('cannot determine the sample period from the speed stamps')
-                rate = float(self._p('rate_hz'))
-                if abs(ts * rate - 1.0) > 0.05:
-                    notes.append(f'samples at {1.0 / ts:.4g} Hz, not rate_hz {rate:g} Hz: '
-                                 'the inputs are built at the samples\' rate')
-                    self.get_logger().warning(notes[-1])
-                try:
-                    inputs = self._build_inputs(ts)
-                except ValueError as e:
-                    raise Abort(str(e)) from None
-            if name == 'chirp':
-                u, y, self.last_limits = await self._chirp(u0, ts, settle_time, notes)
-                records[name] = (u, y)
-                self.get_logger().info(f'experiment {name}: {y.size} samples at Ts={ts:.6g} s')
-                continue
-            y, _, eff = await self._play(inputs[name])
-            share = self._limit_share(eff)
-            if share is not None and share.percent > float(self._p('chirp.max_limited_percent')):
-                notes.append(f'validation {name}: {share.text("its samples")}')
+        for name in names:
+            y, _, eff = res[name]
+            if name != 'chirp':
+                share = self._limit_share(eff)
+                if share is not None and share.percent > worst:
+                    notes.append(f'validation {name}: {share.text("its samples")}')
             records[name] = (inputs[name], y)
             self.get_logger().info(f'experiment {name}: {y.size} samples at Ts={ts:.6g} s')
         return records, ts

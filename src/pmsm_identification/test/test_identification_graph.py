@@ -60,6 +60,43 @@ def test_identify_on_lockstep_sim_plant(procs, ros, tmp_path):
     assert 'Traceback' not in ident.output()
 
 
+@pytest.mark.skipif(not (ROOT / 'src/pmsm_daq_bridge/pmsm_daq_bridge/sim_plant_node.py')
+                    .exists(), reason='sim_plant not available')
+def test_a_lockstep_identification_is_the_same_in_every_run(procs, ros, tmp_path):
+    """Two fresh graphs (lockstep sim_plant at the usb6008 profile's I/O delay and jitter, no
+    controller), one identification each, the plant reset first: the same model to the last
+    bit. The switches between settles and inputs are made on samples, not on the service's
+    20 ms polls of the wall clock (before, the chirp began 29 and 49 samples in, and the
+    jitter, drawn per sample, met it elsewhere: the usb6008 demo's model moved by 2 %); the
+    reset draws the jitter from its seed again (the samples a lockstep plant makes without
+    an answer, one per hold_timeout until the identification starts, are as many as the
+    wall clock allows)."""
+    ns = ['--ros-args', '-r', '__ns:=/pmsm']
+    outs = []
+    for k in range(2):
+        plant = procs.start(['sim_plant', *ns, '--params-file', str(CONFIG / 'sim_plant.yaml'),
+                             '-p', 'clock:=lockstep', '-p', 'io_delay:=0.002', '-p',
+                             'io_jitter:=0.001'], name=f'sim_plant{k}')
+        ident = procs.start(['identification', *ns, '--params-file',
+                             str(CONFIG / 'identification.yaml'),
+                             '-p', f'model_path:={tmp_path / f"m{k}.yaml"}', '-p',
+                             'figures:=false', '-p', 'chirp.duration:=2.0', '-p',
+                             'validation.duration:=0.5', '-p', 'settle_time:=0.2', '-p',
+                             'service_timeout:=1.0', '-p', 'reset_plant:=true'],
+                            name=f'identification{k}')
+        for p, rx in ((plant, 'sim_plant: clock=lockstep'), (ident, 'identification ready')):
+            assert p.wait_for(rx, 60.0), p.output()
+        node = ros.node(f'tester{k}', namespace='pmsm')
+        res = ros.call(node.create_client(Trigger, 'identification/identify'),
+                       Trigger.Request(), timeout=240.0)
+        assert res is not None and res.success, (res and res.message) + ident.output()
+        outs.append(json.loads(res.message))
+        ident.stop()
+        plant.stop()
+    a, b = outs
+    assert (a['best'], a['num'], a['den']) == (b['best'], b['num'], b['den']), (a, b)
+
+
 def test_bad_parameter_at_start_exits_2(procs):
     p = procs.start(['identification', '--ros-args', '-p', 'structures:=[q9]'],
                     name='identification')
