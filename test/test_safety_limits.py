@@ -110,18 +110,26 @@ def test_no_topic_makes_the_plant_leave_its_limits(ros, loop):
     for ref in (1e9, -1e9, 0.0, 3000.0):     # saturate the law both ways
         pub_ref.publish(Float64(data=ref))
         _spin(ros, 0.3)
-    assert len(watch.commands) - c0 > 100, 'the controller stopped answering'
+    assert ros.spin_until(lambda: len(watch.commands) - c0 > 100, 20.0), \
+        'the controller stopped answering'
     assert not watch.commands_outside(start=c0), watch.commands_outside(start=c0)[:5]
     # C: loads that drive the speed to both ADC rails: the reported speed stays clamped
     s0 = len(watch.speeds)
     for load in (1e3, -1e3):                 # the largest loads the plant accepts [N m]
+        s1 = len(watch.speeds)
         pub_load.publish(Float64(data=load))
         _spin(ros, 0.5)
+        # at least 60 samples under each load, however long a loaded machine takes for them
+        # (this process's one executor also runs the plant's and the controller's callbacks;
+        # behind them the probe took 64 samples in the 1 s of a loaded run)
+        assert ros.spin_until(lambda s1=s1: len(watch.speeds) - s1 >= 60, 20.0), \
+            'the plant stopped publishing speed'
     speeds = [v for _, _, v in watch.speeds[s0:]]
     assert len(speeds) > 100 and all(math.isfinite(v) for v in speeds)
     assert max(abs(v) for v in speeds) <= MAX_SPEED * (1 + 1e-9), max(abs(v) for v in speeds)
     assert max(abs(v) for v in speeds) > 0.9 * MAX_SPEED   # the rail was really reached
-    assert len(watch.applied) - n0 > 250, 'the plant stopped publishing'
+    assert ros.spin_until(lambda: len(watch.applied) - n0 > 250, 20.0), \
+        'the plant stopped publishing'
     assert not watch.applied_outside(), watch.applied_outside()[:5]
 
 

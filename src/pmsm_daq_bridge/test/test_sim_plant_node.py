@@ -241,7 +241,9 @@ def test_wall_deadline_accounting_counts_an_overloaded_loop(ros, probe_factory, 
     stalls = []
 
     def slow_step(x, u):
-        if plant.k % 20 == 19:
+        # four stalls, no more: a pause that came while a fifth was under way found its
+        # period unaccounted (3 overruns counted against 4 stalls begun, in a loaded run)
+        if plant.k % 20 == 19 and len(stalls) < 4:
             stalls.append(plant.k)
             time.sleep(3.7 / rate)
         return step(x, u)
@@ -251,7 +253,14 @@ def test_wall_deadline_accounting_counts_an_overloaded_loop(ros, probe_factory, 
     probe = probe_factory('sim_plant', answer=lambda m: 1.0)
     probe.node.create_subscription(DiagnosticStatus, f'{NS}/sim_plant/status', status.append,
                                    STATUS_LOG_QOS)
-    assert ros.spin_until(lambda: len(stalls) >= 4, 30.0)
+
+    def accounted() -> bool:
+        # the plant's own account has seen the four stalls and the periods they cost
+        v = numbers(status[-1]) if status else {}
+        return (len(stalls) >= 4 and v.get('overruns', 0) >= 4 and v.get('skipped', 0) >= 8
+                and v.get('missed', 0) >= 16)
+
+    assert ros.spin_until(accounted, 30.0), status[-1:] and numbers(status[-1])
     assert probe.set_params(ros, paused=True)[0].successful
     assert ros.spin_until(lambda: status and status[-1].message == 'paused', 5.0)
     paused = numbers(status[-1])
