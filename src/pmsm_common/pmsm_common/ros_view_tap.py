@@ -1,7 +1,8 @@
 """Decimated twins of the loop's topics, for the live view (``pmsm_bags.view_node``).
 
-A loop topic ``T`` (``speed``, ``voltage_command``, ``~/state``, ``~/applied_voltage`` ...)
-published at the loop rate gets a twin ``T/view`` from the same node: every ``N``-th message,
+A loop topic ``T`` published at the loop rate (``speed``, ``voltage_command``,
+``~/applied_voltage``; ``~/state`` is published every ``state_decimation`` samples already)
+gets a twin ``T/view`` from the same node: every ``N``-th message,
 ``N = round(loop rate / view_rate_hz)``, best effort, keep last 1, and only while something
 subscribes to the twin. The view reads the twin where there is one, so a client costs the
 loop no reader of its 1 kHz topics: the writers send each sample to the loop's own readers
@@ -10,7 +11,7 @@ loop rate. Without a subscriber the tap costs one counter step per message and a
 subscription count every ``N``-th.
 
 ``view_rate_hz`` is a parameter of the nodes that publish the loop (sim_plant, daq_bridge,
-fstpid_controller); 0 switches the twins off, and the view then reads the topics
+fstpid_controller, identification); 0 switches the twins off, and the view then reads the topics
 themselves (as it does for a topic without a twin: a bag replayed, a foreign publisher).
 """
 
@@ -98,7 +99,6 @@ def tapped(node, pub, msg_type: type, topic: str, loop_rate_hz: float,
         return pub
     every = max(1, round(float(loop_rate_hz) / float(view_rate_hz)))
     return TappedPublisher(pub, ViewTap(node, msg_type, topic, every))
-
 
 
 def tapped_publisher(node, msg_type: type, topic: str, qos, loop_rate_hz: float,

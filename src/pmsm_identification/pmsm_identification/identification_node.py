@@ -318,7 +318,6 @@ class _Run:
         self.next_seq: np.ndarray | None = None
         self.plan: list[tuple[float, float, np.ndarray]] = []
         self.done: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-        self.planned = False      # the run now playing belongs to a plan
         self.base_ns: int | None = None
         self.last_sample = time.monotonic()
         self.samples = 0
@@ -451,10 +450,8 @@ class IdentificationNode(Node):
                     run.skip -= 1
                     return
                 st = run.settle_stamps
-                if (run.next_seq is not None and len(st) >= 10
-                        and st[-1] - st[0] >= run.settle_for):
+                if len(st) >= 10 and st[-1] - st[0] >= run.settle_for:
                     _start_run(run, run.next_seq)   # the next sample gets its first value
-                    run.next_seq, run.planned = None, True
             elif run.state == 'run':
                 i = run.idx
                 u = float(run.seq[i])
@@ -466,9 +463,7 @@ class IdentificationNode(Node):
                 if run.idx >= run.seq.size:
                     run.state = 'hold'
                     run.hold = u
-                    if run.planned:
-                        run.done.append((run.y, run.stamps, run.effort))
-                        run.planned = False
+                    run.done.append((run.y, run.stamps, run.effort))
                     if run.plan:                  # straight on: no wall-time hold between
                         hold, settle_for, seq = run.plan.pop(0)
                         run.state, run.hold, run.settle_stamps = 'settle', hold, []
@@ -630,7 +625,7 @@ class IdentificationNode(Node):
         with self._lock:
             run = self._run
             run.hold, run.settle_stamps, run.skip = hold, [], skip
-            run.settle_for, run.next_seq, run.planned = settle_for, seq, False
+            run.settle_for, run.next_seq = settle_for, seq
             run.plan, run.done = list(phases[1:]), []
             first = run.settle_stamps
             run.state = 'settle'
