@@ -184,6 +184,22 @@ def paper_tuner(model=None, load_gain: float | None = None):
     return tuner_from_parameters(p, model=model)
 
 
+def settling_ms(st) -> float | None:
+    """A settling time [s] in ms; None when not settled."""
+    return 1e3 * st if st is not None and math.isfinite(st) else None
+
+
+def pid_tests(plant, gains: dict, tests=(1, 2, 3), **kw) -> dict[int, dict]:
+    """The paper's Tests ``tests`` on ``plant`` from rest with the PID at ``gains`` (the
+    controller's defaults otherwise): each one's metrics
+    (:func:`pmsm_bringup.experiments.commissioning.paper_test`; ``kw`` to it)."""
+    from pmsm_bringup.experiments.commissioning import paper_test
+    from pmsm_controller.speed_controller import SpeedController
+
+    values = {**SpeedController().values, **gains, 'mode': 'pid'}
+    return {n: paper_test(plant, values, n, **kw) for n in tests}
+
+
 def oracle_figures() -> dict:
     """Tests 1-3 with PID gains the tuner finds knowing the drive exactly: its model is the
     physical drive's own small-signal model (order 9, the profile's I/O delay), as no
@@ -195,10 +211,8 @@ def oracle_figures() -> dict:
     command; ``physical_oracle_load_at_command`` is the same tune with the LTI plant's load
     path (what the demo assumed before), and ``lti_same_tuner_reference_only`` the LTI plant's
     Tests 2-3 with the load left unchanged at the step (the reference alone)."""
-    from pmsm_bringup.experiments.commissioning import paper_test
     from pmsm_common.drive import DRIVE
     from pmsm_common.paper_tests import TESTS
-    from pmsm_controller.speed_controller import SpeedController
     from pmsm_daq_bridge.physical import PhysicalPlant, load_physical_drive, small_signal_zpk
     from pmsm_daq_bridge.plant import Plant
     from pmsm_identification.realization import Zpk
@@ -206,18 +220,14 @@ def oracle_figures() -> dict:
     spv, ts, io = DRIVE.speed_per_volt, DRIVE.ts, float(DRIVE.timing.io_delay_s)
     drive = load_physical_drive(None)
     zpk = small_signal_zpk(drive)
-    base = dict(SpeedController().values)
     lti_num, den = list(DRIVE.model.num), list(DRIVE.model.den)
 
     def tune(model=None, load_gain=None):
         return paper_tuner(model, load_gain).tune(pareto=False).gains
 
-    def settling(plant, gains, tests=TESTS, **kw) -> dict[int, float]:
-        out = {}
-        for n in tests:
-            st = paper_test(plant, {**base, **gains, 'mode': 'pid'}, n, **kw)['settling_time']
-            out[n] = 1e3 * st if st is not None and math.isfinite(st) else None
-        return out
+    def settling(plant, gains, tests=TESTS, **kw) -> dict[int, float | None]:
+        return {n: settling_ms(m['settling_time'])
+                for n, m in pid_tests(plant, gains, tests, **kw).items()}
 
     with warnings.catch_warnings():
         warnings.simplefilter('ignore', scipy.signal.BadCoefficients)
@@ -338,9 +348,7 @@ def drive_test2_figures(screen: int = 150) -> dict:
     drive's own small-signal model, the ``screen`` of them with the fastest Test 2 on that
     model run through Tests 1-3 on the drive. Beside it the LTI plant's Test 2 with its own
     tune (the 1.5x line), and how many of the drive's runs meet it."""
-    from pmsm_bringup.experiments.commissioning import paper_test
     from pmsm_common.drive import DRIVE
-    from pmsm_controller.speed_controller import SpeedController
     from pmsm_daq_bridge.physical import PhysicalPlant, load_physical_drive, small_signal_zpk
     from pmsm_daq_bridge.plant import Plant
     from pmsm_identification.realization import Zpk
@@ -348,11 +356,10 @@ def drive_test2_figures(screen: int = 150) -> dict:
     spv, ts, io = DRIVE.speed_per_volt, DRIVE.ts, float(DRIVE.timing.io_delay_s)
     drive = load_physical_drive(None)
     zpk = small_signal_zpk(drive)
-    base = dict(SpeedController().values)
 
-    def st_ms(r) -> float:
-        v = r['settling_time']
-        return 1e3 * v if v is not None and math.isfinite(v) else math.inf
+    def st_ms(m) -> float:          # not settled: last in the ordering
+        v = settling_ms(m['settling_time'])
+        return math.inf if v is None else v
 
     with warnings.catch_warnings():
         warnings.simplefilter('ignore', scipy.signal.BadCoefficients)
@@ -366,12 +373,12 @@ def drive_test2_figures(screen: int = 150) -> dict:
         rows = []
         for i in order:
             g = dict(zip(('kp', 'ki', 'kd'), map(float, feas[i]), strict=True))
-            r = [paper_test(phys, {**base, **g, 'mode': 'pid'}, n) for n in (1, 2, 3)]
+            r = list(pid_tests(phys, g).values())
             rows.append((g, [st_ms(x) for x in r], [x['overshoot_percent'] for x in r]))
         g_lti = paper_tuner().tune(pareto=False).gains
         lti = Plant(list(DRIVE.model.num), list(DRIVE.model.den), ts, speed_per_volt=spv,
                     io_delay=io)
-        lti_t2 = st_ms(paper_test(lti, {**base, **g_lti, 'mode': 'pid'}, 2))
+        lti_t2 = st_ms(pid_tests(lti, g_lti, (2,))[2])
     best = min(rows, key=lambda r: r[1][1])
     line = 1.5 * lti_t2
     meet = sum(r[1][1] <= line for r in rows)
