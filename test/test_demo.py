@@ -40,7 +40,8 @@ def test_demo_short_path(procs, tmp_path):
     ident = json.loads((run / 'identify.json').read_text())
     assert ident['best'] and ident['den'][0] == 1.0
     tune = json.loads((run / 'tune_pid.json').read_text())
-    assert set(tune['gains']) == {'kp', 'ki', 'kd'} and tune['history']
+    # the LTI plant has the load at the command: b is tuned with the gains, and runs with them
+    assert set(tune['gains']) == {'kp', 'ki', 'kd', 'setpoint_weight'} and tune['history']
     tune_f = json.loads((run / 'tune_fstpid.json').read_text())
     assert {'ke', 'kde'} <= set(tune_f['gains'])
     # the FSTOPID tune starts from this very PID (output scales 0: the PID exactly) and so is
@@ -63,7 +64,7 @@ def _check_recorded_gains(run: Path, tune: dict, tune_f: dict) -> None:
     """Every experiment ran the gains its variant names, read from the bag's
     ``/parameter_events`` of the controller (what the controller held at the end of the run):
     the ACS-PID its tune's, FSTOPID (ACS-tuned) every gain its tune applied (the three output
-    scales included), FSTOPID (default) the PID tune's Kp, Ki, Kd and the controller's
+    scales included), FSTOPID (default) the PID tune's Kp, Ki, Kd and b and the controller's
     defaults for each of its own gains (not what the FSTOPID tune left on the controller)."""
     from pmsm_bags.recorded_run import recorded_parameters
     from pmsm_controller.speed_controller import SETTINGS
@@ -73,7 +74,7 @@ def _check_recorded_gains(run: Path, tune: dict, tune_f: dict) -> None:
     defaults = {p.name: p.default for p in SETTINGS}
     fz = controllers.get('fstpid').gains
     applied = tune_f.get('applied_gains') or tune_f['gains']
-    assert set(applied) == set(fz)
+    assert set(applied) == {*fz, 'setpoint_weight'}
     want = {'pid': {'mode': 'pid', **(tune.get('applied_gains') or tune['gains'])},
             'fstpid_acs': {'mode': 'fstpid', **applied},
             'fstpid': {'mode': 'fstpid', **(tune.get('applied_gains') or tune['gains']),

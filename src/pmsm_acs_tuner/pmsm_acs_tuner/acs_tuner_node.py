@@ -151,6 +151,9 @@ _HELP = {
     'loop.ke': 'fuzzy error normalizing gain when not tuned [s/rad]',
     'loop.kde': 'fuzzy error-rate normalizing gain when not tuned [s^2/rad]',
     'loop.setpoint_weight': 'setpoint weight b of the proportional term',
+    'loop.tune_setpoint_weight': "b tuned with the gains (a 2-DOF PID): 'true', 'false', or "
+                                 "'auto' (tuned where the loop has the load at the command, "
+                                 'loop.volts_per_newton_metre > 0)',
     'loop.d_setpoint_weight': 'setpoint weight c of the derivative (on the measurement)',
     'loop.i_deadband': 'integration dead-band of the law [rad/s]',
     'loop.i_min': 'integral-term clamp, low [V] (-.inf: none)',

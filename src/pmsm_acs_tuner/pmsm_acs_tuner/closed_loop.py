@@ -157,6 +157,11 @@ class LoopSpec:
         Error-rate normalizing gain (fstpid), when not tuned.
     setpoint_weight, d_setpoint_weight : float in [0, 1]
         Setpoint weights b (proportional) and c (derivative on the measurement) of the law.
+    tune_setpoint_weight : bool
+        b is tuned with the gains (the last of :attr:`gain_names`; ``setpoint_weight`` is then
+        only the value a caller uses where no tuned b is given): a two-degree-of-freedom PID,
+        the reference step shaped apart from the load's. The feedback loop, hence every
+        margin, does not depend on b.
     i_deadband : float >= 0 [rad/s]
         Integration dead-band of the law.
     i_min, i_max : float [V], may be infinite
@@ -190,6 +195,7 @@ class LoopSpec:
     kde: float = law.DEFAULTS['kde']
     setpoint_weight: float = law.DEFAULTS['setpoint_weight']
     d_setpoint_weight: float = law.DEFAULTS['d_setpoint_weight']
+    tune_setpoint_weight: bool = False
     i_deadband: float = law.DEFAULTS['i_deadband']
     i_min: float = -(law.DEFAULTS['u_max'] - law.DEFAULTS['u_min'])
     i_max: float = law.DEFAULTS['u_max'] - law.DEFAULTS['u_min']
@@ -203,6 +209,10 @@ class LoopSpec:
                    'derivative_on': tuple(law.DERIVS)}
         for f in fields(self):
             v = getattr(self, f.name)
+            if f.name == 'tune_setpoint_weight':
+                if not isinstance(v, bool):
+                    raise ValueError(f'{f.name} must be true or false, got {v!r}')
+                continue
             if f.name in strings:
                 if v not in strings[f.name]:
                     raise ValueError(f'{f.name} must be one of {strings[f.name]}, got {v!r}')
@@ -267,7 +277,9 @@ class LoopSpec:
 
     @property
     def gain_names(self) -> tuple[str, ...]:
-        return GAIN_NAMES[self.mode]
+        """What a candidate sets: the type's gains, then ``setpoint_weight`` when tuned."""
+        extra = (controllers.SETPOINT_WEIGHT.name,) if self.tune_setpoint_weight else ()
+        return GAIN_NAMES[self.mode] + extra
 
 
 @dataclass(frozen=True)
@@ -628,10 +640,11 @@ class ClosedLoop:
         # a gain the target does not tune: the loop's value (ke, kde), else its default
         gains = {n: cols[n] if n in cols else getattr(sp, n, gain.default)
                  for n, gain in controllers.GAINS.items()}
+        b = cols.get(controllers.SETPOINT_WEIGHT.name, sp.setpoint_weight)
         return law.pack_params(**gains, u_min=sp.u_min, u_max=sp.u_max,
                                d_filter_tau=sp.d_filter_tau, tracking_tau=sp.tracking_tau,
                                i_min=sp.i_min, i_max=sp.i_max,
-                               setpoint_weight=sp.setpoint_weight,
+                               setpoint_weight=b,
                                d_setpoint_weight=sp.d_setpoint_weight,
                                i_deadband=sp.i_deadband, batch=g.shape[0])
 

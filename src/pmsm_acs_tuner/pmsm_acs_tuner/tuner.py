@@ -73,7 +73,8 @@ from .scenarios import ScenarioSet
 
 __all__ = ['DEFAULT_POINTS', 'TARGETS', 'BOUND_FACTORS', 'PARETO_POINTS', 'FAILURES', 'TuneError',
            'TuneResult', 'Tuner',
-           'default_encoding', 'up_125', 'search_bounds', 'bounded_encoding',
+           'default_encoding', 'encoding_for', 'tune_setpoint_weight', 'SETPOINT_WEIGHT_CHOICES',
+           'up_125', 'search_bounds', 'bounded_encoding',
            'linear_spectral_radius', 'paper_encoding', 'ultimate_gain', 'json_safe',
            'parameter_defaults', 'flatten_parameters', 'specs_from_parameters',
            'tuner_from_parameters']
@@ -110,10 +111,26 @@ TARGETS = controllers.names()
 DEFAULT_POINTS = {n: g.point for n, g in controllers.GAINS.items()}
 
 
-def default_encoding(target: str = controllers.DEFAULT, digits: int = 5) -> Encoding:
-    """The default encoding of a target: ``DEFAULT_POINTS`` of its gains, scale 1."""
+def default_encoding(target: str = controllers.DEFAULT, digits: int = 5,
+                     setpoint_weight: bool = False) -> Encoding:
+    """The default encoding of a target: ``DEFAULT_POINTS`` of its gains, scale 1; with
+    ``setpoint_weight`` b last (``0.ddddd``)."""
     points = controllers.default_points(target)
+    if setpoint_weight:
+        points = points + (controllers.SETPOINT_WEIGHT.point,)
     return Encoding(points=points, scales=(1.0,) * len(points), digits=digits)
+
+
+def encoding_for(encoding: Encoding, names) -> Encoding:
+    """``encoding`` for the tuned ``names``: one with a line for each of the type's gains but
+    none for a tuned ``setpoint_weight`` (the last name) gets b's default line (``0.ddddd``,
+    scale 1) appended; any other is returned as it is."""
+    names = tuple(names)
+    b = controllers.SETPOINT_WEIGHT
+    if names and names[-1] == b.name and encoding.n_gains == len(names) - 1:
+        return Encoding(points=tuple(encoding.points) + (b.point,),
+                        scales=tuple(encoding.scales) + (1.0,), digits=encoding.digits)
+    return encoding
 
 
 def paper_encoding(speed_per_volt: float = DRIVE.speed_per_volt) -> Encoding:
@@ -326,9 +343,9 @@ class Tuner:
         self.spec = loop
         self.cost_spec = cost_spec
         if encoding is None:
-            encoding = bounded_encoding(default_encoding(target), controllers.get(target).gains,
-                                        self.loop.plant)
-        self.encoding = encoding
+            base = default_encoding(target, setpoint_weight=loop.tune_setpoint_weight)
+            encoding = bounded_encoding(base, self.loop.gain_names, self.loop.plant)
+        self.encoding = encoding_for(encoding, self.loop.gain_names)
         self._model = (num, den)
         self._acs_given = acs
         self.seed_from_pid = bool(seed_from_pid)
@@ -476,7 +493,7 @@ class Tuner:
         if g.ndim != 2 or g.shape[1] != len(self.gain_names):
             raise ValueError(f'gains must have shape (B, {len(self.gain_names)})')
         ok = np.all(np.isfinite(g), axis=1) & np.all(g >= 0, axis=1)
-        positive = [controllers.GAINS[n].positive for n in self.gain_names]
+        positive = [controllers.TUNABLE[n].positive for n in self.gain_names]
         ok &= np.all(g[:, positive] > 0, axis=1)
         return g, ok
 
@@ -619,8 +636,9 @@ class Tuner:
         may need to grow, or the answer is suspect)."""
         g = np.ravel(np.asarray(gains, dtype=float))
         top = self.encoding.max_value
+        natural = controllers.SETPOINT_WEIGHT.name     # [0, 1] is its whole range
         return [n for n, v, m in zip(self.gain_names, g, top, strict=True)
-                if m > 0 and v >= 0.999 * m]
+                if m > 0 and v >= 0.999 * m and n != natural]
 
     def margins_ok(self, gains) -> np.ndarray:
         """Whether gains ``(B, G)`` meet the required margins (:meth:`margin_shortfall` 0)."""
@@ -668,8 +686,8 @@ class Tuner:
                'scored': bool(c[0] < self.cost_spec.worst)}
         kind = controllers.get(self.target)
         if not kind.fuzzy and kind.gains == ('kp', 'ki', 'kd'):    # the plain linear PID
-            out['linear_spectral_radius'] = linear_spectral_radius(
-                self.loop.plant, *map(float, g[0]), self.spec.d_filter_tau)
+            out['linear_spectral_radius'] = linear_spectral_radius(      # b: not in the loop
+                self.loop.plant, *self.linear_gains(g[0]), self.spec.d_filter_tau)
         out['margins'] = self.margins(g[0])
         return json_safe(out)
 
@@ -751,10 +769,11 @@ class Tuner:
 
     def pid_tuner(self) -> Tuner:
         """The PID tuner of this tuner's settings: the same model, loop (mode pid), cost,
-        scenarios, measurement and ACS settings (its budget resolved for three gains), the
-        Kp, Ki, Kd lines of this encoding."""
+        scenarios, measurement and ACS settings (its budget resolved for its gains), the
+        Kp, Ki, Kd (and b) lines of this encoding."""
         names = self.gain_names
-        idx = [names.index(n) for n in controllers.get('pid').gains]
+        pid_names = LoopSpec(**{**asdict(self.spec), 'mode': 'pid'}).gain_names
+        idx = [names.index(n) for n in pid_names]
         enc = self.encoding
         pid_enc = Encoding(points=tuple(enc.points[i] for i in idx),
                            scales=tuple(enc.scales[i] for i in idx), digits=enc.digits)
@@ -875,6 +894,9 @@ def parameter_defaults() -> dict:
     for prefix, cls in _GROUPS:
         for f in _group_fields(cls):
             d[f'{prefix}.{f.name}'] = f.default
+    # 'auto': b tuned with the gains where the loop has the load at the command
+    # (:func:`tune_setpoint_weight`; doc/tuner.md, "Setpoint weight")
+    d['loop.tune_setpoint_weight'] = 'auto'
     d.update({'encoding.digits': 5, 'encoding.points': [0], 'encoding.scales': [0.0]})
     d.update({'scenarios.set': 'paper', 'scenarios.combine': 'sum',
               'scenarios.held_out': 'default', 'seed.from_pid': True})
@@ -902,6 +924,36 @@ def _as(f, v, name: str):
     return v
 
 
+SETPOINT_WEIGHT_CHOICES = ('auto', 'true', 'false')
+
+
+def tune_setpoint_weight(value, volts_per_newton_metre: float) -> bool:
+    """Whether the setpoint weight b is tuned with the gains (``loop.tune_setpoint_weight``:
+    true / false, or ``'auto'``, the default).
+
+    ``'auto'`` tunes b where the loop has the load at the command (``volts_per_newton_metre``
+    > 0, the LTI plant of Table 1): there the paper's Tests 2-3 step the reference and the load
+    at once, into different points of the loop, and a one-degree-of-freedom PID must trade the
+    step from rest (Test 1) for them; b shapes the reference step apart from the load, and the
+    margins do not depend on it. Where the drive takes the load up in its own speed loop (the
+    physical drive, the rig: no load at the command) every test is a reference step alone; a
+    tuned b there buys a larger Ki, which winds up while the drive accelerates at its current
+    limit, a limit the outer loop does not see (doc/tuner.md, "Setpoint weight"): b stays
+    the controller's.
+
+    Raises
+    ------
+    ValueError
+        Not a bool nor one of :data:`SETPOINT_WEIGHT_CHOICES`.
+    """
+    if isinstance(value, bool):
+        return value
+    if value not in SETPOINT_WEIGHT_CHOICES:
+        raise ValueError(f'loop.tune_setpoint_weight must be one of '
+                         f'{", ".join(SETPOINT_WEIGHT_CHOICES)}, got {value!r}')
+    return value == 'true' or (value == 'auto' and float(volts_per_newton_metre) > 0.0)
+
+
 def specs_from_parameters(values: dict) -> dict:
     """LoopSpec, CostSpec, AcsParams and Encoding from flat parameter values (defaults for
     the missing ones); ValueError names the parameter at fault. ``'bounded'``: the scales are
@@ -916,20 +968,31 @@ def specs_from_parameters(values: dict) -> dict:
     built = {}
     for prefix, cls in _GROUPS:
         kw = {f.name: _as(f, vals[f'{prefix}.{f.name}'], f'{prefix}.{f.name}')
-              for f in _group_fields(cls)}
+              for f in _group_fields(cls) if f.name != 'tune_setpoint_weight'}
         if cls is LoopSpec:
             kw['mode'] = target
+            kw['tune_setpoint_weight'] = tune_setpoint_weight(
+                vals['loop.tune_setpoint_weight'], kw['volts_per_newton_metre'])
         built[prefix] = cls(**kw)
     digits = vals['encoding.digits']
     if isinstance(digits, bool) or not isinstance(digits, int):
         raise ValueError(f'encoding.digits must be an integer, got {digits!r}')
-    base = default_encoding(target, digits)
+    base = default_encoding(target, digits, built['loop'].tune_setpoint_weight)
     points = [int(p) for p in vals['encoding.points']]
     scales = [float(x) for x in vals['encoding.scales']]
     points = list(base.points) if points == [0] else points
     scales = [1.0] * base.n_gains if scales == [0.0] else scales
+    if built['loop'].tune_setpoint_weight:                          # b's default line
+        if len(points) == base.n_gains - 1:
+            points = [*points, controllers.SETPOINT_WEIGHT.point]
+        if len(scales) == base.n_gains - 1:
+            scales = [*scales, 1.0]
     if len(points) != base.n_gains or len(scales) != base.n_gains:
         raise ValueError(f'encoding.points and encoding.scales need {base.n_gains} entries '
+                         f'for target {target!r} ({", ".join(built["loop"].gain_names)}; the '
+                         f'last may be left out: b\'s default line)'
+                         if built['loop'].tune_setpoint_weight else
+                         f'encoding.points and encoding.scales need {base.n_gains} entries '
                          f'for target {target!r}')
     built['encoding'] = Encoding(points=tuple(points), scales=tuple(scales), digits=digits)
     built['bounded'] = [float(x) for x in vals['encoding.scales']] == [0.0]

@@ -116,9 +116,9 @@ def test_tune_sets_gains_atomically_and_publishes_progress(ros, tuner_factory):
     ok, out = _tune(ros, me)
     assert ok, out
     assert out['applied'] and out['evaluations'] == 8 * 4 + 0
-    assert set(out['gains']) == {'kp', 'ki', 'kd'}
-    assert ctrl.calls == [['kd', 'ki', 'kp']]          # one atomic call, all three
-    for k, v in ctrl.gains().items():
+    assert set(out['gains']) == {'kp', 'ki', 'kd', 'setpoint_weight'}
+    assert ctrl.calls == [['kd', 'ki', 'kp', 'setpoint_weight']]     # one atomic call
+    for k, v in ctrl.gains(('kp', 'ki', 'kd', 'setpoint_weight')).items():
         assert v == pytest.approx(out['gains'][k], rel=0, abs=0)
     assert set(out['metrics']) >= {'rise_time', 'overshoot_percent', 'settling_time',
                                    'steady_state_error', 'iae'}
@@ -133,8 +133,8 @@ def test_fstpid_target_sets_fuzzy_gains_too(ros, tuner_factory, tmp_path, monkey
     tuner_factory(**{'model.num': NUM, 'model.den': DEN, **FAST_FSTPID})
     ok, out = _tune(ros, ros.node('tester'))
     assert ok, out
-    assert ctrl.calls == [sorted(GAINS)]
-    fuzzy = ('ke', 'kde', 'kp1_scale', 'ki1_scale', 'kd1_scale')
+    assert ctrl.calls == [sorted([*GAINS, 'setpoint_weight'])]
+    fuzzy = ('ke', 'kde', 'kp1_scale', 'ki1_scale', 'kd1_scale', 'setpoint_weight')
     assert ctrl.gains(fuzzy) == {k: out['gains'][k] for k in fuzzy}
     # the applied gains are recorded as the last tune (pmsm experiment's default)
     rec = json.loads((tmp_path / 'ros_home' / 'pmsm' / 'last_tune.json').read_text())
@@ -172,6 +172,7 @@ def test_unreachable_controller_with_own_loop_settings(ros, tuner_factory):
 
 def test_controller_without_law_settings_refused_or_own_settings_used(ros, tuner_factory):
     ctrl = ros.add(FakeController(ros.context, law=None))
+    before = ctrl.gains()
     tuner_factory(**{'model.num': NUM, 'model.den': DEN, **FAST})
     me = ros.node('tester')
     ok, out = _tune(ros, me)
@@ -183,9 +184,18 @@ def test_controller_without_law_settings_refused_or_own_settings_used(ros, tuner
         value=ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=False))])
     res = ros.call(cli, req)
     assert res is not None and res.results[0].successful
+    # b is tuned by default, and this controller has no setpoint weight: refused, as a whole
+    ok, out = _tune(ros, me)
+    assert not ok and not out['applied'] and 'refused' in out['reason'], out
+    assert 'setpoint_weight' in out['gains'] and ctrl.gains() == before
+    req = SetParameters.Request(parameters=[Parameter(
+        name='loop.tune_setpoint_weight',
+        value=ParameterValue(type=ParameterType.PARAMETER_STRING, string_value='false'))])
+    res = ros.call(cli, req)
+    assert res is not None and res.results[0].successful
     ok, out = _tune(ros, me)
     assert ok, out
-    assert out['loop_source'] == 'parameters' and ctrl.calls == [['kd', 'ki', 'kp']]
+    assert out['loop_source'] == 'parameters' and ctrl.calls[-1] == ['kd', 'ki', 'kp']
 
 
 def test_mistyped_law_setting_refused(ros, tuner_factory):
@@ -246,7 +256,7 @@ def test_busy_while_running_and_other_callbacks_served(ros, tuner_factory):
     assert got is not None and got.values[0].integer_value == 20
     assert not first.done()
     assert ros.spin_until(first.done, 120.0)
-    assert first.result().success and ctrl.calls == [['kd', 'ki', 'kp']]
+    assert first.result().success and ctrl.calls == [['kd', 'ki', 'kp', 'setpoint_weight']]
 
 
 def test_against_the_real_controller_node(ros, tuner_factory):
@@ -363,7 +373,8 @@ def test_unstable_gains_are_refused_and_not_applied(ros, tuner_factory, tmp_path
     ctrl = ros.add(FakeController(ros.context))
     # the 1 kHz box (scales 1) on the 100 Hz loop with 2 ms of delay, the graph ants alone (no
     # archive, no restart): every candidate's loop is unstable there, no candidate passes, the
-    # tune is refused with the figures
+    # tune is refused with the figures (333 evaluations for each of Kp, Ki, Kd and b: 67 of 20
+    # ants)
     tuner_factory(**{'model.num': NUM, 'model.den': DEN, **USB_LOOP,
                      'encoding.scales': [1.0, 1.0, 1.0], 'acs.seed': 1, 'acs.archive': 0,
                      'acs.restart': 0, 'cost.min_gain_margin_db': 0.0,
@@ -371,10 +382,10 @@ def test_unstable_gains_are_refused_and_not_applied(ros, tuner_factory, tmp_path
     before = ctrl.gains()
     ok, out = _tune(ros, ros.node('tester'))
     assert not ok and not out['applied'] and 'gains' not in out
-    assert 'no candidate passed in 1000 evaluations at 100 Hz with 2 ms I/O delay' in \
+    assert 'no candidate passed in 1340 evaluations at 100 Hz with 2 ms I/O delay' in \
         out['reason']
     assert '\n' not in out['reason']
-    assert out['evaluations'] == 1000 and sum(out['failures'].values()) == 1000
+    assert out['evaluations'] == 1340 and sum(out['failures'].values()) == 1340
     assert out['most'] == 'unstable'
     assert ctrl.calls == [] and ctrl.gains() == before
     assert not (tmp_path / 'ros_home' / 'pmsm' / 'last_tune.json').exists()

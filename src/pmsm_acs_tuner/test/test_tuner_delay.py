@@ -122,10 +122,14 @@ def test_parameters_bound_by_default_and_keep_explicit_scales():
     vals = {'model.num': NUM, 'model.den': DEN, 'loop.ts': USB.ts,
             'loop.io_delay': USB.timing.io_delay_s}
     auto = tuner_from_parameters(vals)
-    assert np.all(auto.encoding.max_value < default_encoding('pid').max_value)
-    assert auto.encoding == _usb_tuner().encoding
+    # the Kp, Ki, Kd lines shrunk; b's line (tuned by default) is [0, 1) as it is
+    full = default_encoding('pid', setpoint_weight=True)
+    assert np.all(auto.encoding.max_value[:3] < full.max_value[:3])
+    assert auto.encoding.max_value[3] == full.max_value[3]
+    assert auto.encoding == Tuner(NUM, DEN, loop=LoopSpec.from_profile(
+        USB, tune_setpoint_weight=True)).encoding
     fixed = tuner_from_parameters({**vals, 'encoding.scales': [1.0, 1.0, 1.0]})
-    assert fixed.encoding == default_encoding('pid')
+    assert fixed.encoding == full
 
 
 def test_bounded_encoding_never_widens():

@@ -158,7 +158,7 @@ def test_gains_that_hold_on_the_drive_are_verified_and_stay(ros, graph, tmp_path
     ok, out = _tune(ros)
     ver = out['verification']
     assert ok and ver['verdict'] == 'verified', ver['reason']
-    got = {k: ctrl.get_parameter(k).value for k in ('kp', 'ki', 'kd')}
+    got = {k: ctrl.get_parameter(k).value for k in ('kp', 'ki', 'kd', 'setpoint_weight')}
     assert got == out['gains'] == out['applied_gains']
     assert ctrl.get_parameter('mode').value == 'off'        # the mode it had
     att = ver['attempts'][0]

@@ -47,6 +47,7 @@
     loop.kde: 0.001                        # fuzzy error-rate normalizing gain when not tuned [s^2/rad]
     loop.setpoint_weight: 1.0              # setpoint weight b of the proportional term
     loop.d_setpoint_weight: 0.0            # setpoint weight c of the derivative (on the measurement)
+    loop.tune_setpoint_weight: auto        # b tuned with the gains: auto (where the load is at the command) | 'true' | 'false'
     loop.i_deadband: 0.0                   # integration dead-band of the law [rad/s]
     loop.i_min: -5.0                       # integral-term clamp, low [V] (-.inf: none)
     loop.i_max: 5.0                        # integral-term clamp, high [V] (.inf: none)

@@ -83,7 +83,8 @@ def test_tune_refuses_unstable_gains_with_exit_2(tmp_path):
               '--set', 'cost.min_phase_margin_deg=0', '--set', 'cost.min_modulus_margin=0',
               '--set', 'acs.archive=0', '--set', 'acs.restart=0', env=env)
     assert r.returncode == 2 and 'Traceback' not in r.stderr, r.stderr
-    assert 'no candidate passed in 1000 evaluations at 100 Hz with 2 ms I/O delay (unstable' \
+    # 333 evaluations for each of Kp, Ki, Kd and b (the load at the command: b tuned)
+    assert 'no candidate passed in 1340 evaluations at 100 Hz with 2 ms I/O delay (unstable' \
         in r.stderr
     assert r.stderr.count('\n') == 1 and r.stdout == ''
     assert not (tmp_path / 'pmsm' / 'last_tune.json').exists()

@@ -26,7 +26,9 @@ def test_json_summary_and_determinism(capsys):
                       '--json', *FAST)
     assert rc == 0
     d = json.loads(out)
-    assert set(d['gains']) == {'kp', 'ki', 'kd'}
+    # Table 1 has the load at the command: b is tuned with the gains ('auto')
+    assert set(d['gains']) == {'kp', 'ki', 'kd', 'setpoint_weight'}
+    assert 0.0 <= d['gains']['setpoint_weight'] <= 1.0
     assert {'cost', 'metrics', 'evaluations', 'seconds', 'history'} <= set(d)
     assert d['evaluations'] == 24 and len(d['history']) == 4
     assert {'rise_time', 'overshoot_percent', 'settling_time', 'steady_state_error',
@@ -71,7 +73,8 @@ def test_paper_gains_do_not_settle(capsys):
     (['--num', '1'], 'both --num and --den'),
     (['--set', 'acs.ants=0'], 'acs.ants'),
     (['--set', 'nonsense=1'], 'unknown parameter'),
-    (['--evaluate', '1,2'], 'needs 3 gains'),
+    (['--evaluate', '1,2'], 'needs 4 gains (kp,ki,kd,setpoint_weight); b may be left out'),
+    (['--evaluate', '1,2,3,1.5'], 'b must be in [0, 1]'),
     (['--evaluate', '1,-2,3'], '>= 0'),
     (['--params-file', '/nonexistent.yaml'], 'cannot read'),
 ])

@@ -28,8 +28,9 @@ from dataclasses import dataclass
 
 from pmsm_common.drive import DRIVE
 
-__all__ = ['Gain', 'ControllerType', 'GAINS', 'TYPES', 'OFF', 'DEFAULT', 'MODE_OFF',
-           'MODE_PID', 'MODE_FSTPID', 'MODES', 'MODE_NAMES', 'get', 'names', 'default_points']
+__all__ = ['Gain', 'ControllerType', 'GAINS', 'SETPOINT_WEIGHT', 'TUNABLE', 'TYPES', 'OFF',
+           'DEFAULT', 'MODE_OFF', 'MODE_PID', 'MODE_FSTPID', 'MODES', 'MODE_NAMES', 'get',
+           'names', 'default_points']
 
 GAIN_MAX = 1.0e4
 
@@ -120,6 +121,16 @@ GAINS: dict[str, Gain] = {g.name: g for g in (
            '0: the plain PID)', 0) for o in ('kp', 'ki', 'kd')),
 )}
 """Every gain of the law, in the order the node declares them."""
+
+SETPOINT_WEIGHT = Gain('setpoint_weight', 1.0, 0.0, 1.0, '-',
+                       'setpoint weight b of the proportional term (P acts on b r - y; the '
+                       'feedback loop, hence its margins, does not depend on it)', 0,
+                       symbol='b')
+"""The law setting a tuner may tune with the gains of any type (a two-degree-of-freedom
+PID): the controller node declares it among its law settings, not among :data:`GAINS`."""
+
+TUNABLE: dict[str, Gain] = {**GAINS, SETPOINT_WEIGHT.name: SETPOINT_WEIGHT}
+"""Everything a tuner may tune, by name: :data:`GAINS` and :data:`SETPOINT_WEIGHT`."""
 
 TYPES: dict[str, ControllerType] = {t.name: t for t in (
     ControllerType('pid', MODE_PID, ('kp', 'ki', 'kd'), 'PID',

@@ -82,7 +82,7 @@ def run_make_bags(args: argparse.Namespace) -> int:
 
         progress = ProgressLog(c, f'{tuner}/progress')
         tuned = tune(c, tuner, progress, {**TUNER['pid'], **tune_loop(idres, spv)}, 'tune (pid)')
-        gains = {k: float(tuned['gains'][k]) for k in ('kp', 'ki', 'kd')}
+        gains = {k: float(v) for k, v in tuned['gains'].items()}      # b with Kp, Ki, Kd
         manifest['tune'] = {k: tuned.get(k) for k in ('gains', 'cost', 'evaluations')}
         say('tuned: ' + ', '.join(f'{k}={v:.5g}' for k, v in gains.items()))
         for n in TESTS:

@@ -99,7 +99,8 @@ def add_tune_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--paper-encoding', action='store_true',
                    help="the paper's encoding: d.dddd per gain in V per speed-volt")
     p.add_argument('--evaluate', type=comma_list(float), metavar='KP,KI,KD',
-                   help='score these gains instead of tuning')
+                   help='score these gains instead of tuning (the target\'s gains, then b '
+                        'where it is tuned; left out: loop.setpoint_weight)')
     p.add_argument('--paper-units', action='store_true',
                    help='--evaluate gains are in V per speed-volt (the paper)')
     p.add_argument('--scenarios', metavar='FILE|paper',
@@ -260,8 +261,14 @@ def run_tune(args) -> int:
     names = tuner.gain_names
     if args.evaluate is not None:
         g = list(args.evaluate)
+        if names[-1] == 'setpoint_weight' and len(g) == len(names) - 1:
+            g.append(tuner.spec.setpoint_weight)        # b not given: loop.setpoint_weight
         if len(g) != len(names):
-            return _fail(f'--evaluate needs {len(names)} gains ({",".join(names)})')
+            return _fail(f'--evaluate needs {len(names)} gains ({",".join(names)})'
+                         + ('; b may be left out (loop.setpoint_weight)'
+                            if names[-1] == 'setpoint_weight' else ''))
+        if names[-1] == 'setpoint_weight' and not 0.0 <= g[-1] <= 1.0:
+            return _fail(f'--evaluate: the setpoint weight b must be in [0, 1], got {g[-1]}')
         if args.paper_units:
             g = [x / args.speed_per_volt if i < 3 else x for i, x in enumerate(g)]
         if any(not math.isfinite(x) or x < 0 for x in g):

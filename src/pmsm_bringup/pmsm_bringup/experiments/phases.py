@@ -208,7 +208,7 @@ def default_gains(config: Path | None = None) -> tuple[dict, str]:
     rec = read_last_tune()
     if rec is not None:
         g = rec['gains']
-        gains = {k: float(g[k]) for k in controllers.GAINS if k in g}
+        gains = {k: float(g[k]) for k in controllers.TUNABLE if k in g}
         if all(math.isfinite(v) and v >= 0 for v in gains.values()):
             return gains, (f'the gains of the last tune ({rec.get("source", "?")}, '
                            f'{rec.get("time", "?")}; {last_tune_path()})')
@@ -229,12 +229,14 @@ def default_gains(config: Path | None = None) -> tuple[dict, str]:
 
 
 def load_gains_file(path: Path) -> dict:
-    """Gains from a tuner summary (``{"gains": {"kp", "ki", "kd", ["ke", "kde"]}}``)."""
+    """Gains from a tuner summary (``{"gains": {"kp", "ki", "kd", ["ke", "kde",
+    "setpoint_weight", ...]}}``: Kp, Ki, Kd and whatever else of
+    :data:`pmsm_controller.controllers.TUNABLE` it has)."""
     try:
         data = json.loads(Path(path).read_text())
         g = data['gains']
         out = {k: float(g[k]) for k in ('kp', 'ki', 'kd')}
-        out.update({k: float(g[k]) for k in ('ke', 'kde') if k in g})
+        out.update({k: float(g[k]) for k in controllers.TUNABLE if k in g})
     except OSError as exc:
         raise ValueError(f'cannot read gains file {path}: {exc.strerror}') from None
     except (ValueError, KeyError, TypeError):

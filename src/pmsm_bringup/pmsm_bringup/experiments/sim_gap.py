@@ -35,12 +35,14 @@ def simulate_experiment(exp: Experiment, plant, controller: dict,
     ``plant``: :class:`pmsm_daq_bridge.plant.Plant` or
     :class:`pmsm_daq_bridge.physical.PhysicalPlant`.
 
-    ``controller``: ``mode`` (pid | fstpid) and the gains ``kp, ki, kd`` (``ke, kde``); the
-    other settings are the law's defaults (those of config/fstpid_controller.yaml).
+    ``controller``: ``mode`` (pid | fstpid) and the gains ``kp, ki, kd`` (and any other of
+    :data:`pmsm_controller.controllers.TUNABLE`: ``ke``, ``kde``, the fuzzy output scales,
+    ``setpoint_weight``); the other settings are the law's defaults (those of
+    config/fstpid_controller.yaml).
     """
     from pmsm_controller.rules import load_rules
 
-    from pmsm_controller import law
+    from pmsm_controller import controllers, law
 
     n = int(round(exp.duration / ts))
     t = np.arange(n) * ts
@@ -48,7 +50,8 @@ def simulate_experiment(exp: Experiment, plant, controller: dict,
     load = np.full(n, exp.segments[0][2])
     for t0, _, tl in exp.segments[1:]:
         load = np.where(t >= t0 - 1e-12, tl, load)
-    kw = {k: float(controller[k]) for k in ('ke', 'kde') if k in controller}
+    kw = {k: float(controller[k]) for k in controllers.TUNABLE
+          if k in controller and k not in ('kp', 'ki', 'kd')}
     params = law.pack_params(float(controller['kp']), float(controller['ki']),
                              float(controller['kd']), **kw)
     opts = law.pack_options(mode=str(controller.get('mode', 'pid')), batch=1)

@@ -137,6 +137,9 @@ def tuning_section(w, r: RunData) -> None:
     w('| gain | ACS here | paper units | Table 2 |\n| --- | --- | --- | --- |')
     for k in ('kp', 'ki', 'kd'):
         w(f'| {k} | {gains[k]:.5g} | {gains[k] * spv:.5g} | {TABLE2[k]:g} |')
+    if 'setpoint_weight' in gains:      # b: no unit, none in the paper (its PID has b = 1)
+        b = gains['setpoint_weight']
+        w(f'| setpoint_weight (b) | {b:.5g} | {b:.5g} | 1 (a one-degree-of-freedom PID) |')
     w('')
     w(f'ACS cost {fmt(tp.get("cost"))}, {tp.get("evaluations", "?")} evaluations in '
       f'{fmt(tp.get("seconds"))} s.')
@@ -226,7 +229,9 @@ def margins_section(w, r: RunData) -> None:
                        float(ctl['kd']), ts, tf, io_delay)
     w(f'The controller as recorded in `experiments/{r.settings[0]}/bag` (its parameter '
       f'events): mode {ctl.get("mode", "?")}, kp = {fmt(ctl["kp"])}, '
-      f'ki = {fmt(ctl["ki"])}, kd = {fmt(ctl["kd"])}, rate_hz = {fmt(ctl["rate_hz"])}, '
+      f'ki = {fmt(ctl["ki"])}, kd = {fmt(ctl["kd"])}'
+      + (f', setpoint_weight = {fmt(ctl["setpoint_weight"])}' if 'setpoint_weight' in ctl
+         else '') + f', rate_hz = {fmt(ctl["rate_hz"])}, '
       f'd_filter_tau = {fmt(tf)} s, output {fmt(u_limits[0])}..{fmt(u_limits[1])} V.'
       + ('' if not gains or all(gains[k] == ctl[k] for k in ('kp', 'ki', 'kd')) else
          ' These gains differ from the tuner\'s answer above.') + '\n')
