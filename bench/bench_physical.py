@@ -165,10 +165,11 @@ def fit_figures(drive) -> dict:
     }
 
 
-def paper_tuner(model=None, load_gain: float | None = None):
+def paper_tuner(model=None, load_gain: float | None = None, setpoint_weight: str = 'auto'):
     """The PID tuner with its default settings on the paper's Tests 1-3 (Test 1's step under
     the normal load, fast_daq's period and I/O delay), on ``model`` (None: Table 1), the load
-    at the command through ``load_gain`` (None: the drive profile's)."""
+    at the command through ``load_gain`` (None: the drive profile's); ``setpoint_weight``:
+    ``loop.tune_setpoint_weight`` ('auto': b tuned where the load is at the command)."""
     from pmsm_acs_tuner.tuner import tuner_from_parameters
     from pmsm_common.drive import DRIVE
     from pmsm_common.paper_tests import NORMAL_LOAD, make_experiment
@@ -177,7 +178,8 @@ def paper_tuner(model=None, load_gain: float | None = None):
     p = {'target': 'pid', 'loop.ts': DRIVE.ts,
          'loop.reference': float(make_experiment(1, spv).reference), 'loop.load_time': 0.0,
          'loop.load_torque': NORMAL_LOAD, 'model.delay': float(DRIVE.timing.io_delay_s),
-         'loop.volts_per_newton_metre': DRIVE.load_gain if load_gain is None else load_gain}
+         'loop.volts_per_newton_metre': DRIVE.load_gain if load_gain is None else load_gain,
+         'loop.tune_setpoint_weight': setpoint_weight}
     if model is None:
         p.update({'model.num': [x * spv for x in DRIVE.model.num],
                   'model.den': list(DRIVE.model.den)})
@@ -291,21 +293,24 @@ def lti_trade_off_figures() -> dict:
     0 and 2e-5..2e-3) that meet the margin requirement, on the tuner's own loop (Table 1 at
     fast_daq, Tests 1-3 as its scenarios): the fastest Test 1 among them, and among those no
     slower than :data:`LTI_BEFORE_MS` by more than 5 % in any test the lowest J, beside the J
-    of the tune's own optimum (ACS, same settings)."""
-    t = paper_tuner()
+    of the tune's own optimum (ACS, same settings: the setpoint weight b tuned with the gains,
+    where the grid and the earlier gains have b = 1)."""
+    t = paper_tuner(setpoint_weight='false')
     grid = pid_grid(0.3, 31, 12.0)
     feas = grid[t.margins_ok(grid)]
     j, per = t.evaluate_scenarios(feas)
     st = 1e3 * np.stack([wm['step'].settling_time for _, wm in per])
     ov = np.stack([wm['step'].overshoot_percent for _, wm in per])
-    best = t.tune(pareto=False)
-    g = np.array([[best.gains[k] for k in t.gain_names]])
-    jb, perb = t.evaluate_scenarios(g)
+    t2 = paper_tuner()
+    best = t2.tune(pareto=False)
+    g = np.array([[best.gains[k] for k in t2.gain_names]])
+    jb, perb = t2.evaluate_scenarios(g)
     stb = [1e3 * float(wm['step'].settling_time[0]) for _, wm in perb]
     where = (f'{feas.shape[0]} of {grid.shape[0]} grid gains meet the margins (6 dB, 45 deg, '
              f'modulus 0.5); the tuner\'s loop (Table 1, fast_daq, Tests 1-3 as scenarios); '
-             f'the ACS optimum J {float(jb[0]):.3f} settles {stb[0]:.0f}/{stb[1]:.0f}/'
-             f'{stb[2]:.0f} ms on it')
+             f'b = 1 for the grid; the ACS optimum, b tuned with the gains '
+             f'(b {best.gains.get("setpoint_weight", 1.0):.3g}), J {float(jb[0]):.3f}, settles '
+             f'{stb[0]:.0f}/{stb[1]:.0f}/{stb[2]:.0f} ms on it')
 
     def row(i) -> str:
         return (f'kp {feas[i, 0]:.3g}, ki {feas[i, 1]:.3g}, kd {feas[i, 2]:.3g}: Tests 1-3 '
