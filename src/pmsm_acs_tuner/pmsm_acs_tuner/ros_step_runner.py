@@ -48,6 +48,10 @@ MAX_ROOM = 16
 """A run records at most this many times its first room of ``settle + 4 window`` samples
 (doubled as needed) before it gives up on steps that did not take effect."""
 
+COMMAND_DRAIN = 0.25
+"""How long a run waits after its last sample for the commands answering the samples before it
+[s] (five of the reliable writers' 50 ms heartbeats: a command lost on the way and repaired)."""
+
 PRESETTLE_BAND = 0.02
 """The loop is at ``r0`` before a step when the speed stays within this share of
 ``max(|r0|, |step|)`` of it (the 2 % band of the tests) ..."""
@@ -175,7 +179,11 @@ class StepRunner:
     def _on_command(self, msg: Float64) -> None:
         with self._lock:
             rec = self._rec
-            if rec is not None and not self._done.is_set() and len(rec.u) < rec.y.size:
+            # after the last sample the commands that answer the samples before it still
+            # count: they may come in behind it (another subscription of this executor)
+            room = rec.samples if rec is not None and self._done.is_set() else (
+                rec.y.size if rec is not None else 0)
+            if rec is not None and len(rec.u) < room:
                 rec.u.append(float(msg.data))
 
     def _publish(self, r: float) -> None:
@@ -288,6 +296,10 @@ class StepRunner:
                               f'the step took longer than {timeout:g} s')
             if why:
                 rec.aborted = why
+            elif not rec.aborted:
+                # the commands of every sample but the last (whose answer may come after
+                # the run), for at most COMMAND_DRAIN
+                self._wait(lambda: len(rec.u) >= rec.samples - 1, COMMAND_DRAIN)
         finally:
             with self._lock:
                 self._rec = None
