@@ -179,11 +179,12 @@ class StepRunner:
     def _on_command(self, msg: Float64) -> None:
         with self._lock:
             rec = self._rec
+            if rec is None:
+                return
             # after the last sample the commands that answer the samples before it still
             # count: they may come in behind it (another subscription of this executor)
-            room = rec.samples if rec is not None and self._done.is_set() else (
-                rec.y.size if rec is not None else 0)
-            if rec is not None and len(rec.u) < room:
+            room = rec.samples if self._done.is_set() else rec.y.size
+            if len(rec.u) < room:
                 rec.u.append(float(msg.data))
 
     def _publish(self, r: float) -> None:

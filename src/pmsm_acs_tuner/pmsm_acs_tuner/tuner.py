@@ -116,9 +116,15 @@ def default_encoding(target: str = controllers.DEFAULT, digits: int = 5,
     """The default encoding of a target: ``DEFAULT_POINTS`` of its gains, scale 1; with
     ``setpoint_weight`` b last (``0.ddddd``)."""
     points = controllers.default_points(target)
-    if setpoint_weight:
-        points = points + (controllers.SETPOINT_WEIGHT.point,)
-    return Encoding(points=points, scales=(1.0,) * len(points), digits=digits)
+    enc = Encoding(points=points, scales=(1.0,) * len(points), digits=digits)
+    return _with_b_line(enc) if setpoint_weight else enc
+
+
+def _with_b_line(encoding: Encoding) -> Encoding:
+    # ``encoding`` and b's default line after it (``0.ddddd``, scale 1)
+    b = controllers.SETPOINT_WEIGHT
+    return Encoding(points=tuple(encoding.points) + (b.point,),
+                    scales=tuple(encoding.scales) + (1.0,), digits=encoding.digits)
 
 
 def encoding_for(encoding: Encoding, names) -> Encoding:
@@ -126,10 +132,9 @@ def encoding_for(encoding: Encoding, names) -> Encoding:
     none for a tuned ``setpoint_weight`` (the last name) gets b's default line (``0.ddddd``,
     scale 1) appended; any other is returned as it is."""
     names = tuple(names)
-    b = controllers.SETPOINT_WEIGHT
-    if names and names[-1] == b.name and encoding.n_gains == len(names) - 1:
-        return Encoding(points=tuple(encoding.points) + (b.point,),
-                        scales=tuple(encoding.scales) + (1.0,), digits=encoding.digits)
+    if names and names[-1] == controllers.SETPOINT_WEIGHT.name and \
+            encoding.n_gains == len(names) - 1:
+        return _with_b_line(encoding)
     return encoding
 
 
@@ -977,23 +982,22 @@ def specs_from_parameters(values: dict) -> dict:
     digits = vals['encoding.digits']
     if isinstance(digits, bool) or not isinstance(digits, int):
         raise ValueError(f'encoding.digits must be an integer, got {digits!r}')
-    base = default_encoding(target, digits, built['loop'].tune_setpoint_weight)
+    tuned_b = built['loop'].tune_setpoint_weight
+    base = default_encoding(target, digits, tuned_b)
     points = [int(p) for p in vals['encoding.points']]
     scales = [float(x) for x in vals['encoding.scales']]
     points = list(base.points) if points == [0] else points
     scales = [1.0] * base.n_gains if scales == [0.0] else scales
-    if built['loop'].tune_setpoint_weight:                          # b's default line
+    if tuned_b:             # either list may leave b's line out: its default (encoding_for's)
         if len(points) == base.n_gains - 1:
             points = [*points, controllers.SETPOINT_WEIGHT.point]
         if len(scales) == base.n_gains - 1:
             scales = [*scales, 1.0]
     if len(points) != base.n_gains or len(scales) != base.n_gains:
         raise ValueError(f'encoding.points and encoding.scales need {base.n_gains} entries '
-                         f'for target {target!r} ({", ".join(built["loop"].gain_names)}; the '
-                         f'last may be left out: b\'s default line)'
-                         if built['loop'].tune_setpoint_weight else
-                         f'encoding.points and encoding.scales need {base.n_gains} entries '
-                         f'for target {target!r}')
+                         f'for target {target!r}'
+                         + (f' ({", ".join(built["loop"].gain_names)}; the last may be left '
+                            'out: b\'s default line)' if tuned_b else ''))
     built['encoding'] = Encoding(points=tuple(points), scales=tuple(scales), digits=digits)
     built['bounded'] = [float(x) for x in vals['encoding.scales']] == [0.0]
     built['scenarios'], built['held_out'] = _scenario_sets(vals)

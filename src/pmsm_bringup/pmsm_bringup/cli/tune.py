@@ -261,13 +261,13 @@ def run_tune(args) -> int:
     names = tuner.gain_names
     if args.evaluate is not None:
         g = list(args.evaluate)
-        if names[-1] == 'setpoint_weight' and len(g) == len(names) - 1:
+        has_b = tuner.spec.tune_setpoint_weight             # b the last of the names
+        if has_b and len(g) == len(names) - 1:
             g.append(tuner.spec.setpoint_weight)        # b not given: loop.setpoint_weight
         if len(g) != len(names):
             return _fail(f'--evaluate needs {len(names)} gains ({",".join(names)})'
-                         + ('; b may be left out (loop.setpoint_weight)'
-                            if names[-1] == 'setpoint_weight' else ''))
-        if names[-1] == 'setpoint_weight' and not 0.0 <= g[-1] <= 1.0:
+                         + ('; b may be left out (loop.setpoint_weight)' if has_b else ''))
+        if has_b and not 0.0 <= g[-1] <= 1.0:
             return _fail(f'--evaluate: the setpoint weight b must be in [0, 1], got {g[-1]}')
         if args.paper_units:
             g = [x / args.speed_per_volt if i < 3 else x for i, x in enumerate(g)]
