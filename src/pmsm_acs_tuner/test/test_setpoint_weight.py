@@ -77,6 +77,11 @@ def test_the_two_degree_of_freedom_tune_is_no_slower_than_before_in_any_test():
     assert r2.margins['meets_requirement']
     st2 = tests_ms(two, r2)
     assert all(s <= 1.05 * b for s, b in zip(st2, BEFORE_MS, strict=True)), st2
+    # and it holds off its tune set: every held-out scenario settles (a 3 V step, the
+    # perturbed plant's Tests 2-3 need more integral than the clamp about 0 gave with b < 1)
+    held = r2.held_out['scenarios']
+    assert set(held) >= {'step_3v', 'test2_perturbed'}
+    assert all(row['settling_time'] is not None for row in held.values()), held
     one = tuner_from_parameters(_paper(**{'loop.tune_setpoint_weight': 'false'}))
     r1 = one.tune(pareto=False)
     st1 = tests_ms(one, r1)

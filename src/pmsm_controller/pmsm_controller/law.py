@@ -89,7 +89,14 @@ Integral update and anti-windup (integration dead-band e_db >= 0: ``ei_k = 0`` w
     conditional_integration:  I_{k+1} = I_k  if sat_k * Ki2 ei_k > 0  else  I_k + Ki2 ei_k dt_k
     Ki = 0 (no integral action):  I_{k+1} = I_k   (any strategy: nothing integrates, nothing
                                                    tracks; the term stays where it is)
-    I_{k+1} = clip(I_{k+1}, i_min, i_max)
+    I_{k+1} = clip(I_{k+1}, i_min + o_k, i_max + o_k),   o_k = Kp (1 - b) r_k
+
+The clamp is centred on ``o_k``: with b < 1 the P term leaves ``Kp (1 - b) r`` of the output at
+the reference to the integral (at y = r: ``u = I - Kp (1 - b) r``), so I must reach
+``u + o_k`` for the output to reach ``u``; a clamp about 0 would cap the speed the loop can
+hold (b = 0.09, Kp = 0.029 and a 3 V reference of 94 rad/s need I = 6.3 V: with the default
+clamp of 5 V the speed stalled at 78 % of the reference). b = 1: ``o_k = 0``, the clamp as
+given.
 
 Tt = 0 given to ``pack_params`` means "derived from the gains" (control_toolbox's rule):
 ``Tt = sqrt(Kd / Ki)`` if Kd > 0, else ``Kp / Ki`` (base gains; Ki = 0: no tracking).
@@ -102,7 +109,7 @@ the weight b changes, the integral term is re-initialized so that the output con
 the last one (only with integral action, Ki > 0: without it nothing could remove the
 offset, so the output moves to P + I + D at once)::
 
-    I_k = clip(u_{k-1} - P_k - D_k, i_min, i_max)
+    I_k = clip(u_{k-1} - P_k - D_k, i_min + o_k, i_max + o_k)
 
 Mode off computes nothing and outputs ``u_{k-1}`` (held, or what ``track_output`` set), but
 keeps the derivative history so that re-enabling gives no kick. ``track_output`` on any
@@ -559,6 +566,11 @@ def law_core(p, o, in_mf, out_mf, rules, r, y, dt, a, g, s, t, h, xs, res, part,
     D = kd2 * df
     imin = p[P_IMIN]
     imax = p[P_IMAX]
+    if b != 1.0:
+        # the clamp about the share of the reference the P term leaves to I (module doc)
+        off = kp * (1.0 - b) * r
+        imin += off
+        imax += off
     I = s[S_I]
     # Bumpless transfer on a mode change or a change of the base Kp, Kd or of b, when there
     # is integral action to carry it (with Ki = 0 nothing would ever remove the offset).
@@ -816,7 +828,8 @@ def _active_numpy(p, opts, tables, s, t, ix, r, y, e, dt, sig, c, mode, u_last):
     kp2, ki2, kd2 = kp * m[:, 0], ki * m[:, 1], kd * m[:, 2]
     P = kp2 * np.where(b == 1.0, ea, b * ra - ya)
     D = kd2 * df
-    imin, imax = pa[:, P_IMIN], pa[:, P_IMAX]
+    off = np.where(b == 1.0, 0.0, kp * (1.0 - b) * ra)
+    imin, imax = pa[:, P_IMIN] + off, pa[:, P_IMAX] + off
     was = sa[:, S_MODE]
     changed = (kp != sa[:, S_KP]) | (kd != sa[:, S_KD]) | (b != sa[:, S_B])
     bump = (ki != 0.0) & (was >= 0.0) & ((was != mode[ix]) | ((was > 0.0) & changed))

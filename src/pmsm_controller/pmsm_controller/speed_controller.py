@@ -117,7 +117,7 @@ SETTINGS: tuple[Param, ...] = (
     Param('i_deadband', law.DEFAULTS['i_deadband'],
           'no integration while |error| <= this [rad/s] (0: none)', lo=0.0, hi=1.0e4),
     Param('i_min', -_SPAN, 'integral-term clamp, low [V] (-.inf: none; default '
-          '-(u_max - u_min))', allow_inf=True),
+          '-(u_max - u_min)); with setpoint_weight b < 1 about kp (1 - b) r', allow_inf=True),
     Param('i_max', _SPAN, 'integral-term clamp, high [V] (.inf: none; default u_max - u_min)',
           allow_inf=True),
     Param('reset_keeps_integral', False,

@@ -145,6 +145,31 @@ def test_setpoint_weight_reduces_the_overshoot_of_a_reference_step():
     assert end[0.3] == pytest.approx(1.0, abs=1e-3) and end[1.0] == pytest.approx(1.0, abs=1e-3)
 
 
+@pytest.mark.parametrize('impl', ['kernel', 'numpy'])
+def test_a_setpoint_weight_below_one_holds_a_reference_the_clamp_about_zero_could_not(impl):
+    """PI, b = 0.1, on y' = (2u - y)/T to r = 100: at y = r the output is 50 V, and the P term
+    leaves Kp (1 - b) r = 45 V of it to the integral, so I must hold 95 V, beyond the clamp of
+    +-60 V: the clamp is centred on that share and the loop reaches r (with the clamp about
+    0 the speed stalled at 65 % of r). With b = 1 the same clamp is the one given."""
+    o = law.pack_options('pid', anti_windup='back_calculation')
+    p = law.pack_params(0.5, 20.0, 0.0, u_min=-100.0, u_max=100.0, i_min=-60.0, i_max=60.0,
+                        setpoint_weight=0.1)
+    a, bz, n = np.exp(-1e-3 / 0.05), 2.0 * (1.0 - np.exp(-1e-3 / 0.05)), 3000
+    s, y, ys, terms = law.init_state(1), 0.0, np.zeros(n), np.zeros((n, law.NT))
+    stepper = law.step if impl == 'kernel' else law.step_numpy
+    for k in range(n):
+        u, s, t = stepper(p, o, TABLES, 100.0, y, 1e-3, s)
+        ys[k], terms[k] = y, t[0]
+        y = a * y + bz * u[0]
+    assert ys[-1] == pytest.approx(100.0, abs=1e-6)
+    assert terms[-1, law.T_I] == pytest.approx(95.0, abs=1e-4)       # 50 V + 45 V
+    assert terms[:, law.T_I].max() <= 60.0 + 0.5 * 0.9 * 100.0 + 1e-9
+    # b = 1: the clamp as given (the integral never above 60 V)
+    p1 = law.pack_params(0.5, 20.0, 0.0, u_min=-100.0, u_max=100.0, i_min=-60.0, i_max=60.0)
+    _, _, t1 = plant_loop(p1, o, 100.0, 500)
+    assert t1[:, law.T_I].max() <= 60.0
+
+
 def test_derivative_weight_zero_and_one_are_measurement_and_error():
     rng = np.random.default_rng(9)
     r, y = rng.uniform(0, 60, 200), rng.uniform(0, 60, 200)
