@@ -694,6 +694,7 @@ class AcsTunerNode(Node):
         if self._runner is None:
             self._runner = StepRunner(self, p['verify.max_speed'])
         self._runner.max_speed = float(p['verify.max_speed'])
+        self._runner.controller = self.params['controller_node']
         was_paused = self._plant_paused(False)
         ctx = self.context
         stop = lambda: not ctx.ok() or self._closing.is_set()  # noqa: E731

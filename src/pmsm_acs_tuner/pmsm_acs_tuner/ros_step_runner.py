@@ -17,6 +17,13 @@ commands), holds it a window and a half from there, and the step
 back alike (:attr:`~pmsm_acs_tuner.verify.StepRecord.onsets`).
 Published from the plan's samples and judged there, a step one lockstep run took 40 samples
 late and another 11 failed gains that held on the plant.
+
+Where the step took effect is then read off the controller itself: its ``~/state`` row
+published with a new reference carries ``reference_t``, the stamp of the last sample it
+answered before that reference, so the step is in force from the first recorded sample
+stamped later (:attr:`~pmsm_acs_tuner.verify.StepRecord.onsets_exact`). The receive times only
+bound it; a search on the commands about them found the step a sample or more off now and
+then (at 100 Hz a verdict that changed from run to run for the same gains).
 """
 
 from __future__ import annotations
@@ -25,11 +32,13 @@ import math
 import threading
 import time
 
+import numpy as np
+
 from pmsm_common.ros_runtime import LOOP_QOS, PUB_QOS
 from rclpy.executors import ExternalShutdownException, ShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
+from std_msgs.msg import Float64, Float64MultiArray
 
 from .verify import StepPlan, StepRecord
 
@@ -71,12 +80,18 @@ class StepRunner:
         A sample beyond it aborts the run.
     sample_timeout : float > 0 [s]
         No sample for this long aborts the run.
+    controller : str or None
+        The controller node whose ``~/state`` says from which sample on each reference held
+        (None: the onsets are estimated from the receive times alone).
     """
 
-    def __init__(self, node, max_speed: float, sample_timeout: float = 2.0) -> None:
+    def __init__(self, node, max_speed: float, sample_timeout: float = 2.0,
+                 controller: str | None = None) -> None:
         self.node = node
         self.max_speed = float(max_speed)
         self.sample_timeout = float(sample_timeout)
+        self.controller = controller
+        self._state_cols: tuple[str, int, int] | None = None
         self._lock = threading.Lock()
         self._done = threading.Event()
         self._rec: StepRecord | None = None
@@ -176,6 +191,46 @@ class StepRunner:
                 or abs(y) > self.max_speed or abs(y - pre['r0']) > pre['e0'] + pre['limit']:
             pre['done'].set()
 
+    def _on_state(self, msg: Float64MultiArray) -> None:
+        """The controller's row: with a reference the run published, the stamp from which on
+        it held (the first row showing the step, then the first showing the step back)."""
+        if not msg.layout.dim:
+            return
+        label = msg.layout.dim[0].label
+        cols = self._state_cols
+        if cols is None or cols[0] != label:
+            names = label.split(',')
+            if 'reference' not in names or 'reference_t' not in names:
+                return
+            cols = self._state_cols = (label, names.index('reference'),
+                                       names.index('reference_t'))
+        if len(msg.data) <= max(cols[1], cols[2]):
+            return
+        ref, ref_t = float(msg.data[cols[1]]), float(msg.data[cols[2]])
+        with self._lock:
+            st, plan = self._steps, self._plan
+            if plan is None or not st or not math.isfinite(ref_t):
+                return
+            if st['t_up'] is not None and st['rt_up'] is None and ref == float(plan.r1):
+                st['rt_up'] = ref_t
+            elif (st['t_dn'] is not None and st['rt_up'] is not None and st['rt_dn'] is None
+                  and ref == float(plan.r0)):
+                st['rt_dn'] = ref_t
+
+    def _exact_onsets(self, rec: StepRecord) -> None:
+        """Each step from the first sample stamped after the controller's ``reference_t`` for
+        it, when the controller said both (module docstring)."""
+        st = self._steps
+        if rec.onsets is None or st.get('rt_up') is None or st.get('rt_dn') is None:
+            return
+        t = rec.t[:rec.samples]
+        k_up = int(np.searchsorted(t, st['rt_up'], side='right'))
+        k_dn = int(np.searchsorted(t, st['rt_dn'], side='right'))
+        if 0 < k_up < k_dn < rec.samples and np.all(np.diff(t) > 0):
+            rec.onsets_received = rec.onsets
+            rec.onsets = (k_up, k_dn)
+            rec.onsets_exact = True
+
     def _on_command(self, msg: Float64) -> None:
         with self._lock:
             rec = self._rec
@@ -235,6 +290,9 @@ class StepRunner:
         self._pub = node.create_publisher(Float64, 'speed_reference', LOOP_QOS)
         sub_y = node.create_subscription(JointState, 'speed', self._on_speed, RECORD_QOS)
         node.create_subscription(Float64, 'voltage_command', self._on_command, RECORD_QOS)
+        if self.controller:
+            node.create_subscription(Float64MultiArray, f'{self.controller}/state',
+                                     self._on_state, RECORD_QOS)
         ex = SingleThreadedExecutor(context=parent.context)
         ex.add_node(node)
         spinning = threading.Event()
@@ -287,7 +345,8 @@ class StepRunner:
                 return rec
             self._done.clear()
             with self._lock:
-                self._steps = {'t_up': None, 't_dn': None, 'k_up': None, 'k_dn': None}
+                self._steps = {'t_up': None, 't_dn': None, 'k_up': None, 'k_dn': None,
+                               'rt_up': None, 'rt_dn': None}
                 self._limit = float(abort_limit)
                 self._plan = plan
                 self._rec = rec
@@ -299,8 +358,13 @@ class StepRunner:
                 rec.aborted = why
             elif not rec.aborted:
                 # the commands of every sample but the last (whose answer may come after
-                # the run), for at most COMMAND_DRAIN
-                self._wait(lambda: len(rec.u) >= rec.samples - 1, COMMAND_DRAIN)
+                # the run), and the controller's word on the step back, for at most
+                # COMMAND_DRAIN
+                st = self._steps
+                self._wait(lambda: len(rec.u) >= rec.samples - 1 and (
+                    not self.controller or st['rt_dn'] is not None), COMMAND_DRAIN)
+                with self._lock:
+                    self._exact_onsets(rec)
         finally:
             with self._lock:
                 self._rec = None

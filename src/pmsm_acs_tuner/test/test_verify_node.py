@@ -163,6 +163,7 @@ def test_gains_that_hold_on_the_drive_are_verified_and_stay(ros, graph, tmp_path
     assert ctrl.get_parameter('mode').value == 'off'        # the mode it had
     att = ver['attempts'][0]
     assert att['up']['passed'] and att['down']['passed']
+    assert att['onsets'] == 'controller'      # from its reference_t, not estimated
     tr = att['trace']
     assert len(tr['y']) == len(tr['y_pred']) == len(tr['r']) > 100
     # the command answering the last sample may come after the run has ended
