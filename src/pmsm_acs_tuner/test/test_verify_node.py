@@ -220,3 +220,4 @@ def test_a_step_reader_behind_the_lockstep_loop_still_judges_the_step_it_made(
     assert ok and ver['verdict'] == 'verified', ver['reason']
     att = ver['attempts'][0]
     assert att['up']['shift_samples'] > 2, att['up']   # the step came late, judged there
+    assert att['onsets'] == 'controller'
