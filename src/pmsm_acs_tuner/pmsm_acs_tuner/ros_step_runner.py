@@ -33,7 +33,6 @@ import threading
 import time
 
 import numpy as np
-
 from pmsm_common.ros_runtime import LOOP_QOS, PUB_QOS
 from rclpy.executors import ExternalShutdownException, ShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
