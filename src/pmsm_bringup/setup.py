@@ -28,7 +28,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'pmsm = pmsm_bringup.cli:main',
+            'pmsm = pmsm_bringup.cli:entry',
             'pmsm_loop = pmsm_bringup.composed_loop_node:main',
         ],
     },
