@@ -92,18 +92,29 @@ def test_threaded_writer_flushes_by_time_and_recovers(tmp_path):
     f = tmp_path / 'live' / 'live_0.mcap'
     # the time-based flush puts a chunk on disk (no summary yet)
     assert w.flushed.wait(5)
-    snapshot = tmp_path / 'killed'
-    snapshot.mkdir()
-    shutil.copy(f, snapshot / 'killed_0.mcap')
-    shutil.copy(tmp_path / 'live' / 'metadata.yaml', snapshot / 'metadata.yaml')
+
+    def killed(n: int):
+        # the file as a SIGKILL would leave it now, recovered
+        snapshot = tmp_path / f'killed{n}'
+        snapshot.mkdir()
+        shutil.copy(f, snapshot / f'killed{n}_0.mcap')
+        shutil.copy(tmp_path / 'live' / 'metadata.yaml', snapshot / 'metadata.yaml')
+        with pytest.raises(BagError, match='truncated'):
+            BagReader(snapshot)
+        return snapshot, recover(snapshot)
+
+    # the first flush may come before the 50th put (this thread descheduled in between): the
+    # next one, flush_interval later, has them all
+    for n in range(50):
+        snapshot, res = killed(n)
+        if res.messages == 50:
+            break
+        time.sleep(0.05)
     assert w.close()
     assert read_back(tmp_path / 'live')['/pmsm/voltage_command'] == 50
-    with pytest.raises(BagError, match='truncated'):
-        BagReader(snapshot)
-    res = recover(snapshot)
     assert res.messages == 50 and res.chunks >= 1
     assert read_back(snapshot)['/pmsm/voltage_command'] == 50
-    assert (snapshot / 'killed_0.mcap.damaged').exists()
+    assert (snapshot / f'killed{n}_0.mcap.damaged').exists()
 
 
 def test_recover_stops_at_damaged_chunk(tmp_path):

@@ -42,7 +42,11 @@ def test_replay_rate_selection_remap_clock(ros, tmp_path):
     assert node.error is None
     assert ros.spin_until(lambda: node.done.is_set() and len(got['u']) == 300, 20), \
         (node.published, len(got['u']))
-    ros.spin_for(0.2)
+    # the other topics' last messages may still be on the way (their own writers): waited
+    # for, not a fixed time (0.2 s lost /clock's last five on a loaded machine)
+    clocks = {m.log_ns - node.messages[0].log_ns for m in node.messages}
+    ros.spin_until(lambda: len(got['y']) >= 300 and set(got['clock']) >= clocks, 10)
+    ros.spin_for(0.05)
     assert len(got['y']) == 300 and got['ref'] == []       # not selected
     from pmsm_bags.bag import decode
 
@@ -54,7 +58,7 @@ def test_replay_rate_selection_remap_clock(ros, tmp_path):
     span = (node.messages[-1].log_ns - node.messages[0].log_ns) * 1e-9 / 2.0
     assert got['u'][-1][0] - t_created >= span
     # /clock carries the bag time (log time from the first message)
-    assert set(got['clock']) == {m.log_ns - node.messages[0].log_ns for m in node.messages}
+    assert set(got['clock']) == clocks
     assert node.messages[0].log_ns >= T0
 
 
