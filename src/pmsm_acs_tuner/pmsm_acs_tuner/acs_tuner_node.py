@@ -734,7 +734,9 @@ class _RosPlant:
 
 
 def main(args=None) -> None:
-    raise SystemExit(run_node(AcsTunerNode, 'acs_tuner', args))
+    from pmsm_common.exits import exit_now
+
+    exit_now(run_node(AcsTunerNode, 'acs_tuner', args))
 
 
 if __name__ == '__main__':

@@ -568,7 +568,9 @@ class DriftWatchNode(Node):
 
 
 def main(args=None) -> None:
-    raise SystemExit(run_node(DriftWatchNode, 'drift_watch', args))
+    from pmsm_common.exits import exit_now
+
+    exit_now(run_node(DriftWatchNode, 'drift_watch', args))
 
 
 if __name__ == '__main__':

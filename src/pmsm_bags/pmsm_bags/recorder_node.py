@@ -427,7 +427,9 @@ def main(args: list[str] | None = None) -> None:
     import signal
 
     faulthandler.register(signal.SIGUSR1)   # `kill -USR1 PID` prints every thread's stack
-    raise SystemExit(run_node(RecorderNode, 'recorder', args, serve=_serve, finish=_finish))
+    from pmsm_common.exits import exit_now
+
+    exit_now(run_node(RecorderNode, 'recorder', args, serve=_serve, finish=_finish))
 
 
 if __name__ == '__main__':

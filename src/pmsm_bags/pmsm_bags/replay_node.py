@@ -147,7 +147,9 @@ def _finish(node: ReplayNode) -> int:
 
 
 def main(args: list[str] | None = None) -> None:
-    raise SystemExit(run_node(
+    from pmsm_common.exits import exit_now
+
+    exit_now(run_node(
         ReplayNode, 'replay', args, finish=_finish,
         until=lambda n: n.error is not None or (n.exit_when_done and n.done.is_set())))
 

@@ -534,7 +534,9 @@ class ViewNode(Node):
 def main(args: list[str] | None = None) -> None:
     """Entry point (``ros2 run pmsm_bags view``)."""
     foxglove.set_log_level('WARNING')       # the server's warnings (a slow client) in the log
-    raise SystemExit(run_node(ViewNode, 'view', args))
+    from pmsm_common.exits import exit_now
+
+    exit_now(run_node(ViewNode, 'view', args))
 
 
 if __name__ == '__main__':

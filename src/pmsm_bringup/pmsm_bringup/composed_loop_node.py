@@ -175,7 +175,9 @@ def main(args: list[str] | None = None) -> int:
         loop.controller.destroy_node()
         return 0
 
-    return run_node(factory, 'pmsm_loop', args, startup_errors, serve=serve, finish=finish)
+    from pmsm_common.exits import exit_now
+
+    exit_now(run_node(factory, 'pmsm_loop', args, startup_errors, serve=serve, finish=finish))
 
 
 if __name__ == '__main__':

@@ -13,7 +13,7 @@ entry from here::
             self.params = declare_parameters(self, PARAMS, self._apply)
 
     def main(args=None):
-        raise SystemExit(run_node(MyNode, 'my_node', args))
+        exit_now(run_node(MyNode, 'my_node', args))   # pmsm_common.exits
 """
 
 from __future__ import annotations

@@ -402,11 +402,14 @@ class FstpidController(Node):
         self.pub_state.publish(msg)
 
 
-def main(args: list[str] | None = None) -> int:
+def main(args: list[str] | None = None) -> None:
     """Entry point (``ros2 run pmsm_controller fstpid_controller``); the executor is the
-    read-only parameter ``executor`` (events | single)."""
+    read-only parameter ``executor`` (events | single). Exits with run_node's code, without
+    the interpreter's teardown (:func:`pmsm_common.exits.exit_now`)."""
+    from pmsm_common.exits import exit_now
+
     # A bad rules file (RulesError) is a ValueError: one line on stderr, exit code 2.
-    return run_node(FstpidController, 'fstpid_controller', args)
+    exit_now(run_node(FstpidController, 'fstpid_controller', args))
 
 
 if __name__ == '__main__':

@@ -584,8 +584,10 @@ class DaqBridgeNode(Node):
 
 
 def main(args=None) -> None:
-    raise SystemExit(run_node(DaqBridgeNode, 'daq_bridge', args,
-                              startup_errors=(BackendUnavailable,)))
+    from pmsm_common.exits import exit_now
+
+    exit_now(run_node(DaqBridgeNode, 'daq_bridge', args,
+                      startup_errors=(BackendUnavailable,)))
 
 
 if __name__ == '__main__':

@@ -940,7 +940,9 @@ class SimPlantNode(Node):
 
 
 def main(args=None) -> None:
-    raise SystemExit(run_node(SimPlantNode, 'sim_plant', args))
+    from pmsm_common.exits import exit_now
+
+    exit_now(run_node(SimPlantNode, 'sim_plant', args))
 
 
 if __name__ == '__main__':

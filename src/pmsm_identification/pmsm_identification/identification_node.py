@@ -885,8 +885,10 @@ def _serve(node: IdentificationNode, executor, stop: threading.Event) -> None:
 
 def main(args: list[str] | None = None) -> None:
     """Entry point (the executor of the loop node is the parameter ``executor``)."""
-    raise SystemExit(run_node(lambda: IdentificationNode(loop_node=True), 'identification',
-                              args, serve=_serve))
+    from pmsm_common.exits import exit_now
+
+    exit_now(run_node(lambda: IdentificationNode(loop_node=True), 'identification',
+                      args, serve=_serve))
 
 
 if __name__ == '__main__':

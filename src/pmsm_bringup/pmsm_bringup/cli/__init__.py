@@ -114,24 +114,15 @@ def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
 
 
 def entry() -> None:
-    """The ``pmsm`` console command: :func:`main`, then the exit handlers (logging's among
-    them) and flushed output, and out without the interpreter's teardown. That teardown (the
-    modules' and objects' finalization: numba's and matplotlib's about 0.3 s each) cost every
-    command that had drawn a figure or compiled a kernel most of a second after its work was
-    done (`pmsm report`: 0.84 of the time, median of 8 pairs). Every file the command writes
-    is closed by then (``with``, or the bag writer's ``close``); processes it started are
-    its graph's, stopped before :func:`main` returns. :func:`main` itself, as tests call it,
-    returns as before."""
-    import atexit
+    """The ``pmsm`` console command: :func:`main`, then out without the interpreter's
+    teardown (:func:`pmsm_common.exits.exit_now`): the finalization of numba's and
+    matplotlib's modules cost a command that had drawn a figure or compiled a kernel most of
+    a second after its work was done (`pmsm report`: 0.84 of the time, median of 8 pairs).
+    Every file a command writes is closed by then (``with``, or the bag writer's ``close``),
+    and a graph it started is stopped. :func:`main` itself, as tests call it, returns."""
+    from pmsm_common.exits import exit_now
 
-    rc = main()
-    atexit._run_exitfuncs()
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except (OSError, ValueError):   # a closed pipe: nothing left to lose
-            pass
-    os._exit(rc if isinstance(rc, int) else 0)
+    exit_now(main())
 
 
 def main(argv: list[str] | None = None) -> int:
