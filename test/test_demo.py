@@ -24,8 +24,9 @@ def test_demo_short_path(procs, tmp_path):
 
     token = f'PMSM_TEST_TOKEN_{uuid.uuid4().hex}'
     runs = tmp_path / 'runs'
-    p = procs.start(['pmsm', 'demo', '--short', '--tests', '2', '--runs', str(runs)],
-                    env={token: '1'})
+    # --runs relative, as `make demo` gives it (runs/): every node writes into that folder
+    p = procs.start(['pmsm', 'demo', '--short', '--tests', '2', '--runs', 'runs'],
+                    env={token: '1'}, cwd=tmp_path)
     assert p.popen.wait(400) == 0, p.output()
     out = p.output()
     for phase in ('graph ready', 'identify:', 'tune: ACS on the PID gains',
@@ -54,7 +55,13 @@ def test_demo_short_path(procs, tmp_path):
         assert res['samples'] == 1000 and set(res['metrics']) >= {'rise_time', 'iae'}
         assert (run / 'experiments' / f'test2_{v}' / 'bag' / 'metadata.yaml').is_file()
     assert (run / 'identification' / 'bag' / 'metadata.yaml').is_file()
+    # the identification's model and figures in the run folder (not under the ROS home)
+    assert Path(ident['model_path']) == (run / 'identification' / 'model.yaml').resolve()
+    assert (run / 'identification' / 'model.yaml').is_file()
+    figs = sorted((run / 'identification' / 'figures').glob('*.png'))
+    assert figs and ident['figures'] == len(figs)
     report = (run / 'report.md').read_text()
+    assert f'(identification/figures/{figs[0].name})' in report
     assert '## 5. The paper\'s claim, measured' in report
     assert (run / 'figures' / 'test2_speed.png').is_file()
     assert (run / 'figures' / 'test2_u.png').is_file()

@@ -162,7 +162,10 @@ def run_demo(args: argparse.Namespace) -> int:
     except (GraphError, OSError) as exc:
         print(f'pmsm demo: {exc}', file=sys.stderr)
         return 2
-    ident_dir = run / 'identification'
+    # absolute: the identification node takes a relative model_path or figure_dir under its
+    # ROS home (never the current folder), so a run folder given relative put the model and
+    # the figures under ~/.ros, and the report showed none
+    ident_dir = run.resolve() / 'identification'
     ov = {'identification': {'model_path': str(ident_dir / 'model.yaml'),
                              'figure_dir': str(ident_dir / 'figures'),
                              'reset_plant': True}}
