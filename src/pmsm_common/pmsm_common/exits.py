@@ -1,7 +1,10 @@
 """Leaving a process once its work is done, without the interpreter's teardown.
 
-:func:`exit_now` runs the exit handlers (``atexit``: logging's flush, temporary folders),
-flushes stdout and stderr and ends the process with ``os._exit``. What it skips is the
+:func:`exit_now` does what the interpreter does first at exit, in its order: it waits for the
+threads that are not daemons (``threading._shutdown``: the workers of a
+``concurrent.futures`` pool finish their job and leave, a fit or a figure is completed), then
+runs the exit handlers (``atexit``: logging's flush, temporary folders), flushes stdout and
+stderr and ends the process with ``os._exit``. What it skips is the
 finalization of every module and object still alive: with numba and matplotlib imported that
 alone took 0.3 s each (``python -c "import numba"``: 0.62 s against 0.33 s), paid by every
 ``pmsm`` command and every node process after its last line, and waited for by whoever waits
@@ -14,13 +17,15 @@ from __future__ import annotations
 import atexit
 import os
 import sys
+import threading
 
 __all__ = ['exit_now']
 
 
 def exit_now(code: int | None) -> None:
-    """End the process with exit status ``code`` (None: 0) after the exit handlers and a
-    flush of stdout and stderr (module docstring)."""
+    """End the process with exit status ``code`` (None: 0) after its other threads, the exit
+    handlers and a flush of stdout and stderr (module docstring)."""
+    threading._shutdown()
     atexit._run_exitfuncs()
     for stream in (sys.stdout, sys.stderr):
         try:
