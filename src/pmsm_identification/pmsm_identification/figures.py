@@ -79,6 +79,18 @@ def _save(fig: Figure, path: Path) -> Path:
     return path
 
 
+def figure_names(result: IdentificationResult, models: list[str] | None = None) -> list[str]:
+    """The files :func:`write_figures` writes for ``result``, in its order (known before any
+    is drawn: the identification node answers with them and draws after)."""
+    names = ['identification_data.png']
+    if result.frf is not None:
+        names.append('frequency_response.png')
+    for name in models or [m.name for m in result.models]:
+        if result.scores.get(name):
+            names += [f'validation_{name}.png', f'sae_{name}.png']
+    return names
+
+
 def write_figures(result: IdentificationResult, chirp: tuple[np.ndarray, np.ndarray],
                   records: dict[str, tuple[np.ndarray, np.ndarray]],
                   outdir: str | os.PathLike, models: list[str] | None = None,

@@ -43,7 +43,10 @@ Interfaces (relative names)::
    ``model.num`` and ``model.den`` [rad/s per V] on node ``tuner_node`` atomically (a missing
    tuner is noted in the answer), and answers ``success=True`` with a JSON summary (the
    chosen model with its ``delay_samples`` and ``ts``: the input delay is searched in
-   ``0..max_delay`` samples, default 5, and chosen by the parsimony rule).
+   ``0..max_delay`` samples, default 5, and chosen by the parsimony rule). The figures are
+   drawn after the answer, on the fit's worker (``figures`` in the answer: how many, in
+   ``figure_dir``; :attr:`IdentificationNode.figures_done` their future, a log line when
+   written): they took four times the fit, and nothing the answer carries needs them.
 
 Safety: a speed sample beyond ``max_speed`` (or non-finite) or a command outside
 ``[dac_min, dac_max]`` aborts the experiment: that sample is answered with 0 V, the node keeps
@@ -355,6 +358,8 @@ class IdentificationNode(Node):
         self._peer_clients: dict = {}
         self._make_clients()
         self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix='ident_fit')
+        # the figures of the last identification, drawn after its answer (None: none yet)
+        self.figures_done: concurrent.futures.Future | None = None
         # The loop (speed in, voltage_command out) lives on this node, or with
         # ``loop_node=True`` on a child node ``<name>_loop`` that ``main`` serves from its own
         # EventsExecutor, so that the per-sample path does not pay for the service side's
@@ -785,9 +790,13 @@ class IdentificationNode(Node):
         while not fut.done():
             await self._sleep(0.02)
         try:
-            summ, files = fut.result()
+            summ, files, draw = fut.result()
         except ValueError as e:
             return False, f'identification failed: {e}'
+        if draw is not None:
+            # drawn after the answer, on the same worker (the next fit waits for them; a
+            # node stopped meanwhile finishes them before its process exits)
+            self.figures_done = self._pool.submit(draw)
         best = next(m for m in summ['models'] if m['name'] == summ['best'])
         tuner = str(p('tuner_node'))
         ok, why = await self._set_params(tuner, modelio.tuner_parameters(summ), timeout,
@@ -812,12 +821,16 @@ class IdentificationNode(Node):
             'limits': summ.get('limits'),
             'model_path': str(files['model']),
             'figures': len(files.get('figures', [])),
+            'figure_dir': str(files['figure_dir']) if files.get('figures') else None,
             'notes': notes,
             'explanation': summ['explanation'],
         }
         return True, json.dumps(out)
 
-    def _fit_and_write(self, records: dict, ts: float) -> tuple[dict, dict]:
+    def _fit_and_write(self, records: dict, ts: float) -> tuple[dict, dict, object]:
+        """Fit, check, save the model; returns ``(summary, files, draw)``: ``files['figures']``
+        the figures to come, ``draw`` the call that writes them (None: none), run after the
+        answer (drawing them took 1.7-2.4 s, four times the fit)."""
         p = self._p
         u, y = records['chirp']
         nls.check_data(u, y, min_samples=int(p('min_samples')),
@@ -844,13 +857,24 @@ class IdentificationNode(Node):
                 'kept')
         path, fdir = self.output_paths()
         files = {'model': modelio.save_model(path, summ)}
-        if p('figures'):
-            from pmsm_identification import figures
+        if not p('figures'):
+            return summ, files, None
+        from pmsm_identification import figures
+
+        files['figures'] = [fdir / n for n in figures.figure_names(res)]
+        files['figure_dir'] = fdir
+        log = self.get_logger()
+
+        def draw() -> list:
             try:
-                files['figures'] = figures.write_figures(res, records['chirp'], val, fdir)
+                out = figures.write_figures(res, records['chirp'], val, fdir)
             except (OSError, ValueError) as e:
-                self.get_logger().warning(f'figures not written: {e}')
-        return summ, files
+                log.warning(f'figures not written: {e}')
+                return []
+            log.info(f'{len(out)} figures written to {fdir}')
+            return out
+
+        return summ, files, draw
 
     def destroy_node(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)

@@ -65,7 +65,11 @@ def test_identify_lockstep_full_run(ros, tmp_path):
     assert out['ts'] == pytest.approx(DRIVE.ts)
     m = modelio.load_model(tmp_path / 'model.yaml')
     assert m['name'] == 'p2' and m['num'] == pytest.approx(out['num'])
+    # the figures come after the answer, which says how many and where
+    assert out['figure_dir'] == str(tmp_path / 'identification_figures')
+    written = n['ident'].figures_done.result(30)
     figs = sorted(p.name for p in (tmp_path / 'identification_figures').glob('*.png'))
+    assert len(written) == out['figures'] == len(figs)
     assert 'identification_data.png' in figs and 'validation_p2.png' in figs \
         and 'sae_p2.png' in figs
     # controller set off during the run and restored after
@@ -219,6 +223,7 @@ def test_outputs_go_under_the_ros_home_not_the_current_directory(ros, tmp_path, 
     base = home / 'pmsm' / 'identification'
     assert out['model_path'] == str(base / 'pmsm_model.yaml')
     assert (base / 'pmsm_model.yaml').is_file()
+    n['ident'].figures_done.result(30)
     assert list((base / 'identification_figures').glob('*.png'))
     assert list(cwd.iterdir()) == []
 
