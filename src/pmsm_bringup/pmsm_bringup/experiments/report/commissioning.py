@@ -15,6 +15,7 @@ from pmsm_controller import controllers
 
 from ..variants import tune_types
 from .analysis import RunData
+from .figures import save
 from .format import fmt
 
 __all__ = ['commissioning_section', 'plot_verification']
@@ -66,8 +67,7 @@ def plot_verification(r: RunData, target: str, ver: dict) -> str | None:
     for ax in axes:
         ax.grid(True, lw=0.3)
     name = f'verification_{target}.png'
-    fig.tight_layout()
-    fig.savefig(r.figs / name, dpi=90)
+    save(fig, r.figs / name, 90, hspace=0.15)
     plt.close(fig)
     return name
 

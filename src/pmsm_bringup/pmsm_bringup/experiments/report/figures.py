@@ -31,6 +31,17 @@ def _pyplot():
     return plt
 
 
+def save(fig, path: Path, dpi: int, wspace: float = 0.25, hspace: float = 0.4) -> None:
+    """Write ``fig`` with fixed margins in inches (0.75 left, 0.15 right, 0.5 below, 0.35
+    above: room for the tick labels, axis labels and titles the report's figures have) in
+    place of ``tight_layout``, which measured every tick label and drew each figure twice
+    (pmsm_identification.figures does the same)."""
+    w, h = fig.get_size_inches()
+    fig.subplots_adjust(left=0.75 / w, right=1.0 - 0.15 / w, bottom=0.5 / h,
+                        top=1.0 - 0.35 / h, wspace=wspace, hspace=hspace)
+    fig.savefig(path, dpi=dpi)
+
+
 def plot_tests(r: RunData) -> dict:
     """Per test: the speed and the controller output of every variant (whole test and a zoom
     after the step) and, with a fuzzy variant's ``~/state``, the effective gains after the
@@ -69,9 +80,8 @@ def plot_tests(r: RunData) -> dict:
             axes[0].set_title(f'Test {n}: {exp.description}', fontsize=9)
             axes[1].set_title('zoom after the step', fontsize=9)
             axes[0].legend(fontsize=7, loc='lower right' if kind == 'speed' else 'upper right')
-            fig.tight_layout()
             name = f'test{n}_{kind}.png'
-            fig.savefig(r.figs / name, dpi=110)
+            save(fig, r.figs / name, 110, wspace=0.2)
             plt.close(fig)
             names[kind] = name
         fz = [(v, tr) for v, (_res, tr) in have if v != BASE and 'kp_eff' in tr.state]
@@ -91,9 +101,8 @@ def plot_tests(r: RunData) -> dict:
                 ax.set_xlabel('time [s]')
                 ax.grid(alpha=0.3)
             axes[0].legend(fontsize=7)
-            fig.tight_layout()
             names['gains'] = f'test{n}_gains.png'
-            fig.savefig(r.figs / names['gains'], dpi=110)
+            save(fig, r.figs / names['gains'], 110, wspace=0.3)
             plt.close(fig)
         out[n] = names
     return out
@@ -124,8 +133,7 @@ def plot_convergence(figs: Path, tunes: dict[str, dict | None]) -> str | None:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     ax.set_title('ACS convergence', fontsize=9)
-    fig.tight_layout()
-    fig.savefig(figs / 'acs_convergence.png', dpi=110)
+    save(fig, figs / 'acs_convergence.png', 110)
     plt.close(fig)
     return 'acs_convergence.png'
 
@@ -153,8 +161,7 @@ def plot_pareto(figs: Path, both: list) -> str | None:
     ax.legend(fontsize=7)
     ax.set_title('Non-dominated candidates of the ACS archives (same scenario cost)',
                  fontsize=9)
-    fig.tight_layout()
-    fig.savefig(figs / 'acs_pareto.png', dpi=110)
+    save(fig, figs / 'acs_pareto.png', 110)
     plt.close(fig)
     return 'acs_pareto.png'
 
@@ -190,7 +197,6 @@ def plot_timeopt(r: RunData, bounds: dict) -> str | None:
         for ax in axes[:, j]:
             ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(r.figs / 'time_optimal.png', dpi=110)
+    save(fig, r.figs / 'time_optimal.png', 110, wspace=0.35, hspace=0.45)
     plt.close(fig)
     return 'time_optimal.png'
