@@ -19,7 +19,8 @@ is a figure of its own); eager baseline alike.
 Whole commands (``make bench-fresh``, outside scripts/isolated: the set-ups download from
 PyPI; tens of minutes): ``make demo`` in a fresh clone of
 this commit with empty package and kernel caches (``from nothing``), in a second fresh clone
-with the caches the first one filled, and once more in the same clone (set up); beside them
+with the caches the first one filled, and :data:`SETUP_RUNS` more times in the same clone
+(set up: their median); beside them
 the same in a fresh clone of the baseline commit (``PMSM_BENCH_BASE``, default the merge base
 with ``main``): its set-up installs with pip and compiles every kernel first.
 """
@@ -43,6 +44,8 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 VENV_BIN = Path(sys.executable).parent
 RUNS = 5
+SETUP_RUNS = 3
+"""``make demo`` runs in the set-up clone (``demo_s_set_up``: their median)."""
 NODES = {   # executable -> its node name (pmsm launch / the launch file: under /pmsm)
     'sim_plant': 'sim_plant',
     'fstpid_controller': 'fstpid_controller',
@@ -305,7 +308,13 @@ def fresh_demos(tmp: Path) -> dict:
     for ref, tag in ((head, ''), (base_ref, '_baseline')):
         first = clone(ref, f'clone1{tag}')
         out[f'fresh{tag}'] = _timed(demo, first, caches, tmp / f'demo1{tag}.log')
-        out[f'set_up{tag}'] = _timed(demo, first, caches, tmp / f'demo1b{tag}.log')
+        # set up: the median of SETUP_RUNS (one run went from 58 to 85 s between two benches
+        # of nearly the same code, the host busier)
+        ups = [_timed(demo, first, caches, tmp / f'demo1b{tag}_{i}.log')
+               for i in range(SETUP_RUNS)]
+        out[f'set_up{tag}'] = (statistics.median(w for w, _ in ups),
+                               statistics.median(c for _, c in ups))
+        out[f'set_up_runs{tag}'] = sorted(w for w, _ in ups)
         second = clone(ref, f'clone2{tag}')
         out[f'second_clone{tag}'] = _timed(demo, second, caches, tmp / f'demo2{tag}.log')
         for d in (first, second):
@@ -376,15 +385,19 @@ def run() -> dict:
                          'empty (set-up included); goal <= 150 s',
                 'second_clone': 'the same in a second fresh clone, with the package and '
                                 'kernel caches the first one filled',
-                'set_up': '`make demo` again in the same clone (set up); goal <= 60 s',
+                'set_up': f'`make demo` again in the same clone (set up), the median of '
+                          f'{SETUP_RUNS} runs '
+                          f'({", ".join(f"{w:.1f}" for w in fr["set_up_runs"])} s); goal <= 60 s',
             }
             for k, note in notes.items():
                 wall, cpu = fr[k]
                 bw, bc = fr[f'{k}_baseline']
                 figs[f'demo_s_{k}'] = fig(wall, 's', f'{note}; CPU {cpu:.0f} s; {load_note()}')
+                runs = (f' (runs {", ".join(f"{w:.1f}" for w in fr["set_up_runs_baseline"])} s)'
+                        if k == 'set_up' else '')
                 figs[f'demo_s_{k}_baseline'] = fig(
                     bw, 's', f'the same at the baseline commit {base} (PMSM_BENCH_BASE, default '
-                             f'the merge base with main); CPU {bc:.0f} s')
+                             f'the merge base with main){runs}; CPU {bc:.0f} s')
         else:
             _complete = False
     return figs
