@@ -219,7 +219,7 @@ ROWS: tuple[tuple[str, str | None, str], ...] = (
      'make demo in a fresh clone from nothing (make bench-fresh); goal <= 150 s / the baseline '
      'commit in the note'),
     ('demo_s_set_up', 'demo_s_set_up_baseline',
-     'make demo again in the same clone; goal <= 60 s / the baseline commit'),
+     'make demo again in the same clone, median of 3; goal <= 60 s / the baseline commit'),
     # live view
     ('view_cpu_percent', 'view_cpu_percent_idle',
      'the live view with a client on every channel (at most max_rate_hz each) / with none'),
