@@ -283,6 +283,10 @@ def _timed(cmd: list[str], cwd: Path, env: dict, log: Path) -> tuple[float, floa
     return wall, cpu
 
 
+def _seconds(walls) -> str:
+    return ', '.join(f'{w:.1f}' for w in walls) + ' s'
+
+
 def fresh_demos(tmp: Path) -> dict:
     """``make demo`` in fresh clones (see the module docstring); returns name -> (wall, cpu)."""
     base_ref = os.environ.get('PMSM_BENCH_BASE') or subprocess.run(
@@ -386,15 +390,14 @@ def run() -> dict:
                 'second_clone': 'the same in a second fresh clone, with the package and '
                                 'kernel caches the first one filled',
                 'set_up': f'`make demo` again in the same clone (set up), the median of '
-                          f'{SETUP_RUNS} runs '
-                          f'({", ".join(f"{w:.1f}" for w in fr["set_up_runs"])} s); goal <= 60 s',
+                          f'{SETUP_RUNS} runs ({_seconds(fr["set_up_runs"])}); goal <= 60 s',
             }
             for k, note in notes.items():
                 wall, cpu = fr[k]
                 bw, bc = fr[f'{k}_baseline']
                 figs[f'demo_s_{k}'] = fig(wall, 's', f'{note}; CPU {cpu:.0f} s; {load_note()}')
-                runs = (f' (runs {", ".join(f"{w:.1f}" for w in fr["set_up_runs_baseline"])} s)'
-                        if k == 'set_up' else '')
+                runs = (f' (runs {_seconds(fr["set_up_runs_baseline"])})' if k == 'set_up'
+                        else '')
                 figs[f'demo_s_{k}_baseline'] = fig(
                     bw, 's', f'the same at the baseline commit {base} (PMSM_BENCH_BASE, default '
                              f'the merge base with main){runs}; CPU {bc:.0f} s')

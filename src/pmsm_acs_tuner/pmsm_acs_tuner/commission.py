@@ -160,7 +160,7 @@ def _onsets(rec, plan: StepPlan, y, u, u_pred, sigma: float) -> tuple[int, int]:
     """The samples the step and the step back of a run on the graph took effect at:
     ``rec.onsets`` where the controller said them (``rec.onsets_exact``), else
     :func:`onset_sample` of each about them."""
-    if getattr(rec, 'onsets_exact', False):
+    if rec.onsets_exact:
         return rec.onsets
     s, w = plan.settle_samples, plan.window_samples
     return (onset_sample(u, u_pred, rec.onsets[0], s, w, y, plan.r0, plan.step, sigma),
@@ -341,8 +341,7 @@ def verify_gains(tuner, new: dict, prev: dict, io: PlantIO, spec: VerifySpec | N
             # a run on the graph: each step from the sample it took effect at, as the
             # controller said it, else found on the commands about the receive-time estimate
             k_up, k_dn = _onsets(rec, plan, y, u, u_pred, sigma)
-            att['onsets'] = 'controller' if getattr(rec, 'onsets_exact', False) else \
-                'estimated'
+            att['onsets'] = 'controller' if rec.onsets_exact else 'estimated'
             up = judge_step(y[k_up:k_up + w], u[k_up:k_up + w], y_pred[s:s + w], plan.r1,
                             plan.step, u_min, u_max, sigma, spec)
             down = judge_step(y[k_dn:k_dn + w], u[k_dn:k_dn + w], y_pred[s + w:s + 2 * w],

@@ -226,7 +226,6 @@ class StepRunner:
         k_up = int(np.searchsorted(t, st['rt_up'], side='right'))
         k_dn = int(np.searchsorted(t, st['rt_dn'], side='right'))
         if 0 < k_up < k_dn < rec.samples and np.all(np.diff(t) > 0):
-            rec.onsets_received = rec.onsets
             rec.onsets = (k_up, k_dn)
             rec.onsets_exact = True
 

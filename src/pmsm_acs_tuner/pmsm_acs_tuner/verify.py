@@ -150,8 +150,7 @@ class StepRecord:
     (a run on the graph: the first sample received after each reference was published; its
     steps then take effect where the loop was, not at the plan's samples), None where the
     plan's samples hold (an offline run); ``onsets_exact``: True where the controller said
-    them (its ``reference_t``; the receive-time estimates then in ``onsets_received``), False
-    where they are estimates to search about."""
+    them (its ``reference_t``), False where they are estimates to search about."""
 
     def __init__(self, n: int) -> None:
         self.y = np.full(n, np.nan)
@@ -163,7 +162,6 @@ class StepRecord:
         self.aborted: str | None = None
         self.onsets: tuple[int, int] | None = None
         self.onsets_exact = False
-        self.onsets_received: tuple[int, int] | None = None
 
     def grow(self) -> None:
         """Twice the room (a run whose steps take effect later than its room allows)."""
