@@ -5,6 +5,7 @@ verified retune, /diagnostics; a change it cannot handle gives ERROR and 0 V."""
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
@@ -166,9 +167,19 @@ def test_inertia_x3_detected_reidentified_and_proposed(ros, loop_executor):
     assert ros.spin_until(lambda: dw.watch is not None and dw.watch.calibrated
                           and stepper.samples > 1000, 30.0), (dw.state, stepper.samples)
     assert not dw.watch.alarm[0] and 'drift_detected' not in watcher.kinds()
+    # the change halfway between two flips of the reference (the speed settled, where an
+    # inertia changes nothing until the next flip), set while the lockstep plant is paused
+    # there. Set while it ran, it landed wherever the loop was when the set came in: inside
+    # a flip's transient the CUSUM, already part charged, could trip within a few samples,
+    # on a residual since the onset of 2.9-3.0 sigma (under the 3 below), else at the next
+    # flip on 11-13 sigma
+    flip = math.floor((plant.k * plant.ts - 0.25) / 0.5) + 1
+    _set(ros, 'sim_plant', pause_at=0.25 + 0.5 * flip + 0.25)
+    assert ros.spin_until(lambda: plant.paused, 30.0)
     k_before = plant.k
     _set(ros, 'sim_plant', load_inertia_scale=3.0)
     k_after = plant.k
+    _set(ros, 'sim_plant', pause_at=-1.0, paused=False)
     assert ros.spin_until(lambda: watcher.event('proposal') is not None, 30.0), (
         watcher.kinds(), dw.state, dw.note, dw.watch.sigma, dw.watch.mu, dw.watch.sd)
     det = watcher.event('drift_detected')
